@@ -1,0 +1,32 @@
+cmake_minimum_required(VERSION 3.25)
+project(brickray VERSION 0.1.0 LANGUAGES CXX)
+
+# Release unless the user asks otherwise (single-config generators only).
+if(NOT CMAKE_BUILD_TYPE AND NOT CMAKE_CONFIGURATION_TYPES)
+  set(CMAKE_BUILD_TYPE Release CACHE STRING "Build type" FORCE)
+endif()
+
+set(CMAKE_CXX_STANDARD 17)
+set(CMAKE_CXX_STANDARD_REQUIRED ON)
+set(CMAKE_CXX_EXTENSIONS OFF)
+set(CMAKE_EXPORT_COMPILE_COMMANDS ON)
+set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
+
+option(BRICKRAY_BUILD_TESTS "Build the brickray test suite" ON)
+option(BRICKRAY_BUILD_BENCHMARKS "Build the brickray Google Benchmark binaries" ON)
+option(BRICKRAY_NATIVE "Compile for the host CPU (-march=native)" OFF)
+
+add_compile_options(-Wall -Wextra)
+if(BRICKRAY_NATIVE)
+  add_compile_options(-march=native)
+endif()
+
+include(cmake/BrickrayDependencies.cmake)
+
+add_subdirectory(common)
+add_subdirectory(worker)
+
+if(BRICKRAY_BUILD_TESTS)
+  enable_testing()
+  add_subdirectory(tests)
+endif()

@@ -1,0 +1,24 @@
+# Dependency lookup, one place. Only the libraries the modules built so far use are looked
+# up; see ../shared/TOOLCHAIN.md for the order constraints (TBB before OpenVDB's module path).
+find_package(Threads REQUIRED)
+find_package(TBB CONFIG REQUIRED)
+find_package(nlohmann_json 3 CONFIG REQUIRED)
+find_package(PkgConfig REQUIRED)
+pkg_check_modules(OIIO REQUIRED IMPORTED_TARGET OpenImageIO>=2.4)
+find_package(Imath CONFIG REQUIRED)
+find_package(ZLIB REQUIRED)
+find_package(CLI11 CONFIG REQUIRED)
+
+# niftilib and teem ship broken CMake configs in Debian 12: find the libraries directly.
+find_library(BRICKRAY_NIFTIIO_LIB niftiio REQUIRED)
+find_library(BRICKRAY_ZNZ_LIB znz REQUIRED)
+find_library(BRICKRAY_TEEM_LIB teem REQUIRED)
+find_path(BRICKRAY_NIFTI_INCLUDE nifti1_io.h PATH_SUFFIXES nifti REQUIRED)
+find_path(BRICKRAY_TEEM_INCLUDE teem/nrrd.h REQUIRED)
+
+if(BRICKRAY_BUILD_TESTS)
+  find_package(GTest REQUIRED)
+endif()
+if(BRICKRAY_BUILD_BENCHMARKS)
+  find_package(benchmark CONFIG REQUIRED)
+endif()

@@ -1,0 +1,21 @@
+# brickray_common: math, camera, scene, volumes and importers, min/max grid, images.
+add_library(brickray_common
+  error.cpp
+  volume.cpp
+  importer.cpp
+  raw_importer.cpp
+  nrrd_importer.cpp
+  nifti_importer.cpp
+  camera.cpp
+  scene.cpp
+  image.cpp
+  image_io.cpp
+  minmax_grid.cpp
+  procedural.cpp
+)
+target_include_directories(brickray_common PUBLIC ${PROJECT_SOURCE_DIR})
+target_include_directories(brickray_common PRIVATE ${BRICKRAY_NIFTI_INCLUDE} ${BRICKRAY_TEEM_INCLUDE})
+target_link_libraries(brickray_common
+  PUBLIC TBB::tbb
+  PRIVATE nlohmann_json::nlohmann_json PkgConfig::OIIO Imath::Imath
+          ${BRICKRAY_NIFTIIO_LIB} ${BRICKRAY_ZNZ_LIB} ${BRICKRAY_TEEM_LIB} ZLIB::ZLIB m)

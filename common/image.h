@@ -1,0 +1,32 @@
+// Image buffers: linear float RGBA (straight, not premultiplied) plus a depth channel.
+#pragma once
+
+#include <cstddef>
+#include <limits>
+#include <vector>
+
+namespace brickray {
+
+struct Image {
+  int width = 0;
+  int height = 0;
+  std::vector<float> rgba;   // 4 floats per pixel, row-major from the top-left, linear colour
+  std::vector<float> depth;  // 1 float per pixel: ray parameter t of the first hit, +inf on a miss
+
+  Image() = default;
+  Image(int w, int h)
+      : width(w), height(h), rgba(size_t(w) * size_t(h) * 4, 0.0f),
+        depth(size_t(w) * size_t(h), std::numeric_limits<float>::infinity()) {}
+
+  size_t pixelCount() const { return size_t(width) * size_t(height); }
+  float* pixel(int x, int y) { return &rgba[(size_t(y) * size_t(width) + size_t(x)) * 4]; }
+  const float* pixel(int x, int y) const { return &rgba[(size_t(y) * size_t(width) + size_t(x)) * 4]; }
+  float& depthAt(int x, int y) { return depth[size_t(y) * size_t(width) + size_t(x)]; }
+  float depthAt(int x, int y) const { return depth[size_t(y) * size_t(width) + size_t(x)]; }
+};
+
+// Linear <-> sRGB transfer (IEC 61966-2-1), for one channel in [0, 1].
+float linearToSrgb(float v);
+float srgbToLinear(float v);
+
+}  // namespace brickray

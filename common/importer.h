@@ -1,0 +1,40 @@
+// Importers: one interface, one implementation per file format, one dispatch function.
+// Every importer returns a Volume or an Error naming the file and the field or value at fault;
+// none throws or exits.
+#pragma once
+
+#include <memory>
+#include <optional>
+#include <string>
+
+#include "common/error.h"
+#include "common/volume.h"
+
+namespace brickray {
+
+// Options that only some formats need (raw files carry no header).
+struct ImportOptions {
+  std::optional<Vec3l> dims;              // raw: overrides the name_XxYxZ_type.raw convention
+  std::optional<VoxelType> type;          // raw: overrides the type in the file name
+  std::optional<Vec3d> spacing;           // raw: voxel spacing (default 1,1,1)
+  std::optional<int64_t> timesteps;       // raw: number of time steps stored back to back (default 1)
+  bool bigEndian = false;                 // raw: byte order of multi-byte types
+};
+
+class Importer {
+ public:
+  virtual ~Importer() = default;
+  virtual const char* name() const = 0;
+  // True when this importer handles the file, judged by its name (and header magic if needed).
+  virtual bool canRead(const std::string& path) const = 0;
+  virtual Result<Volume> read(const std::string& path, const ImportOptions& options) const = 0;
+};
+
+std::unique_ptr<Importer> makeRawImporter();
+std::unique_ptr<Importer> makeNrrdImporter();   // teem
+std::unique_ptr<Importer> makeNiftiImporter();  // niftilib
+
+// Picks the importer by file name: .raw, .nrrd/.nhdr, .nii/.nii.gz.
+Result<Volume> loadVolume(const std::string& path, const ImportOptions& options = {});
+
+}  // namespace brickray

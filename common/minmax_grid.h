@@ -1,0 +1,85 @@
+// The multi-level min/max grid of one time step (DESIGN.md).
+//
+// Level 0 holds the leaves: macrocells of 8³ cells whose range covers their 9³ voxels (the
+// boundary voxels shared with neighbours included). Each level above groups 8³ nodes of the
+// level below (fewer at the border); the top level is a single root node.
+//
+// Ranges cover finite voxel values only (NaN and ±Inf are ignored; a cell with a non-finite
+// corner is never intersected). They are conservative: a node's [min, max] contains the range
+// of every cell inside it. Leaves are quantised to one byte per bound over the global finite
+// range (min rounded down, max rounded up), which is exact for uint8 data and keeps the leaf
+// level at 2 bytes per 512 cells (≈0.39% of uint8 voxel bytes); upper levels hold floats.
+#pragma once
+
+#include <cstddef>
+#include <cstdint>
+#include <vector>
+
+#include "common/vec.h"
+
+namespace brickray {
+
+class MinMaxGrid {
+ public:
+  static constexpr int kLeafCells = 8;  // cells per leaf edge
+  static constexpr int kBranching = 8;  // children per node edge
+
+  MinMaxGrid() = default;
+
+  // Builds the grid over a dense volume (x fastest, dims voxels). Parallel (oneTBB).
+  static MinMaxGrid build(const float* voxels, const Vec3l& dims);
+
+  // Number of levels; 0 when the volume has no cell (a dimension of 1 voxel).
+  int levelCount() const { return int(levelDims_.size()); }
+  const Vec3l& levelDims(int level) const { return levelDims_[size_t(level)]; }
+  // Cells per node edge at a level: 8^(level+1).
+  int64_t nodeCells(int level) const;
+  const Vec3l& cellDims() const { return cellDims_; }
+
+  // Conservative range of node n at a level. An empty node (no finite voxel) has min > max.
+  float nodeMin(int level, const Vec3l& n) const;
+  float nodeMax(int level, const Vec3l& n) const;
+
+  // True when the range of node n may contain one of the values.
+  bool mayContainAny(int level, const Vec3l& n, const float* values, int count) const {
+    const int64_t idx = index(level, n);
+    float lo, hi;
+    if (level == 0) {
+      lo = dequant(leaf_[size_t(2 * idx)]);
+      hi = dequant(leaf_[size_t(2 * idx + 1)]);
+    } else {
+      const auto& u = upper_[size_t(level - 1)];
+      lo = u[size_t(2 * idx)];
+      hi = u[size_t(2 * idx + 1)];
+    }
+    for (int i = 0; i < count; ++i)
+      if (lo <= values[i] && values[i] <= hi) return true;
+    return false;
+  }
+
+  // Global finite value range; min > max when the volume holds no finite value.
+  float valueMin() const { return valueMin_; }
+  float valueMax() const { return valueMax_; }
+
+  // Bytes held by the grid's node data (what --stats reports and the budget limits).
+  size_t bytes() const;
+  int64_t nodeCount() const;
+
+ private:
+  // Leaf bound of quantised value q; monotone in q, dequant(255) >= valueMax().
+  float dequant(uint8_t q) const { return qLo_ + float(q) * qStep_; }
+
+  int64_t index(int level, const Vec3l& n) const {
+    const Vec3l& d = levelDims_[size_t(level)];
+    return n.x + d.x * (n.y + d.y * n.z);
+  }
+
+  Vec3l cellDims_{0, 0, 0};
+  std::vector<Vec3l> levelDims_;
+  float valueMin_ = 0, valueMax_ = -1;
+  float qLo_ = 0, qStep_ = 0;  // leaf quantisation: value = qLo_ + q * qStep_
+  std::vector<uint8_t> leaf_;                // (qmin, qmax) per leaf
+  std::vector<std::vector<float>> upper_;    // (min, max) per node, levels 1..top
+};
+
+}  // namespace brickray

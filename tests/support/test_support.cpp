@@ -1,0 +1,38 @@
+#include "tests/support/test_support.h"
+
+#include <gtest/gtest.h>
+#include <unistd.h>
+
+#include <cstdlib>
+#include <filesystem>
+
+namespace brickray::test {
+
+std::string dataDir() {
+  namespace fs = std::filesystem;
+  if (const char* env = std::getenv("BRICKRAY_DATA_DIR"); env && *env) {
+    return fs::is_directory(env) ? std::string(env) : std::string();
+  }
+  return fs::is_directory(BRICKRAY_DATA_DIR) ? fs::path(BRICKRAY_DATA_DIR).lexically_normal().string()
+                                             : std::string();
+}
+
+std::string dataPath(const std::string& relative) { return dataDir() + "/" + relative; }
+
+std::string tempDir() {
+  namespace fs = std::filesystem;
+  static const std::string base = [] {
+    fs::path p = fs::temp_directory_path() / ("brickray-test-" + std::to_string(::getpid()));
+    fs::remove_all(p);
+    fs::create_directories(p);
+    return p.string();
+  }();
+  static int counter = 0;
+  fs::path p = fs::path(base) / std::to_string(counter++);
+  fs::create_directories(p);
+  return p.string();
+}
+
+std::string sourceDir() { return BRICKRAY_SOURCE_DIR; }
+
+}  // namespace brickray::test

@@ -1,0 +1,167 @@
+// brickray: the user-facing command line.
+//   brickray render SCENE.json -o OUT.png [--exr OUT.exr] [--threads N] [--stats] ...
+//   brickray info VOLUME
+// Bad input ends the command with a message and exit status 1 (2 for usage errors); the
+// libraries below never exit.
+#include <tbb/global_control.h>
+#include <tbb/task_arena.h>
+
+#include <CLI/CLI.hpp>
+#include <chrono>
+#include <cstdio>
+#include <filesystem>
+#include <memory>
+#include <string>
+
+#include "common/image_io.h"
+#include "common/importer.h"
+#include "common/minmax_grid.h"
+#include "common/scene.h"
+#include "worker/render/in_memory_brick_source.h"
+#include "worker/render/renderer.h"
+
+namespace {
+
+using namespace brickray;
+using Clock = std::chrono::steady_clock;
+
+double secondsSince(Clock::time_point t) { return std::chrono::duration<double>(Clock::now() - t).count(); }
+
+int fail(const Error& e) {
+  std::fprintf(stderr, "brickray: error: %s\n", e.message.c_str());
+  return 1;
+}
+
+struct RenderArgs {
+  std::string scene;
+  std::string png;
+  std::string exr;
+  int threads = 0;
+  int tile = 16;
+  bool stats = false;
+  bool noHierarchy = false;
+};
+
+int runRender(const RenderArgs& a) {
+  const auto tStart = Clock::now();
+  auto scene = loadScene(a.scene);
+  if (!scene) return fail(scene.error());
+  const double tScene = secondsSince(tStart);
+
+  const auto tLoad0 = Clock::now();
+  auto volume = loadVolume(scene->volumePath, scene->import);
+  if (!volume) return fail(volume.error());
+  auto shared = std::make_shared<const Volume>(std::move(volume).value());
+  const double tLoad = secondsSince(tLoad0);
+  const VolumeInfo& info = shared->info();
+
+  render::InMemoryBrickSource source(shared);
+  render::FrameOptions fopt;
+  fopt.tileSize = a.tile;
+  fopt.useHierarchy = !a.noHierarchy;
+
+  const int threads = a.threads > 0 ? a.threads : tbb::this_task_arena::max_concurrency();
+  tbb::task_arena arena(threads);
+  Result<render::FrameResult> frame = Error{};
+  arena.execute([&] { frame = render::renderFrame(*scene, source, fopt); });
+  if (!frame) return fail(frame.error());
+
+  const auto tWrite0 = Clock::now();
+  if (auto st = writePng(frame->image, a.png); !st) return fail(st.error());
+  const double tPng = secondsSince(tWrite0);
+  double tExr = 0.0;
+  if (!a.exr.empty()) {
+    const auto t0 = Clock::now();
+    if (auto st = writeExr(frame->image, a.exr); !st) return fail(st.error());
+    tExr = secondsSince(t0);
+  }
+
+  std::printf("wrote %s (%dx%d)\n", std::filesystem::absolute(a.png).string().c_str(), scene->width, scene->height);
+  if (!a.exr.empty()) std::printf("wrote %s (R G B A Z, float)\n", std::filesystem::absolute(a.exr).string().c_str());
+
+  if (a.stats) {
+    const render::RenderStats& s = frame->stats;
+    std::printf("volume      %s: %lldx%lldx%lld %s, %lld time step(s), showing %lld\n", info.sourcePath.c_str(),
+                (long long)info.dims.x, (long long)info.dims.y, (long long)info.dims.z, voxelTypeName(info.sourceType),
+                (long long)info.timesteps, (long long)scene->timestep);
+    std::printf("scene       iso %zu value(s), method %s, shading %s, %d thread(s), tile %d\n", scene->iso.size(),
+                isoMethodName(scene->isoMethod), scene->shading ? "blinn-phong (gradients at hits)" : "off (no gradients)",
+                threads, a.tile);
+    if (source.gridsBuilt() > 0) {
+      const MinMaxGrid& g = source.grid(scene->timestep);
+      const double share = 100.0 * double(g.bytes()) / double(info.sourceBytesPerStep());
+      std::printf("built       min/max grid for time step %lld: %d level(s), %lld nodes, %zu bytes (%.3f%% of %lld voxel bytes)\n",
+                  (long long)scene->timestep, g.levelCount(), (long long)g.nodeCount(), g.bytes(), share,
+                  (long long)info.sourceBytesPerStep());
+      for (int l = 0; l < g.levelCount(); ++l) {
+        const Vec3l& d = g.levelDims(l);
+        std::printf("              level %d: %lldx%lldx%lld nodes of %lld^3 cells\n", l, (long long)d.x, (long long)d.y,
+                    (long long)d.z, (long long)g.nodeCells(l));
+      }
+    } else {
+      std::printf("built       no min/max grid (%s)\n", a.noHierarchy ? "--no-hierarchy" : "no ray entered the volume");
+    }
+    std::printf("            no Embree device (the scene has no surfaces); no transfer-function tables (iso only)\n");
+    std::printf("rays        %lld cast, %lld entered the volume, %lld hit\n", (long long)s.raysCast,
+                (long long)s.raysEnteringVolume, (long long)s.raysHit);
+    std::printf("nodes       %lld visited, %lld skipped\n", (long long)s.nodesVisited, (long long)s.nodesSkipped);
+    std::printf("cells       %lld visited, %lld skipped by corner range, %lld intersected\n", (long long)s.cellsVisited,
+                (long long)s.cellsSkipped, (long long)s.cellsIntersected);
+    const double tGrid = source.gridBuildSeconds();
+    std::printf("time        scene %.1f ms, load %.1f ms, grid build %.1f ms, trace %.1f ms, png %.1f ms, exr %.1f ms\n",
+                tScene * 1e3, tLoad * 1e3, tGrid * 1e3, (frame->renderSeconds - tGrid) * 1e3, tPng * 1e3, tExr * 1e3);
+    const double trace = frame->renderSeconds - tGrid;
+    if (trace > 0)
+      std::printf("rate        %.2f M rays/s (%.2f M rays/s per thread)\n", double(s.raysCast) / trace * 1e-6,
+                  double(s.raysCast) / trace * 1e-6 / threads);
+  }
+  return 0;
+}
+
+int runInfo(const std::string& path) {
+  auto volume = loadVolume(path);
+  if (!volume) return fail(volume.error());
+  const VolumeInfo& info = volume->info();
+  std::printf("file        %s\n", info.sourcePath.c_str());
+  std::printf("dims        %lld x %lld x %lld, %lld time step(s)\n", (long long)info.dims.x, (long long)info.dims.y,
+              (long long)info.dims.z, (long long)info.timesteps);
+  std::printf("type        %s (held as float32)\n", voxelTypeName(info.sourceType));
+  const Vec3d sp = info.spacing();
+  std::printf("spacing     %g %g %g%s\n", sp.x, sp.y, sp.z, info.axisAligned() ? "" : " (oblique axes)");
+  std::printf("origin      %g %g %g\n", info.origin.x, info.origin.y, info.origin.z);
+  for (int64_t t = 0; t < info.timesteps; ++t) {
+    const MinMaxGrid g = MinMaxGrid::build(volume->step(t).data(), info.dims);
+    std::printf("range[%lld]   %g .. %g (finite values)\n", (long long)t, g.valueMin(), g.valueMax());
+    if (t == 2 && info.timesteps > 4) {
+      std::printf("...\n");
+      t = info.timesteps - 2;
+    }
+  }
+  return 0;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"brickray: ray-traced iso-surfaces of large volumes"};
+  app.require_subcommand(1);
+
+  RenderArgs ra;
+  CLI::App* render = app.add_subcommand("render", "Render a scene JSON file to a PNG (and optionally an EXR)");
+  render->add_option("scene", ra.scene, "Scene JSON file (keys documented in README.md)")->required();
+  render->add_option("-o,--output", ra.png, "Output PNG (8-bit sRGB, straight alpha)")->required();
+  render->add_option("--exr", ra.exr, "Also write linear float RGBA + Z (depth, +inf on a miss) to this EXR");
+  render->add_option("--threads", ra.threads, "Render threads (default: all cores)")->check(CLI::Range(1, 1024));
+  render->add_option("--tile", ra.tile, "Tile edge in pixels (does not change the pixels)")->check(CLI::Range(1, 4096));
+  render->add_flag("--stats", ra.stats, "Print what was built, rays, nodes and cells visited/skipped, phase times");
+  render->add_flag("--no-hierarchy", ra.noHierarchy, "Walk every cell instead of the min/max grid (reference, slow)");
+
+  std::string infoPath;
+  CLI::App* info = app.add_subcommand("info", "Print a volume's dimensions, type, spacing and value range");
+  info->add_option("volume", infoPath, "Volume file (.raw, .nrrd/.nhdr, .nii/.nii.gz)")->required();
+
+  CLI11_PARSE(app, argc, argv);
+  if (*render) return runRender(ra);
+  if (*info) return runInfo(infoPath);
+  return 2;
+}
