@@ -34,7 +34,8 @@ std::unique_ptr<Importer> makeRawImporter();
 std::unique_ptr<Importer> makeNrrdImporter();   // teem
 std::unique_ptr<Importer> makeNiftiImporter();  // niftilib
 
-// Picks the importer by file name: .raw, .nrrd/.nhdr, .nii/.nii.gz.
+// Picks the importer by file name: .raw, .nrrd/.nhdr, .nii/.nii.gz. "procedural:NAME[:N]"
+// (NAME: marschner-lobb, sphere, ramp; N³ voxels on [−1, 1]³, default 128) needs no file.
 Result<Volume> loadVolume(const std::string& path, const ImportOptions& options = {});
 
 }  // namespace brickray

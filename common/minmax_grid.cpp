@@ -44,8 +44,8 @@ MinMaxGrid MinMaxGrid::build(const float* voxels, const Vec3l& dims) {
                  std::max<int64_t>(dims.z - 1, 0)};
   if (g.cellDims_.x == 0 || g.cellDims_.y == 0 || g.cellDims_.z == 0) return g;
 
-  const Vec3l leafDims{ceilDiv(g.cellDims_.x, kLeafCells), ceilDiv(g.cellDims_.y, kLeafCells),
-                       ceilDiv(g.cellDims_.z, kLeafCells)};
+  auto leafCount1 = [](int64_t cells) { return std::max<int64_t>(1, cells / kLeafCells); };
+  const Vec3l leafDims{leafCount1(g.cellDims_.x), leafCount1(g.cellDims_.y), leafCount1(g.cellDims_.z)};
   const int64_t leafCount = leafDims.x * leafDims.y * leafDims.z;
 
   // Leaf ranges in float, one z-slab of leaves per task.
@@ -55,9 +55,10 @@ MinMaxGrid MinMaxGrid::build(const float* voxels, const Vec3l& dims) {
       for (int64_t lx = 0; lx < leafDims.x; ++lx) {
         Range r;
         const int64_t x0 = lx * kLeafCells, y0 = ly * kLeafCells, z0 = lz * kLeafCells;
-        const int64_t x1 = std::min(x0 + kLeafCells, dims.x - 1);
-        const int64_t y1 = std::min(y0 + kLeafCells, dims.y - 1);
-        const int64_t z1 = std::min(z0 + kLeafCells, dims.z - 1);
+        // The last leaf along an axis runs to the last voxel (it absorbs the remainder).
+        const int64_t x1 = lx + 1 == leafDims.x ? dims.x - 1 : x0 + kLeafCells;
+        const int64_t y1 = ly + 1 == leafDims.y ? dims.y - 1 : y0 + kLeafCells;
+        const int64_t z1 = lz + 1 == leafDims.z ? dims.z - 1 : z0 + kLeafCells;
         for (int64_t z = z0; z <= z1; ++z)
           for (int64_t y = y0; y <= y1; ++y) {
             const float* row = voxels + dims.x * (y + dims.y * z);
@@ -79,6 +80,8 @@ MinMaxGrid MinMaxGrid::build(const float* voxels, const Vec3l& dims) {
   const float hi = global.empty() ? 0.0f : global.hi;
   g.qLo_ = lo;
   g.qStep_ = hi > lo ? float((double(hi) - double(lo)) / 255.0) : 0.0f;
+  // Integer data spanning at most 256 values (all uint8 data) quantises with step 1: exact.
+  if (hi > lo && double(hi) - double(lo) <= 255.0 && std::floor(lo) == lo && std::floor(hi) == hi) g.qStep_ = 1.0f;
   while (g.dequant(255) < hi) g.qStep_ = std::nextafter(g.qStep_, std::numeric_limits<float>::infinity());
 
   g.leaf_.resize(size_t(2 * leafCount));

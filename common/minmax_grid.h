@@ -1,8 +1,14 @@
 // The multi-level min/max grid of one time step (DESIGN.md).
 //
 // Level 0 holds the leaves: macrocells of 8³ cells whose range covers their 9³ voxels (the
-// boundary voxels shared with neighbours included). Each level above groups 8³ nodes of the
-// level below (fewer at the border); the top level is a single root node.
+// boundary voxels shared with neighbours included). Along each axis the last leaf also takes
+// the remainder of the cell count (so it spans 8 to 15 cells; a volume under 8 cells wide has
+// one leaf of that width): this keeps the leaf count at floor(cells/8)³ and the grid within
+// its memory budget for every size, where a sliver leaf for a remainder of one cell would
+// not (a 66³ volume would need 0.54% instead of 0.37%). Each level above groups 8³ nodes of
+// the level below (fewer at the border), the last one ending where its last leaf ends; the
+// top level is a single root node. Node boundaries along an axis: i·nodeCells(level), except
+// the far end of the last node, which is the volume's cell count (nodeBoundary()).
 //
 // Ranges cover finite voxel values only (NaN and ±Inf are ignored; a cell with a non-finite
 // corner is never intersected). They are conservative: a node's [min, max] contains the range
@@ -32,8 +38,12 @@ class MinMaxGrid {
   // Number of levels; 0 when the volume has no cell (a dimension of 1 voxel).
   int levelCount() const { return int(levelDims_.size()); }
   const Vec3l& levelDims(int level) const { return levelDims_[size_t(level)]; }
-  // Cells per node edge at a level: 8^(level+1).
+  // Cells per node edge at a level: 8^(level+1) (the last node along an axis may differ).
   int64_t nodeCells(int level) const;
+  // First cell of node i along an axis (i == levelDims(level)[axis] gives the far end).
+  int64_t nodeBoundary(int level, int axis, int64_t i) const {
+    return i >= levelDims_[size_t(level)][axis] ? cellDims_[axis] : i * nodeCells(level);
+  }
   const Vec3l& cellDims() const { return cellDims_; }
 
   // Conservative range of node n at a level. An empty node (no finite voxel) has min > max.

@@ -1,0 +1,62 @@
+// loadVolume: picks the importer by file name and reports missing files and unknown formats
+// before any importer runs, so every caller gets the same two messages.
+#include "common/importer.h"
+
+#include <cstdlib>
+#include <filesystem>
+#include <system_error>
+#include <vector>
+
+#include "common/procedural.h"
+
+namespace brickray {
+
+namespace {
+
+constexpr const char* kSupported = ".raw, .nrrd, .nhdr, .nii, .nii.gz";
+
+// "procedural:NAME[:N]": a built-in volume of N³ voxels (default 128) on [−1, 1]³.
+Result<Volume> loadProcedural(const std::string& spec) {
+  const std::string rest = spec.substr(std::string("procedural:").size());
+  const size_t colon = rest.find(':');
+  const std::string name = rest.substr(0, colon);
+  int64_t n = 128;
+  if (colon != std::string::npos) {
+    const std::string num = rest.substr(colon + 1);
+    char* end = nullptr;
+    n = std::strtoll(num.c_str(), &end, 10);
+    if (num.empty() || *end != '\0' || n < 2 || n > 2048)
+      return invalidArgument("volume '" + spec + "': the size after the name must be an integer in [2, 2048]");
+  }
+  ProceduralField field;
+  if (name == "marschner-lobb") field = marschnerLobbField();
+  else if (name == "sphere") field = sphereDistanceField({0, 0, 0});
+  else if (name == "ramp") field = linearRampField({0.5, 0.3, 0.2}, 0.0);
+  else
+    return invalidArgument("volume '" + spec + "': unknown procedural volume '" + name +
+                           "' (known: marschner-lobb, sphere, ramp)");
+  return sampleOnUnitCube(field, n);
+}
+
+}  // namespace
+
+Result<Volume> loadVolume(const std::string& path, const ImportOptions& options) {
+  namespace fs = std::filesystem;
+  if (path.rfind("procedural:", 0) == 0) return loadProcedural(path);
+  std::error_code ec;
+  const fs::file_status st = fs::status(path, ec);
+  if (ec || !fs::exists(st)) return notFound("volume file '" + path + "' not found");
+  if (fs::is_directory(st)) return invalidArgument("volume file '" + path + "' is a directory, not a file");
+
+  // Built per call: importers are stateless and cheap, and this keeps loadVolume reentrant.
+  std::vector<std::unique_ptr<Importer>> importers;
+  importers.push_back(makeRawImporter());
+  importers.push_back(makeNrrdImporter());
+  importers.push_back(makeNiftiImporter());
+  for (const auto& importer : importers) {
+    if (importer->canRead(path)) return importer->read(path, options);
+  }
+  return invalidArgument("volume file '" + path + "' has an unsupported extension (supported: " + kSupported + ")");
+}
+
+}  // namespace brickray

@@ -1,0 +1,283 @@
+// NRRD importer (teem): attached (.nrrd) and detached (.nhdr) headers, every encoding and
+// `data file` form teem reads (one file, `%d` slice lists, LIST), converted to float.
+//
+// Placement: world space is the file's own space (LPS, RAS, 3D-left-handed, ... are kept as
+// written, not converted). Per spatial axis the world step is its `space directions` vector
+// when it has one (axis-aligned or oblique alike, sign kept), else `spacings` along that axis,
+// else 1. The origin is `space origin` when given, else 0 (axis mins are ignored).
+//
+// teem 1.12 quirk, checked on headsq_ct/quarter.nhdr: a `space:` line together with per-axis
+// `spacings:` is accepted as long as there are no `space directions` (teem then reports
+// spaceDim 3 with NaN directions, and we fall back to the spacings). A header with both
+// `space directions` and `spacings` is refused by teem ("axis[0] has a direction vector, and
+// so can't have min, max, spacing, or units set"); we report that with teem's own message
+// instead of guessing which of the two placements the writer meant.
+#include <teem/nrrd.h>
+
+#include <algorithm>
+#include <cctype>
+#include <cerrno>
+#include <cmath>
+#include <cstdio>
+#include <cstdlib>
+#include <cstring>
+#include <filesystem>
+#include <memory>
+#include <mutex>
+#include <new>
+#include <optional>
+#include <system_error>
+#include <vector>
+
+#include "common/importer.h"
+
+namespace brickray {
+
+namespace {
+
+// biff (teem's error stack) is process-global and not thread safe: every teem call that can
+// push or pop biff messages runs under this lock.
+std::mutex& teemMutex() {
+  static std::mutex m;
+  return m;
+}
+
+// Owns a Nrrd; nrrdNuke frees the struct and its data.
+struct NrrdDeleter {
+  void operator()(Nrrd* n) const { nrrdNuke(n); }
+};
+using NrrdPtr = std::unique_ptr<Nrrd, NrrdDeleter>;
+
+std::string toLower(std::string s) {
+  std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return char(std::tolower(c)); });
+  return s;
+}
+
+bool endsWith(const std::string& s, const std::string& suffix) {
+  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
+}
+
+// Trims teem's multi-line biff text into one line ("[nrrd] a\n[nrrd] b" -> "[nrrd] a; [nrrd] b").
+std::string oneLine(std::string s) {
+  while (!s.empty() && (s.back() == '\n' || s.back() == ' ')) s.pop_back();
+  for (size_t p = s.find('\n'); p != std::string::npos; p = s.find('\n', p)) s.replace(p, 1, "; ");
+  return s;
+}
+
+std::string typeName(int type) { return airEnumStr(nrrdType, type); }
+std::string kindName(int kind) { return airEnumStr(nrrdKind, kind); }
+
+// Axis kinds that describe positions in space (unknown counts: most files leave kinds out).
+bool isSpatialKind(int kind) { return kind == nrrdKindUnknown || kind == nrrdKindDomain || kind == nrrdKindSpace; }
+
+bool hasDirection(const Nrrd* n, unsigned axis) {
+  if (n->spaceDim != 3) return false;
+  for (unsigned c = 0; c < 3; ++c)
+    if (!std::isfinite(n->axis[axis].spaceDirection[c])) return false;
+  return true;
+}
+
+std::optional<VoxelType> voxelTypeOf(int nrrdTypeValue) {
+  switch (nrrdTypeValue) {
+    case nrrdTypeChar:
+      return VoxelType::kInt8;
+    case nrrdTypeUChar:
+      return VoxelType::kUInt8;
+    case nrrdTypeShort:
+      return VoxelType::kInt16;
+    case nrrdTypeUShort:
+      return VoxelType::kUInt16;
+    case nrrdTypeInt:
+      return VoxelType::kInt32;
+    case nrrdTypeUInt:
+      return VoxelType::kUInt32;
+    case nrrdTypeFloat:
+      return VoxelType::kFloat32;
+    case nrrdTypeDouble:
+      return VoxelType::kFloat64;
+    default:
+      return std::nullopt;
+  }
+}
+
+// Copies `count` values spaced `stride` elements apart, starting at element `first`.
+template <class T>
+void gather(const void* data, size_t first, size_t stride, size_t count, float* dst) {
+  const T* src = static_cast<const T*>(data) + first;
+  for (size_t i = 0; i < count; ++i) dst[i] = float(src[i * stride]);
+}
+
+void gatherAny(VoxelType type, const void* data, size_t first, size_t stride, size_t count, float* dst) {
+  switch (type) {
+    case VoxelType::kUInt8:
+      gather<uint8_t>(data, first, stride, count, dst);
+      break;
+    case VoxelType::kInt8:
+      gather<int8_t>(data, first, stride, count, dst);
+      break;
+    case VoxelType::kUInt16:
+      gather<uint16_t>(data, first, stride, count, dst);
+      break;
+    case VoxelType::kInt16:
+      gather<int16_t>(data, first, stride, count, dst);
+      break;
+    case VoxelType::kUInt32:
+      gather<uint32_t>(data, first, stride, count, dst);
+      break;
+    case VoxelType::kInt32:
+      gather<int32_t>(data, first, stride, count, dst);
+      break;
+    case VoxelType::kFloat32:
+      gather<float>(data, first, stride, count, dst);
+      break;
+    case VoxelType::kFloat64:
+      gather<double>(data, first, stride, count, dst);
+      break;
+  }
+}
+
+class NrrdImporter final : public Importer {
+ public:
+  const char* name() const override { return "nrrd"; }
+
+  bool canRead(const std::string& path) const override {
+    const std::string lower = toLower(path);
+    return endsWith(lower, ".nrrd") || endsWith(lower, ".nhdr");
+  }
+
+  Result<Volume> read(const std::string& path,
+                      const ImportOptions& /*options: NRRD headers say it all*/) const override {
+    try {
+      return readImpl(path);
+    } catch (const std::bad_alloc&) {
+      return Error{ErrorCode::kResourceExhausted, "out of memory while reading NRRD file '" + path + "'"};
+    } catch (const std::exception& e) {
+      return internalError("reading NRRD file '" + path + "': " + e.what());
+    }
+  }
+
+ private:
+  static Result<Volume> readImpl(const std::string& path) {
+    namespace fs = std::filesystem;
+    std::error_code ec;
+    if (!fs::is_regular_file(path, ec)) return notFound("NRRD file '" + path + "' not found (or not a regular file)");
+
+    // teem's nrrdLoad also reads PNG, PNM, VTK and plain text by content; a file named .nrrd
+    // that is none of NRRD should say so rather than turn into a 2D text image.
+    {
+      std::FILE* f = std::fopen(path.c_str(), "rb");
+      if (!f) return notFound("NRRD file '" + path + "': cannot open: " + std::strerror(errno));
+      char magic[8] = {};
+      const size_t got = std::fread(magic, 1, 7, f);
+      std::fclose(f);
+      if (got != 7 || std::strncmp(magic, "NRRD000", 7) != 0)
+        return invalidArgument("NRRD file '" + path + "' does not start with the NRRD magic 'NRRD000x'");
+    }
+
+    NrrdPtr nrrd;
+    {
+      std::lock_guard<std::mutex> lock(teemMutex());
+      nrrd.reset(nrrdNew());
+      if (!nrrd) return Error{ErrorCode::kResourceExhausted, "NRRD file '" + path + "': nrrdNew failed"};
+      if (nrrdLoad(nrrd.get(), path.c_str(), nullptr) != 0) {
+        char* msg = biffGetDone(NRRD);
+        std::string text = msg ? oneLine(msg) : std::string("(teem gave no message)");
+        std::free(msg);
+        return invalidArgument("NRRD file '" + path + "': teem could not read it: " + text);
+      }
+    }
+    return toVolume(*nrrd, path);
+  }
+
+  static Result<Volume> toVolume(const Nrrd& n, const std::string& path) {
+    const std::string where = "NRRD file '" + path + "': ";
+    const std::optional<VoxelType> type = voxelTypeOf(n.type);
+    if (!type)
+      return unimplemented(where + "type '" + typeName(n.type) +
+                           "' is not supported (supported: 8/16/32-bit integers, float, double)");
+    if (n.dim < 1 || n.dim > 4)
+      return unimplemented(where + "dimension " + std::to_string(n.dim) + " is not supported (1 to 4)");
+    if (n.spaceDim != 0 && n.spaceDim != 3)
+      return unimplemented(where + "space dimension " + std::to_string(n.spaceDim) + " is not supported (only 3)");
+    for (unsigned a = 0; a < n.dim; ++a)
+      if (n.axis[a].size == 0) return invalidArgument(where + "sizes: axis " + std::to_string(a) + " has size 0");
+    if (!n.data) return dataLoss(where + "teem returned no data");
+
+    // Which axis is time. 4D: the axis without a space direction when directions are given,
+    // else the one non-spatial kind; x,y,z,t when the header says neither.
+    int timeAxis = -1;
+    if (n.dim == 4) {
+      std::vector<unsigned> nonSpatial;
+      unsigned withDirection = 0;
+      for (unsigned a = 0; a < 4; ++a) withDirection += hasDirection(&n, a) ? 1 : 0;
+      for (unsigned a = 0; a < 4; ++a) {
+        const bool spatial = withDirection == 3 ? hasDirection(&n, a) : isSpatialKind(n.axis[a].kind);
+        if (!spatial) nonSpatial.push_back(a);
+      }
+      if (nonSpatial.empty()) {
+        timeAxis = 3;
+      } else if (nonSpatial.size() == 1 && (nonSpatial[0] == 0 || nonSpatial[0] == 3)) {
+        timeAxis = int(nonSpatial[0]);
+      } else {
+        std::string kinds;
+        for (unsigned a = 0; a < 4; ++a) kinds += (a ? " " : "") + kindName(n.axis[a].kind);
+        return unimplemented(where + "4D layout with kinds '" + kinds +
+                             "' is not supported: the time (non-spatial) axis must be the first or the last");
+      }
+    } else {
+      for (unsigned a = 0; a < n.dim; ++a)
+        if (!isSpatialKind(n.axis[a].kind) && !hasDirection(&n, a))
+          return unimplemented(where + "axis " + std::to_string(a) + " has kind '" + kindName(n.axis[a].kind) +
+                               "': only scalar volumes with spatial axes (plus a 4th time axis) are supported");
+    }
+
+    std::vector<unsigned> spatialAxes;
+    for (unsigned a = 0; a < n.dim; ++a)
+      if (int(a) != timeAxis) spatialAxes.push_back(a);
+
+    VolumeInfo info;
+    info.sourceType = *type;
+    info.sourcePath = path;
+    info.timesteps = timeAxis >= 0 ? int64_t(n.axis[timeAxis].size) : 1;
+    Vec3d columns[3] = {{1, 0, 0}, {0, 1, 0}, {0, 0, 1}};
+    int64_t dims[3] = {1, 1, 1};
+    for (size_t c = 0; c < spatialAxes.size(); ++c) {
+      const NrrdAxisInfo& ax = n.axis[spatialAxes[c]];
+      dims[c] = int64_t(ax.size);
+      if (hasDirection(&n, spatialAxes[c])) {
+        columns[c] = {ax.spaceDirection[0], ax.spaceDirection[1], ax.spaceDirection[2]};
+      } else if (std::isfinite(ax.spacing) && ax.spacing != 0.0) {
+        columns[c] = Vec3d{0, 0, 0};
+        columns[c][int(c)] = ax.spacing;
+      }
+    }
+    info.dims = {dims[0], dims[1], dims[2]};
+    info.axes = Mat3d::fromColumns(columns[0], columns[1], columns[2]);
+    if (n.spaceDim == 3 && std::isfinite(n.spaceOrigin[0]) && std::isfinite(n.spaceOrigin[1]) &&
+        std::isfinite(n.spaceOrigin[2]))
+      info.origin = {n.spaceOrigin[0], n.spaceOrigin[1], n.spaceOrigin[2]};
+
+    // Split into time steps. Time last: contiguous blocks; time first: interleaved.
+    const size_t voxels = size_t(info.voxelsPerStep());
+    const size_t steps = size_t(info.timesteps);
+    if (nrrdElementNumber(&n) != voxels * steps) return internalError(where + "element count does not match sizes");
+    std::vector<std::vector<float>> data(steps);
+    for (size_t t = 0; t < steps; ++t) {
+      data[t].resize(voxels);
+      if (timeAxis == 0)
+        gatherAny(*type, n.data, t, steps, voxels, data[t].data());
+      else
+        gatherAny(*type, n.data, t * voxels, 1, voxels, data[t].data());
+    }
+
+    Volume volume(std::move(info), std::move(data));
+    if (Status s = volume.validate(); !s.ok()) return Error{s.error().code, where + s.error().message};
+    return volume;
+  }
+};
+
+}  // namespace
+
+std::unique_ptr<Importer> makeNrrdImporter() { return std::make_unique<NrrdImporter>(); }
+
+}  // namespace brickray

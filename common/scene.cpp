@@ -1,0 +1,417 @@
+#include "common/scene.h"
+
+#include <cerrno>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <exception>
+#include <filesystem>
+#include <initializer_list>
+#include <limits>
+#include <memory>
+#include <nlohmann/json.hpp>
+#include <optional>
+#include <set>
+#include <string>
+#include <utility>
+#include <vector>
+
+#include "common/image.h"
+#include "common/volume.h"
+
+namespace brickray {
+
+const char* isoMethodName(IsoMethod m) {
+  switch (m) {
+    case IsoMethod::kMarmitt:
+      return "marmitt";
+    case IsoMethod::kNeubauer:
+      return "neubauer";
+    case IsoMethod::kCardano:
+      return "cardano";
+  }
+  return "unknown";
+}
+
+Result<IsoMethod> parseIsoMethod(const std::string& name) {
+  for (IsoMethod m : {IsoMethod::kMarmitt, IsoMethod::kNeubauer, IsoMethod::kCardano})
+    if (name == isoMethodName(m)) return m;
+  return invalidArgument("unknown iso method '" + name + "' (accepted: marmitt, neubauer, cardano)");
+}
+
+namespace {
+
+using json = nlohmann::json;
+
+constexpr int kMaxImageSize = 16384;
+
+// Thrown only inside this file and turned into an Error by parseScene; the first problem
+// found wins.
+struct SceneError {
+  Error error;
+};
+
+[[noreturn]] void fail(std::string msg, ErrorCode code = ErrorCode::kInvalidArgument) {
+  throw SceneError{{code, std::move(msg)}};
+}
+
+std::string childPath(const std::string& path, const std::string& key) { return path.empty() ? key : path + "." + key; }
+std::string elementPath(const std::string& path, size_t i) { return path + "[" + std::to_string(i) + "]"; }
+
+std::string fmt(double v) {
+  char buf[32];
+  std::snprintf(buf, sizeof buf, "%.17g", v);
+  return buf;
+}
+
+[[noreturn]] void wrongType(const json& j, const std::string& path, const char* expected) {
+  fail(path + ": expected " + expected + ", got " + j.type_name());
+}
+
+// A JSON object whose keys are checked against a fixed list on construction.
+class Object {
+ public:
+  Object(const json& j, std::string path, std::initializer_list<const char*> known) : j_(j), path_(std::move(path)) {
+    if (!j.is_object()) wrongType(j, path_.empty() ? "scene" : path_, "an object");
+    for (const auto& item : j.items()) {
+      bool found = false;
+      for (const char* k : known) found = found || item.key() == k;
+      if (found) continue;
+      std::string list;
+      for (const char* k : known) list += (list.empty() ? "" : ", ") + std::string(k);
+      fail("unknown key '" + childPath(path_, item.key()) + "' (known: " + list + ")");
+    }
+  }
+
+  const json* find(const char* key) const {
+    auto it = j_.find(key);
+    return it == j_.end() ? nullptr : &*it;
+  }
+  const json& require(const char* key, const char* why = nullptr) const {
+    if (const json* v = find(key)) return *v;
+    fail("missing required key '" + path(key) + "'" + (why ? std::string(" (") + why + ")" : std::string()));
+  }
+  std::string path(const char* key) const { return childPath(path_, key); }
+
+ private:
+  const json& j_;
+  std::string path_;
+};
+
+double finiteNumber(const json& j, const std::string& path) {
+  if (!j.is_number()) wrongType(j, path, "a number");
+  const double v = j.get<double>();
+  if (!std::isfinite(v)) fail(path + ": must be finite, got " + fmt(v));
+  return v;
+}
+
+double numberIn(const json& j, const std::string& path, double lo, double hi) {
+  const double v = finiteNumber(j, path);
+  if (!(v >= lo && v <= hi)) fail(path + ": must be in [" + fmt(lo) + ", " + fmt(hi) + "], got " + fmt(v));
+  return v;
+}
+
+double positiveNumber(const json& j, const std::string& path) {
+  const double v = finiteNumber(j, path);
+  if (!(v > 0.0)) fail(path + ": must be positive, got " + fmt(v));
+  return v;
+}
+
+// Integers may be written 512 or 512.0; 1.5 is an error.
+int64_t integerIn(const json& j, const std::string& path, int64_t lo, int64_t hi) {
+  if (!j.is_number()) wrongType(j, path, "an integer");
+  int64_t v;
+  if (j.is_number_unsigned()) {
+    const uint64_t u = j.get<uint64_t>();
+    v = u > uint64_t(std::numeric_limits<int64_t>::max()) ? std::numeric_limits<int64_t>::max() : int64_t(u);
+  } else if (j.is_number_integer()) {
+    v = j.get<int64_t>();
+  } else {
+    const double d = j.get<double>();
+    if (!std::isfinite(d) || d != std::floor(d)) fail(path + ": expected an integer, got " + fmt(d));
+    if (d < double(lo) || d > double(hi))
+      fail(path + ": must be in [" + std::to_string(lo) + ", " + std::to_string(hi) + "], got " + fmt(d));
+    v = int64_t(d);
+  }
+  if (v < lo || v > hi)
+    fail(path + ": must be in [" + std::to_string(lo) + ", " + std::to_string(hi) + "], got " + j.dump());
+  return v;
+}
+
+std::string stringValue(const json& j, const std::string& path) {
+  if (!j.is_string()) wrongType(j, path, "a string");
+  return j.get<std::string>();
+}
+
+bool boolean(const json& j, const std::string& path) {
+  if (!j.is_boolean()) wrongType(j, path, "a boolean");
+  return j.get<bool>();
+}
+
+const json& arrayOf(const json& j, const std::string& path, size_t minSize, size_t maxSize, const char* what) {
+  if (!j.is_array()) wrongType(j, path, what);
+  if (j.size() < minSize || j.size() > maxSize)
+    fail(path + ": expected " + what + ", got " + std::to_string(j.size()) + " elements");
+  return j;
+}
+
+// Each component is checked by `component(json, path)`.
+template <class T, class F>
+Vec3<T> vec3(const json& j, const std::string& path, F&& component) {
+  arrayOf(j, path, 3, 3, "an array of 3 numbers");
+  Vec3<T> v;
+  for (size_t i = 0; i < 3; ++i) v[int(i)] = T(component(j[i], elementPath(path, i)));
+  return v;
+}
+
+Vec3d finiteVec3(const json& j, const std::string& path) { return vec3<double>(j, path, finiteNumber); }
+
+Vec3f colour(const json& j, const std::string& path) {
+  return vec3<float>(j, path, [](const json& c, const std::string& p) { return numberIn(c, p, 0.0, 1.0); });
+}
+
+// Default iso-surface colours, picked in sRGB for being distinct side by side and converted to
+// linear. The first is bone/ivory: a single iso-surface of CT data reads as bone.
+Vec3f paletteColour(size_t i) {
+  static const unsigned char kSrgb[][3] = {
+      {240, 230, 210},  // ivory
+      {214, 96, 77},    // coral red
+      {70, 130, 180},   // steel blue
+      {122, 170, 110},  // sage green
+      {230, 180, 60},   // golden yellow
+      {150, 120, 200},  // lavender
+      {60, 170, 170},   // teal
+      {220, 120, 160},  // rose
+  };
+  const auto& c = kSrgb[i % (sizeof kSrgb / sizeof kSrgb[0])];
+  return {srgbToLinear(c[0] / 255.0f), srgbToLinear(c[1] / 255.0f), srgbToLinear(c[2] / 255.0f)};
+}
+
+void parseVolume(const json& j, const std::string& baseDir, Scene& scene) {
+  const Object o(j, "volume", {"path", "timestep", "dims", "type", "spacing"});
+  std::string path = stringValue(o.require("path"), o.path("path"));
+  if (path.empty()) fail(o.path("path") + ": must not be empty");
+  // Joined without normalising: "a/link/../b" must mean what the kernel makes of it.
+  // "procedural:..." names a built-in volume (see loadVolume), not a file.
+  if (!baseDir.empty() && path.rfind("procedural:", 0) != 0 && std::filesystem::path(path).is_relative())
+    path = (std::filesystem::path(baseDir) / path).string();
+  scene.volumePath = path;
+  if (const json* v = o.find("timestep"))
+    scene.timestep = integerIn(*v, o.path("timestep"), 0, std::numeric_limits<int64_t>::max());
+  if (const json* v = o.find("dims"))
+    scene.import.dims = vec3<int64_t>(*v, o.path("dims"), [](const json& c, const std::string& p) {
+      return integerIn(c, p, 1, std::numeric_limits<int32_t>::max());
+    });
+  if (const json* v = o.find("type")) {
+    auto type = parseVoxelType(stringValue(*v, o.path("type")));
+    if (!type.ok()) fail(o.path("type") + ": " + type.error().message);
+    scene.import.type = *type;
+  }
+  if (const json* v = o.find("spacing")) scene.import.spacing = vec3<double>(*v, o.path("spacing"), positiveNumber);
+}
+
+void parseCamera(const json& j, CameraDesc& cam) {
+  const Object o(j, "camera", {"type", "eye", "lookAt", "up", "fovy", "height"});
+  cam = CameraDesc{};
+  if (const json* v = o.find("type")) {
+    const std::string type = stringValue(*v, o.path("type"));
+    if (type == "perspective")
+      cam.type = CameraDesc::Type::kPerspective;
+    else if (type == "orthographic")
+      cam.type = CameraDesc::Type::kOrthographic;
+    else
+      fail(o.path("type") + ": unknown camera type '" + type + "' (accepted: perspective, orthographic)");
+  }
+  cam.eye = finiteVec3(o.require("eye"), o.path("eye"));
+  cam.lookAt = finiteVec3(o.require("lookAt"), o.path("lookAt"));
+  if (const json* v = o.find("up")) cam.up = finiteVec3(*v, o.path("up"));
+  if (cam.type == CameraDesc::Type::kPerspective) {
+    if (o.find("height")) fail(o.path("height") + ": not allowed for a perspective camera (use camera.fovy)");
+    if (const json* v = o.find("fovy")) {
+      cam.fovy = finiteNumber(*v, o.path("fovy"));
+      if (!(cam.fovy > 0.0 && cam.fovy < 180.0))
+        fail(o.path("fovy") + ": must be in (0, 180) degrees, got " + fmt(cam.fovy));
+    }
+  } else {
+    if (o.find("fovy")) fail(o.path("fovy") + ": not allowed for an orthographic camera (use camera.height)");
+    cam.height = positiveNumber(o.require("height", "orthographic camera"), o.path("height"));
+  }
+}
+
+void parseImage(const json& j, Scene& scene) {
+  const Object o(j, "image", {"width", "height"});
+  if (const json* v = o.find("width")) scene.width = int(integerIn(*v, o.path("width"), 1, kMaxImageSize));
+  if (const json* v = o.find("height")) scene.height = int(integerIn(*v, o.path("height"), 1, kMaxImageSize));
+}
+
+void parseIso(const json* j, Scene& scene) {
+  if (!j) fail("missing required key 'render.iso.values' (render.mode 'iso')");
+  const Object o(*j, "render.iso", {"values", "method", "colors"});
+  const std::string valuesPath = o.path("values");
+  const json& values =
+      arrayOf(o.require("values"), valuesPath, 1, std::numeric_limits<size_t>::max(), "a non-empty array of numbers");
+  scene.iso.clear();
+  for (size_t i = 0; i < values.size(); ++i)
+    scene.iso.push_back({finiteNumber(values[i], elementPath(valuesPath, i)), paletteColour(i)});
+  if (const json* v = o.find("method")) {
+    auto method = parseIsoMethod(stringValue(*v, o.path("method")));
+    if (!method.ok()) fail(o.path("method") + ": " + method.error().message);
+    scene.isoMethod = *method;
+  }
+  if (const json* v = o.find("colors")) {
+    const std::string colorsPath = o.path("colors");
+    if (!v->is_array()) wrongType(*v, colorsPath, "an array of [r, g, b] colours");
+    if (v->size() != values.size())
+      fail(colorsPath + ": expected one colour per entry of " + valuesPath + " (" + std::to_string(values.size()) +
+           "), got " + std::to_string(v->size()));
+    for (size_t i = 0; i < v->size(); ++i) scene.iso[i].color = colour((*v)[i], elementPath(colorsPath, i));
+  }
+}
+
+void parseRender(const json* j, Scene& scene) {
+  const json empty = json::object();
+  const Object o(j ? *j : empty, "render", {"mode", "iso", "shading"});
+  if (const json* v = o.find("mode")) {
+    const std::string mode = stringValue(*v, o.path("mode"));
+    if (mode != "iso") {
+      // Modes the design plans for are "not yet", anything else is a typo.
+      for (const char* planned : {"dvr", "mip", "xray", "slice"})
+        if (mode == planned)
+          fail(o.path("mode") + ": mode '" + mode + "' is not implemented yet (accepted: iso)",
+               ErrorCode::kUnimplemented);
+      fail(o.path("mode") + ": unknown mode '" + mode + "' (accepted: iso)");
+    }
+    scene.mode = mode;
+  }
+  parseIso(o.find("iso"), scene);
+  if (const json* v = o.find("shading")) scene.shading = boolean(*v, o.path("shading"));
+}
+
+void parseBackground(const json& j, Scene& scene) {
+  arrayOf(j, "background", 3, 4, "an array of 3 or 4 numbers");
+  for (size_t i = 0; i < 4; ++i)
+    scene.background[i] = i < j.size() ? float(numberIn(j[i], elementPath("background", i), 0.0, 1.0)) : 1.0f;
+}
+
+// nlohmann keeps the last of duplicate keys silently; a strict scene format reports them.
+// The parser callback sees every key with its nesting, so it can name the full path.
+class DuplicateKeyFinder {
+ public:
+  bool operator()(int /*depth*/, json::parse_event_t event, json& parsed) {
+    switch (event) {
+      case json::parse_event_t::object_start:
+      case json::parse_event_t::array_start:
+        stack_.push_back({event == json::parse_event_t::array_start, 0, {}, {}, currentPath()});
+        break;
+      case json::parse_event_t::key:
+        if (!stack_.empty()) {
+          Frame& f = stack_.back();
+          f.key = parsed.get<std::string>();
+          if (!f.keys.insert(f.key).second && !duplicate_) duplicate_ = childPath(f.path, f.key);
+        }
+        break;
+      case json::parse_event_t::object_end:
+      case json::parse_event_t::array_end:
+        if (!stack_.empty()) stack_.pop_back();
+        advance();
+        break;
+      case json::parse_event_t::value:
+        advance();
+        break;
+    }
+    return true;
+  }
+  const std::optional<std::string>& duplicate() const { return duplicate_; }
+
+ private:
+  struct Frame {
+    bool array;
+    size_t index;
+    std::string key;
+    std::set<std::string> keys;
+    std::string path;
+  };
+  std::string currentPath() const {
+    if (stack_.empty()) return {};
+    const Frame& f = stack_.back();
+    return f.array ? elementPath(f.path, f.index) : childPath(f.path, f.key);
+  }
+  void advance() {
+    if (!stack_.empty() && stack_.back().array) ++stack_.back().index;
+  }
+  std::vector<Frame> stack_;
+  std::optional<std::string> duplicate_;
+};
+
+Scene parseSceneOrThrow(const std::string& jsonText, const std::string& baseDir) {
+  json root;
+  auto finder = std::make_shared<DuplicateKeyFinder>();
+  try {
+    root = json::parse(jsonText, [finder](int d, json::parse_event_t e, json& p) { return (*finder)(d, e, p); });
+  } catch (const json::exception& e) {
+    // what() is "[json.exception.parse_error.101] parse error at line 3, column 7: ..."
+    std::string msg = e.what();
+    if (auto pos = msg.find("] "); msg.rfind("[json.exception.", 0) == 0 && pos != std::string::npos)
+      msg = msg.substr(pos + 2);
+    fail("invalid JSON: " + msg);
+  }
+  if (finder->duplicate()) fail("duplicate key '" + *finder->duplicate() + "'");
+
+  Scene scene;
+  const Object top(root, "", {"volume", "camera", "image", "render", "background"});
+  parseVolume(top.require("volume"), baseDir, scene);
+  parseCamera(top.require("camera"), scene.camera);
+  if (const json* v = top.find("image")) parseImage(*v, scene);
+  parseRender(top.find("render"), scene);
+  if (const json* v = top.find("background")) parseBackground(*v, scene);
+
+  // The frame checks (eye == lookAt, up parallel to the view) need the whole camera.
+  auto camera = Camera::create(scene.camera, scene.width, scene.height);
+  if (!camera.ok()) throw SceneError{camera.error()};
+  return scene;
+}
+
+}  // namespace
+
+Result<Scene> parseScene(const std::string& jsonText, const std::string& baseDir) {
+  try {
+    return parseSceneOrThrow(jsonText, baseDir);
+  } catch (const SceneError& e) {
+    return e.error;
+  } catch (const std::exception& e) {
+    return internalError(std::string("scene parsing failed: ") + e.what());
+  } catch (...) {
+    return internalError("scene parsing failed: unknown exception");
+  }
+}
+
+Result<Scene> loadScene(const std::string& path) {
+  std::string text;
+  {
+    std::FILE* f = std::fopen(path.c_str(), "rb");
+    if (!f) {
+      const int err = errno;
+      return Error{err == ENOENT || err == ENOTDIR ? ErrorCode::kNotFound
+                   : err == EACCES                 ? ErrorCode::kPermissionDenied
+                                                   : ErrorCode::kInvalidArgument,
+                   "cannot open scene file '" + path + "': " + std::strerror(err)};
+    }
+    char buf[1 << 14];
+    size_t n;
+    while ((n = std::fread(buf, 1, sizeof buf, f)) > 0) text.append(buf, n);
+    const bool failed = std::ferror(f);
+    const int err = errno;
+    std::fclose(f);
+    if (failed) return invalidArgument("cannot read scene file '" + path + "': " + std::strerror(err ? err : EIO));
+  }
+  std::string baseDir;
+  try {
+    baseDir = std::filesystem::path(path).parent_path().string();
+  } catch (const std::exception&) {
+  }
+  auto scene = parseScene(text, baseDir);
+  if (!scene.ok()) return Error{scene.error().code, "scene file '" + path + "': " + scene.error().message};
+  return scene;
+}
+
+}  // namespace brickray

@@ -1,0 +1,141 @@
+// The multi-level min/max grid: conservative ranges, exact bounds for uint8 data, level
+// layout and the memory budget (≤ 0.5% of uint8 voxel bytes).
+#include "common/minmax_grid.h"
+
+#include <gtest/gtest.h>
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <random>
+#include <vector>
+
+#include "common/importer.h"
+#include "tests/support/test_support.h"
+
+namespace {
+
+using brickray::MinMaxGrid;
+using brickray::Vec3l;
+
+std::vector<float> randomVolume(const Vec3l& d, bool integers, uint32_t seed) {
+  std::mt19937 rng(seed);
+  std::uniform_real_distribution<float> u(-50.0f, 300.0f);
+  std::vector<float> v(size_t(d.x * d.y * d.z));
+  for (auto& x : v) x = integers ? float(int(u(rng)) & 0xff) : u(rng);
+  return v;
+}
+
+// True range of the cells covered by node n at a level, over finite voxel values.
+std::pair<float, float> bruteRange(const std::vector<float>& v, const Vec3l& d, const MinMaxGrid& g, int level,
+                                   const Vec3l& n) {
+  float lo = std::numeric_limits<float>::infinity(), hi = -lo;
+  // Voxels from the node's first cell to the far corner of its last cell.
+  for (int64_t z = g.nodeBoundary(level, 2, n.z); z <= g.nodeBoundary(level, 2, n.z + 1); ++z)
+    for (int64_t y = g.nodeBoundary(level, 1, n.y); y <= g.nodeBoundary(level, 1, n.y + 1); ++y)
+      for (int64_t x = g.nodeBoundary(level, 0, n.x); x <= g.nodeBoundary(level, 0, n.x + 1); ++x) {
+        const float f = v[size_t(x + d.x * (y + d.y * z))];
+        if (std::isfinite(f)) {
+          lo = std::min(lo, f);
+          hi = std::max(hi, f);
+        }
+      }
+  return {lo, hi};
+}
+
+void expectConservative(const std::vector<float>& v, const Vec3l& d, bool exact) {
+  const MinMaxGrid g = MinMaxGrid::build(v.data(), d);
+  ASSERT_GT(g.levelCount(), 0);
+  for (int l = 0; l < g.levelCount(); ++l) {
+    const Vec3l& ld = g.levelDims(l);
+    for (int64_t z = 0; z < ld.z; ++z)
+      for (int64_t y = 0; y < ld.y; ++y)
+        for (int64_t x = 0; x < ld.x; ++x) {
+          const auto [lo, hi] = bruteRange(v, d, g, l, {x, y, z});
+          if (lo > hi) continue;  // no finite value
+          ASSERT_LE(g.nodeMin(l, {x, y, z}), lo) << "level " << l;
+          ASSERT_GE(g.nodeMax(l, {x, y, z}), hi) << "level " << l;
+          if (exact && l == 0) {
+            ASSERT_EQ(g.nodeMin(l, {x, y, z}), lo);
+            ASSERT_EQ(g.nodeMax(l, {x, y, z}), hi);
+          }
+        }
+  }
+  const Vec3l& top = g.levelDims(g.levelCount() - 1);
+  EXPECT_EQ(top, Vec3l(1, 1, 1));
+}
+
+TEST(MinMaxGridTest, RangesAreConservativeForFloatData) { expectConservative(randomVolume({37, 20, 29}, false, 1), {37, 20, 29}, false); }
+
+TEST(MinMaxGridTest, Uint8RangesAreExactAtTheLeaves) {
+  // Integer data spanning 0..255 quantises without loss.
+  std::vector<float> v = randomVolume({33, 41, 18}, true, 2);
+  v[0] = 0.0f;
+  v[1] = 255.0f;
+  expectConservative(v, {33, 41, 18}, true);
+}
+
+TEST(MinMaxGridTest, NonFiniteValuesAreIgnored) {
+  const Vec3l d{20, 20, 20};
+  std::vector<float> v = randomVolume(d, false, 3);
+  v[5] = std::numeric_limits<float>::quiet_NaN();
+  v[400] = std::numeric_limits<float>::infinity();
+  v[4000] = -std::numeric_limits<float>::infinity();
+  expectConservative(v, d, false);
+  const MinMaxGrid g = MinMaxGrid::build(v.data(), d);
+  EXPECT_TRUE(std::isfinite(g.valueMin()) && std::isfinite(g.valueMax()));
+  EXPECT_GE(g.valueMin(), -50.0f);
+  EXPECT_LE(g.valueMax(), 300.0f);
+}
+
+TEST(MinMaxGridTest, LevelLayout) {
+  std::vector<float> v(size_t(256) * 256 * 256, 0.0f);
+  const MinMaxGrid g = MinMaxGrid::build(v.data(), {256, 256, 256});
+  ASSERT_EQ(g.levelCount(), 3);
+  EXPECT_EQ(g.levelDims(0), Vec3l(31, 31, 31));  // 255 cells: 30 leaves of 8, the last of 15
+  EXPECT_EQ(g.nodeBoundary(0, 0, 30), 240);
+  EXPECT_EQ(g.nodeBoundary(0, 0, 31), 255);
+  EXPECT_EQ(g.levelDims(1), Vec3l(4, 4, 4));
+  EXPECT_EQ(g.nodeBoundary(1, 1, 3), 192);
+  EXPECT_EQ(g.nodeBoundary(1, 1, 4), 255);
+  EXPECT_EQ(g.levelDims(2), Vec3l(1, 1, 1));
+  EXPECT_EQ(g.nodeCells(0), 8);
+  EXPECT_EQ(g.nodeCells(1), 64);
+
+  std::vector<float> one(10, 1.0f);
+  EXPECT_EQ(MinMaxGrid::build(one.data(), {10, 1, 1}).levelCount(), 0);  // no cell
+  std::vector<float> seven(7 * 7 * 7, 1.0f);  // 6 cells: one leaf of 6
+  const MinMaxGrid g7 = MinMaxGrid::build(seven.data(), {7, 7, 7});
+  EXPECT_EQ(g7.levelDims(0), Vec3l(1, 1, 1));
+  EXPECT_EQ(g7.nodeBoundary(0, 2, 1), 6);
+  std::vector<float> two(8, 1.0f);
+  const MinMaxGrid g2 = MinMaxGrid::build(two.data(), {2, 2, 2});
+  EXPECT_EQ(g2.levelCount(), 1);
+  EXPECT_EQ(g2.levelDims(0), Vec3l(1, 1, 1));
+}
+
+TEST(MinMaxGridTest, SizeStaysWithinHalfAPercentOfUint8Voxels) {
+  for (const Vec3l d : {Vec3l{41, 41, 41}, Vec3l{64, 64, 64}, Vec3l{66, 66, 66}, Vec3l{64, 64, 93}, Vec3l{256, 256, 256},
+                        Vec3l{124, 160, 140}, Vec3l{512, 300, 77}}) {
+    std::vector<float> v(size_t(d.x * d.y * d.z), 0.0f);
+    const MinMaxGrid g = MinMaxGrid::build(v.data(), d);
+    const double share = double(g.bytes()) / double(d.x * d.y * d.z);
+    EXPECT_LE(share, 0.005) << d.x << "x" << d.y << "x" << d.z << ": " << g.bytes() << " bytes";
+    std::printf("grid %lldx%lldx%lld: %zu bytes = %.3f%% of uint8 voxel bytes\n", (long long)d.x, (long long)d.y,
+                (long long)d.z, g.bytes(), 100 * share);
+  }
+}
+
+TEST(MinMaxGridTest, RealVolumesStayWithinBudget) {
+  BRICKRAY_REQUIRE_DATA();
+  for (const char* f : {"embryo/embryo_256x256x256_uint8.nhdr", "fuel/fuel_64x64x64_uint8.nhdr",
+                        "nucleon/nucleon_41x41x41_uint8.nhdr", "neghip/neghip_66x66x66_uint8.nhdr"}) {
+    auto vol = brickray::loadVolume(brickray::test::dataPath(f));
+    ASSERT_TRUE(vol.ok()) << vol.error().toString();
+    const MinMaxGrid g = MinMaxGrid::build(vol->step(0).data(), vol->info().dims);
+    EXPECT_LE(double(g.bytes()), 0.005 * double(vol->info().sourceBytesPerStep())) << f;
+    expectConservative(vol->step(0), vol->info().dims, true);
+  }
+}
+
+}  // namespace
