@@ -15,15 +15,19 @@ namespace {
 struct Range {
   float lo = std::numeric_limits<float>::infinity();
   float hi = -std::numeric_limits<float>::infinity();
+  bool nonFinite = false;
   void add(float v) {
     if (std::isfinite(v)) {
       lo = std::min(lo, v);
       hi = std::max(hi, v);
+    } else {
+      nonFinite = true;
     }
   }
   void merge(const Range& o) {
     lo = std::min(lo, o.lo);
     hi = std::max(hi, o.hi);
+    nonFinite |= o.nonFinite;
   }
   bool empty() const { return lo > hi; }
 };
@@ -32,17 +36,13 @@ int64_t ceilDiv(int64_t a, int64_t b) { return (a + b - 1) / b; }
 
 }  // namespace
 
-int64_t MinMaxGrid::nodeCells(int level) const {
-  int64_t s = kLeafCells;
-  for (int l = 0; l < level; ++l) s *= kBranching;
-  return s;
-}
-
 MinMaxGrid MinMaxGrid::build(const float* voxels, const Vec3l& dims) {
   MinMaxGrid g;
   g.cellDims_ = {std::max<int64_t>(dims.x - 1, 0), std::max<int64_t>(dims.y - 1, 0),
                  std::max<int64_t>(dims.z - 1, 0)};
   if (g.cellDims_.x == 0 || g.cellDims_.y == 0 || g.cellDims_.z == 0) return g;
+  g.nodeCells_[0] = kLeafCells;
+  for (int l = 1; l < kMaxLevels; ++l) g.nodeCells_[l] = g.nodeCells_[l - 1] * kBranching;
 
   auto leafCount1 = [](int64_t cells) { return std::max<int64_t>(1, cells / kLeafCells); };
   const Vec3l leafDims{leafCount1(g.cellDims_.x), leafCount1(g.cellDims_.y), leafCount1(g.cellDims_.z)};
@@ -72,6 +72,7 @@ MinMaxGrid MinMaxGrid::build(const float* voxels, const Vec3l& dims) {
   for (const Range& r : leafRanges) global.merge(r);
   g.valueMin_ = global.lo;
   g.valueMax_ = global.hi;
+  g.hasNonFinite_ = global.nonFinite;
 
   // Quantisation: value(q) = lo + q·step in float. step is nudged up until value(255) >= hi,
   // so every finite value has a q at or above it; bounds are then rounded outward against the

@@ -38,11 +38,13 @@ class MinMaxGrid {
   // Number of levels; 0 when the volume has no cell (a dimension of 1 voxel).
   int levelCount() const { return int(levelDims_.size()); }
   const Vec3l& levelDims(int level) const { return levelDims_[size_t(level)]; }
+  static constexpr int kMaxLevels = 20;  // 8^20 cells per edge: beyond any volume, within int64
+
   // Cells per node edge at a level: 8^(level+1) (the last node along an axis may differ).
-  int64_t nodeCells(int level) const;
+  int64_t nodeCells(int level) const { return nodeCells_[level]; }
   // First cell of node i along an axis (i == levelDims(level)[axis] gives the far end).
   int64_t nodeBoundary(int level, int axis, int64_t i) const {
-    return i >= levelDims_[size_t(level)][axis] ? cellDims_[axis] : i * nodeCells(level);
+    return i >= levelDims_[size_t(level)][axis] ? cellDims_[axis] : i * nodeCells_[level];
   }
   const Vec3l& cellDims() const { return cellDims_; }
 
@@ -67,6 +69,9 @@ class MinMaxGrid {
     return false;
   }
 
+  // True when some voxel is NaN or ±Inf (the render core then checks cell corners for it).
+  bool hasNonFinite() const { return hasNonFinite_; }
+
   // Global finite value range; min > max when the volume holds no finite value.
   float valueMin() const { return valueMin_; }
   float valueMax() const { return valueMax_; }
@@ -85,8 +90,10 @@ class MinMaxGrid {
   }
 
   Vec3l cellDims_{0, 0, 0};
+  int64_t nodeCells_[kMaxLevels] = {};
   std::vector<Vec3l> levelDims_;
   float valueMin_ = 0, valueMax_ = -1;
+  bool hasNonFinite_ = false;
   float qLo_ = 0, qStep_ = 0;  // leaf quantisation: value = qLo_ + q * qStep_
   std::vector<uint8_t> leaf_;                // (qmin, qmax) per leaf
   std::vector<std::vector<float>> upper_;    // (min, max) per node, levels 1..top

@@ -7,7 +7,9 @@
 #include <tbb/task_arena.h>
 
 #include <CLI/CLI.hpp>
+#include <algorithm>
 #include <chrono>
+#include <vector>
 #include <cstdio>
 #include <filesystem>
 #include <memory>
@@ -40,6 +42,7 @@ struct RenderArgs {
   int tile = 16;
   bool stats = false;
   bool noHierarchy = false;
+  int repeat = 1;
 };
 
 int runRender(const RenderArgs& a) {
@@ -65,6 +68,16 @@ int runRender(const RenderArgs& a) {
   Result<render::FrameResult> frame = Error{};
   arena.execute([&] { frame = render::renderFrame(*scene, source, fopt); });
   if (!frame) return fail(frame.error());
+  // --repeat: the same frame again (grid already built) for a steadier trace time.
+  std::vector<double> traceTimes{frame->renderSeconds - source.gridBuildSeconds()};
+  for (int i = 1; i < a.repeat; ++i) {
+    Result<render::FrameResult> again = Error{};
+    arena.execute([&] { again = render::renderFrame(*scene, source, fopt); });
+    if (!again) return fail(again.error());
+    traceTimes.push_back(again->renderSeconds);
+  }
+  std::sort(traceTimes.begin(), traceTimes.end());
+  const double traceMedian = traceTimes[traceTimes.size() / 2];
 
   const auto tWrite0 = Clock::now();
   if (auto st = writePng(frame->image, a.png); !st) return fail(st.error());
@@ -110,10 +123,12 @@ int runRender(const RenderArgs& a) {
     const double tGrid = source.gridBuildSeconds();
     std::printf("time        scene %.1f ms, load %.1f ms, grid build %.1f ms, trace %.1f ms, png %.1f ms, exr %.1f ms\n",
                 tScene * 1e3, tLoad * 1e3, tGrid * 1e3, (frame->renderSeconds - tGrid) * 1e3, tPng * 1e3, tExr * 1e3);
-    const double trace = frame->renderSeconds - tGrid;
-    if (trace > 0)
-      std::printf("rate        %.2f M rays/s (%.2f M rays/s per thread)\n", double(s.raysCast) / trace * 1e-6,
-                  double(s.raysCast) / trace * 1e-6 / threads);
+    if (a.repeat > 1)
+      std::printf("repeat      %d frames: trace median %.2f ms, min %.2f ms, max %.2f ms\n", a.repeat, traceMedian * 1e3,
+                  traceTimes.front() * 1e3, traceTimes.back() * 1e3);
+    if (traceMedian > 0)
+      std::printf("rate        %.2f M rays/s (%.2f M rays/s per thread)%s\n", double(s.raysCast) / traceMedian * 1e-6,
+                  double(s.raysCast) / traceMedian * 1e-6 / threads, a.repeat > 1 ? ", from the median" : "");
   }
   return 0;
 }
@@ -154,6 +169,8 @@ int main(int argc, char** argv) {
   render->add_option("--threads", ra.threads, "Render threads (default: all cores)")->check(CLI::Range(1, 1024));
   render->add_option("--tile", ra.tile, "Tile edge in pixels (does not change the pixels)")->check(CLI::Range(1, 4096));
   render->add_flag("--stats", ra.stats, "Print what was built, rays, nodes and cells visited/skipped, phase times");
+  render->add_option("--repeat", ra.repeat, "Render the frame N times and report the median trace time (with --stats)")
+      ->check(CLI::Range(1, 100000));
   render->add_flag("--no-hierarchy", ra.noHierarchy, "Walk every cell instead of the min/max grid (reference, slow)");
 
   std::string infoPath;

@@ -13,10 +13,14 @@
 
 namespace brickray::render {
 
+// Voxel types a brick can hold. Values of other source types, or scaled values, are held as
+// float32; integer types convert to float exactly, so every type yields the same pixels.
+enum class BrickType : uint8_t { kUInt8, kUInt16, kInt16, kFloat32 };
+
 struct BrickView {
-  const float* voxels = nullptr;  // voxel firstVoxel of the brick
-  int64_t strideY = 0;            // floats between voxels (i, j, k) and (i, j+1, k)
-  int64_t strideZ = 0;            // floats between voxels (i, j, k) and (i, j, k+1)
+  const void* voxels = nullptr;   // voxel firstVoxel of the brick, of the source's brickType()
+  int64_t strideY = 0;            // elements between voxels (i, j, k) and (i, j+1, k)
+  int64_t strideZ = 0;            // elements between voxels (i, j, k) and (i, j, k+1)
   Vec3l firstVoxel{0, 0, 0};      // global index of voxels[0]
 };
 
@@ -26,6 +30,7 @@ class BrickSource {
 
   virtual const VolumeInfo& info() const = 0;
   virtual int64_t brickCells() const = 0;
+  virtual BrickType brickType() const = 0;
 
   // The voxels of brick b of time step t. Thread-safe. The view stays valid for the lifetime
   // of the source (a cache-backed source keeps bricks pinned while a frame renders).

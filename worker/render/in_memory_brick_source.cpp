@@ -1,20 +1,72 @@
 #include "worker/render/in_memory_brick_source.h"
 
 #include <chrono>
+#include <cmath>
+#include <cstring>
+#include <limits>
 
 namespace brickray::render {
+
+namespace {
+
+template <class T>
+bool fitsExactly(const std::vector<float>& v) {
+  for (float f : v)
+    if (!(f >= float(std::numeric_limits<T>::min()) && f <= float(std::numeric_limits<T>::max()) && std::floor(f) == f))
+      return false;
+  return true;
+}
+
+template <class T>
+std::vector<uint8_t> narrowCopy(const std::vector<float>& v) {
+  std::vector<uint8_t> out(v.size() * sizeof(T));
+  T* p = reinterpret_cast<T*>(out.data());
+  for (size_t i = 0; i < v.size(); ++i) p[i] = T(v[i]);
+  return out;
+}
+
+template <class T>
+bool narrowAll(const Volume& vol, std::vector<std::vector<uint8_t>>& out) {
+  for (int64_t t = 0; t < vol.info().timesteps; ++t)
+    if (!fitsExactly<T>(vol.step(t))) return false;
+  for (int64_t t = 0; t < vol.info().timesteps; ++t) out.push_back(narrowCopy<T>(vol.step(t)));
+  return true;
+}
+
+}  // namespace
 
 InMemoryBrickSource::InMemoryBrickSource(std::shared_ptr<const Volume> volume, int64_t brickCells)
     : volume_(std::move(volume)), brickCells_(brickCells) {
   grids_.resize(size_t(volume_->info().timesteps));
   for (auto& g : grids_) g = std::make_unique<GridSlot>();
+  switch (volume_->info().sourceType) {
+    case VoxelType::kUInt8:
+      if (narrowAll<uint8_t>(*volume_, narrow_)) type_ = BrickType::kUInt8;
+      break;
+    case VoxelType::kInt8:
+    case VoxelType::kInt16:
+      if (narrowAll<int16_t>(*volume_, narrow_)) type_ = BrickType::kInt16;
+      break;
+    case VoxelType::kUInt16:
+      if (narrowAll<uint16_t>(*volume_, narrow_)) type_ = BrickType::kUInt16;
+      break;
+    default:
+      break;
+  }
+  if (type_ == BrickType::kFloat32) narrow_.clear();
 }
 
 BrickView InMemoryBrickSource::brick(int64_t t, const Vec3l& b) {
   const Vec3l& d = volume_->info().dims;
   const Vec3l first{b.x * brickCells_, b.y * brickCells_, b.z * brickCells_};
   BrickView v;
-  v.voxels = volume_->step(t).data() + first.x + d.x * (first.y + d.y * first.z);
+  const int64_t offset = first.x + d.x * (first.y + d.y * first.z);
+  switch (type_) {
+    case BrickType::kUInt8: v.voxels = narrow_[size_t(t)].data() + offset; break;
+    case BrickType::kUInt16: v.voxels = reinterpret_cast<const uint16_t*>(narrow_[size_t(t)].data()) + offset; break;
+    case BrickType::kInt16: v.voxels = reinterpret_cast<const int16_t*>(narrow_[size_t(t)].data()) + offset; break;
+    case BrickType::kFloat32: v.voxels = volume_->step(t).data() + offset; break;
+  }
   v.strideY = d.x;
   v.strideZ = d.x * d.y;
   v.firstVoxel = first;

@@ -1,5 +1,8 @@
-// A BrickSource over a Volume held in memory: bricks are views into the volume's own array
-// (no copy); each time step's min/max grid is built on first use.
+// A BrickSource over a Volume held in memory. Bricks are views into one array per time step:
+// the volume's own floats, or, when every value is an integer that fits the source's uint8,
+// uint16 or int16 type (no scaling applied), a copy in that type — a quarter or half of the
+// memory traffic per ray, the same float values. Each time step's min/max grid is built on
+// first use.
 #pragma once
 
 #include <atomic>
@@ -17,6 +20,7 @@ class InMemoryBrickSource final : public BrickSource {
 
   const VolumeInfo& info() const override { return volume_->info(); }
   int64_t brickCells() const override { return brickCells_; }
+  BrickType brickType() const override { return type_; }
   BrickView brick(int64_t t, const Vec3l& b) override;
   const MinMaxGrid& grid(int64_t t) override;
   double gridBuildSeconds() const override;
@@ -29,6 +33,8 @@ class InMemoryBrickSource final : public BrickSource {
   };
   std::shared_ptr<const Volume> volume_;
   int64_t brickCells_;
+  BrickType type_ = BrickType::kFloat32;
+  std::vector<std::vector<uint8_t>> narrow_;  // per time step, when type_ is not float32
   std::vector<std::unique_ptr<GridSlot>> grids_;
   std::atomic<int> gridsBuilt_{0};
   std::atomic<int64_t> gridBuildNanos_{0};

@@ -27,6 +27,9 @@ struct IsoTracer::RayState {
   int step[3];
   double tEnd;   // exit of the volume box, in the shifted parameter
   const MinMaxGrid* grid = nullptr;
+  const std::vector<std::vector<uint8_t>>* active = nullptr;
+  const uint8_t* leafDistance = nullptr;
+  const ActiveNodes* nodes = nullptr;
   Vec3l brick{-1, -1, -1};
   BrickView view;
   RenderStats* stats;
@@ -39,12 +42,14 @@ struct IsoTracer::RayState {
 
 namespace {
 
-// Amanatides–Woo DDA over a grid of cubes of `size` cells, limited to node indices [lo, hi),
-// between t0 and t1. The crossing parameters are computed from the cell index directly (not
-// accumulated), so a cell's [t_in, t_out] is the same whichever level the walk came from.
-template <class State, class Visit>
+// Amanatides–Woo DDA over the nodes [lo, hi) of one grid level between t0 and t1. Node i
+// spans cells [bound(a, i), bound(a, i+1)) along axis a; `size` is the regular node width
+// (the last node along an axis may be wider). Crossing parameters are computed from the
+// boundary's cell coordinate directly (not accumulated), so a cell's [t_in, t_out] is the
+// same whichever level the walk came from: the hierarchical and the brute-force walk agree.
+template <class State, class Bound, class Visit>
 inline bool dda(const State& rs, int64_t size, const Vec3l& lo, const Vec3l& hi, double t0, double t1,
-                Visit&& visit) {
+                Bound&& bound, Visit&& visit) {
   const double invSize = 1.0 / double(size);
   const Vec3d p = rs.o + rs.d * t0;
   Vec3l idx;
@@ -53,11 +58,14 @@ inline bool dda(const State& rs, int64_t size, const Vec3l& lo, const Vec3l& hi,
     f = std::min(std::max(f, double(lo[a])), double(hi[a] - 1));
     idx[a] = int64_t(f);
   }
+  // Next crossing per axis; only the axis just stepped changes, so only it is recomputed
+  // (the same expression from the same index: still path independent).
+  auto crossing = [&](int a) {
+    return rs.moves[a] ? (double(bound(a, idx[a] + (rs.step[a] > 0 ? 1 : 0))) - rs.o[a]) * rs.invd[a] : kInf;
+  };
+  double tn[3] = {crossing(0), crossing(1), crossing(2)};
   double t = t0;
   for (;;) {
-    double tn[3];
-    for (int a = 0; a < 3; ++a)
-      tn[a] = rs.moves[a] ? (double((idx[a] + (rs.step[a] > 0 ? 1 : 0)) * size) - rs.o[a]) * rs.invd[a] : kInf;
     const int a = tn[0] <= tn[1] ? (tn[0] <= tn[2] ? 0 : 2) : (tn[1] <= tn[2] ? 1 : 2);
     const double tc = std::min(tn[a], t1);
     if (tc > t && visit(idx, t, tc)) return true;
@@ -65,7 +73,39 @@ inline bool dda(const State& rs, int64_t size, const Vec3l& lo, const Vec3l& hi,
     idx[a] += rs.step[a];
     if (idx[a] < lo[a] || idx[a] >= hi[a]) return false;
     t = std::max(t, tn[a]);
+    tn[a] = crossing(a);
   }
+}
+
+// Chessboard distance from each cell of a grid to the nearest flagged one, capped at 255:
+// two raster passes with the 26-neighbourhood, all weights 1 (exact for this metric).
+std::vector<uint8_t> chessboardDistance(const std::vector<uint8_t>& flags, const Vec3l& d) {
+  std::vector<uint8_t> dist(flags.size());
+  for (size_t i = 0; i < flags.size(); ++i) dist[i] = flags[i] ? 0 : 255;
+  auto at = [&](int64_t x, int64_t y, int64_t z) -> uint8_t& { return dist[size_t(x + d.x * (y + d.y * z))]; };
+  auto pass = [&](int dir) {
+    const int64_t zb = dir > 0 ? 0 : d.z - 1, yb = dir > 0 ? 0 : d.y - 1, xb = dir > 0 ? 0 : d.x - 1;
+    for (int64_t z = zb; z >= 0 && z < d.z; z += dir)
+      for (int64_t y = yb; y >= 0 && y < d.y; y += dir)
+        for (int64_t x = xb; x >= 0 && x < d.x; x += dir) {
+          uint8_t& c = at(x, y, z);
+          if (c == 0) continue;
+          int best = c;
+          // The 13 neighbours already visited in this raster order.
+          for (int dz = -1; dz <= 0; ++dz)
+            for (int dy = -1; dy <= 1; ++dy)
+              for (int dx = -1; dx <= 1; ++dx) {
+                if (dz == 0 && (dy > 0 || (dy == 0 && dx >= 0))) continue;
+                const int64_t nx = x + dir * dx, ny = y + dir * dy, nz = z + dir * dz;
+                if (nx < 0 || ny < 0 || nz < 0 || nx >= d.x || ny >= d.y || nz >= d.z) continue;
+                best = std::min(best, at(nx, ny, nz) + 1);
+              }
+          c = uint8_t(std::min(best, 255));
+        }
+  };
+  pass(1);
+  pass(-1);
+  return dist;
 }
 
 }  // namespace
@@ -86,7 +126,9 @@ Result<IsoTracer> IsoTracer::create(BrickSource& source, int64_t timestep, const
   if (info.axes.determinant() == 0.0) return invalidArgument("volume axes are degenerate");
 
   IsoTracer tr;
+  tr.active_ = std::make_shared<ActiveNodes>();
   tr.source_ = &source;
+  tr.brickType_ = source.brickType();
   tr.timestep_ = timestep;
   tr.isoCount_ = int(isoValues.size());
   for (int i = 0; i < tr.isoCount_; ++i) {
@@ -106,6 +148,41 @@ Result<IsoTracer> IsoTracer::create(BrickSource& source, int64_t timestep, const
   const Vec3d sp = info.spacing();
   tr.minCellT_ = std::min({sp.x, sp.y, sp.z});
   return tr;
+}
+
+const IsoTracer::ActiveNodes& IsoTracer::activeNodes(const MinMaxGrid& g) const {
+  std::call_once(active_->once, [&] {
+    active_->levels.resize(size_t(g.levelCount()));
+    for (int l = 0; l < g.levelCount(); ++l) {
+      const Vec3l& d = g.levelDims(l);
+      auto& flags = active_->levels[size_t(l)];
+      flags.resize(size_t(d.x * d.y * d.z));
+      for (int64_t z = 0; z < d.z; ++z)
+        for (int64_t y = 0; y < d.y; ++y)
+          for (int64_t x = 0; x < d.x; ++x)
+            flags[size_t(x + d.x * (y + d.y * z))] = g.mayContainAny(l, {x, y, z}, iso_, isoCount_) ? 1 : 0;
+    }
+    if (g.levelCount() == 0) return;
+    active_->leafDistance = chessboardDistance(active_->levels[0], g.levelDims(0));
+    // Aligned 8³ cell blocks; the remainder cells of the last leaf form extra blocks.
+    const Vec3l& cd = g.cellDims();
+    const Vec3l& ld = g.levelDims(0);
+    const Vec3l bd{(cd.x + 7) / 8, (cd.y + 7) / 8, (cd.z + 7) / 8};
+    active_->blockDims = bd;
+    active_->blockSlot.assign(size_t(bd.x * bd.y * bd.z), -1);
+    int32_t slots = 0;
+    for (int64_t z = 0; z < bd.z; ++z)
+      for (int64_t y = 0; y < bd.y; ++y)
+        for (int64_t x = 0; x < bd.x; ++x) {
+          const Vec3l leaf{std::min(x, ld.x - 1), std::min(y, ld.y - 1), std::min(z, ld.z - 1)};
+          if (active_->levels[0][size_t(leaf.x + ld.x * (leaf.y + ld.y * leaf.z))])
+            active_->blockSlot[size_t(x + bd.x * (y + bd.y * z))] = slots++;
+        }
+    active_->blockReady.reset(new std::atomic<uint8_t>[size_t(slots)]);
+    active_->blockBits.reset(new std::atomic<uint64_t>[size_t(slots) * 8]);
+    for (int32_t i = 0; i < slots; ++i) active_->blockReady[size_t(i)].store(0, std::memory_order_relaxed);
+  });
+  return *active_;
 }
 
 IsoHit IsoTracer::trace(const Ray& ray, RenderStats& stats) const {
@@ -141,18 +218,12 @@ IsoHit IsoTracer::trace(const Ray& ray, RenderStats& stats) const {
   rs.d = d;
   rs.tEnd = t1 - t0;
 
-  bool hit;
-  if (options_.useHierarchy) {
-    rs.grid = &source_->grid(timestep_);
-    const int top = rs.grid->levelCount() - 1;
-    ++stats.nodesVisited;
-    if (!rs.grid->mayContainAny(top, {0, 0, 0}, iso_, isoCount_)) {
-      ++stats.nodesSkipped;
-      return out;
-    }
-    hit = walkLevel(rs, top, {0, 0, 0}, 0.0, rs.tEnd);
-  } else {
-    hit = walkCells(rs, {0, 0, 0}, cellDims_, 0.0, rs.tEnd);
+  bool hit = false;
+  switch (brickType_) {
+    case BrickType::kUInt8: hit = walk<uint8_t>(rs); break;
+    case BrickType::kUInt16: hit = walk<uint16_t>(rs); break;
+    case BrickType::kInt16: hit = walk<int16_t>(rs); break;
+    case BrickType::kFloat32: hit = walk<float>(rs); break;
   }
   if (!hit) return out;
 
@@ -173,56 +244,254 @@ IsoHit IsoTracer::trace(const Ray& ray, RenderStats& stats) const {
   return out;
 }
 
+template <class T>
+bool IsoTracer::walk(RayState& rs) const {
+  if (!options_.useHierarchy) return walkCells<T>(rs, {0, 0, 0}, cellDims_, 0.0, rs.tEnd);
+  rs.grid = &source_->grid(timestep_);
+  const ActiveNodes& an = activeNodes(*rs.grid);
+  rs.active = &an.levels;
+  rs.leafDistance = an.leafDistance.data();
+  rs.nodes = &an;
+  const int top = rs.grid->levelCount() - 1;
+  ++rs.stats->nodesVisited;
+  if (!(*rs.active)[size_t(top)][0]) {
+    ++rs.stats->nodesSkipped;
+    return false;
+  }
+  return walkLevel<T>(rs, top, {0, 0, 0}, 0.0, rs.tEnd);
+}
+
+template <class T>
 bool IsoTracer::walkLevel(RayState& rs, int level, const Vec3l& node, double t0, double t1) const {
-  const Vec3l lo{node.x * MinMaxGrid::kBranching, node.y * MinMaxGrid::kBranching, node.z * MinMaxGrid::kBranching};
+  const MinMaxGrid& g = *rs.grid;
   if (level == 0) {
-    const Vec3l leafLo{node.x * MinMaxGrid::kLeafCells, node.y * MinMaxGrid::kLeafCells,
-                       node.z * MinMaxGrid::kLeafCells};
-    const Vec3l leafHi = vmin(leafLo + Vec3l(MinMaxGrid::kLeafCells, MinMaxGrid::kLeafCells, MinMaxGrid::kLeafCells),
-                              cellDims_);
-    return walkCells(rs, leafLo, leafHi, t0, t1);
+    const Vec3l leafLo{g.nodeBoundary(0, 0, node.x), g.nodeBoundary(0, 1, node.y), g.nodeBoundary(0, 2, node.z)};
+    const Vec3l leafHi{g.nodeBoundary(0, 0, node.x + 1), g.nodeBoundary(0, 1, node.y + 1),
+                       g.nodeBoundary(0, 2, node.z + 1)};
+    return walkCells<T>(rs, leafLo, leafHi, t0, t1);
   }
   const int child = level - 1;
-  const Vec3l hi = vmin(lo + Vec3l(MinMaxGrid::kBranching, MinMaxGrid::kBranching, MinMaxGrid::kBranching),
-                        rs.grid->levelDims(child));
-  return dda(rs, rs.grid->nodeCells(child), lo, hi, t0, t1, [&](const Vec3l& n, double ta, double tb) {
+  constexpr int64_t kB = MinMaxGrid::kBranching;
+  const Vec3l lo{node.x * kB, node.y * kB, node.z * kB};
+  const Vec3l& cd = g.levelDims(child);
+  const Vec3l hi = vmin(lo + Vec3l(kB, kB, kB), cd);
+  if (child == 0) return walkLeaves<T>(rs, lo, hi, t0, t1);
+  const uint8_t* active = (*rs.active)[size_t(child)].data();
+  return dda(
+      rs, g.nodeCells(child), lo, hi, t0, t1, [&](int a, int64_t i) { return g.nodeBoundary(child, a, i); },
+      [&](const Vec3l& n, double ta, double tb) {
+        ++rs.stats->nodesVisited;
+        if (!active[n.x + cd.x * (n.y + cd.y * n.z)]) {
+          ++rs.stats->nodesSkipped;
+          return false;
+        }
+        return walkLevel<T>(rs, child, n, ta, tb);
+      });
+}
+
+// The leaf-level DDA of walkLevel, plus proximity leaps: crossing parameters and the cells
+// handed to walkCells are exactly those of the plain DDA; a leap only skips inactive leaves.
+template <class T>
+bool IsoTracer::walkLeaves(RayState& rs, const Vec3l& lo, const Vec3l& hi, double t0, double t1) const {
+  const MinMaxGrid& g = *rs.grid;
+  const Vec3l& ld = g.levelDims(0);
+  const double invSize = 1.0 / double(MinMaxGrid::kLeafCells);
+  auto startIndex = [&](int a, double pa) {
+    double f = std::floor(pa * invSize);
+    f = std::min(std::max(f, double(lo[a])), double(hi[a] - 1));
+    return int64_t(f);
+  };
+  auto planeT = [&](int a, int64_t leafBoundary) {
+    return (double(g.nodeBoundary(0, a, leafBoundary)) - rs.o[a]) * rs.invd[a];
+  };
+  Vec3l idx;
+  {
+    const Vec3d p = rs.o + rs.d * t0;
+    for (int a = 0; a < 3; ++a) idx[a] = startIndex(a, p[a]);
+  }
+  auto crossing = [&](int a) { return rs.moves[a] ? planeT(a, idx[a] + (rs.step[a] > 0 ? 1 : 0)) : kInf; };
+  double tn[3] = {crossing(0), crossing(1), crossing(2)};
+  double t = t0;
+  for (;;) {
     ++rs.stats->nodesVisited;
-    if (!rs.grid->mayContainAny(child, n, iso_, isoCount_)) {
+    const int k = rs.leafDistance[idx.x + ld.x * (idx.y + ld.y * idx.z)];
+    if (k >= 2) {
+      // Leap to where the ray leaves the inactive cube [idx − (k−1), idx + (k−1)], clipped to
+      // this node's leaves.
       ++rs.stats->nodesSkipped;
-      return false;
+      double tb = kInf;
+      int ab = -1;
+      int64_t target = 0;
+      for (int a = 0; a < 3; ++a) {
+        if (!rs.moves[a]) continue;
+        const int64_t b = rs.step[a] > 0 ? std::min(idx[a] + k, hi[a]) : std::max(idx[a] - k + 1, lo[a]);
+        const double ta = planeT(a, b);
+        if (ta < tb) {
+          tb = ta;
+          ab = a;
+          target = rs.step[a] > 0 ? b : b - 1;
+        }
+      }
+      if (ab < 0 || tb >= t1) return false;
+      if (target < lo[ab] || target >= hi[ab]) return false;
+      t = std::max(t, tb);
+      const Vec3d q = rs.o + rs.d * t;
+      for (int a = 0; a < 3; ++a) idx[a] = a == ab ? target : startIndex(a, q[a]);
+      for (int a = 0; a < 3; ++a) tn[a] = crossing(a);
+      continue;
     }
-    return walkLevel(rs, child, n, ta, tb);
-  });
+    const int a = tn[0] <= tn[1] ? (tn[0] <= tn[2] ? 0 : 2) : (tn[1] <= tn[2] ? 1 : 2);
+    const double tc = std::min(tn[a], t1);
+    if (k == 0) {
+      if (tc > t) {
+        const Vec3l cLo{g.nodeBoundary(0, 0, idx.x), g.nodeBoundary(0, 1, idx.y), g.nodeBoundary(0, 2, idx.z)};
+        const Vec3l cHi{g.nodeBoundary(0, 0, idx.x + 1), g.nodeBoundary(0, 1, idx.y + 1),
+                        g.nodeBoundary(0, 2, idx.z + 1)};
+        if (walkCells<T>(rs, cLo, cHi, t, tc)) return true;
+      }
+    } else {
+      ++rs.stats->nodesSkipped;
+    }
+    if (tn[a] >= t1) return false;
+    idx[a] += rs.step[a];
+    if (idx[a] < lo[a] || idx[a] >= hi[a]) return false;
+    t = std::max(t, tn[a]);
+    tn[a] = crossing(a);
+  }
 }
 
+// The cell-level DDA: the generic dda() written out with scalar crossings (it runs for
+// every cell a ray touches). Same crossing expressions, so the same [t_in, t_out] per cell.
+// Inside the hierarchy the block bits reject a cell before any voxel is loaded.
+template <class T>
 bool IsoTracer::walkCells(RayState& rs, const Vec3l& lo, const Vec3l& hi, double t0, double t1) const {
-  return dda(rs, 1, lo, hi, t0, t1, [&](const Vec3l& c, double ta, double tb) { return visitCell(rs, c, ta, tb); });
+  const Vec3d p = rs.o + rs.d * t0;
+  auto start = [&](int a) {
+    return int64_t(std::min(std::max(std::floor(p[a]), double(lo[a])), double(hi[a] - 1)));
+  };
+  int64_t ix = start(0), iy = start(1), iz = start(2);
+  const int64_t sx = rs.step[0], sy = rs.step[1], sz = rs.step[2];
+  const int64_t ox = sx > 0 ? 1 : 0, oy = sy > 0 ? 1 : 0, oz = sz > 0 ? 1 : 0;
+  const double ox0 = rs.o.x, oy0 = rs.o.y, oz0 = rs.o.z;
+  const double ivx = rs.invd.x, ivy = rs.invd.y, ivz = rs.invd.z;
+  const bool mx = rs.moves[0], my = rs.moves[1], mz = rs.moves[2];
+  double tx = mx ? (double(ix + ox) - ox0) * ivx : kInf;
+  double ty = my ? (double(iy + oy) - oy0) * ivy : kInf;
+  double tz = mz ? (double(iz + oz) - oz0) * ivz : kInf;
+
+  // Block bits of the current 8³ block (a leaf is one block except the last along an axis).
+  const ActiveNodes* an = rs.nodes;
+  int64_t blockKey = -1;
+  const std::atomic<uint64_t>* bits = nullptr;
+  double t = t0;
+  for (;;) {
+    const double tc = std::min(std::min(tx, ty), std::min(tz, t1));
+    if (tc > t) {
+      bool candidate = true;
+      if (an) {
+        const int64_t bx = ix >> 3, by = iy >> 3, bz = iz >> 3;
+        const int64_t key = bx + an->blockDims.x * (by + an->blockDims.y * bz);
+        if (key != blockKey) {
+          blockKey = key;
+          const int32_t slot = an->blockSlot[size_t(key)];
+          if (!an->blockReady[size_t(slot)].load(std::memory_order_acquire))
+            computeBlockBits<T>(rs, {bx, by, bz}, slot);
+          bits = &an->blockBits[size_t(slot) * 8];
+        }
+        const int bit = int((ix & 7) + 8 * ((iy & 7) + 8 * (iz & 7)));
+        ++rs.stats->cellsVisited;
+        candidate = (bits[bit >> 6].load(std::memory_order_relaxed) >> (bit & 63)) & 1;
+        if (!candidate) ++rs.stats->cellsSkipped;
+      }
+      if (candidate && visitCell<T>(rs, {ix, iy, iz}, t, tc, an == nullptr)) return true;
+    }
+    // Step along the axis of the nearest crossing (ties: x, then y, then z).
+    if (tx <= ty && tx <= tz) {
+      if (tx >= t1) return false;
+      ix += sx;
+      if (ix < lo.x || ix >= hi.x) return false;
+      t = std::max(t, tx);
+      tx = (double(ix + ox) - ox0) * ivx;
+    } else if (ty <= tz) {
+      if (ty >= t1) return false;
+      iy += sy;
+      if (iy < lo.y || iy >= hi.y) return false;
+      t = std::max(t, ty);
+      ty = (double(iy + oy) - oy0) * ivy;
+    } else {
+      if (tz >= t1) return false;
+      iz += sz;
+      if (iz < lo.z || iz >= hi.z) return false;
+      t = std::max(t, tz);
+      tz = (double(iz + oz) - oz0) * ivz;
+    }
+  }
 }
 
-bool IsoTracer::visitCell(RayState& rs, const Vec3l& c, double t0, double t1) const {
-  ++rs.stats->cellsVisited;
+bool IsoTracer::cornersMayHit(const CellCorners& cc, bool checkFinite, float& mn, float& mx) const {
+  mn = cc.v[0];
+  mx = cc.v[0];
+  for (int i = 1; i < 8; ++i) {
+    mn = std::min(mn, cc.v[i]);
+    mx = std::max(mx, cc.v[i]);
+  }
+  bool any = false;
+  for (int i = 0; i < isoCount_; ++i) any |= (mn <= iso_[i] && iso_[i] <= mx);
+  if (any && checkFinite)
+    for (int i = 0; i < 8; ++i) any &= std::isfinite(cc.v[i]);
+  return any;
+}
+
+namespace {
+
+template <class T>
+inline CellCorners loadCorners(const BrickView& v, const Vec3l& c) {
+  const int64_t sy = v.strideY, sz = v.strideZ;
+  const T* base = static_cast<const T*>(v.voxels) + (c.x - v.firstVoxel.x) + (c.y - v.firstVoxel.y) * sy +
+                  (c.z - v.firstVoxel.z) * sz;
+  return {{float(base[0]), float(base[1]), float(base[sy]), float(base[sy + 1]), float(base[sz]), float(base[sz + 1]),
+           float(base[sz + sy]), float(base[sz + sy + 1])}};
+}
+
+}  // namespace
+
+template <class T>
+void IsoTracer::computeBlockBits(RayState& rs, const Vec3l& block, int32_t slot) const {
+  // A block lies inside one brick (bricks are multiples of 8 cells wide).
+  const Vec3l lo{block.x * 8, block.y * 8, block.z * 8};
+  const Vec3l hi = vmin(lo + Vec3l(8, 8, 8), cellDims_);
+  const BrickView v = source_->brick(timestep_, {lo.x >> brickShift_, lo.y >> brickShift_, lo.z >> brickShift_});
+  const bool checkFinite = rs.grid->hasNonFinite();
+  uint64_t words[8] = {};
+  for (int64_t z = lo.z; z < hi.z; ++z)
+    for (int64_t y = lo.y; y < hi.y; ++y)
+      for (int64_t x = lo.x; x < hi.x; ++x) {
+        float mn, mx;
+        if (cornersMayHit(loadCorners<T>(v, {x, y, z}), checkFinite, mn, mx)) {
+          const int bit = int((x - lo.x) + 8 * ((y - lo.y) + 8 * (z - lo.z)));
+          words[bit >> 6] |= uint64_t(1) << (bit & 63);
+        }
+      }
+  // Racing threads compute identical words; the release store publishes them.
+  auto* bits = &rs.nodes->blockBits[size_t(slot) * 8];
+  for (int i = 0; i < 8; ++i) bits[i].store(words[i], std::memory_order_relaxed);
+  rs.nodes->blockReady[size_t(slot)].store(1, std::memory_order_release);
+}
+
+template <class T>
+bool IsoTracer::visitCell(RayState& rs, const Vec3l& c, double t0, double t1, bool countVisit) const {
+  if (countVisit) ++rs.stats->cellsVisited;
   const Vec3l b{c.x >> brickShift_, c.y >> brickShift_, c.z >> brickShift_};
   if (b != rs.brick) {
     rs.view = source_->brick(timestep_, b);
     rs.brick = b;
   }
-  const BrickView& v = rs.view;
-  const int64_t sy = v.strideY, sz = v.strideZ;
-  const float* base = v.voxels + (c.x - v.firstVoxel.x) + (c.y - v.firstVoxel.y) * sy + (c.z - v.firstVoxel.z) * sz;
-  CellCorners cc{{base[0], base[1], base[sy], base[sy + 1], base[sz], base[sz + 1], base[sz + sy], base[sz + sy + 1]}};
+  const CellCorners cc = loadCorners<T>(rs.view, c);
 
   // Corner range; a cell with a non-finite corner is never intersected (defined behaviour).
-  float mn = cc.v[0], mx = cc.v[0];
-  bool finite = std::isfinite(cc.v[0]);
-  for (int i = 1; i < 8; ++i) {
-    mn = std::min(mn, cc.v[i]);
-    mx = std::max(mx, cc.v[i]);
-    finite &= std::isfinite(cc.v[i]);
-  }
-  bool any = false;
-  if (finite)
-    for (int i = 0; i < isoCount_; ++i) any |= (mn <= iso_[i] && iso_[i] <= mx);
-  if (!any) {
+  // The finiteness test is skipped when the grid knows the volume holds no such value.
+  float mn, mx;
+  if (!cornersMayHit(cc, !rs.grid || rs.grid->hasNonFinite(), mn, mx)) {
     ++rs.stats->cellsSkipped;
     return false;
   }
@@ -281,55 +550,66 @@ Vec3f shade(const Vec3f& base, const Vec3d& n, const Vec3d& dir) {
 
 }  // namespace
 
-Result<FrameResult> renderFrame(const Scene& scene, BrickSource& source, const FrameOptions& options) {
+Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& source, const FrameOptions& options) {
   if (scene.mode != "iso") return unimplemented("render.mode '" + scene.mode + "' is not supported (supported: iso)");
-  if (options.tileSize < 1) return invalidArgument("tile size must be at least 1");
+  if (options.tileSize < 1) return invalidArgument("tile size must be at least 1, got " + std::to_string(options.tileSize));
   auto camera = Camera::create(scene.camera, scene.width, scene.height);
   if (!camera) return camera.error();
   std::vector<double> isoValues;
-  std::vector<Vec3f> colors;
-  for (const auto& s : scene.iso) {
-    isoValues.push_back(s.value);
-    colors.push_back(s.color);
-  }
+  for (const auto& s : scene.iso) isoValues.push_back(s.value);
   TracerOptions topt;
   topt.method = scene.isoMethod;
   topt.useHierarchy = options.useHierarchy;
-  topt.computeNormals = scene.shading;
+  topt.computeNormals = scene.shading;  // no gradients without shading
   auto tracer = IsoTracer::create(source, scene.timestep, isoValues, topt);
   if (!tracer) return tracer.error();
 
+  FrameRenderer fr(std::move(camera).value(), std::move(tracer).value());
+  for (const auto& s : scene.iso) fr.colors_.push_back(s.color);
+  for (int i = 0; i < 4; ++i) fr.background_[i] = scene.background[i];
+  fr.shading_ = scene.shading;
+  fr.width_ = scene.width;
+  fr.height_ = scene.height;
+  fr.tileSize_ = options.tileSize;
+  fr.tilesX_ = (scene.width + options.tileSize - 1) / options.tileSize;
+  fr.tilesY_ = (scene.height + options.tileSize - 1) / options.tileSize;
+  return fr;
+}
+
+void FrameRenderer::renderTile(int tile, Image& img, RenderStats& st) const {
+  const int ts = tileSize_;
+  const int x0 = (tile % tilesX_) * ts, y0 = (tile / tilesX_) * ts;
+  const int x1 = std::min(x0 + ts, width_), y1 = std::min(y0 + ts, height_);
+  for (int y = y0; y < y1; ++y)
+    for (int x = x0; x < x1; ++x) {
+      const Ray ray = camera_.generateRay(x, y);
+      const IsoHit h = tracer_.trace(ray, st);
+      float* px = img.pixel(x, y);
+      if (h.hit) {
+        const Vec3f& base = colors_[size_t(h.surface)];
+        const Vec3f c = shading_ ? shade(base, h.normal, ray.dir) : base;
+        px[0] = c.x;
+        px[1] = c.y;
+        px[2] = c.z;
+        px[3] = 1.0f;
+        img.depthAt(x, y) = float(h.t);
+      } else {
+        for (int i = 0; i < 4; ++i) px[i] = background_[i];
+        img.depthAt(x, y) = std::numeric_limits<float>::infinity();
+      }
+    }
+}
+
+Result<FrameResult> renderFrame(const Scene& scene, BrickSource& source, const FrameOptions& options) {
+  auto fr = FrameRenderer::create(scene, source, options);
+  if (!fr) return fr.error();
   FrameResult result;
   result.image = Image(scene.width, scene.height);
-  Image& img = result.image;
-  const int ts = options.tileSize;
-  const int tilesX = (scene.width + ts - 1) / ts, tilesY = (scene.height + ts - 1) / ts;
   tbb::combinable<RenderStats> stats;
   const auto start = std::chrono::steady_clock::now();
-  const bool shading = scene.shading;
-  tbb::parallel_for(tbb::blocked_range<int>(0, tilesX * tilesY, 1), [&](const tbb::blocked_range<int>& r) {
+  tbb::parallel_for(tbb::blocked_range<int>(0, fr->tileCount(), 1), [&](const tbb::blocked_range<int>& r) {
     RenderStats& st = stats.local();
-    for (int tile = r.begin(); tile < r.end(); ++tile) {
-      const int x0 = (tile % tilesX) * ts, y0 = (tile / tilesX) * ts;
-      const int x1 = std::min(x0 + ts, scene.width), y1 = std::min(y0 + ts, scene.height);
-      for (int y = y0; y < y1; ++y)
-        for (int x = x0; x < x1; ++x) {
-          const Ray ray = camera->generateRay(x, y);
-          const IsoHit h = tracer->trace(ray, st);
-          float* px = img.pixel(x, y);
-          if (h.hit) {
-            const Vec3f& base = colors[size_t(h.surface)];
-            const Vec3f c = shading ? shade(base, h.normal, ray.dir) : base;
-            px[0] = c.x;
-            px[1] = c.y;
-            px[2] = c.z;
-            px[3] = 1.0f;
-            img.depthAt(x, y) = float(h.t);
-          } else {
-            for (int i = 0; i < 4; ++i) px[i] = scene.background[i];
-          }
-        }
-    }
+    for (int tile = r.begin(); tile < r.end(); ++tile) fr->renderTile(tile, result.image, st);
   });
   result.renderSeconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   stats.combine_each([&](const RenderStats& s) { result.stats += s; });

@@ -5,7 +5,9 @@
 // tile size, thread count or tile order (tests check bit equality).
 #pragma once
 
+#include <atomic>
 #include <memory>
+#include <mutex>
 #include <vector>
 
 #include "common/camera.h"
@@ -13,6 +15,7 @@
 #include "common/image.h"
 #include "common/scene.h"
 #include "worker/render/brick_source.h"
+#include "worker/render/iso_intersect.h"
 #include "worker/render/render_stats.h"
 
 namespace brickray::render {
@@ -44,11 +47,45 @@ class IsoTracer {
  private:
   IsoTracer() = default;
   struct RayState;
+  // The walk, instantiated per brick voxel type T.
+  template <class T>
   bool walkLevel(RayState& rs, int level, const Vec3l& node, double t0, double t1) const;
+  template <class T>
+  bool walkLeaves(RayState& rs, const Vec3l& lo, const Vec3l& hi, double t0, double t1) const;
+  template <class T>
   bool walkCells(RayState& rs, const Vec3l& lo, const Vec3l& hi, double t0, double t1) const;
-  bool visitCell(RayState& rs, const Vec3l& c, double t0, double t1) const;
+  template <class T>
+  bool visitCell(RayState& rs, const Vec3l& c, double t0, double t1, bool countVisit) const;
+  template <class T>
+  bool walk(RayState& rs) const;
+  template <class T>
+  void computeBlockBits(RayState& rs, const Vec3l& block, int32_t slot) const;
+  bool cornersMayHit(const CellCorners& cc, bool checkFinite, float& mn, float& mx) const;
 
+  // Per-node flags "the range may contain an iso-value", all levels, derived from the grid on
+  // the first ray that needs them (a byte load per node test instead of a range compare).
+  // Also, per leaf, the chessboard distance (in leaves, capped at 255) to the nearest active
+  // leaf: a ray in a leaf at distance k ≥ 2 leaps out of the cube of 2k−1 leaves around it,
+  // all of them inactive, in one step (proximity clouds, Cohen & Sheffer 1994).
+  //
+  // Inside active leaves, cells are tested through a bit per cell ("the corner range may
+  // contain an iso-value", exactly the test visitCell makes), kept per aligned block of 8³
+  // cells and computed the first time a ray enters the block: a rejected cell then costs a
+  // bit test instead of eight voxel loads.
+  struct ActiveNodes {
+    std::once_flag once;
+    std::vector<std::vector<uint8_t>> levels;
+    std::vector<uint8_t> leafDistance;
+    Vec3l blockDims{0, 0, 0};
+    std::vector<int32_t> blockSlot;                   // per block: slot in blockBits, −1 if inactive
+    std::unique_ptr<std::atomic<uint8_t>[]> blockReady;  // per slot
+    std::unique_ptr<std::atomic<uint64_t>[]> blockBits;  // 8 words per slot
+  };
+  const ActiveNodes& activeNodes(const MinMaxGrid& grid) const;
+
+  std::shared_ptr<ActiveNodes> active_;
   BrickSource* source_ = nullptr;
+  BrickType brickType_ = BrickType::kFloat32;
   int64_t timestep_ = 0;
   float iso_[kMaxSurfaces] = {};
   int isoCount_ = 0;
@@ -71,6 +108,29 @@ struct FrameResult {
   Image image;
   RenderStats stats;
   double renderSeconds = 0.0;
+};
+
+// One frame's immutable render context: camera, tracer, colours. renderTile() may be called
+// for the tiles in any order, from any thread, each tile at most once per image; the pixels
+// do not depend on the order or the thread.
+class FrameRenderer {
+ public:
+  static Result<FrameRenderer> create(const Scene& scene, BrickSource& source, const FrameOptions& options);
+
+  int tileCount() const { return tilesX_ * tilesY_; }
+  int width() const { return width_; }
+  int height() const { return height_; }
+  // Renders tile `tile` (row-major over the tile grid) into image (width() x height()).
+  void renderTile(int tile, Image& image, RenderStats& stats) const;
+
+ private:
+  FrameRenderer(Camera camera, IsoTracer tracer) : camera_(std::move(camera)), tracer_(std::move(tracer)) {}
+  Camera camera_;
+  IsoTracer tracer_;
+  std::vector<Vec3f> colors_;
+  float background_[4] = {0, 0, 0, 1};
+  bool shading_ = true;
+  int width_ = 0, height_ = 0, tileSize_ = 16, tilesX_ = 0, tilesY_ = 0;
 };
 
 // Renders the scene's iso-surfaces into an image, tiles in parallel on the current oneTBB
