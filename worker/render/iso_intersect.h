@@ -12,6 +12,7 @@
 //             by Newton steps; the smallest one in [0, len] (Schwarze, Graphics Gems).
 #pragma once
 
+#include <algorithm>
 #include <cmath>
 
 #include "common/vec.h"
@@ -161,7 +162,7 @@ inline bool intersectNeubauer(const float coef[4], float len, float& sHit) {
     return true;
   }
   for (int it = 0; it < 3; ++it) {
-    const float s = (s0 * f1 - s1 * f0) / (f1 - f0);
+    const float s = std::min(std::max((s0 * f1 - s1 * f0) / (f1 - f0), s0), s1);
     const float fs = evalCubic(coef, s);
     if ((fs < 0.0f) == (f0 < 0.0f)) {
       s0 = s;
@@ -172,13 +173,18 @@ inline bool intersectNeubauer(const float coef[4], float len, float& sHit) {
     }
   }
   sHit = f1 != f0 ? (s0 * f1 - s1 * f0) / (f1 - f0) : s0;
-  if (!(sHit >= s0 && sHit <= s1)) sHit = 0.5f * (s0 + s1);
+  // Rounding can put the interpolated root just outside the bracket: clamp, never bisect
+  // (a bracket whose end never moved would give a root half a segment off).
+  sHit = std::min(std::max(sHit, s0), s1);
   return true;
 }
 
 // Real roots of a s³ + b s² + c s + d in closed form (double precision), sorted ascending.
-// Returns the number of roots (0–3); degenerate leading coefficients fall back to the
-// quadratic or linear case. Each root is polished by two Newton steps.
+// Returns the number of roots (0–3). Cardano/Viète give the root of largest magnitude, which
+// they compute accurately; the other two come from the quadratic left by backward deflation,
+// solved in its stable form (the normalised cubic alone loses the small roots when a is tiny next to b,
+// as in near-quadratic cells). A zero leading coefficient falls back to the quadratic or
+// linear case. Each root is then polished by Newton steps on the original cubic.
 int solveCubic(double a, double b, double c, double d, double roots[3]);
 
 // Schwarze/Cardano: the smallest root of coef (f − iso) in [0, len], accepting roots within
