@@ -190,6 +190,10 @@ int solveCubic(double a, double b, double c, double d, double roots[3]);
 // Schwarze/Cardano: the smallest root of coef (f − iso) in [0, len], accepting roots within
 // a relative 1e-9 outside the segment (clamped in) so a root on a cell face is not lost.
 inline bool intersectCardano(const double coef[4], double len, double& sHit) {
+  if (coef[0] == 0.0 && coef[1] == 0.0 && coef[2] == 0.0 && coef[3] == 0.0) {
+    sHit = 0.0;  // the segment lies on the surface (constant cell equal to the iso-value)
+    return true;
+  }
   double roots[3];
   const int n = solveCubic(coef[0], coef[1], coef[2], coef[3], roots);
   const double slack = 1e-9 * (len + 1e-300);
