@@ -59,7 +59,9 @@ int runRender(const RenderArgs& a) {
   const VolumeInfo& info = shared->info();
 
   render::InMemoryBrickSource source(shared);
+  render::TraversalCache cache;  // frames of one scene share the iso-derived traversal data
   render::FrameOptions fopt;
+  fopt.cache = &cache;
   fopt.tileSize = a.tile;
   fopt.useHierarchy = !a.noHierarchy;
 

@@ -1,5 +1,7 @@
 #include "worker/render/in_memory_brick_source.h"
 
+#include <tbb/task_arena.h>
+
 #include <chrono>
 #include <cmath>
 #include <cstring>
@@ -77,7 +79,10 @@ const MinMaxGrid& InMemoryBrickSource::grid(int64_t t) {
   GridSlot& slot = *grids_[size_t(t)];
   std::call_once(slot.once, [&] {
     const auto start = std::chrono::steady_clock::now();
-    slot.grid = MinMaxGrid::build(volume_->step(t).data(), volume_->info().dims);
+    // The build is parallel and grid() is called from render tasks: isolated, this thread
+    // cannot pick up another tile task while it waits and re-enter call_once (deadlock).
+    tbb::this_task_arena::isolate(
+        [&] { slot.grid = MinMaxGrid::build(volume_->step(t).data(), volume_->info().dims); });
     gridBuildNanos_ += std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::steady_clock::now() - start).count();
     ++gridsBuilt_;
   });

@@ -29,7 +29,7 @@ struct IsoTracer::RayState {
   const MinMaxGrid* grid = nullptr;
   const std::vector<std::vector<uint8_t>>* active = nullptr;
   const uint8_t* leafDistance = nullptr;
-  const ActiveNodes* nodes = nullptr;
+  const IsoTraversalData* nodes = nullptr;
   Vec3l brick{-1, -1, -1};
   BrickView view;
   RenderStats* stats;
@@ -126,7 +126,8 @@ Result<IsoTracer> IsoTracer::create(BrickSource& source, int64_t timestep, const
   if (info.axes.determinant() == 0.0) return invalidArgument("volume axes are degenerate");
 
   IsoTracer tr;
-  tr.active_ = std::make_shared<ActiveNodes>();
+  std::vector<float> isoF(isoValues.begin(), isoValues.end());
+  tr.active_ = options.cache ? options.cache->get(&source, timestep, isoF) : std::make_shared<IsoTraversalData>();
   tr.source_ = &source;
   tr.brickType_ = source.brickType();
   tr.timestep_ = timestep;
@@ -150,7 +151,19 @@ Result<IsoTracer> IsoTracer::create(BrickSource& source, int64_t timestep, const
   return tr;
 }
 
-const IsoTracer::ActiveNodes& IsoTracer::activeNodes(const MinMaxGrid& g) const {
+std::shared_ptr<IsoTraversalData> TraversalCache::get(const BrickSource* source, int64_t timestep,
+                                                       const std::vector<float>& iso) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (!data_ || source != source_ || timestep != timestep_ || iso != iso_) {
+    data_ = std::make_shared<IsoTraversalData>();
+    source_ = source;
+    timestep_ = timestep;
+    iso_ = iso;
+  }
+  return data_;
+}
+
+const IsoTraversalData& IsoTracer::activeNodes(const MinMaxGrid& g) const {
   std::call_once(active_->once, [&] {
     active_->levels.resize(size_t(g.levelCount()));
     for (int l = 0; l < g.levelCount(); ++l) {
@@ -180,6 +193,7 @@ const IsoTracer::ActiveNodes& IsoTracer::activeNodes(const MinMaxGrid& g) const 
         }
     active_->blockReady.reset(new std::atomic<uint8_t>[size_t(slots)]);
     active_->blockBits.reset(new std::atomic<uint64_t>[size_t(slots) * 8]);
+    active_->blockBox.reset(new std::atomic<uint32_t>[size_t(slots)]);
     for (int32_t i = 0; i < slots; ++i) active_->blockReady[size_t(i)].store(0, std::memory_order_relaxed);
   });
   return *active_;
@@ -248,7 +262,7 @@ template <class T>
 bool IsoTracer::walk(RayState& rs) const {
   if (!options_.useHierarchy) return walkCells<T>(rs, {0, 0, 0}, cellDims_, 0.0, rs.tEnd);
   rs.grid = &source_->grid(timestep_);
-  const ActiveNodes& an = activeNodes(*rs.grid);
+  const IsoTraversalData& an = activeNodes(*rs.grid);
   rs.active = &an.levels;
   rs.leafDistance = an.leafDistance.data();
   rs.nodes = &an;
@@ -343,12 +357,7 @@ bool IsoTracer::walkLeaves(RayState& rs, const Vec3l& lo, const Vec3l& hi, doubl
     const int a = tn[0] <= tn[1] ? (tn[0] <= tn[2] ? 0 : 2) : (tn[1] <= tn[2] ? 1 : 2);
     const double tc = std::min(tn[a], t1);
     if (k == 0) {
-      if (tc > t) {
-        const Vec3l cLo{g.nodeBoundary(0, 0, idx.x), g.nodeBoundary(0, 1, idx.y), g.nodeBoundary(0, 2, idx.z)};
-        const Vec3l cHi{g.nodeBoundary(0, 0, idx.x + 1), g.nodeBoundary(0, 1, idx.y + 1),
-                        g.nodeBoundary(0, 2, idx.z + 1)};
-        if (walkCells<T>(rs, cLo, cHi, t, tc)) return true;
-      }
+      if (tc > t && visitActiveLeaf<T>(rs, idx, t, tc)) return true;
     } else {
       ++rs.stats->nodesSkipped;
     }
@@ -358,6 +367,42 @@ bool IsoTracer::walkLeaves(RayState& rs, const Vec3l& lo, const Vec3l& hi, doubl
     t = std::max(t, tn[a]);
     tn[a] = crossing(a);
   }
+}
+
+// An active leaf: the cells the ray crosses in [t0, t1]. A leaf that is one 8³ block (all but
+// the last along an axis) first clips the segment to the box of the block's set cells, with
+// the crossing expressions of the DDA, so the cells walked keep their exact [t_in, t_out].
+template <class T>
+bool IsoTracer::visitActiveLeaf(RayState& rs, const Vec3l& leaf, double t0, double t1) const {
+  const MinMaxGrid& g = *rs.grid;
+  const Vec3l cLo{g.nodeBoundary(0, 0, leaf.x), g.nodeBoundary(0, 1, leaf.y), g.nodeBoundary(0, 2, leaf.z)};
+  const Vec3l cHi{g.nodeBoundary(0, 0, leaf.x + 1), g.nodeBoundary(0, 1, leaf.y + 1),
+                  g.nodeBoundary(0, 2, leaf.z + 1)};
+  if (cHi.x - cLo.x > 8 || cHi.y - cLo.y > 8 || cHi.z - cLo.z > 8) return walkCells<T>(rs, cLo, cHi, t0, t1);
+
+  const IsoTraversalData& an = *rs.nodes;
+  const int32_t slot = an.blockSlot[size_t(leaf.x + an.blockDims.x * (leaf.y + an.blockDims.y * leaf.z))];
+  if (!an.blockReady[size_t(slot)].load(std::memory_order_acquire)) computeBlockBits<T>(rs, leaf, slot);
+  const uint32_t box = an.blockBox[size_t(slot)].load(std::memory_order_relaxed);
+  if (box == 0) return false;
+  const Vec3l lo{cLo.x + (box & 15), cLo.y + ((box >> 4) & 15), cLo.z + ((box >> 8) & 15)};
+  const Vec3l hi{cLo.x + ((box >> 12) & 15), cLo.y + ((box >> 16) & 15), cLo.z + ((box >> 20) & 15)};
+  double ta = t0, tb = t1;
+  for (int a = 0; a < 3; ++a) {
+    if (!rs.moves[a]) {
+      // The walk's cell on this axis is floor(o) clamped to the leaf (a ray on the volume's
+      // far face walks the last cell): the ray meets the box iff that cell is inside it.
+      const int64_t c = int64_t(std::min(std::max(std::floor(rs.o[a]), double(cLo[a])), double(cHi[a] - 1)));
+      if (c < lo[a] || c >= hi[a]) return false;
+      continue;
+    }
+    double tl = (double(lo[a]) - rs.o[a]) * rs.invd[a], th = (double(hi[a]) - rs.o[a]) * rs.invd[a];
+    if (rs.step[a] < 0) std::swap(tl, th);
+    ta = std::max(ta, tl);
+    tb = std::min(tb, th);
+  }
+  if (!(ta < tb)) return false;
+  return walkCells<T>(rs, lo, hi, ta, tb);
 }
 
 // The cell-level DDA: the generic dda() written out with scalar crossings (it runs for
@@ -380,7 +425,7 @@ bool IsoTracer::walkCells(RayState& rs, const Vec3l& lo, const Vec3l& hi, double
   double tz = mz ? (double(iz + oz) - oz0) * ivz : kInf;
 
   // Block bits of the current 8³ block (a leaf is one block except the last along an axis).
-  const ActiveNodes* an = rs.nodes;
+  const IsoTraversalData* an = rs.nodes;
   int64_t blockKey = -1;
   const std::atomic<uint64_t>* bits = nullptr;
   double t = t0;
@@ -403,7 +448,7 @@ bool IsoTracer::walkCells(RayState& rs, const Vec3l& lo, const Vec3l& hi, double
         candidate = (bits[bit >> 6].load(std::memory_order_relaxed) >> (bit & 63)) & 1;
         if (!candidate) ++rs.stats->cellsSkipped;
       }
-      if (candidate && visitCell<T>(rs, {ix, iy, iz}, t, tc, an == nullptr)) return true;
+      if (candidate && visitCell<T>(rs, {ix, iy, iz}, t, tc, an == nullptr, an != nullptr)) return true;
     }
     // Step along the axis of the nearest crossing (ties: x, then y, then z).
     if (tx <= ty && tx <= tz) {
@@ -463,23 +508,32 @@ void IsoTracer::computeBlockBits(RayState& rs, const Vec3l& block, int32_t slot)
   const BrickView v = source_->brick(timestep_, {lo.x >> brickShift_, lo.y >> brickShift_, lo.z >> brickShift_});
   const bool checkFinite = rs.grid->hasNonFinite();
   uint64_t words[8] = {};
+  uint32_t bl[3] = {8, 8, 8}, bh[3] = {0, 0, 0};
   for (int64_t z = lo.z; z < hi.z; ++z)
     for (int64_t y = lo.y; y < hi.y; ++y)
       for (int64_t x = lo.x; x < hi.x; ++x) {
         float mn, mx;
         if (cornersMayHit(loadCorners<T>(v, {x, y, z}), checkFinite, mn, mx)) {
-          const int bit = int((x - lo.x) + 8 * ((y - lo.y) + 8 * (z - lo.z)));
+          const uint32_t off[3] = {uint32_t(x - lo.x), uint32_t(y - lo.y), uint32_t(z - lo.z)};
+          const int bit = int(off[0] + 8 * (off[1] + 8 * off[2]));
           words[bit >> 6] |= uint64_t(1) << (bit & 63);
+          for (int a = 0; a < 3; ++a) {
+            bl[a] = std::min(bl[a], off[a]);
+            bh[a] = std::max(bh[a], off[a] + 1);
+          }
         }
       }
+  const uint32_t box =
+      bh[0] == 0 ? 0u : (bl[0] | bl[1] << 4 | bl[2] << 8 | bh[0] << 12 | bh[1] << 16 | bh[2] << 20);
   // Racing threads compute identical words; the release store publishes them.
   auto* bits = &rs.nodes->blockBits[size_t(slot) * 8];
   for (int i = 0; i < 8; ++i) bits[i].store(words[i], std::memory_order_relaxed);
+  rs.nodes->blockBox[size_t(slot)].store(box, std::memory_order_relaxed);
   rs.nodes->blockReady[size_t(slot)].store(1, std::memory_order_release);
 }
 
 template <class T>
-bool IsoTracer::visitCell(RayState& rs, const Vec3l& c, double t0, double t1, bool countVisit) const {
+bool IsoTracer::visitCell(RayState& rs, const Vec3l& c, double t0, double t1, bool countVisit, bool bitSet) const {
   if (countVisit) ++rs.stats->cellsVisited;
   const Vec3l b{c.x >> brickShift_, c.y >> brickShift_, c.z >> brickShift_};
   if (b != rs.brick) {
@@ -490,8 +544,9 @@ bool IsoTracer::visitCell(RayState& rs, const Vec3l& c, double t0, double t1, bo
 
   // Corner range; a cell with a non-finite corner is never intersected (defined behaviour).
   // The finiteness test is skipped when the grid knows the volume holds no such value.
-  float mn, mx;
-  if (!cornersMayHit(cc, !rs.grid || rs.grid->hasNonFinite(), mn, mx)) {
+  // With a single iso-value a set block bit already is this test's answer.
+  float mn = -std::numeric_limits<float>::infinity(), mx = std::numeric_limits<float>::infinity();
+  if (!(bitSet && isoCount_ == 1) && !cornersMayHit(cc, !rs.grid || rs.grid->hasNonFinite(), mn, mx)) {
     ++rs.stats->cellsSkipped;
     return false;
   }
@@ -561,6 +616,7 @@ Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& sou
   topt.method = scene.isoMethod;
   topt.useHierarchy = options.useHierarchy;
   topt.computeNormals = scene.shading;  // no gradients without shading
+  topt.cache = options.cache;
   auto tracer = IsoTracer::create(source, scene.timestep, isoValues, topt);
   if (!tracer) return tracer.error();
 

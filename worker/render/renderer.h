@@ -27,10 +27,48 @@ struct IsoHit {
   Vec3d normal{0, 0, 0};  // world space, unit, facing the ray (only when normals are requested)
 };
 
+// Per-node flags "the range may contain an iso-value", all levels, derived from the grid on
+// the first ray that needs them (a byte load per node test instead of a range compare).
+// Also, per leaf, the chessboard distance (in leaves, capped at 255) to the nearest active
+// leaf: a ray in a leaf at distance k ≥ 2 leaps out of the cube of 2k−1 leaves around it,
+// all of them inactive, in one step (proximity clouds, Cohen & Sheffer 1994).
+//
+// Inside active leaves, cells are tested through a bit per cell ("the corner range may
+// contain an iso-value", exactly the test visitCell makes), kept per aligned block of 8³
+// cells and computed the first time a ray enters the block: a rejected cell then costs a
+// bit test instead of eight voxel loads.
+struct IsoTraversalData {
+  std::once_flag once;
+  std::vector<std::vector<uint8_t>> levels;
+  std::vector<uint8_t> leafDistance;
+  Vec3l blockDims{0, 0, 0};
+  std::vector<int32_t> blockSlot;                   // per block: slot in blockBits, −1 if inactive
+  std::unique_ptr<std::atomic<uint8_t>[]> blockReady;  // per slot
+  std::unique_ptr<std::atomic<uint64_t>[]> blockBits;  // 8 words per slot
+  // Per slot, the box of its set cells as offsets in the block, packed lo.xyz | hi.xyz << 12
+  // (4 bits each, hi exclusive; 0 when no bit is set); written before blockReady.
+  std::unique_ptr<std::atomic<uint32_t>[]> blockBox;
+};
+
+// Keeps the IsoTraversalData of the last (source, time step, iso-values) between frames, so a
+// camera move reuses it and only a new iso-value or time step derives it again. Thread-safe.
+class TraversalCache {
+ public:
+  std::shared_ptr<IsoTraversalData> get(const BrickSource* source, int64_t timestep, const std::vector<float>& iso);
+
+ private:
+  std::mutex mutex_;
+  const BrickSource* source_ = nullptr;
+  int64_t timestep_ = -1;
+  std::vector<float> iso_;
+  std::shared_ptr<IsoTraversalData> data_;
+};
+
 struct TracerOptions {
   IsoMethod method = IsoMethod::kMarmitt;
   bool useHierarchy = true;  // false: walk every cell along the ray (the brute-force reference)
   bool computeNormals = true;
+  TraversalCache* cache = nullptr;  // optional: reuse derived traversal data across frames
 };
 
 // Traces rays against the iso-surfaces of one time step. Immutable after construction and
@@ -53,37 +91,20 @@ class IsoTracer {
   template <class T>
   bool walkLeaves(RayState& rs, const Vec3l& lo, const Vec3l& hi, double t0, double t1) const;
   template <class T>
+  bool visitActiveLeaf(RayState& rs, const Vec3l& leaf, double t0, double t1) const;
+  template <class T>
   bool walkCells(RayState& rs, const Vec3l& lo, const Vec3l& hi, double t0, double t1) const;
   template <class T>
-  bool visitCell(RayState& rs, const Vec3l& c, double t0, double t1, bool countVisit) const;
+  bool visitCell(RayState& rs, const Vec3l& c, double t0, double t1, bool countVisit, bool bitSet) const;
   template <class T>
   bool walk(RayState& rs) const;
   template <class T>
   void computeBlockBits(RayState& rs, const Vec3l& block, int32_t slot) const;
   bool cornersMayHit(const CellCorners& cc, bool checkFinite, float& mn, float& mx) const;
 
-  // Per-node flags "the range may contain an iso-value", all levels, derived from the grid on
-  // the first ray that needs them (a byte load per node test instead of a range compare).
-  // Also, per leaf, the chessboard distance (in leaves, capped at 255) to the nearest active
-  // leaf: a ray in a leaf at distance k ≥ 2 leaps out of the cube of 2k−1 leaves around it,
-  // all of them inactive, in one step (proximity clouds, Cohen & Sheffer 1994).
-  //
-  // Inside active leaves, cells are tested through a bit per cell ("the corner range may
-  // contain an iso-value", exactly the test visitCell makes), kept per aligned block of 8³
-  // cells and computed the first time a ray enters the block: a rejected cell then costs a
-  // bit test instead of eight voxel loads.
-  struct ActiveNodes {
-    std::once_flag once;
-    std::vector<std::vector<uint8_t>> levels;
-    std::vector<uint8_t> leafDistance;
-    Vec3l blockDims{0, 0, 0};
-    std::vector<int32_t> blockSlot;                   // per block: slot in blockBits, −1 if inactive
-    std::unique_ptr<std::atomic<uint8_t>[]> blockReady;  // per slot
-    std::unique_ptr<std::atomic<uint64_t>[]> blockBits;  // 8 words per slot
-  };
-  const ActiveNodes& activeNodes(const MinMaxGrid& grid) const;
+  const IsoTraversalData& activeNodes(const MinMaxGrid& grid) const;
 
-  std::shared_ptr<ActiveNodes> active_;
+  std::shared_ptr<IsoTraversalData> active_;
   BrickSource* source_ = nullptr;
   BrickType brickType_ = BrickType::kFloat32;
   int64_t timestep_ = 0;
@@ -102,6 +123,7 @@ class IsoTracer {
 struct FrameOptions {
   int tileSize = 16;
   bool useHierarchy = true;
+  TraversalCache* cache = nullptr;  // optional, kept by the caller across frames
 };
 
 struct FrameResult {
