@@ -33,3 +33,28 @@ brickray_add_test_binary(brickray_golden_tests golden golden brickray_render)
 if(BRICKRAY_BUILD_BENCHMARKS)
   add_subdirectory(bench)
 endif()
+
+# The CLI as a user meets it: exit status and messages for good and bad input.
+set(BRICKRAY_CLI_TMP ${CMAKE_BINARY_DIR}/cli-test)
+file(MAKE_DIRECTORY ${BRICKRAY_CLI_TMP})
+file(WRITE ${BRICKRAY_CLI_TMP}/ml.json
+  "{\"volume\":{\"path\":\"procedural:marschner-lobb:41\"},\"camera\":{\"eye\":[2.6,-1.9,2.2],\"lookAt\":[0,0,0],\"up\":[0,0,1]},\"image\":{\"width\":64,\"height\":48},\"render\":{\"iso\":{\"values\":[0.5]}}}")
+file(WRITE ${BRICKRAY_CLI_TMP}/bad_json.json "{\"volume\": {\"path\": \"x.raw\"},, }")
+file(WRITE ${BRICKRAY_CLI_TMP}/unknown_key.json
+  "{\"volume\":{\"path\":\"procedural:sphere:8\"},\"camera\":{\"eye\":[3,0,0],\"lookAt\":[0,0,0]},\"render\":{\"iso\":{\"values\":[0.5],\"colour\":[1,0,0]}}}")
+file(WRITE ${BRICKRAY_CLI_TMP}/missing_volume.json
+  "{\"volume\":{\"path\":\"no_such_volume.nhdr\"},\"camera\":{\"eye\":[3,0,0],\"lookAt\":[0,0,0]},\"render\":{\"iso\":{\"values\":[0.5]}}}")
+add_test(NAME Cli.RenderWritesPngExrAndStats
+  COMMAND brickray render ${BRICKRAY_CLI_TMP}/ml.json -o ${BRICKRAY_CLI_TMP}/ml.png --exr ${BRICKRAY_CLI_TMP}/ml.exr --stats --threads 2)
+set_tests_properties(Cli.RenderWritesPngExrAndStats PROPERTIES LABELS unit
+  PASS_REGULAR_EXPRESSION "wrote .*ml\\.png.*min/max grid for time step 0: 2 level.*rays +3072 cast")
+add_test(NAME Cli.BadJsonNamesFileAndPosition COMMAND brickray render ${BRICKRAY_CLI_TMP}/bad_json.json -o ${BRICKRAY_CLI_TMP}/x.png)
+set_tests_properties(Cli.BadJsonNamesFileAndPosition PROPERTIES LABELS unit
+  PASS_REGULAR_EXPRESSION "error: .*bad_json\\.json.*line 1")
+add_test(NAME Cli.UnknownKeyIsNamed COMMAND brickray render ${BRICKRAY_CLI_TMP}/unknown_key.json -o ${BRICKRAY_CLI_TMP}/x.png)
+set_tests_properties(Cli.UnknownKeyIsNamed PROPERTIES LABELS unit PASS_REGULAR_EXPRESSION "render\\.iso\\.colour")
+add_test(NAME Cli.MissingVolumeIsNamed COMMAND brickray render ${BRICKRAY_CLI_TMP}/missing_volume.json -o ${BRICKRAY_CLI_TMP}/x.png)
+set_tests_properties(Cli.MissingVolumeIsNamed PROPERTIES LABELS unit PASS_REGULAR_EXPRESSION "no_such_volume\\.nhdr.*not found")
+add_test(NAME Cli.ErrorsExitWithStatusOne
+  COMMAND sh -c "$<TARGET_FILE:brickray> render ${BRICKRAY_CLI_TMP}/missing_volume.json -o ${BRICKRAY_CLI_TMP}/x.png; test $? -eq 1")
+set_tests_properties(Cli.ErrorsExitWithStatusOne PROPERTIES LABELS unit)
