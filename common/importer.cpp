@@ -40,6 +40,16 @@ Result<Volume> loadProcedural(const std::string& spec) {
 
 }  // namespace
 
+Result<Volume> guardedRead(const char* format, const std::string& path, const std::function<Result<Volume>()>& read) {
+  try {
+    return read();
+  } catch (const std::bad_alloc&) {
+    return Error{ErrorCode::kResourceExhausted, std::string("out of memory while reading ") + format + " file '" + path + "'"};
+  } catch (const std::exception& e) {
+    return internalError(std::string("reading ") + format + " file '" + path + "': " + e.what());
+  }
+}
+
 Result<Volume> loadVolume(const std::string& path, const ImportOptions& options) {
   namespace fs = std::filesystem;
   if (path.rfind("procedural:", 0) == 0) return loadProcedural(path);

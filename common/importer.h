@@ -3,6 +3,7 @@
 // none throws or exits.
 #pragma once
 
+#include <functional>
 #include <memory>
 #include <optional>
 #include <string>
@@ -29,6 +30,10 @@ class Importer {
   virtual bool canRead(const std::string& path) const = 0;
   virtual Result<Volume> read(const std::string& path, const ImportOptions& options) const = 0;
 };
+
+// Runs an importer's read, turning an escaping exception (bad_alloc, or one from a library)
+// into an Error naming the format and the file: importers never throw.
+Result<Volume> guardedRead(const char* format, const std::string& path, const std::function<Result<Volume>()>& read);
 
 std::unique_ptr<Importer> makeRawImporter();
 std::unique_ptr<Importer> makeNrrdImporter();   // teem

@@ -209,32 +209,10 @@ void convert(const void* data, size_t first, size_t count, bool scale, double sl
 
 void convertAny(VoxelType type, const void* data, size_t first, size_t count, bool scale, double slope, double inter,
                 float* dst) {
-  switch (type) {
-    case VoxelType::kUInt8:
-      convert<uint8_t>(data, first, count, scale, slope, inter, dst);
-      break;
-    case VoxelType::kInt8:
-      convert<int8_t>(data, first, count, scale, slope, inter, dst);
-      break;
-    case VoxelType::kUInt16:
-      convert<uint16_t>(data, first, count, scale, slope, inter, dst);
-      break;
-    case VoxelType::kInt16:
-      convert<int16_t>(data, first, count, scale, slope, inter, dst);
-      break;
-    case VoxelType::kUInt32:
-      convert<uint32_t>(data, first, count, scale, slope, inter, dst);
-      break;
-    case VoxelType::kInt32:
-      convert<int32_t>(data, first, count, scale, slope, inter, dst);
-      break;
-    case VoxelType::kFloat32:
-      convert<float>(data, first, count, scale, slope, inter, dst);
-      break;
-    case VoxelType::kFloat64:
-      convert<double>(data, first, count, scale, slope, inter, dst);
-      break;
-  }
+  dispatchVoxelType(type, [&](auto tag) {
+    using T = decltype(tag);
+    convert<T>(data, first, count, scale, slope, inter, dst);
+  });
 }
 
 class NiftiImporter final : public Importer {
@@ -248,13 +226,7 @@ class NiftiImporter final : public Importer {
 
   Result<Volume> read(const std::string& path,
                       const ImportOptions& /*options: the header says it all*/) const override {
-    try {
-      return readImpl(path);
-    } catch (const std::bad_alloc&) {
-      return Error{ErrorCode::kResourceExhausted, "out of memory while reading NIfTI file '" + path + "'"};
-    } catch (const std::exception& e) {
-      return internalError("reading NIfTI file '" + path + "': " + e.what());
-    }
+    return guardedRead("NIfTI", path, [&] { return readImpl(path); });
   }
 
  private:

@@ -108,32 +108,10 @@ void gather(const void* data, size_t first, size_t stride, size_t count, float* 
 }
 
 void gatherAny(VoxelType type, const void* data, size_t first, size_t stride, size_t count, float* dst) {
-  switch (type) {
-    case VoxelType::kUInt8:
-      gather<uint8_t>(data, first, stride, count, dst);
-      break;
-    case VoxelType::kInt8:
-      gather<int8_t>(data, first, stride, count, dst);
-      break;
-    case VoxelType::kUInt16:
-      gather<uint16_t>(data, first, stride, count, dst);
-      break;
-    case VoxelType::kInt16:
-      gather<int16_t>(data, first, stride, count, dst);
-      break;
-    case VoxelType::kUInt32:
-      gather<uint32_t>(data, first, stride, count, dst);
-      break;
-    case VoxelType::kInt32:
-      gather<int32_t>(data, first, stride, count, dst);
-      break;
-    case VoxelType::kFloat32:
-      gather<float>(data, first, stride, count, dst);
-      break;
-    case VoxelType::kFloat64:
-      gather<double>(data, first, stride, count, dst);
-      break;
-  }
+  dispatchVoxelType(type, [&](auto tag) {
+    using T = decltype(tag);
+    gather<T>(data, first, stride, count, dst);
+  });
 }
 
 class NrrdImporter final : public Importer {
@@ -147,13 +125,7 @@ class NrrdImporter final : public Importer {
 
   Result<Volume> read(const std::string& path,
                       const ImportOptions& /*options: NRRD headers say it all*/) const override {
-    try {
-      return readImpl(path);
-    } catch (const std::bad_alloc&) {
-      return Error{ErrorCode::kResourceExhausted, "out of memory while reading NRRD file '" + path + "'"};
-    } catch (const std::exception& e) {
-      return internalError("reading NRRD file '" + path + "': " + e.what());
-    }
+    return guardedRead("NRRD", path, [&] { return readImpl(path); });
   }
 
  private:

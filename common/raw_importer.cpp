@@ -107,32 +107,10 @@ void convertStep(const uint8_t* bytes, size_t count, bool swap, float* dst) {
 }
 
 void convertAny(VoxelType type, const uint8_t* bytes, size_t count, bool swap, float* dst) {
-  switch (type) {
-    case VoxelType::kUInt8:
-      convertStep<uint8_t>(bytes, count, false, dst);
-      break;
-    case VoxelType::kInt8:
-      convertStep<int8_t>(bytes, count, false, dst);
-      break;
-    case VoxelType::kUInt16:
-      convertStep<uint16_t>(bytes, count, swap, dst);
-      break;
-    case VoxelType::kInt16:
-      convertStep<int16_t>(bytes, count, swap, dst);
-      break;
-    case VoxelType::kUInt32:
-      convertStep<uint32_t>(bytes, count, swap, dst);
-      break;
-    case VoxelType::kInt32:
-      convertStep<int32_t>(bytes, count, swap, dst);
-      break;
-    case VoxelType::kFloat32:
-      convertStep<float>(bytes, count, swap, dst);
-      break;
-    case VoxelType::kFloat64:
-      convertStep<double>(bytes, count, swap, dst);
-      break;
-  }
+  dispatchVoxelType(type, [&](auto tag) {
+    using T = decltype(tag);
+    convertStep<T>(bytes, count, swap && sizeof(T) > 1, dst);
+  });
 }
 
 std::string dimsString(const Vec3l& d) {
@@ -149,13 +127,7 @@ class RawImporter final : public Importer {
   }
 
   Result<Volume> read(const std::string& path, const ImportOptions& options) const override {
-    try {
-      return readImpl(path, options);
-    } catch (const std::bad_alloc&) {
-      return Error{ErrorCode::kResourceExhausted, "out of memory while reading raw file '" + path + "'"};
-    } catch (const std::exception& e) {
-      return internalError("reading raw file '" + path + "': " + e.what());
-    }
+    return guardedRead("raw", path, [&] { return readImpl(path, options); });
   }
 
  private:

@@ -23,6 +23,23 @@ const char* voxelTypeName(VoxelType type);  // "uint8", "int16", "float32", ...
 // Parses the names voxelTypeName returns plus common aliases (uchar, short, float, double, ...).
 Result<VoxelType> parseVoxelType(const std::string& name);
 
+// Calls f with a value-initialised T of the C++ type that stores `type` (uint8_t, …, double):
+// the one switch over voxel types, for code that converts or reads typed voxel data.
+template <class F>
+decltype(auto) dispatchVoxelType(VoxelType type, F&& f) {
+  switch (type) {
+    case VoxelType::kUInt8: return f(uint8_t{});
+    case VoxelType::kInt8: return f(int8_t{});
+    case VoxelType::kUInt16: return f(uint16_t{});
+    case VoxelType::kInt16: return f(int16_t{});
+    case VoxelType::kUInt32: return f(uint32_t{});
+    case VoxelType::kInt32: return f(int32_t{});
+    case VoxelType::kFloat32: return f(float{});
+    case VoxelType::kFloat64: break;
+  }
+  return f(double{});
+}
+
 struct VolumeInfo {
   Vec3l dims{0, 0, 0};  // voxels along i, j, k
   int64_t timesteps = 1;
