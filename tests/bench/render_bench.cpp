@@ -1,12 +1,14 @@
 // brickray_render_bench: figures of the iso-surface render core (Google Benchmark).
 //
-//   render/VOLUME/METHOD/threads:N   primary rays per second of a 512x512 frame (items_per_second;
+//   render/VOLUME/METHOD/threads:N   primary rays per second of a 512x512 frame, steady state of
+//                                    a moving camera (iso-derived data reused; items_per_second;
 //                                    counter Mrays/s/thread = rays / s / N, hit_share = share of
 //                                    rays that hit the surface)
 //   grid_build/VOLUME/threads:N      MinMaxGrid::build over the whole time step (counters
 //                                    grid_bytes, grid_share_% = grid bytes / voxel bytes · 100)
 //   iso_change/VOLUME/threads:N      from a new iso-value to a finished 512x512 frame: a new
-//                                    IsoTracer (inside renderFrame) on the already built grid;
+//                                    IsoTracer (inside renderFrame) on the already built grid,
+//                                    deriving its per-iso traversal data anew;
 //                                    one iteration visits four values in turn (counter time/change
 //                                    = seconds per change and frame)
 //
@@ -129,9 +131,15 @@ Subject& marschnerLobb() {
   return s;
 }
 
-Result<render::FrameResult> renderIn(tbb::task_arena& arena, const Scene& scene, render::BrickSource& source) {
+// Frames of one benchmark share a TraversalCache, as the frames of a session do: the render
+// benchmark measures the steady state of a moving camera (iso-derived data reused), and each
+// step of the iso-change benchmark pays for deriving it anew.
+Result<render::FrameResult> renderIn(tbb::task_arena& arena, const Scene& scene, render::BrickSource& source,
+                                     render::TraversalCache& cache) {
   Result<render::FrameResult> frame = Error{};
-  arena.execute([&] { frame = render::renderFrame(scene, source, render::FrameOptions{}); });
+  render::FrameOptions options;
+  options.cache = &cache;
+  arena.execute([&] { frame = render::renderFrame(scene, source, options); });
   return frame;
 }
 
@@ -144,9 +152,10 @@ void renderBench(benchmark::State& state, Subject& (*subject)(), IsoMethod metho
   Scene scene = s.scene;
   scene.isoMethod = method;
   tbb::task_arena arena(threads);
+  render::TraversalCache cache;
   render::RenderStats stats;
   for (auto _ : state) {
-    auto frame = renderIn(arena, scene, *s.source);
+    auto frame = renderIn(arena, scene, *s.source, cache);
     if (!frame) {
       state.SkipWithError(frame.error().message.c_str());
       return;
@@ -191,11 +200,12 @@ void isoChangeBench(benchmark::State& state, Subject& (*subject)(), int threads)
   }
   Scene scene = s.scene;
   tbb::task_arena arena(threads);
+  render::TraversalCache cache;
   // One iteration changes the value to each of the cycle in turn, so every run sees them all.
   for (auto _ : state) {
     for (double iso : s.isoCycle) {
       scene.iso[0].value = iso;                        // the change ...
-      auto frame = renderIn(arena, scene, *s.source);  // ... to a finished frame
+      auto frame = renderIn(arena, scene, *s.source, cache);  // ... to a finished frame
       if (!frame) {
         state.SkipWithError(frame.error().message.c_str());
         return;
@@ -265,7 +275,8 @@ int writeViews(const std::string& dir) {
       status = 1;
       continue;
     }
-    auto frame = renderIn(arena, s->scene, *s->source);
+    render::TraversalCache cache;
+    auto frame = renderIn(arena, s->scene, *s->source, cache);
     if (!frame) {
       std::fprintf(stderr, "%s: %s\n", s->name.c_str(), frame.error().message.c_str());
       status = 1;
