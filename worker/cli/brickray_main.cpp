@@ -146,6 +146,18 @@ int runInfo(const std::string& path) {
   const Vec3d sp = info.spacing();
   std::printf("spacing     %g %g %g%s\n", sp.x, sp.y, sp.z, info.axisAligned() ? "" : " (oblique axes)");
   std::printf("origin      %g %g %g\n", info.origin.x, info.origin.y, info.origin.z);
+  // World-space box of the voxel centres (the corners of the index box mapped by the axes).
+  Vec3d lo{1e300, 1e300, 1e300}, hi{-1e300, -1e300, -1e300};
+  for (int c = 0; c < 8; ++c) {
+    const Vec3d ijk{c & 1 ? double(info.dims.x - 1) : 0.0, c & 2 ? double(info.dims.y - 1) : 0.0,
+                    c & 4 ? double(info.dims.z - 1) : 0.0};
+    const Vec3d w = info.indexToWorld(ijk);
+    lo = vmin(lo, w);
+    hi = vmax(hi, w);
+  }
+  const Vec3d centre = (lo + hi) * 0.5;
+  std::printf("bounds      %g %g %g .. %g %g %g (world), centre %g %g %g\n", lo.x, lo.y, lo.z, hi.x, hi.y, hi.z,
+              centre.x, centre.y, centre.z);
   for (int64_t t = 0; t < info.timesteps; ++t) {
     const MinMaxGrid g = MinMaxGrid::build(volume->step(t).data(), info.dims);
     std::printf("range[%lld]   %g .. %g (finite values)\n", (long long)t, g.valueMin(), g.valueMax());
