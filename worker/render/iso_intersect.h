@@ -69,15 +69,6 @@ inline Vec3f cellGradient(const CellCorners& c, const Vec3f& p) {
   return {gx, gy, gz};
 }
 
-// Value of the trilinear interpolant at local point p.
-inline double cellValue(const CellCorners& c, const Vec3d& p) {
-  const float* v = c.v;
-  auto lerp = [](double a, double b, double t) { return a + (b - a) * t; };
-  const double x00 = lerp(v[0], v[1], p.x), x10 = lerp(v[2], v[3], p.x);
-  const double x01 = lerp(v[4], v[5], p.x), x11 = lerp(v[6], v[7], p.x);
-  return lerp(lerp(x00, x10, p.y), lerp(x01, x11, p.y), p.z);
-}
-
 // Regula falsi with the Illinois modification on a bracket [s0, s1] with f(s0)·f(s1) < 0.
 template <class T>
 inline T refineRoot(const T coef[4], T s0, T f0, T s1, T f1, T tol, int maxIter) {

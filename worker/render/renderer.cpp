@@ -154,9 +154,10 @@ Result<IsoTracer> IsoTracer::create(BrickSource& source, int64_t timestep, const
 std::shared_ptr<IsoTraversalData> TraversalCache::get(const BrickSource* source, int64_t timestep,
                                                        const std::vector<float>& iso) {
   std::lock_guard<std::mutex> lock(mutex_);
-  if (!data_ || source != source_ || timestep != timestep_ || iso != iso_) {
+  if (!data_ || source != source_ || source->info().dims != dims_ || timestep != timestep_ || iso != iso_) {
     data_ = std::make_shared<IsoTraversalData>();
     source_ = source;
+    dims_ = source->info().dims;
     timestep_ = timestep;
     iso_ = iso;
   }

@@ -52,6 +52,8 @@ struct IsoTraversalData {
 
 // Keeps the IsoTraversalData of the last (source, time step, iso-values) between frames, so a
 // camera move reuses it and only a new iso-value or time step derives it again. Thread-safe.
+// Keep one cache per BrickSource and drop it with its source: the source is recognised by its
+// address (and its dimensions, as a guard), so a new source at a freed address would alias.
 class TraversalCache {
  public:
   std::shared_ptr<IsoTraversalData> get(const BrickSource* source, int64_t timestep, const std::vector<float>& iso);
@@ -59,6 +61,7 @@ class TraversalCache {
  private:
   std::mutex mutex_;
   const BrickSource* source_ = nullptr;
+  Vec3l dims_{0, 0, 0};
   int64_t timestep_ = -1;
   std::vector<float> iso_;
   std::shared_ptr<IsoTraversalData> data_;
