@@ -35,6 +35,11 @@ class Camera {
   const Vec3d& forward() const { return f_; }
   const Vec3d& right() const { return r_; }
   const Vec3d& upVector() const { return u_; }
+  // tan(fovy/2) (perspective) or height/2 (orthographic), and width/height.
+  double halfHeight() const { return halfH_; }
+  double aspect() const { return aspect_; }
+  int width() const { return width_; }
+  int height() const { return height_; }
 
  private:
   CameraDesc desc_;

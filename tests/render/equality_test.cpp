@@ -9,6 +9,7 @@
 #include <numeric>
 #include <random>
 
+#include "common/camera.h"
 #include "common/importer.h"
 #include "common/procedural.h"
 #include "tests/support/test_support.h"
@@ -141,6 +142,50 @@ TEST(EqualityTest, HierarchySkipsWorkButNotHits) {
   EXPECT_GT(a->stats.nodesSkipped, 0);
   EXPECT_LT(a->stats.cellsVisited, b->stats.cellsVisited);
   EXPECT_EQ(b->stats.nodesVisited, 0);
+}
+
+// The per-pixel start bounds never exceed the first hit of the brute-force walk, and a pixel
+// they cull has no hit; checked for perspective, orthographic and a camera inside the volume.
+TEST(EqualityTest, StartBoundsAreConservative) {
+  auto vol = mlVolume(41);
+  InMemoryBrickSource src(vol);
+  std::vector<Scene> scenes;
+  scenes.push_back(makeScene(vol->info(), 0.5, IsoMethod::kMarmitt, 96, 72));
+  Scene ortho = scenes.back();
+  ortho.camera.type = CameraDesc::Type::kOrthographic;
+  ortho.camera.height = 2.5;
+  scenes.push_back(ortho);
+  Scene inside = scenes.back();
+  inside.camera.type = CameraDesc::Type::kPerspective;
+  inside.camera.eye = {0.1, -0.2, 0.3};
+  inside.camera.lookAt = {1, 1, -1};
+  inside.camera.fovy = 100;
+  scenes.push_back(inside);
+  for (size_t i = 0; i < scenes.size(); ++i) {
+    const Scene& s = scenes[i];
+    auto tracer = render::IsoTracer::create(src, 0, {0.5}, {});
+    auto cam = Camera::create(s.camera, s.width, s.height);
+    ASSERT_TRUE(tracer.ok() && cam.ok());
+    ASSERT_TRUE(tracer->volumeInView(*cam));
+    const std::vector<float> bounds = tracer->startBounds(*cam);
+    const Image brute = render(s, src, 16, 2, false);
+    int culled = 0, hits = 0;
+    for (int y = 0; y < s.height; ++y)
+      for (int x = 0; x < s.width; ++x) {
+        const float b = bounds[size_t(y * s.width + x)];
+        const float d = brute.depthAt(x, y);
+        if (std::isinf(b)) ++culled;
+        if (std::isfinite(d)) {
+          ++hits;
+          ASSERT_LE(b, d) << "scene " << i << " pixel " << x << "," << y;
+        }
+      }
+    EXPECT_GT(hits, 100) << "scene " << i;
+    if (i < 2) {
+      EXPECT_GT(culled, 0) << "scene " << i;  // views from outside cull some pixels
+    }
+    EXPECT_TRUE(bitEqual(render(s, src, 16, 2, true), brute)) << "scene " << i;
+  }
 }
 
 TEST(EqualityTest, GridIsBuiltOnlyWhenARayNeedsIt) {

@@ -117,8 +117,8 @@ int runRender(const RenderArgs& a) {
       std::printf("built       no min/max grid (%s)\n", a.noHierarchy ? "--no-hierarchy" : "no ray entered the volume");
     }
     std::printf("            no Embree device (the scene has no surfaces); no transfer-function tables (iso only)\n");
-    std::printf("rays        %lld cast, %lld entered the volume, %lld hit\n", (long long)s.raysCast,
-                (long long)s.raysEnteringVolume, (long long)s.raysHit);
+    std::printf("rays        %lld cast, %lld culled by the active leaves' projection, %lld entered the volume, %lld hit\n",
+                (long long)s.raysCast, (long long)s.raysCulled, (long long)s.raysEnteringVolume, (long long)s.raysHit);
     std::printf("nodes       %lld visited, %lld skipped\n", (long long)s.nodesVisited, (long long)s.nodesSkipped);
     std::printf("cells       %lld visited, %lld skipped by corner range, %lld intersected\n", (long long)s.cellsVisited,
                 (long long)s.cellsSkipped, (long long)s.cellsIntersected);

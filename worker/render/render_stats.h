@@ -7,6 +7,7 @@ namespace brickray::render {
 
 struct RenderStats {
   int64_t raysCast = 0;        // primary rays generated
+  int64_t raysCulled = 0;     // rays whose pixel no active leaf projects onto: no traversal
   int64_t raysEnteringVolume = 0;
   int64_t raysHit = 0;
   int64_t nodesVisited = 0;    // hierarchy nodes (all levels, leaves included) whose range was tested
@@ -17,6 +18,7 @@ struct RenderStats {
 
   RenderStats& operator+=(const RenderStats& o) {
     raysCast += o.raysCast;
+    raysCulled += o.raysCulled;
     raysEnteringVolume += o.raysEnteringVolume;
     raysHit += o.raysHit;
     nodesVisited += o.nodesVisited;

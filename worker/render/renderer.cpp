@@ -26,6 +26,7 @@ struct IsoTracer::RayState {
   bool moves[3];
   int step[3];
   double tEnd;   // exit of the volume box, in the shifted parameter
+  double tBegin = 0.0;  // where the walk starts, in the shifted parameter (a hit lies beyond)
   const MinMaxGrid* grid = nullptr;
   const std::vector<std::vector<uint8_t>>* active = nullptr;
   const uint8_t* leafDistance = nullptr;
@@ -200,10 +201,15 @@ const IsoTraversalData& IsoTracer::activeNodes(const MinMaxGrid& g) const {
   return *active_;
 }
 
-IsoHit IsoTracer::trace(const Ray& ray, RenderStats& stats) const {
+IsoHit IsoTracer::trace(const Ray& ray, RenderStats& stats, double tMin) const {
   IsoHit out;
   ++stats.raysCast;
   if (cellDims_.x == 0 || cellDims_.y == 0 || cellDims_.z == 0) return out;
+  if (!options_.useHierarchy) tMin = 0.0;  // the reference walk takes no hint
+  if (tMin == kInf) {
+    ++stats.raysCulled;
+    return out;
+  }
 
   // Ray in index space; t stays the world parameter.
   const Vec3d o = worldToIndex_ * (ray.org - origin_);
@@ -229,9 +235,13 @@ IsoHit IsoTracer::trace(const Ray& ray, RenderStats& stats) const {
   }
   if (!(t0 < t1) || !std::isfinite(t1)) return out;
   ++stats.raysEnteringVolume;
+  // The origin moves to the box entry whatever tMin is, so every crossing parameter (and so
+  // every cell segment) is the one the walk from the entry would compute.
   rs.o = o + d * t0;
   rs.d = d;
   rs.tEnd = t1 - t0;
+  rs.tBegin = std::max(0.0, tMin - t0);
+  if (!(rs.tBegin < rs.tEnd)) return out;
 
   bool hit = false;
   switch (brickType_) {
@@ -259,6 +269,126 @@ IsoHit IsoTracer::trace(const Ray& ray, RenderStats& stats) const {
   return out;
 }
 
+namespace {
+
+// Pixel-space projection of world points for the camera conventions of DESIGN.md.
+struct Projector {
+  const Camera& cam;
+  bool perspective;
+  Vec3d eye, f, r, u;
+  double sx, sy;  // world-to-NDC scale: 1/(halfH·aspect), 1/halfH
+
+  explicit Projector(const Camera& c)
+      : cam(c), perspective(c.desc().type == CameraDesc::Type::kPerspective), eye(c.desc().eye), f(c.forward()),
+        r(c.right()), u(c.upVector()), sx(1.0 / (c.halfHeight() * c.aspect())), sy(1.0 / c.halfHeight()) {}
+
+  // Projects the 8 corners of a world-space parallelepiped. Returns false when the ray
+  // parameter of any point of it is negative for every ray (behind the eye or image plane).
+  // full = true when the box straddles the eye plane (every pixel may see it). Otherwise
+  // [x0, x1] x [y0, y1] bounds the pixel centres whose rays may meet it, and tLow bounds the
+  // ray parameter of any of its points from below.
+  bool project(const Vec3d corners[8], double& x0, double& x1, double& y0, double& y1, double& tLow,
+               bool& full) const {
+    double zmin = kInf, zmax = -kInf;
+    x0 = y0 = kInf;
+    x1 = y1 = -kInf;
+    double zs[8];
+    for (int i = 0; i < 8; ++i) {
+      zs[i] = dot(corners[i] - eye, f);
+      zmin = std::min(zmin, zs[i]);
+      zmax = std::max(zmax, zs[i]);
+    }
+    if (zmax < 0.0) return false;
+    full = perspective && zmin <= 0.0;
+    // t ≥ dot(p − eye, f) for a perspective ray through p (|p − eye| ≥ its projection on f),
+    // t = dot(p − eye, f) for an orthographic one.
+    tLow = std::max(0.0, zmin);
+    if (full) return true;
+    for (int i = 0; i < 8; ++i) {
+      const Vec3d v = corners[i] - eye;
+      const double w = perspective ? 1.0 / zs[i] : 1.0;
+      const double nx = dot(v, r) * w * sx, ny = dot(v, u) * w * sy;
+      // Pixel-centre coordinates: px = (nx + 1)·W/2 − 0.5, py = (1 − ny)·H/2 − 0.5.
+      const double px = (nx + 1.0) * 0.5 * cam.width() - 0.5, py = (1.0 - ny) * 0.5 * cam.height() - 0.5;
+      x0 = std::min(x0, px);
+      x1 = std::max(x1, px);
+      y0 = std::min(y0, py);
+      y1 = std::max(y1, py);
+    }
+    return true;
+  }
+};
+
+}  // namespace
+
+bool IsoTracer::volumeInView(const Camera& camera) const {
+  if (cellDims_.x == 0 || cellDims_.y == 0 || cellDims_.z == 0) return false;
+  const VolumeInfo& info = source_->info();
+  Vec3d corners[8];
+  for (int c = 0; c < 8; ++c)
+    corners[c] = info.indexToWorld({c & 1 ? double(cellDims_.x) : 0.0, c & 2 ? double(cellDims_.y) : 0.0,
+                                    c & 4 ? double(cellDims_.z) : 0.0});
+  double x0, x1, y0, y1, tLow;
+  bool full;
+  if (!Projector(camera).project(corners, x0, x1, y0, y1, tLow, full)) return false;
+  return full || (x1 >= -1.0 && x0 <= camera.width() && y1 >= -1.0 && y0 <= camera.height());
+}
+
+std::vector<float> IsoTracer::startBounds(const Camera& camera) const {
+  const int W = camera.width(), H = camera.height();
+  std::vector<float> bounds(size_t(W) * size_t(H), std::numeric_limits<float>::infinity());
+  const MinMaxGrid& g = source_->grid(timestep_);
+  if (g.levelCount() == 0) return bounds;
+  const IsoTraversalData& an = activeNodes(g);
+  const VolumeInfo& info = source_->info();
+  const Projector proj(camera);
+  // Rasterised in blocks of 4x4 pixels (a block is covered when any of its pixels may be),
+  // so a close-up view where every leaf covers many pixels stays cheap.
+  constexpr int kB = 4;
+  const int bw = (W + kB - 1) / kB, bh = (H + kB - 1) / kB;
+  std::vector<float> blocks(size_t(bw) * size_t(bh), std::numeric_limits<float>::infinity());
+  const Vec3l& ld = g.levelDims(0);
+  const Vec3d sp = info.spacing();
+  const double margin = 1e-6 * std::max({sp.x, sp.y, sp.z});
+  const std::vector<uint8_t>& active = an.levels[0];
+  for (int64_t z = 0; z < ld.z; ++z)
+    for (int64_t y = 0; y < ld.y; ++y)
+      for (int64_t x = 0; x < ld.x; ++x) {
+        if (!active[size_t(x + ld.x * (y + ld.y * z))]) continue;
+        const double lo[3] = {double(g.nodeBoundary(0, 0, x)), double(g.nodeBoundary(0, 1, y)),
+                              double(g.nodeBoundary(0, 2, z))};
+        const double hi[3] = {double(g.nodeBoundary(0, 0, x + 1)), double(g.nodeBoundary(0, 1, y + 1)),
+                              double(g.nodeBoundary(0, 2, z + 1))};
+        Vec3d corners[8];
+        for (int c = 0; c < 8; ++c)
+          corners[c] = info.indexToWorld({c & 1 ? hi[0] : lo[0], c & 2 ? hi[1] : lo[1], c & 4 ? hi[2] : lo[2]});
+        double x0, x1, y0, y1, tLow;
+        bool full;
+        if (!proj.project(corners, x0, x1, y0, y1, tLow, full)) continue;
+        // Strictly before the box: the walk then enters the box's leaf at its own crossing.
+        const float t = float(std::max(0.0, tLow * (1.0 - 1e-6) - margin));
+        int bx0 = 0, bx1 = bw - 1, by0 = 0, by1 = bh - 1;
+        if (!full) {
+          // One pixel of slack around the projected corners, then to blocks.
+          const double px0 = std::floor(x0) - 1, px1 = std::ceil(x1) + 1;
+          const double py0 = std::floor(y0) - 1, py1 = std::ceil(y1) + 1;
+          if (px1 < 0 || py1 < 0 || px0 > W - 1 || py0 > H - 1) continue;
+          bx0 = int(std::max(0.0, px0)) / kB;
+          bx1 = int(std::min(double(W - 1), px1)) / kB;
+          by0 = int(std::max(0.0, py0)) / kB;
+          by1 = int(std::min(double(H - 1), py1)) / kB;
+        }
+        for (int by = by0; by <= by1; ++by)
+          for (int bx = bx0; bx <= bx1; ++bx) {
+            float& b = blocks[size_t(by) * size_t(bw) + size_t(bx)];
+            b = std::min(b, t);
+          }
+      }
+  for (int py = 0; py < H; ++py)
+    for (int px = 0; px < W; ++px) bounds[size_t(py) * size_t(W) + size_t(px)] = blocks[size_t(py / kB) * size_t(bw) + size_t(px / kB)];
+  return bounds;
+}
+
 template <class T>
 bool IsoTracer::walk(RayState& rs) const {
   if (!options_.useHierarchy) return walkCells<T>(rs, {0, 0, 0}, cellDims_, 0.0, rs.tEnd);
@@ -273,7 +403,7 @@ bool IsoTracer::walk(RayState& rs) const {
     ++rs.stats->nodesSkipped;
     return false;
   }
-  return walkLevel<T>(rs, top, {0, 0, 0}, 0.0, rs.tEnd);
+  return walkLevel<T>(rs, top, {0, 0, 0}, rs.tBegin, rs.tEnd);
 }
 
 template <class T>
@@ -630,6 +760,9 @@ Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& sou
   fr.tileSize_ = options.tileSize;
   fr.tilesX_ = (scene.width + options.tileSize - 1) / options.tileSize;
   fr.tilesY_ = (scene.height + options.tileSize - 1) / options.tileSize;
+  // Start bounds per pixel, only when some ray can enter the volume (else the grid would be
+  // built for nothing).
+  if (options.useHierarchy && fr.tracer_.volumeInView(fr.camera_)) fr.startBounds_ = fr.tracer_.startBounds(fr.camera_);
   return fr;
 }
 
@@ -640,7 +773,8 @@ void FrameRenderer::renderTile(int tile, Image& img, RenderStats& st) const {
   for (int y = y0; y < y1; ++y)
     for (int x = x0; x < x1; ++x) {
       const Ray ray = camera_.generateRay(x, y);
-      const IsoHit h = tracer_.trace(ray, st);
+      const double tMin = startBounds_.empty() ? 0.0 : double(startBounds_[size_t(y) * size_t(width_) + size_t(x)]);
+      const IsoHit h = tracer_.trace(ray, st, tMin);
       float* px = img.pixel(x, y);
       if (h.hit) {
         const Vec3f& base = colors_[size_t(h.surface)];
@@ -658,12 +792,13 @@ void FrameRenderer::renderTile(int tile, Image& img, RenderStats& st) const {
 }
 
 Result<FrameResult> renderFrame(const Scene& scene, BrickSource& source, const FrameOptions& options) {
+  // The frame's time includes its set-up (start bounds, and the grid when first needed).
+  const auto start = std::chrono::steady_clock::now();
   auto fr = FrameRenderer::create(scene, source, options);
   if (!fr) return fr.error();
   FrameResult result;
   result.image = Image(scene.width, scene.height);
   tbb::combinable<RenderStats> stats;
-  const auto start = std::chrono::steady_clock::now();
   tbb::parallel_for(tbb::blocked_range<int>(0, fr->tileCount(), 1), [&](const tbb::blocked_range<int>& r) {
     RenderStats& st = stats.local();
     for (int tile = r.begin(); tile < r.end(); ++tile) fr->renderTile(tile, result.image, st);

@@ -83,7 +83,17 @@ class IsoTracer {
   static Result<IsoTracer> create(BrickSource& source, int64_t timestep, const std::vector<double>& isoValues,
                                   const TracerOptions& options);
 
-  IsoHit trace(const Ray& ray, RenderStats& stats) const;
+  // tMin: a lower bound of the ray parameter of any hit (from startBounds); the walk starts
+  // there, +inf skips the ray. The pixels are the same as with tMin = 0.
+  IsoHit trace(const Ray& ray, RenderStats& stats, double tMin = 0.0) const;
+
+  // Per pixel (row-major, camera.width() x camera.height()), a lower bound of the ray parameter
+  // of any hit: the least depth of the active leaves whose projected box covers the pixel,
+  // +inf where none does. Projects the boxes of the active leaves; conservative by a pixel.
+  // Builds the grid (the caller asks only when some ray can enter the volume). Hierarchy only.
+  std::vector<float> startBounds(const Camera& camera) const;
+  // True when some pixel's ray of the camera can enter the volume's box.
+  bool volumeInView(const Camera& camera) const;
 
  private:
   IsoTracer() = default;
@@ -152,6 +162,7 @@ class FrameRenderer {
   FrameRenderer(Camera camera, IsoTracer tracer) : camera_(std::move(camera)), tracer_(std::move(tracer)) {}
   Camera camera_;
   IsoTracer tracer_;
+  std::vector<float> startBounds_;  // per pixel, empty without the hierarchy
   std::vector<Vec3f> colors_;
   float background_[4] = {0, 0, 0, 1};
   bool shading_ = true;
