@@ -2,7 +2,11 @@
 
 #include <tbb/task_arena.h>
 
+#include <sys/mman.h>
+
 #include <chrono>
+#include <cstdlib>
+#include <new>
 #include <cmath>
 #include <cstring>
 #include <limits>
@@ -19,16 +23,30 @@ bool fitsExactly(const std::vector<float>& v) {
   return true;
 }
 
+constexpr size_t kHugePage = size_t(2) << 20;
+
+using HugeBuffer = std::unique_ptr<uint8_t[], InMemoryBrickSource::HugeFree>;
+
+// Memory for `bytes`, 2 MiB aligned and advised for huge pages before it is first touched
+// (the advice is a hint: without transparent huge pages it is plain memory).
+HugeBuffer allocateHuge(size_t bytes) {
+  void* p = nullptr;
+  const size_t size = (bytes + kHugePage - 1) / kHugePage * kHugePage;
+  if (posix_memalign(&p, kHugePage, size ? size : kHugePage) != 0) throw std::bad_alloc();
+  madvise(p, size, MADV_HUGEPAGE);
+  return HugeBuffer(static_cast<uint8_t*>(p));
+}
+
 template <class T>
-std::vector<uint8_t> narrowCopy(const std::vector<float>& v) {
-  std::vector<uint8_t> out(v.size() * sizeof(T));
-  T* p = reinterpret_cast<T*>(out.data());
+HugeBuffer narrowCopy(const std::vector<float>& v) {
+  HugeBuffer out = allocateHuge(v.size() * sizeof(T));
+  T* p = reinterpret_cast<T*>(out.get());
   for (size_t i = 0; i < v.size(); ++i) p[i] = T(v[i]);
   return out;
 }
 
 template <class T>
-bool narrowAll(const Volume& vol, std::vector<std::vector<uint8_t>>& out) {
+bool narrowAll(const Volume& vol, std::vector<HugeBuffer>& out) {
   for (int64_t t = 0; t < vol.info().timesteps; ++t)
     if (!fitsExactly<T>(vol.step(t))) return false;
   for (int64_t t = 0; t < vol.info().timesteps; ++t) out.push_back(narrowCopy<T>(vol.step(t)));
@@ -36,6 +54,8 @@ bool narrowAll(const Volume& vol, std::vector<std::vector<uint8_t>>& out) {
 }
 
 }  // namespace
+
+void InMemoryBrickSource::HugeFree::operator()(uint8_t* p) const { std::free(p); }
 
 InMemoryBrickSource::InMemoryBrickSource(std::shared_ptr<const Volume> volume, int64_t brickCells)
     : volume_(std::move(volume)), brickCells_(brickCells) {
@@ -64,9 +84,9 @@ BrickView InMemoryBrickSource::brick(int64_t t, const Vec3l& b) {
   BrickView v;
   const int64_t offset = first.x + d.x * (first.y + d.y * first.z);
   switch (type_) {
-    case BrickType::kUInt8: v.voxels = narrow_[size_t(t)].data() + offset; break;
-    case BrickType::kUInt16: v.voxels = reinterpret_cast<const uint16_t*>(narrow_[size_t(t)].data()) + offset; break;
-    case BrickType::kInt16: v.voxels = reinterpret_cast<const int16_t*>(narrow_[size_t(t)].data()) + offset; break;
+    case BrickType::kUInt8: v.voxels = narrow_[size_t(t)].get() + offset; break;
+    case BrickType::kUInt16: v.voxels = reinterpret_cast<const uint16_t*>(narrow_[size_t(t)].get()) + offset; break;
+    case BrickType::kInt16: v.voxels = reinterpret_cast<const int16_t*>(narrow_[size_t(t)].get()) + offset; break;
     case BrickType::kFloat32: v.voxels = volume_->step(t).data() + offset; break;
   }
   v.strideY = d.x;

@@ -16,6 +16,10 @@ namespace brickray::render {
 
 class InMemoryBrickSource final : public BrickSource {
  public:
+  struct HugeFree {  // frees the huge-page buffers
+    void operator()(uint8_t* p) const;
+  };
+
   explicit InMemoryBrickSource(std::shared_ptr<const Volume> volume, int64_t brickCells = 32);
 
   const VolumeInfo& info() const override { return volume_->info(); }
@@ -34,7 +38,10 @@ class InMemoryBrickSource final : public BrickSource {
   std::shared_ptr<const Volume> volume_;
   int64_t brickCells_;
   BrickType type_ = BrickType::kFloat32;
-  std::vector<std::vector<uint8_t>> narrow_;  // per time step, when type_ is not float32
+  // Per time step when type_ is not float32: voxels in that type, in 2 MiB-aligned memory
+  // advised for transparent huge pages (a cell's corners lie a slice apart; with 4 KiB pages
+  // most cell visits also miss the TLB).
+  std::vector<std::unique_ptr<uint8_t[], HugeFree>> narrow_;
   std::vector<std::unique_ptr<GridSlot>> grids_;
   std::atomic<int> gridsBuilt_{0};
   std::atomic<int64_t> gridBuildNanos_{0};

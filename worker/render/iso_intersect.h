@@ -5,7 +5,8 @@
 // f(s) = iso, or reports none:
 //   marmitt   the extrema of f (roots of f') split [0, len] into monotone pieces; the first
 //             piece with a sign change holds the first root, refined by Illinois-style
-//             regula falsi to a tolerance (Marmitt et al., VMV 2004).
+//             regula falsi to a tolerance (Marmitt et al., VMV 2004). A Bernstein-hull test
+//             first rejects segments that provably hold no root.
 //   neubauer  a sign change between the segment's ends, then repeated linear interpolation
 //             (3 steps); misses an even number of crossings inside one cell (Neubauer 2002).
 //   cardano   the real roots of the cubic in closed form, in double precision, each polished
@@ -103,6 +104,15 @@ inline bool intersectMarmitt(const float coef[4], float len, float tol, float& s
   if (f0 == 0.0f) {
     sHit = 0.0f;
     return true;
+  }
+  // Early out: on [0, len] the cubic lies in the convex hull of its Bernstein control points
+  // f(0), f(0) + f'(0)·len/3, f(len) − f'(len)·len/3, f(len); when all four have f(0)'s strict
+  // sign there is no root, and the extrema (a square root, two divisions) are not needed.
+  {
+    const float f1 = evalCubic(coef, len);
+    const float d0 = coef[2], d1 = (3.0f * coef[0] * len + 2.0f * coef[1]) * len + coef[2];
+    const float b1 = f0 + d0 * len * (1.0f / 3.0f), b2 = f1 - d1 * len * (1.0f / 3.0f);
+    if (f0 > 0.0f ? (f1 > 0.0f && b1 > 0.0f && b2 > 0.0f) : (f1 < 0.0f && b1 < 0.0f && b2 < 0.0f)) return false;
   }
   // Extrema of f in (0, len): roots of 3a s² + 2b s + c.
   float split[3];
