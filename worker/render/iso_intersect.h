@@ -4,8 +4,8 @@
 // s: f(s) = a s³ + b s² + c s + d. Every method below finds the first s in [0, len] with
 // f(s) = iso, or reports none:
 //   marmitt   the extrema of f (roots of f') split [0, len] into monotone pieces; the first
-//             piece with a sign change holds the first root, refined by Illinois-style
-//             regula falsi to a tolerance (Marmitt et al., VMV 2004). A Bernstein-hull test
+//             piece with a sign change holds the first root, refined by safeguarded Newton
+//             steps to a tolerance (Marmitt et al., VMV 2004). A Bernstein-hull test
 //             first rejects segments that provably hold no root.
 //   neubauer  a sign change between the segment's ends, then repeated linear interpolation
 //             (3 steps); misses an even number of crossings inside one cell (Neubauer 2002).
@@ -70,28 +70,32 @@ inline Vec3f cellGradient(const CellCorners& c, const Vec3f& p) {
   return {gx, gy, gz};
 }
 
-// Regula falsi with the Illinois modification on a bracket [s0, s1] with f(s0)·f(s1) < 0.
+// Safeguarded Newton on a bracket [s0, s1] with f(s0)·f(s1) < 0: Newton steps while they stay
+// inside the shrinking bracket, regula falsi from the bracket otherwise; stops when a step is
+// below tol. Near a simple root it converges quadratically (2–3 evaluations).
 template <class T>
 inline T refineRoot(const T coef[4], T s0, T f0, T s1, T f1, T tol, int maxIter) {
-  T s = s0;
-  int side = 0;
+  T s = (s0 * f1 - s1 * f0) / (f1 - f0);
+  if (!(s >= s0 && s <= s1)) s = T(0.5) * (s0 + s1);  // guards against f1 == f0 rounding
   for (int it = 0; it < maxIter; ++it) {
-    s = (s0 * f1 - s1 * f0) / (f1 - f0);
-    if (!(s >= s0 && s <= s1)) s = T(0.5) * (s0 + s1);  // guards against f1 == f0 rounding
     const T fs = evalCubic(coef, s);
     if (fs == T(0)) return s;
     if ((fs < T(0)) == (f0 < T(0))) {
       s0 = s;
       f0 = fs;
-      if (side == -1) f1 *= T(0.5);
-      side = -1;
     } else {
       s1 = s;
       f1 = fs;
-      if (side == 1) f0 *= T(0.5);
-      side = 1;
     }
-    if (s1 - s0 <= tol) break;
+    const T df = (T(3) * coef[0] * s + T(2) * coef[1]) * s + coef[2];
+    T next = df != T(0) ? s - fs / df : s0 - T(1);
+    if (!(next > s0 && next < s1)) {
+      next = (s0 * f1 - s1 * f0) / (f1 - f0);
+      if (!(next >= s0 && next <= s1)) next = T(0.5) * (s0 + s1);
+    }
+    const T step = next - s;
+    s = next;
+    if ((step < T(0) ? -step : step) <= tol || s1 - s0 <= tol) break;
   }
   return s;
 }

@@ -730,7 +730,13 @@ namespace {
 Vec3f shade(const Vec3f& base, const Vec3d& n, const Vec3d& dir) {
   constexpr float kAmbient = 0.12f, kDiffuse = 0.78f, kSpecular = 0.25f, kShininess = 32.0f;
   const float ndl = float(std::max(0.0, -dot(n, dir)));
-  const float spec = kSpecular * std::pow(ndl, kShininess);
+  static_assert(kShininess == 32.0f, "the specular power below is five squarings");
+  float p = ndl * ndl;  // ndl^2
+  p *= p;               // ^4
+  p *= p;               // ^8
+  p *= p;               // ^16
+  p *= p;               // ^32
+  const float spec = kSpecular * p;
   return base * (kAmbient + kDiffuse * ndl) + Vec3f(spec, spec, spec);
 }
 
