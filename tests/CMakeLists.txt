@@ -58,3 +58,5 @@ set_tests_properties(Cli.MissingVolumeIsNamed PROPERTIES LABELS unit PASS_REGULA
 add_test(NAME Cli.ErrorsExitWithStatusOne
   COMMAND sh -c "$<TARGET_FILE:brickray> render ${BRICKRAY_CLI_TMP}/missing_volume.json -o ${BRICKRAY_CLI_TMP}/x.png; test $? -eq 1")
 set_tests_properties(Cli.ErrorsExitWithStatusOne PROPERTIES LABELS unit)
+add_test(NAME Cli.UsageErrorsExitWithStatusTwo COMMAND sh -c "$<TARGET_FILE:brickray> render; test $? -eq 2")
+set_tests_properties(Cli.UsageErrorsExitWithStatusTwo PROPERTIES LABELS unit)

@@ -188,10 +188,15 @@ int main(int argc, char** argv) {
   render->add_flag("--no-hierarchy", ra.noHierarchy, "Walk every cell instead of the min/max grid (reference, slow)");
 
   std::string infoPath;
-  CLI::App* info = app.add_subcommand("info", "Print a volume's dimensions, type, spacing and value range");
+  CLI::App* info = app.add_subcommand("info", "Print a volume's dimensions, type, spacing, world bounds and value range");
   info->add_option("volume", infoPath, "Volume file (.raw, .nrrd/.nhdr, .nii/.nii.gz)")->required();
 
-  CLI11_PARSE(app, argc, argv);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    const int rc = app.exit(e);  // prints help (status 0) or the usage error
+    return rc == 0 ? 0 : 2;
+  }
   if (*render) return runRender(ra);
   if (*info) return runInfo(infoPath);
   return 2;
