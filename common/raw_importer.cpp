@@ -146,7 +146,7 @@ class RawImporter final : public Importer {
     if (!dims)
       return invalidArgument("cannot tell the grid of raw file '" + path +
                              "': name it name_XxYxZ_type.raw (e.g. head_256x256x128_uint16.raw, or "
-                             "name_XxYxZxT_type.raw for T time steps) or pass dims and type in the import options");
+                             "name_XxYxZxT_type.raw for T time steps) or give dims and type (volume.dims and volume.type in a scene, --dims and --type for brickray info)");
     if (!type) {
       if (fromName.hasDimsToken)
         return invalidArgument("raw file '" + path + "': unknown voxel type '" + fromName.typeToken +

@@ -135,8 +135,8 @@ int runRender(const RenderArgs& a) {
   return 0;
 }
 
-int runInfo(const std::string& path) {
-  auto volume = loadVolume(path);
+int runInfo(const std::string& path, const ImportOptions& options) {
+  auto volume = loadVolume(path, options);
   if (!volume) return fail(volume.error());
   const VolumeInfo& info = volume->info();
   std::printf("file        %s\n", info.sourcePath.c_str());
@@ -188,8 +188,20 @@ int main(int argc, char** argv) {
   render->add_flag("--no-hierarchy", ra.noHierarchy, "Walk every cell instead of the min/max grid (reference, slow)");
 
   std::string infoPath;
+  std::vector<int64_t> rawDims;
+  std::vector<double> rawSpacing;
+  std::string rawType;
+  int64_t rawTimesteps = 0;
+  bool rawBigEndian = false;
   CLI::App* info = app.add_subcommand("info", "Print a volume's dimensions, type, spacing, world bounds and value range");
-  info->add_option("volume", infoPath, "Volume file (.raw, .nrrd/.nhdr, .nii/.nii.gz)")->required();
+  info->add_option("volume", infoPath, "Volume file (.raw, .nrrd/.nhdr, .nii/.nii.gz) or procedural:NAME[:N]")->required();
+  info->add_option("--dims", rawDims, "raw: voxels X Y Z (instead of the name_XxYxZ_type.raw convention)")
+      ->expected(3)
+      ->check(CLI::PositiveNumber);
+  info->add_option("--type", rawType, "raw: voxel type (uint8, int8, uint16, int16, uint32, int32, float32, float64)");
+  info->add_option("--spacing", rawSpacing, "raw: voxel spacing SX SY SZ")->expected(3)->check(CLI::PositiveNumber);
+  info->add_option("--timesteps", rawTimesteps, "raw: time steps stored back to back")->check(CLI::PositiveNumber);
+  info->add_flag("--big-endian", rawBigEndian, "raw: multi-byte values are big-endian");
 
   try {
     app.parse(argc, argv);
@@ -198,6 +210,18 @@ int main(int argc, char** argv) {
     return rc == 0 ? 0 : 2;
   }
   if (*render) return runRender(ra);
-  if (*info) return runInfo(infoPath);
+  if (*info) {
+    ImportOptions options;
+    if (!rawDims.empty()) options.dims = Vec3l{rawDims[0], rawDims[1], rawDims[2]};
+    if (!rawSpacing.empty()) options.spacing = Vec3d{rawSpacing[0], rawSpacing[1], rawSpacing[2]};
+    if (!rawType.empty()) {
+      auto type = parseVoxelType(rawType);
+      if (!type) return fail(Error{type.error().code, "--type: " + type.error().message});
+      options.type = type.value();
+    }
+    if (rawTimesteps > 0) options.timesteps = rawTimesteps;
+    options.bigEndian = rawBigEndian;
+    return runInfo(infoPath, options);
+  }
   return 2;
 }
