@@ -151,9 +151,9 @@ class RawImporter final : public Importer {
       if (fromName.hasDimsToken)
         return invalidArgument("raw file '" + path + "': unknown voxel type '" + fromName.typeToken +
                                "' in the file name (expected uint8, int8, uint16, int16, uint32, int32, float32 "
-                               "or float64), or pass type in the import options");
+                               "or float64), or give the type (volume.type in a scene, --type for brickray info)");
       return invalidArgument("raw file '" + path +
-                             "': voxel type unknown: name it name_XxYxZ_type.raw or pass type in the import options");
+                             "': voxel type unknown: name it name_XxYxZ_type.raw or give the type (volume.type in a scene, --type for brickray info)");
     }
     if (dims->x <= 0 || dims->y <= 0 || dims->z <= 0)
       return invalidArgument("raw file '" + path + "': dims must be positive, got " + dimsString(*dims));
