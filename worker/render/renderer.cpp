@@ -16,6 +16,31 @@ namespace brickray::render {
 
 namespace {
 constexpr double kInf = std::numeric_limits<double>::infinity();
+
+// The node along axis a that a walk starting at parameter t is in, among [lo, hi): floor of the
+// position, then corrected with the crossing parameters themselves, so that a ray lying within
+// rounding of a boundary starts where a walk that stepped there would be (for a tiny direction
+// component, floor(o + d·t) and the crossing (b − o)/d can disagree). bound(a, i) is the first
+// cell of node i; crossing(i) = (bound(a, i) − o)·invd; stepping up, node i spans
+// [crossing(i), crossing(i+1)), stepping down [crossing(i+1), crossing(i)).
+template <class State, class Bound>
+inline int64_t startNode(const State& rs, int a, double pa, double invSize, double t, int64_t lo, int64_t hi,
+                         Bound&& bound) {
+  double f = std::floor(pa * invSize);
+  f = std::min(std::max(f, double(lo)), double(hi - 1));
+  int64_t i = int64_t(f);
+  if (!rs.moves[a]) return i;
+  auto crossing = [&](int64_t n) { return (double(bound(a, n)) - rs.o[a]) * rs.invd[a]; };
+  if (rs.step[a] > 0) {
+    while (i > lo && crossing(i) > t) --i;
+    while (i < hi - 1 && crossing(i + 1) <= t) ++i;
+  } else {
+    while (i < hi - 1 && crossing(i + 1) > t) ++i;
+    while (i > lo && crossing(i) <= t) --i;
+  }
+  return i;
+}
+
 }  // namespace
 
 // Per-ray traversal state, on the stack of the calling thread.
@@ -54,11 +79,7 @@ inline bool dda(const State& rs, int64_t size, const Vec3l& lo, const Vec3l& hi,
   const double invSize = 1.0 / double(size);
   const Vec3d p = rs.o + rs.d * t0;
   Vec3l idx;
-  for (int a = 0; a < 3; ++a) {
-    double f = std::floor(p[a] * invSize);
-    f = std::min(std::max(f, double(lo[a])), double(hi[a] - 1));
-    idx[a] = int64_t(f);
-  }
+  for (int a = 0; a < 3; ++a) idx[a] = startNode(rs, a, p[a], invSize, t0, lo[a], hi[a], bound);
   // Next crossing per axis; only the axis just stepped changes, so only it is recomputed
   // (the same expression from the same index: still path independent).
   auto crossing = [&](int a) {
@@ -441,18 +462,15 @@ bool IsoTracer::walkLeaves(RayState& rs, const Vec3l& lo, const Vec3l& hi, doubl
   const MinMaxGrid& g = *rs.grid;
   const Vec3l& ld = g.levelDims(0);
   const double invSize = 1.0 / double(MinMaxGrid::kLeafCells);
-  auto startIndex = [&](int a, double pa) {
-    double f = std::floor(pa * invSize);
-    f = std::min(std::max(f, double(lo[a])), double(hi[a] - 1));
-    return int64_t(f);
-  };
+  auto leafBound = [&](int a, int64_t i) { return g.nodeBoundary(0, a, i); };
+  auto startIndex = [&](int a, double pa, double t) { return startNode(rs, a, pa, invSize, t, lo[a], hi[a], leafBound); };
   auto planeT = [&](int a, int64_t leafBoundary) {
     return (double(g.nodeBoundary(0, a, leafBoundary)) - rs.o[a]) * rs.invd[a];
   };
   Vec3l idx;
   {
     const Vec3d p = rs.o + rs.d * t0;
-    for (int a = 0; a < 3; ++a) idx[a] = startIndex(a, p[a]);
+    for (int a = 0; a < 3; ++a) idx[a] = startIndex(a, p[a], t0);
   }
   auto crossing = [&](int a) { return rs.moves[a] ? planeT(a, idx[a] + (rs.step[a] > 0 ? 1 : 0)) : kInf; };
   double tn[3] = {crossing(0), crossing(1), crossing(2)};
@@ -481,7 +499,7 @@ bool IsoTracer::walkLeaves(RayState& rs, const Vec3l& lo, const Vec3l& hi, doubl
       if (target < lo[ab] || target >= hi[ab]) return false;
       t = std::max(t, tb);
       const Vec3d q = rs.o + rs.d * t;
-      for (int a = 0; a < 3; ++a) idx[a] = a == ab ? target : startIndex(a, q[a]);
+      for (int a = 0; a < 3; ++a) idx[a] = a == ab ? target : startIndex(a, q[a], t);
       for (int a = 0; a < 3; ++a) tn[a] = crossing(a);
       continue;
     }
@@ -527,10 +545,13 @@ bool IsoTracer::visitActiveLeaf(RayState& rs, const Vec3l& leaf, double t0, doub
       if (c < lo[a] || c >= hi[a]) return false;
       continue;
     }
-    double tl = (double(lo[a]) - rs.o[a]) * rs.invd[a], th = (double(hi[a]) - rs.o[a]) * rs.invd[a];
-    if (rs.step[a] < 0) std::swap(tl, th);
-    ta = std::max(ta, tl);
-    tb = std::min(tb, th);
+    // Only faces strictly inside the leaf clip: at a face the box shares with the leaf the
+    // segment already starts or ends where the walk's does (at the volume's face the walk
+    // starts at the entry itself, which a recomputed crossing can miss by an ulp).
+    const double tl = lo[a] > cLo[a] ? (double(lo[a]) - rs.o[a]) * rs.invd[a] : (rs.step[a] > 0 ? -kInf : kInf);
+    const double th = hi[a] < cHi[a] ? (double(hi[a]) - rs.o[a]) * rs.invd[a] : (rs.step[a] > 0 ? kInf : -kInf);
+    ta = std::max(ta, std::min(tl, th));
+    tb = std::min(tb, std::max(tl, th));
   }
   if (!(ta < tb)) return false;
   return walkCells<T>(rs, lo, hi, ta, tb);
@@ -542,9 +563,7 @@ bool IsoTracer::visitActiveLeaf(RayState& rs, const Vec3l& leaf, double t0, doub
 template <class T>
 bool IsoTracer::walkCells(RayState& rs, const Vec3l& lo, const Vec3l& hi, double t0, double t1) const {
   const Vec3d p = rs.o + rs.d * t0;
-  auto start = [&](int a) {
-    return int64_t(std::min(std::max(std::floor(p[a]), double(lo[a])), double(hi[a] - 1)));
-  };
+  auto start = [&](int a) { return startNode(rs, a, p[a], 1.0, t0, lo[a], hi[a], [](int, int64_t i) { return i; }); };
   int64_t ix = start(0), iy = start(1), iz = start(2);
   const int64_t sx = rs.step[0], sy = rs.step[1], sz = rs.step[2];
   const int64_t ox = sx > 0 ? 1 : 0, oy = sy > 0 ? 1 : 0, oz = sz > 0 ? 1 : 0;
