@@ -188,6 +188,47 @@ TEST(EqualityTest, StartBoundsAreConservative) {
   }
 }
 
+// Rays along voxel-column edges of a rotated volume: their index-space direction has
+// components of ~1e-16 along the face they lie in, where floor(o + d·t) and the crossing
+// parameters can disagree about the cell (found by a fuzz review; the walks now start cells
+// from the crossings). One orthographic ray per column edge, 45 rotations.
+TEST(EqualityTest, HierarchyEqualsBruteForceAlongEdgesOfAnObliqueVolume) {
+  int compared = 0;
+  for (int deg = 1; deg <= 89; deg += 2) {
+    const double th = deg * M_PI / 180.0;
+    VolumeInfo info;
+    info.dims = {17, 17, 33};
+    // Rotation by th about (1, 2, 3)/√14 (Rodrigues).
+    const double n[3] = {1 / std::sqrt(14.0), 2 / std::sqrt(14.0), 3 / std::sqrt(14.0)};
+    const double c = std::cos(th), s = std::sin(th);
+    for (int r = 0; r < 3; ++r)
+      for (int q = 0; q < 3; ++q)
+        info.axes.m[r][q] = (r == q ? c : 0) + (1 - c) * n[r] * n[q] +
+                            s * (r == q ? 0 : ((r + 1) % 3 == q ? -n[3 - r - q] : n[3 - r - q]));
+    std::vector<float> v(size_t(17 * 17 * 33));
+    for (int k = 0; k < 33; ++k)
+      for (int j = 0; j < 17; ++j)
+        for (int i = 0; i < 17; ++i)
+          v[size_t(i + 17 * (j + 17 * k))] = float(std::sqrt((i - 7.3) * (i - 7.3) + (j - 8.6) * (j - 8.6) + (k - 20.2) * (k - 20.2)));
+    auto vol = std::make_shared<const Volume>(info, std::vector<std::vector<float>>{v});
+    InMemoryBrickSource src(vol);
+    Scene sc;
+    sc.width = 9;
+    sc.height = 9;
+    sc.iso = {{10.5, {0.9f, 0.9f, 0.9f}}};
+    sc.camera.type = CameraDesc::Type::kOrthographic;
+    sc.camera.eye = info.indexToWorld({8, 8, -5});
+    sc.camera.lookAt = sc.camera.eye + info.axes.column(2);
+    sc.camera.up = info.axes.column(1);
+    sc.camera.height = 9.0;  // pixel centres one voxel apart
+    const Image brute = render(sc, src, 16, 1, false);
+    ASSERT_GT(countHits(brute), 20) << deg << " degrees";
+    EXPECT_TRUE(bitEqual(render(sc, src, 16, 1, true), brute)) << deg << " degrees";
+    ++compared;
+  }
+  EXPECT_EQ(compared, 45);
+}
+
 TEST(EqualityTest, GridIsBuiltOnlyWhenARayNeedsIt) {
   auto vol = mlVolume(32);
   InMemoryBrickSource src(vol);
