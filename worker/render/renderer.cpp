@@ -26,10 +26,15 @@ constexpr double kInf = std::numeric_limits<double>::infinity();
 template <class State, class Bound>
 inline int64_t startNode(const State& rs, int a, double pa, double invSize, double t, int64_t lo, int64_t hi,
                          Bound&& bound) {
-  double f = std::floor(pa * invSize);
-  f = std::min(std::max(f, double(lo)), double(hi - 1));
+  const double q = pa * invSize;
+  const double fl = std::floor(q);
+  const double f = std::min(std::max(fl, double(lo)), double(hi - 1));
   int64_t i = int64_t(f);
   if (!rs.moves[a]) return i;
+  // Well inside a node (rounding of o + d·t is ~1e-13 of a node here) floor and crossings
+  // agree; only positions next to a face need the crossing test.
+  const double frac = q - fl;
+  if (f == fl && frac > 1e-7 && frac < 1.0 - 1e-7) return i;
   auto crossing = [&](int64_t n) { return (double(bound(a, n)) - rs.o[a]) * rs.invd[a]; };
   if (rs.step[a] > 0) {
     while (i > lo && crossing(i) > t) --i;
