@@ -2,6 +2,8 @@
 // before any importer runs, so every caller gets the same two messages.
 #include "common/importer.h"
 
+#include <algorithm>
+#include <cctype>
 #include <cstdlib>
 #include <filesystem>
 #include <system_error>
@@ -39,6 +41,15 @@ Result<Volume> loadProcedural(const std::string& spec) {
 }
 
 }  // namespace
+
+std::string toLowerAscii(std::string s) {
+  std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return char(std::tolower(c)); });
+  return s;
+}
+
+bool endsWithIgnoringCase(const std::string& s, const std::string& suffix) {
+  return s.size() >= suffix.size() && toLowerAscii(s.substr(s.size() - suffix.size())) == toLowerAscii(suffix);
+}
 
 Result<Volume> guardedRead(const char* format, const std::string& path, const std::function<Result<Volume>()>& read) {
   try {

@@ -31,6 +31,10 @@ class Importer {
   virtual Result<Volume> read(const std::string& path, const ImportOptions& options) const = 0;
 };
 
+// ASCII lower case, and a case-insensitive suffix test (file extensions).
+std::string toLowerAscii(std::string s);
+bool endsWithIgnoringCase(const std::string& s, const std::string& suffix);
+
 // Runs an importer's read, turning an escaping exception (bad_alloc, or one from a library)
 // into an Error naming the format and the file: importers never throw.
 Result<Volume> guardedRead(const char* format, const std::string& path, const std::function<Result<Volume>()>& read);

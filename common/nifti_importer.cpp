@@ -51,14 +51,7 @@ struct NiftiDeleter {
 };
 using NiftiPtr = std::unique_ptr<nifti_image, NiftiDeleter>;
 
-std::string toLower(std::string s) {
-  std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return char(std::tolower(c)); });
-  return s;
-}
 
-bool endsWith(const std::string& s, const std::string& suffix) {
-  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
-}
 
 template <class T>
 T byteSwapped(T v) {
@@ -220,8 +213,7 @@ class NiftiImporter final : public Importer {
   const char* name() const override { return "nifti"; }
 
   bool canRead(const std::string& path) const override {
-    const std::string lower = toLower(path);
-    return endsWith(lower, ".nii") || endsWith(lower, ".nii.gz");
+    return endsWithIgnoringCase(path, ".nii") || endsWithIgnoringCase(path, ".nii.gz");
   }
 
   Result<Volume> read(const std::string& path,

@@ -48,14 +48,7 @@ struct NrrdDeleter {
 };
 using NrrdPtr = std::unique_ptr<Nrrd, NrrdDeleter>;
 
-std::string toLower(std::string s) {
-  std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return char(std::tolower(c)); });
-  return s;
-}
 
-bool endsWith(const std::string& s, const std::string& suffix) {
-  return s.size() >= suffix.size() && s.compare(s.size() - suffix.size(), suffix.size(), suffix) == 0;
-}
 
 // Trims teem's multi-line biff text into one line ("[nrrd] a\n[nrrd] b" -> "[nrrd] a; [nrrd] b").
 std::string oneLine(std::string s) {
@@ -119,8 +112,7 @@ class NrrdImporter final : public Importer {
   const char* name() const override { return "nrrd"; }
 
   bool canRead(const std::string& path) const override {
-    const std::string lower = toLower(path);
-    return endsWith(lower, ".nrrd") || endsWith(lower, ".nhdr");
+    return endsWithIgnoringCase(path, ".nrrd") || endsWithIgnoringCase(path, ".nhdr");
   }
 
   Result<Volume> read(const std::string& path,

@@ -21,10 +21,6 @@ namespace brickray {
 
 namespace {
 
-std::string toLower(std::string s) {
-  std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return char(std::tolower(c)); });
-  return s;
-}
 
 bool hostIsBigEndian() {
 #if defined(__BYTE_ORDER__) && defined(__ORDER_BIG_ENDIAN__)
@@ -61,7 +57,7 @@ struct NameLayout {
 NameLayout parseFileName(const std::string& path) {
   NameLayout out;
   std::string stem = std::filesystem::path(path).filename().string();
-  if (toLower(stem).size() >= 4 && toLower(stem).compare(stem.size() - 4, 4, ".raw") == 0) stem.resize(stem.size() - 4);
+  if (endsWithIgnoringCase(stem, ".raw")) stem.resize(stem.size() - 4);
   // Split from the end: the name part may itself contain underscores.
   const size_t typeSep = stem.rfind('_');
   if (typeSep == std::string::npos || typeSep == 0) return out;
@@ -71,7 +67,7 @@ NameLayout parseFileName(const std::string& path) {
   std::vector<int64_t> counts;
   size_t start = 0;
   while (true) {
-    const size_t x = toLower(dimsToken).find('x', start);
+    const size_t x = toLowerAscii(dimsToken).find('x', start);
     auto n = parseCount(dimsToken.substr(start, x == std::string::npos ? std::string::npos : x - start));
     if (!n) return out;
     counts.push_back(*n);
@@ -122,8 +118,7 @@ class RawImporter final : public Importer {
   const char* name() const override { return "raw"; }
 
   bool canRead(const std::string& path) const override {
-    const std::string lower = toLower(path);
-    return lower.size() > 4 && lower.compare(lower.size() - 4, 4, ".raw") == 0;
+    return path.size() > 4 && endsWithIgnoringCase(path, ".raw");
   }
 
   Result<Volume> read(const std::string& path, const ImportOptions& options) const override {
