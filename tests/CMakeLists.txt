@@ -9,7 +9,8 @@ add_library(brickray_test_support STATIC support/test_support.cpp)
 target_include_directories(brickray_test_support PUBLIC ${PROJECT_SOURCE_DIR})
 target_compile_definitions(brickray_test_support PUBLIC
   BRICKRAY_DATA_DIR="${BRICKRAY_DATA_DIR}"
-  BRICKRAY_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  BRICKRAY_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+  BRICKRAY_BINARY_DIR="${CMAKE_BINARY_DIR}")
 target_link_libraries(brickray_test_support PUBLIC brickray_common GTest::gtest)
 
 function(brickray_add_test_binary name folder label)

@@ -12,7 +12,7 @@
 // - Tolerances live in tests/golden/tolerances.h, with the reasons.
 // - A failing scene writes NAME_actual.png, NAME_expected.png, NAME_diff.png and
 //   NAME_actual.exr (colour + depth) into $BRICKRAY_GOLDEN_FAILURES, by default
-//   ./golden-failures (ctest runs in the build folder: build/golden-failures); the failure
+//   BUILD/golden-failures (the build folder, wherever the binary is run from); the failure
 //   message names the folder and explains the colours of the diff image.
 // - BRICKRAY_REGEN_GOLDEN=1 makes each test write its baselines instead of comparing (and
 //   report itself skipped); scripts/regen_golden.sh does that for all scenes.
@@ -67,7 +67,7 @@ bool regenerating() {
 
 fs::path failuresDir() {
   const char* v = std::getenv("BRICKRAY_GOLDEN_FAILURES");
-  return fs::absolute(v && *v ? fs::path(v) : fs::path("golden-failures"));
+  return fs::absolute(v && *v ? fs::path(v) : fs::path(BRICKRAY_BINARY_DIR) / "golden-failures");
 }
 
 // Scene names (file stems), sorted; read once when the test list is built.
