@@ -66,6 +66,8 @@ int runRender(const RenderArgs& a) {
   fopt.useHierarchy = !a.noHierarchy;
 
   const int threads = a.threads > 0 ? a.threads : tbb::this_task_arena::max_concurrency();
+  // oneTBB caps workers at the core count unless told otherwise: --threads N means N.
+  tbb::global_control parallelism(tbb::global_control::max_allowed_parallelism, size_t(threads));
   tbb::task_arena arena(threads);
   Result<render::FrameResult> frame = Error{};
   arena.execute([&] { frame = render::renderFrame(*scene, source, fopt); });
