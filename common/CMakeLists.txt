@@ -12,6 +12,7 @@ add_library(brickray_common
   image_io.cpp
   minmax_grid.cpp
   procedural.cpp
+  transfer_function.cpp
 )
 target_include_directories(brickray_common PUBLIC ${PROJECT_SOURCE_DIR})
 target_include_directories(brickray_common PRIVATE ${BRICKRAY_NIFTI_INCLUDE} ${BRICKRAY_TEEM_INCLUDE})
