@@ -7,7 +7,8 @@ set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 build="${BRICKRAY_BUILD_DIR:-$root/build}"
 out="${BRICKRAY_OUT:-$root/out}"
-bash "$root/scripts/build.sh" >/dev/null
+echo "demo: building brickray (the first run installs packages and compiles for a few minutes)" >&2
+bash "$root/scripts/build.sh" >&2
 mkdir -p "$out"
 data="$root/../shared/data"
 if [ -f "$data/embryo/embryo_256x256x256_uint8.nhdr" ]; then
