@@ -46,6 +46,13 @@ class MinMaxGrid {
   int64_t nodeBoundary(int level, int axis, int64_t i) const {
     return i >= levelDims_[size_t(level)][axis] ? cellDims_[axis] : i * nodeCells_[level];
   }
+  // The cells of node n: [nodeFirstCell, nodeEndCell) along each axis.
+  Vec3l nodeFirstCell(int level, const Vec3l& n) const {
+    return {nodeBoundary(level, 0, n.x), nodeBoundary(level, 1, n.y), nodeBoundary(level, 2, n.z)};
+  }
+  Vec3l nodeEndCell(int level, const Vec3l& n) const {
+    return {nodeBoundary(level, 0, n.x + 1), nodeBoundary(level, 1, n.y + 1), nodeBoundary(level, 2, n.z + 1)};
+  }
   const Vec3l& cellDims() const { return cellDims_; }
 
   // Conservative range of node n at a level. An empty node (no finite voxel) has min > max.

@@ -54,6 +54,12 @@ struct VolumeInfo {
   Vec3d spacing() const { return {length(axes.column(0)), length(axes.column(1)), length(axes.column(2))}; }
   bool axisAligned() const { return axes.isDiagonal(); }
   Vec3d indexToWorld(const Vec3d& ijk) const { return origin + axes * ijk; }
+  // World positions of the 8 corners of the index-space box [lo, hi], corner c taking hi on
+  // axis a when bit a of c is set.
+  void indexBoxCorners(const Vec3d& lo, const Vec3d& hi, Vec3d corners[8]) const {
+    for (int c = 0; c < 8; ++c)
+      corners[c] = indexToWorld({c & 1 ? hi.x : lo.x, c & 2 ? hi.y : lo.y, c & 4 ? hi.z : lo.z});
+  }
 };
 
 // The voxels are held as float after any value scaling the format defines (e.g. NIfTI

@@ -149,11 +149,10 @@ int runInfo(const std::string& path, const ImportOptions& options) {
   std::printf("spacing     %g %g %g%s\n", sp.x, sp.y, sp.z, info.axisAligned() ? "" : " (oblique axes)");
   std::printf("origin      %g %g %g\n", info.origin.x, info.origin.y, info.origin.z);
   // World-space box of the voxel centres (the corners of the index box mapped by the axes).
-  Vec3d lo{1e300, 1e300, 1e300}, hi{-1e300, -1e300, -1e300};
-  for (int c = 0; c < 8; ++c) {
-    const Vec3d ijk{c & 1 ? double(info.dims.x - 1) : 0.0, c & 2 ? double(info.dims.y - 1) : 0.0,
-                    c & 4 ? double(info.dims.z - 1) : 0.0};
-    const Vec3d w = info.indexToWorld(ijk);
+  Vec3d corners[8];
+  info.indexBoxCorners({0, 0, 0}, Vec3d(info.dims - Vec3l(1, 1, 1)), corners);
+  Vec3d lo = corners[0], hi = corners[0];
+  for (const Vec3d& w : corners) {
     lo = vmin(lo, w);
     hi = vmax(hi, w);
   }

@@ -351,9 +351,7 @@ bool IsoTracer::volumeInView(const Camera& camera) const {
   if (cellDims_.x == 0 || cellDims_.y == 0 || cellDims_.z == 0) return false;
   const VolumeInfo& info = source_->info();
   Vec3d corners[8];
-  for (int c = 0; c < 8; ++c)
-    corners[c] = info.indexToWorld({c & 1 ? double(cellDims_.x) : 0.0, c & 2 ? double(cellDims_.y) : 0.0,
-                                    c & 4 ? double(cellDims_.z) : 0.0});
+  info.indexBoxCorners({0, 0, 0}, Vec3d(cellDims_), corners);
   double x0, x1, y0, y1, tLow;
   bool full;
   if (!Projector(camera).project(corners, x0, x1, y0, y1, tLow, full)) return false;
@@ -381,13 +379,8 @@ std::vector<float> IsoTracer::startBounds(const Camera& camera) const {
     for (int64_t y = 0; y < ld.y; ++y)
       for (int64_t x = 0; x < ld.x; ++x) {
         if (!active[size_t(x + ld.x * (y + ld.y * z))]) continue;
-        const double lo[3] = {double(g.nodeBoundary(0, 0, x)), double(g.nodeBoundary(0, 1, y)),
-                              double(g.nodeBoundary(0, 2, z))};
-        const double hi[3] = {double(g.nodeBoundary(0, 0, x + 1)), double(g.nodeBoundary(0, 1, y + 1)),
-                              double(g.nodeBoundary(0, 2, z + 1))};
         Vec3d corners[8];
-        for (int c = 0; c < 8; ++c)
-          corners[c] = info.indexToWorld({c & 1 ? hi[0] : lo[0], c & 2 ? hi[1] : lo[1], c & 4 ? hi[2] : lo[2]});
+        info.indexBoxCorners(Vec3d(g.nodeFirstCell(0, {x, y, z})), Vec3d(g.nodeEndCell(0, {x, y, z})), corners);
         double x0, x1, y0, y1, tLow;
         bool full;
         if (!proj.project(corners, x0, x1, y0, y1, tLow, full)) continue;
@@ -435,12 +428,7 @@ bool IsoTracer::walk(RayState& rs) const {
 template <class T>
 bool IsoTracer::walkLevel(RayState& rs, int level, const Vec3l& node, double t0, double t1) const {
   const MinMaxGrid& g = *rs.grid;
-  if (level == 0) {
-    const Vec3l leafLo{g.nodeBoundary(0, 0, node.x), g.nodeBoundary(0, 1, node.y), g.nodeBoundary(0, 2, node.z)};
-    const Vec3l leafHi{g.nodeBoundary(0, 0, node.x + 1), g.nodeBoundary(0, 1, node.y + 1),
-                       g.nodeBoundary(0, 2, node.z + 1)};
-    return walkCells<T>(rs, leafLo, leafHi, t0, t1);
-  }
+  if (level == 0) return walkCells<T>(rs, g.nodeFirstCell(0, node), g.nodeEndCell(0, node), t0, t1);
   const int child = level - 1;
   constexpr int64_t kB = MinMaxGrid::kBranching;
   const Vec3l lo{node.x * kB, node.y * kB, node.z * kB};
@@ -529,14 +517,11 @@ bool IsoTracer::walkLeaves(RayState& rs, const Vec3l& lo, const Vec3l& hi, doubl
 template <class T>
 bool IsoTracer::visitActiveLeaf(RayState& rs, const Vec3l& leaf, double t0, double t1) const {
   const MinMaxGrid& g = *rs.grid;
-  const Vec3l cLo{g.nodeBoundary(0, 0, leaf.x), g.nodeBoundary(0, 1, leaf.y), g.nodeBoundary(0, 2, leaf.z)};
-  const Vec3l cHi{g.nodeBoundary(0, 0, leaf.x + 1), g.nodeBoundary(0, 1, leaf.y + 1),
-                  g.nodeBoundary(0, 2, leaf.z + 1)};
+  const Vec3l cLo = g.nodeFirstCell(0, leaf), cHi = g.nodeEndCell(0, leaf);
   if (cHi.x - cLo.x > 8 || cHi.y - cLo.y > 8 || cHi.z - cLo.z > 8) return walkCells<T>(rs, cLo, cHi, t0, t1);
 
   const IsoTraversalData& an = *rs.nodes;
-  const int32_t slot = an.blockSlot[size_t(leaf.x + an.blockDims.x * (leaf.y + an.blockDims.y * leaf.z))];
-  if (!an.blockReady[size_t(slot)].load(std::memory_order_acquire)) computeBlockBits<T>(rs, leaf, slot);
+  const int32_t slot = readyBlockSlot<T>(rs, leaf);  // a leaf of 8³ cells is block `leaf`
   const uint32_t box = an.blockBox[size_t(slot)].load(std::memory_order_relaxed);
   if (box == 0) return false;
   const Vec3l lo{cLo.x + (box & 15), cLo.y + ((box >> 4) & 15), cLo.z + ((box >> 8) & 15)};
@@ -593,17 +578,14 @@ bool IsoTracer::walkCells(RayState& rs, const Vec3l& lo, const Vec3l& hi, double
         const int64_t key = bx + an->blockDims.x * (by + an->blockDims.y * bz);
         if (key != blockKey) {
           blockKey = key;
-          const int32_t slot = an->blockSlot[size_t(key)];
-          if (!an->blockReady[size_t(slot)].load(std::memory_order_acquire))
-            computeBlockBits<T>(rs, {bx, by, bz}, slot);
-          bits = &an->blockBits[size_t(slot) * 8];
+          bits = &an->blockBits[size_t(readyBlockSlot<T>(rs, {bx, by, bz})) * 8];
         }
         const int bit = int((ix & 7) + 8 * ((iy & 7) + 8 * (iz & 7)));
         ++rs.stats->cellsVisited;
         candidate = (bits[bit >> 6].load(std::memory_order_relaxed) >> (bit & 63)) & 1;
         if (!candidate) ++rs.stats->cellsSkipped;
       }
-      if (candidate && visitCell<T>(rs, {ix, iy, iz}, t, tc, an == nullptr, an != nullptr)) return true;
+      if (candidate && visitCell<T>(rs, {ix, iy, iz}, t, tc, an != nullptr)) return true;
     }
     // Step along the axis of the nearest crossing (ties: x, then y, then z).
     if (tx <= ty && tx <= tz) {
@@ -656,6 +638,14 @@ inline CellCorners loadCorners(const BrickView& v, const Vec3l& c) {
 }  // namespace
 
 template <class T>
+int32_t IsoTracer::readyBlockSlot(RayState& rs, const Vec3l& block) const {
+  const IsoTraversalData& an = *rs.nodes;
+  const int32_t slot = an.blockSlot[size_t(block.x + an.blockDims.x * (block.y + an.blockDims.y * block.z))];
+  if (!an.blockReady[size_t(slot)].load(std::memory_order_acquire)) computeBlockBits<T>(rs, block, slot);
+  return slot;
+}
+
+template <class T>
 void IsoTracer::computeBlockBits(RayState& rs, const Vec3l& block, int32_t slot) const {
   // A block lies inside one brick (bricks are multiples of 8 cells wide).
   const Vec3l lo{block.x * 8, block.y * 8, block.z * 8};
@@ -688,8 +678,8 @@ void IsoTracer::computeBlockBits(RayState& rs, const Vec3l& block, int32_t slot)
 }
 
 template <class T>
-bool IsoTracer::visitCell(RayState& rs, const Vec3l& c, double t0, double t1, bool countVisit, bool bitSet) const {
-  if (countVisit) ++rs.stats->cellsVisited;
+bool IsoTracer::visitCell(RayState& rs, const Vec3l& c, double t0, double t1, bool bitSet) const {
+  if (!bitSet) ++rs.stats->cellsVisited;  // else walkCells counted it with its bit test
   const Vec3l b{c.x >> brickShift_, c.y >> brickShift_, c.z >> brickShift_};
   if (b != rs.brick) {
     rs.view = source_->brick(timestep_, b);

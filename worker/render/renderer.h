@@ -108,7 +108,10 @@ class IsoTracer {
   template <class T>
   bool walkCells(RayState& rs, const Vec3l& lo, const Vec3l& hi, double t0, double t1) const;
   template <class T>
-  bool visitCell(RayState& rs, const Vec3l& c, double t0, double t1, bool countVisit, bool bitSet) const;
+  bool visitCell(RayState& rs, const Vec3l& c, double t0, double t1, bool bitSet) const;
+  // The slot of an active block, its cell bits computed on first use.
+  template <class T>
+  int32_t readyBlockSlot(RayState& rs, const Vec3l& block) const;
   template <class T>
   bool walk(RayState& rs) const;
   template <class T>
