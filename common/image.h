@@ -12,6 +12,9 @@ struct Image {
   int height = 0;
   std::vector<float> rgba;   // 4 floats per pixel, row-major from the top-left, linear colour
   std::vector<float> depth;  // 1 float per pixel: ray parameter t of the first hit, +inf on a miss
+  // Optional (empty unless the render mode has one): the raw scalar result per pixel, the
+  // maximum (mip), the minimum (minip) or ∫μ (xray); NaN where the ray took no sample.
+  std::vector<float> value;
 
   Image() = default;
   Image(int w, int h)

@@ -116,13 +116,20 @@ Status writeExrImpl(const Image& image, const std::string& path) {
   if (auto s = checkImage(image, path); !s.ok()) return s;
   const size_t n = image.pixelCount();
   const float inf = std::numeric_limits<float>::infinity();
-  std::vector<float> px(n * 5);
+  const bool hasValue = !image.value.empty();
+  if (hasValue && image.value.size() != n)
+    return invalidArgument("cannot write '" + path + "': the value channel has " + std::to_string(image.value.size()) +
+                           " entries for " + std::to_string(n) + " pixels");
+  const size_t nc = hasValue ? 6 : 5;
+  std::vector<float> px(n * nc);
   for (size_t i = 0; i < n; ++i) {
-    std::copy_n(&image.rgba[i * 4], 4, &px[i * 5]);
-    px[i * 5 + 4] = image.depth.empty() ? inf : image.depth[i];
+    std::copy_n(&image.rgba[i * 4], 4, &px[i * nc]);
+    px[i * nc + 4] = image.depth.empty() ? inf : image.depth[i];
+    if (hasValue) px[i * nc + 5] = image.value[i];
   }
-  OIIO::ImageSpec spec(image.width, image.height, 5, OIIO::TypeDesc::FLOAT);
+  OIIO::ImageSpec spec(image.width, image.height, int(nc), OIIO::TypeDesc::FLOAT);
   spec.channelnames = {"R", "G", "B", "A", "Z"};
+  if (hasValue) spec.channelnames.push_back("value");
   spec.alpha_channel = 3;
   spec.z_channel = 4;
   spec.attribute("compression", "zip");  // lossless: the EXR is the analysis output
@@ -180,6 +187,7 @@ Result<Image> readImageImpl(const std::string& path) {
   }
   int alpha = spec.alpha_channel >= 0 && spec.alpha_channel < nc ? spec.alpha_channel : channelIndex(spec, "A");
   int depth = isExr ? (spec.z_channel >= 0 && spec.z_channel < nc ? spec.z_channel : channelIndex(spec, "Z")) : -1;
+  const int valueChannel = isExr ? channelIndex(spec, "value") : -1;
 
   // PNG colour is sRGB unless the file says otherwise (a gAMA chunk or a linear tag).
   enum class Curve { kLinear, kSrgb, kGamma } curve = isPng ? Curve::kSrgb : Curve::kLinear;
@@ -195,6 +203,7 @@ Result<Image> readImageImpl(const std::string& path) {
 
   Image image(spec.width, spec.height);
   const size_t n = image.pixelCount();
+  if (valueChannel >= 0) image.value.resize(n);
   for (size_t i = 0; i < n; ++i) {
     const float* s = &px[i * size_t(nc)];
     float* d = &image.rgba[i * 4];
@@ -204,6 +213,7 @@ Result<Image> readImageImpl(const std::string& path) {
     }
     d[3] = alpha >= 0 ? s[alpha] : 1.0f;
     if (depth >= 0) image.depth[i] = s[depth];
+    if (valueChannel >= 0) image.value[i] = s[valueChannel];
   }
   return image;
 }

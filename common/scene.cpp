@@ -3,6 +3,7 @@
 #include <cerrno>
 #include <cmath>
 #include <cstdio>
+#include <algorithm>
 #include <cstring>
 #include <exception>
 #include <filesystem>
@@ -246,7 +247,7 @@ void parseImage(const json& j, Scene& scene) {
 
 void parseIso(const json* j, Scene& scene) {
   if (!j) fail("missing required key 'render.iso.values' (render.mode 'iso')");
-  const Object o(*j, "render.iso", {"values", "method", "colors"});
+  const Object o(*j, "render.iso", {"values", "method", "colors", "opacities"});
   const std::string valuesPath = o.path("values");
   const json& values =
       arrayOf(o.require("values"), valuesPath, 1, std::numeric_limits<size_t>::max(), "a non-empty array of numbers");
@@ -258,33 +259,193 @@ void parseIso(const json* j, Scene& scene) {
     if (!method.ok()) fail(o.path("method") + ": " + method.error().message);
     scene.isoMethod = *method;
   }
-  if (const json* v = o.find("colors")) {
-    const std::string colorsPath = o.path("colors");
-    if (!v->is_array()) wrongType(*v, colorsPath, "an array of [r, g, b] colours");
+  // One entry per iso-value: colours [r, g, b], opacities in [0, 1].
+  auto perValue = [&](const char* key, const char* what, const char* noun, auto&& each) {
+    const json* v = o.find(key);
+    if (!v) return;
+    const std::string path = o.path(key);
+    if (!v->is_array()) wrongType(*v, path, what);
     if (v->size() != values.size())
-      fail(colorsPath + ": expected one colour per entry of " + valuesPath + " (" + std::to_string(values.size()) +
+      fail(path + ": expected one " + noun + " per entry of " + valuesPath + " (" + std::to_string(values.size()) +
            "), got " + std::to_string(v->size()));
-    for (size_t i = 0; i < v->size(); ++i) scene.iso[i].color = colour((*v)[i], elementPath(colorsPath, i));
+    for (size_t i = 0; i < v->size(); ++i) each(scene.iso[i], (*v)[i], elementPath(path, i));
+  };
+  perValue("colors", "an array of [r, g, b] colours", "colour",
+           [](IsoSurfaceDesc& d, const json& c, const std::string& p) { d.color = colour(c, p); });
+  perValue("opacities", "an array of numbers in [0, 1]", "opacity", [](IsoSurfaceDesc& d, const json& c, const std::string& p) {
+    d.opacity = float(numberIn(c, p, 0.0, 1.0));
+  });
+}
+
+// A sample spacing in voxels.
+double stepValue(const json& j, const std::string& path) { return numberIn(j, path, 1.0 / 1024.0, 64.0); }
+
+void parseDvr(const json& j, DvrOptions& d) {
+  const Object o(j, "render.dvr", {"step", "ertThreshold", "jitter"});
+  if (const json* v = o.find("step")) d.step = stepValue(*v, o.path("step"));
+  if (const json* v = o.find("ertThreshold")) {
+    d.ertThreshold = finiteNumber(*v, o.path("ertThreshold"));
+    if (!(d.ertThreshold > 0.0 && d.ertThreshold <= 1.0))
+      fail(o.path("ertThreshold") + ": must be in (0, 1] (1 disables early ray termination), got " +
+           fmt(d.ertThreshold));
+  }
+  if (const json* v = o.find("jitter")) d.jitter = boolean(*v, o.path("jitter"));
+}
+
+void parseMip(const json& j, MipOptions& m) {
+  const Object o(j, "render.mip", {"step", "exact"});
+  if (const json* v = o.find("step")) m.step = stepValue(*v, o.path("step"));
+  if (const json* v = o.find("exact")) m.exact = boolean(*v, o.path("exact"));
+}
+
+void parseXray(const json* j, XrayOptions& x, bool required) {
+  if (!j) {
+    if (required) fail("missing required key 'render.xray.muScale' (render.mode 'xray')");
+    return;
+  }
+  const Object o(*j, "render.xray", {"step", "muScale", "valueOffset"});
+  if (const json* v = o.find("step")) x.step = stepValue(*v, o.path("step"));
+  if (const json* v = o.find("muScale")) {
+    x.muScale = finiteNumber(*v, o.path("muScale"));
+  } else if (required) {
+    fail("missing required key 'render.xray.muScale' (render.mode 'xray')");
+  }
+  if (const json* v = o.find("valueOffset")) x.valueOffset = finiteNumber(*v, o.path("valueOffset"));
+}
+
+void parseSlices(const json& j, std::vector<SliceDesc>& slices) {
+  const std::string path = "render.slices";
+  arrayOf(j, path, 1, 64, "an array of 1 to 64 slice objects");
+  for (size_t i = 0; i < j.size(); ++i) {
+    const std::string p = elementPath(path, i);
+    const Object o(j[i], p, {"axis", "index", "point", "normal", "opacity"});
+    SliceDesc s;
+    if (const json* a = o.find("axis")) {
+      const std::string name = stringValue(*a, o.path("axis"));
+      static const char* kAxes[] = {"i", "j", "k"};
+      static const char* kXyz[] = {"x", "y", "z"};
+      for (int k = 0; k < 3; ++k)
+        if (name == kAxes[k] || name == kXyz[k]) s.axis = k;
+      if (s.axis < 0) fail(o.path("axis") + ": unknown axis '" + name + "' (accepted: x, y, z or i, j, k)");
+      if (o.find("point") || o.find("normal"))
+        fail(p + ": give either axis and index or point and normal, not both");
+      s.index = finiteNumber(o.require("index", "a slice by axis"), o.path("index"));
+    } else {
+      if (o.find("index")) fail(o.path("index") + ": needs " + o.path("axis"));
+      s.point = finiteVec3(o.require("point", "a slice without axis"), o.path("point"));
+      s.normal = finiteVec3(o.require("normal", "a slice without axis"), o.path("normal"));
+      const double len = length(s.normal);
+      if (!(len > 0.0)) fail(o.path("normal") + ": must not be the zero vector");
+      s.normal = s.normal / len;
+    }
+    if (const json* v = o.find("opacity")) s.opacity = float(numberIn(*v, o.path("opacity"), 0.0, 1.0));
+    slices.push_back(s);
   }
 }
 
 void parseRender(const json* j, Scene& scene) {
   const json empty = json::object();
-  const Object o(j ? *j : empty, "render", {"mode", "iso", "shading"});
+  const Object o(j ? *j : empty, "render", {"mode", "iso", "shading", "dvr", "mip", "xray", "slices"});
   if (const json* v = o.find("mode")) {
     const std::string mode = stringValue(*v, o.path("mode"));
-    if (mode != "iso") {
-      // Modes the design plans for are "not yet", anything else is a typo.
-      for (const char* planned : {"dvr", "mip", "xray", "slice"})
-        if (mode == planned)
-          fail(o.path("mode") + ": mode '" + mode + "' is not implemented yet (accepted: iso)",
-               ErrorCode::kUnimplemented);
-      fail(o.path("mode") + ": unknown mode '" + mode + "' (accepted: iso)");
+    const auto& names = renderModeNames();
+    if (std::find(names.begin(), names.end(), mode) == names.end()) {
+      std::string list;
+      for (const auto& n : names) list += (list.empty() ? "" : ", ") + n;
+      fail(o.path("mode") + ": unknown mode '" + mode + "' (accepted: " + list + ")");
     }
     scene.mode = mode;
   }
-  parseIso(o.find("iso"), scene);
+  // Blocks of other modes may stay in a scene (a client switching modes keeps them); they are
+  // checked all the same.
+  if (scene.mode == "iso" || o.find("iso")) parseIso(o.find("iso"), scene);
+  scene.shading = scene.mode == "iso";
   if (const json* v = o.find("shading")) scene.shading = boolean(*v, o.path("shading"));
+  if (const json* v = o.find("dvr")) parseDvr(*v, scene.dvr);
+  if (const json* v = o.find("mip")) parseMip(*v, scene.mip);
+  parseXray(o.find("xray"), scene.xray, scene.mode == "xray");
+  if (const json* v = o.find("slices")) parseSlices(*v, scene.slices);
+  if (scene.mode == "slice" && scene.slices.empty())
+    fail("missing required key 'render.slices' (render.mode 'slice')");
+}
+
+// [[value, c1, ...], ...]: an array of points of n numbers each.
+std::vector<std::vector<double>> pointList(const json& j, const std::string& path, size_t n, const char* what) {
+  if (!j.is_array()) wrongType(j, path, what);
+  if (j.empty()) fail(path + ": needs at least one point");
+  std::vector<std::vector<double>> pts;
+  for (size_t i = 0; i < j.size(); ++i) {
+    const std::string p = elementPath(path, i);
+    arrayOf(j[i], p, n, n, n == 4 ? "[value, r, g, b]" : "[value, alpha]");
+    std::vector<double> pt;
+    for (size_t c = 0; c < n; ++c) pt.push_back(finiteNumber(j[i][c], elementPath(p, c)));
+    pts.push_back(std::move(pt));
+  }
+  return pts;
+}
+
+std::string readTextFile(const std::string& path, const std::string& key) {
+  std::FILE* f = std::fopen(path.c_str(), "rb");
+  if (!f) fail(key + ": cannot open '" + path + "': " + std::strerror(errno), ErrorCode::kNotFound);
+  std::string text;
+  char buf[1 << 14];
+  size_t n;
+  while ((n = std::fread(buf, 1, sizeof buf, f)) > 0) text.append(buf, n);
+  const bool failed = std::ferror(f);
+  std::fclose(f);
+  if (failed) fail(key + ": cannot read '" + path + "'");
+  return text;
+}
+
+void parseTransferFunction(const json& j, const std::string& baseDir, TransferFunctionDesc& tf) {
+  const std::string where = "transferFunction";
+  const Object o(j, where, {"colormap", "colors", "range", "opacity", "preset", "presetName"});
+  tf.given = true;
+  const int colourSources = int(o.find("colormap") != nullptr) + int(o.find("colors") != nullptr) +
+                            int(o.find("preset") != nullptr);
+  if (colourSources > 1) fail(where + ": give one of colormap, colors and preset");
+  if (o.find("presetName") && !o.find("preset")) fail(o.path("presetName") + ": needs " + o.path("preset"));
+  if (const json* v = o.find("preset")) {
+    std::string path = stringValue(*v, o.path("preset"));
+    if (!baseDir.empty() && std::filesystem::path(path).is_relative())
+      path = (std::filesystem::path(baseDir) / path).string();
+    std::string name;
+    if (const json* n = o.find("presetName")) name = stringValue(*n, o.path("presetName"));
+    auto preset = TransferFunction::fromParaViewPreset(readTextFile(path, o.path("preset")), name, path);
+    if (!preset.ok()) fail(o.path("preset") + ": " + preset.error().message, preset.error().code);
+    tf.colors = preset->colorPoints();
+    tf.opacity = preset->opacityPoints();
+  }
+  if (const json* v = o.find("colormap")) {
+    tf.colormap = stringValue(*v, o.path("colormap"));
+    auto check = TransferFunction::builtinColormap(tf.colormap, 0.0, 1.0, o.path("colormap"));
+    if (!check.ok()) fail(check.error().message);
+  }
+  if (const json* v = o.find("range")) {
+    if (!o.find("colormap")) fail(o.path("range") + ": applies to " + o.path("colormap") + " only");
+    arrayOf(*v, o.path("range"), 2, 2, "[lo, hi]");
+    tf.rangeLo = finiteNumber((*v)[0], elementPath(o.path("range"), 0));
+    tf.rangeHi = finiteNumber((*v)[1], elementPath(o.path("range"), 1));
+    if (!(tf.rangeLo < tf.rangeHi))
+      fail(o.path("range") + ": lo must be below hi, got [" + fmt(tf.rangeLo) + ", " + fmt(tf.rangeHi) + "]");
+    tf.hasRange = true;
+  }
+  if (const json* v = o.find("colors")) {
+    tf.colors.clear();
+    for (const auto& p : pointList(*v, o.path("colors"), 4, "an array of [value, r, g, b] points"))
+      tf.colors.push_back({p[0], Vec3f(float(p[1]), float(p[2]), float(p[3]))});
+  }
+  if (const json* v = o.find("opacity")) {
+    tf.opacity.clear();
+    for (const auto& p : pointList(*v, o.path("opacity"), 2, "an array of [value, alpha] points"))
+      tf.opacity.push_back({p[0], float(p[1])});
+  }
+  // Order and ranges are checked by the transfer function itself (errors name the point).
+  const std::vector<TfColorPoint> anyColour{{0.0, Vec3f(0, 0, 0)}};
+  const std::vector<TfOpacityPoint> anyOpacity{{0.0, 1.0f}};
+  auto check = TransferFunction::create(tf.colors.empty() ? anyColour : tf.colors,
+                                        tf.opacity.empty() ? anyOpacity : tf.opacity, where);
+  if (!check.ok()) fail(check.error().message);
 }
 
 void parseBackground(const json& j, Scene& scene) {
@@ -358,11 +519,14 @@ Scene parseSceneOrThrow(const std::string& jsonText, const std::string& baseDir)
   if (finder->duplicate()) fail("duplicate key '" + *finder->duplicate() + "'");
 
   Scene scene;
-  const Object top(root, "", {"volume", "camera", "image", "render", "background"});
+  const Object top(root, "", {"volume", "camera", "image", "render", "transferFunction", "background"});
   parseVolume(top.require("volume"), baseDir, scene);
   parseCamera(top.require("camera"), scene.camera);
   if (const json* v = top.find("image")) parseImage(*v, scene);
   parseRender(top.find("render"), scene);
+  if (const json* v = top.find("transferFunction")) parseTransferFunction(*v, baseDir, scene.transferFunction);
+  if (scene.mode == "dvr" && scene.transferFunction.opacity.empty())
+    fail("missing required key 'transferFunction.opacity' (render.mode 'dvr')");
   if (const json* v = top.find("background")) parseBackground(*v, scene);
 
   // The frame checks (eye == lookAt, up parallel to the view) need the whole camera.
@@ -372,6 +536,34 @@ Scene parseSceneOrThrow(const std::string& jsonText, const std::string& baseDir)
 }
 
 }  // namespace
+
+const std::vector<std::string>& renderModeNames() {
+  static const std::vector<std::string> kNames{"iso", "dvr", "mip", "minip", "xray", "slice"};
+  return kNames;
+}
+
+Result<TransferFunction> resolveTransferFunction(const TransferFunctionDesc& desc, double valueMin, double valueMax) {
+  const std::string where = "transferFunction";
+  if (!(valueMin <= valueMax)) valueMin = valueMax = 0.0;  // no finite value: any range will do
+  std::vector<TfOpacityPoint> opacity = desc.opacity;
+  if (opacity.empty()) opacity = {{valueMin, 1.0f}};
+  std::vector<TfColorPoint> colors = desc.colors;
+  if (colors.empty()) {
+    double lo = valueMin, hi = valueMax;
+    if (desc.hasRange) {
+      lo = desc.rangeLo;
+      hi = desc.rangeHi;
+    } else if (!desc.opacity.empty() && desc.opacity.back().value > desc.opacity.front().value) {
+      lo = desc.opacity.front().value;
+      hi = desc.opacity.back().value;
+    }
+    auto map = TransferFunction::builtinColormap(desc.colormap.empty() ? "grayscale" : desc.colormap, lo, hi,
+                                                 where + ".colormap");
+    if (!map.ok()) return map.error();
+    colors = std::move(map).value();
+  }
+  return TransferFunction::create(std::move(colors), std::move(opacity), where);
+}
 
 Result<Scene> parseScene(const std::string& jsonText, const std::string& baseDir) {
   try {

@@ -10,6 +10,7 @@
 #include "common/camera.h"
 #include "common/error.h"
 #include "common/importer.h"
+#include "common/transfer_function.h"
 #include "common/vec.h"
 
 namespace brickray {
@@ -21,6 +22,54 @@ Result<IsoMethod> parseIsoMethod(const std::string& name);
 struct IsoSurfaceDesc {
   double value = 0.0;
   Vec3f color{0.9f, 0.9f, 0.9f};  // linear RGB
+  float opacity = 1.0f;           // < 1: transparent, composited front to back
+};
+
+// The render modes (render.mode).
+const std::vector<std::string>& renderModeNames();  // iso, dvr, mip, minip, xray, slice
+
+// transferFunction: as written in the scene; resolved against the volume's value range by
+// resolveTransferFunction() (a colour map without a range needs the data range).
+struct TransferFunctionDesc {
+  bool given = false;
+  std::string colormap;                 // a built-in name; empty when colors are given
+  bool hasRange = false;                // transferFunction.range [lo, hi] for the colour map
+  double rangeLo = 0.0, rangeHi = 1.0;
+  std::vector<TfColorPoint> colors;     // explicit (or from a ParaView preset)
+  std::vector<TfOpacityPoint> opacity;  // empty: not given
+};
+
+// The transfer function of a scene over a volume whose finite values span [valueMin,
+// valueMax]. A colour map spreads over transferFunction.range, else over the opacity points'
+// span, else over the value range; a missing opacity is 1 everywhere; a missing transfer
+// function is grayscale over the value range, opaque.
+Result<TransferFunction> resolveTransferFunction(const TransferFunctionDesc& desc, double valueMin, double valueMax);
+
+// One slice plane: through `point` (world) with `normal`, or, when axis ≥ 0, the plane of
+// constant voxel index `index` along axis (0 = i, 1 = j, 2 = k; fractional allowed).
+struct SliceDesc {
+  int axis = -1;
+  double index = 0.0;
+  Vec3d point{0, 0, 0};
+  Vec3d normal{0, 0, 1};
+  float opacity = 1.0f;
+};
+
+struct DvrOptions {
+  double step = 0.5;           // render.dvr.step, in voxels (the smallest spacing)
+  double ertThreshold = 0.99;  // render.dvr.ertThreshold; 1 disables early ray termination
+  bool jitter = false;         // render.dvr.jitter: per-pixel start offset (deterministic)
+};
+
+struct MipOptions {
+  double step = 0.5;   // render.mip.step, in voxels
+  bool exact = false;  // render.mip.exact: exact extremum of the trilinear interpolant per cell
+};
+
+struct XrayOptions {
+  double step = 0.5;         // render.xray.step, in voxels
+  double muScale = 0.0;      // render.xray.muScale: μ = muScale·(v − valueOffset), clamped at 0, per world unit
+  double valueOffset = 0.0;  // render.xray.valueOffset
 };
 
 struct Scene {
@@ -37,7 +86,14 @@ struct Scene {
   std::string mode = "iso";
   std::vector<IsoSurfaceDesc> iso;
   IsoMethod isoMethod = IsoMethod::kMarmitt;
-  bool shading = true;  // render.shading: Blinn–Phong with a headlight
+  // render.shading: Blinn–Phong with a headlight (iso: default on; dvr: gradient shading,
+  // default off).
+  bool shading = true;
+  DvrOptions dvr;
+  MipOptions mip;  // mip and minip
+  XrayOptions xray;
+  std::vector<SliceDesc> slices;  // render.slices: alone (mode slice) or with any mode
+  TransferFunctionDesc transferFunction;
 
   float background[4] = {0.0f, 0.0f, 0.0f, 1.0f};  // linear RGBA
 };

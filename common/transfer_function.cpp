@@ -207,11 +207,22 @@ void TransferFunction::buildRangeMax() {
 }
 
 float TransferFunction::maxOpacity(double a, double b) const {
-  const int i = binOf(a), j = binOf(b);
-  const int lo = std::min(i, j), hi = std::max(i, j);
+  if (a > b) std::swap(a, b);
+  // Beyond the points the opacity is constant: exact answers there (a range below the first
+  // point must not pick up the first bin's widening).
+  // A margin of 1e-6 of the span keeps values an interpolation rounding beyond [a, b] covered.
+  const double lo = opacity_.front().value, hi = opacity_.back().value;
+  const double margin = 1e-6 * std::max(1.0, hi - lo);
+  if (b < lo - margin) return opacity_.front().alpha;
+  if (a > hi + margin) return opacity_.back().alpha;
+  float outside = 0.0f;
+  if (a < lo) outside = std::max(outside, opacity_.front().alpha);
+  if (b > hi) outside = std::max(outside, opacity_.back().alpha);
+  const int i = binOf(std::max(a, lo)), j = binOf(std::min(b, hi));
+  const int bl = std::min(i, j), bh = std::max(i, j);
   int k = 0;
-  while ((2 << k) <= hi - lo + 1) ++k;
-  return std::max(rangeMax_[size_t(k)][size_t(lo)], rangeMax_[size_t(k)][size_t(hi - (1 << k) + 1)]);
+  while ((2 << k) <= bh - bl + 1) ++k;
+  return std::max({outside, rangeMax_[size_t(k)][size_t(bl)], rangeMax_[size_t(k)][size_t(bh - (1 << k) + 1)]});
 }
 
 }  // namespace brickray

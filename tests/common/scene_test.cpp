@@ -198,12 +198,12 @@ TEST(SceneTest, LoadSceneParseErrorNamesFileAndKey) {
 
 TEST(SceneErrorTest, UnknownTopLevelKey) {
   expectError(minimalScene(R"(, "lights": [])"),
-              {"unknown key 'lights'", "known: volume, camera, image, render, background"});
+              {"unknown key 'lights'", "known: volume, camera, image, render, transferFunction, background"});
 }
 
 TEST(SceneErrorTest, UnknownNestedKey) {
   expectError(minimalScene("", "", R"(, "colour": [[1, 1, 1]])"),
-              {"unknown key 'render.iso.colour' (known: values, method, colors)"});
+              {"unknown key 'render.iso.colour' (known: values, method, colors, opacities)"});
   expectError(minimalScene("", R"(, "fov": 30)"), {"unknown key 'camera.fov'"});
 }
 
@@ -281,8 +281,17 @@ TEST(SceneErrorTest, RenderModes) {
     return replaced(minimalScene(), R"("iso": {)", R"("mode": ")" + mode + R"(", "iso": {)");
   };
   ASSERT_TRUE(parseScene(withMode("iso"), "").ok());
-  expectError(withMode("dvr"), {"render.mode", "dvr", "accepted: iso"}, ErrorCode::kUnimplemented);
-  expectError(withMode("volumetric"), {"render.mode", "volumetric", "accepted: iso"});
+  // Every mode of the design parses; what a mode needs is required by name.
+  expectError(withMode("dvr"), {"missing required key 'transferFunction.opacity'", "render.mode 'dvr'"});
+  expectError(withMode("xray"), {"missing required key 'render.xray.muScale'", "render.mode 'xray'"});
+  expectError(withMode("slice"), {"missing required key 'render.slices'", "render.mode 'slice'"});
+  for (const char* mode : {"mip", "minip"}) {
+    auto s = parseScene(withMode(mode), "");
+    ASSERT_TRUE(s.ok()) << mode << ": " << s.error().message;
+    EXPECT_EQ(s->mode, mode);
+    EXPECT_FALSE(s->shading) << "shading defaults to off outside iso";
+  }
+  expectError(withMode("volumetric"), {"render.mode", "volumetric", "accepted: iso, dvr, mip, minip, xray, slice"});
 }
 
 TEST(SceneErrorTest, BadJsonGivesLineAndColumn) {

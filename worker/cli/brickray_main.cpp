@@ -1,6 +1,7 @@
 // brickray: the user-facing command line.
-//   brickray render SCENE.json -o OUT.png [--exr OUT.exr] [--threads N] [--stats] ...
+//   brickray render SCENE.json -o OUT.png [--exr OUT.exr] [--threads N] [--stats] [--orbit N] ...
 //   brickray info VOLUME
+//   brickray tf SCENE.json
 // Bad input ends the command with a message and exit status 1 (2 for usage errors); the
 // libraries below never exit.
 #include <tbb/global_control.h>
@@ -43,7 +44,34 @@ struct RenderArgs {
   bool stats = false;
   bool noHierarchy = false;
   int repeat = 1;
+  int orbit = 0;
 };
+
+// Frame i of an orbit of n: the eye turned about the axis through lookAt along up by 2πi/n
+// (right-handed), lookAt and up kept.
+CameraDesc orbitCamera(const CameraDesc& c, int i, int n) {
+  CameraDesc o = c;
+  const double th = 2.0 * 3.14159265358979323846 * double(i) / double(n);
+  const Vec3d k = c.up / length(c.up);
+  const Vec3d v = c.eye - c.lookAt;
+  const Vec3d r = v * std::cos(th) + cross(k, v) * std::sin(th) + k * (dot(k, v) * (1.0 - std::cos(th)));
+  o.eye = c.lookAt + r;
+  return o;
+}
+
+// OUT.png → OUT_007.png; a printf pattern (OUT_%03d.png) is used as it is.
+std::string framePath(const std::string& path, int i) {
+  char buf[4096];
+  if (path.find('%') != std::string::npos) {
+    std::snprintf(buf, sizeof buf, path.c_str(), i);
+    return buf;
+  }
+  const std::filesystem::path p(path);
+  std::snprintf(buf, sizeof buf, "_%03d", i);
+  return (p.parent_path() / (p.stem().string() + buf + p.extension().string())).string();
+}
+
+const char* yesNo(bool b) { return b ? "on" : "off"; }
 
 int runRender(const RenderArgs& a) {
   const auto tStart = Clock::now();
@@ -70,6 +98,30 @@ int runRender(const RenderArgs& a) {
   tbb::global_control parallelism(tbb::global_control::max_allowed_parallelism, size_t(threads));
   tbb::task_arena arena(threads);
   Result<render::FrameResult> frame = Error{};
+  if (a.orbit > 0) {
+    // An untimed first frame builds the grid and touches the volume; then the timed orbit.
+    arena.execute([&] { frame = render::renderFrame(*scene, source, fopt); });
+    if (!frame) return fail(frame.error());
+    std::vector<double> ms;
+    Scene view = *scene;
+    for (int i = 0; i < a.orbit; ++i) {
+      view.camera = orbitCamera(scene->camera, i, a.orbit);
+      arena.execute([&] { frame = render::renderFrame(view, source, fopt); });
+      if (!frame) return fail(frame.error());
+      ms.push_back(frame->renderSeconds * 1e3);
+      const std::string out = framePath(a.png, i);
+      if (auto st = writePng(frame->image, out); !st) return fail(st.error());
+      if (!a.exr.empty())
+        if (auto st = writeExr(frame->image, framePath(a.exr, i)); !st) return fail(st.error());
+      std::printf("frame %d %.3f\n", i, ms.back());
+      std::fflush(stdout);
+    }
+    std::sort(ms.begin(), ms.end());
+    std::printf("median %.3f\n", ms[ms.size() / 2]);
+    std::printf("wrote %d frames %s .. %s (%dx%d, %d thread(s))\n", a.orbit, framePath(a.png, 0).c_str(),
+                framePath(a.png, a.orbit - 1).c_str(), scene->width, scene->height, threads);
+    return 0;
+  }
   arena.execute([&] { frame = render::renderFrame(*scene, source, fopt); });
   if (!frame) return fail(frame.error());
   // --repeat: the same frame again (grid already built) for a steadier trace time.
@@ -94,16 +146,33 @@ int runRender(const RenderArgs& a) {
   }
 
   std::printf("wrote %s (%dx%d)\n", std::filesystem::absolute(a.png).string().c_str(), scene->width, scene->height);
-  if (!a.exr.empty()) std::printf("wrote %s (R G B A Z, float)\n", std::filesystem::absolute(a.exr).string().c_str());
+  if (!a.exr.empty())
+    std::printf("wrote %s (%s, float)\n", std::filesystem::absolute(a.exr).string().c_str(),
+                frame->image.value.empty() ? "R G B A Z" : "R G B A Z value");
 
   if (a.stats) {
     const render::RenderStats& s = frame->stats;
     std::printf("volume      %s: %lldx%lldx%lld %s, %lld time step(s), showing %lld\n", info.sourcePath.c_str(),
                 (long long)info.dims.x, (long long)info.dims.y, (long long)info.dims.z, voxelTypeName(info.sourceType),
                 (long long)info.timesteps, (long long)scene->timestep);
-    std::printf("scene       iso %zu value(s), method %s, shading %s, %d thread(s), tile %d\n", scene->iso.size(),
-                isoMethodName(scene->isoMethod), scene->shading ? "blinn-phong (gradients at hits)" : "off (no gradients)",
-                threads, a.tile);
+    const std::string& m = scene->mode;
+    if (m == "iso")
+      std::printf("scene       iso %zu value(s), method %s, shading %s", scene->iso.size(), isoMethodName(scene->isoMethod),
+                  scene->shading ? "blinn-phong (gradients at hits)" : "off (no gradients)");
+    else if (m == "dvr")
+      std::printf("scene       dvr, step %g voxel(s), early termination at %g%s, shading %s, jitter %s",
+                  scene->dvr.step, scene->dvr.ertThreshold, scene->dvr.ertThreshold >= 1.0 ? " (off)" : "",
+                  scene->shading ? "gradient blinn-phong" : "off (no gradients)", yesNo(scene->dvr.jitter));
+    else if (m == "mip" || m == "minip")
+      std::printf("scene       %s, %s", m.c_str(),
+                  scene->mip.exact ? "exact extremum per cell segment"
+                                   : ("step " + std::to_string(scene->mip.step) + " voxel(s)").c_str());
+    else if (m == "xray")
+      std::printf("scene       xray, step %g voxel(s), mu = %g * (v - %g), clamped at 0", scene->xray.step,
+                  scene->xray.muScale, scene->xray.valueOffset);
+    else
+      std::printf("scene       slice");
+    std::printf(", %zu slice(s), %d thread(s), tile %d\n", scene->slices.size(), threads, a.tile);
     if (source.gridsBuilt() > 0) {
       const MinMaxGrid& g = source.grid(scene->timestep);
       const double share = 100.0 * double(g.bytes()) / double(info.sourceBytesPerStep());
@@ -118,11 +187,19 @@ int runRender(const RenderArgs& a) {
     } else {
       std::printf("built       no min/max grid (%s)\n", a.noHierarchy ? "--no-hierarchy" : "no ray entered the volume");
     }
-    std::printf("            no Embree device (the scene has no surfaces); no transfer-function tables (iso only)\n");
+    const bool tf = m == "dvr" || m == "mip" || m == "minip" || !scene->slices.empty();
+    std::printf("            no Embree device (the scene has no surfaces); %s\n",
+                m == "dvr" ? "transfer function with its max-opacity table and per-node opacity flags"
+                : tf       ? "transfer function for colours (no opacity-skipping flags)"
+                           : "no transfer function");
+    if (s.samplesTaken > 0)
+      std::printf("samples     %lld taken (%.1f per ray entering the volume)\n", (long long)s.samplesTaken,
+                  s.raysEnteringVolume > 0 ? double(s.samplesTaken) / double(s.raysEnteringVolume) : 0.0);
     std::printf("rays        %lld cast, %lld culled by the active leaves' projection, %lld entered the volume, %lld hit\n",
                 (long long)s.raysCast, (long long)s.raysCulled, (long long)s.raysEnteringVolume, (long long)s.raysHit);
     std::printf("nodes       %lld visited, %lld skipped\n", (long long)s.nodesVisited, (long long)s.nodesSkipped);
-    std::printf("cells       %lld visited, %lld skipped by corner range, %lld intersected\n", (long long)s.cellsVisited,
+    if (m == "iso" || s.cellsVisited > 0)
+      std::printf("cells       %lld visited, %lld skipped by corner range, %lld intersected\n", (long long)s.cellsVisited,
                 (long long)s.cellsSkipped, (long long)s.cellsIntersected);
     const double tGrid = source.gridBuildSeconds();
     std::printf("time        scene %.1f ms, load %.1f ms, grid build %.1f ms, trace %.1f ms, png %.1f ms, exr %.1f ms\n",
@@ -130,10 +207,40 @@ int runRender(const RenderArgs& a) {
     if (a.repeat > 1)
       std::printf("repeat      %d frames: trace median %.2f ms, min %.2f ms, max %.2f ms\n", a.repeat, traceMedian * 1e3,
                   traceTimes.front() * 1e3, traceTimes.back() * 1e3);
-    if (traceMedian > 0)
+    if (traceMedian > 0) {
       std::printf("rate        %.2f M rays/s (%.2f M rays/s per thread)%s\n", double(s.raysCast) / traceMedian * 1e-6,
                   double(s.raysCast) / traceMedian * 1e-6 / threads, a.repeat > 1 ? ", from the median" : "");
+      if (s.samplesTaken > 0)
+        std::printf("            %.1f M samples/s (%.1f M samples/s per thread)\n",
+                    double(s.samplesTaken) / traceMedian * 1e-6, double(s.samplesTaken) / traceMedian * 1e-6 / threads);
+    }
   }
+  return 0;
+}
+
+// The scene's transfer function resolved against its volume, as JSON (linear RGB colours,
+// values in data units; opacity per opacityUnitDistance world units): for other tools.
+int runTf(const std::string& scenePath) {
+  auto scene = loadScene(scenePath);
+  if (!scene) return fail(scene.error());
+  auto volume = loadVolume(scene->volumePath, scene->import);
+  if (!volume) return fail(volume.error());
+  auto shared = std::make_shared<const Volume>(std::move(volume).value());
+  render::InMemoryBrickSource source(shared);
+  double lo, hi;
+  source.valueRange(lo, hi);
+  auto tf = resolveTransferFunction(scene->transferFunction, lo, hi);
+  if (!tf) return fail(tf.error());
+  const Vec3d sp = shared->info().spacing();
+  std::printf("{\n  \"colors\": [");
+  const auto& c = tf->colorPoints();
+  for (size_t i = 0; i < c.size(); ++i)
+    std::printf("%s[%.9g, %.9g, %.9g, %.9g]", i ? ", " : "", c[i].value, c[i].rgb.x, c[i].rgb.y, c[i].rgb.z);
+  std::printf("],\n  \"opacity\": [");
+  const auto& o = tf->opacityPoints();
+  for (size_t i = 0; i < o.size(); ++i) std::printf("%s[%.9g, %.9g]", i ? ", " : "", o[i].value, o[i].alpha);
+  std::printf("],\n  \"opacityUnitDistance\": %.9g,\n  \"valueRange\": [%.9g, %.9g]\n}\n",
+              std::min({sp.x, sp.y, sp.z}), lo, hi);
   return 0;
 }
 
@@ -173,20 +280,29 @@ int runInfo(const std::string& path, const ImportOptions& options) {
 }  // namespace
 
 int main(int argc, char** argv) {
-  CLI::App app{"brickray: ray-traced iso-surfaces of large volumes"};
+  CLI::App app{"brickray: ray-traced iso-surfaces, volume rendering, MIP, X-ray and slices of large volumes"};
   app.require_subcommand(1);
 
   RenderArgs ra;
   CLI::App* render = app.add_subcommand("render", "Render a scene JSON file to a PNG (and optionally an EXR)");
   render->add_option("scene", ra.scene, "Scene JSON file (keys documented in README.md)")->required();
   render->add_option("-o,--output", ra.png, "Output PNG (8-bit sRGB, straight alpha)")->required();
-  render->add_option("--exr", ra.exr, "Also write linear float RGBA + Z (depth, +inf on a miss) to this EXR");
+  render->add_option("--exr", ra.exr, "Also write linear float RGBA + Z (depth, +inf on a miss) to this EXR, + value (mip/minip: the extremum, xray: the integral of mu)");
   render->add_option("--threads", ra.threads, "Render threads (default: all cores)")->check(CLI::Range(1, 1024));
   render->add_option("--tile", ra.tile, "Tile edge in pixels (does not change the pixels)")->check(CLI::Range(1, 4096));
   render->add_flag("--stats", ra.stats, "Print what was built, rays, nodes and cells visited/skipped, phase times");
   render->add_option("--repeat", ra.repeat, "Render the frame N times and report the median trace time (with --stats)")
       ->check(CLI::Range(1, 100000));
-  render->add_flag("--no-hierarchy", ra.noHierarchy, "Walk every cell instead of the min/max grid (reference, slow)");
+  render->add_flag("--no-hierarchy", ra.noHierarchy,
+                   "No space skipping: iso walks every cell, volume modes take every sample (reference, slow)");
+  render->add_option("--orbit", ra.orbit,
+                     "Render N frames orbiting lookAt about the up axis (after one untimed warm-up frame); "
+                     "-o OUT.png becomes OUT_000.png ... (or a printf pattern); prints 'frame I MS' and 'median MS'")
+      ->check(CLI::Range(1, 100000));
+
+  std::string tfScene;
+  CLI::App* tfCmd = app.add_subcommand("tf", "Print a scene's transfer function, resolved against its volume, as JSON");
+  tfCmd->add_option("scene", tfScene, "Scene JSON file")->required();
 
   std::string infoPath;
   std::vector<int64_t> rawDims;
@@ -211,6 +327,7 @@ int main(int argc, char** argv) {
     return rc == 0 ? 0 : 2;
   }
   if (*render) return runRender(ra);
+  if (*tfCmd) return runTf(tfScene);
   if (*info) {
     ImportOptions options;
     if (!rawDims.empty()) options.dims = Vec3l{rawDims[0], rawDims[1], rawDims[2]};

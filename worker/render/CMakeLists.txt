@@ -3,5 +3,7 @@ add_library(brickray_render
   in_memory_brick_source.cpp
   iso_intersect.cpp
   renderer.cpp
+  frame_renderer.cpp
+  volume_tracer.cpp
 )
 target_link_libraries(brickray_render PUBLIC brickray_common TBB::tbb)

@@ -40,6 +40,10 @@ class BrickSource {
   // calls are a cheap lookup.
   virtual const MinMaxGrid& grid(int64_t t) = 0;
 
+  // The finite value range over all time steps (min > max when there is no finite value):
+  // the default span of colour maps, the same for every time step.
+  virtual void valueRange(double& lo, double& hi) const = 0;
+
   // Seconds spent building grids so far, and how many were built (for --stats).
   virtual double gridBuildSeconds() const = 0;
   virtual int gridsBuilt() const = 0;

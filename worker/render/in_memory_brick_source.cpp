@@ -4,6 +4,7 @@
 
 #include <sys/mman.h>
 
+#include <algorithm>
 #include <chrono>
 #include <cstdlib>
 #include <new>
@@ -76,6 +77,17 @@ InMemoryBrickSource::InMemoryBrickSource(std::shared_ptr<const Volume> volume, i
       break;
   }
   if (type_ == BrickType::kFloat32) narrow_.clear();
+  float lo = std::numeric_limits<float>::infinity(), hi = -lo;
+  for (int64_t t = 0; t < volume_->info().timesteps; ++t)
+    for (float v : volume_->step(t))
+      if (std::isfinite(v)) {
+        lo = std::min(lo, v);
+        hi = std::max(hi, v);
+      }
+  if (lo <= hi) {
+    valueMin_ = lo;
+    valueMax_ = hi;
+  }
 }
 
 BrickView InMemoryBrickSource::brick(int64_t t, const Vec3l& b) {

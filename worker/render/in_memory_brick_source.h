@@ -27,6 +27,10 @@ class InMemoryBrickSource final : public BrickSource {
   BrickType brickType() const override { return type_; }
   BrickView brick(int64_t t, const Vec3l& b) override;
   const MinMaxGrid& grid(int64_t t) override;
+  void valueRange(double& lo, double& hi) const override {
+    lo = valueMin_;
+    hi = valueMax_;
+  }
   double gridBuildSeconds() const override;
   int gridsBuilt() const override { return gridsBuilt_.load(); }
 
@@ -38,6 +42,7 @@ class InMemoryBrickSource final : public BrickSource {
   std::shared_ptr<const Volume> volume_;
   int64_t brickCells_;
   BrickType type_ = BrickType::kFloat32;
+  double valueMin_ = 0.0, valueMax_ = -1.0;
   // Per time step when type_ is not float32: voxels in that type, in 2 MiB-aligned memory
   // advised for transparent huge pages (a cell's corners lie a slice apart; with 4 KiB pages
   // most cell visits also miss the TLB).

@@ -11,10 +11,11 @@ struct RenderStats {
   int64_t raysEnteringVolume = 0;
   int64_t raysHit = 0;
   int64_t nodesVisited = 0;    // hierarchy nodes (all levels, leaves included) whose range was tested
-  int64_t nodesSkipped = 0;    // ... of which the range ruled out every iso-value
+  int64_t nodesSkipped = 0;    // ... of which the range ruled out what the mode looks for
   int64_t cellsVisited = 0;    // cells whose corner range was tested
   int64_t cellsSkipped = 0;    // ... of which the corner range ruled out every iso-value
   int64_t cellsIntersected = 0;  // cells where a method solved for a root
+  int64_t samplesTaken = 0;    // volume modes: samples interpolated (exact mip: values evaluated)
 
   RenderStats& operator+=(const RenderStats& o) {
     raysCast += o.raysCast;
@@ -26,6 +27,7 @@ struct RenderStats {
     cellsVisited += o.cellsVisited;
     cellsSkipped += o.cellsSkipped;
     cellsIntersected += o.cellsIntersected;
+    samplesTaken += o.samplesTaken;
     return *this;
   }
 };

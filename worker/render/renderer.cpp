@@ -11,42 +11,9 @@
 #include <string>
 
 #include "worker/render/iso_intersect.h"
+#include "worker/render/walk_common.h"
 
 namespace brickray::render {
-
-namespace {
-constexpr double kInf = std::numeric_limits<double>::infinity();
-
-// The node along axis a that a walk starting at parameter t is in, among [lo, hi): floor of the
-// position, then corrected with the crossing parameters themselves, so that a ray lying within
-// rounding of a boundary starts where a walk that stepped there would be (for a tiny direction
-// component, floor(o + d·t) and the crossing (b − o)/d can disagree). bound(a, i) is the first
-// cell of node i; crossing(i) = (bound(a, i) − o)·invd; stepping up, node i spans
-// [crossing(i), crossing(i+1)), stepping down [crossing(i+1), crossing(i)).
-template <class State, class Bound>
-inline int64_t startNode(const State& rs, int a, double pa, double invSize, double t, int64_t lo, int64_t hi,
-                         Bound&& bound) {
-  const double q = pa * invSize;
-  const double fl = std::floor(q);
-  const double f = std::min(std::max(fl, double(lo)), double(hi - 1));
-  int64_t i = int64_t(f);
-  if (!rs.moves[a]) return i;
-  // Well inside a node (rounding of o + d·t is ~1e-13 of a node here) floor and crossings
-  // agree; only positions next to a face need the crossing test.
-  const double frac = q - fl;
-  if (f == fl && frac > 1e-7 && frac < 1.0 - 1e-7) return i;
-  auto crossing = [&](int64_t n) { return (double(bound(a, n)) - rs.o[a]) * rs.invd[a]; };
-  if (rs.step[a] > 0) {
-    while (i > lo && crossing(i) > t) --i;
-    while (i < hi - 1 && crossing(i + 1) <= t) ++i;
-  } else {
-    while (i < hi - 1 && crossing(i + 1) > t) ++i;
-    while (i > lo && crossing(i) <= t) --i;
-  }
-  return i;
-}
-
-}  // namespace
 
 // Per-ray traversal state, on the stack of the calling thread.
 struct IsoTracer::RayState {
@@ -102,37 +69,6 @@ inline bool dda(const State& rs, int64_t size, const Vec3l& lo, const Vec3l& hi,
     t = std::max(t, tn[a]);
     tn[a] = crossing(a);
   }
-}
-
-// Chessboard distance from each cell of a grid to the nearest flagged one, capped at 255:
-// two raster passes with the 26-neighbourhood, all weights 1 (exact for this metric).
-std::vector<uint8_t> chessboardDistance(const std::vector<uint8_t>& flags, const Vec3l& d) {
-  std::vector<uint8_t> dist(flags.size());
-  for (size_t i = 0; i < flags.size(); ++i) dist[i] = flags[i] ? 0 : 255;
-  auto at = [&](int64_t x, int64_t y, int64_t z) -> uint8_t& { return dist[size_t(x + d.x * (y + d.y * z))]; };
-  auto pass = [&](int dir) {
-    const int64_t zb = dir > 0 ? 0 : d.z - 1, yb = dir > 0 ? 0 : d.y - 1, xb = dir > 0 ? 0 : d.x - 1;
-    for (int64_t z = zb; z >= 0 && z < d.z; z += dir)
-      for (int64_t y = yb; y >= 0 && y < d.y; y += dir)
-        for (int64_t x = xb; x >= 0 && x < d.x; x += dir) {
-          uint8_t& c = at(x, y, z);
-          if (c == 0) continue;
-          int best = c;
-          // The 13 neighbours already visited in this raster order.
-          for (int dz = -1; dz <= 0; ++dz)
-            for (int dy = -1; dy <= 1; ++dy)
-              for (int dx = -1; dx <= 1; ++dx) {
-                if (dz == 0 && (dy > 0 || (dy == 0 && dx >= 0))) continue;
-                const int64_t nx = x + dir * dx, ny = y + dir * dy, nz = z + dir * dz;
-                if (nx < 0 || ny < 0 || nz < 0 || nx >= d.x || ny >= d.y || nz >= d.z) continue;
-                best = std::min(best, at(nx, ny, nz) + 1);
-              }
-          c = uint8_t(std::min(best, 255));
-        }
-  };
-  pass(1);
-  pass(-1);
-  return dist;
 }
 
 }  // namespace
@@ -624,18 +560,6 @@ bool IsoTracer::cornersMayHit(const CellCorners& cc, bool checkFinite, float& mn
   return any;
 }
 
-namespace {
-
-template <class T>
-inline CellCorners loadCorners(const BrickView& v, const Vec3l& c) {
-  const int64_t sy = v.strideY, sz = v.strideZ;
-  const T* base = static_cast<const T*>(v.voxels) + (c.x - v.firstVoxel.x) + (c.y - v.firstVoxel.y) * sy +
-                  (c.z - v.firstVoxel.z) * sz;
-  return {{float(base[0]), float(base[1]), float(base[sy]), float(base[sy + 1]), float(base[sz]), float(base[sz + 1]),
-           float(base[sz + sy]), float(base[sz + sy + 1])}};
-}
-
-}  // namespace
 
 template <class T>
 int32_t IsoTracer::readyBlockSlot(RayState& rs, const Vec3l& block) const {
@@ -738,94 +662,5 @@ bool IsoTracer::visitCell(RayState& rs, const Vec3l& c, double t0, double t1, bo
   return true;
 }
 
-namespace {
-
-// Blinn–Phong with a headlight: the light sits at the eye, so L = V = −dir and H = L.
-Vec3f shade(const Vec3f& base, const Vec3d& n, const Vec3d& dir) {
-  constexpr float kAmbient = 0.12f, kDiffuse = 0.78f, kSpecular = 0.25f, kShininess = 32.0f;
-  const float ndl = float(std::max(0.0, -dot(n, dir)));
-  static_assert(kShininess == 32.0f, "the specular power below is five squarings");
-  float p = ndl * ndl;  // ndl^2
-  p *= p;               // ^4
-  p *= p;               // ^8
-  p *= p;               // ^16
-  p *= p;               // ^32
-  const float spec = kSpecular * p;
-  return base * (kAmbient + kDiffuse * ndl) + Vec3f(spec, spec, spec);
-}
-
-}  // namespace
-
-Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& source, const FrameOptions& options) {
-  if (scene.mode != "iso") return unimplemented("render.mode '" + scene.mode + "' is not supported (supported: iso)");
-  if (options.tileSize < 1) return invalidArgument("tile size must be at least 1, got " + std::to_string(options.tileSize));
-  auto camera = Camera::create(scene.camera, scene.width, scene.height);
-  if (!camera) return camera.error();
-  std::vector<double> isoValues;
-  for (const auto& s : scene.iso) isoValues.push_back(s.value);
-  TracerOptions topt;
-  topt.method = scene.isoMethod;
-  topt.useHierarchy = options.useHierarchy;
-  topt.computeNormals = scene.shading;  // no gradients without shading
-  topt.cache = options.cache;
-  auto tracer = IsoTracer::create(source, scene.timestep, isoValues, topt);
-  if (!tracer) return tracer.error();
-
-  FrameRenderer fr(std::move(camera).value(), std::move(tracer).value());
-  for (const auto& s : scene.iso) fr.colors_.push_back(s.color);
-  for (int i = 0; i < 4; ++i) fr.background_[i] = scene.background[i];
-  fr.shading_ = scene.shading;
-  fr.width_ = scene.width;
-  fr.height_ = scene.height;
-  fr.tileSize_ = options.tileSize;
-  fr.tilesX_ = (scene.width + options.tileSize - 1) / options.tileSize;
-  fr.tilesY_ = (scene.height + options.tileSize - 1) / options.tileSize;
-  // Start bounds per pixel, only when some ray can enter the volume (else the grid would be
-  // built for nothing).
-  if (options.useHierarchy && fr.tracer_.volumeInView(fr.camera_)) fr.startBounds_ = fr.tracer_.startBounds(fr.camera_);
-  return fr;
-}
-
-void FrameRenderer::renderTile(int tile, Image& img, RenderStats& st) const {
-  const int ts = tileSize_;
-  const int x0 = (tile % tilesX_) * ts, y0 = (tile / tilesX_) * ts;
-  const int x1 = std::min(x0 + ts, width_), y1 = std::min(y0 + ts, height_);
-  for (int y = y0; y < y1; ++y)
-    for (int x = x0; x < x1; ++x) {
-      const Ray ray = camera_.generateRay(x, y);
-      const double tMin = startBounds_.empty() ? 0.0 : double(startBounds_[size_t(y) * size_t(width_) + size_t(x)]);
-      const IsoHit h = tracer_.trace(ray, st, tMin);
-      float* px = img.pixel(x, y);
-      if (h.hit) {
-        const Vec3f& base = colors_[size_t(h.surface)];
-        const Vec3f c = shading_ ? shade(base, h.normal, ray.dir) : base;
-        px[0] = c.x;
-        px[1] = c.y;
-        px[2] = c.z;
-        px[3] = 1.0f;
-        img.depthAt(x, y) = float(h.t);
-      } else {
-        for (int i = 0; i < 4; ++i) px[i] = background_[i];
-        img.depthAt(x, y) = std::numeric_limits<float>::infinity();
-      }
-    }
-}
-
-Result<FrameResult> renderFrame(const Scene& scene, BrickSource& source, const FrameOptions& options) {
-  // The frame's time includes its set-up (start bounds, and the grid when first needed).
-  const auto start = std::chrono::steady_clock::now();
-  auto fr = FrameRenderer::create(scene, source, options);
-  if (!fr) return fr.error();
-  FrameResult result;
-  result.image = Image(scene.width, scene.height);
-  tbb::combinable<RenderStats> stats;
-  tbb::parallel_for(tbb::blocked_range<int>(0, fr->tileCount(), 1), [&](const tbb::blocked_range<int>& r) {
-    RenderStats& st = stats.local();
-    for (int tile = r.begin(); tile < r.end(); ++tile) fr->renderTile(tile, result.image, st);
-  });
-  result.renderSeconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
-  stats.combine_each([&](const RenderStats& s) { result.stats += s; });
-  return result;
-}
 
 }  // namespace brickray::render

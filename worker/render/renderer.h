@@ -1,5 +1,6 @@
-// The iso-surface renderer: hierarchical traversal of the min/max grid, per-cell intersection,
-// Blinn–Phong shading, and the multithreaded tile loop.
+// The iso-surface tracer (hierarchical traversal of the min/max grid, per-cell intersection)
+// and the frame renderer of every mode: iso-surfaces, the volume modes of volume_tracer.h
+// and slices, Blinn–Phong shading, and the multithreaded tile loop.
 //
 // Every pixel is a pure function of the scene and the volume: the result does not depend on
 // tile size, thread count or tile order (tests check bit equality).
@@ -8,6 +9,8 @@
 #include <atomic>
 #include <memory>
 #include <mutex>
+#include <optional>
+#include <string>
 #include <vector>
 
 #include "common/camera.h"
@@ -17,6 +20,7 @@
 #include "worker/render/brick_source.h"
 #include "worker/render/iso_intersect.h"
 #include "worker/render/render_stats.h"
+#include "worker/render/volume_tracer.h"
 
 namespace brickray::render {
 
@@ -138,8 +142,9 @@ class IsoTracer {
 
 struct FrameOptions {
   int tileSize = 16;
-  bool useHierarchy = true;
+  bool useHierarchy = true;  // false: no space skipping (iso: the brute-force cell walk)
   TraversalCache* cache = nullptr;  // optional, kept by the caller across frames
+  bool earlyTermination = true;     // false: dvr ignores render.dvr.ertThreshold (tests)
 };
 
 struct FrameResult {
@@ -148,9 +153,9 @@ struct FrameResult {
   double renderSeconds = 0.0;
 };
 
-// One frame's immutable render context: camera, tracer, colours. renderTile() may be called
-// for the tiles in any order, from any thread, each tile at most once per image; the pixels
-// do not depend on the order or the thread.
+// One frame's immutable render context: camera, the mode's tracer, transfer function,
+// slices. renderTile() may be called for the tiles in any order, from any thread, each tile
+// at most once per image; the pixels do not depend on the order or the thread.
 class FrameRenderer {
  public:
   static Result<FrameRenderer> create(const Scene& scene, BrickSource& source, const FrameOptions& options);
@@ -158,21 +163,46 @@ class FrameRenderer {
   int tileCount() const { return tilesX_ * tilesY_; }
   int width() const { return width_; }
   int height() const { return height_; }
+  // True when the mode writes a value channel (mip, minip, xray): the image passed to
+  // renderTile() then needs image.value sized to the pixel count.
+  bool hasValueChannel() const { return valueChannel_; }
+  // An image of the frame's size, with a value channel when the mode has one.
+  Image makeImage() const;
   // Renders tile `tile` (row-major over the tile grid) into image (width() x height()).
   void renderTile(int tile, Image& image, RenderStats& stats) const;
 
  private:
-  FrameRenderer(Camera camera, IsoTracer tracer) : camera_(std::move(camera)), tracer_(std::move(tracer)) {}
+  explicit FrameRenderer(Camera camera) : camera_(std::move(camera)) {}
+  struct Layer;
+  void renderPixel(int x, int y, Image& image, RenderStats& stats) const;
+  int sliceLayers(const Ray& ray, Layer* layers) const;
+  void writePixel(int x, int y, Image& image, const Vec3f& color, float transmittance, double depth, bool opaqueBackground) const;
+
   Camera camera_;
-  IsoTracer tracer_;
-  std::vector<float> startBounds_;  // per pixel, empty without the hierarchy
-  std::vector<Vec3f> colors_;
+  std::string mode_;
+  std::optional<IsoTracer> iso_;
+  std::optional<VolumeTracer> volume_;
+  std::optional<VolumeSampler> sampler_;  // slices
+  std::shared_ptr<const TransferFunction> tf_;
+  struct Plane {
+    Vec3d point, normal;
+    float opacity;
+  };
+  std::vector<Plane> slices_;
+  std::vector<float> startBounds_;  // iso: per pixel, empty without the hierarchy
+  std::vector<Vec3f> colors_;       // iso
+  std::vector<float> isoOpacity_;   // iso
+  bool isoOpaque_ = true;           // every iso-surface opaque: the first hit is the pixel
+  double isoEpsilon_ = 1e-4;        // iso: the next layer starts this far (world) past a hit
+  bool mipOpacityFromTf_ = false;   // mip/minip: layer opacity from the transfer function
+  bool jitter_ = false;
+  bool valueChannel_ = false;
   float background_[4] = {0, 0, 0, 1};
   bool shading_ = true;
   int width_ = 0, height_ = 0, tileSize_ = 16, tilesX_ = 0, tilesY_ = 0;
 };
 
-// Renders the scene's iso-surfaces into an image, tiles in parallel on the current oneTBB
+// Renders the scene into an image, tiles in parallel on the current oneTBB
 // arena (the caller bounds the thread count with a tbb::task_arena).
 Result<FrameResult> renderFrame(const Scene& scene, BrickSource& source, const FrameOptions& options);
 

@@ -1,0 +1,240 @@
+#!/usr/bin/env bash
+# brickray vs VTK's CPU volume ray caster (vtkFixedPointVolumeRayCastMapper): time per frame and
+# image error of both over the same 36-frame orbit of the embryo (256³ uint8) at the scenes'
+# image size, for DVR and MIP at 1 and 2 threads.
+#
+#   scripts/bench_vs_vtk.sh [--vtk-only]
+#
+# For each mode (dvr: scripts/scenes/embryo_dvr.json, mip: scripts/scenes/embryo_mip.json):
+# - the transfer function brickray resolves (`brickray tf SCENE`) is handed to VTK
+#   (scripts/vtk_render.py, which documents how brickray's conventions are mapped onto VTK);
+# - a reference orbit is rendered by brickray with the scene changed to render.dvr.step =
+#   0.0625 and render.dvr.ertThreshold = 1.0 (DVR) or render.mip.exact = true (MIP);
+# - for each thread count, brickray (`render --orbit N --threads T`) and VTK (sample distance
+#   render.<mode>.step, default 0.5 voxels) render the orbit; each prints `frame I MS` per frame
+#   and `median MS`. VTK's figure is renWin.Render() after one untimed warm-up render.
+#   With BENCH_VTK_DEFAULT=1 (the default) VTK also runs at its default sample distance 1.0
+#   ("vtk-sd1" rows).
+# - PSNR (8-bit RGB, peak 255) of every frame against the reference frame of the same view;
+#   the table gives the median over the views. ratio = VTK ms / brickray ms, of the medians
+#   and the median of the per-view ratios.
+#
+# Everything goes to out/bench_vs_vtk/ (ignored by git: /out/ in .gitignore): the scenes and
+# transfer functions used, every frame, the logs, table.txt and results.json.
+#
+# Environment: BENCH_FRAMES (default 36), BENCH_THREADS (default "1 2"), BENCH_MODES (default
+# "dvr mip"), BENCH_DVR_SCENE / BENCH_MIP_SCENE (scene files), BENCH_REF_THREADS (reference
+# render threads, default nproc), BENCH_VTK_DEFAULT (0/1), BENCH_OUT (output folder),
+# BRICKRAY_BUILD_DIR (default build). Timings are only comparable on the same machine and load:
+# the host's CPU and load average are printed with them (on a shared machine, other jobs show
+# up as spread between the frames; the per-frame times are in the logs).
+set -euo pipefail
+
+root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+build="$(realpath -m "${BRICKRAY_BUILD_DIR:-$root/build}")"
+brickray="$build/bin/brickray"
+out="$(realpath -m "${BENCH_OUT:-$root/out/bench_vs_vtk}")"
+frames="${BENCH_FRAMES:-36}"
+threads_list="${BENCH_THREADS:-1 2}"
+modes="${BENCH_MODES:-dvr mip}"
+ref_threads="${BENCH_REF_THREADS:-$(nproc)}"
+vtk_default="${BENCH_VTK_DEFAULT:-1}"
+py=/usr/bin/python3
+vtk_only=0
+[[ "${1:-}" == "--vtk-only" ]] && vtk_only=1
+
+declare -A scene
+scene[dvr]="$(realpath -m "${BENCH_DVR_SCENE:-$root/scripts/scenes/embryo_dvr.json}")"
+scene[mip]="$(realpath -m "${BENCH_MIP_SCENE:-$root/scripts/scenes/embryo_mip.json}")"
+
+say() { echo "bench_vs_vtk: $*" >&2; }
+
+apt_install() {
+  local cmd=(apt-get install -y --no-install-recommends "$@")
+  if [[ $(id -u) -ne 0 ]]; then
+    command -v sudo >/dev/null || { say "need $* (not root, no sudo)"; exit 1; }
+    cmd=(sudo "${cmd[@]}")
+  fi
+  say "installing $*"
+  "${cmd[@]}" >/dev/null 2>&1 || {
+    if [[ $(id -u) -ne 0 ]]; then sudo apt-get update >/dev/null 2>&1 || true; else apt-get update >/dev/null 2>&1 || true; fi
+    "${cmd[@]}" >/dev/null || { say "apt-get install $* failed"; exit 1; }
+  }
+}
+
+# --- dependencies ----------------------------------------------------------------------------
+pkgs=()
+$py -c 'import numpy' 2>/dev/null || pkgs+=(python3-numpy)
+$py -c 'import vtkmodules.vtkRenderingVolume' 2>/dev/null || pkgs+=(python3-vtk9)
+# Debian's VTK renders through X only; without a display vtk_render.py runs under xvfb-run.
+[[ -z "${DISPLAY:-}" ]] && ! command -v xvfb-run >/dev/null && pkgs+=(xvfb xauth)
+((${#pkgs[@]})) && apt_install "${pkgs[@]}"
+
+if ((!vtk_only)); then
+  if [[ ! -x "$brickray" ]]; then
+    say "building brickray (scripts/build.sh)"
+    BRICKRAY_BUILD_DIR="$build" bash "$root/scripts/build.sh"
+  fi
+  "$brickray" render --help 2>&1 | grep -q -- '--orbit' || {
+    say "$brickray render has no --orbit (needed: writes OUT/frame_NNN.png, prints 'frame I MS' and 'median MS')"
+    exit 1
+  }
+fi
+for m in $modes; do
+  [[ -f "${scene[$m]}" ]] || { say "scene for $m missing: ${scene[$m]} (set BENCH_${m^^}_SCENE)"; exit 1; }
+done
+
+mkdir -p "$out/scenes"
+rm -rf "$out/dvr" "$out/mip"
+{
+  echo "host: $(nproc) CPU(s), $(lscpu 2>/dev/null | sed -n 's/^Model name: *//p' | head -1)"
+  echo "load before: $(cut -d' ' -f1-3 /proc/loadavg) ($(uptime | sed 's/^ *//'))"
+  if ((!vtk_only)); then echo "brickray: $brickray ($(git -C "$root" rev-parse --short HEAD 2>/dev/null || echo '?')$(git -C "$root" diff --quiet 2>/dev/null || echo '+local changes'))"; fi
+  echo "frames per orbit: $frames; reference threads: $ref_threads"
+} | tee "$out/host.txt"
+
+# --- per mode: transfer function, reference, timed runs -------------------------------------
+for m in $modes; do
+  s="${scene[$m]}"
+  echo "== $m: $s" >&2
+  tfargs=()
+  if ((!vtk_only)); then
+    if "$brickray" tf "$s" >"$out/scenes/tf_$m.json" 2>"$out/scenes/tf_$m.err"; then
+      tfargs=(--tf "$out/scenes/tf_$m.json")
+    else
+      say "'brickray tf $s' failed ($(head -c 300 "$out/scenes/tf_$m.err")); VTK uses its fallback transfer function"
+    fi
+    # Reference scene: same scene, volume path made absolute, finest sampling / exact MIP.
+    $py - "$s" "$out/scenes/ref_$m.json" "$m" <<'EOF'
+import json, os, sys
+src, dst, mode = sys.argv[1:4]
+sc = json.load(open(src))
+vol = sc["volume"]["path"]
+if not os.path.isabs(vol):
+    sc["volume"]["path"] = os.path.normpath(os.path.join(os.path.dirname(os.path.abspath(src)), vol))
+r = sc.setdefault("render", {})
+if mode == "dvr":
+    r.setdefault("dvr", {}).update({"step": 0.0625, "ertThreshold": 1.0})
+else:
+    r.setdefault("mip", {})["exact"] = True
+json.dump(sc, open(dst, "w"), indent=2)
+EOF
+    echo "  reference (brickray, $ref_threads threads)" >&2
+    mkdir -p "$out/$m/ref"
+    "$brickray" render "$out/scenes/ref_$m.json" -o "$out/$m/ref/frame.png" --orbit "$frames" \
+      --threads "$ref_threads" >"$out/$m/ref/log.txt" 2>&1 || { cat "$out/$m/ref/log.txt" >&2; exit 1; }
+  fi
+  for t in $threads_list; do
+    if ((!vtk_only)); then
+      echo "  brickray, $t thread(s)" >&2
+      mkdir -p "$out/$m/t$t/brickray"
+      "$brickray" render "$s" -o "$out/$m/t$t/brickray/frame.png" --orbit "$frames" --threads "$t" \
+        >"$out/$m/t$t/brickray/log.txt" 2>&1 || { cat "$out/$m/t$t/brickray/log.txt" >&2; exit 1; }
+    fi
+    echo "  vtk, $t thread(s)" >&2
+    mkdir -p "$out/$m/t$t/vtk"
+    $py "$root/scripts/vtk_render.py" "$s" --orbit "$frames" --threads "$t" -o "$out/$m/t$t/vtk" "${tfargs[@]}" \
+      >"$out/$m/t$t/vtk/log.txt" 2>&1 || { cat "$out/$m/t$t/vtk/log.txt" >&2; exit 1; }
+    if [[ "$vtk_default" == 1 ]]; then
+      echo "  vtk at its default sample distance 1.0, $t thread(s)" >&2
+      mkdir -p "$out/$m/t$t/vtk-sd1"
+      $py "$root/scripts/vtk_render.py" "$s" --orbit "$frames" --threads "$t" --step 1.0 -o "$out/$m/t$t/vtk-sd1" \
+        "${tfargs[@]}" >"$out/$m/t$t/vtk-sd1/log.txt" 2>&1 || { cat "$out/$m/t$t/vtk-sd1/log.txt" >&2; exit 1; }
+    fi
+  done
+done
+echo "load after: $(cut -d' ' -f1-3 /proc/loadavg)" | tee -a "$out/host.txt"
+
+# --- table ------------------------------------------------------------------------------------
+$py - "$out" "$frames" "$modes" "$threads_list" "$vtk_only" <<'EOF' | tee "$out/table.txt"
+import json, math, os, re, statistics, sys
+import numpy as np
+from vtkmodules.vtkIOImage import vtkPNGReader
+from vtkmodules.util.numpy_support import vtk_to_numpy
+
+out, frames, modes, threads, vtk_only = sys.argv[1], int(sys.argv[2]), sys.argv[3].split(), sys.argv[4].split(), sys.argv[5] == "1"
+
+
+def times(log):
+    per, med = {}, None
+    for line in open(log):
+        m = re.match(r"^frame\s+(\d+)\s+([0-9.eE+-]+)", line)
+        if m:
+            per[int(m.group(1))] = float(m.group(2))
+        m = re.match(r"^median\s+([0-9.eE+-]+)", line)
+        if m:
+            med = float(m.group(1))
+    if med is None and per:
+        med = statistics.median(per.values())
+    return per, med
+
+
+def rgb(path):
+    r = vtkPNGReader()
+    r.SetFileName(path)
+    r.Update()
+    img = r.GetOutput()
+    w, h, _ = img.GetDimensions()
+    a = vtk_to_numpy(img.GetPointData().GetScalars()).reshape(h, w, -1)
+    if a.shape[2] < 3:
+        a = np.repeat(a[:, :, :1], 3, axis=2)
+    return a[:, :, :3].astype(np.float64)
+
+
+def psnr(a, b):
+    if a.shape != b.shape:
+        return float("nan")
+    mse = np.mean((a - b) ** 2)
+    return float("inf") if mse == 0 else 10 * math.log10(255.0 ** 2 / mse)
+
+
+def med_psnr(dirname, m):
+    if vtk_only:
+        return float("nan")
+    vals = []
+    for i in range(frames):
+        ref, img = f"{out}/{m}/ref/frame_{i:03d}.png", f"{dirname}/frame_{i:03d}.png"
+        if os.path.exists(ref) and os.path.exists(img):
+            vals.append(psnr(rgb(ref), rgb(img)))
+    return statistics.median(vals) if vals else float("nan")
+
+
+rows, results = [], []
+for m in modes:
+    for t in threads:
+        base = f"{out}/{m}/t{t}"
+        br_per, br_med = times(f"{base}/brickray/log.txt") if not vtk_only else ({}, None)
+        br_psnr = med_psnr(f"{base}/brickray", m)
+        for vname in ("vtk", "vtk-sd1"):
+            if not os.path.exists(f"{base}/{vname}/log.txt"):
+                continue
+            v_per, v_med = times(f"{base}/{vname}/log.txt")
+            ratios = [v_per[i] / br_per[i] for i in v_per if i in br_per and br_per[i] > 0]
+            r = {"mode": m, "threads": int(t), "vtk_config": vname,
+                 "brickray_median_ms": br_med, "vtk_median_ms": v_med,
+                 "brickray_min_ms": min(br_per.values()) if br_per else None,
+                 "vtk_min_ms": min(v_per.values()) if v_per else None,
+                 "ratio_of_medians": v_med / br_med if br_med and v_med else None,
+                 "median_ratio": statistics.median(ratios) if ratios else None,
+                 "psnr_brickray": br_psnr, "psnr_vtk": med_psnr(f"{base}/{vname}", m),
+                 "brickray_frames_ms": [br_per[i] for i in sorted(br_per)],
+                 "vtk_frames_ms": [v_per[i] for i in sorted(v_per)]}
+            results.append(r)
+
+
+def f(x, fmt):
+    return "-" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, fmt)
+
+
+hdr = ("mode", "thr", "vtk cfg", "brickray ms", "vtk ms", "vtk/br (med)", "med(vtk/br)", "br min", "vtk min",
+       "PSNR br", "PSNR vtk")
+print("{:<5} {:>3} {:<8} {:>11} {:>8} {:>12} {:>11} {:>8} {:>8} {:>8} {:>8}".format(*hdr))
+for r in results:
+    print("{:<5} {:>3} {:<8} {:>11} {:>8} {:>12} {:>11} {:>8} {:>8} {:>8} {:>8}".format(
+        r["mode"], r["threads"], r["vtk_config"], f(r["brickray_median_ms"], ".1f"), f(r["vtk_median_ms"], ".1f"),
+        f(r["ratio_of_medians"], ".2f"), f(r["median_ratio"], ".2f"), f(r["brickray_min_ms"], ".1f"),
+        f(r["vtk_min_ms"], ".1f"), f(r["psnr_brickray"], ".2f"), f(r["psnr_vtk"], ".2f")))
+print("ms = median per frame over the orbit; PSNR in dB (8-bit RGB) against brickray's reference, median over views;"
+      " vtk = sample distance render.<mode>.step, vtk-sd1 = VTK's default 1.0")
+json.dump(results, open(f"{out}/results.json", "w"), indent=1)
+EOF

@@ -1,0 +1,547 @@
+#include "worker/render/volume_tracer.h"
+
+#include <algorithm>
+#include <array>
+#include <cmath>
+#include <limits>
+#include <string>
+
+#include "worker/render/iso_intersect.h"
+#include "worker/render/walk_common.h"
+
+namespace brickray::render {
+
+namespace {
+
+int shiftOf(int64_t b) {
+  int s = 0;
+  while ((int64_t(1) << s) < b) ++s;
+  return s;
+}
+
+inline float lerpf(float a, float b, float t) { return a + (b - a) * t; }
+
+// The trilinear interpolant of a cell at local coordinates f ∈ [0, 1]³ (corner order of
+// CellCorners: x fastest).
+inline float trilinear(const CellCorners& c, const Vec3f& f) {
+  const float* v = c.v;
+  const float x00 = lerpf(v[0], v[1], f.x), x10 = lerpf(v[2], v[3], f.x);
+  const float x01 = lerpf(v[4], v[5], f.x), x11 = lerpf(v[6], v[7], f.x);
+  return lerpf(lerpf(x00, x10, f.y), lerpf(x01, x11, f.y), f.z);
+}
+
+inline Vec3l cellOf(const Vec3d& p, const Vec3l& cellDims) {
+  auto one = [](double x, int64_t n) { return int64_t(std::min(std::max(std::floor(x), 0.0), double(n - 1))); };
+  return {one(p.x, cellDims.x), one(p.y, cellDims.y), one(p.z, cellDims.z)};
+}
+
+inline Vec3f localOf(const Vec3d& p, const Vec3l& c) {
+  auto one = [](double x) { return float(std::min(std::max(x, 0.0), 1.0)); };
+  return {one(p.x - double(c.x)), one(p.y - double(c.y)), one(p.z - double(c.z))};
+}
+
+}  // namespace
+
+// Exact evaluation of the transfer function's piecewise-linear pieces in O(1) (typical): a
+// table of 1024 bins over the points' span holds, per bin, a segment at or before the first
+// one the bin's values can fall in; a short forward scan finds the segment.
+struct VolumeTracer::Lookup {
+  template <int N>
+  struct Pwl {
+    static constexpr int kBins = 1024;
+    std::vector<float> x;
+    std::vector<std::array<float, N>> y;
+    float x0 = 0, xn = 0, scale = 0;
+    std::vector<uint16_t> seg;
+
+    void build() {
+      x0 = x.front();
+      xn = x.back();
+      scale = xn > x0 ? float(kBins) / (xn - x0) : 0.0f;
+      seg.assign(kBins, 0);
+      invWidth.assign(x.size(), 0.0f);
+      for (size_t j = 0; j + 1 < x.size(); ++j)
+        if (x[j + 1] > x[j]) invWidth[j] = 1.0f / (x[j + 1] - x[j]);
+      size_t i = 0;
+      for (int b = 0; b < kBins; ++b) {
+        // One bin of margin: rounding of (v − x0)·scale may put v one bin high.
+        const float start = x0 + float(b - 1) / (scale > 0 ? scale : 1.0f);
+        while (i + 1 < x.size() && x[i + 1] <= start) ++i;
+        seg[size_t(b)] = uint16_t(std::min<size_t>(i, x.size() - 1));
+      }
+    }
+    inline void eval(float v, float* out) const {
+      if (!(v > x0)) {
+        for (int c = 0; c < N; ++c) out[c] = y.front()[size_t(c)];
+        return;
+      }
+      if (!(v < xn)) {
+        for (int c = 0; c < N; ++c) out[c] = y.back()[size_t(c)];
+        return;
+      }
+      const int b = std::min(int((v - x0) * scale), kBins - 1);
+      size_t i = seg[size_t(b)];
+      while (x[i + 1] <= v) ++i;
+      const float w = (v - x[i]) * invWidth[i];
+      for (int c = 0; c < N; ++c) out[c] = lerpf(y[i][size_t(c)], y[i + 1][size_t(c)], w);
+    }
+    std::vector<float> invWidth;  // 1 / (x[i+1] − x[i]) (0 for a step)
+  };
+  Pwl<1> opacity;
+  Pwl<3> color;
+
+  explicit Lookup(const TransferFunction& tf) {
+    for (const auto& p : tf.opacityPoints()) {
+      opacity.x.push_back(float(p.value));
+      opacity.y.push_back({p.alpha});
+    }
+    for (const auto& p : tf.colorPoints()) {
+      color.x.push_back(float(p.value));
+      color.y.push_back({p.rgb.x, p.rgb.y, p.rgb.z});
+    }
+    opacity.build();
+    color.build();
+  }
+};
+
+VolumeSampler::VolumeSampler(BrickSource& source, int64_t timestep)
+    : source_(&source), timestep_(timestep), origin_(source.info().origin),
+      worldToIndex_(source.info().axes.inverse()), brickShift_(shiftOf(source.brickCells())),
+      type_(source.brickType()) {
+  const Vec3l& d = source.info().dims;
+  cellDims_ = {std::max<int64_t>(d.x - 1, 0), std::max<int64_t>(d.y - 1, 0), std::max<int64_t>(d.z - 1, 0)};
+}
+
+bool VolumeSampler::valueAt(const Vec3d& world, float& value) const {
+  if (cellDims_.x == 0 || cellDims_.y == 0 || cellDims_.z == 0) return false;
+  const Vec3d p = worldToIndex_ * (world - origin_);
+  for (int a = 0; a < 3; ++a)
+    if (!(p[a] >= 0.0 && p[a] <= double(cellDims_[a]))) return false;
+  const Vec3l c = cellOf(p, cellDims_);
+  const BrickView v = source_->brick(timestep_, {c.x >> brickShift_, c.y >> brickShift_, c.z >> brickShift_});
+  CellCorners cc;
+  switch (type_) {
+    case BrickType::kUInt8: cc = loadCorners<uint8_t>(v, c); break;
+    case BrickType::kUInt16: cc = loadCorners<uint16_t>(v, c); break;
+    case BrickType::kInt16: cc = loadCorners<int16_t>(v, c); break;
+    case BrickType::kFloat32: cc = loadCorners<float>(v, c); break;
+  }
+  value = trilinear(cc, localOf(p, c));
+  return std::isfinite(value);
+}
+
+bool VolumeSampler::clipRay(const Ray& ray, double& t0, double& t1) const {
+  const Vec3d o = worldToIndex_ * (ray.org - origin_);
+  const Vec3d d = worldToIndex_ * ray.dir;
+  t0 = 0.0;
+  t1 = kInf;
+  for (int a = 0; a < 3; ++a) {
+    const double inv = 1.0 / d[a];
+    if (!std::isfinite(inv) || d[a] == 0.0) {
+      if (!(o[a] >= 0.0 && o[a] <= double(cellDims_[a]))) return false;
+      continue;
+    }
+    double ta = (0.0 - o[a]) * inv, tb = (double(cellDims_[a]) - o[a]) * inv;
+    if (ta > tb) std::swap(ta, tb);
+    t0 = std::max(t0, ta);
+    t1 = std::min(t1, tb);
+  }
+  return t0 < t1 && std::isfinite(t1);
+}
+
+Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep, const VolumeTracerOptions& options,
+                                          std::shared_ptr<const TransferFunction> tf) {
+  const VolumeInfo& info = source.info();
+  if (timestep < 0 || timestep >= info.timesteps)
+    return invalidArgument("volume.timestep " + std::to_string(timestep) + " is out of range: the volume has " +
+                           std::to_string(info.timesteps) + " time step(s)");
+  if (!(options.step > 0.0) || !std::isfinite(options.step))
+    return invalidArgument("the sample step must be positive and finite");
+  if (info.axes.determinant() == 0.0) return invalidArgument("volume axes are degenerate");
+  if (options.mode == VolumeMode::kDvr && !tf) return invalidArgument("dvr needs a transfer function");
+  const int64_t b = source.brickCells();
+  if (b < MinMaxGrid::kLeafCells || (b & (b - 1)) != 0)
+    return internalError("brick size must be a power of two of at least 8 cells");
+
+  VolumeTracer vt;
+  vt.source_ = &source;
+  vt.timestep_ = timestep;
+  vt.options_ = options;
+  vt.tf_ = std::move(tf);
+  vt.origin_ = info.origin;
+  vt.worldToIndex_ = info.axes.inverse();
+  vt.normalMatrix_ = vt.worldToIndex_.transposed();
+  vt.cellDims_ = {std::max<int64_t>(info.dims.x - 1, 0), std::max<int64_t>(info.dims.y - 1, 0),
+                  std::max<int64_t>(info.dims.z - 1, 0)};
+  vt.brickShift_ = shiftOf(b);
+  vt.type_ = source.brickType();
+  const Vec3d sp = info.spacing();
+  vt.dt_ = options.step * std::min({sp.x, sp.y, sp.z});
+  vt.opacityExp_ = float(options.step);
+  for (int a = 0; a < 3; ++a) vt.leafDims_[a] = std::max<int64_t>(1, vt.cellDims_[a] / MinMaxGrid::kLeafCells);
+  if (options.mode == VolumeMode::kDvr) vt.lookup_ = std::make_shared<Lookup>(*vt.tf_);
+  // The grid is built only when skipping needs it (nothing for a reference render).
+  if (options.skipping && vt.cellDims_.x > 0 && vt.cellDims_.y > 0 && vt.cellDims_.z > 0) {
+    vt.grid_ = &source.grid(timestep);
+    vt.checkFinite_ = vt.grid_->hasNonFinite();
+    if (options.mode == VolumeMode::kDvr || options.mode == VolumeMode::kXray) {
+      const MinMaxGrid& g = *vt.grid_;
+      // A value can exceed its node's range by an ulp of interpolation rounding: the X-ray
+      // test widens the range by a relative 1e-6 of the volume range.
+      const double slack = 1e-6 * std::max(1.0, double(g.valueMax()) - double(g.valueMin()));
+      auto mu = [&](double v) { return options.muScale * (v - options.valueOffset); };
+      vt.active_.resize(size_t(g.levelCount()));
+      for (int l = 0; l < g.levelCount(); ++l) {
+        const Vec3l& d = g.levelDims(l);
+        auto& flags = vt.active_[size_t(l)];
+        flags.assign(size_t(d.x * d.y * d.z), 0);
+        for (int64_t z = 0; z < d.z; ++z)
+          for (int64_t y = 0; y < d.y; ++y)
+            for (int64_t x = 0; x < d.x; ++x) {
+              const float lo = g.nodeMin(l, {x, y, z}), hi = g.nodeMax(l, {x, y, z});
+              if (!(lo <= hi)) continue;  // no finite voxel
+              const bool on = options.mode == VolumeMode::kDvr ? vt.tf_->maxOpacity(lo, hi) > 0.0f
+                                                               : (mu(lo - slack) > 0.0 || mu(hi + slack) > 0.0);
+              flags[size_t(x + d.x * (y + d.y * z))] = on ? 1 : 0;
+            }
+      }
+      vt.leafDistance_ = chessboardDistance(vt.active_[0], g.levelDims(0));
+    }
+  } else {
+    vt.checkFinite_ = true;
+  }
+  return vt;
+}
+
+VolumeTracer::RayContext VolumeTracer::prepare(const Ray& ray, double jitter) const {
+  RayContext rc;
+  rc.u = jitter;
+  rc.worldDir = ray.dir;
+  if (cellDims_.x == 0 || cellDims_.y == 0 || cellDims_.z == 0) return rc;
+  const Vec3d o = worldToIndex_ * (ray.org - origin_);
+  const Vec3d d = worldToIndex_ * ray.dir;
+  double t0 = 0.0, t1 = kInf;
+  for (int a = 0; a < 3; ++a) {
+    const double inv = 1.0 / d[a];
+    rc.moves[a] = std::isfinite(inv) && d[a] != 0.0;
+    rc.step[a] = d[a] > 0.0 ? 1 : -1;
+    rc.invd[a] = rc.moves[a] ? inv : 0.0;
+    if (!rc.moves[a]) {
+      if (!(o[a] >= 0.0 && o[a] <= double(cellDims_[a]))) return rc;
+      continue;
+    }
+    double ta = (0.0 - o[a]) * inv, tb = (double(cellDims_[a]) - o[a]) * inv;
+    if (ta > tb) std::swap(ta, tb);
+    t0 = std::max(t0, ta);
+    t1 = std::min(t1, tb);
+  }
+  if (!(t0 < t1) || !std::isfinite(t1)) return rc;
+  rc.inside = true;
+  rc.tEntry = t0;
+  rc.tExit = t1;
+  rc.o = o + d * t0;
+  rc.d = d;
+  return rc;
+}
+
+void VolumeTracer::integrate(const RayContext& rc, double ta, double tb, RayAccumulator& acc,
+                             RenderStats& stats) const {
+  if (!rc.inside || acc.done) return;
+  const double sa = std::max(ta, rc.tEntry) - rc.tEntry;
+  const double sb = std::min(tb, rc.tExit) - rc.tEntry;
+  if (!(sa < sb)) return;
+  switch (type_) {
+    case BrickType::kUInt8: walkLeaves<uint8_t>(rc, sa, sb, acc, stats); break;
+    case BrickType::kUInt16: walkLeaves<uint16_t>(rc, sa, sb, acc, stats); break;
+    case BrickType::kInt16: walkLeaves<int16_t>(rc, sa, sb, acc, stats); break;
+    case BrickType::kFloat32: walkLeaves<float>(rc, sa, sb, acc, stats); break;
+  }
+}
+
+template <class T>
+void VolumeTracer::walkLeaves(const RayContext& rc, double sa, double sb, RayAccumulator& acc,
+                              RenderStats& stats) const {
+  const Vec3l& ld = leafDims_;
+  auto bound = [&](int a, int64_t i) { return i >= ld[a] ? cellDims_[a] : i * MinMaxGrid::kLeafCells; };
+  const double invSize = 1.0 / double(MinMaxGrid::kLeafCells);
+  auto planeS = [&](int a, int64_t leafBoundary) { return (double(bound(a, leafBoundary)) - rc.o[a]) * rc.invd[a]; };
+  Vec3l idx;
+  auto startIndex = [&](int a, double pa, double s) { return startNode(rc, a, pa, invSize, s, 0, ld[a], bound); };
+  {
+    const Vec3d p = rc.o + rc.d * sa;
+    for (int a = 0; a < 3; ++a) idx[a] = startIndex(a, p[a], sa);
+  }
+  auto crossing = [&](int a) { return rc.moves[a] ? planeS(a, idx[a] + (rc.step[a] > 0 ? 1 : 0)) : kInf; };
+  double tn[3] = {crossing(0), crossing(1), crossing(2)};
+  double s = sa;
+  const bool skipping = grid_ != nullptr;
+  const bool staticFlags = !active_.empty();
+  const bool exact = options_.exact && (options_.mode == VolumeMode::kMip || options_.mode == VolumeMode::kMinIp);
+  for (;;) {
+    const int64_t li = idx.x + ld.x * (idx.y + ld.y * idx.z);
+    if (skipping && staticFlags) {
+      const int k = leafDistance_[size_t(li)];
+      if (k >= 2) {
+        ++stats.nodesSkipped;
+        double sbest = kInf;
+        int ab = -1;
+        int64_t target = 0;
+        for (int a = 0; a < 3; ++a) {
+          if (!rc.moves[a]) continue;
+          const int64_t b = rc.step[a] > 0 ? std::min(idx[a] + k, ld[a]) : std::max(idx[a] - k + 1, int64_t(0));
+          const double sp = planeS(a, b);
+          if (sp < sbest) {
+            sbest = sp;
+            ab = a;
+            target = rc.step[a] > 0 ? b : b - 1;
+          }
+        }
+        if (ab < 0 || sbest >= sb) return;
+        if (target < 0 || target >= ld[ab]) return;
+        s = std::max(s, sbest);
+        const Vec3d q = rc.o + rc.d * s;
+        for (int a = 0; a < 3; ++a) idx[a] = a == ab ? target : startIndex(a, q[a], s);
+        for (int a = 0; a < 3; ++a) tn[a] = crossing(a);
+        continue;
+      }
+    }
+    const int a = tn[0] <= tn[1] ? (tn[0] <= tn[2] ? 0 : 2) : (tn[1] <= tn[2] ? 1 : 2);
+    const double sc = std::min(tn[a], sb);
+    if (sc > s) {
+      ++stats.nodesVisited;
+      bool on = true;
+      if (skipping) {
+        if (staticFlags)
+          on = active_[0][size_t(li)] != 0;
+        else if (acc.any)
+          on = options_.mode == VolumeMode::kMip ? grid_->nodeMax(0, idx) > acc.extremum
+                                                 : grid_->nodeMin(0, idx) < acc.extremum;
+      }
+      if (on) {
+        const Vec3l lo{bound(0, idx.x), bound(1, idx.y), bound(2, idx.z)};
+        const Vec3l hi{bound(0, idx.x + 1), bound(1, idx.y + 1), bound(2, idx.z + 1)};
+        if (exact)
+          exactCells<T>(rc, lo, hi, s, sc, acc, stats);
+        else
+          leafSamples<T>(rc, lo, hi, s, sc, acc, stats);
+        if (acc.done) return;
+      } else {
+        ++stats.nodesSkipped;
+      }
+    }
+    if (tn[a] >= sb) return;
+    idx[a] += rc.step[a];
+    if (idx[a] < 0 || idx[a] >= ld[a]) return;
+    s = std::max(s, tn[a]);
+    tn[a] = crossing(a);
+  }
+}
+
+// The samples with s0 ≤ s_k < s1 of one leaf (cells lo..hi−1): the cells along the ray by
+// the cell DDA (the same cell segments whatever the skipping), each cell's corners loaded
+// once, its samples interpolated at local coordinates (o − cell) + d·s_k.
+template <class T>
+void VolumeTracer::leafSamples(const RayContext& rc, const Vec3l& lo, const Vec3l& hi, double s0, double s1,
+                               RayAccumulator& acc, RenderStats& stats) const {
+  const double dt = dt_, u = rc.u;
+  auto sOf = [&](int64_t k) { return (double(k) + u) * dt; };
+  int64_t k = std::max<int64_t>(0, int64_t(std::ceil(s0 / dt - u)));
+  while (k > 0 && sOf(k - 1) >= s0) --k;
+  while (sOf(k) < s0) ++k;
+  if (!(sOf(k) < s1)) return;
+
+  Vec3l idx;
+  {
+    const Vec3d p = rc.o + rc.d * sOf(k);
+    for (int a = 0; a < 3; ++a)
+      idx[a] = startNode(rc, a, p[a], 1.0, sOf(k), lo[a], hi[a], [](int, int64_t i) { return i; });
+  }
+  auto crossing = [&](int a) {
+    return rc.moves[a] ? (double(idx[a] + (rc.step[a] > 0 ? 1 : 0)) - rc.o[a]) * rc.invd[a] : kInf;
+  };
+  double tn[3] = {crossing(0), crossing(1), crossing(2)};
+  Vec3l brick{-1, -1, -1};
+  BrickView view;
+  const Lookup* lk = lookup_.get();
+  const bool early = options_.earlyTermination;
+  const float ertT = float(1.0 - options_.ertThreshold);  // stop when T ≤ 1 − threshold
+  const VolumeMode mode = options_.mode;
+  int64_t taken = 0;
+  double s = sOf(k);
+  for (;;) {
+    const int ax = tn[0] <= tn[1] ? (tn[0] <= tn[2] ? 0 : 2) : (tn[1] <= tn[2] ? 1 : 2);
+    const double sc = std::min(tn[ax], s1);
+    if (s < sc) {
+      const Vec3l b{idx.x >> brickShift_, idx.y >> brickShift_, idx.z >> brickShift_};
+      if (b != brick) {
+        view = source_->brick(timestep_, b);
+        brick = b;
+      }
+      const CellCorners cc = loadCorners<T>(view, idx);
+      const Vec3d e = rc.o - Vec3d(idx);
+      for (; s < sc; s = sOf(++k)) {
+        const Vec3d q = e + rc.d * s;
+        const Vec3f f{std::min(std::max(float(q.x), 0.0f), 1.0f), std::min(std::max(float(q.y), 0.0f), 1.0f),
+                      std::min(std::max(float(q.z), 0.0f), 1.0f)};
+        const float v = trilinear(cc, f);
+        if (checkFinite_ && !std::isfinite(v)) continue;
+        ++taken;
+        switch (mode) {
+          case VolumeMode::kDvr: {
+            float a;
+            lk->opacity.eval(v, &a);
+            if (!(a > 0.0f)) break;
+            // Opacity correction 1 − (1 − α)^e; the common steps 1/2 and 1/4 by square roots.
+            if (opacityExp_ == 0.5f)
+              a = 1.0f - std::sqrt(1.0f - a);
+            else if (opacityExp_ == 0.25f)
+              a = 1.0f - std::sqrt(std::sqrt(1.0f - a));
+            else if (opacityExp_ != 1.0f)
+              a = 1.0f - std::exp2(opacityExp_ * std::log2(1.0f - a));
+            float rgb[3];
+            lk->color.eval(v, rgb);
+            Vec3f col{rgb[0], rgb[1], rgb[2]};
+            if (options_.shading) {
+              const Vec3f g = cellGradient(cc, f);
+              Vec3d n = normalMatrix_ * Vec3d(g);
+              const double len = length(n);
+              n = (len > 0.0 && std::isfinite(len)) ? n / len : -rc.worldDir;
+              if (dot(n, rc.worldDir) > 0.0) n = -n;
+              col = shade(col, n, rc.worldDir);
+            }
+            if (acc.depth == kInf) acc.depth = rc.tEntry + s;
+            acc.composite(col, a);
+            if (early && acc.transmittance <= ertT) {
+              acc.done = true;
+              stats.samplesTaken += taken;
+              return;
+            }
+            break;
+          }
+          case VolumeMode::kMip:
+            if (!acc.any || v > acc.extremum) {
+              acc.extremum = v;
+              acc.any = true;
+              acc.depth = rc.tEntry + s;
+            }
+            break;
+          case VolumeMode::kMinIp:
+            if (!acc.any || v < acc.extremum) {
+              acc.extremum = v;
+              acc.any = true;
+              acc.depth = rc.tEntry + s;
+            }
+            break;
+          case VolumeMode::kXray: {
+            const double mu = options_.muScale * (double(v) - options_.valueOffset);
+            if (mu > 0.0) {
+              if (acc.depth == kInf) acc.depth = rc.tEntry + s;
+              acc.optical += mu * dt;
+            }
+            break;
+          }
+        }
+      }
+    }
+    if (!(s < s1) || tn[ax] >= s1) break;
+    idx[ax] += rc.step[ax];
+    if (idx[ax] < lo[ax] || idx[ax] >= hi[ax]) break;
+    tn[ax] = crossing(ax);
+  }
+  stats.samplesTaken += taken;
+}
+
+// MIP/MinIP exact: the cells of one leaf along the ray (the cell DDA of the iso walk, the
+// same crossing expressions), and in each the extremum of the interpolant over the cell's
+// segment, at its ends or where the cubic's derivative vanishes inside it.
+template <class T>
+void VolumeTracer::exactCells(const RayContext& rc, const Vec3l& lo, const Vec3l& hi, double s0, double s1,
+                              RayAccumulator& acc, RenderStats& stats) const {
+  const bool isMax = options_.mode == VolumeMode::kMip;
+  Vec3l idx;
+  {
+    const Vec3d p = rc.o + rc.d * s0;
+    for (int a = 0; a < 3; ++a)
+      idx[a] = startNode(rc, a, p[a], 1.0, s0, lo[a], hi[a], [](int, int64_t i) { return i; });
+  }
+  auto crossing = [&](int a) {
+    return rc.moves[a] ? (double(idx[a] + (rc.step[a] > 0 ? 1 : 0)) - rc.o[a]) * rc.invd[a] : kInf;
+  };
+  double tn[3] = {crossing(0), crossing(1), crossing(2)};
+  double s = s0;
+  Vec3l brick{-1, -1, -1};
+  BrickView view;
+  auto better = [&](float v) { return !acc.any || (isMax ? v > acc.extremum : v < acc.extremum); };
+  auto consider = [&](float v, double sv) {
+    if (std::isfinite(v) && better(v)) {
+      acc.extremum = v;
+      acc.any = true;
+      acc.depth = rc.tEntry + sv;
+    }
+  };
+  for (;;) {
+    const int a = tn[0] <= tn[1] ? (tn[0] <= tn[2] ? 0 : 2) : (tn[1] <= tn[2] ? 1 : 2);
+    const double sc = std::min(tn[a], s1);
+    if (sc > s) {
+      const Vec3l b{idx.x >> brickShift_, idx.y >> brickShift_, idx.z >> brickShift_};
+      if (b != brick) {
+        view = source_->brick(timestep_, b);
+        brick = b;
+      }
+      const CellCorners cc = loadCorners<T>(view, idx);
+      ++stats.cellsVisited;
+      float cmin = cc.v[0], cmax = cc.v[0];
+      bool finite = true;
+      for (int i = 0; i < 8; ++i) {
+        cmin = std::min(cmin, cc.v[i]);
+        cmax = std::max(cmax, cc.v[i]);
+        finite &= std::isfinite(cc.v[i]);
+      }
+      if (finite && better(isMax ? cmax : cmin)) {
+        const Vec3d e0 = rc.o + rc.d * s - Vec3d(idx);
+        auto valueAt = [&](double x) {
+          const Vec3d q = e0 + rc.d * x;
+          return trilinear(cc, Vec3f(float(std::min(std::max(q.x, 0.0), 1.0)), float(std::min(std::max(q.y, 0.0), 1.0)),
+                                     float(std::min(std::max(q.z, 0.0), 1.0))));
+        };
+        const double len = sc - s;
+        stats.samplesTaken += 2;
+        consider(valueAt(0.0), s);
+        consider(valueAt(len), sc);
+        double coef[4];
+        cellCubic<double>(cc, e0, rc.d, coef);
+        // f'(x) = 3a x² + 2b x + c; its roots inside the segment are the interior extrema.
+        const double qa = 3.0 * coef[0], qb = 2.0 * coef[1], qc = coef[2];
+        double roots[2];
+        int nr = 0;
+        if (qa != 0.0) {
+          const double disc = qb * qb - 4.0 * qa * qc;
+          if (disc >= 0.0) {
+            const double sq = std::sqrt(disc);
+            const double qq = -0.5 * (qb + (qb >= 0 ? sq : -sq));
+            if (qq != 0.0) {
+              roots[nr++] = qq / qa;
+              roots[nr++] = qc / qq;
+            } else {
+              roots[nr++] = 0.0;
+            }
+          }
+        } else if (qb != 0.0) {
+          roots[nr++] = -qc / qb;
+        }
+        for (int i = 0; i < nr; ++i)
+          if (roots[i] > 0.0 && roots[i] < len) {
+            ++stats.samplesTaken;
+            consider(valueAt(roots[i]), s + roots[i]);
+          }
+      }
+    }
+    if (tn[a] >= s1) return;
+    idx[a] += rc.step[a];
+    if (idx[a] < lo[a] || idx[a] >= hi[a]) return;
+    s = std::max(s, tn[a]);
+    tn[a] = crossing(a);
+  }
+}
+
+}  // namespace brickray::render

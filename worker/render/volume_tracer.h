@@ -1,0 +1,141 @@
+// The volume render modes: direct volume rendering (DVR), maximum and minimum intensity
+// projection (MIP, MinIP) and X-ray absorption, plus point sampling for slices.
+//
+// Every mode samples the trilinear interpolant at fixed positions along the ray,
+// t_k = t_entry + (k + u)·Δt (u = 0.5, or a per-pixel jitter), so a sample's position depends
+// on the ray alone: splitting the ray into segments (at slices), skipping empty space and
+// terminating early change which samples are taken, never where they are. Skipping uses the
+// min/max grid: a sample whose leaf (or an ancestor node) cannot contribute — zero opacity
+// for DVR, zero absorption for X-ray, a range not above the running maximum for MIP — is not
+// taken, and the walk leaps to the node's exit. Skipped samples contribute exactly nothing,
+// so images with skipping on and off are bit-identical.
+#pragma once
+
+#include <limits>
+#include <memory>
+#include <optional>
+#include <vector>
+
+#include "common/camera.h"
+#include "common/error.h"
+#include "common/transfer_function.h"
+#include "worker/render/brick_source.h"
+#include "worker/render/render_stats.h"
+
+namespace brickray::render {
+
+enum class VolumeMode { kDvr, kMip, kMinIp, kXray };
+
+struct VolumeTracerOptions {
+  VolumeMode mode = VolumeMode::kDvr;
+  double step = 0.5;           // sample spacing in voxels (the smallest spacing of the volume)
+  double ertThreshold = 0.99;  // dvr: stop when the accumulated opacity reaches it (1: never before opaque)
+  bool earlyTermination = true;  // dvr: false ignores ertThreshold (tests: equals threshold 1)
+  bool shading = false;        // dvr: gradient (Blinn–Phong headlight) shading
+  bool exact = false;          // mip/minip: exact extremum of the interpolant over each cell segment
+  double muScale = 0.0;        // xray: μ(v) = max(0, muScale·(v − valueOffset)) per world unit
+  double valueOffset = 0.0;
+  bool skipping = true;        // false: take every sample (the reference for the skipping tests)
+};
+
+// Front-to-back accumulation of one ray, premultiplied: colour C and transmittance T. A
+// layer of colour c and opacity a adds T·a·c to C and multiplies T by 1 − a.
+struct RayAccumulator {
+  Vec3f color{0, 0, 0};
+  float transmittance = 1.0f;
+  double optical = 0.0;        // xray: ∫μ so far
+  float extremum = 0.0f;       // mip/minip: the running maximum (minimum)
+  bool any = false;            // mip/minip: a sample was taken
+  double depth = kInfDepth();  // first contributing sample (dvr, xray) or t of the extremum (mip)
+  bool done = false;           // early ray termination reached
+  static constexpr double kInfDepth() { return std::numeric_limits<double>::infinity(); }
+
+  void composite(const Vec3f& c, float a) {
+    color += c * (transmittance * a);
+    transmittance *= 1.0f - a;
+  }
+};
+
+// Trilinear point sampling of one time step (for slices, and inside the tracer).
+class VolumeSampler {
+ public:
+  VolumeSampler(BrickSource& source, int64_t timestep);
+  // The interpolated value at a world position; false when it lies outside the volume's box
+  // (or a corner is not finite).
+  bool valueAt(const Vec3d& world, float& value) const;
+  // Where a ray is inside the volume box: [t0, t1) in world units; false when it misses.
+  bool clipRay(const Ray& ray, double& t0, double& t1) const;
+
+ private:
+  BrickSource* source_;
+  int64_t timestep_;
+  Vec3d origin_;
+  Mat3d worldToIndex_;
+  Vec3l cellDims_;
+  int brickShift_;
+  BrickType type_;
+};
+
+class VolumeTracer {
+ public:
+  static Result<VolumeTracer> create(BrickSource& source, int64_t timestep, const VolumeTracerOptions& options,
+                                     std::shared_ptr<const TransferFunction> tf);
+
+  // One ray, set up once and integrated segment by segment.
+  struct RayContext {
+    bool inside = false;  // the ray meets the volume box
+    double tEntry = 0.0, tExit = 0.0;  // world t of the box
+    Vec3d o, d, invd;     // index space, o at the entry (parameter s = t − tEntry)
+    bool moves[3];
+    int step[3];
+    double u = 0.5;       // sample offset in steps
+    Vec3d worldDir;
+  };
+  RayContext prepare(const Ray& ray, double jitter) const;
+
+  // Integrates the samples with ta ≤ t_k < tb (world t) into acc, in order. Segments of one
+  // ray must come front to back and not overlap.
+  void integrate(const RayContext& rc, double ta, double tb, RayAccumulator& acc, RenderStats& stats) const;
+
+  // Ends a mip/minip segment: composites its extremum as a layer (colour from the transfer
+  // function, opacity 1, or the transfer function's when the scene gives one).
+  VolumeMode mode() const { return options_.mode; }
+  const TransferFunction* transferFunction() const { return tf_.get(); }
+  double worldStep() const { return dt_; }
+
+ private:
+  VolumeTracer() = default;
+  struct Walk;
+  template <class T>
+  void walkLeaves(const RayContext& rc, double sa, double sb, RayAccumulator& acc, RenderStats& stats) const;
+  template <class T>
+  void leafSamples(const RayContext& rc, const Vec3l& lo, const Vec3l& hi, double s0, double s1, RayAccumulator& acc,
+                   RenderStats& stats) const;
+  template <class T>
+  void exactCells(const RayContext& rc, const Vec3l& lo, const Vec3l& hi, double s0, double s1, RayAccumulator& acc,
+                  RenderStats& stats) const;
+
+  BrickSource* source_ = nullptr;
+  const MinMaxGrid* grid_ = nullptr;
+  int64_t timestep_ = 0;
+  VolumeTracerOptions options_;
+  std::shared_ptr<const TransferFunction> tf_;
+  // dvr / xray: per grid level, 1 where a node may contribute; per leaf, the chessboard
+  // distance (in leaves, capped at 255) to the nearest contributing one
+  std::vector<std::vector<uint8_t>> active_;
+  std::vector<uint8_t> leafDistance_;
+  Vec3l leafDims_{1, 1, 1};
+  struct Lookup;
+  std::shared_ptr<const Lookup> lookup_;  // dvr: fast exact evaluation of the transfer function
+  Vec3d origin_;
+  Mat3d worldToIndex_;
+  Mat3d normalMatrix_;
+  Vec3l cellDims_{0, 0, 0};
+  int brickShift_ = 5;
+  BrickType type_ = BrickType::kFloat32;
+  double dt_ = 0.5;         // world step
+  float opacityExp_ = 1.0f;  // opacity correction: 1 − (1 − α)^(step in voxels)
+  bool checkFinite_ = false;
+};
+
+}  // namespace brickray::render

@@ -1,0 +1,106 @@
+// Pieces shared by the render core's walks (iso-surfaces, volume modes, slices): the start
+// node of a DDA, corner loads from a brick view, headlight shading. Internal to worker/render.
+#pragma once
+
+#include <algorithm>
+#include <cmath>
+#include <cstdint>
+#include <limits>
+#include <vector>
+
+#include "common/vec.h"
+#include "worker/render/brick_source.h"
+#include "worker/render/iso_intersect.h"
+
+namespace brickray::render {
+
+constexpr double kInf = std::numeric_limits<double>::infinity();
+
+// The node along axis a that a walk starting at parameter t is in, among [lo, hi): floor of the
+// position, then corrected with the crossing parameters themselves, so that a ray lying within
+// rounding of a boundary starts where a walk that stepped there would be (for a tiny direction
+// component, floor(o + d·t) and the crossing (b − o)/d can disagree). bound(a, i) is the first
+// cell of node i; crossing(i) = (bound(a, i) − o)·invd; stepping up, node i spans
+// [crossing(i), crossing(i+1)), stepping down [crossing(i+1), crossing(i)).
+template <class State, class Bound>
+inline int64_t startNode(const State& rs, int a, double pa, double invSize, double t, int64_t lo, int64_t hi,
+                         Bound&& bound) {
+  const double q = pa * invSize;
+  const double fl = std::floor(q);
+  const double f = std::min(std::max(fl, double(lo)), double(hi - 1));
+  int64_t i = int64_t(f);
+  if (!rs.moves[a]) return i;
+  // Well inside a node (rounding of o + d·t is ~1e-13 of a node here) floor and crossings
+  // agree; only positions next to a face need the crossing test.
+  const double frac = q - fl;
+  if (f == fl && frac > 1e-7 && frac < 1.0 - 1e-7) return i;
+  auto crossing = [&](int64_t n) { return (double(bound(a, n)) - rs.o[a]) * rs.invd[a]; };
+  if (rs.step[a] > 0) {
+    while (i > lo && crossing(i) > t) --i;
+    while (i < hi - 1 && crossing(i + 1) <= t) ++i;
+  } else {
+    while (i < hi - 1 && crossing(i + 1) > t) ++i;
+    while (i > lo && crossing(i) <= t) --i;
+  }
+  return i;
+}
+
+// The 8 corner values of cell c from a view of the brick holding it.
+template <class T>
+inline CellCorners loadCorners(const BrickView& v, const Vec3l& c) {
+  const int64_t sy = v.strideY, sz = v.strideZ;
+  const T* base = static_cast<const T*>(v.voxels) + (c.x - v.firstVoxel.x) + (c.y - v.firstVoxel.y) * sy +
+                  (c.z - v.firstVoxel.z) * sz;
+  return {{float(base[0]), float(base[1]), float(base[sy]), float(base[sy + 1]), float(base[sz]), float(base[sz + 1]),
+           float(base[sz + sy]), float(base[sz + sy + 1])}};
+}
+
+
+// Blinn–Phong with a headlight: the light sits at the eye, so L = V = −dir and H = L.
+inline Vec3f shade(const Vec3f& base, const Vec3d& n, const Vec3d& dir) {
+  constexpr float kAmbient = 0.12f, kDiffuse = 0.78f, kSpecular = 0.25f, kShininess = 32.0f;
+  const float ndl = float(std::max(0.0, -dot(n, dir)));
+  static_assert(kShininess == 32.0f, "the specular power below is five squarings");
+  float p = ndl * ndl;  // ndl^2
+  p *= p;               // ^4
+  p *= p;               // ^8
+  p *= p;               // ^16
+  p *= p;               // ^32
+  const float spec = kSpecular * p;
+  return base * (kAmbient + kDiffuse * ndl) + Vec3f(spec, spec, spec);
+}
+
+
+// Chessboard distance from each cell of a grid to the nearest flagged one, capped at 255:
+// two raster passes with the 26-neighbourhood, all weights 1 (exact for this metric).
+inline std::vector<uint8_t> chessboardDistance(const std::vector<uint8_t>& flags, const Vec3l& d) {
+  std::vector<uint8_t> dist(flags.size());
+  for (size_t i = 0; i < flags.size(); ++i) dist[i] = flags[i] ? 0 : 255;
+  auto at = [&](int64_t x, int64_t y, int64_t z) -> uint8_t& { return dist[size_t(x + d.x * (y + d.y * z))]; };
+  auto pass = [&](int dir) {
+    const int64_t zb = dir > 0 ? 0 : d.z - 1, yb = dir > 0 ? 0 : d.y - 1, xb = dir > 0 ? 0 : d.x - 1;
+    for (int64_t z = zb; z >= 0 && z < d.z; z += dir)
+      for (int64_t y = yb; y >= 0 && y < d.y; y += dir)
+        for (int64_t x = xb; x >= 0 && x < d.x; x += dir) {
+          uint8_t& c = at(x, y, z);
+          if (c == 0) continue;
+          int best = c;
+          // The 13 neighbours already visited in this raster order.
+          for (int dz = -1; dz <= 0; ++dz)
+            for (int dy = -1; dy <= 1; ++dy)
+              for (int dx = -1; dx <= 1; ++dx) {
+                if (dz == 0 && (dy > 0 || (dy == 0 && dx >= 0))) continue;
+                const int64_t nx = x + dir * dx, ny = y + dir * dy, nz = z + dir * dz;
+                if (nx < 0 || ny < 0 || nz < 0 || nx >= d.x || ny >= d.y || nz >= d.z) continue;
+                best = std::min(best, at(nx, ny, nz) + 1);
+              }
+          c = uint8_t(std::min(best, 255));
+        }
+  };
+  pass(1);
+  pass(-1);
+  return dist;
+}
+
+
+}  // namespace brickray::render
