@@ -16,10 +16,12 @@ struct Range {
   float lo = std::numeric_limits<float>::infinity();
   float hi = -std::numeric_limits<float>::infinity();
   bool nonFinite = false;
+  bool fractional = false;  // some finite value is not an integer
   void add(float v) {
     if (std::isfinite(v)) {
       lo = std::min(lo, v);
       hi = std::max(hi, v);
+      fractional |= std::floor(v) != v;
     } else {
       nonFinite = true;
     }
@@ -28,6 +30,7 @@ struct Range {
     lo = std::min(lo, o.lo);
     hi = std::max(hi, o.hi);
     nonFinite |= o.nonFinite;
+    fractional |= o.fractional;
   }
   bool empty() const { return lo > hi; }
 };
@@ -82,7 +85,8 @@ MinMaxGrid MinMaxGrid::build(const float* voxels, const Vec3l& dims) {
   g.qLo_ = lo;
   g.qStep_ = hi > lo ? float((double(hi) - double(lo)) / 255.0) : 0.0f;
   // Integer data spanning at most 256 values (all uint8 data) quantises with step 1: exact.
-  if (hi > lo && double(hi) - double(lo) <= 255.0 && std::floor(lo) == lo && std::floor(hi) == hi) g.qStep_ = 1.0f;
+  // (Every value must be an integer: float data in [0, 1] needs the fine step.)
+  if (hi > lo && double(hi) - double(lo) <= 255.0 && !global.fractional) g.qStep_ = 1.0f;
   while (g.dequant(255) < hi) g.qStep_ = std::nextafter(g.qStep_, std::numeric_limits<float>::infinity());
 
   g.leaf_.resize(size_t(2 * leafCount));

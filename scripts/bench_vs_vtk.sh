@@ -10,11 +10,15 @@
 #   (scripts/vtk_render.py, which documents how brickray's conventions are mapped onto VTK);
 # - a reference orbit is rendered by brickray with the scene changed to render.dvr.step =
 #   0.0625 and render.dvr.ertThreshold = 1.0 (DVR) or render.mip.exact = true (MIP);
-# - for each thread count, brickray (`render --orbit N --threads T`) and VTK (sample distance
-#   render.<mode>.step, default 0.5 voxels) render the orbit; each prints `frame I MS` per frame
-#   and `median MS`. VTK's figure is renWin.Render() after one untimed warm-up render.
-#   With BENCH_VTK_DEFAULT=1 (the default) VTK also runs at its default sample distance 1.0
-#   ("vtk-sd1" rows).
+# - for each thread count, brickray (`render --orbit N --threads T`) and VTK render the orbit;
+#   each prints `frame I MS` per frame and `median MS` (both after one untimed warm-up frame;
+#   VTK's figure is renWin.Render()). VTK runs in the configurations BENCH_VTK_CONFIGS
+#   (default all three): "vtk": sample distance render.<mode>.step (default 0.5 voxels), colours
+#   given in sRGB and the frame read from the render window, as a VTK user would; "vtk-lin":
+#   the same sampling, colours given in linear RGB and the frame built from the mapper's own
+#   15-bit ray-cast image composited over the background in linear RGB (brickray's colour
+#   convention: isolates the ray casting's error); "vtk-sd1": as vtk-lin at VTK's default
+#   sample distance 1.0.
 # - PSNR (8-bit RGB, peak 255) of every frame against the reference frame of the same view;
 #   the table gives the median over the views. ratio = VTK ms / brickray ms, of the medians
 #   and the median of the per-view ratios.
@@ -24,7 +28,7 @@
 #
 # Environment: BENCH_FRAMES (default 36), BENCH_THREADS (default "1 2"), BENCH_MODES (default
 # "dvr mip"), BENCH_DVR_SCENE / BENCH_MIP_SCENE (scene files), BENCH_REF_THREADS (reference
-# render threads, default nproc), BENCH_VTK_DEFAULT (0/1), BENCH_OUT (output folder),
+# render threads, default nproc), BENCH_VTK_CONFIGS, BENCH_OUT (output folder),
 # BRICKRAY_BUILD_DIR (default build). Timings are only comparable on the same machine and load:
 # the host's CPU and load average are printed with them (on a shared machine, other jobs show
 # up as spread between the frames; the per-frame times are in the logs).
@@ -38,7 +42,7 @@ frames="${BENCH_FRAMES:-36}"
 threads_list="${BENCH_THREADS:-1 2}"
 modes="${BENCH_MODES:-dvr mip}"
 ref_threads="${BENCH_REF_THREADS:-$(nproc)}"
-vtk_default="${BENCH_VTK_DEFAULT:-1}"
+vtk_configs="${BENCH_VTK_CONFIGS:-vtk vtk-lin vtk-sd1}"
 py=/usr/bin/python3
 vtk_only=0
 [[ "${1:-}" == "--vtk-only" ]] && vtk_only=1
@@ -131,28 +135,31 @@ EOF
       "$brickray" render "$s" -o "$out/$m/t$t/brickray/frame.png" --orbit "$frames" --threads "$t" \
         >"$out/$m/t$t/brickray/log.txt" 2>&1 || { cat "$out/$m/t$t/brickray/log.txt" >&2; exit 1; }
     fi
-    echo "  vtk, $t thread(s)" >&2
-    mkdir -p "$out/$m/t$t/vtk"
-    $py "$root/scripts/vtk_render.py" "$s" --orbit "$frames" --threads "$t" -o "$out/$m/t$t/vtk" "${tfargs[@]}" \
-      >"$out/$m/t$t/vtk/log.txt" 2>&1 || { cat "$out/$m/t$t/vtk/log.txt" >&2; exit 1; }
-    if [[ "$vtk_default" == 1 ]]; then
-      echo "  vtk at its default sample distance 1.0, $t thread(s)" >&2
-      mkdir -p "$out/$m/t$t/vtk-sd1"
-      $py "$root/scripts/vtk_render.py" "$s" --orbit "$frames" --threads "$t" --step 1.0 -o "$out/$m/t$t/vtk-sd1" \
-        "${tfargs[@]}" >"$out/$m/t$t/vtk-sd1/log.txt" 2>&1 || { cat "$out/$m/t$t/vtk-sd1/log.txt" >&2; exit 1; }
-    fi
+    for cfg in $vtk_configs; do
+      case "$cfg" in
+        vtk) extra=() ;;                          # sRGB colours, window read-back: as a VTK user would
+        vtk-lin) extra=(--linear) ;;              # brickray's colour convention (see vtk_render.py)
+        vtk-sd1) extra=(--linear --step 1.0) ;;   # VTK's default sample distance 1.0
+        *) say "unknown VTK configuration $cfg"; exit 1 ;;
+      esac
+      echo "  $cfg, $t thread(s)" >&2
+      mkdir -p "$out/$m/t$t/$cfg"
+      $py "$root/scripts/vtk_render.py" "$s" --orbit "$frames" --threads "$t" -o "$out/$m/t$t/$cfg" "${tfargs[@]}" \
+        "${extra[@]}" >"$out/$m/t$t/$cfg/log.txt" 2>&1 || { cat "$out/$m/t$t/$cfg/log.txt" >&2; exit 1; }
+    done
   done
 done
 echo "load after: $(cut -d' ' -f1-3 /proc/loadavg)" | tee -a "$out/host.txt"
 
 # --- table ------------------------------------------------------------------------------------
-$py - "$out" "$frames" "$modes" "$threads_list" "$vtk_only" <<'EOF' | tee "$out/table.txt"
+$py - "$out" "$frames" "$modes" "$threads_list" "$vtk_only" "$vtk_configs" <<'EOF' | tee "$out/table.txt"
 import json, math, os, re, statistics, sys
 import numpy as np
 from vtkmodules.vtkIOImage import vtkPNGReader
 from vtkmodules.util.numpy_support import vtk_to_numpy
 
-out, frames, modes, threads, vtk_only = sys.argv[1], int(sys.argv[2]), sys.argv[3].split(), sys.argv[4].split(), sys.argv[5] == "1"
+out, frames, modes, threads = sys.argv[1], int(sys.argv[2]), sys.argv[3].split(), sys.argv[4].split()
+vtk_only, configs = sys.argv[5] == "1", sys.argv[6].split()
 
 
 def times(log):
@@ -205,7 +212,7 @@ for m in modes:
         base = f"{out}/{m}/t{t}"
         br_per, br_med = times(f"{base}/brickray/log.txt") if not vtk_only else ({}, None)
         br_psnr = med_psnr(f"{base}/brickray", m)
-        for vname in ("vtk", "vtk-sd1"):
+        for vname in configs:
             if not os.path.exists(f"{base}/{vname}/log.txt"):
                 continue
             v_per, v_med = times(f"{base}/{vname}/log.txt")
@@ -234,7 +241,10 @@ for r in results:
         r["mode"], r["threads"], r["vtk_config"], f(r["brickray_median_ms"], ".1f"), f(r["vtk_median_ms"], ".1f"),
         f(r["ratio_of_medians"], ".2f"), f(r["median_ratio"], ".2f"), f(r["brickray_min_ms"], ".1f"),
         f(r["vtk_min_ms"], ".1f"), f(r["psnr_brickray"], ".2f"), f(r["psnr_vtk"], ".2f")))
-print("ms = median per frame over the orbit; PSNR in dB (8-bit RGB) against brickray's reference, median over views;"
-      " vtk = sample distance render.<mode>.step, vtk-sd1 = VTK's default 1.0")
+print("ms: median per frame over the orbit (min: fastest frame); PSNR: dB (8-bit RGB) against brickray's reference,\n"
+      "median over the views. vtk: VTK given sRGB colours, image read from the render window (VTK composites\n"
+      "display values); vtk-lin: linear colours, image from the mapper's own ray-cast image composited in linear\n"
+      "RGB (brickray's convention); both at sample distance render.<mode>.step; vtk-sd1: as vtk-lin at VTK's\n"
+      "default sample distance 1.0.")
 json.dump(results, open(f"{out}/results.json", "w"), indent=1)
 EOF

@@ -4,7 +4,7 @@ and times it: the reference CPU volume ray caster that scripts/bench_vs_vtk.sh c
 brickray with.
 
   /usr/bin/python3 scripts/vtk_render.py SCENE.json --orbit 36 --threads 1 -o OUTDIR \
-      [--tf TF.json] [--step S] [--brickray PATH]
+      [--tf TF.json] [--step S] [--linear] [--brickray PATH] [--no-png]
 
 Writes OUTDIR/frame_000.png ... (8-bit sRGB RGB, exactly image.width x image.height) and prints
 one line `frame I MS` per frame (milliseconds of renWin.Render() for that frame; one warm-up
@@ -27,6 +27,15 @@ Matching brickray's conventions, so that the images are comparable:
   of the maximum value); shading off; sample distance render.<mode>.step (voxels, default 0.5,
   or --step) times the smallest spacing, no automatic adjustment, image sample distance 1.
 - background (linear RGB) converted to sRGB.
+
+Colour space: VTK composites the colours it is given and blends the result over the background
+in the 8-bit window, i.e. in display (sRGB) values, while brickray composites in linear RGB and
+encodes sRGB at the end; the default (sRGB colours, frame read back from the window) is what a
+VTK user gets. The window draw also resamples the ray-cast image slightly (a textured quad with
+half-texel inset coordinates, bilinear). With --linear the colours are given to VTK in linear
+RGB and each PNG is built from the mapper's own 15-bit premultiplied ray-cast image,
+composited over the linear background and encoded as sRGB here: brickray's convention, so the
+difference left is the ray casting's own. Rendering and timing are the same in both.
 
 Offscreen: Debian's VTK 9.1 has only vtkXOpenGLRenderWindow (no EGL/OSMesa), which needs an X
 server even with SetOffScreenRendering(1). The script first probes (in a child process, since a
@@ -314,6 +323,11 @@ def main():
     ap.add_argument("--step", type=float, help="sample step in voxels (default: render.<mode>.step or 0.5)")
     ap.add_argument("--brickray", help="brickray executable for `brickray tf` (default: build/bin/brickray)")
     ap.add_argument("--no-png", action="store_true", help="time only, write no frames")
+    ap.add_argument("--linear", action="store_true",
+                    help="give VTK linear colours and build each PNG from the mapper's own 15-bit premultiplied "
+                         "image, composited over the background in linear RGB and encoded as sRGB (brickray's "
+                         "colour convention; bypasses the window's 8-bit display-space blend and the texture "
+                         "draw); timings are the same renWin.Render()")
     args = ap.parse_args()
 
     with open(args.scene) as f:
@@ -350,6 +364,7 @@ def main():
     # Transfer function: resample brickray's piecewise-linear linear-RGB colours, convert to sRGB.
     cpts = sorted(([float(p[0])] + [float(x) for x in p[1:4]] for p in tf["colors"]), key=lambda p: p[0])
     opts = sorted(([float(p[0]), float(p[1])] for p in tf["opacity"]), key=lambda p: p[0])
+    encode = (lambda c: min(max(float(c), 0.0), 1.0)) if args.linear else linear_to_srgb
     ctf = vtkColorTransferFunction()
     ctf.SetColorSpaceToRGB()
     ctf.ClampingOn()
@@ -358,9 +373,9 @@ def main():
         n = 1024
         for i in range(n + 1):
             v = lo + (hi - lo) * i / n
-            ctf.AddRGBPoint(v, *[linear_to_srgb(c) for c in piecewise(cpts, v)])
+            ctf.AddRGBPoint(v, *[encode(c) for c in piecewise(cpts, v)])
     else:
-        ctf.AddRGBPoint(lo, *[linear_to_srgb(c) for c in cpts[0][1:]])
+        ctf.AddRGBPoint(lo, *[encode(c) for c in cpts[0][1:]])
     otf = vtkPiecewiseFunction()
     otf.ClampingOn()
     if mode == "mip":
@@ -433,8 +448,42 @@ def main():
     grab.SetInput(win)
     grab.SetInputBufferTypeToRGB()
     grab.ReadFrontBufferOff()
+    grab.ShouldRerenderOff()  # read what the timed Render() drew, do not render again
     writer = vtkPNGWriter()
-    writer.SetInputConnection(grab.GetOutputPort())
+    if args.linear:
+        import ctypes
+        import re
+        from vtkmodules.util.numpy_support import numpy_to_vtk
+        from vtkmodules.vtkCommonDataModel import vtkImageData
+        bg_lin = np.array([min(max(float(c), 0.0), 1.0) for c in bg[:3]])
+        frame_img = vtkImageData()
+        frame_img.SetDimensions(width, height, 1)
+
+        def write_linear(path):
+            rci = mapper.GetRayCastImage()
+            mw, mh = rci.GetImageMemorySize()
+            uw, uh = rci.GetImageInUseSize()
+            ox, oy = rci.GetImageOrigin()
+            vw, vh = rci.GetImageViewportSize()
+            if (vw, vh) != (width, height):
+                sys.exit(f"vtk_render: ray-cast image viewport {vw}x{vh}, expected {width}x{height}")
+            addr = int(re.match(r"_([0-9a-fA-F]+)_p_", rci.GetImage()).group(1), 16)
+            buf = (ctypes.c_ushort * (mw * mh * 4)).from_address(addr)
+            # Premultiplied RGBA, 15-bit fixed point (VTKKW_FP_SCALE = 32767), rows bottom first.
+            rgba = np.ctypeslib.as_array(buf).reshape(mh, mw, 4)[:uh, :uw].astype(np.float64) / 32767.0
+            lin = np.tile(bg_lin, (height, width, 1))
+            y0, y1, x0, x1 = max(oy, 0), min(oy + uh, height), max(ox, 0), min(ox + uw, width)
+            sub = rgba[y0 - oy:y1 - oy, x0 - ox:x1 - ox]
+            lin[y0:y1, x0:x1] = sub[..., :3] + lin[y0:y1, x0:x1] * (1.0 - sub[..., 3:4])
+            lin = np.clip(lin, 0.0, 1.0)
+            srgb = np.where(lin <= 0.0031308, 12.92 * lin, 1.055 * np.power(lin, 1.0 / 2.4) - 0.055)
+            u8 = np.ascontiguousarray(np.clip(np.rint(srgb * 255.0), 0, 255).astype(np.uint8).reshape(-1, 3))
+            frame_img.GetPointData().SetScalars(numpy_to_vtk(u8, deep=1))
+            writer.SetInputData(frame_img)
+            writer.SetFileName(path)
+            writer.Write()
+    else:
+        writer.SetInputConnection(grab.GetOutputPort())
 
     set_view(eyes[0])
     t0 = time.perf_counter()
@@ -447,7 +496,9 @@ def main():
     log(f"# mode {mode}, threads {mapper.GetNumberOfThreads()}, sample distance {mapper.GetSampleDistance()} "
         f"(step {step} voxels), image sample distance {mapper.GetImageSampleDistance()}, "
         f"auto-adjust {mapper.GetAutoAdjustSampleDistances()}, interpolation linear, shading off")
-    log(f"# transfer function: {tf_source}; opacity unit distance {unit}")
+    log(f"# transfer function: {tf_source}; opacity unit distance {unit}; colours given to VTK in "
+        + ("linear RGB, PNG from the mapper's ray-cast image composited in linear RGB" if args.linear
+           else "sRGB, PNG read back from the render window"))
     log(f"# warm-up render {warm_ms:.1f} ms")
 
     times = []
@@ -459,9 +510,13 @@ def main():
         times.append(ms)
         log(f"frame {i} {ms:.2f}")
         if not args.no_png:
-            grab.Modified()
-            writer.SetFileName(os.path.join(args.output, f"frame_{i:03d}.png"))
-            writer.Write()
+            path = os.path.join(args.output, f"frame_{i:03d}.png")
+            if args.linear:
+                write_linear(path)
+            else:
+                grab.Modified()
+                writer.SetFileName(path)
+                writer.Write()
     log(f"median {statistics.median(times):.2f}")
 
 

@@ -139,3 +139,18 @@ TEST(MinMaxGridTest, RealVolumesStayWithinBudget) {
 }
 
 }  // namespace
+
+// Float data whose global range has integer ends ([0, 1]) still needs the fine quantisation
+// step: a leaf of small values must not be widened to the whole range (a regression: the
+// integer step 1 was chosen from the range's ends alone).
+TEST(MinMaxGridTest, FloatDataWithIntegerRangeEndsKeepsTightLeaves) {
+  const Vec3l dims{17, 17, 17};
+  std::vector<float> v(size_t(dims.x * dims.y * dims.z), 0.01f);
+  v[0] = 0.0f;
+  v.back() = 1.0f;  // the last leaf holds the 1
+  const MinMaxGrid g = MinMaxGrid::build(v.data(), dims);
+  ASSERT_EQ(g.levelDims(0), Vec3l(2, 2, 2));
+  EXPECT_LE(g.nodeMax(0, {0, 0, 0}), 0.02f);
+  EXPECT_GE(g.nodeMax(0, {0, 0, 0}), 0.01f);
+  EXPECT_GE(g.nodeMax(0, {1, 1, 1}), 1.0f);
+}

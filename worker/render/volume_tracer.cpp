@@ -227,7 +227,7 @@ VolumeTracer::RayContext VolumeTracer::prepare(const Ray& ray, double jitter) co
     rc.step[a] = d[a] > 0.0 ? 1 : -1;
     rc.invd[a] = rc.moves[a] ? inv : 0.0;
     if (!rc.moves[a]) {
-      if (!(o[a] >= 0.0 && o[a] <= double(cellDims_[a]))) return rc;
+      if (!(o[a] >= -1e-9 && o[a] <= double(cellDims_[a]) + 1e-9)) return rc;
       continue;
     }
     double ta = (0.0 - o[a]) * inv, tb = (double(cellDims_[a]) - o[a]) * inv;
@@ -241,6 +241,14 @@ VolumeTracer::RayContext VolumeTracer::prepare(const Ray& ray, double jitter) co
   rc.tExit = t1;
   rc.o = o + d * t0;
   rc.d = d;
+  // A ray parallel to an axis within 1e-9 voxel of a voxel plane (an orthographic view down
+  // an axis through voxel centres, after the world-to-index rounding) lies on it: its samples
+  // are then exactly the voxels' interpolant along the line.
+  for (int a = 0; a < 3; ++a)
+    if (!rc.moves[a]) {
+      const double r = std::round(rc.o[a]);
+      if (std::abs(rc.o[a] - r) < 1e-9) rc.o[a] = r;
+    }
   return rc;
 }
 
