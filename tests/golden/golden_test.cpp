@@ -54,6 +54,19 @@ const std::map<std::string, std::string> kSceneNotes = {
     {"headsq_bone_marmitt", "headsq CT, iso 1400: the skull (thin bone, anisotropic cells)"},
     {"headsq_bone_neubauer", "headsq CT, iso 1400, neubauer: the skull by repeated linear interpolation"},
     {"headsq_bone_cardano", "headsq CT, iso 1400, cardano: the skull by analytic cubic roots"},
+    {"embryo_dvr", "embryo DVR, step 0.5, ERT 0.99: viridis over [20, 160], opacity 0 at 30, 0.05 at 60, 0.2 at 100, "
+                   "0.6 at 160 (per voxel): the embryo's tissue, brightest in the heart and limb buds"},
+    {"hydrogen_dvr", "hydrogen 64^3 float32 DVR, step 0.25, gradient shading: cool-warm over [0, 0.6]: the 3d "
+                     "orbital's two lobes and torus"},
+    {"fuel_mip", "fuel 64^3 MIP, exact per-cell maximum, grayscale over the data range: the injector jet"},
+    {"headsq_xray", "headsq CT X-ray, mu = 1e-4 (v - 1000) per mm, orthographic front view: transmittance, skull "
+                    "and teeth dark"},
+    {"asl_dvr_t0", "asl_mpld_4d (4D NIfTI, float32) DVR at time step 0 (the bright calibration volume): the brain"},
+    {"asl_dvr_t12", "asl_mpld_4d DVR at time step 12, same transfer function: the perfusion-weighted brain, dimmer"},
+    {"headsq_slice_iso", "headsq CT: skin iso 500 at opacity 0.35 over a coronal slice (j = 32, grayscale [0, 2500]): "
+                         "the slice shows through the skin in depth order"},
+    {"headsq_two_iso_transparent", "headsq CT: skin iso 500 at opacity 0.3 over the opaque skull iso 1400 (Wald's "
+                                   "two-surface figure)"},
 };
 
 fs::path goldenDir() { return fs::path(test::sourceDir()) / "tests" / "golden"; }
