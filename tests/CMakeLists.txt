@@ -61,3 +61,24 @@ add_test(NAME Cli.ErrorsExitWithStatusOne
 set_tests_properties(Cli.ErrorsExitWithStatusOne PROPERTIES LABELS unit)
 add_test(NAME Cli.UsageErrorsExitWithStatusTwo COMMAND sh -c "$<TARGET_FILE:brickray> render; test $? -eq 2")
 set_tests_properties(Cli.UsageErrorsExitWithStatusTwo PROPERTIES LABELS unit)
+
+# Volume modes through the CLI: the value channel in the EXR, an orbit's frames and timings,
+# the resolved transfer function, and a bad transfer function named by its key.
+file(WRITE ${BRICKRAY_CLI_TMP}/ml_mip.json
+  "{\"volume\":{\"path\":\"procedural:marschner-lobb:41\"},\"camera\":{\"eye\":[2.6,-1.9,2.2],\"lookAt\":[0,0,0],\"up\":[0,0,1]},\"image\":{\"width\":32,\"height\":24},\"transferFunction\":{\"colormap\":\"viridis\"},\"render\":{\"mode\":\"mip\"}}")
+file(WRITE ${BRICKRAY_CLI_TMP}/ml_dvr_bad_tf.json
+  "{\"volume\":{\"path\":\"procedural:marschner-lobb:41\"},\"camera\":{\"eye\":[2.6,-1.9,2.2],\"lookAt\":[0,0,0],\"up\":[0,0,1]},\"transferFunction\":{\"opacity\":[[0.5,0.2],[0.1,0.4]]},\"render\":{\"mode\":\"dvr\"}}")
+add_test(NAME Cli.MipWritesValueChannelAndSampleStats
+  COMMAND brickray render ${BRICKRAY_CLI_TMP}/ml_mip.json -o ${BRICKRAY_CLI_TMP}/ml_mip.png --exr ${BRICKRAY_CLI_TMP}/ml_mip.exr --stats)
+set_tests_properties(Cli.MipWritesValueChannelAndSampleStats PROPERTIES LABELS unit
+  PASS_REGULAR_EXPRESSION "R G B A Z value.*scene +mip.*samples +[1-9][0-9]* taken.*nodes +[0-9]+ visited, [0-9]+ skipped")
+add_test(NAME Cli.OrbitWritesFramesAndTimes
+  COMMAND brickray render ${BRICKRAY_CLI_TMP}/ml_mip.json -o ${BRICKRAY_CLI_TMP}/orbit.png --orbit 3 --threads 1)
+set_tests_properties(Cli.OrbitWritesFramesAndTimes PROPERTIES LABELS unit
+  PASS_REGULAR_EXPRESSION "frame 0 [0-9.]+\nframe 1 [0-9.]+\nframe 2 [0-9.]+\nmedian [0-9.]+\nwrote 3 frames .*orbit_000\\.png .. .*orbit_002\\.png")
+add_test(NAME Cli.TfPrintsTheResolvedTransferFunction COMMAND brickray tf ${BRICKRAY_CLI_TMP}/ml_mip.json)
+set_tests_properties(Cli.TfPrintsTheResolvedTransferFunction PROPERTIES LABELS unit
+  PASS_REGULAR_EXPRESSION "\"colors\": \\[\\[[-0-9.e]+, 0\\.0[0-9]+.*\"opacity\": \\[\\[[-0-9.e]+, 1\\]\\].*\"opacityUnitDistance\": 0\\.05")
+add_test(NAME Cli.BadTransferFunctionIsNamed COMMAND brickray render ${BRICKRAY_CLI_TMP}/ml_dvr_bad_tf.json -o ${BRICKRAY_CLI_TMP}/x.png)
+set_tests_properties(Cli.BadTransferFunctionIsNamed PROPERTIES LABELS unit
+  PASS_REGULAR_EXPRESSION "error: .*ml_dvr_bad_tf\\.json.*transferFunction\\.opacity\\[1\\].*must not decrease")

@@ -93,6 +93,34 @@ TEST(ImageIoTest, ExrHasFloatChannelsRGBAZ) {
   in->close();
 }
 
+// mip/minip/xray images carry their raw scalar result in a sixth float channel "value" (NaN
+// where no sample was taken), read back bit for bit; a value channel of the wrong size is an
+// error naming the file.
+TEST(ImageIoTest, ExrValueChannelRoundTrip) {
+  Image img = testImage(5, 4);
+  img.value.resize(img.pixelCount());
+  for (size_t i = 0; i < img.value.size(); ++i) img.value[i] = i % 5 == 0 ? std::nanf("") : 0.5f * float(i) - 3.25f;
+  const std::string path = test::tempDir() + "/value.exr";
+  ASSERT_TRUE(writeExr(img, path).ok());
+  {
+    auto in = OIIO::ImageInput::open(path);
+    ASSERT_TRUE(in) << OIIO::geterror();
+    ASSERT_EQ(in->spec().nchannels, 6);
+    EXPECT_EQ(in->spec().channel_name(5), "value");
+    in->close();
+  }
+  auto back = readImage(path);
+  ASSERT_TRUE(back.ok()) << back.error().toString();
+  ASSERT_EQ(back->value.size(), img.value.size());
+  for (size_t i = 0; i < img.value.size(); ++i) ASSERT_TRUE(sameBits(back->value[i], img.value[i])) << i;
+  for (size_t i = 0; i < img.depth.size(); ++i) ASSERT_TRUE(sameBits(back->depth[i], img.depth[i])) << i;
+  img.value.pop_back();
+  auto bad = writeExr(img, test::tempDir() + "/bad_value.exr");
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.error().message.find("bad_value.exr"), std::string::npos) << bad.error().message;
+  EXPECT_NE(bad.error().message.find("value channel"), std::string::npos) << bad.error().message;
+}
+
 TEST(ImageIoTest, PngRoundTripWithinOneStep) {
   const Image img = testImage(13, 7);
   const std::string path = test::tempDir() + "/out.png";

@@ -179,7 +179,29 @@ Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep,
   vt.dt_ = options.step * std::min({sp.x, sp.y, sp.z});
   vt.opacityExp_ = float(options.step);
   for (int a = 0; a < 3; ++a) vt.leafDims_[a] = std::max<int64_t>(1, vt.cellDims_[a] / MinMaxGrid::kLeafCells);
-  if (options.mode == VolumeMode::kDvr) vt.lookup_ = std::make_shared<Lookup>(*vt.tf_);
+  if (options.mode == VolumeMode::kDvr) {
+    vt.lookup_ = std::make_shared<Lookup>(*vt.tf_);
+    // The opacity is 0 up to the last zero point before the first non-zero one (and from the
+    // first zero point after the last non-zero one): cells entirely there are transparent.
+    const auto& op = vt.tf_->opacityPoints();
+    size_t first = 0;
+    while (first < op.size() && op[first].alpha == 0.0f) ++first;
+    if (first == op.size()) {
+      vt.zeroBelow_ = std::numeric_limits<float>::infinity();
+    } else if (first > 0) {
+      vt.zeroBelow_ = float(op[first - 1].value);
+      if (double(vt.zeroBelow_) > op[first - 1].value) vt.zeroBelow_ = std::nextafter(vt.zeroBelow_, -INFINITY);
+    }
+    // Zero stretches between non-zero points need the range-max table per cell.
+    for (size_t i = first; i + 1 < op.size(); ++i)
+      if (op[i].alpha == 0.0f && i > first) vt.tfHasGaps_ = true;
+    size_t last = op.size();
+    while (last > 0 && op[last - 1].alpha == 0.0f) --last;
+    if (last > 0 && last < op.size()) {
+      vt.zeroAbove_ = float(op[last].value);
+      if (double(vt.zeroAbove_) < op[last].value) vt.zeroAbove_ = std::nextafter(vt.zeroAbove_, INFINITY);
+    }
+  }
   // The grid is built only when skipping needs it (nothing for a reference render).
   if (options.skipping && vt.cellDims_.x > 0 && vt.cellDims_.y > 0 && vt.cellDims_.z > 0) {
     vt.grid_ = &source.grid(timestep);
@@ -374,6 +396,7 @@ void VolumeTracer::leafSamples(const RayContext& rc, const Vec3l& lo, const Vec3
   const bool early = options_.earlyTermination;
   const float ertT = float(1.0 - options_.ertThreshold);  // stop when T ≤ 1 − threshold
   const VolumeMode mode = options_.mode;
+  const bool cellSkipping = grid_ != nullptr;
   int64_t taken = 0;
   double s = sOf(k);
   for (;;) {
@@ -386,7 +409,33 @@ void VolumeTracer::leafSamples(const RayContext& rc, const Vec3l& lo, const Vec3
         brick = b;
       }
       const CellCorners cc = loadCorners<T>(view, idx);
+      ++stats.cellsVisited;
       const Vec3d e = rc.o - Vec3d(idx);
+      // With skipping, a cell whose corner range cannot contribute gives up its samples
+      // (strict comparisons: an interpolated value exceeds the corners by at most an ulp).
+      bool skipCell = false;
+      if (cellSkipping) {
+        float cmin = cc.v[0], cmax = cc.v[0];
+        for (int i = 1; i < 8; ++i) {
+          cmin = std::min(cmin, cc.v[i]);
+          cmax = std::max(cmax, cc.v[i]);
+        }
+        switch (mode) {
+          case VolumeMode::kDvr:
+            skipCell = cmax < zeroBelow_ || cmin > zeroAbove_ || (tfHasGaps_ && tf_->maxOpacity(cmin, cmax) == 0.0f);
+            break;
+          case VolumeMode::kMip: skipCell = acc.any && cmax < acc.extremum; break;
+          case VolumeMode::kMinIp: skipCell = acc.any && cmin > acc.extremum; break;
+          case VolumeMode::kXray:
+            skipCell = options_.muScale * (double(cmax) - options_.valueOffset) < 0.0 &&
+                       options_.muScale * (double(cmin) - options_.valueOffset) < 0.0;
+            break;
+        }
+        skipCell = skipCell && std::isfinite(cmin) && std::isfinite(cmax);
+        if (skipCell) ++stats.cellsSkipped;
+      }
+      if (skipCell)
+        while (s < sc) s = sOf(++k);
       for (; s < sc; s = sOf(++k)) {
         const Vec3d q = e + rc.d * s;
         const Vec3f f{std::min(std::max(float(q.x), 0.0f), 1.0f), std::min(std::max(float(q.y), 0.0f), 1.0f),

@@ -135,6 +135,10 @@ class VolumeTracer {
   BrickType type_ = BrickType::kFloat32;
   double dt_ = 0.5;         // world step
   float opacityExp_ = 1.0f;  // opacity correction: 1 − (1 − α)^(step in voxels)
+  // dvr: the opacity is 0 at and below zeroBelow_ and at and above zeroAbove_
+  float zeroBelow_ = -std::numeric_limits<float>::infinity();
+  float zeroAbove_ = std::numeric_limits<float>::infinity();
+  bool tfHasGaps_ = false;  // a zero-opacity point between non-zero ones
   bool checkFinite_ = false;
 };
 
