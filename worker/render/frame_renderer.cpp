@@ -142,6 +142,7 @@ Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& sou
     auto tracer = VolumeTracer::create(source, scene.timestep, vo, scene.mode == "dvr" ? fr.tf_ : nullptr);
     if (!tracer) return tracer.error();
     fr.volume_.emplace(std::move(tracer).value());
+    fr.startBounds_ = fr.volume_->startBounds(fr.camera_);
   }
   return fr;
 }
@@ -261,6 +262,9 @@ void FrameRenderer::renderPixel(int x, int y, Image& img, RenderStats& st) const
   const VolumeTracer::RayContext rc = volume_->prepare(ray, jitter_ ? pixelJitter(x, y) : 0.5);
   ++st.raysCast;
   if (rc.inside) ++st.raysEnteringVolume;
+  // Nothing contributes before the pixel's start bound (dvr, xray with skipping).
+  const double tMin = startBounds_.empty() ? 0.0 : double(startBounds_[size_t(y) * size_t(width_) + size_t(x)]);
+  if (tMin == kInf) ++st.raysCulled;
   RayAccumulator acc;
   bool anyValue = false;
   float value = 0.0f;  // mip/minip: the extremum over the whole ray
@@ -270,10 +274,10 @@ void FrameRenderer::renderPixel(int x, int y, Image& img, RenderStats& st) const
   for (int i = 0; i <= ns; ++i) {
     const double tb = i < ns ? slices[i].t : kInf;
     switch (mode) {
-      case VolumeMode::kDvr: volume_->integrate(rc, tPrev, tb, acc, st); break;
+      case VolumeMode::kDvr: volume_->integrate(rc, std::max(tPrev, tMin), tb, acc, st); break;
       case VolumeMode::kXray: {
         const double before = acc.optical;
-        volume_->integrate(rc, tPrev, tb, acc, st);
+        volume_->integrate(rc, std::max(tPrev, tMin), tb, acc, st);
         acc.transmittance *= float(std::exp(-(acc.optical - before)));
         break;
       }

@@ -295,12 +295,17 @@ bool IsoTracer::volumeInView(const Camera& camera) const {
 }
 
 std::vector<float> IsoTracer::startBounds(const Camera& camera) const {
+  const MinMaxGrid& g = source_->grid(timestep_);
+  if (g.levelCount() == 0)
+    return std::vector<float>(size_t(camera.width()) * size_t(camera.height()), std::numeric_limits<float>::infinity());
+  return leafStartBounds(camera, source_->info(), g, activeNodes(g).levels[0]);
+}
+
+std::vector<float> leafStartBounds(const Camera& camera, const VolumeInfo& info, const MinMaxGrid& g,
+                                   const std::vector<uint8_t>& active) {
   const int W = camera.width(), H = camera.height();
   std::vector<float> bounds(size_t(W) * size_t(H), std::numeric_limits<float>::infinity());
-  const MinMaxGrid& g = source_->grid(timestep_);
   if (g.levelCount() == 0) return bounds;
-  const IsoTraversalData& an = activeNodes(g);
-  const VolumeInfo& info = source_->info();
   const Projector proj(camera);
   // Rasterised in blocks of 4x4 pixels (a block is covered when any of its pixels may be),
   // so a close-up view where every leaf covers many pixels stays cheap.
@@ -310,7 +315,6 @@ std::vector<float> IsoTracer::startBounds(const Camera& camera) const {
   const Vec3l& ld = g.levelDims(0);
   const Vec3d sp = info.spacing();
   const double margin = 1e-6 * std::max({sp.x, sp.y, sp.z});
-  const std::vector<uint8_t>& active = an.levels[0];
   for (int64_t z = 0; z < ld.z; ++z)
     for (int64_t y = 0; y < ld.y; ++y)
       for (int64_t x = 0; x < ld.x; ++x) {

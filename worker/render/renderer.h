@@ -189,7 +189,7 @@ class FrameRenderer {
     float opacity;
   };
   std::vector<Plane> slices_;
-  std::vector<float> startBounds_;  // iso: per pixel, empty without the hierarchy
+  std::vector<float> startBounds_;  // iso, dvr, xray: per pixel, empty without the hierarchy
   std::vector<Vec3f> colors_;       // iso
   std::vector<float> isoOpacity_;   // iso
   bool isoOpaque_ = true;           // every iso-surface opaque: the first hit is the pixel

@@ -235,6 +235,11 @@ Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep,
   return vt;
 }
 
+std::vector<float> VolumeTracer::startBounds(const Camera& camera) const {
+  if (!grid_ || active_.empty()) return {};
+  return leafStartBounds(camera, source_->info(), *grid_, active_[0]);
+}
+
 VolumeTracer::RayContext VolumeTracer::prepare(const Ray& ray, double jitter) const {
   RayContext rc;
   rc.u = jitter;
@@ -306,7 +311,57 @@ void VolumeTracer::walkLeaves(const RayContext& rc, double sa, double sb, RayAcc
   double s = sa;
   const bool skipping = grid_ != nullptr;
   const bool staticFlags = !active_.empty();
-  const bool exact = options_.exact && (options_.mode == VolumeMode::kMip || options_.mode == VolumeMode::kMinIp);
+  const bool extremum = options_.mode == VolumeMode::kMip || options_.mode == VolumeMode::kMinIp;
+  const bool exact = options_.exact && extremum;
+  // mip/minip with skipping: the leaves along the ray first (no voxel touched), then visited
+  // from the most promising range down, until no remaining leaf can change the result.
+  struct Candidate {
+    float bound;
+    double s0, s1;
+    Vec3l leaf;
+  };
+  // Per thread, reused across rays (a stack array of this size would cost its stack probes
+  // on every call).
+  thread_local std::vector<Candidate> candidates;
+  constexpr int kMaxOrdered = 4096;
+  if (candidates.size() < size_t(kMaxOrdered)) candidates.resize(kMaxOrdered);
+  Candidate* cand = candidates.data();
+  int nc = 0;
+  const bool ordered = skipping && extremum;
+  const bool isMax = options_.mode == VolumeMode::kMip;
+  auto visitLeaf = [&](const Vec3l& leaf, double s0, double s1) {
+    const Vec3l lo{bound(0, leaf.x), bound(1, leaf.y), bound(2, leaf.z)};
+    const Vec3l hi{bound(0, leaf.x + 1), bound(1, leaf.y + 1), bound(2, leaf.z + 1)};
+    if (exact)
+      exactCells<T>(rc, lo, hi, s0, s1, acc, stats);
+    else
+      leafSamples<T>(rc, lo, hi, s0, s1, acc, stats);
+  };
+  // A leaf whose bound cannot beat the extremum so far, or only tie it behind its depth.
+  auto hopeless = [&](float b, double s0) {
+    if (!acc.any) return false;
+    if (isMax ? b < acc.extremum : b > acc.extremum) return true;
+    return b == acc.extremum && rc.tEntry + s0 >= acc.depth;
+  };
+  auto finishOrdered = [&] {
+    std::sort(cand, cand + nc, [&](const Candidate& a, const Candidate& b) {
+      if (a.bound != b.bound) return isMax ? a.bound > b.bound : a.bound < b.bound;
+      return a.s0 < b.s0;
+    });
+    for (int i = 0; i < nc; ++i) {
+      if (hopeless(cand[i].bound, cand[i].s0)) {
+        // Sorted: every later leaf is at best tied; the ties still need their depth test.
+        if (isMax ? cand[i].bound < acc.extremum : cand[i].bound > acc.extremum) {
+          stats.nodesSkipped += nc - i;
+          break;
+        }
+        ++stats.nodesSkipped;
+        continue;
+      }
+      visitLeaf(cand[i].leaf, cand[i].s0, cand[i].s1);
+    }
+    nc = 0;
+  };
   for (;;) {
     const int64_t li = idx.x + ld.x * (idx.y + ld.y * idx.z);
     if (skipping && staticFlags) {
@@ -339,29 +394,25 @@ void VolumeTracer::walkLeaves(const RayContext& rc, double sa, double sb, RayAcc
     const double sc = std::min(tn[a], sb);
     if (sc > s) {
       ++stats.nodesVisited;
-      bool on = true;
-      if (skipping) {
-        if (staticFlags)
-          on = active_[0][size_t(li)] != 0;
-        else if (acc.any)
-          on = options_.mode == VolumeMode::kMip ? grid_->nodeMax(0, idx) > acc.extremum
-                                                 : grid_->nodeMin(0, idx) < acc.extremum;
-      }
-      if (on) {
-        const Vec3l lo{bound(0, idx.x), bound(1, idx.y), bound(2, idx.z)};
-        const Vec3l hi{bound(0, idx.x + 1), bound(1, idx.y + 1), bound(2, idx.z + 1)};
-        if (exact)
-          exactCells<T>(rc, lo, hi, s, sc, acc, stats);
-        else
-          leafSamples<T>(rc, lo, hi, s, sc, acc, stats);
+      if (ordered) {
+        const float b = isMax ? grid_->nodeMax(0, idx) : grid_->nodeMin(0, idx);
+        if (!(isMax ? b >= grid_->nodeMin(0, idx) : b <= grid_->nodeMax(0, idx))) {
+          ++stats.nodesSkipped;  // no finite voxel
+        } else {
+          if (nc == kMaxOrdered) finishOrdered();
+          cand[nc++] = {b, s, sc, idx};
+        }
+      } else if (!skipping || !staticFlags || active_[0][size_t(li)] != 0) {
+        visitLeaf(idx, s, sc);
         if (acc.done) return;
       } else {
         ++stats.nodesSkipped;
       }
     }
-    if (tn[a] >= sb) return;
-    idx[a] += rc.step[a];
-    if (idx[a] < 0 || idx[a] >= ld[a]) return;
+    if (tn[a] >= sb || (idx[a] += rc.step[a], idx[a] < 0 || idx[a] >= ld[a])) {
+      if (ordered) finishOrdered();
+      return;
+    }
     s = std::max(s, tn[a]);
     tn[a] = crossing(a);
   }
@@ -476,14 +527,11 @@ void VolumeTracer::leafSamples(const RayContext& rc, const Vec3l& lo, const Vec3
             break;
           }
           case VolumeMode::kMip:
-            if (!acc.any || v > acc.extremum) {
-              acc.extremum = v;
-              acc.any = true;
-              acc.depth = rc.tEntry + s;
-            }
-            break;
           case VolumeMode::kMinIp:
-            if (!acc.any || v < acc.extremum) {
+            // The extremum and, among equal values, the nearest: the same whatever order
+            // the leaves come in.
+            if (!acc.any || (mode == VolumeMode::kMip ? v > acc.extremum : v < acc.extremum) ||
+                (v == acc.extremum && rc.tEntry + s < acc.depth)) {
               acc.extremum = v;
               acc.any = true;
               acc.depth = rc.tEntry + s;
@@ -530,7 +578,7 @@ void VolumeTracer::exactCells(const RayContext& rc, const Vec3l& lo, const Vec3l
   BrickView view;
   auto better = [&](float v) { return !acc.any || (isMax ? v > acc.extremum : v < acc.extremum); };
   auto consider = [&](float v, double sv) {
-    if (std::isfinite(v) && better(v)) {
+    if (std::isfinite(v) && (better(v) || (v == acc.extremum && rc.tEntry + sv < acc.depth))) {
       acc.extremum = v;
       acc.any = true;
       acc.depth = rc.tEntry + sv;
@@ -554,7 +602,7 @@ void VolumeTracer::exactCells(const RayContext& rc, const Vec3l& lo, const Vec3l
         cmax = std::max(cmax, cc.v[i]);
         finite &= std::isfinite(cc.v[i]);
       }
-      if (finite && better(isMax ? cmax : cmin)) {
+      if (finite && (better(isMax ? cmax : cmin) || (isMax ? cmax : cmin) == acc.extremum)) {
         const Vec3d e0 = rc.o + rc.d * s - Vec3d(idx);
         auto valueAt = [&](double x) {
           const Vec3d q = e0 + rc.d * x;

@@ -100,6 +100,9 @@ class VolumeTracer {
   // Ends a mip/minip segment: composites its extremum as a layer (colour from the transfer
   // function, opacity 1, or the transfer function's when the scene gives one).
   VolumeMode mode() const { return options_.mode; }
+  // dvr/xray with skipping: per pixel, a lower bound of the ray parameter of any contributing
+  // sample (leafStartBounds over the contributing leaves); empty otherwise.
+  std::vector<float> startBounds(const Camera& camera) const;
   const TransferFunction* transferFunction() const { return tf_.get(); }
   double worldStep() const { return dt_; }
 

@@ -8,13 +8,23 @@
 #include <limits>
 #include <vector>
 
+#include "common/camera.h"
+#include "common/minmax_grid.h"
 #include "common/vec.h"
+#include "common/volume.h"
 #include "worker/render/brick_source.h"
 #include "worker/render/iso_intersect.h"
 
 namespace brickray::render {
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
+
+// Per pixel (row-major, camera.width() x camera.height()), a lower bound of the ray parameter
+// at which the pixel's ray can meet a leaf flagged in `active` (level-0 flags of g): the least
+// depth of the flagged leaves whose projected box covers the pixel, +inf where none does.
+// Conservative by a pixel (rasterised in 4x4 blocks).
+std::vector<float> leafStartBounds(const Camera& camera, const VolumeInfo& info, const MinMaxGrid& g,
+                                   const std::vector<uint8_t>& active);
 
 // The node along axis a that a walk starting at parameter t is in, among [lo, hi): floor of the
 // position, then corrected with the crossing parameters themselves, so that a ray lying within
