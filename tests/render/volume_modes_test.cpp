@@ -225,6 +225,7 @@ void expectSameImage(const Image& a, const Image& b, const std::string& what) {
 struct ModeCase {
   std::string file, mode;
   bool exact = false, shading = false, jitter = false;
+  double step = 0.5;  // from 1 on the samples find their cells themselves (no cell DDA)
 };
 
 TEST(VolumeModes, SkippingTilesAndThreadsDoNotChangePixels) {
@@ -236,6 +237,9 @@ TEST(VolumeModes, SkippingTilesAndThreadsDoNotChangePixels) {
       {"headsq_ct/quarter.nhdr", "minip"},
       {"headsq_ct/quarter.nhdr", "xray"},
       {"asl_mpld_4d/mpld_asl.nii.gz", "dvr"},
+      {"fuel/fuel_64x64x64_uint8.nhdr", "dvr", false, false, true, 1.0},
+      {"headsq_ct/quarter.nhdr", "xray", false, false, false, 2.0},
+      {"fuel/fuel_64x64x64_uint8.nhdr", "mip", false, false, false, 1.5},
   };
   for (const ModeCase& c : cases) {
     auto vol = realOrProcedural(c.file);
@@ -245,11 +249,12 @@ TEST(VolumeModes, SkippingTilesAndThreadsDoNotChangePixels) {
     s.mip.exact = c.exact;
     s.shading = c.shading;
     s.dvr.jitter = c.jitter;
+    s.dvr.step = s.mip.step = s.xray.step = c.step;
     double a, b;
     src.valueRange(a, b);
     s.xray.muScale = 2.0 / ((b - a) * double(vol->info().dims.z));
     s.xray.valueOffset = a + 0.2 * (b - a);
-    const std::string what = c.file + " " + c.mode + (c.exact ? " exact" : "");
+    const std::string what = c.file + " " + c.mode + (c.exact ? " exact" : "") + " step " + std::to_string(c.step);
     const Image ref = render1(s, src, false, 16, 1);
     render::RenderStats skipped;
     expectSameImage(ref, render1(s, src, true, 16, 2), what + ", skipping on vs off");

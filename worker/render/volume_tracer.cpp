@@ -11,6 +11,13 @@
 
 namespace brickray::render {
 
+// The per-sample lambdas of the hot loops: inlined (GCC otherwise keeps some out of line).
+#if defined(__GNUC__)
+#define BRICKRAY_INLINE __attribute__((always_inline))
+#else
+#define BRICKRAY_INLINE
+#endif
+
 namespace {
 
 int shiftOf(int64_t b) {
@@ -178,6 +185,7 @@ Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep,
   const Vec3d sp = info.spacing();
   vt.dt_ = options.step * std::min({sp.x, sp.y, sp.z});
   vt.opacityExp_ = float(options.step);
+  vt.perSampleCells_ = options.step >= 1.0;
   for (int a = 0; a < 3; ++a) vt.leafDims_[a] = std::max<int64_t>(1, vt.cellDims_[a] / MinMaxGrid::kLeafCells);
   if (options.mode == VolumeMode::kDvr) {
     vt.lookup_ = std::make_shared<Lookup>(*vt.tf_);
@@ -418,9 +426,11 @@ void VolumeTracer::walkLeaves(const RayContext& rc, double sa, double sb, RayAcc
   }
 }
 
-// The samples with s0 ≤ s_k < s1 of one leaf (cells lo..hi−1): the cells along the ray by
-// the cell DDA (the same cell segments whatever the skipping), each cell's corners loaded
-// once, its samples interpolated at local coordinates (o − cell) + d·s_k.
+// The samples with s0 ≤ s_k < s1 of one leaf (cells lo..hi−1). Below one sample per cell
+// crossing (steps under a voxel) the cells along the ray come from the cell DDA (the same cell
+// segments whatever the skipping) and each cell's samples are interpolated at (o − cell) + d·s;
+// from a step of one voxel on, each sample finds its cell (floor of its position) and cells
+// without samples are never touched. Either way a cell's corners are loaded once.
 template <class T>
 void VolumeTracer::leafSamples(const RayContext& rc, const Vec3l& lo, const Vec3l& hi, double s0, double s1,
                                RayAccumulator& acc, RenderStats& stats) const {
@@ -430,6 +440,131 @@ void VolumeTracer::leafSamples(const RayContext& rc, const Vec3l& lo, const Vec3
   while (k > 0 && sOf(k - 1) >= s0) --k;
   while (sOf(k) < s0) ++k;
   if (!(sOf(k) < s1)) return;
+
+  Vec3l brick{-1, -1, -1};
+  BrickView view;
+  const Lookup* lk = lookup_.get();
+  const bool early = options_.earlyTermination;
+  const float ertT = float(1.0 - options_.ertThreshold);  // stop when T ≤ 1 − threshold
+  const VolumeMode mode = options_.mode;
+  const bool cellSkipping = grid_ != nullptr;
+  int64_t taken = 0;
+
+  auto load = [&](const Vec3l& c) BRICKRAY_INLINE {
+    const Vec3l b{c.x >> brickShift_, c.y >> brickShift_, c.z >> brickShift_};
+    if (b != brick) {
+      view = source_->brick(timestep_, b);
+      brick = b;
+    }
+    ++stats.cellsVisited;
+    return loadCorners<T>(view, c);
+  };
+  // With skipping, a cell whose corner range cannot contribute gives up its samples (strict
+  // comparisons: an interpolated value exceeds the corners by at most an ulp).
+  auto skipCell = [&](const CellCorners& cc) BRICKRAY_INLINE {
+    if (!cellSkipping) return false;
+    float cmin = cc.v[0], cmax = cc.v[0];
+    for (int i = 1; i < 8; ++i) {
+      cmin = std::min(cmin, cc.v[i]);
+      cmax = std::max(cmax, cc.v[i]);
+    }
+    bool skip = false;
+    switch (mode) {
+      case VolumeMode::kDvr:
+        skip = cmax < zeroBelow_ || cmin > zeroAbove_ || (tfHasGaps_ && tf_->maxOpacity(cmin, cmax) == 0.0f);
+        break;
+      case VolumeMode::kMip: skip = acc.any && cmax < acc.extremum; break;
+      case VolumeMode::kMinIp: skip = acc.any && cmin > acc.extremum; break;
+      case VolumeMode::kXray:
+        skip = options_.muScale * (double(cmax) - options_.valueOffset) < 0.0 &&
+               options_.muScale * (double(cmin) - options_.valueOffset) < 0.0;
+        break;
+    }
+    skip = skip && std::isfinite(cmin) && std::isfinite(cmax);
+    if (skip) ++stats.cellsSkipped;
+    return skip;
+  };
+  // One sample at local coordinates f of a cell; true when the ray is done (early termination).
+  auto sample = [&](const CellCorners& cc, const Vec3f& f, double s) BRICKRAY_INLINE {
+    const float v = trilinear(cc, f);
+    if (checkFinite_ && !std::isfinite(v)) return false;
+    ++taken;
+    switch (mode) {
+      case VolumeMode::kDvr: {
+        float a;
+        lk->opacity.eval(v, &a);
+        if (!(a > 0.0f)) return false;
+        // Opacity correction 1 − (1 − α)^e; the common steps 1/2 and 1/4 by square roots.
+        if (opacityExp_ == 0.5f)
+          a = 1.0f - std::sqrt(1.0f - a);
+        else if (opacityExp_ == 0.25f)
+          a = 1.0f - std::sqrt(std::sqrt(1.0f - a));
+        else if (opacityExp_ != 1.0f)
+          a = 1.0f - std::exp2(opacityExp_ * std::log2(1.0f - a));
+        float rgb[3];
+        lk->color.eval(v, rgb);
+        Vec3f col{rgb[0], rgb[1], rgb[2]};
+        if (options_.shading) {
+          const Vec3f g = cellGradient(cc, f);
+          Vec3d n = normalMatrix_ * Vec3d(g);
+          const double len = length(n);
+          n = (len > 0.0 && std::isfinite(len)) ? n / len : -rc.worldDir;
+          if (dot(n, rc.worldDir) > 0.0) n = -n;
+          col = shade(col, n, rc.worldDir);
+        }
+        if (acc.depth == kInf) acc.depth = rc.tEntry + s;
+        acc.composite(col, a);
+        if (early && acc.transmittance <= ertT) {
+          acc.done = true;
+          return true;
+        }
+        return false;
+      }
+      case VolumeMode::kMip:
+      case VolumeMode::kMinIp:
+        // The extremum and, among equal values, the nearest: the same whatever order the
+        // leaves come in.
+        if (!acc.any || (mode == VolumeMode::kMip ? v > acc.extremum : v < acc.extremum) ||
+            (v == acc.extremum && rc.tEntry + s < acc.depth)) {
+          acc.extremum = v;
+          acc.any = true;
+          acc.depth = rc.tEntry + s;
+        }
+        return false;
+      case VolumeMode::kXray: {
+        const double mu = options_.muScale * (double(v) - options_.valueOffset);
+        if (mu > 0.0) {
+          if (acc.depth == kInf) acc.depth = rc.tEntry + s;
+          acc.optical += mu * dt;
+        }
+        return false;
+      }
+    }
+    return false;
+  };
+  auto clamp01 = [](double x) { return std::min(std::max(float(x), 0.0f), 1.0f); };
+
+  if (perSampleCells_) {
+    Vec3l cell{-1, -1, -1};
+    CellCorners cc{};
+    bool skip = false;
+    for (double s = sOf(k); s < s1; s = sOf(++k)) {
+      const Vec3d p = rc.o + rc.d * s;
+      const Vec3l c{std::min(std::max(int64_t(std::floor(p.x)), lo.x), hi.x - 1),
+                    std::min(std::max(int64_t(std::floor(p.y)), lo.y), hi.y - 1),
+                    std::min(std::max(int64_t(std::floor(p.z)), lo.z), hi.z - 1)};
+      if (c != cell) {
+        cc = load(c);
+        cell = c;
+        skip = skipCell(cc);
+      }
+      if (skip) continue;
+      const Vec3f f{clamp01(p.x - double(c.x)), clamp01(p.y - double(c.y)), clamp01(p.z - double(c.z))};
+      if (sample(cc, f, s)) break;
+    }
+    stats.samplesTaken += taken;
+    return;
+  }
 
   Vec3l idx;
   {
@@ -441,112 +576,25 @@ void VolumeTracer::leafSamples(const RayContext& rc, const Vec3l& lo, const Vec3
     return rc.moves[a] ? (double(idx[a] + (rc.step[a] > 0 ? 1 : 0)) - rc.o[a]) * rc.invd[a] : kInf;
   };
   double tn[3] = {crossing(0), crossing(1), crossing(2)};
-  Vec3l brick{-1, -1, -1};
-  BrickView view;
-  const Lookup* lk = lookup_.get();
-  const bool early = options_.earlyTermination;
-  const float ertT = float(1.0 - options_.ertThreshold);  // stop when T ≤ 1 − threshold
-  const VolumeMode mode = options_.mode;
-  const bool cellSkipping = grid_ != nullptr;
-  int64_t taken = 0;
   double s = sOf(k);
+  bool done = false;
   for (;;) {
     const int ax = tn[0] <= tn[1] ? (tn[0] <= tn[2] ? 0 : 2) : (tn[1] <= tn[2] ? 1 : 2);
     const double sc = std::min(tn[ax], s1);
     if (s < sc) {
-      const Vec3l b{idx.x >> brickShift_, idx.y >> brickShift_, idx.z >> brickShift_};
-      if (b != brick) {
-        view = source_->brick(timestep_, b);
-        brick = b;
-      }
-      const CellCorners cc = loadCorners<T>(view, idx);
-      ++stats.cellsVisited;
+      const CellCorners cc = load(idx);
       const Vec3d e = rc.o - Vec3d(idx);
-      // With skipping, a cell whose corner range cannot contribute gives up its samples
-      // (strict comparisons: an interpolated value exceeds the corners by at most an ulp).
-      bool skipCell = false;
-      if (cellSkipping) {
-        float cmin = cc.v[0], cmax = cc.v[0];
-        for (int i = 1; i < 8; ++i) {
-          cmin = std::min(cmin, cc.v[i]);
-          cmax = std::max(cmax, cc.v[i]);
-        }
-        switch (mode) {
-          case VolumeMode::kDvr:
-            skipCell = cmax < zeroBelow_ || cmin > zeroAbove_ || (tfHasGaps_ && tf_->maxOpacity(cmin, cmax) == 0.0f);
-            break;
-          case VolumeMode::kMip: skipCell = acc.any && cmax < acc.extremum; break;
-          case VolumeMode::kMinIp: skipCell = acc.any && cmin > acc.extremum; break;
-          case VolumeMode::kXray:
-            skipCell = options_.muScale * (double(cmax) - options_.valueOffset) < 0.0 &&
-                       options_.muScale * (double(cmin) - options_.valueOffset) < 0.0;
-            break;
-        }
-        skipCell = skipCell && std::isfinite(cmin) && std::isfinite(cmax);
-        if (skipCell) ++stats.cellsSkipped;
-      }
-      if (skipCell)
+      if (skipCell(cc)) {
         while (s < sc) s = sOf(++k);
+      }
       for (; s < sc; s = sOf(++k)) {
         const Vec3d q = e + rc.d * s;
-        const Vec3f f{std::min(std::max(float(q.x), 0.0f), 1.0f), std::min(std::max(float(q.y), 0.0f), 1.0f),
-                      std::min(std::max(float(q.z), 0.0f), 1.0f)};
-        const float v = trilinear(cc, f);
-        if (checkFinite_ && !std::isfinite(v)) continue;
-        ++taken;
-        switch (mode) {
-          case VolumeMode::kDvr: {
-            float a;
-            lk->opacity.eval(v, &a);
-            if (!(a > 0.0f)) break;
-            // Opacity correction 1 − (1 − α)^e; the common steps 1/2 and 1/4 by square roots.
-            if (opacityExp_ == 0.5f)
-              a = 1.0f - std::sqrt(1.0f - a);
-            else if (opacityExp_ == 0.25f)
-              a = 1.0f - std::sqrt(std::sqrt(1.0f - a));
-            else if (opacityExp_ != 1.0f)
-              a = 1.0f - std::exp2(opacityExp_ * std::log2(1.0f - a));
-            float rgb[3];
-            lk->color.eval(v, rgb);
-            Vec3f col{rgb[0], rgb[1], rgb[2]};
-            if (options_.shading) {
-              const Vec3f g = cellGradient(cc, f);
-              Vec3d n = normalMatrix_ * Vec3d(g);
-              const double len = length(n);
-              n = (len > 0.0 && std::isfinite(len)) ? n / len : -rc.worldDir;
-              if (dot(n, rc.worldDir) > 0.0) n = -n;
-              col = shade(col, n, rc.worldDir);
-            }
-            if (acc.depth == kInf) acc.depth = rc.tEntry + s;
-            acc.composite(col, a);
-            if (early && acc.transmittance <= ertT) {
-              acc.done = true;
-              stats.samplesTaken += taken;
-              return;
-            }
-            break;
-          }
-          case VolumeMode::kMip:
-          case VolumeMode::kMinIp:
-            // The extremum and, among equal values, the nearest: the same whatever order
-            // the leaves come in.
-            if (!acc.any || (mode == VolumeMode::kMip ? v > acc.extremum : v < acc.extremum) ||
-                (v == acc.extremum && rc.tEntry + s < acc.depth)) {
-              acc.extremum = v;
-              acc.any = true;
-              acc.depth = rc.tEntry + s;
-            }
-            break;
-          case VolumeMode::kXray: {
-            const double mu = options_.muScale * (double(v) - options_.valueOffset);
-            if (mu > 0.0) {
-              if (acc.depth == kInf) acc.depth = rc.tEntry + s;
-              acc.optical += mu * dt;
-            }
-            break;
-          }
+        if (sample(cc, Vec3f{clamp01(q.x), clamp01(q.y), clamp01(q.z)}, s)) {
+          done = true;
+          break;
         }
       }
+      if (done) break;
     }
     if (!(s < s1) || tn[ax] >= s1) break;
     idx[ax] += rc.step[ax];

@@ -142,6 +142,7 @@ class VolumeTracer {
   float zeroBelow_ = -std::numeric_limits<float>::infinity();
   float zeroAbove_ = std::numeric_limits<float>::infinity();
   bool tfHasGaps_ = false;  // a zero-opacity point between non-zero ones
+  bool perSampleCells_ = false;  // step ≥ 1 voxel: cells found per sample, not by the cell DDA
   bool checkFinite_ = false;
 };
 
