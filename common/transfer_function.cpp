@@ -79,7 +79,9 @@ Result<TransferFunction> TransferFunction::create(std::vector<TfColorPoint> colo
   TransferFunction tf;
   tf.colors_ = std::move(colors);
   tf.opacity_ = std::move(opacity);
-  tf.buildRangeMax();
+  const double lo = tf.opacity_.front().value, hi = tf.opacity_.back().value;
+  tf.binLo_ = lo;
+  tf.binScale_ = hi > lo ? kBins / (hi - lo) : 0.0;
   return tf;
 }
 
@@ -174,10 +176,10 @@ int TransferFunction::binOf(double v) const {
   return int(std::min(std::max(b, 0.0), double(kBins - 1)));
 }
 
-void TransferFunction::buildRangeMax() {
+bool TransferFunction::hasRangeMaxTable() const { return !rangeMax_->table.empty(); }
+
+void TransferFunction::buildRangeMax() const {
   const double lo = opacity_.front().value, hi = opacity_.back().value;
-  binLo_ = lo;
-  binScale_ = hi > lo ? kBins / (hi - lo) : 0.0;
   // Per bin: the maximum of a piecewise-linear function over an interval is at its ends or
   // at a point inside it.
   std::vector<float> bins(kBins);
@@ -197,12 +199,13 @@ void TransferFunction::buildRangeMax() {
     if (i > 0) dilated[size_t(i)] = std::max(dilated[size_t(i)], bins[size_t(i - 1)]);
     if (i + 1 < kBins) dilated[size_t(i)] = std::max(dilated[size_t(i)], bins[size_t(i + 1)]);
   }
-  rangeMax_.assign(1, dilated);
+  auto& table = rangeMax_->table;
+  table.assign(1, dilated);
   for (int k = 1; (1 << k) <= kBins; ++k) {
-    const std::vector<float>& prev = rangeMax_.back();
+    const std::vector<float>& prev = table.back();
     std::vector<float> next(size_t(kBins - (1 << k) + 1));
     for (size_t i = 0; i < next.size(); ++i) next[i] = std::max(prev[i], prev[i + (size_t(1) << (k - 1))]);
-    rangeMax_.push_back(std::move(next));
+    table.push_back(std::move(next));
   }
 }
 
@@ -222,7 +225,9 @@ float TransferFunction::maxOpacity(double a, double b) const {
   const int bl = std::min(i, j), bh = std::max(i, j);
   int k = 0;
   while ((2 << k) <= bh - bl + 1) ++k;
-  return std::max({outside, rangeMax_[size_t(k)][size_t(bl)], rangeMax_[size_t(k)][size_t(bh - (1 << k) + 1)]});
+  std::call_once(rangeMax_->once, [&] { buildRangeMax(); });
+  const auto& table = rangeMax_->table;
+  return std::max({outside, table[size_t(k)][size_t(bl)], table[size_t(k)][size_t(bh - (1 << k) + 1)]});
 }
 
 }  // namespace brickray

@@ -4,6 +4,8 @@
 // converted to linear when they are read.
 #pragma once
 
+#include <memory>
+#include <mutex>
 #include <string>
 #include <vector>
 
@@ -55,19 +57,28 @@ class TransferFunction {
   // rebuilt only when the transfer function is. Never below the true maximum, which is what
   // space skipping needs; 0 means the whole range is transparent.
   float maxOpacity(double a, double b) const;
+  // Whether the range-maximum table exists: it is built by the first maxOpacity() call, so a
+  // mode that only colours through the transfer function (mip) never builds it.
+  bool hasRangeMaxTable() const;
 
   const std::vector<TfColorPoint>& colorPoints() const { return colors_; }
   const std::vector<TfOpacityPoint>& opacityPoints() const { return opacity_; }
 
  private:
   static constexpr int kBins = 256;
-  void buildRangeMax();
+  void buildRangeMax() const;
   int binOf(double v) const;
 
   std::vector<TfColorPoint> colors_;
   std::vector<TfOpacityPoint> opacity_;
   double binLo_ = 0.0, binScale_ = 0.0;  // bin = (v − lo)·scale
-  std::vector<std::vector<float>> rangeMax_;  // sparse table: [k][i] = max over bins i .. i+2^k−1
+  // Sparse table [k][i] = max over bins i .. i+2^k−1, built once on first use (thread-safe;
+  // shared by copies, which describe the same function).
+  struct RangeMax {
+    std::once_flag once;
+    std::vector<std::vector<float>> table;
+  };
+  std::shared_ptr<RangeMax> rangeMax_ = std::make_shared<RangeMax>();
 };
 
 }  // namespace brickray

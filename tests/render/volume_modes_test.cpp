@@ -392,3 +392,41 @@ TEST(VolumeModes, ValueChannelCarriesTheRawResult) {
 }
 
 }  // namespace
+
+namespace {
+
+// Between frames only what changed is derived again: a camera move reuses the transfer
+// function (and its max-opacity table) and the leaf flags; a new transfer function rebuilds
+// both; pure mip never builds the max-opacity table.
+TEST(VolumeModes, CachedAcrossFramesAndOnlyWhatTheModeNeeds) {
+  auto vol = realOrProcedural("fuel/fuel_64x64x64_uint8.nhdr");
+  render::InMemoryBrickSource src(vol);
+  render::VolumeCache cache;
+  render::FrameOptions o;
+  o.volumeCache = &cache;
+  Scene s = perspectiveOf(vol->info(), "dvr", 32);
+  s.transferFunction = rampTf(src);
+  ASSERT_TRUE(render::renderFrame(s, src, o).ok());
+  auto first = cache.currentTransferFunction();
+  ASSERT_TRUE(first);
+  EXPECT_TRUE(first->hasRangeMaxTable());
+  s.camera.eye = s.camera.eye * 1.1;
+  ASSERT_TRUE(render::renderFrame(s, src, o).ok());
+  EXPECT_EQ(cache.transferFunctionsBuilt(), 1);
+  EXPECT_EQ(cache.leafFlagsBuilt(), 1);
+  EXPECT_EQ(cache.currentTransferFunction(), first);
+  s.transferFunction.opacity.back().alpha = 0.5f;
+  ASSERT_TRUE(render::renderFrame(s, src, o).ok());
+  EXPECT_EQ(cache.transferFunctionsBuilt(), 2);
+  EXPECT_EQ(cache.leafFlagsBuilt(), 2);
+
+  render::VolumeCache mipCache;
+  o.volumeCache = &mipCache;
+  s.mode = "mip";
+  ASSERT_TRUE(render::renderFrame(s, src, o).ok());
+  ASSERT_TRUE(mipCache.currentTransferFunction());
+  EXPECT_FALSE(mipCache.currentTransferFunction()->hasRangeMaxTable()) << "mip colours only";
+  EXPECT_EQ(mipCache.leafFlagsBuilt(), 0) << "mip has no static leaf flags";
+}
+
+}  // namespace

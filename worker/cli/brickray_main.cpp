@@ -88,8 +88,10 @@ int runRender(const RenderArgs& a) {
 
   render::InMemoryBrickSource source(shared);
   render::TraversalCache cache;  // frames of one scene share the iso-derived traversal data
+  render::VolumeCache volumeCache;  // ... and the transfer function and leaf flags
   render::FrameOptions fopt;
   fopt.cache = &cache;
+  fopt.volumeCache = &volumeCache;
   fopt.tileSize = a.tile;
   fopt.useHierarchy = !a.noHierarchy;
 
@@ -187,11 +189,15 @@ int runRender(const RenderArgs& a) {
     } else {
       std::printf("built       no min/max grid (%s)\n", a.noHierarchy ? "--no-hierarchy" : "no ray entered the volume");
     }
-    const bool tf = m == "dvr" || m == "mip" || m == "minip" || !scene->slices.empty();
-    std::printf("            no Embree device (the scene has no surfaces); %s\n",
-                m == "dvr" ? "transfer function with its max-opacity table and per-node opacity flags"
-                : tf       ? "transfer function for colours (no opacity-skipping flags)"
-                           : "no transfer function");
+    const auto tf = volumeCache.currentTransferFunction();
+    std::string tfLine = "no transfer function";
+    if (tf)
+      tfLine = std::string("transfer function (") + std::to_string(tf->colorPoints().size()) + " colour, " +
+               std::to_string(tf->opacityPoints().size()) + " opacity points), " +
+               (tf->hasRangeMaxTable() ? "its max-opacity table and per-leaf opacity flags"
+                                       : "no max-opacity table (colours only)");
+    if (m == "xray" && !a.noHierarchy) tfLine += "; per-leaf absorption flags";
+    std::printf("            no Embree device (the scene has no surfaces); %s\n", tfLine.c_str());
     if (s.samplesTaken > 0)
       std::printf("samples     %lld taken (%.1f per ray entering the volume)\n", (long long)s.samplesTaken,
                   s.raysEnteringVolume > 0 ? double(s.samplesTaken) / double(s.raysEnteringVolume) : 0.0);

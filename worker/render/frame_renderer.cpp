@@ -68,9 +68,15 @@ Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& sou
   if (needsTf) {
     double lo, hi;
     source.valueRange(lo, hi);
-    auto tf = resolveTransferFunction(scene.transferFunction, lo, hi);
-    if (!tf) return tf.error();
-    fr.tf_ = std::make_shared<const TransferFunction>(std::move(tf).value());
+    if (options.volumeCache) {
+      auto tf = options.volumeCache->transferFunction(scene.transferFunction, lo, hi);
+      if (!tf) return tf.error();
+      fr.tf_ = std::move(tf).value();
+    } else {
+      auto tf = resolveTransferFunction(scene.transferFunction, lo, hi);
+      if (!tf) return tf.error();
+      fr.tf_ = std::make_shared<const TransferFunction>(std::move(tf).value());
+    }
   }
   if (!scene.slices.empty()) {
     fr.sampler_.emplace(source, scene.timestep);
@@ -119,6 +125,7 @@ Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& sou
   } else if (scene.mode != "slice") {
     VolumeTracerOptions vo;
     vo.skipping = options.useHierarchy;
+    vo.cache = options.volumeCache;
     if (scene.mode == "dvr") {
       vo.mode = VolumeMode::kDvr;
       vo.step = scene.dvr.step;

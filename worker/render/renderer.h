@@ -143,7 +143,8 @@ class IsoTracer {
 struct FrameOptions {
   int tileSize = 16;
   bool useHierarchy = true;  // false: no space skipping (iso: the brute-force cell walk)
-  TraversalCache* cache = nullptr;  // optional, kept by the caller across frames
+  TraversalCache* cache = nullptr;  // optional, kept by the caller across frames (iso)
+  VolumeCache* volumeCache = nullptr;  // optional, kept by the caller across frames (volume modes)
   bool earlyTermination = true;     // false: dvr ignores render.dvr.ertThreshold (tests)
 };
 

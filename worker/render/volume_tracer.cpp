@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <array>
+#include <cstdio>
 #include <cmath>
 #include <limits>
 #include <string>
@@ -216,26 +217,44 @@ Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep,
     vt.checkFinite_ = vt.grid_->hasNonFinite();
     if (options.mode == VolumeMode::kDvr || options.mode == VolumeMode::kXray) {
       const MinMaxGrid& g = *vt.grid_;
-      // A value can exceed its node's range by an ulp of interpolation rounding: the X-ray
-      // test widens the range by a relative 1e-6 of the volume range.
-      const double slack = 1e-6 * std::max(1.0, double(g.valueMax()) - double(g.valueMin()));
-      auto mu = [&](double v) { return options.muScale * (v - options.valueOffset); };
-      vt.active_.resize(size_t(g.levelCount()));
-      for (int l = 0; l < g.levelCount(); ++l) {
-        const Vec3l& d = g.levelDims(l);
-        auto& flags = vt.active_[size_t(l)];
-        flags.assign(size_t(d.x * d.y * d.z), 0);
-        for (int64_t z = 0; z < d.z; ++z)
-          for (int64_t y = 0; y < d.y; ++y)
-            for (int64_t x = 0; x < d.x; ++x) {
-              const float lo = g.nodeMin(l, {x, y, z}), hi = g.nodeMax(l, {x, y, z});
-              if (!(lo <= hi)) continue;  // no finite voxel
-              const bool on = options.mode == VolumeMode::kDvr ? vt.tf_->maxOpacity(lo, hi) > 0.0f
-                                                               : (mu(lo - slack) > 0.0 || mu(hi + slack) > 0.0);
-              flags[size_t(x + d.x * (y + d.y * z))] = on ? 1 : 0;
-            }
+      const TransferFunction* tfp = vt.tf_.get();
+      auto build = [&g, tfp, options] {
+        LeafFlags f;
+        // A value can exceed its node's range by an ulp of interpolation rounding: the X-ray
+        // test widens the range by a relative 1e-6 of the volume range (maxOpacity has its own
+        // margin).
+        const double slack = 1e-6 * std::max(1.0, double(g.valueMax()) - double(g.valueMin()));
+        auto mu = [&](double v) { return options.muScale * (v - options.valueOffset); };
+        f.active.resize(size_t(g.levelCount()));
+        for (int l = 0; l < g.levelCount(); ++l) {
+          const Vec3l& d = g.levelDims(l);
+          auto& flags = f.active[size_t(l)];
+          flags.assign(size_t(d.x * d.y * d.z), 0);
+          for (int64_t z = 0; z < d.z; ++z)
+            for (int64_t y = 0; y < d.y; ++y)
+              for (int64_t x = 0; x < d.x; ++x) {
+                const float lo = g.nodeMin(l, {x, y, z}), hi = g.nodeMax(l, {x, y, z});
+                if (!(lo <= hi)) continue;  // no finite voxel
+                const bool on = options.mode == VolumeMode::kDvr ? tfp->maxOpacity(lo, hi) > 0.0f
+                                                                 : (mu(lo - slack) > 0.0 || mu(hi + slack) > 0.0);
+                flags[size_t(x + d.x * (y + d.y * z))] = on ? 1 : 0;
+              }
+        }
+        f.distance = chessboardDistance(f.active[0], g.levelDims(0));
+        return f;
+      };
+      if (options.cache) {
+        char key[160];
+        std::snprintf(key, sizeof key, "%d %p %.17g %.17g", int(options.mode),
+                      options.mode == VolumeMode::kDvr ? static_cast<const void*>(tfp) : nullptr,
+                      options.mode == VolumeMode::kXray ? options.muScale : 0.0,
+                      options.mode == VolumeMode::kXray ? options.valueOffset : 0.0);
+        vt.flags_ = options.cache->leafFlags(&source, timestep, key, build);
+      } else {
+        vt.flags_ = std::make_shared<const LeafFlags>(build());
       }
-      vt.leafDistance_ = chessboardDistance(vt.active_[0], g.levelDims(0));
+      vt.leafActive_ = vt.flags_->active[0].data();
+      vt.leafDistance_ = vt.flags_->distance.data();
     }
   } else {
     vt.checkFinite_ = true;
@@ -244,8 +263,67 @@ Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep,
 }
 
 std::vector<float> VolumeTracer::startBounds(const Camera& camera) const {
-  if (!grid_ || active_.empty()) return {};
-  return leafStartBounds(camera, source_->info(), *grid_, active_[0]);
+  if (!grid_ || !flags_) return {};
+  return leafStartBounds(camera, source_->info(), *grid_, flags_->active[0]);
+}
+
+namespace {
+
+bool sameDesc(const TransferFunctionDesc& a, const TransferFunctionDesc& b) {
+  if (a.given != b.given || a.colormap != b.colormap || a.hasRange != b.hasRange || a.rangeLo != b.rangeLo ||
+      a.rangeHi != b.rangeHi || a.colors.size() != b.colors.size() || a.opacity.size() != b.opacity.size())
+    return false;
+  for (size_t i = 0; i < a.colors.size(); ++i)
+    if (a.colors[i].value != b.colors[i].value || !(a.colors[i].rgb == b.colors[i].rgb)) return false;
+  for (size_t i = 0; i < a.opacity.size(); ++i)
+    if (a.opacity[i].value != b.opacity[i].value || a.opacity[i].alpha != b.opacity[i].alpha) return false;
+  return true;
+}
+
+}  // namespace
+
+Result<std::shared_ptr<const TransferFunction>> VolumeCache::transferFunction(const TransferFunctionDesc& desc,
+                                                                              double lo, double hi) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (tf_ && lo == lo_ && hi == hi_ && sameDesc(desc, desc_)) return tf_;
+  auto tf = resolveTransferFunction(desc, lo, hi);
+  if (!tf) return tf.error();
+  tf_ = std::make_shared<const TransferFunction>(std::move(tf).value());
+  desc_ = desc;
+  lo_ = lo;
+  hi_ = hi;
+  ++tfBuilt_;
+  return tf_;
+}
+
+std::shared_ptr<const LeafFlags> VolumeCache::leafFlags(const BrickSource* source, int64_t timestep,
+                                                        const std::string& key,
+                                                        const std::function<LeafFlags()>& build) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (!flags_ || source != source_ || source->info().dims != dims_ || timestep != timestep_ || key != key_) {
+    flags_ = std::make_shared<const LeafFlags>(build());
+    source_ = source;
+    dims_ = source->info().dims;
+    timestep_ = timestep;
+    key_ = key;
+    ++flagsBuilt_;
+  }
+  return flags_;
+}
+
+int VolumeCache::transferFunctionsBuilt() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return tfBuilt_;
+}
+
+std::shared_ptr<const TransferFunction> VolumeCache::currentTransferFunction() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return tf_;
+}
+
+int VolumeCache::leafFlagsBuilt() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return flagsBuilt_;
 }
 
 VolumeTracer::RayContext VolumeTracer::prepare(const Ray& ray, double jitter) const {
@@ -318,7 +396,7 @@ void VolumeTracer::walkLeaves(const RayContext& rc, double sa, double sb, RayAcc
   double tn[3] = {crossing(0), crossing(1), crossing(2)};
   double s = sa;
   const bool skipping = grid_ != nullptr;
-  const bool staticFlags = !active_.empty();
+  const bool staticFlags = leafActive_ != nullptr;
   const bool extremum = options_.mode == VolumeMode::kMip || options_.mode == VolumeMode::kMinIp;
   const bool exact = options_.exact && extremum;
   // mip/minip with skipping: the leaves along the ray first (no voxel touched), then visited
@@ -373,7 +451,7 @@ void VolumeTracer::walkLeaves(const RayContext& rc, double sa, double sb, RayAcc
   for (;;) {
     const int64_t li = idx.x + ld.x * (idx.y + ld.y * idx.z);
     if (skipping && staticFlags) {
-      const int k = leafDistance_[size_t(li)];
+      const int k = leafDistance_[li];
       if (k >= 2) {
         ++stats.nodesSkipped;
         double sbest = kInf;
@@ -410,7 +488,7 @@ void VolumeTracer::walkLeaves(const RayContext& rc, double sa, double sb, RayAcc
           if (nc == kMaxOrdered) finishOrdered();
           cand[nc++] = {b, s, sc, idx};
         }
-      } else if (!skipping || !staticFlags || active_[0][size_t(li)] != 0) {
+      } else if (!skipping || !staticFlags || leafActive_[li] != 0) {
         visitLeaf(idx, s, sc);
         if (acc.done) return;
       } else {

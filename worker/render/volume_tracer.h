@@ -11,13 +11,17 @@
 // so images with skipping on and off are bit-identical.
 #pragma once
 
+#include <functional>
 #include <limits>
 #include <memory>
+#include <mutex>
+#include <string>
 #include <optional>
 #include <vector>
 
 #include "common/camera.h"
 #include "common/error.h"
+#include "common/scene.h"
 #include "common/transfer_function.h"
 #include "worker/render/brick_source.h"
 #include "worker/render/render_stats.h"
@@ -25,6 +29,43 @@
 namespace brickray::render {
 
 enum class VolumeMode { kDvr, kMip, kMinIp, kXray };
+
+// What dvr and xray derive per (time step, transfer function or μ mapping): per grid level a
+// flag "this node may contribute", and per leaf the chessboard distance (in leaves, capped at
+// 255) to the nearest contributing one.
+struct LeafFlags {
+  std::vector<std::vector<uint8_t>> active;
+  std::vector<uint8_t> distance;
+};
+
+// Keeps what the volume modes derive from a scene between frames, so a camera move rebuilds
+// nothing: the resolved transfer function (its max-opacity table included) while the
+// transfer function and the value range stay the same, and the LeafFlags of the last (source,
+// time step, mode, transfer function or μ mapping). Thread-safe. Keep one per BrickSource
+// (sources are recognised by address and dimensions).
+class VolumeCache {
+ public:
+  Result<std::shared_ptr<const TransferFunction>> transferFunction(const TransferFunctionDesc& desc, double lo,
+                                                                   double hi);
+  std::shared_ptr<const LeafFlags> leafFlags(const BrickSource* source, int64_t timestep, const std::string& key,
+                                             const std::function<LeafFlags()>& build);
+  int transferFunctionsBuilt() const;
+  int leafFlagsBuilt() const;
+  // The transfer function last handed out (null before the first).
+  std::shared_ptr<const TransferFunction> currentTransferFunction() const;
+
+ private:
+  mutable std::mutex mutex_;
+  TransferFunctionDesc desc_;
+  double lo_ = 0, hi_ = 0;
+  std::shared_ptr<const TransferFunction> tf_;
+  const BrickSource* source_ = nullptr;
+  Vec3l dims_{0, 0, 0};
+  int64_t timestep_ = -1;
+  std::string key_;
+  std::shared_ptr<const LeafFlags> flags_;
+  int tfBuilt_ = 0, flagsBuilt_ = 0;
+};
 
 struct VolumeTracerOptions {
   VolumeMode mode = VolumeMode::kDvr;
@@ -36,6 +77,7 @@ struct VolumeTracerOptions {
   double muScale = 0.0;        // xray: μ(v) = max(0, muScale·(v − valueOffset)) per world unit
   double valueOffset = 0.0;
   bool skipping = true;        // false: take every sample (the reference for the skipping tests)
+  VolumeCache* cache = nullptr;  // optional: reuse the leaf flags across frames
 };
 
 // Front-to-back accumulation of one ray, premultiplied: colour C and transmittance T. A
@@ -123,10 +165,9 @@ class VolumeTracer {
   int64_t timestep_ = 0;
   VolumeTracerOptions options_;
   std::shared_ptr<const TransferFunction> tf_;
-  // dvr / xray: per grid level, 1 where a node may contribute; per leaf, the chessboard
-  // distance (in leaves, capped at 255) to the nearest contributing one
-  std::vector<std::vector<uint8_t>> active_;
-  std::vector<uint8_t> leafDistance_;
+  std::shared_ptr<const LeafFlags> flags_;  // dvr/xray with skipping
+  const uint8_t* leafActive_ = nullptr;     // flags_->active[0]
+  const uint8_t* leafDistance_ = nullptr;
   Vec3l leafDims_{1, 1, 1};
   struct Lookup;
   std::shared_ptr<const Lookup> lookup_;  // dvr: fast exact evaluation of the transfer function
