@@ -249,7 +249,7 @@ Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep,
                       options.mode == VolumeMode::kDvr ? static_cast<const void*>(tfp) : nullptr,
                       options.mode == VolumeMode::kXray ? options.muScale : 0.0,
                       options.mode == VolumeMode::kXray ? options.valueOffset : 0.0);
-        vt.flags_ = options.cache->leafFlags(&source, timestep, key, build);
+        vt.flags_ = options.cache->leafFlags(&source, timestep, key, vt.tf_, build);
       } else {
         vt.flags_ = std::make_shared<const LeafFlags>(build());
       }
@@ -297,7 +297,7 @@ Result<std::shared_ptr<const TransferFunction>> VolumeCache::transferFunction(co
 }
 
 std::shared_ptr<const LeafFlags> VolumeCache::leafFlags(const BrickSource* source, int64_t timestep,
-                                                        const std::string& key,
+                                                        const std::string& key, std::shared_ptr<const void> owner,
                                                         const std::function<LeafFlags()>& build) {
   std::lock_guard<std::mutex> lock(mutex_);
   if (!flags_ || source != source_ || source->info().dims != dims_ || timestep != timestep_ || key != key_) {
@@ -306,6 +306,7 @@ std::shared_ptr<const LeafFlags> VolumeCache::leafFlags(const BrickSource* sourc
     dims_ = source->info().dims;
     timestep_ = timestep;
     key_ = key;
+    owner_ = std::move(owner);
     ++flagsBuilt_;
   }
   return flags_;

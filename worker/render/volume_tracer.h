@@ -47,7 +47,10 @@ class VolumeCache {
  public:
   Result<std::shared_ptr<const TransferFunction>> transferFunction(const TransferFunctionDesc& desc, double lo,
                                                                    double hi);
+  // `owner` (the transfer function whose address is part of the key) is kept alive with the
+  // entry, so no later transfer function can reuse that address while the entry exists.
   std::shared_ptr<const LeafFlags> leafFlags(const BrickSource* source, int64_t timestep, const std::string& key,
+                                             std::shared_ptr<const void> owner,
                                              const std::function<LeafFlags()>& build);
   int transferFunctionsBuilt() const;
   int leafFlagsBuilt() const;
@@ -63,6 +66,7 @@ class VolumeCache {
   Vec3l dims_{0, 0, 0};
   int64_t timestep_ = -1;
   std::string key_;
+  std::shared_ptr<const void> owner_;
   std::shared_ptr<const LeafFlags> flags_;
   int tfBuilt_ = 0, flagsBuilt_ = 0;
 };
