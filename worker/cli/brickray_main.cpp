@@ -201,8 +201,10 @@ int runRender(const RenderArgs& a) {
     if (s.samplesTaken > 0)
       std::printf("samples     %lld taken (%.1f per ray entering the volume)\n", (long long)s.samplesTaken,
                   s.raysEnteringVolume > 0 ? double(s.samplesTaken) / double(s.raysEnteringVolume) : 0.0);
-    std::printf("rays        %lld cast, %lld culled by the active leaves' projection, %lld entered the volume, %lld hit\n",
-                (long long)s.raysCast, (long long)s.raysCulled, (long long)s.raysEnteringVolume, (long long)s.raysHit);
+    std::printf("rays        %lld cast, %lld culled by the active leaves' projection, %lld entered the volume",
+                (long long)s.raysCast, (long long)s.raysCulled, (long long)s.raysEnteringVolume);
+    if (m == "iso") std::printf(", %lld hit", (long long)s.raysHit);
+    std::printf("\n");
     std::printf("nodes       %lld visited, %lld skipped\n", (long long)s.nodesVisited, (long long)s.nodesSkipped);
     if (m == "iso" || s.cellsVisited > 0)
       std::printf("cells       %lld visited, %lld skipped by corner range, %lld intersected\n", (long long)s.cellsVisited,
