@@ -464,26 +464,9 @@ bool IsoTracer::visitActiveLeaf(RayState& rs, const Vec3l& leaf, double t0, doub
   const int32_t slot = readyBlockSlot<T>(rs, leaf);  // a leaf of 8³ cells is block `leaf`
   const uint32_t box = an.blockBox[size_t(slot)].load(std::memory_order_relaxed);
   if (box == 0) return false;
-  const Vec3l lo{cLo.x + (box & 15), cLo.y + ((box >> 4) & 15), cLo.z + ((box >> 8) & 15)};
-  const Vec3l hi{cLo.x + ((box >> 12) & 15), cLo.y + ((box >> 16) & 15), cLo.z + ((box >> 20) & 15)};
+  Vec3l lo, hi;
   double ta = t0, tb = t1;
-  for (int a = 0; a < 3; ++a) {
-    if (!rs.moves[a]) {
-      // The walk's cell on this axis is floor(o) clamped to the leaf (a ray on the volume's
-      // far face walks the last cell): the ray meets the box iff that cell is inside it.
-      const int64_t c = int64_t(std::min(std::max(std::floor(rs.o[a]), double(cLo[a])), double(cHi[a] - 1)));
-      if (c < lo[a] || c >= hi[a]) return false;
-      continue;
-    }
-    // Only faces strictly inside the leaf clip: at a face the box shares with the leaf the
-    // segment already starts or ends where the walk's does (at the volume's face the walk
-    // starts at the entry itself, which a recomputed crossing can miss by an ulp).
-    const double tl = lo[a] > cLo[a] ? (double(lo[a]) - rs.o[a]) * rs.invd[a] : (rs.step[a] > 0 ? -kInf : kInf);
-    const double th = hi[a] < cHi[a] ? (double(hi[a]) - rs.o[a]) * rs.invd[a] : (rs.step[a] > 0 ? kInf : -kInf);
-    ta = std::max(ta, std::min(tl, th));
-    tb = std::min(tb, std::max(tl, th));
-  }
-  if (!(ta < tb)) return false;
+  if (!clipToCellBox(rs, box, cLo, cHi, lo, hi, ta, tb)) return false;
   return walkCells<T>(rs, lo, hi, ta, tb);
 }
 

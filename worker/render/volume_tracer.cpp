@@ -241,6 +241,23 @@ Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep,
               }
         }
         f.distance = chessboardDistance(f.active[0], g.levelDims(0));
+        const Vec3l& ld = g.levelDims(0);
+        const Vec3l& cd = g.cellDims();
+        f.slot.assign(f.active[0].size(), -1);
+        int32_t slots = 0;
+        for (int64_t z = 0; z < ld.z; ++z)
+          for (int64_t y = 0; y < ld.y; ++y)
+            for (int64_t x = 0; x < ld.x; ++x) {
+              const size_t li = size_t(x + ld.x * (y + ld.y * z));
+              // 8³ cells exactly (the last leaf along an axis may hold 8–15)
+              const bool regular = (x + 1 < ld.x || cd.x == (x + 1) * 8) && (y + 1 < ld.y || cd.y == (y + 1) * 8) &&
+                                   (z + 1 < ld.z || cd.z == (z + 1) * 8);
+              if (f.active[0][li] && regular) f.slot[li] = slots++;
+            }
+        f.ready.reset(new std::atomic<uint8_t>[size_t(slots)]);
+        f.bits.reset(new std::atomic<uint64_t>[size_t(slots) * 8]);
+        f.box.reset(new std::atomic<uint32_t>[size_t(slots)]);
+        for (int32_t i = 0; i < slots; ++i) f.ready[size_t(i)].store(0, std::memory_order_relaxed);
         return f;
       };
       if (options.cache) {
@@ -380,6 +397,62 @@ void VolumeTracer::integrate(const RayContext& rc, double ta, double tb, RayAccu
   }
 }
 
+bool VolumeTracer::cellCannotContribute(const CellCorners& cc, const RayAccumulator& acc) const {
+  float cmin = cc.v[0], cmax = cc.v[0];
+  for (int i = 1; i < 8; ++i) {
+    cmin = std::min(cmin, cc.v[i]);
+    cmax = std::max(cmax, cc.v[i]);
+  }
+  // Strict comparisons: an interpolated value exceeds the corners by at most an ulp.
+  bool skip = false;
+  switch (options_.mode) {
+    case VolumeMode::kDvr:
+      skip = cmax < zeroBelow_ || cmin > zeroAbove_ || (tfHasGaps_ && tf_->maxOpacity(cmin, cmax) == 0.0f);
+      break;
+    case VolumeMode::kMip: skip = acc.any && cmax < acc.extremum; break;
+    case VolumeMode::kMinIp: skip = acc.any && cmin > acc.extremum; break;
+    case VolumeMode::kXray:
+      skip = options_.muScale * (double(cmax) - options_.valueOffset) < 0.0 &&
+             options_.muScale * (double(cmin) - options_.valueOffset) < 0.0;
+      break;
+  }
+  return skip && std::isfinite(cmin) && std::isfinite(cmax);
+}
+
+template <class T>
+int32_t VolumeTracer::readySlot(int64_t li, const Vec3l& leafLo) const {
+  const int32_t slot = flags_->slot[size_t(li)];
+  if (slot < 0 || flags_->ready[size_t(slot)].load(std::memory_order_acquire)) return slot;
+  // A regular leaf lies inside one brick (bricks are multiples of 8 cells wide).
+  const BrickView v = source_->brick(timestep_, {leafLo.x >> brickShift_, leafLo.y >> brickShift_, leafLo.z >> brickShift_});
+  uint64_t words[8] = {};
+  uint32_t bl[3] = {8, 8, 8}, bh[3] = {0, 0, 0};
+  const RayAccumulator none;
+  for (int z = 0; z < 8; ++z)
+    for (int y = 0; y < 8; ++y)
+      for (int x = 0; x < 8; ++x) {
+        const CellCorners cc = loadCorners<T>(v, {leafLo.x + x, leafLo.y + y, leafLo.z + z});
+        if (cellCannotContribute(cc, none)) continue;
+        const int bit = x + 8 * (y + 8 * z);
+        words[bit >> 6] |= uint64_t(1) << (bit & 63);
+        const uint32_t off[3] = {uint32_t(x), uint32_t(y), uint32_t(z)};
+        for (int a = 0; a < 3; ++a) {
+          bl[a] = std::min(bl[a], off[a]);
+          bh[a] = std::max(bh[a], off[a] + 1);
+        }
+      }
+  const uint32_t box = bh[0] == 0 ? 0u : (bl[0] | bl[1] << 4 | bl[2] << 8 | bh[0] << 12 | bh[1] << 16 | bh[2] << 20);
+  // Racing threads compute the same words; the release store publishes them.
+  for (int i = 0; i < 8; ++i) flags_->bits[size_t(slot) * 8 + size_t(i)].store(words[i], std::memory_order_relaxed);
+  flags_->box[size_t(slot)].store(box, std::memory_order_relaxed);
+  flags_->ready[size_t(slot)].store(1, std::memory_order_release);
+  return slot;
+}
+
+// The leaf-level DDA over [sa, sb): leaves that cannot contribute are passed over (dvr and
+// xray with proximity leaps over the inactive cube around them, as the iso walk does; the
+// others are clipped to the box of their contributing cells); mip/minip visit the leaves by
+// their bound. With skipping off the same walk visits every leaf.
 template <class T>
 void VolumeTracer::walkLeaves(const RayContext& rc, double sa, double sb, RayAccumulator& acc,
                               RenderStats& stats) const {
@@ -419,10 +492,25 @@ void VolumeTracer::walkLeaves(const RayContext& rc, double sa, double sb, RayAcc
   auto visitLeaf = [&](const Vec3l& leaf, double s0, double s1) {
     const Vec3l lo{bound(0, leaf.x), bound(1, leaf.y), bound(2, leaf.z)};
     const Vec3l hi{bound(0, leaf.x + 1), bound(1, leaf.y + 1), bound(2, leaf.z + 1)};
-    if (exact)
+    if (exact) {
       exactCells<T>(rc, lo, hi, s0, s1, acc, stats);
-    else
+      return;
+    }
+    const int32_t slot = skipping && staticFlags ? readySlot<T>(leaf.x + ld.x * (leaf.y + ld.y * leaf.z), lo) : -1;
+    if (slot < 0) {
       leafSamples<T>(rc, lo, hi, s0, s1, acc, stats);
+      return;
+    }
+    const std::atomic<uint64_t>* bits = &flags_->bits[size_t(slot) * 8];
+    const uint32_t box = flags_->box[size_t(slot)].load(std::memory_order_relaxed);
+    if (box == 0) return;
+    if (perSampleCells_) {  // the samples find their cells: the bits do the work, no clipping
+      leafSamples<T>(rc, lo, hi, s0, s1, acc, stats, bits, lo);
+      return;
+    }
+    Vec3l blo, bhi;
+    double ta = s0, tb = s1;
+    if (clipToCellBox(rc, box, lo, hi, blo, bhi, ta, tb)) leafSamples<T>(rc, blo, bhi, ta, tb, acc, stats, bits, lo);
   };
   // A leaf whose bound cannot beat the extremum so far, or only tie it behind its depth.
   auto hopeless = [&](float b, double s0) {
@@ -512,7 +600,8 @@ void VolumeTracer::walkLeaves(const RayContext& rc, double sa, double sb, RayAcc
 // without samples are never touched. Either way a cell's corners are loaded once.
 template <class T>
 void VolumeTracer::leafSamples(const RayContext& rc, const Vec3l& lo, const Vec3l& hi, double s0, double s1,
-                               RayAccumulator& acc, RenderStats& stats) const {
+                               RayAccumulator& acc, RenderStats& stats, const std::atomic<uint64_t>* bits,
+                               const Vec3l& leafLo) const {
   const double dt = dt_, u = rc.u;
   auto sOf = [&](int64_t k) { return (double(k) + u) * dt; };
   int64_t k = std::max<int64_t>(0, int64_t(std::ceil(s0 / dt - u)));
@@ -538,30 +627,20 @@ void VolumeTracer::leafSamples(const RayContext& rc, const Vec3l& lo, const Vec3
     ++stats.cellsVisited;
     return loadCorners<T>(view, c);
   };
-  // With skipping, a cell whose corner range cannot contribute gives up its samples (strict
-  // comparisons: an interpolated value exceeds the corners by at most an ulp).
+  // With skipping, a cell whose corner range cannot contribute gives up its samples; with
+  // cell bits that test was made with the leaf's bits (and the corners are not loaded).
   auto skipCell = [&](const CellCorners& cc) BRICKRAY_INLINE {
-    if (!cellSkipping) return false;
-    float cmin = cc.v[0], cmax = cc.v[0];
-    for (int i = 1; i < 8; ++i) {
-      cmin = std::min(cmin, cc.v[i]);
-      cmax = std::max(cmax, cc.v[i]);
-    }
-    bool skip = false;
-    switch (mode) {
-      case VolumeMode::kDvr:
-        skip = cmax < zeroBelow_ || cmin > zeroAbove_ || (tfHasGaps_ && tf_->maxOpacity(cmin, cmax) == 0.0f);
-        break;
-      case VolumeMode::kMip: skip = acc.any && cmax < acc.extremum; break;
-      case VolumeMode::kMinIp: skip = acc.any && cmin > acc.extremum; break;
-      case VolumeMode::kXray:
-        skip = options_.muScale * (double(cmax) - options_.valueOffset) < 0.0 &&
-               options_.muScale * (double(cmin) - options_.valueOffset) < 0.0;
-        break;
-    }
-    skip = skip && std::isfinite(cmin) && std::isfinite(cmax);
+    if (!cellSkipping || bits) return false;
+    const bool skip = cellCannotContribute(cc, acc);
     if (skip) ++stats.cellsSkipped;
     return skip;
+  };
+  auto bitClear = [&](const Vec3l& c) BRICKRAY_INLINE {
+    if (!bits) return false;
+    const int bit = int((c.x - leafLo.x) + 8 * ((c.y - leafLo.y) + 8 * (c.z - leafLo.z)));
+    if ((bits[bit >> 6].load(std::memory_order_relaxed) >> (bit & 63)) & 1) return false;
+    ++stats.cellsSkipped;
+    return true;
   };
   // One sample at local coordinates f of a cell; true when the ray is done (early termination).
   auto sample = [&](const CellCorners& cc, const Vec3f& f, double s) BRICKRAY_INLINE {
@@ -633,9 +712,12 @@ void VolumeTracer::leafSamples(const RayContext& rc, const Vec3l& lo, const Vec3
                     std::min(std::max(int64_t(std::floor(p.y)), lo.y), hi.y - 1),
                     std::min(std::max(int64_t(std::floor(p.z)), lo.z), hi.z - 1)};
       if (c != cell) {
-        cc = load(c);
         cell = c;
-        skip = skipCell(cc);
+        skip = bitClear(c);
+        if (!skip) {
+          cc = load(c);
+          skip = skipCell(cc);
+        }
       }
       if (skip) continue;
       const Vec3f f{clamp01(p.x - double(c.x)), clamp01(p.y - double(c.y)), clamp01(p.z - double(c.z))};
@@ -660,6 +742,9 @@ void VolumeTracer::leafSamples(const RayContext& rc, const Vec3l& lo, const Vec3
   for (;;) {
     const int ax = tn[0] <= tn[1] ? (tn[0] <= tn[2] ? 0 : 2) : (tn[1] <= tn[2] ? 1 : 2);
     const double sc = std::min(tn[ax], s1);
+    if (s < sc && bitClear(idx)) {
+      while (s < sc) s = sOf(++k);
+    }
     if (s < sc) {
       const CellCorners cc = load(idx);
       const Vec3d e = rc.o - Vec3d(idx);

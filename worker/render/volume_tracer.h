@@ -11,6 +11,7 @@
 // so images with skipping on and off are bit-identical.
 #pragma once
 
+#include <atomic>
 #include <functional>
 #include <limits>
 #include <memory>
@@ -24,6 +25,7 @@
 #include "common/scene.h"
 #include "common/transfer_function.h"
 #include "worker/render/brick_source.h"
+#include "worker/render/iso_intersect.h"
 #include "worker/render/render_stats.h"
 
 namespace brickray::render {
@@ -36,6 +38,15 @@ enum class VolumeMode { kDvr, kMip, kMinIp, kXray };
 struct LeafFlags {
   std::vector<std::vector<uint8_t>> active;
   std::vector<uint8_t> distance;
+  // Per contributing leaf of 8³ cells (all but the last along an axis): a bit per cell "its
+  // corner range may contribute" and the box of those cells, derived the first time a ray
+  // enters the leaf (threads racing on a leaf compute the same words; the ready flag
+  // publishes them). A ray is clipped to the box, and a cell without its bit is passed
+  // without loading its corners.
+  std::vector<int32_t> slot;  // per leaf: index into the arrays below, −1 when not kept
+  std::unique_ptr<std::atomic<uint8_t>[]> ready;
+  std::unique_ptr<std::atomic<uint64_t>[]> bits;  // 8 words per slot
+  std::unique_ptr<std::atomic<uint32_t>[]> box;   // lo.xyz | hi.xyz << 12 (offsets in the leaf), 0: empty
 };
 
 // Keeps what the volume modes derive from a scene between frames, so a camera move rebuilds
@@ -157,9 +168,17 @@ class VolumeTracer {
   struct Walk;
   template <class T>
   void walkLeaves(const RayContext& rc, double sa, double sb, RayAccumulator& acc, RenderStats& stats) const;
+  // bits (optional): the leaf's cell bits, the leaf's first cell at leafLo; lo..hi may then
+  // be the box of its set cells.
   template <class T>
   void leafSamples(const RayContext& rc, const Vec3l& lo, const Vec3l& hi, double s0, double s1, RayAccumulator& acc,
-                   RenderStats& stats) const;
+                   RenderStats& stats, const std::atomic<uint64_t>* bits = nullptr, const Vec3l& leafLo = {0, 0, 0}) const;
+  // True when no sample of a cell with these corners can contribute (given the running
+  // extremum for mip/minip).
+  bool cellCannotContribute(const CellCorners& cc, const RayAccumulator& acc) const;
+  // The slot of leaf li (first cell leafLo) with its cell bits and box computed.
+  template <class T>
+  int32_t readySlot(int64_t li, const Vec3l& leafLo) const;
   template <class T>
   void exactCells(const RayContext& rc, const Vec3l& lo, const Vec3l& hi, double s0, double s1, RayAccumulator& acc,
                   RenderStats& stats) const;

@@ -55,6 +55,34 @@ inline int64_t startNode(const State& rs, int a, double pa, double invSize, doub
   return i;
 }
 
+// The box of a block's set cells, packed as offsets from the leaf's first cell cLo
+// (lo.xyz | hi.xyz << 12, 4 bits each, hi exclusive), unpacked into [lo, hi), and the ray
+// segment [ta, tb] clipped to it with the DDA's own crossing expressions, so the cells walked
+// keep their exact segments. Only faces strictly inside the leaf [cLo, cHi) clip: at a face
+// the box shares with the leaf the segment already starts or ends where the walk's does (at
+// the volume's face the walk starts at the entry itself, which a recomputed crossing can miss
+// by an ulp). False when the ray misses the box.
+template <class State>
+inline bool clipToCellBox(const State& rs, uint32_t box, const Vec3l& cLo, const Vec3l& cHi, Vec3l& lo, Vec3l& hi,
+                          double& ta, double& tb) {
+  lo = {cLo.x + (box & 15), cLo.y + ((box >> 4) & 15), cLo.z + ((box >> 8) & 15)};
+  hi = {cLo.x + ((box >> 12) & 15), cLo.y + ((box >> 16) & 15), cLo.z + ((box >> 20) & 15)};
+  for (int a = 0; a < 3; ++a) {
+    if (!rs.moves[a]) {
+      // The walk's cell on this axis is floor(o) clamped to the leaf (a ray on the volume's
+      // far face walks the last cell): the ray meets the box iff that cell is inside it.
+      const int64_t c = int64_t(std::min(std::max(std::floor(rs.o[a]), double(cLo[a])), double(cHi[a] - 1)));
+      if (c < lo[a] || c >= hi[a]) return false;
+      continue;
+    }
+    const double tl = lo[a] > cLo[a] ? (double(lo[a]) - rs.o[a]) * rs.invd[a] : (rs.step[a] > 0 ? -kInf : kInf);
+    const double th = hi[a] < cHi[a] ? (double(hi[a]) - rs.o[a]) * rs.invd[a] : (rs.step[a] > 0 ? kInf : -kInf);
+    ta = std::max(ta, std::min(tl, th));
+    tb = std::min(tb, std::max(tl, th));
+  }
+  return ta < tb;
+}
+
 // The 8 corner values of cell c from a view of the brick holding it.
 template <class T>
 inline CellCorners loadCorners(const BrickView& v, const Vec3l& c) {
