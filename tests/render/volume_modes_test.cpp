@@ -434,3 +434,58 @@ TEST(VolumeModes, CachedAcrossFramesAndOnlyWhatTheModeNeeds) {
 }
 
 }  // namespace
+
+namespace {
+
+// A slice in a dvr scene is a layer at its depth: an opaque slice in front of the slab hides
+// it; one behind shows through it, attenuated by the slab's transmittance; for xray the
+// slice behind is lit through the volume behind it (nothing there) and absorbed in front.
+TEST(VolumeModes, SliceInDvrAndXrayInDepthOrder) {
+  render::InMemoryBrickSource src(slabVolume());
+  Scene s;
+  s.mode = "dvr";
+  s.camera.type = CameraDesc::Type::kOrthographic;
+  s.camera.eye = {31.5, 31.5, 100};
+  s.camera.lookAt = {31.5, 31.5, 0};
+  s.camera.up = {0, 1, 0};
+  s.camera.height = 10;
+  s.width = s.height = 4;
+  s.background[0] = s.background[1] = s.background[2] = s.background[3] = 0.0f;
+  s.transferFunction.given = true;
+  s.transferFunction.colors = {{0.0, {1.0f, 0.0f, 0.0f}}};  // red
+  s.transferFunction.opacity = {{0.0, 0.0f}, {1.0, 0.05f}};
+  const Image dvr = render1(s, src, true);
+  const float* d = dvr.pixel(1, 1);
+  const float A = d[3];
+  ASSERT_GT(A, 0.3f);
+  ASSERT_LT(A, 0.9f);
+  // The slice's colour: the transfer function at the slice's value (0 outside the slab: red).
+  SliceDesc behind;
+  behind.axis = 2;
+  behind.index = 5.0;  // below the slab (z 20..39), seen through it
+  s.slices = {behind};
+  const float* b = render1(s, src, true).pixel(1, 1);
+  EXPECT_NEAR(b[3], 1.0f, 1e-6);
+  EXPECT_NEAR(b[0], d[0] * A + (1.0f - A) * 1.0f, 1e-5);  // premultiplied dvr, then the slice
+  SliceDesc front = behind;
+  front.index = 50.0;  // above the slab: covers it
+  s.slices = {front};
+  const Image f = render1(s, src, true);
+  EXPECT_NEAR(f.pixel(1, 1)[0], 1.0f, 1e-6);
+  EXPECT_NEAR(f.pixel(1, 1)[3], 1.0f, 1e-6);
+  EXPECT_NEAR(f.depthAt(1, 1), 50.0f, 1e-4);  // the slice is the first layer
+  // xray: the slice behind the slab, opacity 0.5, lit by the backlight and absorbed by the slab.
+  s.mode = "xray";
+  s.xray.muScale = 0.05;
+  s.slices.clear();
+  const Image x0 = render1(s, src, true);
+  const float T = x0.pixel(1, 1)[0];
+  behind.opacity = 0.5f;
+  s.slices = {behind};
+  const float* xs = render1(s, src, true).pixel(1, 1);
+  // T·(0.5·red + 0.5·white backlight): red channel T, green T/2.
+  EXPECT_NEAR(xs[0], T, 1e-5);
+  EXPECT_NEAR(xs[1], 0.5f * T, 1e-5);
+}
+
+}  // namespace
