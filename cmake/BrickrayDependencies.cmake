@@ -8,6 +8,7 @@ pkg_check_modules(OIIO REQUIRED IMPORTED_TARGET OpenImageIO>=2.4)
 find_package(Imath CONFIG REQUIRED)
 find_package(ZLIB REQUIRED)
 find_package(CLI11 CONFIG REQUIRED)
+find_package(zstd CONFIG REQUIRED)
 
 # niftilib and teem ship broken CMake configs in Debian 12: find the libraries directly.
 find_library(BRICKRAY_NIFTIIO_LIB niftiio REQUIRED)

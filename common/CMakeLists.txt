@@ -1,4 +1,5 @@
-# brickray_common: math, camera, scene, volumes and importers, min/max grid, images.
+# brickray_common: math, camera, scene, volumes and importers, min/max grid, images, the
+# Zarr store and the zstd codec.
 add_library(brickray_common
   error.cpp
   volume.cpp
@@ -13,10 +14,12 @@ add_library(brickray_common
   minmax_grid.cpp
   procedural.cpp
   transfer_function.cpp
+  zstd_codec.cpp
+  zarr_store.cpp
 )
 target_include_directories(brickray_common PUBLIC ${PROJECT_SOURCE_DIR})
 target_include_directories(brickray_common PRIVATE ${BRICKRAY_NIFTI_INCLUDE} ${BRICKRAY_TEEM_INCLUDE})
 target_link_libraries(brickray_common
   PUBLIC TBB::tbb
-  PRIVATE nlohmann_json::nlohmann_json PkgConfig::OIIO Imath::Imath
+  PRIVATE nlohmann_json::nlohmann_json PkgConfig::OIIO Imath::Imath zstd::libzstd_shared
           ${BRICKRAY_NIFTIIO_LIB} ${BRICKRAY_ZNZ_LIB} ${BRICKRAY_TEEM_LIB} ZLIB::ZLIB m)

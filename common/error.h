@@ -41,6 +41,7 @@ struct Error {
 inline Error invalidArgument(std::string msg) { return {ErrorCode::kInvalidArgument, std::move(msg)}; }
 inline Error notFound(std::string msg) { return {ErrorCode::kNotFound, std::move(msg)}; }
 inline Error dataLoss(std::string msg) { return {ErrorCode::kDataLoss, std::move(msg)}; }
+inline Error outOfRange(std::string msg) { return {ErrorCode::kOutOfRange, std::move(msg)}; }
 inline Error unimplemented(std::string msg) { return {ErrorCode::kUnimplemented, std::move(msg)}; }
 inline Error internalError(std::string msg) { return {ErrorCode::kInternal, std::move(msg)}; }
 

@@ -1,0 +1,310 @@
+#include "common/zarr_store.h"
+
+#include <nlohmann/json.hpp>
+
+#include <cerrno>
+#include <cmath>
+#include <cstdio>
+#include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <sstream>
+
+#include "common/zstd_codec.h"
+
+namespace brickray::zarr {
+
+namespace fs = std::filesystem;
+using json = nlohmann::json;
+
+namespace {
+
+const char* zarrTypeName(VoxelType t) {
+  switch (t) {
+    case VoxelType::kUInt8: return "uint8";
+    case VoxelType::kInt8: return "int8";
+    case VoxelType::kUInt16: return "uint16";
+    case VoxelType::kInt16: return "int16";
+    case VoxelType::kUInt32: return "uint32";
+    case VoxelType::kInt32: return "int32";
+    case VoxelType::kFloat32: return "float32";
+    case VoxelType::kFloat64: return "float64";
+  }
+  return "?";
+}
+
+bool isFloat(VoxelType t) { return t == VoxelType::kFloat32 || t == VoxelType::kFloat64; }
+
+bool hostIsBigEndian() {
+  const uint16_t one = 1;
+  uint8_t b;
+  std::memcpy(&b, &one, 1);
+  return b == 0;
+}
+
+void swapBytes(uint8_t* p, size_t count, size_t width) {
+  if (width < 2) return;
+  for (size_t i = 0; i < count; ++i)
+    for (size_t a = 0, b = width - 1; a < b; ++a, --b) std::swap(p[i * width + a], p[i * width + b]);
+}
+
+// The fill value as one element's native bytes.
+std::vector<uint8_t> fillBytes(const ArrayMeta& m) {
+  std::vector<uint8_t> out(m.elementSize());
+  dispatchVoxelType(m.dataType, [&](auto zero) {
+    using T = decltype(zero);
+    const T v = T(m.fillValue);
+    std::memcpy(out.data(), &v, sizeof v);
+    return 0;
+  });
+  return out;
+}
+
+Result<std::string> readFile(const std::string& path) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) return Error{errno == ENOENT ? ErrorCode::kNotFound : ErrorCode::kInvalidArgument,
+                       "cannot open '" + path + "': " + std::strerror(errno)};
+  std::ostringstream s;
+  s << f.rdbuf();
+  if (f.bad()) return dataLoss("cannot read '" + path + "'");
+  return s.str();
+}
+
+Status writeFileAtomically(const std::string& path, const void* data, size_t size) {
+  const std::string tmp = path + ".partial";
+  {
+    std::FILE* f = std::fopen(tmp.c_str(), "wb");
+    if (!f) return invalidArgument("cannot create '" + tmp + "': " + std::strerror(errno));
+    const bool ok = std::fwrite(data, 1, size, f) == size;
+    const bool closed = std::fclose(f) == 0;
+    if (!ok || !closed) return dataLoss("cannot write '" + tmp + "': " + std::strerror(errno));
+  }
+  std::error_code ec;
+  fs::rename(tmp, path, ec);
+  if (ec) return dataLoss("cannot rename '" + tmp + "' to '" + path + "': " + ec.message());
+  return okStatus();
+}
+
+}  // namespace
+
+int64_t ArrayMeta::chunkElements() const {
+  int64_t n = 1;
+  for (int64_t c : chunkShape) n *= c;
+  return n;
+}
+
+std::vector<int64_t> ArrayMeta::chunkCounts() const {
+  std::vector<int64_t> out;
+  for (size_t i = 0; i < shape.size(); ++i) out.push_back((shape[i] + chunkShape[i] - 1) / chunkShape[i]);
+  return out;
+}
+
+std::string chunkKey(const std::vector<int64_t>& index) {
+  std::string k = "c";
+  for (int64_t i : index) k += "/" + std::to_string(i);
+  return k;
+}
+
+std::string arrayMetaJson(const ArrayMeta& m) {
+  json j;
+  j["zarr_format"] = 3;
+  j["node_type"] = "array";
+  j["shape"] = m.shape;
+  j["data_type"] = zarrTypeName(m.dataType);
+  j["chunk_grid"] = {{"name", "regular"}, {"configuration", {{"chunk_shape", m.chunkShape}}}};
+  j["chunk_key_encoding"] = {{"name", "default"}, {"configuration", {{"separator", "/"}}}};
+  if (isFloat(m.dataType) && std::isnan(m.fillValue))
+    j["fill_value"] = "NaN";
+  else if (isFloat(m.dataType))
+    j["fill_value"] = m.fillValue;
+  else
+    j["fill_value"] = int64_t(m.fillValue);
+  json codecs = json::array();
+  json bytes = {{"name", "bytes"}};
+  if (m.elementSize() > 1) bytes["configuration"] = {{"endian", m.bigEndian ? "big" : "little"}};
+  codecs.push_back(bytes);
+  if (m.zstd) codecs.push_back({{"name", "zstd"}, {"configuration", {{"level", m.zstdLevel}, {"checksum", false}}}});
+  j["codecs"] = codecs;
+  j["attributes"] = json::parse(m.attributesJson.empty() ? "{}" : m.attributesJson);
+  if (!m.dimensionNames.empty()) j["dimension_names"] = m.dimensionNames;
+  return j.dump(2) + "\n";
+}
+
+Result<ArrayMeta> parseArrayMeta(const std::string& text, const std::string& where) {
+  const json j = json::parse(text, nullptr, false);
+  if (j.is_discarded() || !j.is_object()) return invalidArgument(where + ": not a JSON object");
+  auto bad = [&](const std::string& field, const std::string& why) { return invalidArgument(where + ": " + field + ": " + why); };
+  if (!j.contains("zarr_format") || j["zarr_format"] != 3) return bad("zarr_format", "must be 3 (a Zarr v3 array)");
+  if (!j.contains("node_type") || j["node_type"] != "array") return bad("node_type", "must be \"array\"");
+  ArrayMeta m;
+  auto dims = [&](const json& v, const char* field, std::vector<int64_t>& out, int64_t minValue) -> Status {
+    if (!v.is_array() || v.empty()) return bad(field, "must be a non-empty array of integers");
+    for (size_t i = 0; i < v.size(); ++i) {
+      if (!v[i].is_number_integer() || v[i].get<int64_t>() < minValue)
+        return bad(std::string(field) + "[" + std::to_string(i) + "]", "must be an integer ≥ " + std::to_string(minValue));
+      out.push_back(v[i].get<int64_t>());
+    }
+    return okStatus();
+  };
+  if (auto st = dims(j.value("shape", json()), "shape", m.shape, 0); !st) return st.error();
+  if (!j.contains("data_type") || !j["data_type"].is_string()) return bad("data_type", "must be a string");
+  {
+    const std::string t = j["data_type"];
+    bool found = false;
+    for (VoxelType vt : {VoxelType::kUInt8, VoxelType::kInt8, VoxelType::kUInt16, VoxelType::kInt16, VoxelType::kUInt32,
+                         VoxelType::kInt32, VoxelType::kFloat32, VoxelType::kFloat64})
+      if (t == zarrTypeName(vt)) {
+        m.dataType = vt;
+        found = true;
+      }
+    if (!found) return bad("data_type", "'" + t + "' is not supported (uint8, int8, uint16, int16, uint32, int32, float32, float64)");
+  }
+  const json grid = j.value("chunk_grid", json());
+  if (!grid.is_object() || grid.value("name", "") != "regular") return bad("chunk_grid.name", "must be \"regular\"");
+  if (auto st = dims(grid.value("configuration", json::object()).value("chunk_shape", json()), "chunk_grid.configuration.chunk_shape",
+                     m.chunkShape, 1);
+      !st)
+    return st.error();
+  if (m.chunkShape.size() != m.shape.size()) return bad("chunk_grid.configuration.chunk_shape", "rank differs from shape");
+  const json cke = j.value("chunk_key_encoding", json());
+  if (!cke.is_object() || cke.value("name", "") != "default" ||
+      cke.value("configuration", json::object()).value("separator", "/") != "/")
+    return bad("chunk_key_encoding", "only the default encoding with separator \"/\" is supported");
+  if (!j.contains("fill_value")) return bad("fill_value", "missing");
+  {
+    const json& f = j["fill_value"];
+    if (f.is_number()) m.fillValue = f.get<double>();
+    else if (f.is_string() && f == "NaN" && isFloat(m.dataType)) m.fillValue = std::nan("");
+    else if (f.is_string() && f == "Infinity" && isFloat(m.dataType)) m.fillValue = INFINITY;
+    else if (f.is_string() && f == "-Infinity" && isFloat(m.dataType)) m.fillValue = -INFINITY;
+    else if (f.is_boolean()) m.fillValue = f.get<bool>() ? 1 : 0;
+    else return bad("fill_value", "unsupported value " + f.dump());
+  }
+  if (!j.contains("codecs") || !j["codecs"].is_array() || j["codecs"].empty())
+    return bad("codecs", "must be a non-empty array");
+  m.zstd = false;
+  const json& codecs = j["codecs"];
+  for (size_t i = 0; i < codecs.size(); ++i) {
+    const std::string field = "codecs[" + std::to_string(i) + "]";
+    const json& c = codecs[i];
+    const std::string name = c.is_object() ? c.value("name", "") : (c.is_string() ? c.get<std::string>() : "");
+    const json conf = c.is_object() ? c.value("configuration", json::object()) : json::object();
+    if (i == 0) {
+      if (name != "bytes") return bad(field, "codec '" + name + "' is not supported first (brickray reads bytes [+ zstd])");
+      const std::string endian = conf.value("endian", "little");
+      if (endian != "little" && endian != "big") return bad(field + ".configuration.endian", "must be little or big");
+      m.bigEndian = endian == "big";
+    } else if (i == 1 && name == "zstd") {
+      m.zstd = true;
+      m.zstdLevel = conf.value("level", 0);
+    } else {
+      return bad(field, "codec '" + name + "' is not supported (supported: bytes, then optionally zstd)");
+    }
+  }
+  if (j.contains("storage_transformers") && j["storage_transformers"].is_array() && !j["storage_transformers"].empty())
+    return bad("storage_transformers", "not supported");
+  if (j.contains("dimension_names") && j["dimension_names"].is_array())
+    for (const auto& n : j["dimension_names"]) m.dimensionNames.push_back(n.is_string() ? n.get<std::string>() : "");
+  m.attributesJson = j.value("attributes", json::object()).dump();
+  return m;
+}
+
+Result<ArrayWriter> ArrayWriter::create(const std::string& path, ArrayMeta meta) {
+  if (meta.shape.empty() || meta.shape.size() != meta.chunkShape.size())
+    return invalidArgument("array '" + path + "': shape and chunk shape must have the same, non-zero rank");
+  std::error_code ec;
+  if (fs::exists(path, ec) && !fs::is_empty(path, ec))
+    return invalidArgument("store '" + path + "' exists and is not empty (remove it first)");
+  fs::create_directories(path, ec);
+  if (ec) return invalidArgument("cannot create store folder '" + path + "': " + ec.message());
+  ArrayWriter w;
+  w.path_ = path;
+  w.meta_ = std::move(meta);
+  return w;
+}
+
+Status ArrayWriter::writeChunk(const std::vector<int64_t>& index, const void* data) {
+  const std::string key = chunkKey(index);
+  const size_t bytes = size_t(meta_.chunkElements()) * meta_.elementSize();
+  std::vector<uint8_t> raw(static_cast<const uint8_t*>(data), static_cast<const uint8_t*>(data) + bytes);
+  if (meta_.bigEndian != hostIsBigEndian()) swapBytes(raw.data(), size_t(meta_.chunkElements()), meta_.elementSize());
+  std::vector<uint8_t> stored;
+  if (meta_.zstd) {
+    auto z = zstdCompress(raw.data(), raw.size(), meta_.zstdLevel);
+    if (!z) return z.error();
+    stored = std::move(z).value();
+  } else {
+    stored = std::move(raw);
+  }
+  const fs::path file = fs::path(path_) / key;
+  std::error_code ec;
+  fs::create_directories(file.parent_path(), ec);
+  if (ec) return dataLoss("cannot create '" + file.parent_path().string() + "': " + ec.message());
+  return writeFileAtomically(file.string(), stored.data(), stored.size());
+}
+
+Status ArrayWriter::finish() {
+  const std::string text = arrayMetaJson(meta_);
+  return writeFileAtomically((fs::path(path_) / "zarr.json").string(), text.data(), text.size());
+}
+
+Result<ArrayReader> ArrayReader::open(const std::string& path) {
+  const std::string metaPath = (fs::path(path) / "zarr.json").string();
+  auto text = readFile(metaPath);
+  if (!text) {
+    if (text.error().code == ErrorCode::kNotFound)
+      return notFound("store '" + path + "' has no zarr.json (not a Zarr v3 array, or an unfinished write)");
+    return text.error();
+  }
+  auto meta = parseArrayMeta(*text, metaPath);
+  if (!meta) return meta.error();
+  ArrayReader r;
+  r.path_ = path;
+  r.meta_ = std::move(meta).value();
+  return r;
+}
+
+Result<std::vector<uint8_t>> ArrayReader::readEncoded(const std::vector<int64_t>& index) const {
+  const std::string key = chunkKey(index);
+  const auto counts = meta_.chunkCounts();
+  if (index.size() != counts.size()) return invalidArgument(path_ + ": chunk " + key + ": wrong rank");
+  for (size_t i = 0; i < index.size(); ++i)
+    if (index[i] < 0 || index[i] >= counts[i]) return outOfRange(path_ + ": chunk " + key + " is outside the chunk grid");
+  const std::string file = (fs::path(path_) / key).string();
+  std::error_code ec;
+  if (!fs::exists(file, ec)) return std::vector<uint8_t>{};
+  auto text = readFile(file);
+  if (!text) return Error{text.error().code, path_ + ": chunk " + key + ": " + text.error().message};
+  return std::vector<uint8_t>(text->begin(), text->end());
+}
+
+Result<std::vector<uint8_t>> ArrayReader::decode(const std::vector<uint8_t>& encoded, const std::string& key) const {
+  const size_t n = size_t(meta_.chunkElements()), w = meta_.elementSize();
+  if (encoded.empty()) {
+    const auto fill = fillBytes(meta_);
+    std::vector<uint8_t> out(n * w);
+    for (size_t i = 0; i < n; ++i) std::memcpy(&out[i * w], fill.data(), w);
+    return out;
+  }
+  std::vector<uint8_t> raw;
+  const std::string what = path_ + ": chunk " + key;
+  if (meta_.zstd) {
+    auto d = zstdDecompress(encoded.data(), encoded.size(), n * w, what);
+    if (!d) return d.error();
+    raw = std::move(d).value();
+  } else {
+    if (encoded.size() != n * w)
+      return dataLoss(what + ": holds " + std::to_string(encoded.size()) + " bytes, expected " + std::to_string(n * w));
+    raw = encoded;
+  }
+  if (meta_.bigEndian != hostIsBigEndian()) swapBytes(raw.data(), n, w);
+  return raw;
+}
+
+Result<std::vector<uint8_t>> ArrayReader::readChunk(const std::vector<int64_t>& index) const {
+  auto enc = readEncoded(index);
+  if (!enc) return enc.error();
+  return decode(*enc, chunkKey(index));
+}
+
+}  // namespace brickray::zarr

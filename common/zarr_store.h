@@ -1,0 +1,86 @@
+// The on-disk store (DESIGN.md): a Zarr v3 array per dataset, shape (T, Z, Y, X), chunk
+// (1, B, B, B) = one brick, codecs `bytes` (little endian) then optionally `zstd`, written and
+// read by brickray and readable by any Zarr v3 implementation (zarr-python 3 in the tests).
+//
+// Follows the Zarr v3 core specification: array metadata in `zarr.json` (zarr_format 3,
+// node_type "array", regular chunk grid, default chunk-key encoding "c/…" with "/"), chunks
+// in C order (x fastest: the storage order of raw/NRRD/NIfTI), edge chunks padded to the full
+// chunk shape with the fill value, a missing chunk meaning "all fill value".
+#pragma once
+
+#include <cstdint>
+#include <string>
+#include <vector>
+
+#include "common/error.h"
+#include "common/volume.h"
+
+namespace brickray::zarr {
+
+struct ArrayMeta {
+  std::vector<int64_t> shape;       // e.g. (T, Z, Y, X)
+  std::vector<int64_t> chunkShape;  // same rank
+  VoxelType dataType = VoxelType::kUInt8;
+  double fillValue = 0.0;
+  bool zstd = true;      // codecs: bytes [+ zstd]
+  int zstdLevel = 3;
+  bool bigEndian = false;  // the bytes codec's endian (multi-byte types)
+  std::vector<std::string> dimensionNames;  // optional
+  std::string attributesJson = "{}";        // the "attributes" object, as JSON text
+
+  size_t elementSize() const { return voxelTypeSize(dataType); }
+  int64_t chunkElements() const;
+  // Chunks along each dimension (ceil(shape / chunk)).
+  std::vector<int64_t> chunkCounts() const;
+};
+
+// The metadata as zarr.json text, and back. Parsing checks every field the reader relies on
+// and names the file and the field in errors ("…/zarr.json: codecs[1]: codec 'blosc' is not
+// supported (supported: bytes, zstd)").
+std::string arrayMetaJson(const ArrayMeta& meta);
+Result<ArrayMeta> parseArrayMeta(const std::string& jsonText, const std::string& where);
+
+// "c/0/1/2/3": the default chunk-key encoding with separator "/".
+std::string chunkKey(const std::vector<int64_t>& index);
+
+// Writes an array: chunks first, the metadata last (written to a temporary name and renamed),
+// so an interrupted write never leaves a store that looks complete.
+class ArrayWriter {
+ public:
+  // Creates (or refuses, when not empty) the folder `path`.
+  static Result<ArrayWriter> create(const std::string& path, ArrayMeta meta);
+  const ArrayMeta& meta() const { return meta_; }
+  // One chunk's elements, C order, native byte order, exactly chunkElements() of them.
+  Status writeChunk(const std::vector<int64_t>& index, const void* data);
+  // Writes zarr.json (with the attributes as they are now); the store is complete after it.
+  Status finish();
+  void setAttributesJson(std::string json) { meta_.attributesJson = std::move(json); }
+
+ private:
+  ArrayWriter() = default;
+  std::string path_;
+  ArrayMeta meta_;
+};
+
+class ArrayReader {
+ public:
+  // Opens path/zarr.json. Errors name the file.
+  static Result<ArrayReader> open(const std::string& path);
+  const ArrayMeta& meta() const { return meta_; }
+  const std::string& path() const { return path_; }
+  // The chunk as stored (after every codec, i.e. zstd bytes): what peers exchange. Empty with
+  // ok status when the chunk does not exist (all fill value).
+  Result<std::vector<uint8_t>> readEncoded(const std::vector<int64_t>& index) const;
+  // Decodes stored bytes into chunkElements() elements in native byte order; `key` names the
+  // chunk in errors. Empty input gives the fill value.
+  Result<std::vector<uint8_t>> decode(const std::vector<uint8_t>& encoded, const std::string& key) const;
+  // readEncoded + decode.
+  Result<std::vector<uint8_t>> readChunk(const std::vector<int64_t>& index) const;
+
+ private:
+  ArrayReader() = default;
+  std::string path_;
+  ArrayMeta meta_;
+};
+
+}  // namespace brickray::zarr
