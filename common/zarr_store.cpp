@@ -19,20 +19,7 @@ using json = nlohmann::json;
 
 namespace {
 
-const char* zarrTypeName(VoxelType t) {
-  switch (t) {
-    case VoxelType::kUInt8: return "uint8";
-    case VoxelType::kInt8: return "int8";
-    case VoxelType::kUInt16: return "uint16";
-    case VoxelType::kInt16: return "int16";
-    case VoxelType::kUInt32: return "uint32";
-    case VoxelType::kInt32: return "int32";
-    case VoxelType::kFloat32: return "float32";
-    case VoxelType::kFloat64: return "float64";
-  }
-  return "?";
-}
-
+// brickray's voxel type names (voxelTypeName) are Zarr v3's data type names.
 bool isFloat(VoxelType t) { return t == VoxelType::kFloat32 || t == VoxelType::kFloat64; }
 
 bool hostIsBigEndian() {
@@ -110,7 +97,7 @@ std::string arrayMetaJson(const ArrayMeta& m) {
   j["zarr_format"] = 3;
   j["node_type"] = "array";
   j["shape"] = m.shape;
-  j["data_type"] = zarrTypeName(m.dataType);
+  j["data_type"] = voxelTypeName(m.dataType);
   j["chunk_grid"] = {{"name", "regular"}, {"configuration", {{"chunk_shape", m.chunkShape}}}};
   j["chunk_key_encoding"] = {{"name", "default"}, {"configuration", {{"separator", "/"}}}};
   if (isFloat(m.dataType) && std::isnan(m.fillValue))
@@ -153,7 +140,7 @@ Result<ArrayMeta> parseArrayMeta(const std::string& text, const std::string& whe
     bool found = false;
     for (VoxelType vt : {VoxelType::kUInt8, VoxelType::kInt8, VoxelType::kUInt16, VoxelType::kInt16, VoxelType::kUInt32,
                          VoxelType::kInt32, VoxelType::kFloat32, VoxelType::kFloat64})
-      if (t == zarrTypeName(vt)) {
+      if (t == voxelTypeName(vt)) {
         m.dataType = vt;
         found = true;
       }
