@@ -227,6 +227,7 @@ Status ArrayWriter::writeChunk(const std::vector<int64_t>& index, const void* da
   std::error_code ec;
   fs::create_directories(file.parent_path(), ec);
   if (ec) return dataLoss("cannot create '" + file.parent_path().string() + "': " + ec.message());
+  bytesWritten_ += int64_t(stored.size());
   return writeFileAtomically(file.string(), stored.data(), stored.size());
 }
 

@@ -55,11 +55,14 @@ class ArrayWriter {
   // Writes zarr.json (with the attributes as they are now); the store is complete after it.
   Status finish();
   void setAttributesJson(std::string json) { meta_.attributesJson = std::move(json); }
+  // Chunk bytes written so far (as stored).
+  int64_t bytesWritten() const { return bytesWritten_; }
 
  private:
   ArrayWriter() = default;
   std::string path_;
   ArrayMeta meta_;
+  int64_t bytesWritten_ = 0;
 };
 
 class ArrayReader {

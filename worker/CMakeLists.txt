@@ -1,5 +1,5 @@
 add_subdirectory(render)
 
-# The user-facing CLI: brickray render | info.
+# The user-facing CLI: brickray render | info | tf | ingest.
 add_executable(brickray cli/brickray_main.cpp)
-target_link_libraries(brickray PRIVATE brickray_render brickray_common TBB::tbb CLI11::CLI11)
+target_link_libraries(brickray PRIVATE brickray_render brickray_dataserver brickray_common TBB::tbb CLI11::CLI11)

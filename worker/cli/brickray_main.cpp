@@ -2,12 +2,14 @@
 //   brickray render SCENE.json -o OUT.png [--exr OUT.exr] [--threads N] [--stats] [--orbit N] ...
 //   brickray info VOLUME
 //   brickray tf SCENE.json
+//   brickray ingest INPUT... -o STORE.zarr [--brick 64] [--zstd-level N]
 // Bad input ends the command with a message and exit status 1 (2 for usage errors); the
 // libraries below never exit.
 #include <tbb/global_control.h>
 #include <tbb/task_arena.h>
 
 #include <CLI/CLI.hpp>
+#include <unistd.h>
 #include <algorithm>
 #include <chrono>
 #include <vector>
@@ -20,6 +22,7 @@
 #include "common/importer.h"
 #include "common/minmax_grid.h"
 #include "common/scene.h"
+#include "dataserver/ingest.h"
 #include "worker/render/in_memory_brick_source.h"
 #include "worker/render/renderer.h"
 
@@ -252,6 +255,62 @@ int runTf(const std::string& scenePath) {
   return 0;
 }
 
+// Inputs: volume files (any importer; held in memory while they are written) or
+// "procedural:NAME:N[:uint8|float32]", generated slice by slice (never held whole).
+int runIngest(const std::vector<std::string>& inputs, const std::string& out, int64_t brick, int level) {
+  std::vector<std::unique_ptr<ingest::SlabSource>> sources;
+  for (const std::string& in : inputs) {
+    if (in.rfind("procedural:", 0) == 0) {
+      std::string rest = in.substr(11), name, size, type = "uint8";
+      const size_t a = rest.find(':');
+      name = rest.substr(0, a);
+      if (a != std::string::npos) {
+        size = rest.substr(a + 1);
+        const size_t b = size.find(':');
+        if (b != std::string::npos) {
+          type = size.substr(b + 1);
+          size = size.substr(0, b);
+        }
+      }
+      char* end = nullptr;
+      const long long n = size.empty() ? 0 : std::strtoll(size.c_str(), &end, 10);
+      if (size.empty() || *end != '\0' || n < 2 || n > 65536)
+        return fail(invalidArgument("input '" + in + "': expected procedural:NAME:N[:uint8|float32] with N in [2, 65536]"));
+      auto vt = parseVoxelType(type);
+      if (!vt) return fail(Error{vt.error().code, "input '" + in + "': " + vt.error().message});
+      auto src = ingest::proceduralSource(name, n, *vt);
+      if (!src) return fail(Error{src.error().code, "input '" + in + "': " + src.error().message});
+      sources.push_back(std::move(src).value());
+      continue;
+    }
+    auto volume = loadVolume(in, {});
+    if (!volume) return fail(volume.error());
+    sources.push_back(ingest::volumeSource(std::make_shared<const Volume>(std::move(volume).value())));
+  }
+  std::vector<ingest::SlabSource*> raw;
+  for (auto& s : sources) raw.push_back(s.get());
+  ingest::Options opt;
+  opt.brick = brick;
+  opt.zstdLevel = level;
+  const bool tty = isatty(2);
+  if (tty)
+    opt.progress = [](int64_t done, int64_t all) {
+      const int width = 40, fill = int(width * done / std::max<int64_t>(all, 1));
+      std::fprintf(stderr, "\r[%s%s] %3d%%  slab %lld/%lld", std::string(size_t(fill), '#').c_str(),
+                   std::string(size_t(width - fill), '.').c_str(), int(100 * done / std::max<int64_t>(all, 1)),
+                   (long long)done, (long long)all);
+      if (done == all) std::fprintf(stderr, "\n");
+    };
+  auto sum = ingest::ingest(raw, out, opt);
+  if (!sum) return fail(sum.error());
+  const double mbIn = double(sum->bytesIn) / 1e6, mbOut = double(sum->bytesOut) / 1e6;
+  std::printf("ingested %s: %lld time step(s), %lld chunks of %lld^3, %.1f MB in, %.1f MB out (ratio %.2f), %.2f s, %.1f MB/s\n",
+              std::filesystem::absolute(out).string().c_str(), (long long)sum->timesteps, (long long)sum->chunks,
+              (long long)brick, mbIn, mbOut, mbOut > 0 ? mbIn / mbOut : 0.0, sum->seconds,
+              sum->seconds > 0 ? mbIn / sum->seconds : 0.0);
+  return 0;
+}
+
 int runInfo(const std::string& path, const ImportOptions& options) {
   auto volume = loadVolume(path, options);
   if (!volume) return fail(volume.error());
@@ -328,6 +387,19 @@ int main(int argc, char** argv) {
   info->add_option("--timesteps", rawTimesteps, "raw: time steps stored back to back")->check(CLI::PositiveNumber);
   info->add_flag("--big-endian", rawBigEndian, "raw: multi-byte values are big-endian");
 
+  std::vector<std::string> ingestInputs;
+  std::string ingestOut;
+  int64_t ingestBrick = 64;
+  int ingestLevel = 3;
+  CLI::App* ingestCmd = app.add_subcommand("ingest", "Write volumes (time steps in order) to a bricked Zarr v3 store");
+  ingestCmd->add_option("inputs", ingestInputs,
+                        "Volume files (.raw, .nrrd/.nhdr, .nii/.nii.gz; 4D ones give several time steps) or "
+                        "procedural:NAME:N[:uint8|float32] (generated slice by slice)")
+      ->required();
+  ingestCmd->add_option("-o,--output", ingestOut, "The store folder to create (must not exist or be empty)")->required();
+  ingestCmd->add_option("--brick", ingestBrick, "Chunk (brick) edge in voxels, a power of two (default 64)");
+  ingestCmd->add_option("--zstd-level", ingestLevel, "zstd level (default 3)")->check(CLI::Range(0, 22));
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -336,6 +408,7 @@ int main(int argc, char** argv) {
   }
   if (*render) return runRender(ra);
   if (*tfCmd) return runTf(tfScene);
+  if (*ingestCmd) return runIngest(ingestInputs, ingestOut, ingestBrick, ingestLevel);
   if (*info) {
     ImportOptions options;
     if (!rawDims.empty()) options.dims = Vec3l{rawDims[0], rawDims[1], rawDims[2]};

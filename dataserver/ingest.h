@@ -1,0 +1,63 @@
+// Ingest: volumes → the bricked Zarr v3 store (DESIGN.md "store"), streaming.
+//
+// An input is a SlabSource: it hands out z-slices of one time step in its own voxel type.
+// Ingest reads one slab of B slices at a time (B = the brick edge), cuts it into B³ chunks
+// (edge chunks padded with the fill value 0) and writes them zstd-compressed, so its memory is
+// one slab plus a chunk whatever the volume's size. Several inputs, or a 4D input, become
+// time steps. The array's metadata is written last: an interrupted ingest leaves a folder
+// without zarr.json, which no reader takes for a store.
+//
+// Store layout: STORE/zarr.json, shape (T, Z, Y, X), chunk (1, B, B, B), the source's data
+// type; attributes "brickray": {"spacing", "origin", "axes" (columns: world step per index
+// i, j, k), "valueRange": [[min, max] per time step, finite values], "sources"}.
+#pragma once
+
+#include <functional>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "common/error.h"
+#include "common/volume.h"
+
+namespace brickray::ingest {
+
+class SlabSource {
+ public:
+  virtual ~SlabSource() = default;
+  // dims, time steps, placement; sourceType is the type slices are delivered in.
+  virtual const VolumeInfo& info() const = 0;
+  virtual std::string name() const = 0;
+  // Slices [z0, z0 + n) of time step t, x fastest, n·X·Y elements of info().sourceType.
+  virtual Status readSlices(int64_t t, int64_t z0, int64_t n, void* out) = 0;
+};
+
+// A volume already in memory (any importer's result). Values are delivered in the file's
+// type when every value of the volume is exactly representable in it, else as float32 (for
+// example NIfTI data scaled by scl_slope).
+std::unique_ptr<SlabSource> volumeSource(std::shared_ptr<const Volume> volume);
+
+// A procedural volume generated slice by slice (never held whole): "marschner-lobb", "sphere"
+// or "ramp" on n³ voxels over [−1, 1]³, in uint8 (the field scaled to [0, 255]) or float32.
+Result<std::unique_ptr<SlabSource>> proceduralSource(const std::string& name, int64_t n, VoxelType type);
+
+struct Options {
+  int64_t brick = 64;   // chunk edge in voxels, a power of two ≥ 8
+  int zstdLevel = 3;
+  // Called after each slab with (slabs done, slabs in all); may be empty.
+  std::function<void(int64_t, int64_t)> progress;
+};
+
+struct Summary {
+  int64_t timesteps = 0;
+  int64_t chunks = 0;
+  int64_t bytesIn = 0;   // voxel bytes read
+  int64_t bytesOut = 0;  // chunk bytes written (compressed)
+  double seconds = 0.0;
+};
+
+// Writes the inputs (their time steps one after another) to a new store at `path`. All inputs
+// must agree in dims and type. Errors name the input or the store.
+Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string& path, const Options& options);
+
+}  // namespace brickray::ingest

@@ -1,0 +1,200 @@
+// Ingest into the Zarr store: every value back bit for bit (3D, 4D, several inputs, edge
+// chunks, the source type kept), the attributes, procedural inputs streamed, and failures:
+// an interrupted ingest leaves no zarr.json, mismatched inputs and bad options are named.
+#include "dataserver/ingest.h"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <cstring>
+#include <filesystem>
+#include <memory>
+
+#include "common/importer.h"
+#include "common/zarr_store.h"
+#include "tests/support/test_support.h"
+
+namespace brickray::ingest {
+namespace {
+
+namespace fs = std::filesystem;
+
+std::shared_ptr<const Volume> smallVolume(VoxelType type, int64_t timesteps, float scale = 1.0f) {
+  VolumeInfo info;
+  info.dims = {19, 11, 13};
+  info.timesteps = timesteps;
+  info.sourceType = type;
+  info.axes = Mat3d::diagonal({0.5, 1.0, 2.0});
+  info.origin = {1, 2, 3};
+  std::vector<std::vector<float>> steps;
+  for (int64_t t = 0; t < timesteps; ++t) {
+    std::vector<float> v(size_t(19 * 11 * 13));
+    for (size_t i = 0; i < v.size(); ++i) v[i] = float((int64_t(i) * 7 + t * 3) % 251 - 100) * scale;
+    steps.push_back(std::move(v));
+  }
+  return std::make_shared<const Volume>(info, std::move(steps));
+}
+
+// Every voxel of the store against the volume (the value as float, in the store's type).
+void expectStoreEquals(const std::string& path, const Volume& vol, int64_t tOffset, VoxelType storedType) {
+  auto r = zarr::ArrayReader::open(path);
+  ASSERT_TRUE(r.ok()) << r.error().toString();
+  const zarr::ArrayMeta& m = r->meta();
+  ASSERT_EQ(m.dataType, storedType);
+  const int64_t B = m.chunkShape[1];
+  const Vec3l& d = vol.info().dims;
+  int64_t wrong = 0;
+  for (int64_t t = 0; t < vol.info().timesteps; ++t)
+    for (int64_t cz = 0; cz < m.chunkCounts()[1]; ++cz)
+      for (int64_t cy = 0; cy < m.chunkCounts()[2]; ++cy)
+        for (int64_t cx = 0; cx < m.chunkCounts()[3]; ++cx) {
+          auto c = r->readChunk({t + tOffset, cz, cy, cx});
+          ASSERT_TRUE(c.ok()) << c.error().toString();
+          for (int64_t z = 0; z < B; ++z)
+            for (int64_t y = 0; y < B; ++y)
+              for (int64_t x = 0; x < B; ++x) {
+                const int64_t gx = cx * B + x, gy = cy * B + y, gz = cz * B + z;
+                const bool inside = gx < d.x && gy < d.y && gz < d.z;
+                const size_t i = size_t(x + B * (y + B * z));
+                const double got = dispatchVoxelType(storedType, [&](auto zero) {
+                  using T = decltype(zero);
+                  T v;
+                  std::memcpy(&v, c->data() + i * sizeof(T), sizeof(T));
+                  return double(v);
+                });
+                const double want = inside ? double(vol.at(t, gx, gy, gz)) : 0.0;  // padding: the fill value
+                if (got != want) ++wrong;
+              }
+        }
+  EXPECT_EQ(wrong, 0) << path;
+}
+
+TEST(IngestTest, VolumesRoundTripInTheirOwnType) {
+  const std::string dir = test::tempDir();
+  auto v16 = smallVolume(VoxelType::kInt16, 1);
+  auto src = volumeSource(v16);
+  Options o;
+  o.brick = 8;  // 19x11x13 voxels: edge chunks on every axis
+  auto sum = ingest({src.get()}, dir + "/i16.zarr", o);
+  ASSERT_TRUE(sum.ok()) << sum.error().toString();
+  EXPECT_EQ(sum->chunks, 3 * 2 * 2);
+  EXPECT_EQ(sum->bytesIn, 19 * 11 * 13 * 2);
+  EXPECT_GT(sum->bytesOut, 0);
+  expectStoreEquals(dir + "/i16.zarr", *v16, 0, VoxelType::kInt16);
+  // Scaled values that do not fit the file's type are kept as float32.
+  auto scaled = smallVolume(VoxelType::kInt16, 1, 0.25f);
+  auto ssrc = volumeSource(scaled);
+  ASSERT_TRUE(ingest({ssrc.get()}, dir + "/scaled.zarr", o).ok());
+  expectStoreEquals(dir + "/scaled.zarr", *scaled, 0, VoxelType::kFloat32);
+}
+
+TEST(IngestTest, FourDAndSeveralInputsBecomeTimeSteps) {
+  const std::string dir = test::tempDir();
+  auto a = smallVolume(VoxelType::kInt16, 3), b = smallVolume(VoxelType::kInt16, 2);
+  auto sa = volumeSource(a), sb = volumeSource(b);
+  Options o;
+  o.brick = 16;
+  int64_t calls = 0, last = 0, all = 0;
+  o.progress = [&](int64_t done, int64_t n) {
+    ++calls;
+    EXPECT_GT(done, last);
+    last = done;
+    all = n;
+  };
+  auto sum = ingest({sa.get(), sb.get()}, dir + "/t.zarr", o);
+  ASSERT_TRUE(sum.ok()) << sum.error().toString();
+  EXPECT_EQ(sum->timesteps, 5);
+  EXPECT_EQ(calls, all);
+  EXPECT_EQ(last, all);
+  expectStoreEquals(dir + "/t.zarr", *a, 0, VoxelType::kInt16);
+  expectStoreEquals(dir + "/t.zarr", *b, 3, VoxelType::kInt16);
+  auto r = zarr::ArrayReader::open(dir + "/t.zarr");
+  ASSERT_TRUE(r.ok());
+  EXPECT_EQ(r->meta().shape, (std::vector<int64_t>{5, 13, 11, 19}));
+  // Attributes: spacing, origin, the value range of each time step.
+  const std::string attrs = r->meta().attributesJson;
+  EXPECT_NE(attrs.find("\"spacing\":[0.5,1.0,2.0]"), std::string::npos) << attrs;
+  EXPECT_NE(attrs.find("\"origin\":[1.0,2.0,3.0]"), std::string::npos) << attrs;
+  EXPECT_NE(attrs.find("\"valueRange\":[[-100.0,150.0]"), std::string::npos) << attrs;
+}
+
+TEST(IngestTest, ProceduralInputIsStreamed) {
+  auto src = proceduralSource("sphere", 40, VoxelType::kUInt8);
+  ASSERT_TRUE(src.ok()) << src.error().toString();
+  Options o;
+  o.brick = 16;
+  const std::string path = test::tempDir() + "/sphere.zarr";
+  ASSERT_TRUE(ingest({src->get()}, path, o).ok());
+  // The same voxels as the in-memory procedural volume, quantised the same way.
+  auto r = zarr::ArrayReader::open(path);
+  ASSERT_TRUE(r.ok());
+  auto c = r->readChunk({0, 1, 1, 1});
+  ASSERT_TRUE(c.ok());
+  // Voxel (16, 16, 16) is at −1 + 32/39 per axis: |p| / √3 of the range.
+  const double p = -1.0 + 2.0 * 16.0 / 39.0;
+  const double want = std::round(std::sqrt(3.0 * p * p) / std::sqrt(3.0) * 255.0);
+  EXPECT_EQ(double((*c)[0]), want);
+  EXPECT_FALSE(proceduralSource("cube", 8, VoxelType::kUInt8).ok());
+}
+
+class FailingSource final : public SlabSource {
+ public:
+  explicit FailingSource(std::unique_ptr<SlabSource> inner) : inner_(std::move(inner)) {}
+  const VolumeInfo& info() const override { return inner_->info(); }
+  std::string name() const override { return "failing"; }
+  Status readSlices(int64_t t, int64_t z0, int64_t n, void* out) override {
+    if (z0 > 0) return dataLoss("read error at slice " + std::to_string(z0));
+    return inner_->readSlices(t, z0, n, out);
+  }
+
+ private:
+  std::unique_ptr<SlabSource> inner_;
+};
+
+TEST(IngestTest, AnInterruptedIngestNeverLooksComplete) {
+  FailingSource src(volumeSource(smallVolume(VoxelType::kInt16, 1)));
+  Options o;
+  o.brick = 8;
+  const std::string path = test::tempDir() + "/broken.zarr";
+  auto sum = ingest({&src}, path, o);
+  ASSERT_FALSE(sum.ok());
+  EXPECT_NE(sum.error().message.find("failing"), std::string::npos) << sum.error().message;
+  EXPECT_NE(sum.error().message.find("slice 8"), std::string::npos) << sum.error().message;
+  EXPECT_TRUE(fs::exists(path + "/c"));         // chunks written before the failure
+  EXPECT_FALSE(fs::exists(path + "/zarr.json"));  // but no metadata: not a store
+  EXPECT_FALSE(zarr::ArrayReader::open(path).ok());
+}
+
+TEST(IngestTest, BadInputsAndOptionsAreNamed) {
+  auto a = volumeSource(smallVolume(VoxelType::kInt16, 1));
+  auto b = proceduralSource("ramp", 10, VoxelType::kUInt8);
+  ASSERT_TRUE(b.ok());
+  Options o;
+  auto mismatch = ingest({a.get(), b->get()}, test::tempDir() + "/m.zarr", o);
+  ASSERT_FALSE(mismatch.ok());
+  EXPECT_NE(mismatch.error().message.find("procedural:ramp:10"), std::string::npos) << mismatch.error().message;
+  o.brick = 48;
+  auto brick = ingest({a.get()}, test::tempDir() + "/b.zarr", o);
+  ASSERT_FALSE(brick.ok());
+  EXPECT_NE(brick.error().message.find("--brick 48"), std::string::npos);
+  EXPECT_FALSE(ingest({}, test::tempDir() + "/e.zarr", Options{}).ok());
+}
+
+TEST(IngestTest, RealVolumesRoundTrip) {
+  BRICKRAY_REQUIRE_DATA();
+  for (const char* f : {"fuel/fuel_64x64x64_uint8.nhdr", "headsq_ct/quarter.nhdr", "hydrogen/hydrogen_64x64x64_float32.nhdr",
+                        "asl_mpld_4d/mpld_asl.nii.gz"}) {
+    auto v = loadVolume(test::dataPath(f), {});
+    ASSERT_TRUE(v.ok()) << v.error().toString();
+    auto shared = std::make_shared<const Volume>(std::move(v).value());
+    auto src = volumeSource(shared);
+    Options o;
+    o.brick = 32;
+    const std::string path = test::tempDir() + "/" + fs::path(f).stem().string() + ".zarr";
+    ASSERT_TRUE(ingest({src.get()}, path, o).ok()) << f;
+    expectStoreEquals(path, *shared, 0, src->info().sourceType);
+  }
+}
+
+}  // namespace
+}  // namespace brickray::ingest
