@@ -5,6 +5,7 @@
 
 #include <algorithm>
 #include <cmath>
+#include <cstring>
 #include <limits>
 #include <utility>
 
@@ -12,28 +13,7 @@ namespace brickray {
 
 namespace {
 
-struct Range {
-  float lo = std::numeric_limits<float>::infinity();
-  float hi = -std::numeric_limits<float>::infinity();
-  bool nonFinite = false;
-  bool fractional = false;  // some finite value is not an integer
-  void add(float v) {
-    if (std::isfinite(v)) {
-      lo = std::min(lo, v);
-      hi = std::max(hi, v);
-      fractional |= std::floor(v) != v;
-    } else {
-      nonFinite = true;
-    }
-  }
-  void merge(const Range& o) {
-    lo = std::min(lo, o.lo);
-    hi = std::max(hi, o.hi);
-    nonFinite |= o.nonFinite;
-    fractional |= o.fractional;
-  }
-  bool empty() const { return lo > hi; }
-};
+using Range = MinMaxGrid::LeafRange;
 
 int64_t ceilDiv(int64_t a, int64_t b) { return (a + b - 1) / b; }
 
@@ -71,6 +51,67 @@ MinMaxGrid MinMaxGrid::build(const float* voxels, const Vec3l& dims) {
       }
   });
 
+  finishLeaves(g, leafDims, std::move(leafRanges));
+  return g;
+}
+
+MinMaxGrid::Builder::Builder(const Vec3l& dims) : dims_(dims) {
+  cellDims_ = {std::max<int64_t>(dims.x - 1, 0), std::max<int64_t>(dims.y - 1, 0), std::max<int64_t>(dims.z - 1, 0)};
+  auto leafCount1 = [](int64_t cells) { return std::max<int64_t>(1, cells / kLeafCells); };
+  leafDims_ = {leafCount1(cellDims_.x), leafCount1(cellDims_.y), leafCount1(cellDims_.z)};
+  if (cellDims_.x > 0 && cellDims_.y > 0 && cellDims_.z > 0) ranges_.resize(size_t(leafDims_.x * leafDims_.y * leafDims_.z));
+}
+
+void MinMaxGrid::Builder::addSlices(int64_t z0, int64_t n, const float* voxels) {
+  if (ranges_.empty()) return;
+  // Voxel v of an axis lies in leaf min(v / 8, L − 1), and also in the leaf before when it is
+  // that leaf's far boundary (v = 8·l): leaves share their boundary voxels.
+  auto leavesOf = [](int64_t v, int64_t L, int64_t out[2]) {
+    int c = 0;
+    const int64_t l = std::min(v / kLeafCells, L - 1);
+    out[c++] = l;
+    if (l >= 1 && v == l * kLeafCells) out[c++] = l - 1;
+    return c;
+  };
+  const Vec3l& d = dims_;
+  std::vector<LeafRange> rowRanges(size_t(leafDims_.x));
+  for (int64_t k = 0; k < n; ++k) {
+    int64_t lz[2];
+    const int nz = leavesOf(z0 + k, leafDims_.z, lz);
+    for (int64_t y = 0; y < d.y; ++y) {
+      int64_t ly[2];
+      const int ny = leavesOf(y, leafDims_.y, ly);
+      const float* row = voxels + size_t((k * d.y + y) * d.x);
+      // Each x-leaf's range over this row (boundary voxels go to both neighbours).
+      for (int64_t lx = 0; lx < leafDims_.x; ++lx) {
+        LeafRange r;
+        const int64_t x0 = lx * kLeafCells, x1 = lx + 1 == leafDims_.x ? d.x - 1 : x0 + kLeafCells;
+        for (int64_t x = x0; x <= x1; ++x) r.add(row[x]);
+        rowRanges[size_t(lx)] = r;
+      }
+      for (int iz = 0; iz < nz; ++iz)
+        for (int iy = 0; iy < ny; ++iy) {
+          LeafRange* dst = &ranges_[size_t(leafDims_.x * (ly[iy] + leafDims_.y * lz[iz]))];
+          for (int64_t lx = 0; lx < leafDims_.x; ++lx) dst[lx].merge(rowRanges[size_t(lx)]);
+        }
+    }
+  }
+}
+
+MinMaxGrid MinMaxGrid::Builder::finish() {
+  MinMaxGrid g;
+  g.cellDims_ = cellDims_;
+  if (ranges_.empty()) return g;
+  g.nodeCells_[0] = kLeafCells;
+  for (int l = 1; l < kMaxLevels; ++l) g.nodeCells_[l] = g.nodeCells_[l - 1] * kBranching;
+  finishLeaves(g, leafDims_, std::move(ranges_));
+  return g;
+}
+
+// Global range, quantisation of the leaves and the upper levels, from the leaves' float ranges
+// (shared by build() and the streaming Builder, so both give the same grid bit for bit).
+void MinMaxGrid::finishLeaves(MinMaxGrid& g, const Vec3l& leafDims, std::vector<LeafRange>&& leafRanges) {
+  const int64_t leafCount = int64_t(leafRanges.size());
   Range global;
   for (const Range& r : leafRanges) global.merge(r);
   g.valueMin_ = global.lo;
@@ -133,7 +174,6 @@ MinMaxGrid MinMaxGrid::build(const float* voxels, const Vec3l& dims) {
     below = std::move(level);
     belowDims = d;
   }
-  return g;
 }
 
 float MinMaxGrid::nodeMin(int level, const Vec3l& n) const {
@@ -156,6 +196,82 @@ int64_t MinMaxGrid::nodeCount() const {
   int64_t n = 0;
   for (const auto& d : levelDims_) n += d.x * d.y * d.z;
   return n;
+}
+
+}  // namespace brickray
+
+namespace brickray {
+
+namespace {
+
+template <class T>
+void put(std::vector<uint8_t>& out, T v) {
+  uint8_t b[sizeof(T)];
+  std::memcpy(b, &v, sizeof(T));  // little-endian hosts only (checked in deserialize too)
+  out.insert(out.end(), b, b + sizeof(T));
+}
+
+}  // namespace
+
+std::vector<uint8_t> MinMaxGrid::serialize() const {
+  const char magic[8] = {'B', 'R', 'G', 'R', 'I', 'D', '0', '1'};
+  std::vector<uint8_t> out(magic, magic + 8);
+  out.reserve(bytes() + 64 + 24 * levelDims_.size());
+  put<uint32_t>(out, uint32_t(levelDims_.size()));
+  for (int a = 0; a < 3; ++a) put<int64_t>(out, cellDims_[a]);
+  put<float>(out, valueMin_);
+  put<float>(out, valueMax_);
+  put<float>(out, qLo_);
+  put<float>(out, qStep_);
+  out.push_back(hasNonFinite_ ? 1 : 0);
+  out.insert(out.end(), 3, 0);
+  for (const Vec3l& d : levelDims_)
+    for (int a = 0; a < 3; ++a) put<int64_t>(out, d[a]);
+  out.insert(out.end(), leaf_.begin(), leaf_.end());
+  for (const auto& u : upper_)
+    for (float f : u) put<float>(out, f);
+  return out;
+}
+
+Result<MinMaxGrid> MinMaxGrid::deserialize(const std::vector<uint8_t>& b, const std::string& where) {
+  size_t pos = 0;
+  auto take = [&](void* dst, size_t n) {
+    if (pos + n > b.size()) return false;
+    std::memcpy(dst, b.data() + pos, n);
+    pos += n;
+    return true;
+  };
+  char magic[8];
+  if (!take(magic, 8) || std::memcmp(magic, "BRGRID01", 8) != 0) return dataLoss(where + ": not a brickray grid (bad magic)");
+  MinMaxGrid g;
+  uint32_t levels = 0;
+  uint8_t flags[4];
+  bool ok = take(&levels, 4);
+  for (int a = 0; a < 3; ++a) ok = ok && take(&g.cellDims_[a], 8);
+  ok = ok && take(&g.valueMin_, 4) && take(&g.valueMax_, 4) && take(&g.qLo_, 4) && take(&g.qStep_, 4) && take(flags, 4);
+  if (!ok || levels > uint32_t(kMaxLevels)) return dataLoss(where + ": truncated or corrupt header");
+  g.hasNonFinite_ = flags[0] != 0;
+  g.nodeCells_[0] = kLeafCells;
+  for (int l = 1; l < kMaxLevels; ++l) g.nodeCells_[l] = g.nodeCells_[l - 1] * kBranching;
+  for (uint32_t l = 0; l < levels; ++l) {
+    Vec3l d;
+    for (int a = 0; a < 3; ++a)
+      if (!take(&d[a], 8) || d[a] < 1 || d[a] > (int64_t(1) << 40)) return dataLoss(where + ": corrupt level dimensions");
+    g.levelDims_.push_back(d);
+  }
+  if (levels > 0) {
+    const Vec3l& d0 = g.levelDims_[0];
+    g.leaf_.resize(size_t(2 * d0.x * d0.y * d0.z));
+    if (!take(g.leaf_.data(), g.leaf_.size())) return dataLoss(where + ": truncated leaf level");
+    for (uint32_t l = 1; l < levels; ++l) {
+      const Vec3l& d = g.levelDims_[l];
+      std::vector<float> u(size_t(2 * d.x * d.y * d.z));
+      if (!take(u.data(), u.size() * 4)) return dataLoss(where + ": truncated level " + std::to_string(l));
+      g.upper_.push_back(std::move(u));
+    }
+  }
+  if (pos != b.size()) return dataLoss(where + ": " + std::to_string(b.size() - pos) + " bytes of trailing data");
+  return g;
 }
 
 }  // namespace brickray

@@ -17,10 +17,15 @@
 // level at 2 bytes per 512 cells (≈0.39% of uint8 voxel bytes); upper levels hold floats.
 #pragma once
 
+#include <algorithm>
+#include <cmath>
 #include <cstddef>
+#include <limits>
+#include <string>
 #include <cstdint>
 #include <vector>
 
+#include "common/error.h"
 #include "common/vec.h"
 
 namespace brickray {
@@ -34,6 +39,51 @@ class MinMaxGrid {
 
   // Builds the grid over a dense volume (x fastest, dims voxels). Parallel (oneTBB).
   static MinMaxGrid build(const float* voxels, const Vec3l& dims);
+
+  // The finite range of a set of values (a leaf's 9³ voxels while it is built).
+  struct LeafRange {
+    float lo = std::numeric_limits<float>::infinity();
+    float hi = -std::numeric_limits<float>::infinity();
+    bool nonFinite = false;
+    bool fractional = false;  // some finite value is not an integer
+    void add(float v) {
+      if (std::isfinite(v)) {
+        lo = std::min(lo, v);
+        hi = std::max(hi, v);
+        fractional |= std::floor(v) != v;
+      } else {
+        nonFinite = true;
+      }
+    }
+    void merge(const LeafRange& o) {
+      lo = std::min(lo, o.lo);
+      hi = std::max(hi, o.hi);
+      nonFinite |= o.nonFinite;
+      fractional |= o.fractional;
+    }
+    bool empty() const { return lo > hi; }
+  };
+
+  // Streaming construction (ingest, index): slices in any order, each exactly once; the
+  // result equals build() over the whole volume bit for bit. Memory: the leaf ranges.
+  class Builder {
+   public:
+    explicit Builder(const Vec3l& dims);
+    // Slices [z0, z0 + n), x fastest, n·X·Y values.
+    void addSlices(int64_t z0, int64_t n, const float* voxels);
+    MinMaxGrid finish();
+
+   private:
+    Vec3l dims_, cellDims_, leafDims_;
+    std::vector<LeafRange> ranges_;
+  };
+
+  // A documented little-endian binary form (the store's sidecar):
+  //   "BRGRID01" | u32 levels | i64 cellDims[3] | f32 valueMin, valueMax, qLo, qStep |
+  //   u8 hasNonFinite, 3 zero bytes | per level i64 dims[3] | leaf (qmin, qmax) bytes |
+  //   per upper level (min, max) f32 pairs
+  std::vector<uint8_t> serialize() const;
+  static Result<MinMaxGrid> deserialize(const std::vector<uint8_t>& bytes, const std::string& where);
 
   // Number of levels; 0 when the volume has no cell (a dimension of 1 voxel).
   int levelCount() const { return int(levelDims_.size()); }
@@ -90,6 +140,8 @@ class MinMaxGrid {
  private:
   // Leaf bound of quantised value q; monotone in q, dequant(255) >= valueMax().
   float dequant(uint8_t q) const { return qLo_ + float(q) * qStep_; }
+
+  static void finishLeaves(MinMaxGrid& g, const Vec3l& leafDims, std::vector<LeafRange>&& leafRanges);
 
   int64_t index(int level, const Vec3l& n) const {
     const Vec3l& d = levelDims_[size_t(level)];

@@ -57,6 +57,8 @@ Result<std::string> readFile(const std::string& path) {
   return s.str();
 }
 
+}  // namespace
+
 Status writeFileAtomically(const std::string& path, const void* data, size_t size) {
   const std::string tmp = path + ".partial";
   {
@@ -71,8 +73,6 @@ Status writeFileAtomically(const std::string& path, const void* data, size_t siz
   if (ec) return dataLoss("cannot rename '" + tmp + "' to '" + path + "': " + ec.message());
   return okStatus();
 }
-
-}  // namespace
 
 int64_t ArrayMeta::chunkElements() const {
   int64_t n = 1;

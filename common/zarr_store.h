@@ -40,6 +40,10 @@ struct ArrayMeta {
 std::string arrayMetaJson(const ArrayMeta& meta);
 Result<ArrayMeta> parseArrayMeta(const std::string& jsonText, const std::string& where);
 
+// Writes a file under a temporary name and renames it into place (no half-written file is
+// ever seen under `path`).
+Status writeFileAtomically(const std::string& path, const void* data, size_t size);
+
 // "c/0/1/2/3": the default chunk-key encoding with separator "/".
 std::string chunkKey(const std::vector<int64_t>& index);
 

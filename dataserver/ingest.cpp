@@ -6,8 +6,10 @@
 #include <chrono>
 #include <cmath>
 #include <cstring>
+#include <filesystem>
 #include <limits>
 
+#include "common/minmax_grid.h"
 #include "common/procedural.h"
 #include "common/zarr_store.h"
 
@@ -107,7 +109,39 @@ void rangeOf(const void* data, size_t n, double& lo, double& hi) {
   }
 }
 
+// Feeds slices of type `type` to a grid builder, one slice converted to float at a time.
+void addTypedSlices(MinMaxGrid::Builder& b, VoxelType type, const void* data, int64_t z0, int64_t n, int64_t plane,
+                    std::vector<float>& scratch) {
+  scratch.resize(size_t(plane));
+  const size_t es = voxelTypeSize(type);
+  for (int64_t k = 0; k < n; ++k) {
+    const uint8_t* src = static_cast<const uint8_t*>(data) + size_t(k * plane) * es;
+    dispatchVoxelType(type, [&](auto zero) {
+      using T = decltype(zero);
+      for (int64_t i = 0; i < plane; ++i) {
+        T v;
+        std::memcpy(&v, src + size_t(i) * sizeof(T), sizeof(T));
+        scratch[size_t(i)] = float(v);
+      }
+      return 0;
+    });
+    b.addSlices(z0 + k, 1, scratch.data());
+  }
+}
+
+Status writeGrid(const std::string& store, int64_t t, const MinMaxGrid& g) {
+  std::error_code ec;
+  std::filesystem::create_directories(std::filesystem::path(store) / "minmax", ec);
+  if (ec) return dataLoss("cannot create '" + store + "/minmax': " + ec.message());
+  const auto bytes = g.serialize();
+  return zarr::writeFileAtomically(gridPath(store, t), bytes.data(), bytes.size());
+}
+
 }  // namespace
+
+std::string gridPath(const std::string& store, int64_t t) {
+  return (std::filesystem::path(store) / "minmax" / ("t" + std::to_string(t) + ".grid")).string();
+}
 
 std::unique_ptr<SlabSource> volumeSource(std::shared_ptr<const Volume> volume) {
   return std::make_unique<VolumeSlabs>(std::move(volume));
@@ -162,6 +196,7 @@ Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string
   const int64_t cz = (d.z + B - 1) / B, cy = (d.y + B - 1) / B, cx = (d.x + B - 1) / B;
   std::vector<uint8_t> slab(size_t(B * plane) * es);
   std::vector<uint8_t> chunk(size_t(B * B * B) * es);
+  std::vector<float> scratch;
   Summary sum;
   sum.timesteps = T;
   nlohmann::json ranges = nlohmann::json::array();
@@ -172,6 +207,7 @@ Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string
     sources.push_back(in->name());
     for (int64_t t = 0; t < in->info().timesteps; ++t, ++tOut) {
       double lo = INFINITY, hi = -INFINITY;
+      MinMaxGrid::Builder grid(d);
       for (int64_t k = 0; k < cz; ++k) {
         const int64_t z0 = k * B, nz = std::min(B, d.z - z0);
         if (auto st = in->readSlices(t, z0, nz, slab.data()); !st)
@@ -181,6 +217,7 @@ Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string
           rangeOf<decltype(zero)>(slab.data(), size_t(nz * plane), lo, hi);
           return 0;
         });
+        addTypedSlices(grid, first.sourceType, slab.data(), z0, nz, plane, scratch);
         for (int64_t j = 0; j < cy; ++j)
           for (int64_t i = 0; i < cx; ++i) {
             std::fill(chunk.begin(), chunk.end(), uint8_t(0));  // fill value 0 beyond the edges
@@ -196,6 +233,7 @@ Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string
         if (options.progress) options.progress(slabsDone, slabsAll);
       }
       ranges.push_back(lo <= hi ? nlohmann::json::array({lo, hi}) : nlohmann::json::array({nullptr, nullptr}));
+      if (auto st = writeGrid(path, tOut, grid.finish()); !st) return st.error();
     }
   }
   nlohmann::json attrs;
@@ -215,6 +253,52 @@ Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string
   sum.bytesOut = writer->bytesWritten();
   sum.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return sum;
+}
+
+Result<int64_t> index(const std::string& store, const std::function<void(int64_t, int64_t)>& progress) {
+  auto reader = zarr::ArrayReader::open(store);
+  if (!reader) return reader.error();
+  const zarr::ArrayMeta& m = reader->meta();
+  if (m.shape.size() != 3 && m.shape.size() != 4)
+    return invalidArgument(store + ": a " + std::to_string(m.shape.size()) + "-dimensional array; expected (Z, Y, X) or (T, Z, Y, X)");
+  const bool has4 = m.shape.size() == 4;
+  const int64_t T = has4 ? m.shape[0] : 1;
+  const size_t o = has4 ? 1 : 0;
+  const Vec3l d{m.shape[o + 2], m.shape[o + 1], m.shape[o]};
+  const Vec3l c{m.chunkShape[o + 2], m.chunkShape[o + 1], m.chunkShape[o]};
+  const int64_t ct = has4 ? m.chunkShape[0] : 1;
+  const auto counts = m.chunkCounts();
+  const size_t es = m.elementSize();
+  const int64_t plane = d.x * d.y;
+  std::vector<uint8_t> slab(size_t(c.z * plane) * es);
+  std::vector<float> scratch;
+  int64_t done = 0;
+  const int64_t all = T * counts[o];
+  for (int64_t t = 0; t < T; ++t) {
+    MinMaxGrid::Builder grid(d);
+    for (int64_t kz = 0; kz < counts[o]; ++kz) {
+      const int64_t z0 = kz * c.z, nz = std::min(c.z, d.z - z0);
+      for (int64_t ky = 0; ky < counts[o + 1]; ++ky)
+        for (int64_t kx = 0; kx < counts[o + 2]; ++kx) {
+          std::vector<int64_t> idx;
+          if (has4) idx.push_back(t / ct);
+          idx.insert(idx.end(), {kz, ky, kx});
+          auto chunk = reader->readChunk(idx);
+          if (!chunk) return chunk.error();
+          // The chunk's elements for time step t (t % ct within the chunk), C order.
+          const size_t tOff = size_t((t % ct) * c.z * c.y * c.x) * es;
+          const int64_t y0 = ky * c.y, x0 = kx * c.x, ny = std::min(c.y, d.y - y0), nx = std::min(c.x, d.x - x0);
+          for (int64_t z = 0; z < nz; ++z)
+            for (int64_t y = 0; y < ny; ++y)
+              std::memcpy(&slab[size_t(z * plane + (y0 + y) * d.x + x0) * es],
+                          chunk->data() + tOff + size_t((z * c.y + y) * c.x) * es, size_t(nx) * es);
+        }
+      addTypedSlices(grid, m.dataType, slab.data(), z0, nz, plane, scratch);
+      if (progress) progress(++done, all);
+    }
+    if (auto st = writeGrid(store, t, grid.finish()); !st) return st.error();
+  }
+  return T;
 }
 
 }  // namespace brickray::ingest

@@ -83,3 +83,10 @@ set_tests_properties(Cli.TfPrintsTheResolvedTransferFunction PROPERTIES LABELS u
 add_test(NAME Cli.BadTransferFunctionIsNamed COMMAND brickray render ${BRICKRAY_CLI_TMP}/ml_dvr_bad_tf.json -o ${BRICKRAY_CLI_TMP}/x.png)
 set_tests_properties(Cli.BadTransferFunctionIsNamed PROPERTIES LABELS unit
   PASS_REGULAR_EXPRESSION "error: .*ml_dvr_bad_tf\\.json.*transferFunction\\.opacity\\[1\\].*must not decrease")
+
+# Interop with zarr-python 3 from PyPI (a virtual environment in the build folder; skipped
+# without the real data or without PyPI).
+add_test(NAME Interop.ZarrPython
+  COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/interop/zarr_python_test.sh $<TARGET_FILE:brickray> ${CMAKE_BINARY_DIR}
+          ${BRICKRAY_DATA_DIR})
+set_tests_properties(Interop.ZarrPython PROPERTIES LABELS unit SKIP_RETURN_CODE 77 TIMEOUT 600)

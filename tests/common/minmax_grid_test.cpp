@@ -154,3 +154,37 @@ TEST(MinMaxGridTest, FloatDataWithIntegerRangeEndsKeepsTightLeaves) {
   EXPECT_GE(g.nodeMax(0, {0, 0, 0}), 0.01f);
   EXPECT_GE(g.nodeMax(0, {1, 1, 1}), 1.0f);
 }
+
+// The streaming builder (ingest, index) gives the grid build() gives, bit for bit, whatever
+// the slab sizes and order; serialize/deserialize round-trip it and refuse damage.
+TEST(MinMaxGridTest, StreamingBuilderEqualsBuildAndSerializes) {
+  for (const Vec3l dims : {Vec3l{17, 9, 33}, Vec3l{66, 40, 23}, Vec3l{8, 8, 8}, Vec3l{3, 70, 2}}) {
+    std::vector<float> v(size_t(dims.x * dims.y * dims.z));
+    for (size_t i = 0; i < v.size(); ++i) v[i] = float((i * 2654435761u) % 1000) * 0.37f - 50.0f;
+    v[v.size() / 3] = std::numeric_limits<float>::quiet_NaN();
+    const MinMaxGrid ref = MinMaxGrid::build(v.data(), dims);
+    const int64_t plane = dims.x * dims.y;
+    for (int64_t slab : {int64_t(1), int64_t(5), int64_t(16), dims.z}) {
+      MinMaxGrid::Builder b(dims);
+      // Slabs back to front: the order does not matter.
+      for (int64_t z0 = ((dims.z - 1) / slab) * slab; z0 >= 0; z0 -= slab)
+        b.addSlices(z0, std::min(slab, dims.z - z0), v.data() + z0 * plane);
+      const MinMaxGrid g = b.finish();
+      EXPECT_EQ(g.serialize(), ref.serialize()) << dims.x << "x" << dims.y << "x" << dims.z << " slab " << slab;
+    }
+    const auto bytes = ref.serialize();
+    auto back = MinMaxGrid::deserialize(bytes, "g.bin");
+    ASSERT_TRUE(back.ok()) << back.error().toString();
+    EXPECT_EQ(back->serialize(), bytes);
+    EXPECT_EQ(back->levelCount(), ref.levelCount());
+    EXPECT_EQ(back->hasNonFinite(), true);
+    auto cut = bytes;
+    cut.resize(cut.size() - 3);
+    auto bad = MinMaxGrid::deserialize(cut, "g.bin");
+    ASSERT_FALSE(bad.ok());
+    EXPECT_NE(bad.error().message.find("g.bin"), std::string::npos);
+    auto magic = bytes;
+    magic[0] = 'X';
+    EXPECT_FALSE(MinMaxGrid::deserialize(magic, "g.bin").ok());
+  }
+}

@@ -8,9 +8,12 @@
 #include <cmath>
 #include <cstring>
 #include <filesystem>
+#include <fstream>
+#include <iterator>
 #include <memory>
 
 #include "common/importer.h"
+#include "common/minmax_grid.h"
 #include "common/zarr_store.h"
 #include "tests/support/test_support.h"
 
@@ -194,6 +197,46 @@ TEST(IngestTest, RealVolumesRoundTrip) {
     ASSERT_TRUE(ingest({src.get()}, path, o).ok()) << f;
     expectStoreEquals(path, *shared, 0, src->info().sourceType);
   }
+}
+
+}  // namespace
+}  // namespace brickray::ingest
+
+namespace brickray::ingest {
+namespace {
+
+// Ingest writes each time step's min/max grid beside the chunks: equal, bit for bit, to the
+// grid the renderer builds from the volume in memory; `index` computes the same from the
+// chunks of a store that has none (as one written by another tool).
+TEST(IngestTest, GridSidecarsEqualTheInMemoryGridAndIndexRecomputesThem) {
+  auto vol = smallVolume(VoxelType::kInt16, 2);
+  auto src = volumeSource(vol);
+  Options o;
+  o.brick = 8;
+  const std::string path = test::tempDir() + "/grid.zarr";
+  ASSERT_TRUE(ingest({src.get()}, path, o).ok());
+  std::vector<std::vector<uint8_t>> expected;
+  for (int64_t t = 0; t < 2; ++t) {
+    expected.push_back(MinMaxGrid::build(vol->step(t).data(), vol->info().dims).serialize());
+    std::ifstream f(gridPath(path, t), std::ios::binary);
+    ASSERT_TRUE(f) << gridPath(path, t);
+    std::vector<uint8_t> got((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+    EXPECT_EQ(got, expected.back()) << "time step " << t;
+  }
+  fs::remove_all(path + "/minmax");
+  int64_t calls = 0;
+  auto n = index(path, [&](int64_t, int64_t) { ++calls; });
+  ASSERT_TRUE(n.ok()) << n.error().toString();
+  EXPECT_EQ(*n, 2);
+  EXPECT_EQ(calls, 2 * 2);  // 13 slices in chunks of 8: 2 chunk rows per time step
+  for (int64_t t = 0; t < 2; ++t) {
+    std::ifstream f(gridPath(path, t), std::ios::binary);
+    std::vector<uint8_t> got((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+    EXPECT_EQ(got, expected[size_t(t)]) << "index, time step " << t;
+  }
+  auto missing = index(test::tempDir() + "/nothing.zarr");
+  ASSERT_FALSE(missing.ok());
+  EXPECT_NE(missing.error().message.find("nothing.zarr"), std::string::npos);
 }
 
 }  // namespace

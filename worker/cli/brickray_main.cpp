@@ -3,6 +3,7 @@
 //   brickray info VOLUME
 //   brickray tf SCENE.json
 //   brickray ingest INPUT... -o STORE.zarr [--brick 64] [--zstd-level N]
+//   brickray index STORE.zarr
 // Bad input ends the command with a message and exit status 1 (2 for usage errors); the
 // libraries below never exit.
 #include <tbb/global_control.h>
@@ -400,6 +401,11 @@ int main(int argc, char** argv) {
   ingestCmd->add_option("--brick", ingestBrick, "Chunk (brick) edge in voxels, a power of two (default 64)");
   ingestCmd->add_option("--zstd-level", ingestLevel, "zstd level (default 3)")->check(CLI::Range(0, 22));
 
+  std::string indexStore;
+  CLI::App* indexCmd = app.add_subcommand(
+      "index", "Compute the min/max grid sidecar (STORE/minmax/tN.grid) of a Zarr v3 array written by another tool");
+  indexCmd->add_option("store", indexStore, "Zarr v3 array folder: (Z, Y, X) or (T, Z, Y, X), codecs bytes [+ zstd]")->required();
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -409,6 +415,14 @@ int main(int argc, char** argv) {
   if (*render) return runRender(ra);
   if (*tfCmd) return runTf(tfScene);
   if (*ingestCmd) return runIngest(ingestInputs, ingestOut, ingestBrick, ingestLevel);
+  if (*indexCmd) {
+    const auto t0 = Clock::now();
+    auto n = ingest::index(indexStore);
+    if (!n) return fail(n.error());
+    std::printf("indexed %s: %lld time step(s), grids in %s (%.2f s)\n", indexStore.c_str(), (long long)*n,
+                (std::filesystem::path(indexStore) / "minmax").string().c_str(), secondsSince(t0));
+    return 0;
+  }
   if (*info) {
     ImportOptions options;
     if (!rawDims.empty()) options.dims = Vec3l{rawDims[0], rawDims[1], rawDims[2]};
