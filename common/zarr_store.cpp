@@ -210,25 +210,27 @@ Result<ArrayWriter> ArrayWriter::create(const std::string& path, ArrayMeta meta)
   return w;
 }
 
-Status ArrayWriter::writeChunk(const std::vector<int64_t>& index, const void* data) {
-  const std::string key = chunkKey(index);
+Result<std::vector<uint8_t>> ArrayWriter::encode(const void* data) const {
   const size_t bytes = size_t(meta_.chunkElements()) * meta_.elementSize();
   std::vector<uint8_t> raw(static_cast<const uint8_t*>(data), static_cast<const uint8_t*>(data) + bytes);
   if (meta_.bigEndian != hostIsBigEndian()) swapBytes(raw.data(), size_t(meta_.chunkElements()), meta_.elementSize());
-  std::vector<uint8_t> stored;
-  if (meta_.zstd) {
-    auto z = zstdCompress(raw.data(), raw.size(), meta_.zstdLevel);
-    if (!z) return z.error();
-    stored = std::move(z).value();
-  } else {
-    stored = std::move(raw);
-  }
-  const fs::path file = fs::path(path_) / key;
+  if (!meta_.zstd) return raw;
+  return zstdCompress(raw.data(), raw.size(), meta_.zstdLevel);
+}
+
+Status ArrayWriter::writeEncoded(const std::vector<int64_t>& index, const std::vector<uint8_t>& stored) {
+  const fs::path file = fs::path(path_) / chunkKey(index);
   std::error_code ec;
   fs::create_directories(file.parent_path(), ec);
   if (ec) return dataLoss("cannot create '" + file.parent_path().string() + "': " + ec.message());
   bytesWritten_ += int64_t(stored.size());
   return writeFileAtomically(file.string(), stored.data(), stored.size());
+}
+
+Status ArrayWriter::writeChunk(const std::vector<int64_t>& index, const void* data) {
+  auto stored = encode(data);
+  if (!stored) return stored.error();
+  return writeEncoded(index, *stored);
 }
 
 Status ArrayWriter::finish() {

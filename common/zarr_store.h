@@ -56,6 +56,10 @@ class ArrayWriter {
   const ArrayMeta& meta() const { return meta_; }
   // One chunk's elements, C order, native byte order, exactly chunkElements() of them.
   Status writeChunk(const std::vector<int64_t>& index, const void* data);
+  // writeChunk in two steps: encode() is const and thread-safe (chunks can be compressed in
+  // parallel), writeEncoded() stores the result.
+  Result<std::vector<uint8_t>> encode(const void* data) const;
+  Status writeEncoded(const std::vector<int64_t>& index, const std::vector<uint8_t>& stored);
   // Writes zarr.json (with the attributes as they are now); the store is complete after it.
   Status finish();
   void setAttributesJson(std::string json) { meta_.attributesJson = std::move(json); }

@@ -3,4 +3,4 @@
 add_library(brickray_dataserver
   ingest.cpp
 )
-target_link_libraries(brickray_dataserver PUBLIC brickray_common PRIVATE nlohmann_json::nlohmann_json)
+target_link_libraries(brickray_dataserver PUBLIC brickray_common PRIVATE nlohmann_json::nlohmann_json TBB::tbb)

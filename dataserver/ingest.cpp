@@ -1,6 +1,7 @@
 #include "dataserver/ingest.h"
 
 #include <nlohmann/json.hpp>
+#include <tbb/parallel_for.h>
 
 #include <algorithm>
 #include <chrono>
@@ -78,8 +79,8 @@ class ProceduralSlabs final : public SlabSource {
   Status readSlices(int64_t, int64_t z0, int64_t n, void* out) override {
     const Vec3l& d = info_.dims;
     const double s = info_.axes.m[0][0];
-    for (int64_t z = 0; z < n; ++z)
-      for (int64_t y = 0; y < d.y; ++y)
+    tbb::parallel_for(int64_t(0), n * d.y, [&](int64_t row) {
+      const int64_t z = row / d.y, y = row % d.y;
         for (int64_t x = 0; x < d.x; ++x) {
           const double v = field_.value({-1.0 + s * double(x), -1.0 + s * double(y), -1.0 + s * double(z0 + z)});
           const size_t i = size_t(x + d.x * (y + d.y * z));
@@ -88,6 +89,7 @@ class ProceduralSlabs final : public SlabSource {
           else
             static_cast<float*>(out)[i] = float(v);
         }
+    });
     return okStatus();
   }
 
@@ -195,7 +197,6 @@ Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string
   const int64_t plane = d.x * d.y;
   const int64_t cz = (d.z + B - 1) / B, cy = (d.y + B - 1) / B, cx = (d.x + B - 1) / B;
   std::vector<uint8_t> slab(size_t(B * plane) * es);
-  std::vector<uint8_t> chunk(size_t(B * B * B) * es);
   std::vector<float> scratch;
   Summary sum;
   sum.timesteps = T;
@@ -218,17 +219,23 @@ Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string
           return 0;
         });
         addTypedSlices(grid, first.sourceType, slab.data(), z0, nz, plane, scratch);
-        for (int64_t j = 0; j < cy; ++j)
-          for (int64_t i = 0; i < cx; ++i) {
-            std::fill(chunk.begin(), chunk.end(), uint8_t(0));  // fill value 0 beyond the edges
-            const int64_t y0 = j * B, x0 = i * B, ny = std::min(B, d.y - y0), nx = std::min(B, d.x - x0);
-            for (int64_t z = 0; z < nz; ++z)
-              for (int64_t y = 0; y < ny; ++y)
-                std::memcpy(&chunk[size_t((z * B + y) * B) * es], &slab[size_t(z * plane + (y0 + y) * d.x + x0) * es],
-                            size_t(nx) * es);
-            if (auto st = writer->writeChunk({tOut, k, j, i}, chunk.data()); !st) return st.error();
-            ++sum.chunks;
-          }
+        // The slab's chunks, cut and compressed in parallel, then written in order.
+        std::vector<Result<std::vector<uint8_t>>> encoded(size_t(cy * cx), Error{});
+        tbb::parallel_for(int64_t(0), cy * cx, [&](int64_t c) {
+          const int64_t j = c / cx, i = c % cx;
+          std::vector<uint8_t> chunk(size_t(B * B * B) * es, 0);  // fill value 0 beyond the edges
+          const int64_t y0 = j * B, x0 = i * B, ny = std::min(B, d.y - y0), nx = std::min(B, d.x - x0);
+          for (int64_t z = 0; z < nz; ++z)
+            for (int64_t y = 0; y < ny; ++y)
+              std::memcpy(&chunk[size_t((z * B + y) * B) * es], &slab[size_t(z * plane + (y0 + y) * d.x + x0) * es],
+                          size_t(nx) * es);
+          encoded[size_t(c)] = writer->encode(chunk.data());
+        });
+        for (int64_t c = 0; c < cy * cx; ++c) {
+          if (!encoded[size_t(c)]) return encoded[size_t(c)].error();
+          if (auto st = writer->writeEncoded({tOut, k, c / cx, c % cx}, *encoded[size_t(c)]); !st) return st.error();
+          ++sum.chunks;
+        }
         ++slabsDone;
         if (options.progress) options.progress(slabsDone, slabsAll);
       }
