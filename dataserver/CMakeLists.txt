@@ -2,5 +2,6 @@
 # service follow). No gRPC yet.
 add_library(brickray_dataserver
   ingest.cpp
+  tiff_source.cpp
 )
-target_link_libraries(brickray_dataserver PUBLIC brickray_common PRIVATE nlohmann_json::nlohmann_json TBB::tbb)
+target_link_libraries(brickray_dataserver PUBLIC brickray_common PRIVATE nlohmann_json::nlohmann_json TBB::tbb PkgConfig::OIIO)

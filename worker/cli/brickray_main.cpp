@@ -24,6 +24,7 @@
 #include "common/minmax_grid.h"
 #include "common/scene.h"
 #include "dataserver/ingest.h"
+#include "dataserver/tiff_source.h"
 #include "worker/render/in_memory_brick_source.h"
 #include "worker/render/renderer.h"
 
@@ -284,6 +285,13 @@ int runIngest(const std::vector<std::string>& inputs, const std::string& out, in
       sources.push_back(std::move(src).value());
       continue;
     }
+    std::error_code ec;
+    if (endsWithIgnoringCase(in, ".tif") || endsWithIgnoringCase(in, ".tiff") || std::filesystem::is_directory(in, ec)) {
+      auto src = ingest::tiffSource(in);
+      if (!src) return fail(src.error());
+      sources.push_back(std::move(src).value());
+      continue;
+    }
     auto volume = loadVolume(in, {});
     if (!volume) return fail(volume.error());
     sources.push_back(ingest::volumeSource(std::make_shared<const Volume>(std::move(volume).value())));
@@ -394,7 +402,7 @@ int main(int argc, char** argv) {
   int ingestLevel = 3;
   CLI::App* ingestCmd = app.add_subcommand("ingest", "Write volumes (time steps in order) to a bricked Zarr v3 store");
   ingestCmd->add_option("inputs", ingestInputs,
-                        "Volume files (.raw, .nrrd/.nhdr, .nii/.nii.gz; 4D ones give several time steps) or "
+                        "Volume files (.raw, .nrrd/.nhdr, .nii/.nii.gz; 4D ones give several time steps), TIFF (a multi-page .tif or a folder of .tif slices) or "
                         "procedural:NAME:N[:uint8|float32] (generated slice by slice)")
       ->required();
   ingestCmd->add_option("-o,--output", ingestOut, "The store folder to create (must not exist or be empty)")->required();
