@@ -39,6 +39,15 @@ bool endsWithIgnoringCase(const std::string& s, const std::string& suffix);
 // into an Error naming the format and the file: importers never throw.
 Result<Volume> guardedRead(const char* format, const std::string& path, const std::function<Result<Volume>()>& read);
 
+// A raw file's layout, checked (dims, type, time steps, spacing from the name or the options;
+// the file size must match exactly) without reading the voxels: for streaming readers.
+struct RawLayout {
+  VolumeInfo info;        // dims, timesteps, axes (spacing), sourceType, sourcePath
+  bool bigEndian = false;
+  int64_t stepBytes = 0;  // bytes per time step; step t starts at t·stepBytes
+};
+Result<RawLayout> rawLayout(const std::string& path, const ImportOptions& options);
+
 std::unique_ptr<Importer> makeRawImporter();
 std::unique_ptr<Importer> makeNrrdImporter();   // teem
 std::unique_ptr<Importer> makeNiftiImporter();  // niftilib

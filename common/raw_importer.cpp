@@ -113,6 +113,75 @@ std::string dimsString(const Vec3l& d) {
   return std::to_string(d.x) + "x" + std::to_string(d.y) + "x" + std::to_string(d.z);
 }
 
+}  // namespace
+
+Result<RawLayout> rawLayout(const std::string& path, const ImportOptions& options) {
+  namespace fs = std::filesystem;
+  std::error_code ec;
+  if (!fs::is_regular_file(path, ec)) return notFound("raw file '" + path + "' not found (or not a regular file)");
+
+  // Layout: options win over the file name, field by field.
+  const NameLayout fromName = parseFileName(path);
+  const std::optional<Vec3l> dims = options.dims ? options.dims : fromName.dims;
+  std::optional<VoxelType> type = options.type ? options.type : fromName.type;
+  const int64_t timesteps = options.timesteps ? *options.timesteps : fromName.timesteps.value_or(1);
+  const Vec3d spacing = options.spacing.value_or(Vec3d{1, 1, 1});
+
+  if (!dims)
+    return invalidArgument("cannot tell the grid of raw file '" + path +
+                           "': name it name_XxYxZ_type.raw (e.g. head_256x256x128_uint16.raw, or "
+                           "name_XxYxZxT_type.raw for T time steps) or give dims and type (volume.dims and volume.type in a scene, --dims and --type for brickray info)");
+  if (!type) {
+    if (fromName.hasDimsToken)
+      return invalidArgument("raw file '" + path + "': unknown voxel type '" + fromName.typeToken +
+                             "' in the file name (expected uint8, int8, uint16, int16, uint32, int32, float32 "
+                             "or float64), or give the type (volume.type in a scene, --type for brickray info)");
+    return invalidArgument("raw file '" + path +
+                           "': voxel type unknown: name it name_XxYxZ_type.raw or give the type (volume.type in a scene, --type for brickray info)");
+  }
+  if (dims->x <= 0 || dims->y <= 0 || dims->z <= 0)
+    return invalidArgument("raw file '" + path + "': dims must be positive, got " + dimsString(*dims));
+  if (timesteps <= 0)
+    return invalidArgument("raw file '" + path + "': timesteps must be positive, got " + std::to_string(timesteps));
+  for (int a = 0; a < 3; ++a) {
+    if (!std::isfinite(spacing[a]) || spacing[a] == 0.0)
+      return invalidArgument("raw file '" + path + "': spacing must be finite and non-zero, got " +
+                             std::to_string(spacing.x) + "," + std::to_string(spacing.y) + "," +
+                             std::to_string(spacing.z));
+  }
+
+  // Exact size check before allocating anything: a wrong guess costs no memory.
+  const int64_t typeSize = int64_t(voxelTypeSize(*type));
+  std::optional<int64_t> voxels = checkedMul(dims->x, dims->y);
+  if (voxels) voxels = checkedMul(*voxels, dims->z);
+  std::optional<int64_t> stepBytes = voxels ? checkedMul(*voxels, typeSize) : std::nullopt;
+  std::optional<int64_t> expected = stepBytes ? checkedMul(*stepBytes, timesteps) : std::nullopt;
+  if (!expected)
+    return invalidArgument("raw file '" + path + "': dims " + dimsString(*dims) + " x " + std::to_string(timesteps) +
+                           " time steps overflow a 64-bit byte count");
+  const uintmax_t actual = fs::file_size(path, ec);
+  if (ec) return notFound("raw file '" + path + "': cannot read its size: " + ec.message());
+  if (uintmax_t(*expected) != actual) {
+    const std::string layout = dimsString(*dims) +
+                               (timesteps > 1 ? " x " + std::to_string(timesteps) + " steps" : "") + " " +
+                               voxelTypeName(*type);
+    return invalidArgument("raw file '" + path + "' holds " + std::to_string(actual) + " bytes, but " + layout +
+                           " needs exactly " + std::to_string(*expected) + " bytes" +
+                           (uintmax_t(*expected) > actual ? " (truncated?)" : ""));
+  }
+RawLayout out;
+out.info.dims = *dims;
+out.info.timesteps = timesteps;
+out.info.axes = Mat3d::diagonal(spacing);
+out.info.sourceType = *type;
+out.info.sourcePath = path;
+out.bigEndian = options.bigEndian;
+out.stepBytes = *stepBytes;
+return out;
+}
+
+namespace {
+
 class RawImporter final : public Importer {
  public:
   const char* name() const override { return "raw"; }
@@ -127,64 +196,15 @@ class RawImporter final : public Importer {
 
  private:
   static Result<Volume> readImpl(const std::string& path, const ImportOptions& options) {
-    namespace fs = std::filesystem;
-    std::error_code ec;
-    if (!fs::is_regular_file(path, ec)) return notFound("raw file '" + path + "' not found (or not a regular file)");
-
-    // Layout: options win over the file name, field by field.
-    const NameLayout fromName = parseFileName(path);
-    const std::optional<Vec3l> dims = options.dims ? options.dims : fromName.dims;
-    std::optional<VoxelType> type = options.type ? options.type : fromName.type;
-    const int64_t timesteps = options.timesteps ? *options.timesteps : fromName.timesteps.value_or(1);
-    const Vec3d spacing = options.spacing.value_or(Vec3d{1, 1, 1});
-
-    if (!dims)
-      return invalidArgument("cannot tell the grid of raw file '" + path +
-                             "': name it name_XxYxZ_type.raw (e.g. head_256x256x128_uint16.raw, or "
-                             "name_XxYxZxT_type.raw for T time steps) or give dims and type (volume.dims and volume.type in a scene, --dims and --type for brickray info)");
-    if (!type) {
-      if (fromName.hasDimsToken)
-        return invalidArgument("raw file '" + path + "': unknown voxel type '" + fromName.typeToken +
-                               "' in the file name (expected uint8, int8, uint16, int16, uint32, int32, float32 "
-                               "or float64), or give the type (volume.type in a scene, --type for brickray info)");
-      return invalidArgument("raw file '" + path +
-                             "': voxel type unknown: name it name_XxYxZ_type.raw or give the type (volume.type in a scene, --type for brickray info)");
-    }
-    if (dims->x <= 0 || dims->y <= 0 || dims->z <= 0)
-      return invalidArgument("raw file '" + path + "': dims must be positive, got " + dimsString(*dims));
-    if (timesteps <= 0)
-      return invalidArgument("raw file '" + path + "': timesteps must be positive, got " + std::to_string(timesteps));
-    for (int a = 0; a < 3; ++a) {
-      if (!std::isfinite(spacing[a]) || spacing[a] == 0.0)
-        return invalidArgument("raw file '" + path + "': spacing must be finite and non-zero, got " +
-                               std::to_string(spacing.x) + "," + std::to_string(spacing.y) + "," +
-                               std::to_string(spacing.z));
-    }
-
-    // Exact size check before allocating anything: a wrong guess costs no memory.
-    const int64_t typeSize = int64_t(voxelTypeSize(*type));
-    std::optional<int64_t> voxels = checkedMul(dims->x, dims->y);
-    if (voxels) voxels = checkedMul(*voxels, dims->z);
-    std::optional<int64_t> stepBytes = voxels ? checkedMul(*voxels, typeSize) : std::nullopt;
-    std::optional<int64_t> expected = stepBytes ? checkedMul(*stepBytes, timesteps) : std::nullopt;
-    if (!expected)
-      return invalidArgument("raw file '" + path + "': dims " + dimsString(*dims) + " x " + std::to_string(timesteps) +
-                             " time steps overflow a 64-bit byte count");
-    const uintmax_t actual = fs::file_size(path, ec);
-    if (ec) return notFound("raw file '" + path + "': cannot read its size: " + ec.message());
-    if (uintmax_t(*expected) != actual) {
-      const std::string layout = dimsString(*dims) +
-                                 (timesteps > 1 ? " x " + std::to_string(timesteps) + " steps" : "") + " " +
-                                 voxelTypeName(*type);
-      return invalidArgument("raw file '" + path + "' holds " + std::to_string(actual) + " bytes, but " + layout +
-                             " needs exactly " + std::to_string(*expected) + " bytes" +
-                             (uintmax_t(*expected) > actual ? " (truncated?)" : ""));
-    }
-
+    auto layout = rawLayout(path, options);
+    if (!layout) return layout.error();
+    const VoxelType type = layout->info.sourceType;
+    const int64_t timesteps = layout->info.timesteps;
+    const int64_t voxels = layout->info.voxelsPerStep();
     std::FILE* f = std::fopen(path.c_str(), "rb");
     if (!f) return notFound("raw file '" + path + "': cannot open: " + std::strerror(errno));
     const bool swap = options.bigEndian != hostIsBigEndian();
-    std::vector<uint8_t> buffer(static_cast<size_t>(*stepBytes));
+    std::vector<uint8_t> buffer(static_cast<size_t>(layout->stepBytes));
     std::vector<std::vector<float>> steps;
     steps.reserve(size_t(timesteps));
     for (int64_t t = 0; t < timesteps; ++t) {
@@ -195,19 +215,13 @@ class RawImporter final : public Importer {
         return dataLoss("raw file '" + path + "': time step " + std::to_string(t) + " is short: expected " +
                         std::to_string(buffer.size()) + " bytes, got " + std::to_string(got));
       }
-      std::vector<float> values(static_cast<size_t>(*voxels));
-      convertAny(*type, buffer.data(), values.size(), swap, values.data());
+      std::vector<float> values(static_cast<size_t>(voxels));
+      convertAny(type, buffer.data(), values.size(), swap, values.data());
       steps.push_back(std::move(values));
     }
     std::fclose(f);
 
-    VolumeInfo info;
-    info.dims = *dims;
-    info.timesteps = timesteps;
-    info.axes = Mat3d::diagonal(spacing);
-    info.sourceType = *type;
-    info.sourcePath = path;
-    Volume volume(std::move(info), std::move(steps));
+    Volume volume(layout->info, std::move(steps));
     if (Status s = volume.validate(); !s.ok())
       return Error{s.error().code, "raw file '" + path + "': " + s.error().message};
     return volume;

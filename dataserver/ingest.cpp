@@ -6,6 +6,8 @@
 #include <algorithm>
 #include <chrono>
 #include <cmath>
+#include <cerrno>
+#include <cstdio>
 #include <cstring>
 #include <filesystem>
 #include <limits>
@@ -100,6 +102,42 @@ class ProceduralSlabs final : public SlabSource {
   VolumeInfo info_;
 };
 
+class RawSlabs final : public SlabSource {
+ public:
+  explicit RawSlabs(RawLayout layout) : layout_(std::move(layout)) {}
+  ~RawSlabs() override {
+    if (file_) std::fclose(file_);
+  }
+  const VolumeInfo& info() const override { return layout_.info; }
+  std::string name() const override { return layout_.info.sourcePath; }
+  Status readSlices(int64_t t, int64_t z0, int64_t n, void* out) override {
+    const std::string& path = layout_.info.sourcePath;
+    if (!file_) file_ = std::fopen(path.c_str(), "rb");
+    if (!file_) return notFound("raw file '" + path + "': cannot open: " + std::strerror(errno));
+    const size_t es = voxelTypeSize(layout_.info.sourceType);
+    const int64_t plane = layout_.info.dims.x * layout_.info.dims.y;
+    const int64_t offset = t * layout_.stepBytes + z0 * plane * int64_t(es);
+    const size_t bytes = size_t(n * plane) * es;
+    if (fseeko(file_, off_t(offset), SEEK_SET) != 0 || std::fread(out, 1, bytes, file_) != bytes)
+      return dataLoss("raw file '" + path + "': cannot read slices " + std::to_string(z0) + ".." +
+                      std::to_string(z0 + n - 1) + " of time step " + std::to_string(t) + " (the file changed?)");
+    // To native byte order.
+    const uint16_t one = 1;
+    uint8_t first;
+    std::memcpy(&first, &one, 1);
+    const bool hostBig = first == 0;
+    if (es > 1 && layout_.bigEndian != hostBig) {
+      uint8_t* p = static_cast<uint8_t*>(out);
+      for (size_t i = 0; i < bytes; i += es) std::reverse(p + i, p + i + es);
+    }
+    return okStatus();
+  }
+
+ private:
+  RawLayout layout_;
+  std::FILE* file_ = nullptr;
+};
+
 template <class T>
 void rangeOf(const void* data, size_t n, double& lo, double& hi) {
   const T* p = static_cast<const T*>(data);
@@ -147,6 +185,12 @@ std::string gridPath(const std::string& store, int64_t t) {
 
 std::unique_ptr<SlabSource> volumeSource(std::shared_ptr<const Volume> volume) {
   return std::make_unique<VolumeSlabs>(std::move(volume));
+}
+
+Result<std::unique_ptr<SlabSource>> rawSource(const std::string& path, const ImportOptions& options) {
+  auto layout = rawLayout(path, options);
+  if (!layout) return layout.error();
+  return std::unique_ptr<SlabSource>(new RawSlabs(std::move(layout).value()));
 }
 
 Result<std::unique_ptr<SlabSource>> proceduralSource(const std::string& name, int64_t n, VoxelType type) {

@@ -20,6 +20,7 @@
 #include <vector>
 
 #include "common/error.h"
+#include "common/importer.h"
 #include "common/volume.h"
 
 namespace brickray::ingest {
@@ -38,6 +39,10 @@ class SlabSource {
 // type when every value of the volume is exactly representable in it, else as float32 (for
 // example NIfTI data scaled by scl_slope).
 std::unique_ptr<SlabSource> volumeSource(std::shared_ptr<const Volume> volume);
+
+// A raw file read slab by slab (the layout from its name or the options, as the raw importer
+// takes it): never held whole.
+Result<std::unique_ptr<SlabSource>> rawSource(const std::string& path, const ImportOptions& options = {});
 
 // A procedural volume generated slice by slice (never held whole): "marschner-lobb", "sphere"
 // or "ramp" on n³ voxels over [−1, 1]³, in uint8 (the field scaled to [0, 255]) or float32.

@@ -241,3 +241,47 @@ TEST(IngestTest, GridSidecarsEqualTheInMemoryGridAndIndexRecomputesThem) {
 
 }  // namespace
 }  // namespace brickray::ingest
+
+namespace brickray::ingest {
+namespace {
+
+// A raw file streamed slab by slab gives the store the importer's whole-file read gives:
+// time steps, big-endian data, and a real file.
+TEST(IngestTest, RawFilesStreamLikeTheImporterReads) {
+  const std::string dir = test::tempDir();
+  const std::string path = dir + "/beam_9x7x11x3_uint16.raw";
+  {
+    std::FILE* f = std::fopen(path.c_str(), "wb");
+    ASSERT_TRUE(f);
+    for (int i = 0; i < 9 * 7 * 11 * 3; ++i) {
+      const uint16_t v = uint16_t(i * 37 % 65521);
+      const uint8_t be[2] = {uint8_t(v >> 8), uint8_t(v & 255)};
+      std::fwrite(be, 1, 2, f);
+    }
+    std::fclose(f);
+  }
+  ImportOptions big;
+  big.bigEndian = true;
+  auto loaded = loadVolume(path, big);
+  ASSERT_TRUE(loaded.ok()) << loaded.error().toString();
+  auto whole = std::make_shared<const Volume>(std::move(loaded).value());
+  auto raw = rawSource(path, big);
+  ASSERT_TRUE(raw.ok()) << raw.error().toString();
+  Options o;
+  o.brick = 8;
+  ASSERT_TRUE(ingest({raw->get()}, dir + "/beam.zarr", o).ok());
+  expectStoreEquals(dir + "/beam.zarr", *whole, 0, VoxelType::kUInt16);
+  EXPECT_FALSE(rawSource(dir + "/nothing_4x4x4_uint8.raw").ok());
+  if (!test::dataDir().empty()) {
+    const std::string fuel = test::dataPath("fuel/fuel_64x64x64_uint8.raw");
+    auto v = loadVolume(fuel, {});
+    ASSERT_TRUE(v.ok());
+    auto fs = rawSource(fuel);
+    ASSERT_TRUE(fs.ok());
+    ASSERT_TRUE(ingest({fs->get()}, dir + "/fuel.zarr", o).ok());
+    expectStoreEquals(dir + "/fuel.zarr", *v, 0, VoxelType::kUInt8);
+  }
+}
+
+}  // namespace
+}  // namespace brickray::ingest

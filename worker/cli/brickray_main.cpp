@@ -292,6 +292,12 @@ int runIngest(const std::vector<std::string>& inputs, const std::string& out, in
       sources.push_back(std::move(src).value());
       continue;
     }
+    if (endsWithIgnoringCase(in, ".raw")) {  // streamed slab by slab
+      auto src = ingest::rawSource(in);
+      if (!src) return fail(src.error());
+      sources.push_back(std::move(src).value());
+      continue;
+    }
     auto volume = loadVolume(in, {});
     if (!volume) return fail(volume.error());
     sources.push_back(ingest::volumeSource(std::make_shared<const Volume>(std::move(volume).value())));
