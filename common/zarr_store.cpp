@@ -5,6 +5,7 @@
 #include <cerrno>
 #include <cmath>
 #include <cstdio>
+#include <algorithm>
 #include <cstring>
 #include <filesystem>
 #include <fstream>
@@ -295,6 +296,88 @@ Result<std::vector<uint8_t>> ArrayReader::readChunk(const std::vector<int64_t>& 
   auto enc = readEncoded(index);
   if (!enc) return enc.error();
   return decode(*enc, chunkKey(index));
+}
+
+Result<VolumeLayout> volumeLayout(const ArrayMeta& m, const std::string& where) {
+  if (m.shape.size() != 3 && m.shape.size() != 4)
+    return invalidArgument(where + ": a " + std::to_string(m.shape.size()) +
+                           "-dimensional array; expected (Z, Y, X) or (T, Z, Y, X)");
+  VolumeLayout l;
+  l.hasTime = m.shape.size() == 4;
+  const size_t o = l.hasTime ? 1 : 0;
+  l.timesteps = l.hasTime ? m.shape[0] : 1;
+  l.dims = {m.shape[o + 2], m.shape[o + 1], m.shape[o]};
+  if (l.dims.x < 1 || l.dims.y < 1 || l.dims.z < 1 || l.timesteps < 1) return invalidArgument(where + ": empty array");
+  return l;
+}
+
+Status readSlices(const ArrayReader& reader, int64_t t, int64_t z0, int64_t n, void* out) {
+  const ArrayMeta& m = reader.meta();
+  auto layout = volumeLayout(m, reader.path());
+  if (!layout) return layout.error();
+  const size_t o = layout->hasTime ? 1 : 0;
+  const Vec3l& d = layout->dims;
+  const Vec3l c{m.chunkShape[o + 2], m.chunkShape[o + 1], m.chunkShape[o]};
+  const int64_t ct = layout->hasTime ? m.chunkShape[0] : 1;
+  const size_t es = m.elementSize();
+  const int64_t plane = d.x * d.y;
+  const auto counts = m.chunkCounts();
+  uint8_t* dst = static_cast<uint8_t*>(out);
+  for (int64_t kz = z0 / c.z; kz * c.z < z0 + n; ++kz)
+    for (int64_t ky = 0; ky < counts[o + 1]; ++ky)
+      for (int64_t kx = 0; kx < counts[o + 2]; ++kx) {
+        std::vector<int64_t> idx;
+        if (layout->hasTime) idx.push_back(t / ct);
+        idx.insert(idx.end(), {kz, ky, kx});
+        auto chunk = reader.readChunk(idx);
+        if (!chunk) return chunk.error();
+        const size_t tOff = size_t((t % ct) * c.z * c.y * c.x) * es;
+        const int64_t y0 = ky * c.y, x0 = kx * c.x, ny = std::min(c.y, d.y - y0), nx = std::min(c.x, d.x - x0);
+        for (int64_t z = std::max(z0, kz * c.z); z < std::min({z0 + n, kz * c.z + c.z, d.z}); ++z)
+          for (int64_t y = 0; y < ny; ++y)
+            std::memcpy(dst + size_t((z - z0) * plane + (y0 + y) * d.x + x0) * es,
+                        chunk->data() + tOff + size_t(((z - kz * c.z) * c.y + y) * c.x) * es, size_t(nx) * es);
+      }
+  return okStatus();
+}
+
+void addSlicesOfType(MinMaxGrid::Builder& b, VoxelType type, const void* data, int64_t z0, int64_t n, int64_t plane,
+                     std::vector<float>& scratch) {
+  scratch.resize(size_t(plane));
+  const size_t es = voxelTypeSize(type);
+  for (int64_t k = 0; k < n; ++k) {
+    const uint8_t* src = static_cast<const uint8_t*>(data) + size_t(k * plane) * es;
+    dispatchVoxelType(type, [&](auto zero) {
+      using T = decltype(zero);
+      for (int64_t i = 0; i < plane; ++i) {
+        T v;
+        std::memcpy(&v, src + size_t(i) * sizeof(T), sizeof(T));
+        scratch[size_t(i)] = float(v);
+      }
+      return 0;
+    });
+    b.addSlices(z0 + k, 1, scratch.data());
+  }
+}
+
+Result<MinMaxGrid> computeGrid(const ArrayReader& reader, int64_t t, const std::function<void(int64_t, int64_t)>& progress) {
+  auto layout = volumeLayout(reader.meta(), reader.path());
+  if (!layout) return layout.error();
+  if (t < 0 || t >= layout->timesteps) return outOfRange(reader.path() + ": time step " + std::to_string(t) + " is out of range");
+  const Vec3l& d = layout->dims;
+  const int64_t cz = reader.meta().chunkShape[layout->hasTime ? 1 : 0];
+  const int64_t plane = d.x * d.y;
+  std::vector<uint8_t> slab(size_t(cz * plane) * reader.meta().elementSize());
+  std::vector<float> scratch;
+  MinMaxGrid::Builder grid(d);
+  const int64_t rows = (d.z + cz - 1) / cz;
+  for (int64_t k = 0; k < rows; ++k) {
+    const int64_t z0 = k * cz, nz = std::min(cz, d.z - z0);
+    if (auto st = readSlices(reader, t, z0, nz, slab.data()); !st) return st.error();
+    addSlicesOfType(grid, reader.meta().dataType, slab.data(), z0, nz, plane, scratch);
+    if (progress) progress(k + 1, rows);
+  }
+  return grid.finish();
 }
 
 }  // namespace brickray::zarr

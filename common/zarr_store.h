@@ -12,7 +12,10 @@
 #include <string>
 #include <vector>
 
+#include <functional>
+
 #include "common/error.h"
+#include "common/minmax_grid.h"
 #include "common/volume.h"
 
 namespace brickray::zarr {
@@ -93,5 +96,27 @@ class ArrayReader {
   std::string path_;
   ArrayMeta meta_;
 };
+
+// The volume an array holds: (Z, Y, X) is one time step, (T, Z, Y, X) several (any chunk
+// shape); dims x, y, z and the time step count. Errors name the store.
+struct VolumeLayout {
+  Vec3l dims{0, 0, 0};
+  int64_t timesteps = 1;
+  bool hasTime = false;  // 4D
+};
+Result<VolumeLayout> volumeLayout(const ArrayMeta& meta, const std::string& where);
+
+// Time step t's voxels, slices [z0, z0 + n) (x fastest), in the array's type: read from the
+// chunks that hold them. out holds n·X·Y elements.
+Status readSlices(const ArrayReader& reader, int64_t t, int64_t z0, int64_t n, void* out);
+
+// Time step t's multi-level min/max grid, from the chunks one chunk row at a time (the same
+// grid as MinMaxGrid::build over the whole step). progress(done, all) per chunk row.
+Result<MinMaxGrid> computeGrid(const ArrayReader& reader, int64_t t,
+                               const std::function<void(int64_t, int64_t)>& progress = {});
+
+// Feeds n slices of `type` elements to a grid builder, one slice converted to float at a time.
+void addSlicesOfType(MinMaxGrid::Builder& b, VoxelType type, const void* data, int64_t z0, int64_t n, int64_t plane,
+                     std::vector<float>& scratch);
 
 }  // namespace brickray::zarr

@@ -149,26 +149,6 @@ void rangeOf(const void* data, size_t n, double& lo, double& hi) {
   }
 }
 
-// Feeds slices of type `type` to a grid builder, one slice converted to float at a time.
-void addTypedSlices(MinMaxGrid::Builder& b, VoxelType type, const void* data, int64_t z0, int64_t n, int64_t plane,
-                    std::vector<float>& scratch) {
-  scratch.resize(size_t(plane));
-  const size_t es = voxelTypeSize(type);
-  for (int64_t k = 0; k < n; ++k) {
-    const uint8_t* src = static_cast<const uint8_t*>(data) + size_t(k * plane) * es;
-    dispatchVoxelType(type, [&](auto zero) {
-      using T = decltype(zero);
-      for (int64_t i = 0; i < plane; ++i) {
-        T v;
-        std::memcpy(&v, src + size_t(i) * sizeof(T), sizeof(T));
-        scratch[size_t(i)] = float(v);
-      }
-      return 0;
-    });
-    b.addSlices(z0 + k, 1, scratch.data());
-  }
-}
-
 Status writeGrid(const std::string& store, int64_t t, const MinMaxGrid& g) {
   std::error_code ec;
   std::filesystem::create_directories(std::filesystem::path(store) / "minmax", ec);
@@ -262,7 +242,7 @@ Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string
           rangeOf<decltype(zero)>(slab.data(), size_t(nz * plane), lo, hi);
           return 0;
         });
-        addTypedSlices(grid, first.sourceType, slab.data(), z0, nz, plane, scratch);
+        zarr::addSlicesOfType(grid, first.sourceType, slab.data(), z0, nz, plane, scratch);
         // The slab's chunks, cut and compressed in parallel, then written in order.
         std::vector<Result<std::vector<uint8_t>>> encoded(size_t(cy * cx), Error{});
         tbb::parallel_for(int64_t(0), cy * cx, [&](int64_t c) {
@@ -309,45 +289,15 @@ Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string
 Result<int64_t> index(const std::string& store, const std::function<void(int64_t, int64_t)>& progress) {
   auto reader = zarr::ArrayReader::open(store);
   if (!reader) return reader.error();
-  const zarr::ArrayMeta& m = reader->meta();
-  if (m.shape.size() != 3 && m.shape.size() != 4)
-    return invalidArgument(store + ": a " + std::to_string(m.shape.size()) + "-dimensional array; expected (Z, Y, X) or (T, Z, Y, X)");
-  const bool has4 = m.shape.size() == 4;
-  const int64_t T = has4 ? m.shape[0] : 1;
-  const size_t o = has4 ? 1 : 0;
-  const Vec3l d{m.shape[o + 2], m.shape[o + 1], m.shape[o]};
-  const Vec3l c{m.chunkShape[o + 2], m.chunkShape[o + 1], m.chunkShape[o]};
-  const int64_t ct = has4 ? m.chunkShape[0] : 1;
-  const auto counts = m.chunkCounts();
-  const size_t es = m.elementSize();
-  const int64_t plane = d.x * d.y;
-  std::vector<uint8_t> slab(size_t(c.z * plane) * es);
-  std::vector<float> scratch;
-  int64_t done = 0;
-  const int64_t all = T * counts[o];
+  auto layout = zarr::volumeLayout(reader->meta(), store);
+  if (!layout) return layout.error();
+  const int64_t T = layout->timesteps;
   for (int64_t t = 0; t < T; ++t) {
-    MinMaxGrid::Builder grid(d);
-    for (int64_t kz = 0; kz < counts[o]; ++kz) {
-      const int64_t z0 = kz * c.z, nz = std::min(c.z, d.z - z0);
-      for (int64_t ky = 0; ky < counts[o + 1]; ++ky)
-        for (int64_t kx = 0; kx < counts[o + 2]; ++kx) {
-          std::vector<int64_t> idx;
-          if (has4) idx.push_back(t / ct);
-          idx.insert(idx.end(), {kz, ky, kx});
-          auto chunk = reader->readChunk(idx);
-          if (!chunk) return chunk.error();
-          // The chunk's elements for time step t (t % ct within the chunk), C order.
-          const size_t tOff = size_t((t % ct) * c.z * c.y * c.x) * es;
-          const int64_t y0 = ky * c.y, x0 = kx * c.x, ny = std::min(c.y, d.y - y0), nx = std::min(c.x, d.x - x0);
-          for (int64_t z = 0; z < nz; ++z)
-            for (int64_t y = 0; y < ny; ++y)
-              std::memcpy(&slab[size_t(z * plane + (y0 + y) * d.x + x0) * es],
-                          chunk->data() + tOff + size_t((z * c.y + y) * c.x) * es, size_t(nx) * es);
-        }
-      addTypedSlices(grid, m.dataType, slab.data(), z0, nz, plane, scratch);
-      if (progress) progress(++done, all);
-    }
-    if (auto st = writeGrid(store, t, grid.finish()); !st) return st.error();
+    auto grid = zarr::computeGrid(*reader, t, [&](int64_t done, int64_t all) {
+      if (progress) progress(t * all + done, T * all);
+    });
+    if (!grid) return grid.error();
+    if (auto st = writeGrid(store, t, *grid); !st) return st.error();
   }
   return T;
 }

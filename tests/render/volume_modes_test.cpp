@@ -173,18 +173,7 @@ std::shared_ptr<const Volume> realOrProcedural(const std::string& file) {
 }
 
 Scene perspectiveOf(const VolumeInfo& info, const std::string& mode, int size = 96) {
-  Scene s;
-  s.mode = mode;
-  Vec3d c[8];
-  info.indexBoxCorners({0, 0, 0}, Vec3d(info.dims - Vec3l(1, 1, 1)), c);
-  const Vec3d centre = (c[0] + c[7]) * 0.5;
-  const double r = length(c[7] - c[0]) * 0.5;
-  s.camera.eye = centre + Vec3d(1.7, -1.1, 1.3) * r;
-  s.camera.lookAt = centre;
-  s.camera.up = {0, 0, 1};
-  s.camera.fovy = 40;
-  s.width = s.height = size;
-  return s;
+  return test::perspectiveView(info, mode, size);
 }
 
 // An opacity ramp over the upper part of the volume's range (the lower part transparent, so

@@ -35,4 +35,19 @@ std::string tempDir() {
 
 std::string sourceDir() { return BRICKRAY_SOURCE_DIR; }
 
+Scene perspectiveView(const VolumeInfo& info, const std::string& mode, int size) {
+  Scene s;
+  s.mode = mode;
+  Vec3d c[8];
+  info.indexBoxCorners({0, 0, 0}, Vec3d(info.dims - Vec3l(1, 1, 1)), c);
+  const Vec3d centre = (c[0] + c[7]) * 0.5;
+  const double r = length(c[7] - c[0]) * 0.5;
+  s.camera.eye = centre + Vec3d(1.7, -1.1, 1.3) * r;
+  s.camera.lookAt = centre;
+  s.camera.up = {0, 0, 1};
+  s.camera.fovy = 40;
+  s.width = s.height = size;
+  return s;
+}
+
 }  // namespace brickray::test

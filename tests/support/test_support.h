@@ -3,6 +3,9 @@
 
 #include <string>
 
+#include "common/scene.h"
+#include "common/volume.h"
+
 namespace brickray::test {
 
 // ../shared/data (or $BRICKRAY_DATA_DIR). Empty when the folder is absent.
@@ -13,6 +16,10 @@ std::string dataPath(const std::string& relative);
 std::string tempDir();
 // The source tree root (for golden baselines).
 std::string sourceDir();
+
+// A scene of `mode` looking at the whole volume from a 3/4 view above it (perspective, fovy
+// 40, up +z), size x size pixels; the other keys at their defaults.
+Scene perspectiveView(const VolumeInfo& info, const std::string& mode, int size);
 
 }  // namespace brickray::test
 

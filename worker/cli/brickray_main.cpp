@@ -26,6 +26,7 @@
 #include "dataserver/ingest.h"
 #include "dataserver/tiff_source.h"
 #include "worker/render/in_memory_brick_source.h"
+#include "worker/render/store_brick_source.h"
 #include "worker/render/renderer.h"
 
 namespace {
@@ -38,6 +39,28 @@ double secondsSince(Clock::time_point t) { return std::chrono::duration<double>(
 int fail(const Error& e) {
   std::fprintf(stderr, "brickray: error: %s\n", e.message.c_str());
   return 1;
+}
+
+// The scene's volume as a brick source: a Zarr store (a folder with zarr.json) is read
+// brick by brick; a file is loaded by its importer and held in memory.
+Result<std::unique_ptr<render::BrickSource>> openSource(const Scene& scene) {
+  std::error_code ec;
+  if (std::filesystem::is_directory(scene.volumePath, ec) &&
+      std::filesystem::exists(std::filesystem::path(scene.volumePath) / "zarr.json", ec)) {
+    auto s = render::StoreBrickSource::open(scene.volumePath);
+    if (!s) return s.error();
+    return std::unique_ptr<render::BrickSource>(std::move(s).value());
+  }
+  auto volume = loadVolume(scene.volumePath, scene.import);
+  if (!volume) return volume.error();
+  return std::unique_ptr<render::BrickSource>(
+      new render::InMemoryBrickSource(std::make_shared<const Volume>(std::move(volume).value())));
+}
+
+// A store-backed source reports unreadable chunks after the frame (brick() cannot).
+Status sourceError(render::BrickSource& s) {
+  if (auto* store = dynamic_cast<render::StoreBrickSource*>(&s)) return store->error();
+  return okStatus();
 }
 
 struct RenderArgs {
@@ -85,13 +108,11 @@ int runRender(const RenderArgs& a) {
   const double tScene = secondsSince(tStart);
 
   const auto tLoad0 = Clock::now();
-  auto volume = loadVolume(scene->volumePath, scene->import);
-  if (!volume) return fail(volume.error());
-  auto shared = std::make_shared<const Volume>(std::move(volume).value());
+  auto opened = openSource(*scene);
+  if (!opened) return fail(opened.error());
+  render::BrickSource& source = **opened;
   const double tLoad = secondsSince(tLoad0);
-  const VolumeInfo& info = shared->info();
-
-  render::InMemoryBrickSource source(shared);
+  const VolumeInfo& info = source.info();
   render::TraversalCache cache;  // frames of one scene share the iso-derived traversal data
   render::VolumeCache volumeCache;  // ... and the transfer function and leaf flags
   render::FrameOptions fopt;
@@ -115,6 +136,7 @@ int runRender(const RenderArgs& a) {
       view.camera = orbitCamera(scene->camera, i, a.orbit);
       arena.execute([&] { frame = render::renderFrame(view, source, fopt); });
       if (!frame) return fail(frame.error());
+      if (auto st = sourceError(source); !st) return fail(st.error());
       ms.push_back(frame->renderSeconds * 1e3);
       const std::string out = framePath(a.png, i);
       if (auto st = writePng(frame->image, out); !st) return fail(st.error());
@@ -131,6 +153,7 @@ int runRender(const RenderArgs& a) {
   }
   arena.execute([&] { frame = render::renderFrame(*scene, source, fopt); });
   if (!frame) return fail(frame.error());
+  if (auto st = sourceError(source); !st) return fail(st.error());
   // --repeat: the same frame again (grid already built) for a steadier trace time.
   std::vector<double> traceTimes{frame->renderSeconds - source.gridBuildSeconds()};
   for (int i = 1; i < a.repeat; ++i) {
@@ -236,15 +259,13 @@ int runRender(const RenderArgs& a) {
 int runTf(const std::string& scenePath) {
   auto scene = loadScene(scenePath);
   if (!scene) return fail(scene.error());
-  auto volume = loadVolume(scene->volumePath, scene->import);
-  if (!volume) return fail(volume.error());
-  auto shared = std::make_shared<const Volume>(std::move(volume).value());
-  render::InMemoryBrickSource source(shared);
+  auto opened = openSource(*scene);
+  if (!opened) return fail(opened.error());
   double lo, hi;
-  source.valueRange(lo, hi);
+  (*opened)->valueRange(lo, hi);
   auto tf = resolveTransferFunction(scene->transferFunction, lo, hi);
   if (!tf) return fail(tf.error());
-  const Vec3d sp = shared->info().spacing();
+  const Vec3d sp = (*opened)->info().spacing();
   std::printf("{\n  \"colors\": [");
   const auto& c = tf->colorPoints();
   for (size_t i = 0; i < c.size(); ++i)

@@ -5,5 +5,6 @@ add_library(brickray_render
   renderer.cpp
   frame_renderer.cpp
   volume_tracer.cpp
+  store_brick_source.cpp
 )
-target_link_libraries(brickray_render PUBLIC brickray_common TBB::tbb)
+target_link_libraries(brickray_render PUBLIC brickray_common TBB::tbb PRIVATE nlohmann_json::nlohmann_json)

@@ -1,0 +1,81 @@
+// A BrickSource over a Zarr v3 store (brickray's, or any (Z, Y, X) / (T, Z, Y, X) array with
+// cubic chunks of a power-of-two edge ≥ 8 and codecs bytes [+ zstd]), in process: a brick's
+// (B+1)³ voxels are assembled on first use from its chunk and the first voxel layer of its
+// neighbours; every chunk is decoded once. It keeps every brick it touched (the per-node
+// DataServer is the bounded, shared cache). Time step t's min/max grid comes from the store's
+// sidecar (minmax/tN.grid) when there is one, else it is computed from the chunks.
+//
+// A chunk that cannot be read (corrupt, truncated) cannot be reported through brick(): the
+// brick's voxels become NaN for float data (never intersected, no contribution) or 0 for
+// integer data, and error() holds the first such error: callers must check it after a frame
+// (the CLI fails the render with it).
+#pragma once
+
+#include <atomic>
+#include <map>
+#include <memory>
+#include <mutex>
+#include <optional>
+#include <vector>
+
+#include "common/error.h"
+#include "common/zarr_store.h"
+#include "worker/render/brick_source.h"
+
+namespace brickray::render {
+
+class StoreBrickSource final : public BrickSource {
+ public:
+  static Result<std::unique_ptr<StoreBrickSource>> open(const std::string& path);
+
+  const VolumeInfo& info() const override { return info_; }
+  int64_t brickCells() const override { return brick_; }
+  BrickType brickType() const override { return type_; }
+  BrickView brick(int64_t t, const Vec3l& b) override;
+  const MinMaxGrid& grid(int64_t t) override;
+  void valueRange(double& lo, double& hi) const override {
+    lo = valueMin_;
+    hi = valueMax_;
+  }
+  double gridBuildSeconds() const override { return double(gridNanos_.load()) * 1e-9; }
+  int gridsBuilt() const override { return gridsBuilt_.load(); }
+
+  // The first error met while loading bricks or grids (ok when none).
+  Status error() const;
+  int64_t chunksDecoded() const { return chunksDecoded_.load(); }
+
+ private:
+  StoreBrickSource() = default;
+  struct Brick {
+    std::once_flag once;
+    std::vector<uint8_t> voxels;  // (B+1)³ elements of type_
+  };
+  struct Chunk {
+    std::once_flag once;
+    std::vector<uint8_t> decoded;  // empty after a failure
+  };
+  struct GridSlot {
+    std::once_flag once;
+    MinMaxGrid grid;
+  };
+  const std::vector<uint8_t>* chunk(int64_t t, const Vec3l& c);
+  void fail(const Error& e);
+
+  std::optional<zarr::ArrayReader> reader_;
+  zarr::VolumeLayout layout_;
+  VolumeInfo info_;
+  int64_t brick_ = 32;
+  BrickType type_ = BrickType::kFloat32;
+  double valueMin_ = 0.0, valueMax_ = -1.0;
+  std::mutex mutex_;
+  std::map<std::pair<int64_t, int64_t>, std::unique_ptr<Brick>> bricks_;
+  std::map<std::pair<int64_t, int64_t>, std::unique_ptr<Chunk>> chunks_;
+  std::vector<std::unique_ptr<GridSlot>> grids_;
+  std::atomic<int64_t> gridNanos_{0};
+  std::atomic<int> gridsBuilt_{0};
+  std::atomic<int64_t> chunksDecoded_{0};
+  mutable std::mutex errorMutex_;
+  std::optional<Error> error_;
+};
+
+}  // namespace brickray::render
