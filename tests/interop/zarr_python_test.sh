@@ -3,7 +3,9 @@
 #  1. a real volume ingested by brickray reads back through zarr-python bit for bit against the
 #     source file, with brickray's attributes;
 #  2. arrays written by zarr-python (zstd float32 3D, uncompressed uint16 4D) are indexed by
-#     `brickray index`, and the grid's value range matches numpy's.
+#     `brickray index`, and the grid's value range matches numpy's;
+#  3. brickray renders a store zarr-python wrote (fuel, 3D, zstd, no brickray attributes) to
+#     the same PNG as the source file rendered from memory.
 # Usage: zarr_python_test.sh BRICKRAY_BINARY BUILD_DIR DATA_DIR
 # Exit 77 (CTest: skipped) when the data folder is absent or PyPI cannot be reached.
 set -euo pipefail
@@ -42,6 +44,9 @@ a[:] = rng.random((30, 20, 25), dtype=np.float32) * 10 - 3
 b = zarr.create_array(store=f"{work}/u16.zarr", shape=(2, 9, 9, 9), chunks=(1, 8, 8, 8), dtype="uint16", compressors=None)
 b[:] = np.arange(2 * 729, dtype=np.uint16).reshape(2, 9, 9, 9)
 np.save(f"{work}/f32_range.npy", np.array([a[:].min(), a[:].max()], dtype=np.float32))
+c = zarr.create_array(store=f"{work}/fuel_py.zarr", shape=(64, 64, 64), chunks=(32, 32, 32), dtype="uint8",
+                      compressors=zarr.codecs.ZstdCodec(level=5))
+c[:] = raw
 PY
 "$brickray" index "$work/f32.zarr"
 "$brickray" index "$work/u16.zarr"
@@ -58,3 +63,13 @@ assert (np.float32(lo), np.float32(hi)) == (want[0], want[1]), ((lo, hi), want)
 assert value_range(f"{work}/u16.zarr/minmax/t1.grid") == (729.0, 1457.0)
 print("brickray index reads zarr-python's arrays (zstd float32 3D, raw uint16 4D)")
 PY
+for v in "$data/fuel/fuel_64x64x64_uint8.nhdr" "$work/fuel_py.zarr"; do
+  n="$(basename "$v")"
+  cat > "$work/$n.json" <<JSON
+{"volume": {"path": "$v"}, "camera": {"eye": [150, -80, 100], "lookAt": [31.5, 31.5, 31.5], "up": [0, 0, 1], "fovy": 34},
+ "image": {"width": 96, "height": 96}, "render": {"mode": "iso", "iso": {"values": [20]}}}
+JSON
+  "$brickray" render "$work/$n.json" -o "$work/$n.png"
+done
+cmp "$work/fuel_64x64x64_uint8.nhdr.png" "$work/fuel_py.zarr.png"
+echo "brickray renders zarr-python's store to the same pixels as the source file"
