@@ -9,6 +9,13 @@ find_package(Imath CONFIG REQUIRED)
 find_package(ZLIB REQUIRED)
 find_package(CLI11 CONFIG REQUIRED)
 find_package(zstd CONFIG REQUIRED)
+# OpenVDB's module path only after TBB is found (it carries its own FindTBB). Its FindOpenVDB
+# sets BUILD_SHARED_LIBS ON as a side effect, which would turn brickray's libraries into
+# shared ones: the setting is restored.
+set(BRICKRAY_SAVED_BUILD_SHARED_LIBS "${BUILD_SHARED_LIBS}")
+list(APPEND CMAKE_MODULE_PATH /usr/lib/x86_64-linux-gnu/cmake/OpenVDB)
+find_package(OpenVDB REQUIRED)
+set(BUILD_SHARED_LIBS "${BRICKRAY_SAVED_BUILD_SHARED_LIBS}")
 
 # niftilib and teem ship broken CMake configs in Debian 12: find the libraries directly.
 find_library(BRICKRAY_NIFTIIO_LIB niftiio REQUIRED)

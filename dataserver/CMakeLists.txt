@@ -3,5 +3,6 @@
 add_library(brickray_dataserver
   ingest.cpp
   tiff_source.cpp
+  vdb_source.cpp
 )
-target_link_libraries(brickray_dataserver PUBLIC brickray_common PRIVATE nlohmann_json::nlohmann_json TBB::tbb PkgConfig::OIIO)
+target_link_libraries(brickray_dataserver PUBLIC brickray_common PRIVATE nlohmann_json::nlohmann_json TBB::tbb PkgConfig::OIIO OpenVDB::openvdb)

@@ -30,7 +30,7 @@ brickray_add_test_binary(brickray_common_tests common unit)
 brickray_add_test_binary(brickray_render_tests render unit brickray_render brickray_dataserver)
 brickray_add_test_binary(brickray_stability_tests stability stability brickray_render)
 brickray_add_test_binary(brickray_golden_tests golden golden brickray_render)
-brickray_add_test_binary(brickray_dataserver_tests dataserver unit brickray_dataserver PkgConfig::OIIO)
+brickray_add_test_binary(brickray_dataserver_tests dataserver unit brickray_dataserver PkgConfig::OIIO OpenVDB::openvdb)
 
 if(BRICKRAY_BUILD_BENCHMARKS)
   add_subdirectory(bench)

@@ -25,6 +25,7 @@
 #include "common/scene.h"
 #include "dataserver/ingest.h"
 #include "dataserver/tiff_source.h"
+#include "dataserver/vdb_source.h"
 #include "worker/render/in_memory_brick_source.h"
 #include "worker/render/store_brick_source.h"
 #include "worker/render/renderer.h"
@@ -280,7 +281,8 @@ int runTf(const std::string& scenePath) {
 
 // Inputs: volume files (any importer; held in memory while they are written) or
 // "procedural:NAME:N[:uint8|float32]", generated slice by slice (never held whole).
-int runIngest(const std::vector<std::string>& inputs, const std::string& out, int64_t brick, int level) {
+int runIngest(const std::vector<std::string>& inputs, const std::string& out, int64_t brick, int level,
+              const std::string& vdbGrid) {
   std::vector<std::unique_ptr<ingest::SlabSource>> sources;
   for (const std::string& in : inputs) {
     if (in.rfind("procedural:", 0) == 0) {
@@ -309,6 +311,12 @@ int runIngest(const std::vector<std::string>& inputs, const std::string& out, in
     std::error_code ec;
     if (endsWithIgnoringCase(in, ".tif") || endsWithIgnoringCase(in, ".tiff") || std::filesystem::is_directory(in, ec)) {
       auto src = ingest::tiffSource(in);
+      if (!src) return fail(src.error());
+      sources.push_back(std::move(src).value());
+      continue;
+    }
+    if (endsWithIgnoringCase(in, ".vdb")) {
+      auto src = ingest::vdbSource(in, vdbGrid);
       if (!src) return fail(src.error());
       sources.push_back(std::move(src).value());
       continue;
@@ -429,12 +437,14 @@ int main(int argc, char** argv) {
   int ingestLevel = 3;
   CLI::App* ingestCmd = app.add_subcommand("ingest", "Write volumes (time steps in order) to a bricked Zarr v3 store");
   ingestCmd->add_option("inputs", ingestInputs,
-                        "Volume files (.raw, .nrrd/.nhdr, .nii/.nii.gz; 4D ones give several time steps), TIFF (a multi-page .tif or a folder of .tif slices) or "
+                        "Volume files (.raw, .nrrd/.nhdr, .nii/.nii.gz; 4D ones give several time steps), TIFF (a multi-page .tif or a folder of .tif slices), OpenVDB (.vdb, a float or double grid densified over its active box) or "
                         "procedural:NAME:N[:uint8|float32] (generated slice by slice)")
       ->required();
   ingestCmd->add_option("-o,--output", ingestOut, "The store folder to create (must not exist or be empty)")->required();
   ingestCmd->add_option("--brick", ingestBrick, "Chunk (brick) edge in voxels, a power of two (default 64)");
   ingestCmd->add_option("--zstd-level", ingestLevel, "zstd level (default 3)")->check(CLI::Range(0, 22));
+  std::string ingestGrid;
+  ingestCmd->add_option("--grid", ingestGrid, ".vdb inputs: the grid to read (default: the first float or double grid)");
 
   std::string indexStore;
   CLI::App* indexCmd = app.add_subcommand(
@@ -449,7 +459,7 @@ int main(int argc, char** argv) {
   }
   if (*render) return runRender(ra);
   if (*tfCmd) return runTf(tfScene);
-  if (*ingestCmd) return runIngest(ingestInputs, ingestOut, ingestBrick, ingestLevel);
+  if (*ingestCmd) return runIngest(ingestInputs, ingestOut, ingestBrick, ingestLevel, ingestGrid);
   if (*indexCmd) {
     const auto t0 = Clock::now();
     auto n = ingest::index(indexStore);
