@@ -52,6 +52,37 @@ std::unique_ptr<Importer> makeRawImporter();
 std::unique_ptr<Importer> makeNrrdImporter();   // teem
 std::unique_ptr<Importer> makeNiftiImporter();  // niftilib
 
+// A NIfTI-1 file's layout (header checked by brickray and parsed by niftilib), for streaming
+// readers; the importer reads through the same NiftiSlabReader.
+struct NiftiLayout {
+  VolumeInfo info;  // dims, time steps (dim[4]), placement, sourceType (as stored), sourcePath
+  int64_t dataOffset = 0;
+  bool gzip = false;
+  bool swap = false;                 // stored byte order differs from the host's
+  bool scaled = false;               // value = slope·stored + inter
+  double slope = 1.0, inter = 0.0;
+};
+Result<NiftiLayout> niftiLayout(const std::string& path);
+
+// Reads slices [z0, z0 + n) of time step t. Fastest when slabs come in file order (a gzip
+// stream seeks backwards by starting over).
+class NiftiSlabReader {
+ public:
+  explicit NiftiSlabReader(NiftiLayout layout);
+  ~NiftiSlabReader();
+  NiftiSlabReader(const NiftiSlabReader&) = delete;
+  NiftiSlabReader& operator=(const NiftiSlabReader&) = delete;
+  const NiftiLayout& layout() const { return layout_; }
+  // As stored (native byte order), n·X·Y elements of layout().info.sourceType.
+  Status readStored(int64_t t, int64_t z0, int64_t n, void* out);
+  // As values (scaled when the header scales), n·X·Y floats.
+  Status readFloats(int64_t t, int64_t z0, int64_t n, float* out);
+
+ private:
+  NiftiLayout layout_;
+  void* gz_ = nullptr;  // gzFile
+};
+
 // Picks the importer by file name: .raw, .nrrd/.nhdr, .nii/.nii.gz. "procedural:NAME[:N]"
 // (NAME: marschner-lobb, sphere, ramp; N³ voxels on [−1, 1]³, default 128) needs no file.
 Result<Volume> loadVolume(const std::string& path, const ImportOptions& options = {});

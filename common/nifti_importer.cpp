@@ -142,38 +142,6 @@ Result<HeaderCheck> checkHeader(const std::string& path) {
   return out;
 }
 
-// Reads `bytes` voxel bytes from `offset` of a plain or gzip file. The buffer grows as data
-// arrives, so a header that lies about its size costs only the memory the file really holds.
-Result<std::vector<uint8_t>> readPayload(const std::string& path, int64_t offset, int64_t bytes) {
-  gzFile gz = gzopen(path.c_str(), "rb");
-  if (!gz) return notFound("cannot open");
-  if (gzseek(gz, z_off_t(offset), SEEK_SET) != z_off_t(offset)) {
-    gzclose(gz);
-    return dataLoss("truncated: cannot reach the voxel data at offset " + std::to_string(offset));
-  }
-  constexpr int64_t kChunk = int64_t(1) << 26;
-  std::vector<uint8_t> data;
-  int64_t got = 0;
-  bool streamError = false;
-  while (got < bytes) {
-    const int64_t want = std::min(kChunk, bytes - got);
-    data.resize(size_t(got + want));
-    const int n = gzread(gz, data.data() + got, unsigned(want));
-    if (n < 0) {
-      streamError = true;
-      break;
-    }
-    got += n;
-    if (n < want) break;
-  }
-  gzclose(gz);
-  if (got < bytes)
-    return dataLoss(std::string(streamError ? "corrupt gzip stream" : "truncated") + ": expected " +
-                    std::to_string(bytes) + " data bytes from offset " + std::to_string(offset) + ", got " +
-                    std::to_string(got));
-  return data;
-}
-
 bool usableAffine(const mat44& m) {
   Mat3d a;
   for (int r = 0; r < 3; ++r)
@@ -223,76 +191,122 @@ class NiftiImporter final : public Importer {
 
  private:
   static Result<Volume> readImpl(const std::string& path) {
-    namespace fs = std::filesystem;
     const std::string where = "NIfTI file '" + path + "': ";
-    std::error_code ec;
-    if (!fs::is_regular_file(path, ec)) return notFound("NIfTI file '" + path + "' not found (or not a regular file)");
-
-    std::lock_guard<std::mutex> lock(niftiMutex());
-    Result<HeaderCheck> check = checkHeader(path);
-    if (!check.ok()) return check.error();
-    const HeaderCheck& h = check.value();
-    const VoxelType type = *voxelTypeOf(h.datatype);
-
-    std::optional<int64_t> voxels = int64_t(h.dim[1]);
-    for (int i = 2; i <= 3 && voxels; ++i) voxels = checkedMul(*voxels, h.dim[i]);
-    std::optional<int64_t> total = voxels ? checkedMul(*voxels, h.dim[4]) : std::nullopt;
-    std::optional<int64_t> bytes = total ? checkedMul(*total, int64_t(voxelTypeSize(type))) : std::nullopt;
-    if (!bytes) return invalidArgument(where + "dim[] product overflows a 64-bit byte count");
-
-    NiftiPtr nim(nifti_image_read(path.c_str(), 0));
-    if (!nim) return invalidArgument(where + "niftilib could not parse the header (its reason is printed on stderr)");
-    if (nim->nbyper != int(voxelTypeSize(type)) || int64_t(nim->nvox) != *total)
-      return invalidArgument(where + "header is inconsistent (niftilib reads " + std::to_string(nim->nvox) +
-                             " voxels of " + std::to_string(nim->nbyper) + " bytes)");
-
-    // Uncompressed: the size tells truncation before anything is allocated.
-    const bool gz = nifti_is_gzfile(path.c_str()) != 0;
-    if (!gz) {
-      const uintmax_t fileSize = fs::file_size(path, ec);
-      const uintmax_t need = uintmax_t(nim->iname_offset) + uintmax_t(*bytes);
-      if (ec || fileSize < need)
-        return dataLoss(where + "truncated: header needs " + std::to_string(*bytes) + " data bytes from offset " +
-                        std::to_string(nim->iname_offset) + " (" + std::to_string(need) +
-                        " bytes in all), file holds " + std::to_string(fileSize));
-    }
-    Result<std::vector<uint8_t>> payload = readPayload(path, nim->iname_offset, *bytes);
-    if (!payload.ok()) return Error{payload.error().code, where + payload.error().message};
-    std::vector<uint8_t>& data = payload.value();
-    if (nim->nbyper > 1 && nim->byteorder != nifti_short_order())
-      nifti_swap_Nbytes(size_t(*total), nim->nbyper, data.data());
-
-    VolumeInfo info;
-    info.dims = {h.dim[1], h.dim[2], h.dim[3]};
-    info.timesteps = h.dim[4];
-    info.sourceType = type;
-    info.sourcePath = path;
-    if (nim->sform_code > 0 && usableAffine(nim->sto_xyz)) {
-      placeFromAffine(nim->sto_xyz, info);
-    } else if (nim->qform_code > 0 && usableAffine(nim->qto_xyz)) {
-      placeFromAffine(nim->qto_xyz, info);
-    } else {
-      auto step = [](float d) { return std::isfinite(d) && d != 0.0f ? double(d) : 1.0; };
-      info.axes = Mat3d::diagonal({step(nim->dx), step(nim->dy), step(nim->dz)});
-    }
-
-    const double slope = nim->scl_slope;
-    const double inter = std::isfinite(nim->scl_inter) ? nim->scl_inter : 0.0;
-    const bool scale = std::isfinite(slope) && slope != 0.0 && !(slope == 1.0 && inter == 0.0);
-    const size_t perStep = size_t(*voxels);
-    std::vector<std::vector<float>> steps(size_t(info.timesteps));
+    auto layout = niftiLayout(path);
+    if (!layout) return layout.error();
+    NiftiSlabReader reader(*layout);
+    const int64_t perStep = layout->info.voxelsPerStep();
+    std::vector<std::vector<float>> steps(size_t(layout->info.timesteps));
     for (size_t t = 0; t < steps.size(); ++t) {
-      steps[t].resize(perStep);
-      convertAny(type, data.data(), t * perStep, perStep, scale, slope, inter, steps[t].data());
+      steps[t].resize(size_t(perStep));
+      if (auto st = reader.readFloats(int64_t(t), 0, layout->info.dims.z, steps[t].data()); !st) return st.error();
     }
-
-    Volume volume(std::move(info), std::move(steps));
+    Volume volume(layout->info, std::move(steps));
     if (Status s = volume.validate(); !s.ok()) return Error{s.error().code, where + s.error().message};
     return volume;
   }
 };
 
 }  // namespace
+
+Result<NiftiLayout> niftiLayout(const std::string& path) {
+  namespace fs = std::filesystem;
+  const std::string where = "NIfTI file '" + path + "': ";
+  std::error_code ec;
+  if (!fs::is_regular_file(path, ec)) return notFound("NIfTI file '" + path + "' not found (or not a regular file)");
+
+  std::lock_guard<std::mutex> lock(niftiMutex());
+  Result<HeaderCheck> check = checkHeader(path);
+  if (!check.ok()) return check.error();
+  const HeaderCheck& h = check.value();
+  const VoxelType type = *voxelTypeOf(h.datatype);
+
+  std::optional<int64_t> voxels = int64_t(h.dim[1]);
+  for (int i = 2; i <= 3 && voxels; ++i) voxels = checkedMul(*voxels, h.dim[i]);
+  std::optional<int64_t> total = voxels ? checkedMul(*voxels, h.dim[4]) : std::nullopt;
+  std::optional<int64_t> bytes = total ? checkedMul(*total, int64_t(voxelTypeSize(type))) : std::nullopt;
+  if (!bytes) return invalidArgument(where + "dim[] product overflows a 64-bit byte count");
+
+  NiftiPtr nim(nifti_image_read(path.c_str(), 0));
+  if (!nim) return invalidArgument(where + "niftilib could not parse the header (its reason is printed on stderr)");
+  if (nim->nbyper != int(voxelTypeSize(type)) || int64_t(nim->nvox) != *total)
+    return invalidArgument(where + "header is inconsistent (niftilib reads " + std::to_string(nim->nvox) +
+                           " voxels of " + std::to_string(nim->nbyper) + " bytes)");
+
+  NiftiLayout out;
+  out.gzip = nifti_is_gzfile(path.c_str()) != 0;
+  // Uncompressed: the size tells truncation before anything is allocated.
+  if (!out.gzip) {
+    const uintmax_t fileSize = fs::file_size(path, ec);
+    const uintmax_t need = uintmax_t(nim->iname_offset) + uintmax_t(*bytes);
+    if (ec || fileSize < need)
+      return dataLoss(where + "truncated: header needs " + std::to_string(*bytes) + " data bytes from offset " +
+                      std::to_string(nim->iname_offset) + " (" + std::to_string(need) +
+                      " bytes in all), file holds " + std::to_string(fileSize));
+  }
+  VolumeInfo& info = out.info;
+  info.dims = {h.dim[1], h.dim[2], h.dim[3]};
+  info.timesteps = h.dim[4];
+  info.sourceType = type;
+  info.sourcePath = path;
+  if (nim->sform_code > 0 && usableAffine(nim->sto_xyz)) {
+    placeFromAffine(nim->sto_xyz, info);
+  } else if (nim->qform_code > 0 && usableAffine(nim->qto_xyz)) {
+    placeFromAffine(nim->qto_xyz, info);
+  } else {
+    auto step = [](float d) { return std::isfinite(d) && d != 0.0f ? double(d) : 1.0; };
+    info.axes = Mat3d::diagonal({step(nim->dx), step(nim->dy), step(nim->dz)});
+  }
+  out.dataOffset = int64_t(nim->iname_offset);
+  out.swap = nim->nbyper > 1 && nim->byteorder != nifti_short_order();
+  out.slope = nim->scl_slope;
+  out.inter = std::isfinite(nim->scl_inter) ? nim->scl_inter : 0.0;
+  out.scaled = std::isfinite(out.slope) && out.slope != 0.0 && !(out.slope == 1.0 && out.inter == 0.0);
+  return out;
+}
+
+NiftiSlabReader::NiftiSlabReader(NiftiLayout layout) : layout_(std::move(layout)) {}
+
+NiftiSlabReader::~NiftiSlabReader() {
+  if (gz_) gzclose(static_cast<gzFile>(gz_));
+}
+
+Status NiftiSlabReader::readStored(int64_t t, int64_t z0, int64_t n, void* out) {
+  const std::string& path = layout_.info.sourcePath;
+  const std::string where = "NIfTI file '" + path + "': ";
+  const int64_t es = int64_t(voxelTypeSize(layout_.info.sourceType));
+  const int64_t plane = layout_.info.dims.x * layout_.info.dims.y;
+  const int64_t offset = layout_.dataOffset + (t * layout_.info.voxelsPerStep() + z0 * plane) * es;
+  const int64_t bytes = n * plane * es;
+  // zlib seeks forward by decoding and backward by rewinding: read slabs in order.
+  if (!gz_) gz_ = gzopen(path.c_str(), "rb");
+  if (!gz_) return notFound(where + "cannot open");
+  gzFile gz = static_cast<gzFile>(gz_);
+  if (gzseek(gz, z_off_t(offset), SEEK_SET) != z_off_t(offset))
+    return dataLoss(where + "truncated: cannot reach the voxel data at offset " + std::to_string(offset));
+  uint8_t* dst = static_cast<uint8_t*>(out);
+  int64_t got = 0;
+  while (got < bytes) {
+    const int64_t want = std::min<int64_t>(int64_t(1) << 26, bytes - got);
+    const int r = gzread(gz, dst + got, unsigned(want));
+    if (r < 0) return dataLoss(where + "corrupt gzip stream in time step " + std::to_string(t));
+    if (r == 0) break;
+    got += r;
+  }
+  if (got < bytes)
+    return dataLoss(where + "truncated: expected " + std::to_string(bytes) + " data bytes from offset " +
+                    std::to_string(offset) + ", got " + std::to_string(got));
+  if (layout_.swap) nifti_swap_Nbytes(size_t(n * plane), int(es), dst);
+  return okStatus();
+}
+
+Status NiftiSlabReader::readFloats(int64_t t, int64_t z0, int64_t n, float* out) {
+  const int64_t count = n * layout_.info.dims.x * layout_.info.dims.y;
+  std::vector<uint8_t> raw(size_t(count) * voxelTypeSize(layout_.info.sourceType));
+  if (auto st = readStored(t, z0, n, raw.data()); !st) return st;
+  convertAny(layout_.info.sourceType, raw.data(), 0, size_t(count), layout_.scaled, layout_.slope, layout_.inter, out);
+  return okStatus();
+}
 
 std::unique_ptr<Importer> makeNiftiImporter() { return std::make_unique<NiftiImporter>(); }
 

@@ -138,6 +138,23 @@ class RawSlabs final : public SlabSource {
   std::FILE* file_ = nullptr;
 };
 
+class NiftiSlabs final : public SlabSource {
+ public:
+  explicit NiftiSlabs(NiftiLayout layout) : reader_(layout), info_(reader_.layout().info) {
+    if (reader_.layout().scaled) info_.sourceType = VoxelType::kFloat32;
+  }
+  const VolumeInfo& info() const override { return info_; }
+  std::string name() const override { return info_.sourcePath; }
+  Status readSlices(int64_t t, int64_t z0, int64_t n, void* out) override {
+    if (reader_.layout().scaled) return reader_.readFloats(t, z0, n, static_cast<float*>(out));
+    return reader_.readStored(t, z0, n, out);
+  }
+
+ private:
+  NiftiSlabReader reader_;
+  VolumeInfo info_;
+};
+
 template <class T>
 void rangeOf(const void* data, size_t n, double& lo, double& hi) {
   const T* p = static_cast<const T*>(data);
@@ -171,6 +188,12 @@ Result<std::unique_ptr<SlabSource>> rawSource(const std::string& path, const Imp
   auto layout = rawLayout(path, options);
   if (!layout) return layout.error();
   return std::unique_ptr<SlabSource>(new RawSlabs(std::move(layout).value()));
+}
+
+Result<std::unique_ptr<SlabSource>> niftiSource(const std::string& path) {
+  auto layout = niftiLayout(path);
+  if (!layout) return layout.error();
+  return std::unique_ptr<SlabSource>(new NiftiSlabs(std::move(layout).value()));
 }
 
 Result<std::unique_ptr<SlabSource>> proceduralSource(const std::string& name, int64_t n, VoxelType type) {

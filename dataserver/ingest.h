@@ -44,6 +44,10 @@ std::unique_ptr<SlabSource> volumeSource(std::shared_ptr<const Volume> volume);
 // takes it): never held whole.
 Result<std::unique_ptr<SlabSource>> rawSource(const std::string& path, const ImportOptions& options = {});
 
+// A NIfTI-1 file (.nii or .nii.gz, 3D or 4D) read slab by slab: in its stored type, or as
+// float32 when the header scales the values (scl_slope/scl_inter).
+Result<std::unique_ptr<SlabSource>> niftiSource(const std::string& path);
+
 // A procedural volume generated slice by slice (never held whole): "marschner-lobb", "sphere"
 // or "ramp" on n³ voxels over [−1, 1]³, in uint8 (the field scaled to [0, 255]) or float32.
 Result<std::unique_ptr<SlabSource>> proceduralSource(const std::string& name, int64_t n, VoxelType type);

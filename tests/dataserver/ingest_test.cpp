@@ -280,6 +280,20 @@ TEST(IngestTest, RawFilesStreamLikeTheImporterReads) {
     ASSERT_TRUE(fs.ok());
     ASSERT_TRUE(ingest({fs->get()}, dir + "/fuel.zarr", o).ok());
     expectStoreEquals(dir + "/fuel.zarr", *v, 0, VoxelType::kUInt8);
+    // NIfTI (4D, gzip, float32) streamed equals the importer's whole read.
+    const std::string asl = test::dataPath("asl_mpld_4d/mpld_asl.nii.gz");
+    auto a = loadVolume(asl, {});
+    ASSERT_TRUE(a.ok());
+    auto ns = niftiSource(asl);
+    ASSERT_TRUE(ns.ok()) << ns.error().toString();
+    ASSERT_TRUE(ingest({ns->get()}, dir + "/asl.zarr", o).ok());
+    const Volume& av = *a;
+    for (int64_t t : {int64_t(0), int64_t(12), int64_t(24)}) {
+      VolumeInfo one = av.info();
+      one.timesteps = 1;
+      const Volume step(one, {av.step(t)});
+      expectStoreEquals(dir + "/asl.zarr", step, t, VoxelType::kFloat32);
+    }
   }
 }
 

@@ -321,6 +321,12 @@ int runIngest(const std::vector<std::string>& inputs, const std::string& out, in
       sources.push_back(std::move(src).value());
       continue;
     }
+    if (endsWithIgnoringCase(in, ".nii") || endsWithIgnoringCase(in, ".nii.gz")) {  // streamed
+      auto src = ingest::niftiSource(in);
+      if (!src) return fail(src.error());
+      sources.push_back(std::move(src).value());
+      continue;
+    }
     if (endsWithIgnoringCase(in, ".raw")) {  // streamed slab by slab
       auto src = ingest::rawSource(in);
       if (!src) return fail(src.error());
