@@ -178,24 +178,8 @@ IsoHit IsoTracer::trace(const Ray& ray, RenderStats& stats, double tMin) const {
   const Vec3d d = worldToIndex_ * ray.dir;
   RayState rs;
   rs.stats = &stats;
-  double t0 = 0.0, t1 = kInf;
-  for (int a = 0; a < 3; ++a) {
-    const double inv = 1.0 / d[a];
-    // Zero and denormal components (1/d overflows) move the ray by less than a cell over any
-    // reachable distance: the ray is treated as parallel to that axis.
-    rs.moves[a] = std::isfinite(inv) && d[a] != 0.0;
-    rs.step[a] = d[a] > 0.0 ? 1 : -1;
-    rs.invd[a] = rs.moves[a] ? inv : 0.0;
-    if (!rs.moves[a]) {
-      if (!(o[a] >= 0.0 && o[a] <= double(cellDims_[a]))) return out;
-      continue;
-    }
-    double ta = (0.0 - o[a]) * inv, tb = (double(cellDims_[a]) - o[a]) * inv;
-    if (ta > tb) std::swap(ta, tb);
-    t0 = std::max(t0, ta);
-    t1 = std::min(t1, tb);
-  }
-  if (!(t0 < t1) || !std::isfinite(t1)) return out;
+  double t0, t1;
+  if (!clipToIndexBox(o, d, cellDims_, 0.0, rs, t0, t1)) return out;
   ++stats.raysEnteringVolume;
   // The origin moves to the box entry whatever tMin is, so every crossing parameter (and so
   // every cell segment) is the one the walk from the entry would compute.

@@ -138,25 +138,6 @@ bool VolumeSampler::valueAt(const Vec3d& world, float& value) const {
   return std::isfinite(value);
 }
 
-bool VolumeSampler::clipRay(const Ray& ray, double& t0, double& t1) const {
-  const Vec3d o = worldToIndex_ * (ray.org - origin_);
-  const Vec3d d = worldToIndex_ * ray.dir;
-  t0 = 0.0;
-  t1 = kInf;
-  for (int a = 0; a < 3; ++a) {
-    const double inv = 1.0 / d[a];
-    if (!std::isfinite(inv) || d[a] == 0.0) {
-      if (!(o[a] >= 0.0 && o[a] <= double(cellDims_[a]))) return false;
-      continue;
-    }
-    double ta = (0.0 - o[a]) * inv, tb = (double(cellDims_[a]) - o[a]) * inv;
-    if (ta > tb) std::swap(ta, tb);
-    t0 = std::max(t0, ta);
-    t1 = std::min(t1, tb);
-  }
-  return t0 < t1 && std::isfinite(t1);
-}
-
 Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep, const VolumeTracerOptions& options,
                                           std::shared_ptr<const TransferFunction> tf) {
   const VolumeInfo& info = source.info();
@@ -351,22 +332,9 @@ VolumeTracer::RayContext VolumeTracer::prepare(const Ray& ray, double jitter) co
   if (cellDims_.x == 0 || cellDims_.y == 0 || cellDims_.z == 0) return rc;
   const Vec3d o = worldToIndex_ * (ray.org - origin_);
   const Vec3d d = worldToIndex_ * ray.dir;
-  double t0 = 0.0, t1 = kInf;
-  for (int a = 0; a < 3; ++a) {
-    const double inv = 1.0 / d[a];
-    rc.moves[a] = std::isfinite(inv) && d[a] != 0.0;
-    rc.step[a] = d[a] > 0.0 ? 1 : -1;
-    rc.invd[a] = rc.moves[a] ? inv : 0.0;
-    if (!rc.moves[a]) {
-      if (!(o[a] >= -1e-9 && o[a] <= double(cellDims_[a]) + 1e-9)) return rc;
-      continue;
-    }
-    double ta = (0.0 - o[a]) * inv, tb = (double(cellDims_[a]) - o[a]) * inv;
-    if (ta > tb) std::swap(ta, tb);
-    t0 = std::max(t0, ta);
-    t1 = std::min(t1, tb);
-  }
-  if (!(t0 < t1) || !std::isfinite(t1)) return rc;
+  // Parallel rays within 1e-9 voxel of the box count as inside (they are snapped below).
+  double t0, t1;
+  if (!clipToIndexBox(o, d, cellDims_, 1e-9, rc, t0, t1)) return rc;
   rc.inside = true;
   rc.tEntry = t0;
   rc.tExit = t1;

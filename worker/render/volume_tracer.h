@@ -120,8 +120,6 @@ class VolumeSampler {
   // The interpolated value at a world position; false when it lies outside the volume's box
   // (or a corner is not finite).
   bool valueAt(const Vec3d& world, float& value) const;
-  // Where a ray is inside the volume box: [t0, t1) in world units; false when it misses.
-  bool clipRay(const Ray& ray, double& t0, double& t1) const;
 
  private:
   BrickSource* source_;
@@ -154,14 +152,10 @@ class VolumeTracer {
   // ray must come front to back and not overlap.
   void integrate(const RayContext& rc, double ta, double tb, RayAccumulator& acc, RenderStats& stats) const;
 
-  // Ends a mip/minip segment: composites its extremum as a layer (colour from the transfer
-  // function, opacity 1, or the transfer function's when the scene gives one).
   VolumeMode mode() const { return options_.mode; }
   // dvr/xray with skipping: per pixel, a lower bound of the ray parameter of any contributing
   // sample (leafStartBounds over the contributing leaves); empty otherwise.
   std::vector<float> startBounds(const Camera& camera) const;
-  const TransferFunction* transferFunction() const { return tf_.get(); }
-  double worldStep() const { return dt_; }
 
  private:
   VolumeTracer() = default;

@@ -19,6 +19,33 @@ namespace brickray::render {
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
 
+// The part [t0, t1) (t0 ≥ 0) of the index-space ray o + d·t inside the box [0, cellDims], and
+// per axis in rs: whether the ray moves, its step sign and 1/d. Zero and denormal components
+// (1/d overflows) move the ray by less than a cell over any reachable distance: the ray is
+// treated as parallel to that axis, and is inside when its coordinate lies in
+// [−slack, cellDims + slack]. False when the ray misses the box.
+template <class State>
+inline bool clipToIndexBox(const Vec3d& o, const Vec3d& d, const Vec3l& cellDims, double slack, State& rs,
+                           double& t0, double& t1) {
+  t0 = 0.0;
+  t1 = kInf;
+  for (int a = 0; a < 3; ++a) {
+    const double inv = 1.0 / d[a];
+    rs.moves[a] = std::isfinite(inv) && d[a] != 0.0;
+    rs.step[a] = d[a] > 0.0 ? 1 : -1;
+    rs.invd[a] = rs.moves[a] ? inv : 0.0;
+    if (!rs.moves[a]) {
+      if (!(o[a] >= -slack && o[a] <= double(cellDims[a]) + slack)) return false;
+      continue;
+    }
+    double ta = (0.0 - o[a]) * inv, tb = (double(cellDims[a]) - o[a]) * inv;
+    if (ta > tb) std::swap(ta, tb);
+    t0 = std::max(t0, ta);
+    t1 = std::min(t1, tb);
+  }
+  return t0 < t1 && std::isfinite(t1);
+}
+
 // Per pixel (row-major, camera.width() x camera.height()), a lower bound of the ray parameter
 // at which the pixel's ray can meet a leaf flagged in `active` (level-0 flags of g): the least
 // depth of the flagged leaves whose projected box covers the pixel, +inf where none does.
