@@ -15,23 +15,12 @@
 #include <system_error>
 #include <vector>
 
+#include "common/byte_order.h"
 #include "common/importer.h"
 
 namespace brickray {
 
 namespace {
-
-
-bool hostIsBigEndian() {
-#if defined(__BYTE_ORDER__) && defined(__ORDER_BIG_ENDIAN__)
-  return __BYTE_ORDER__ == __ORDER_BIG_ENDIAN__;
-#else
-  const uint16_t probe = 1;
-  uint8_t first = 0;
-  std::memcpy(&first, &probe, 1);
-  return first == 0;
-#endif
-}
 
 // Parses a decimal count > 0; nullopt for anything else (sign, junk, overflow).
 std::optional<int64_t> parseCount(const std::string& s) {

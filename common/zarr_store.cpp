@@ -11,6 +11,7 @@
 #include <fstream>
 #include <sstream>
 
+#include "common/byte_order.h"
 #include "common/zstd_codec.h"
 
 namespace brickray::zarr {
@@ -22,19 +23,6 @@ namespace {
 
 // brickray's voxel type names (voxelTypeName) are Zarr v3's data type names.
 bool isFloat(VoxelType t) { return t == VoxelType::kFloat32 || t == VoxelType::kFloat64; }
-
-bool hostIsBigEndian() {
-  const uint16_t one = 1;
-  uint8_t b;
-  std::memcpy(&b, &one, 1);
-  return b == 0;
-}
-
-void swapBytes(uint8_t* p, size_t count, size_t width) {
-  if (width < 2) return;
-  for (size_t i = 0; i < count; ++i)
-    for (size_t a = 0, b = width - 1; a < b; ++a, --b) std::swap(p[i * width + a], p[i * width + b]);
-}
 
 // The fill value as one element's native bytes.
 std::vector<uint8_t> fillBytes(const ArrayMeta& m) {

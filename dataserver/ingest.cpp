@@ -12,6 +12,7 @@
 #include <filesystem>
 #include <limits>
 
+#include "common/byte_order.h"
 #include "common/minmax_grid.h"
 #include "common/procedural.h"
 #include "common/zarr_store.h"
@@ -121,15 +122,7 @@ class RawSlabs final : public SlabSource {
     if (fseeko(file_, off_t(offset), SEEK_SET) != 0 || std::fread(out, 1, bytes, file_) != bytes)
       return dataLoss("raw file '" + path + "': cannot read slices " + std::to_string(z0) + ".." +
                       std::to_string(z0 + n - 1) + " of time step " + std::to_string(t) + " (the file changed?)");
-    // To native byte order.
-    const uint16_t one = 1;
-    uint8_t first;
-    std::memcpy(&first, &one, 1);
-    const bool hostBig = first == 0;
-    if (es > 1 && layout_.bigEndian != hostBig) {
-      uint8_t* p = static_cast<uint8_t*>(out);
-      for (size_t i = 0; i < bytes; i += es) std::reverse(p + i, p + i + es);
-    }
+    if (layout_.bigEndian != hostIsBigEndian()) swapBytes(static_cast<uint8_t*>(out), bytes / es, es);
     return okStatus();
   }
 
