@@ -6,7 +6,12 @@
 // strides, so an in-memory volume serves views into its own array and a cache serves slots.
 #pragma once
 
+#include <atomic>
+#include <chrono>
 #include <cstdint>
+#include <memory>
+#include <mutex>
+#include <vector>
 
 #include "common/minmax_grid.h"
 #include "common/volume.h"
@@ -47,6 +52,37 @@ class BrickSource {
   // Seconds spent building grids so far, and how many were built (for --stats).
   virtual double gridBuildSeconds() const = 0;
   virtual int gridsBuilt() const = 0;
+};
+
+// Per-time-step grids made once on first use (thread-safe), timed and counted, for BrickSource
+// implementations. make(t, grid) fills the grid and returns true when it built it (false when
+// it loaded one, e.g. a store's sidecar).
+class GridCache {
+ public:
+  explicit GridCache(int64_t timesteps) {
+    for (int64_t t = 0; t < timesteps; ++t) slots_.push_back(std::make_unique<Slot>());
+  }
+  template <class Make>
+  const MinMaxGrid& get(int64_t t, Make&& make) {
+    Slot& slot = *slots_[size_t(t)];
+    std::call_once(slot.once, [&] {
+      const auto start = std::chrono::steady_clock::now();
+      if (make(t, slot.grid)) ++built_;
+      nanos_ += std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::steady_clock::now() - start).count();
+    });
+    return slot.grid;
+  }
+  double seconds() const { return double(nanos_.load()) * 1e-9; }
+  int built() const { return built_.load(); }
+
+ private:
+  struct Slot {
+    std::once_flag once;
+    MinMaxGrid grid;
+  };
+  std::vector<std::unique_ptr<Slot>> slots_;
+  std::atomic<int> built_{0};
+  std::atomic<int64_t> nanos_{0};
 };
 
 }  // namespace brickray::render

@@ -5,7 +5,6 @@
 #include <sys/mman.h>
 
 #include <algorithm>
-#include <chrono>
 #include <cstdlib>
 #include <new>
 #include <cmath>
@@ -59,9 +58,7 @@ bool narrowAll(const Volume& vol, std::vector<HugeBuffer>& out) {
 void InMemoryBrickSource::HugeFree::operator()(uint8_t* p) const { std::free(p); }
 
 InMemoryBrickSource::InMemoryBrickSource(std::shared_ptr<const Volume> volume, int64_t brickCells)
-    : volume_(std::move(volume)), brickCells_(brickCells) {
-  grids_.resize(size_t(volume_->info().timesteps));
-  for (auto& g : grids_) g = std::make_unique<GridSlot>();
+    : volume_(std::move(volume)), brickCells_(brickCells), grids_(volume_->info().timesteps) {
   switch (volume_->info().sourceType) {
     case VoxelType::kUInt8:
       if (narrowAll<uint8_t>(*volume_, narrow_)) type_ = BrickType::kUInt8;
@@ -108,19 +105,12 @@ BrickView InMemoryBrickSource::brick(int64_t t, const Vec3l& b) {
 }
 
 const MinMaxGrid& InMemoryBrickSource::grid(int64_t t) {
-  GridSlot& slot = *grids_[size_t(t)];
-  std::call_once(slot.once, [&] {
-    const auto start = std::chrono::steady_clock::now();
+  return grids_.get(t, [&](int64_t step, MinMaxGrid& g) {
     // The build is parallel and grid() is called from render tasks: isolated, this thread
     // cannot pick up another tile task while it waits and re-enter call_once (deadlock).
-    tbb::this_task_arena::isolate(
-        [&] { slot.grid = MinMaxGrid::build(volume_->step(t).data(), volume_->info().dims); });
-    gridBuildNanos_ += std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::steady_clock::now() - start).count();
-    ++gridsBuilt_;
+    tbb::this_task_arena::isolate([&] { g = MinMaxGrid::build(volume_->step(step).data(), volume_->info().dims); });
+    return true;
   });
-  return slot.grid;
 }
-
-double InMemoryBrickSource::gridBuildSeconds() const { return double(gridBuildNanos_.load()) * 1e-9; }
 
 }  // namespace brickray::render

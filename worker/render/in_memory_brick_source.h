@@ -31,14 +31,10 @@ class InMemoryBrickSource final : public BrickSource {
     lo = valueMin_;
     hi = valueMax_;
   }
-  double gridBuildSeconds() const override;
-  int gridsBuilt() const override { return gridsBuilt_.load(); }
+  double gridBuildSeconds() const override { return grids_.seconds(); }
+  int gridsBuilt() const override { return grids_.built(); }
 
  private:
-  struct GridSlot {
-    std::once_flag once;
-    MinMaxGrid grid;
-  };
   std::shared_ptr<const Volume> volume_;
   int64_t brickCells_;
   BrickType type_ = BrickType::kFloat32;
@@ -47,9 +43,7 @@ class InMemoryBrickSource final : public BrickSource {
   // advised for transparent huge pages (a cell's corners lie a slice apart; with 4 KiB pages
   // most cell visits also miss the TLB).
   std::vector<std::unique_ptr<uint8_t[], HugeFree>> narrow_;
-  std::vector<std::unique_ptr<GridSlot>> grids_;
-  std::atomic<int> gridsBuilt_{0};
-  std::atomic<int64_t> gridBuildNanos_{0};
+  GridCache grids_;
 };
 
 }  // namespace brickray::render

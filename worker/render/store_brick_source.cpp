@@ -2,7 +2,6 @@
 
 #include <nlohmann/json.hpp>
 
-#include <chrono>
 #include <cmath>
 #include <cstring>
 #include <filesystem>
@@ -118,8 +117,7 @@ Result<std::unique_ptr<StoreBrickSource>> StoreBrickSource::open(const std::stri
   }
   if (s->info_.axes.determinant() == 0.0) return invalidArgument(path + "/zarr.json: attributes.brickray.axes are degenerate");
   s->reader_.emplace(std::move(reader).value());
-  s->grids_.resize(size_t(layout->timesteps));
-  for (auto& g : s->grids_) g = std::make_unique<GridSlot>();
+  s->grids_ = std::make_unique<GridCache>(layout->timesteps);
   if (!haveRange) {  // another tool's store: the range from every time step's grid
     double lo = std::numeric_limits<double>::infinity(), hi = -lo;
     for (int64_t t = 0; t < layout->timesteps; ++t) {
@@ -238,33 +236,26 @@ BrickView StoreBrickSource::brick(int64_t t, const Vec3l& b) {
 }
 
 const MinMaxGrid& StoreBrickSource::grid(int64_t t) {
-  GridSlot& slot = *grids_[size_t(t)];
-  std::call_once(slot.once, [&] {
-    const auto start = std::chrono::steady_clock::now();
-    const std::string side = (fs::path(info_.sourcePath) / "minmax" / ("t" + std::to_string(t) + ".grid")).string();
+  return grids_->get(t, [&](int64_t step, MinMaxGrid& grid) {
+    const std::string side = (fs::path(info_.sourcePath) / "minmax" / ("t" + std::to_string(step) + ".grid")).string();
     std::error_code ec;
-    bool loaded = false;
     if (fs::exists(side, ec)) {
       std::ifstream f(side, std::ios::binary);
       std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
       auto g = MinMaxGrid::deserialize(bytes, side);
       const Vec3l cells{info_.dims.x - 1, info_.dims.y - 1, info_.dims.z - 1};
       if (g.ok() && g->cellDims() == cells) {
-        slot.grid = std::move(g).value();
-        loaded = true;
+        grid = std::move(g).value();
+        return false;  // loaded, not built
       }
     }
-    if (!loaded) {
-      auto g = zarr::computeGrid(*reader_, t);
-      if (g.ok())
-        slot.grid = std::move(g).value();
-      else
-        fail(g.error());
-      ++gridsBuilt_;
-    }
-    gridNanos_ += std::chrono::duration_cast<std::chrono::nanoseconds>(std::chrono::steady_clock::now() - start).count();
+    auto g = zarr::computeGrid(*reader_, step);
+    if (g.ok())
+      grid = std::move(g).value();
+    else
+      fail(g.error());
+    return true;
   });
-  return slot.grid;
 }
 
 }  // namespace brickray::render

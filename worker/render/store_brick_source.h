@@ -37,8 +37,8 @@ class StoreBrickSource final : public BrickSource {
     lo = valueMin_;
     hi = valueMax_;
   }
-  double gridBuildSeconds() const override { return double(gridNanos_.load()) * 1e-9; }
-  int gridsBuilt() const override { return gridsBuilt_.load(); }
+  double gridBuildSeconds() const override { return grids_->seconds(); }
+  int gridsBuilt() const override { return grids_->built(); }
 
   // The first error met while loading bricks or grids (ok when none).
   Status error() const;
@@ -54,10 +54,6 @@ class StoreBrickSource final : public BrickSource {
     std::once_flag once;
     std::vector<uint8_t> decoded;  // empty after a failure
   };
-  struct GridSlot {
-    std::once_flag once;
-    MinMaxGrid grid;
-  };
   const std::vector<uint8_t>* chunk(int64_t t, const Vec3l& c);
   void fail(const Error& e);
 
@@ -70,9 +66,7 @@ class StoreBrickSource final : public BrickSource {
   std::mutex mutex_;
   std::map<std::pair<int64_t, int64_t>, std::unique_ptr<Brick>> bricks_;
   std::map<std::pair<int64_t, int64_t>, std::unique_ptr<Chunk>> chunks_;
-  std::vector<std::unique_ptr<GridSlot>> grids_;
-  std::atomic<int64_t> gridNanos_{0};
-  std::atomic<int> gridsBuilt_{0};
+  std::unique_ptr<GridCache> grids_;  // one per time step, made once the layout is known
   std::atomic<int64_t> chunksDecoded_{0};
   mutable std::mutex errorMutex_;
   std::optional<Error> error_;
