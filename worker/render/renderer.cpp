@@ -399,24 +399,7 @@ bool IsoTracer::walkLeaves(RayState& rs, const Vec3l& lo, const Vec3l& hi, doubl
       // Leap to where the ray leaves the inactive cube [idx − (k−1), idx + (k−1)], clipped to
       // this node's leaves.
       ++rs.stats->nodesSkipped;
-      double tb = kInf;
-      int ab = -1;
-      int64_t target = 0;
-      for (int a = 0; a < 3; ++a) {
-        if (!rs.moves[a]) continue;
-        const int64_t b = rs.step[a] > 0 ? std::min(idx[a] + k, hi[a]) : std::max(idx[a] - k + 1, lo[a]);
-        const double ta = planeT(a, b);
-        if (ta < tb) {
-          tb = ta;
-          ab = a;
-          target = rs.step[a] > 0 ? b : b - 1;
-        }
-      }
-      if (ab < 0 || tb >= t1) return false;
-      if (target < lo[ab] || target >= hi[ab]) return false;
-      t = std::max(t, tb);
-      const Vec3d q = rs.o + rs.d * t;
-      for (int a = 0; a < 3; ++a) idx[a] = a == ab ? target : startIndex(a, q[a], t);
+      if (!proximityLeap(rs, k, lo, hi, t1, idx, t, planeT, startIndex)) return false;
       for (int a = 0; a < 3; ++a) tn[a] = crossing(a);
       continue;
     }

@@ -511,24 +511,7 @@ void VolumeTracer::walkLeaves(const RayContext& rc, double sa, double sb, RayAcc
       const int k = leafDistance_[li];
       if (k >= 2) {
         ++stats.nodesSkipped;
-        double sbest = kInf;
-        int ab = -1;
-        int64_t target = 0;
-        for (int a = 0; a < 3; ++a) {
-          if (!rc.moves[a]) continue;
-          const int64_t b = rc.step[a] > 0 ? std::min(idx[a] + k, ld[a]) : std::max(idx[a] - k + 1, int64_t(0));
-          const double sp = planeS(a, b);
-          if (sp < sbest) {
-            sbest = sp;
-            ab = a;
-            target = rc.step[a] > 0 ? b : b - 1;
-          }
-        }
-        if (ab < 0 || sbest >= sb) return;
-        if (target < 0 || target >= ld[ab]) return;
-        s = std::max(s, sbest);
-        const Vec3d q = rc.o + rc.d * s;
-        for (int a = 0; a < 3; ++a) idx[a] = a == ab ? target : startIndex(a, q[a], s);
+        if (!proximityLeap(rc, k, Vec3l{0, 0, 0}, ld, sb, idx, s, planeS, startIndex)) return;
         for (int a = 0; a < 3; ++a) tn[a] = crossing(a);
         continue;
       }

@@ -46,6 +46,36 @@ inline bool clipToIndexBox(const Vec3d& o, const Vec3d& d, const Vec3l& cellDims
   return t0 < t1 && std::isfinite(t1);
 }
 
+// A proximity leap in a leaf walk over the leaves [lo, hi): from leaf idx at distance k ≥ 2 to
+// the nearest active leaf, to where the ray leaves the inactive cube [idx − (k−1), idx + (k−1)]
+// (clipped to [lo, hi)). planeT(a, i) is the ray parameter of leaf boundary i on axis a,
+// startIndex(a, pa, t) the leaf of position pa at t on the other axes. On return idx and t
+// are the leaf and parameter where the walk goes on; false when the ray leaves [lo, hi) or
+// reaches tEnd first. Crossings recomputed from idx are those of the plain leaf DDA.
+template <class State, class PlaneT, class StartIndex>
+inline bool proximityLeap(const State& rs, int k, const Vec3l& lo, const Vec3l& hi, double tEnd, Vec3l& idx,
+                          double& t, PlaneT&& planeT, StartIndex&& startIndex) {
+  double tb = kInf;
+  int ab = -1;
+  int64_t target = 0;
+  for (int a = 0; a < 3; ++a) {
+    if (!rs.moves[a]) continue;
+    const int64_t b = rs.step[a] > 0 ? std::min(idx[a] + k, hi[a]) : std::max(idx[a] - k + 1, lo[a]);
+    const double ta = planeT(a, b);
+    if (ta < tb) {
+      tb = ta;
+      ab = a;
+      target = rs.step[a] > 0 ? b : b - 1;
+    }
+  }
+  if (ab < 0 || tb >= tEnd) return false;
+  if (target < lo[ab] || target >= hi[ab]) return false;
+  t = std::max(t, tb);
+  const Vec3d q = rs.o + rs.d * t;
+  for (int a = 0; a < 3; ++a) idx[a] = a == ab ? target : startIndex(a, q[a], t);
+  return true;
+}
+
 // Per pixel (row-major, camera.width() x camera.height()), a lower bound of the ray parameter
 // at which the pixel's ray can meet a leaf flagged in `active` (level-0 flags of g): the least
 // depth of the flagged leaves whose projected box covers the pixel, +inf where none does.
