@@ -6,6 +6,7 @@
 #include <memory>
 
 #include "common/procedural.h"
+#include "tests/support/test_support.h"
 #include "worker/render/in_memory_brick_source.h"
 #include "worker/render/renderer.h"
 
@@ -18,14 +19,7 @@ struct Spheres {
   std::shared_ptr<const Volume> vol =
       std::make_shared<const Volume>(sampleOnUnitCube(sphereDistanceField({0, 0, 0}), 48));
   Scene scene() const {
-    Scene s;
-    s.camera.type = CameraDesc::Type::kOrthographic;
-    s.camera.eye = {0, 0, 3};
-    s.camera.lookAt = {0, 0, 0};
-    s.camera.up = {0, 1, 0};
-    s.camera.height = 2.0;
-    s.width = 41;
-    s.height = 41;
+    Scene s = test::orthographicView({0, 0, 3}, {0, 0, 0}, 2.0, 41);
     s.iso = {{0.8, {1.0f, 0.0f, 0.0f}}, {0.4, {0.0f, 0.0f, 1.0f}}};
     return s;
   }

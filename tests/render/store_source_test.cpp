@@ -64,6 +64,11 @@ void compareAllModes(std::shared_ptr<const Volume> vol, int64_t brick, const std
   }
   EXPECT_TRUE(fromStore.error().ok());
   EXPECT_EQ(fromStore.gridsBuilt(), 0) << "the ingested sidecar grid is used";
+  // Four frames, each brick assembled from up to 8 chunks: still every chunk decoded once.
+  const Vec3l& d = vol->info().dims;
+  const int64_t chunks = ((d.x + brick - 1) / brick) * ((d.y + brick - 1) / brick) * ((d.z + brick - 1) / brick);
+  EXPECT_GT(fromStore.chunksDecoded(), 0);
+  EXPECT_LE(fromStore.chunksDecoded(), chunks);
   // Without the sidecar the grid is computed from the chunks: the same frame.
   fs::remove_all(store + "/minmax");
   auto again = render::StoreBrickSource::open(store);

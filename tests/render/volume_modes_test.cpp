@@ -290,13 +290,7 @@ TEST(VolumeModes, EarlyTerminationErrorShrinksTowardsOneAndOneIsOff) {
 struct Spheres {
   std::shared_ptr<const Volume> vol = std::make_shared<const Volume>(sampleOnUnitCube(sphereDistanceField({0, 0, 0}), 49));  // a voxel at the centre
   Scene scene() const {
-    Scene s;
-    s.camera.type = CameraDesc::Type::kOrthographic;
-    s.camera.eye = {0, 0, 3};
-    s.camera.lookAt = {0, 0, 0};
-    s.camera.up = {0, 1, 0};
-    s.camera.height = 2.0;
-    s.width = s.height = 41;
+    Scene s = test::orthographicView({0, 0, 3}, {0, 0, 0}, 2.0, 41);
     s.shading = false;
     s.background[0] = s.background[1] = s.background[2] = 0.0f;
     return s;
@@ -431,14 +425,8 @@ namespace {
 // slice behind is lit through the volume behind it (nothing there) and absorbed in front.
 TEST(VolumeModes, SliceInDvrAndXrayInDepthOrder) {
   render::InMemoryBrickSource src(slabVolume());
-  Scene s;
+  Scene s = test::orthographicView({31.5, 31.5, 100}, {31.5, 31.5, 0}, 10.0, 4);
   s.mode = "dvr";
-  s.camera.type = CameraDesc::Type::kOrthographic;
-  s.camera.eye = {31.5, 31.5, 100};
-  s.camera.lookAt = {31.5, 31.5, 0};
-  s.camera.up = {0, 1, 0};
-  s.camera.height = 10;
-  s.width = s.height = 4;
   s.background[0] = s.background[1] = s.background[2] = s.background[3] = 0.0f;
   s.transferFunction.given = true;
   s.transferFunction.colors = {{0.0, {1.0f, 0.0f, 0.0f}}};  // red

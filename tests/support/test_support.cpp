@@ -50,4 +50,15 @@ Scene perspectiveView(const VolumeInfo& info, const std::string& mode, int size)
   return s;
 }
 
+Scene orthographicView(const Vec3d& eye, const Vec3d& lookAt, double height, int size) {
+  Scene s;
+  s.camera.type = CameraDesc::Type::kOrthographic;
+  s.camera.eye = eye;
+  s.camera.lookAt = lookAt;
+  s.camera.up = {0, 1, 0};
+  s.camera.height = height;
+  s.width = s.height = size;
+  return s;
+}
+
 }  // namespace brickray::test
