@@ -204,11 +204,12 @@ int runRender(const RenderArgs& a) {
     else
       std::printf("scene       slice");
     std::printf(", %zu slice(s), %d thread(s), tile %d\n", scene->slices.size(), threads, a.tile);
-    if (source.gridsBuilt() > 0) {
+    // The frame used a grid when it walked nodes; a store's sidecar grid is loaded, not built.
+    if (source.gridsBuilt() > 0 || s.nodesVisited > 0) {
       const MinMaxGrid& g = source.grid(scene->timestep);
       const double share = 100.0 * double(g.bytes()) / double(info.sourceBytesPerStep());
-      std::printf("built       min/max grid for time step %lld: %d level(s), %lld nodes, %zu bytes (%.3f%% of %lld voxel bytes)\n",
-                  (long long)scene->timestep, g.levelCount(), (long long)g.nodeCount(), g.bytes(), share,
+      std::printf("%s min/max grid for time step %lld: %d level(s), %lld nodes, %zu bytes (%.3f%% of %lld voxel bytes)\n",
+                  source.gridsBuilt() > 0 ? "built      " : "loaded     ", (long long)scene->timestep, g.levelCount(), (long long)g.nodeCount(), g.bytes(), share,
                   (long long)info.sourceBytesPerStep());
       for (int l = 0; l < g.levelCount(); ++l) {
         const Vec3l& d = g.levelDims(l);
