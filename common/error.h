@@ -44,6 +44,9 @@ inline Error dataLoss(std::string msg) { return {ErrorCode::kDataLoss, std::move
 inline Error outOfRange(std::string msg) { return {ErrorCode::kOutOfRange, std::move(msg)}; }
 inline Error unimplemented(std::string msg) { return {ErrorCode::kUnimplemented, std::move(msg)}; }
 inline Error internalError(std::string msg) { return {ErrorCode::kInternal, std::move(msg)}; }
+inline Error unavailable(std::string msg) { return {ErrorCode::kUnavailable, std::move(msg)}; }
+inline Error resourceExhausted(std::string msg) { return {ErrorCode::kResourceExhausted, std::move(msg)}; }
+inline Error failedPrecondition(std::string msg) { return {ErrorCode::kFailedPrecondition, std::move(msg)}; }
 
 struct Unit {};
 

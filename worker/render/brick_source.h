@@ -4,6 +4,11 @@
 // min/max grid's leaf size 8, so a leaf macrocell never straddles two bricks). A brick view
 // gives the (B+1)³ voxels its cells need (clamped at the volume's far faces), addressed with
 // strides, so an in-memory volume serves views into its own array and a cache serves slots.
+//
+// A view may hold a pin on a cache slot (the node's shared-memory cache): the slot cannot be
+// evicted while the view lives, and the pin is released when the view is destroyed or
+// replaced. Views therefore move but do not copy; the render core keeps one per ray at a time,
+// so a frame needs only a few pinned slots per thread however many bricks it touches.
 #pragma once
 
 #include <atomic>
@@ -13,20 +18,46 @@
 #include <mutex>
 #include <vector>
 
+#include "common/brick.h"
 #include "common/minmax_grid.h"
 #include "common/volume.h"
 
 namespace brickray::render {
 
-// Voxel types a brick can hold. Values of other source types, or scaled values, are held as
-// float32; integer types convert to float exactly, so every type yields the same pixels.
-enum class BrickType : uint8_t { kUInt8, kUInt16, kInt16, kFloat32 };
+class BrickSource;
 
 struct BrickView {
   const void* voxels = nullptr;   // voxel firstVoxel of the brick, of the source's brickType()
   int64_t strideY = 0;            // elements between voxels (i, j, k) and (i, j+1, k)
   int64_t strideZ = 0;            // elements between voxels (i, j, k) and (i, j, k+1)
   Vec3l firstVoxel{0, 0, 0};      // global index of voxels[0]
+  BrickSource* pinOwner = nullptr;  // set when the view holds a pin: released through it
+  int64_t pin = -1;
+
+  BrickView() = default;
+  BrickView(const BrickView&) = delete;
+  BrickView& operator=(const BrickView&) = delete;
+  BrickView(BrickView&& o) noexcept { take(o); }
+  BrickView& operator=(BrickView&& o) noexcept {
+    if (this != &o) {
+      release();
+      take(o);
+    }
+    return *this;
+  }
+  ~BrickView() { release(); }
+  inline void release();
+
+ private:
+  void take(BrickView& o) {
+    voxels = o.voxels;
+    strideY = o.strideY;
+    strideZ = o.strideZ;
+    firstVoxel = o.firstVoxel;
+    pinOwner = o.pinOwner;
+    pin = o.pin;
+    o.pinOwner = nullptr;
+  }
 };
 
 class BrickSource {
@@ -37,9 +68,12 @@ class BrickSource {
   virtual int64_t brickCells() const = 0;
   virtual BrickType brickType() const = 0;
 
-  // The voxels of brick b of time step t. Thread-safe. The view stays valid for the lifetime
-  // of the source (a cache-backed source keeps bricks pinned while a frame renders).
+  // The voxels of brick b of time step t. Thread-safe. The view stays valid while it lives
+  // (a cache-backed source pins the slot until the view releases it) and at most for the
+  // lifetime of the source.
   virtual BrickView brick(int64_t t, const Vec3l& b) = 0;
+  // Releases a pin a view of this source holds (sources without pins never set one).
+  virtual void unpin(int64_t /*pin*/) {}
 
   // The min/max grid of time step t, built (or loaded) on the first call. Thread-safe; later
   // calls are a cheap lookup.
@@ -53,6 +87,13 @@ class BrickSource {
   virtual double gridBuildSeconds() const = 0;
   virtual int gridsBuilt() const = 0;
 };
+
+inline void BrickView::release() {
+  if (pinOwner) {
+    pinOwner->unpin(pin);
+    pinOwner = nullptr;
+  }
+}
 
 // Per-time-step grids made once on first use (thread-safe), timed and counted, for BrickSource
 // implementations. make(t, grid) fills the grid and returns true when it built it (false when

@@ -1,7 +1,8 @@
 // A BrickSource over a Zarr v3 store (brickray's, or any (Z, Y, X) / (T, Z, Y, X) array with
 // cubic chunks of a power-of-two edge ≥ 8 and codecs bytes [+ zstd]), in process: a brick's
 // (B+1)³ voxels are assembled on first use from its chunk and the first voxel layer of its
-// neighbours; every chunk is decoded once. It keeps every brick it touched (the per-node
+// neighbours (common/brick.h, the same assembly as the DataServer's); every chunk is decoded
+// once, into its own brick. It keeps every brick it touched (the per-node
 // DataServer is the bounded, shared cache). Time step t's min/max grid comes from the store's
 // sidecar (minmax/tN.grid) when there is one, else it is computed from the chunks.
 //
@@ -18,6 +19,7 @@
 #include <optional>
 #include <vector>
 
+#include "common/brick.h"
 #include "common/error.h"
 #include "common/zarr_store.h"
 #include "worker/render/brick_source.h"
@@ -47,14 +49,12 @@ class StoreBrickSource final : public BrickSource {
  private:
   StoreBrickSource() = default;
   struct Brick {
-    std::once_flag once;
+    std::once_flag interior, ready;
+    bool failed = false;          // its chunk could not be read
     std::vector<uint8_t> voxels;  // (B+1)³ elements of type_
   };
-  struct Chunk {
-    std::once_flag once;
-    std::vector<uint8_t> decoded;  // empty after a failure
-  };
-  const std::vector<uint8_t>* chunk(int64_t t, const Vec3l& c);
+  Brick* get(int64_t key);
+  Brick* interior(int64_t t, const Vec3l& c);
   void fail(const Error& e);
 
   std::optional<zarr::ArrayReader> reader_;
@@ -64,8 +64,8 @@ class StoreBrickSource final : public BrickSource {
   BrickType type_ = BrickType::kFloat32;
   double valueMin_ = 0.0, valueMax_ = -1.0;
   std::mutex mutex_;
-  std::map<std::pair<int64_t, int64_t>, std::unique_ptr<Brick>> bricks_;
-  std::map<std::pair<int64_t, int64_t>, std::unique_ptr<Chunk>> chunks_;
+  std::optional<BrickAssembler> assembler_;
+  std::map<int64_t, std::unique_ptr<Brick>> bricks_;  // by BrickAssembler::key
   std::unique_ptr<GridCache> grids_;  // one per time step, made once the layout is known
   std::atomic<int64_t> chunksDecoded_{0};
   mutable std::mutex errorMutex_;
