@@ -24,6 +24,7 @@ endif()
 include(cmake/BrickrayDependencies.cmake)
 
 add_subdirectory(common)
+add_subdirectory(proto)
 add_subdirectory(dataserver)
 add_subdirectory(worker)
 

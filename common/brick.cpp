@@ -4,6 +4,9 @@
 
 #include <algorithm>
 #include <cstring>
+#include <filesystem>
+#include <fstream>
+#include <iterator>
 #include <limits>
 
 namespace brickray {
@@ -87,6 +90,25 @@ Result<StoreVolume> describeStore(const zarr::ArrayMeta& meta, const std::string
   }
   if (s.info.axes.determinant() == 0.0) return invalidArgument(path + "/zarr.json: attributes.brickray.axes are degenerate");
   return s;
+}
+
+std::string storeGridPath(const std::string& store, int64_t t) {
+  return (std::filesystem::path(store) / "minmax" / ("t" + std::to_string(t) + ".grid")).string();
+}
+
+Result<MinMaxGrid> storeGrid(const zarr::ArrayReader& reader, const StoreVolume& volume, int64_t t, bool& computed) {
+  const std::string side = storeGridPath(reader.path(), t);
+  std::error_code ec;
+  computed = false;
+  if (std::filesystem::exists(side, ec)) {
+    std::ifstream f(side, std::ios::binary);
+    std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+    auto g = MinMaxGrid::deserialize(bytes, side);
+    const Vec3l& d = volume.info.dims;
+    if (g.ok() && g->cellDims() == Vec3l{d.x - 1, d.y - 1, d.z - 1}) return g;
+  }
+  computed = true;
+  return zarr::computeGrid(reader, t);
 }
 
 BrickAssembler::BrickAssembler(const zarr::ArrayMeta& meta, const StoreVolume& v)

@@ -42,6 +42,12 @@ struct StoreVolume {
 };
 Result<StoreVolume> describeStore(const zarr::ArrayMeta& meta, const std::string& path);
 
+// The store's sidecar min/max grid of time step t: STORE/minmax/tN.grid.
+std::string storeGridPath(const std::string& store, int64_t t);
+// Time step t's grid: the sidecar when it exists and matches the volume, else computed from
+// the chunks (computed is set then).
+Result<MinMaxGrid> storeGrid(const zarr::ArrayReader& reader, const StoreVolume& volume, int64_t t, bool& computed);
+
 class BrickAssembler {
  public:
   BrickAssembler(const zarr::ArrayMeta& meta, const StoreVolume& volume);

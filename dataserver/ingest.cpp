@@ -1,5 +1,7 @@
 #include "dataserver/ingest.h"
 
+#include "common/brick.h"
+
 #include <nlohmann/json.hpp>
 #include <tbb/parallel_for.h>
 
@@ -164,14 +166,10 @@ Status writeGrid(const std::string& store, int64_t t, const MinMaxGrid& g) {
   std::filesystem::create_directories(std::filesystem::path(store) / "minmax", ec);
   if (ec) return dataLoss("cannot create '" + store + "/minmax': " + ec.message());
   const auto bytes = g.serialize();
-  return zarr::writeFileAtomically(gridPath(store, t), bytes.data(), bytes.size());
+  return zarr::writeFileAtomically(storeGridPath(store, t), bytes.data(), bytes.size());
 }
 
 }  // namespace
-
-std::string gridPath(const std::string& store, int64_t t) {
-  return (std::filesystem::path(store) / "minmax" / ("t" + std::to_string(t) + ".grid")).string();
-}
 
 std::unique_ptr<SlabSource> volumeSource(std::shared_ptr<const Volume> volume) {
   return std::make_unique<VolumeSlabs>(std::move(volume));

@@ -11,7 +11,7 @@
 // type; attributes "brickray": {"spacing", "origin", "axes" (columns: world step per index
 // i, j, k), "valueRange": [[min, max] per time step, finite values], "sources"}. Beside the
 // chunks, STORE/minmax/tN.grid holds time step N's multi-level min/max grid (the binary form
-// of MinMaxGrid::serialize()), computed while the slabs stream by.
+// of MinMaxGrid::serialize(), at storeGridPath()), computed while the slabs stream by.
 #pragma once
 
 #include <functional>
@@ -70,9 +70,6 @@ struct Summary {
 // Writes the inputs (their time steps one after another) to a new store at `path`. All inputs
 // must agree in dims and type. Errors name the input or the store.
 Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string& path, const Options& options);
-
-// The sidecar file of time step t.
-std::string gridPath(const std::string& store, int64_t t);
 
 // Computes the min/max grid sidecar of every time step of a Zarr v3 array written by any tool
 // (bytes [+ zstd] codecs, 3D (Z, Y, X) or 4D (T, Z, Y, X)), reading one chunk row at a time.

@@ -1,6 +1,7 @@
 // Ingest into the Zarr store: every value back bit for bit (3D, 4D, several inputs, edge
 // chunks, the source type kept), the attributes, procedural inputs streamed, and failures:
 // an interrupted ingest leaves no zarr.json, mismatched inputs and bad options are named.
+#include "common/brick.h"
 #include "dataserver/ingest.h"
 
 #include <gtest/gtest.h>
@@ -218,8 +219,8 @@ TEST(IngestTest, GridSidecarsEqualTheInMemoryGridAndIndexRecomputesThem) {
   std::vector<std::vector<uint8_t>> expected;
   for (int64_t t = 0; t < 2; ++t) {
     expected.push_back(MinMaxGrid::build(vol->step(t).data(), vol->info().dims).serialize());
-    std::ifstream f(gridPath(path, t), std::ios::binary);
-    ASSERT_TRUE(f) << gridPath(path, t);
+    std::ifstream f(storeGridPath(path, t), std::ios::binary);
+    ASSERT_TRUE(f) << storeGridPath(path, t);
     std::vector<uint8_t> got((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
     EXPECT_EQ(got, expected.back()) << "time step " << t;
   }
@@ -230,7 +231,7 @@ TEST(IngestTest, GridSidecarsEqualTheInMemoryGridAndIndexRecomputesThem) {
   EXPECT_EQ(*n, 2);
   EXPECT_EQ(calls, 2 * 2);  // 13 slices in chunks of 8: 2 chunk rows per time step
   for (int64_t t = 0; t < 2; ++t) {
-    std::ifstream f(gridPath(path, t), std::ios::binary);
+    std::ifstream f(storeGridPath(path, t), std::ios::binary);
     std::vector<uint8_t> got((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
     EXPECT_EQ(got, expected[size_t(t)]) << "index, time step " << t;
   }

@@ -26,6 +26,7 @@
 #include "dataserver/ingest.h"
 #include "dataserver/tiff_source.h"
 #include "dataserver/vdb_source.h"
+#include "worker/node/dataserver_brick_source.h"
 #include "worker/render/in_memory_brick_source.h"
 #include "worker/render/store_brick_source.h"
 #include "worker/render/renderer.h"
@@ -58,12 +59,6 @@ Result<std::unique_ptr<render::BrickSource>> openSource(const Scene& scene) {
       new render::InMemoryBrickSource(std::make_shared<const Volume>(std::move(volume).value())));
 }
 
-// A store-backed source reports unreadable chunks after the frame (brick() cannot).
-Status sourceError(render::BrickSource& s) {
-  if (auto* store = dynamic_cast<render::StoreBrickSource*>(&s)) return store->error();
-  return okStatus();
-}
-
 struct RenderArgs {
   std::string scene;
   std::string png;
@@ -74,6 +69,7 @@ struct RenderArgs {
   bool noHierarchy = false;
   int repeat = 1;
   int orbit = 0;
+  std::string dataserver;  // Unix socket of the node's DataServer: read the volume through it
 };
 
 // Frame i of an orbit of n: the eye turned about the axis through lookAt along up by 2πi/n
@@ -109,9 +105,24 @@ int runRender(const RenderArgs& a) {
   const double tScene = secondsSince(tStart);
 
   const auto tLoad0 = Clock::now();
-  auto opened = openSource(*scene);
+  Result<std::unique_ptr<render::BrickSource>> opened = Error{};
+  worker::DataServerBrickSource* node = nullptr;
+  if (!a.dataserver.empty()) {
+    auto ds = worker::DataServerBrickSource::connect(a.dataserver);
+    if (!ds) return fail(ds.error());
+    node = ds->get();
+    opened = std::unique_ptr<render::BrickSource>(std::move(ds).value());
+  } else {
+    opened = openSource(*scene);
+  }
   if (!opened) return fail(opened.error());
   render::BrickSource& source = **opened;
+  // The DataServer's counters (hits, misses, loads, traffic) for this run.
+  auto printNodeStats = [&] {
+    if (!node) return;
+    auto st = node->client().stats();
+    if (st) std::printf("dataserver  %s\n", dataserver::formatStats(*st).c_str());
+  };
   const double tLoad = secondsSince(tLoad0);
   const VolumeInfo& info = source.info();
   render::TraversalCache cache;  // frames of one scene share the iso-derived traversal data
@@ -137,7 +148,7 @@ int runRender(const RenderArgs& a) {
       view.camera = orbitCamera(scene->camera, i, a.orbit);
       arena.execute([&] { frame = render::renderFrame(view, source, fopt); });
       if (!frame) return fail(frame.error());
-      if (auto st = sourceError(source); !st) return fail(st.error());
+      if (auto st = source.error(); !st) return fail(st.error());
       ms.push_back(frame->renderSeconds * 1e3);
       const std::string out = framePath(a.png, i);
       if (auto st = writePng(frame->image, out); !st) return fail(st.error());
@@ -150,11 +161,12 @@ int runRender(const RenderArgs& a) {
     std::printf("median %.3f\n", ms[ms.size() / 2]);
     std::printf("wrote %d frames %s .. %s (%dx%d, %d thread(s))\n", a.orbit, framePath(a.png, 0).c_str(),
                 framePath(a.png, a.orbit - 1).c_str(), scene->width, scene->height, threads);
+    if (a.stats) printNodeStats();
     return 0;
   }
   arena.execute([&] { frame = render::renderFrame(*scene, source, fopt); });
   if (!frame) return fail(frame.error());
-  if (auto st = sourceError(source); !st) return fail(st.error());
+  if (auto st = source.error(); !st) return fail(st.error());
   // --repeat: the same frame again (grid already built) for a steadier trace time.
   std::vector<double> traceTimes{frame->renderSeconds - source.gridBuildSeconds()};
   for (int i = 1; i < a.repeat; ++i) {
@@ -252,6 +264,7 @@ int runRender(const RenderArgs& a) {
         std::printf("            %.1f M samples/s (%.1f M samples/s per thread)\n",
                     double(s.samplesTaken) / traceMedian * 1e-6, double(s.samplesTaken) / traceMedian * 1e-6 / threads);
     }
+    printNodeStats();
   }
   return 0;
 }
@@ -417,6 +430,9 @@ int main(int argc, char** argv) {
                      "Render N frames orbiting lookAt about the up axis (after one untimed warm-up frame); "
                      "-o OUT.png becomes OUT_000.png ... (or a printf pattern); prints 'frame I MS' and 'median MS'")
       ->check(CLI::Range(1, 100000));
+  render->add_option("--dataserver", ra.dataserver,
+                     "Read the volume through the node's DataServer listening on this Unix socket (its store, "
+                     "not volume.path; bricks from its shared-memory cache)");
 
   std::string tfScene;
   CLI::App* tfCmd = app.add_subcommand("tf", "Print a scene's transfer function, resolved against its volume, as JSON");

@@ -13,7 +13,9 @@
 
 #include <atomic>
 #include <chrono>
+#include <algorithm>
 #include <cstdint>
+#include <limits>
 #include <memory>
 #include <mutex>
 #include <vector>
@@ -83,10 +85,32 @@ class BrickSource {
   // the default span of colour maps, the same for every time step.
   virtual void valueRange(double& lo, double& hi) const = 0;
 
+  // The first error met while loading bricks or grids (ok when none). brick() cannot fail:
+  // a brick that could not be loaded is served as NaN (float) or 0 (integer) voxels, so
+  // callers check this after a frame (the CLI fails the render with it).
+  virtual Status error() const { return okStatus(); }
+
   // Seconds spent building grids so far, and how many were built (for --stats).
   virtual double gridBuildSeconds() const = 0;
   virtual int gridsBuilt() const = 0;
 };
+
+// The finite value range over every time step's grid (for stores without recorded ranges).
+inline void valueRangeFromGrids(BrickSource& s, double& lo, double& hi) {
+  lo = std::numeric_limits<double>::infinity();
+  hi = -lo;
+  for (int64_t t = 0; t < s.info().timesteps; ++t) {
+    const MinMaxGrid& g = s.grid(t);
+    if (g.valueMin() <= g.valueMax()) {
+      lo = std::min(lo, double(g.valueMin()));
+      hi = std::max(hi, double(g.valueMax()));
+    }
+  }
+  if (!(lo <= hi)) {
+    lo = 0.0;
+    hi = -1.0;
+  }
+}
 
 inline void BrickView::release() {
   if (pinOwner) {

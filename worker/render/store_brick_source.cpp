@@ -2,14 +2,9 @@
 
 #include <cmath>
 #include <cstring>
-#include <filesystem>
-#include <fstream>
-#include <iterator>
 #include <limits>
 
 namespace brickray::render {
-
-namespace fs = std::filesystem;
 
 Result<std::unique_ptr<StoreBrickSource>> StoreBrickSource::open(const std::string& path) {
   auto reader = zarr::ArrayReader::open(path);
@@ -17,6 +12,7 @@ Result<std::unique_ptr<StoreBrickSource>> StoreBrickSource::open(const std::stri
   auto vol = describeStore(reader->meta(), path);
   if (!vol) return vol.error();
   std::unique_ptr<StoreBrickSource> s(new StoreBrickSource());
+  s->volume_ = *vol;
   s->layout_ = vol->layout;
   s->brick_ = vol->brick;
   s->type_ = vol->type;
@@ -27,19 +23,8 @@ Result<std::unique_ptr<StoreBrickSource>> StoreBrickSource::open(const std::stri
   s->reader_.emplace(std::move(reader).value());
   s->grids_ = std::make_unique<GridCache>(vol->layout.timesteps);
   if (!vol->haveRange) {  // another tool's store: the range from every time step's grid
-    double lo = std::numeric_limits<double>::infinity(), hi = -lo;
-    for (int64_t t = 0; t < vol->layout.timesteps; ++t) {
-      const MinMaxGrid& g = s->grid(t);
-      if (g.valueMin() <= g.valueMax()) {
-        lo = std::min(lo, double(g.valueMin()));
-        hi = std::max(hi, double(g.valueMax()));
-      }
-    }
+    valueRangeFromGrids(*s, s->valueMin_, s->valueMax_);
     if (auto st = s->error(); !st) return st.error();
-    if (lo <= hi) {
-      s->valueMin_ = lo;
-      s->valueMax_ = hi;
-    }
   }
   return s;
 }
@@ -107,24 +92,13 @@ BrickView StoreBrickSource::brick(int64_t t, const Vec3l& b) {
 
 const MinMaxGrid& StoreBrickSource::grid(int64_t t) {
   return grids_->get(t, [&](int64_t step, MinMaxGrid& grid) {
-    const std::string side = (fs::path(info_.sourcePath) / "minmax" / ("t" + std::to_string(step) + ".grid")).string();
-    std::error_code ec;
-    if (fs::exists(side, ec)) {
-      std::ifstream f(side, std::ios::binary);
-      std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
-      auto g = MinMaxGrid::deserialize(bytes, side);
-      const Vec3l cells{info_.dims.x - 1, info_.dims.y - 1, info_.dims.z - 1};
-      if (g.ok() && g->cellDims() == cells) {
-        grid = std::move(g).value();
-        return false;  // loaded, not built
-      }
-    }
-    auto g = zarr::computeGrid(*reader_, step);
+    bool computed = false;
+    auto g = storeGrid(*reader_, volume_, step, computed);
     if (g.ok())
       grid = std::move(g).value();
     else
       fail(g.error());
-    return true;
+    return computed;
   });
 }
 

@@ -42,8 +42,7 @@ class StoreBrickSource final : public BrickSource {
   double gridBuildSeconds() const override { return grids_->seconds(); }
   int gridsBuilt() const override { return grids_->built(); }
 
-  // The first error met while loading bricks or grids (ok when none).
-  Status error() const;
+  Status error() const override;
   int64_t chunksDecoded() const { return chunksDecoded_.load(); }
 
  private:
@@ -58,6 +57,7 @@ class StoreBrickSource final : public BrickSource {
   void fail(const Error& e);
 
   std::optional<zarr::ArrayReader> reader_;
+  StoreVolume volume_;
   zarr::VolumeLayout layout_;
   VolumeInfo info_;
   int64_t brick_ = 32;

@@ -1,0 +1,99 @@
+#include "dataserver/cache_client.h"
+
+#include <grpcpp/grpcpp.h>
+
+#include "dataserver.grpc.pb.h"
+
+#include <unistd.h>
+
+#include <thread>
+
+#include "dataserver/rpc_service.h"
+#include "proto/grpc_util.h"
+
+namespace brickray::dataserver {
+
+namespace pb = brickray::v1;
+
+struct CacheClient::Rpc {
+  std::string address;
+  std::unique_ptr<pb::DataServer::Stub> stub;
+  grpc::ClientContext attachContext;
+  std::unique_ptr<grpc::ClientReaderWriter<pb::AttachRequest, pb::AttachReply>> attach;
+};
+
+CacheClient::CacheClient() : rpc_(std::make_unique<Rpc>()) {}
+
+CacheClient::~CacheClient() {
+  if (rpc_ && rpc_->attach) {
+    rpc_->attach->WritesDone();
+    pb::AttachReply ignored;
+    while (rpc_->attach->Read(&ignored)) {
+    }
+    rpc_->attach->Finish();
+  }
+}
+
+Result<std::unique_ptr<CacheClient>> CacheClient::connect(const std::string& socket, std::chrono::milliseconds wait) {
+  std::unique_ptr<CacheClient> c(new CacheClient());
+  c->rpc_->address = "unix:" + socket;
+  auto channel = makeChannel(c->rpc_->address);
+  if (!channel->WaitForConnected(std::chrono::system_clock::now() + wait))
+    return unavailable("DataServer at " + c->rpc_->address + ": not reachable within " +
+                       std::to_string(wait.count()) + " ms (is brickray-dataserver running with --socket " + socket +
+                       "?)");
+  c->rpc_->stub = pb::DataServer::NewStub(channel);
+  c->rpc_->attach = c->rpc_->stub->Attach(&c->rpc_->attachContext);
+  pb::AttachRequest req;
+  req.set_pid(int32_t(getpid()));
+  pb::AttachReply reply;
+  if (!c->rpc_->attach->Write(req) || !c->rpc_->attach->Read(&reply)) {
+    const grpc::Status st = c->rpc_->attach->Finish();
+    c->rpc_->attach.reset();
+    return fromGrpc(st, "DataServer at " + c->rpc_->address + ": attach");
+  }
+  auto seg = Segment::attach(reply.segment());
+  if (!seg) return seg.error();
+  c->segment_ = std::move(seg).value();
+  c->client_ = uint32_t(reply.client());
+  c->storePath_ = reply.store_path();
+  c->metaJson_ = reply.store_meta_json();
+  c->node_ = reply.node();
+  c->nodes_ = reply.nodes();
+  return c;
+}
+
+Result<int32_t> CacheClient::acquire(int64_t key) {
+  if (key >= 0 && key < segment_.keys()) {
+    const int32_t s = segment_.pinIfReady(key, client_);
+    if (s >= 0) {
+      segment_.client(client_).hits.fetch_add(1, std::memory_order_relaxed);
+      return s;
+    }
+  }
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(120));
+  pb::AcquireRequest req;
+  req.set_client(int32_t(client_));
+  req.set_key(key);
+  pb::AcquireReply reply;
+  const grpc::Status st = rpc_->stub->Acquire(&ctx, req, &reply);
+  if (!st.ok()) return fromGrpc(st, "DataServer at " + rpc_->address);
+  return reply.slot();
+}
+
+Result<std::vector<uint8_t>> CacheClient::grid(int64_t t, bool& computed) {
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(600));
+  pb::GridRequest req;
+  req.set_timestep(t);
+  pb::GridReply reply;
+  const grpc::Status st = rpc_->stub->GetGrid(&ctx, req, &reply);
+  if (!st.ok()) return fromGrpc(st, "DataServer at " + rpc_->address + ": grid of time step " + std::to_string(t));
+  computed = reply.computed();
+  return std::vector<uint8_t>(reply.grid().begin(), reply.grid().end());
+}
+
+Result<DataServerStats> CacheClient::stats() { return fetchStats(rpc_->address); }
+
+}  // namespace brickray::dataserver

@@ -1,0 +1,52 @@
+// A worker process's handle on its node's DataServer: attaches over the Unix-domain socket,
+// maps the shared-memory segment, and pins bricks (a hit is a few atomic operations in
+// shared memory; a miss is one Acquire call, waited on). No gRPC types in this header.
+//
+// Thread safety: acquire/release/grid/stats may be called from any thread.
+#pragma once
+
+#include <chrono>
+#include <cstdint>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "common/error.h"
+#include "dataserver/shm_segment.h"
+#include "dataserver/stats.h"
+
+namespace brickray::dataserver {
+
+class CacheClient {
+ public:
+  // Connects to the DataServer listening on `socket`, retrying until `wait` has passed.
+  static Result<std::unique_ptr<CacheClient>> connect(const std::string& socket,
+                                                      std::chrono::milliseconds wait = std::chrono::seconds(10));
+  ~CacheClient();  // detaches: the server releases any pin still held
+
+  const Segment& segment() const { return segment_; }
+  uint32_t client() const { return client_; }
+  const std::string& storePath() const { return storePath_; }
+  const std::string& metaJson() const { return metaJson_; }
+  int node() const { return node_; }
+  int nodes() const { return nodes_; }
+
+  // Pins chunk `key` ready in its slot and returns the slot; release it with release().
+  Result<int32_t> acquire(int64_t key);
+  void release(int32_t slot) const { segment_.unpin(slot, client_); }
+  const uint8_t* data(int32_t slot) const { return segment_.data(uint32_t(slot)); }
+
+  Result<std::vector<uint8_t>> grid(int64_t t, bool& computed);
+  Result<DataServerStats> stats();
+
+ private:
+  struct Rpc;
+  CacheClient();
+  std::unique_ptr<Rpc> rpc_;
+  Segment segment_;
+  uint32_t client_ = 0;
+  std::string storePath_, metaJson_;
+  int node_ = 0, nodes_ = 1;
+};
+
+}  // namespace brickray::dataserver

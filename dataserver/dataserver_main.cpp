@@ -1,0 +1,133 @@
+// brickray-dataserver: the per-node shared-memory brick cache and peer chunk service.
+#include <CLI/CLI.hpp>
+
+#include <signal.h>
+#include <unistd.h>
+
+#include <cctype>
+#include <cstdio>
+#include <string>
+#include <vector>
+
+#include "dataserver/rpc_service.h"
+
+namespace {
+
+using namespace brickray;
+using namespace brickray::dataserver;
+
+// "268435456", "256M", "1.5G", "64KiB": bytes.
+bool parseBytes(const std::string& text, uint64_t& out) {
+  size_t pos = 0;
+  double v = 0;
+  try {
+    v = std::stod(text, &pos);
+  } catch (...) {
+    return false;
+  }
+  std::string unit = text.substr(pos);
+  for (auto& ch : unit) ch = char(std::toupper(static_cast<unsigned char>(ch)));
+  double scale = 1;
+  if (unit.empty() || unit == "B")
+    scale = 1;
+  else if (unit == "K" || unit == "KB" || unit == "KIB")
+    scale = 1024.0;
+  else if (unit == "M" || unit == "MB" || unit == "MIB")
+    scale = 1024.0 * 1024;
+  else if (unit == "G" || unit == "GB" || unit == "GIB")
+    scale = 1024.0 * 1024 * 1024;
+  else
+    return false;
+  if (!(v > 0)) return false;
+  out = uint64_t(v * scale);
+  return true;
+}
+
+std::vector<std::string> splitList(const std::string& s) {
+  std::vector<std::string> out;
+  size_t start = 0;
+  while (start <= s.size()) {
+    const size_t end = s.find(',', start);
+    const std::string item = s.substr(start, end == std::string::npos ? std::string::npos : end - start);
+    if (!item.empty()) out.push_back(item);
+    if (end == std::string::npos) break;
+    start = end + 1;
+  }
+  return out;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{
+      "brickray-dataserver: the node's shared-memory brick cache. Worker processes of the node attach over the Unix "
+      "socket and read bricks from shared memory; a missing brick is loaded once, from the store when this node owns "
+      "it, else from its owner's DataServer (--fetch peer), or always from the store (--fetch store)."};
+  std::string store, socket, listen, peers, fetch = "peer", shmName, cacheText = "1G", chunkCacheText;
+  int node = 0, nodes = 1;
+  app.add_option("--store", store, "Zarr v3 store folder (brickray ingest output, or any array brickray index accepts)")
+      ->required();
+  app.add_option("--socket", socket, "Unix-domain socket for the node's workers")->required();
+  app.add_option("--cache-bytes", cacheText, "Shared-memory brick cache size (bytes, or with K/M/G)")
+      ->capture_default_str();
+  app.add_option("--chunk-cache-bytes", chunkCacheText,
+                 "Cache of stored (compressed) chunk bytes in process memory (default: a quarter of --cache-bytes)");
+  app.add_option("--listen", listen, "host:port for peer DataServers (port 0: ephemeral, printed)");
+  app.add_option("--node", node, "This node's index")->capture_default_str();
+  app.add_option("--nodes", nodes, "Number of DataServers (nodes) in the cluster")->capture_default_str();
+  app.add_option("--peers", peers, "Comma-separated host:port of every node's DataServer, in node order");
+  app.add_option("--fetch", fetch, "Where non-owned chunks come from: peer (their owner's DataServer) or store")
+      ->check(CLI::IsMember({"peer", "store"}))
+      ->capture_default_str();
+  app.add_option("--shm-name", shmName, "POSIX shared-memory object name (default /brickray-ds-PID-NODE)");
+  CLI11_PARSE(app, argc, argv);
+
+  DataServerOptions options;
+  options.store = store;
+  if (!parseBytes(cacheText, options.cacheBytes)) {
+    std::fprintf(stderr, "error: --cache-bytes '%s' is not a size (e.g. 268435456, 256M, 2G)\n", cacheText.c_str());
+    return 2;
+  }
+  if (!chunkCacheText.empty() && !parseBytes(chunkCacheText, options.chunkCacheBytes)) {
+    std::fprintf(stderr, "error: --chunk-cache-bytes '%s' is not a size\n", chunkCacheText.c_str());
+    return 2;
+  }
+  options.node = node;
+  options.nodes = nodes;
+  options.fetch = fetch == "store" ? FetchMode::kStore : FetchMode::kPeer;
+  options.shmName = shmName;
+  ServeOptions serve;
+  serve.socket = socket;
+  serve.listen = listen;
+  serve.peers = splitList(peers);
+
+  // Termination signals are taken by sigwait below, in this thread, after the server is up.
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+
+  auto server = startDataServer(options, serve);
+  if (!server) {
+    std::fprintf(stderr, "error: %s\n", server.error().message.c_str());
+    return 1;
+  }
+  DataServerCore& core = (*server)->core();
+  const auto& h = core.segment().header();
+  std::printf("dataserver node %d/%d ready: store %s, %llu slots of %llu bytes (shm %s), socket %s", node, nodes,
+              store.c_str(), (unsigned long long)h.slots, (unsigned long long)h.slotBytes, core.segment().name().c_str(),
+              socket.c_str());
+  if (!listen.empty()) std::printf(", tcp port %d", (*server)->tcpPort());
+  std::printf(", fetch %s\n", fetch.c_str());
+  std::fflush(stdout);
+
+  int sig = 0;
+  sigwait(&signals, &sig);
+  std::printf("dataserver node %d: %s, stopping\n", node, sig == SIGINT ? "SIGINT" : "SIGTERM");
+  (*server)->shutdown();
+  const DataServerStats stats = core.stats();
+  std::printf("%s\n", formatStats(stats).c_str());
+  std::fflush(stdout);
+  return 0;
+}

@@ -1,0 +1,219 @@
+#include "dataserver/slot_table.h"
+
+#include <thread>
+
+namespace brickray::dataserver {
+
+SlotTable::SlotTable(const Segment& segment, ChunkLoader& loader, std::chrono::milliseconds pinWait)
+    : segment_(segment), loader_(loader), pinWait_(pinWait) {}
+
+Result<uint32_t> SlotTable::attach(int32_t pid) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  for (uint32_t c = 1; c < kMaxClients; ++c) {
+    ClientEntry& e = segment_.client(c);
+    if (e.pid.load() == 0) {
+      e.hits.store(0);
+      e.pid.store(pid == 0 ? -1 : pid);
+      ++stats_.clients;
+      return c;
+    }
+  }
+  return resourceExhausted("the DataServer serves at most " + std::to_string(kMaxClients - 1) +
+                           " attached worker processes");
+}
+
+void SlotTable::detach(uint32_t client) {
+  if (client == 0 || client >= kMaxClients) return;
+  std::lock_guard<std::mutex> lock(mutex_);
+  ClientEntry& e = segment_.client(client);
+  if (e.pid.load() == 0) return;
+  for (uint32_t s = 0; s < segment_.slots(); ++s) stats_.reclaimedPins += segment_.slot(s).pins[client].exchange(0);
+  stats_.hits += e.hits.exchange(0);
+  e.pid.store(0);
+  --stats_.clients;
+  changed_.notify_all();
+}
+
+SlotStats SlotTable::stats() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  SlotStats s = stats_;
+  for (uint32_t c = 1; c < kMaxClients; ++c)
+    if (segment_.client(c).pid.load() != 0) s.hits += segment_.client(c).hits.load(std::memory_order_relaxed);
+  s.slotsUsed = used_;
+  return s;
+}
+
+bool SlotTable::unpinned(uint32_t s) const {
+  const SlotHeader& h = segment_.slot(s);
+  for (uint32_t c = 0; c < kMaxClients; ++c)
+    if (h.pins[c].load(std::memory_order_seq_cst) != 0) return false;
+  return true;
+}
+
+// Dekker's pattern with pinIfReady (shm_segment.h): state first, then the pins.
+bool SlotTable::tryEvict(uint32_t s) {
+  SlotHeader& h = segment_.slot(s);
+  uint32_t st = h.state.load();
+  if (st != kReady && st != kDecoded) return false;
+  if (!h.state.compare_exchange_strong(st, kEvicting, std::memory_order_seq_cst)) return false;
+  if (!unpinned(s)) {
+    h.state.store(st, std::memory_order_seq_cst);
+    return false;
+  }
+  segment_.directory(h.key.load()).store(-1, std::memory_order_release);
+  h.key.store(-1);
+  ++stats_.evictions;
+  return true;
+}
+
+Result<int32_t> SlotTable::allocate(std::unique_lock<std::mutex>& lock) {
+  const uint32_t n = segment_.slots();
+  const auto deadline = std::chrono::steady_clock::now() + pinWait_;
+  for (;;) {
+    // Two sweeps: the first clears reference bits, the second finds what they protected.
+    for (uint32_t i = 0; i < 2 * n; ++i) {
+      const uint32_t s = hand_;
+      hand_ = (hand_ + 1) % n;
+      SlotHeader& h = segment_.slot(s);
+      const uint32_t st = h.state.load();
+      if (st == kFree) {
+        h.state.store(kEvicting);  // reserved until the caller sets it loading
+        ++used_;
+        return int32_t(s);
+      }
+      if (st != kReady && st != kDecoded) continue;
+      if (h.referenced.exchange(0, std::memory_order_relaxed)) continue;
+      if (tryEvict(s)) return int32_t(s);
+    }
+    // Every slot is pinned or busy. Clients release pins in shared memory without telling the
+    // server, so poll until the deadline.
+    if (std::chrono::steady_clock::now() >= deadline)
+      return resourceExhausted("all " + std::to_string(n) + " slots of the brick cache are pinned or loading; "
+                               "raise --cache-bytes (a frame needs a few slots per render thread)");
+    changed_.wait_for(lock, std::chrono::milliseconds(1));
+  }
+}
+
+Result<int32_t> SlotTable::ensureDecoded(int64_t key, std::unique_lock<std::mutex>& lock) {
+  for (;;) {
+    const int32_t s = segment_.directory(key).load();
+    if (s >= 0) {
+      SlotHeader& h = segment_.slot(uint32_t(s));
+      const uint32_t st = h.state.load();
+      if (st == kDecoded || st == kFinishing || st == kReady) {
+        h.pins[0].fetch_add(1);
+        h.referenced.store(1, std::memory_order_relaxed);
+        return s;
+      }
+      changed_.wait(lock);  // loading
+      continue;
+    }
+    auto slot = allocate(lock);
+    if (!slot) return slot.error();
+    SlotHeader& h = segment_.slot(uint32_t(*slot));
+    h.pins[0].fetch_add(1);
+    h.key.store(key);
+    h.state.store(kLoading);
+    h.referenced.store(1, std::memory_order_relaxed);
+    segment_.directory(key).store(*slot, std::memory_order_release);
+    lock.unlock();
+    Status st = loader_.loadInterior(key, segment_.data(uint32_t(*slot)));
+    lock.lock();
+    if (!st) {
+      segment_.directory(key).store(-1);
+      h.key.store(-1);
+      h.state.store(kFree);
+      --used_;
+      serverUnpin(*slot);
+      ++stats_.failedLoads;
+      changed_.notify_all();
+      return st.error();
+    }
+    h.state.store(kDecoded);
+    ++stats_.loads;
+    changed_.notify_all();
+    return *slot;
+  }
+}
+
+Result<int32_t> SlotTable::acquire(int64_t key, uint32_t client) {
+  if (key < 0 || key >= segment_.keys())
+    return outOfRange("brick key " + std::to_string(key) + " is outside the dataset (0 … " +
+                      std::to_string(segment_.keys() - 1) + ")");
+  if (client == 0 || client >= kMaxClients || segment_.client(client).pid.load() == 0)
+    return notFound("client " + std::to_string(client) + " is not attached");
+  std::unique_lock<std::mutex> lock(mutex_);
+  ++stats_.misses;
+  bool prefetched = false;
+  for (;;) {
+    const int32_t s = segment_.directory(key).load();
+    if (s >= 0) {
+      SlotHeader& h = segment_.slot(uint32_t(s));
+      const uint32_t st = h.state.load();
+      if (st == kReady) {
+        h.pins[client].fetch_add(1);
+        h.referenced.store(1, std::memory_order_relaxed);
+        return s;
+      }
+      if (st == kDecoded) {
+        // Step 2, by this thread: pin the brick and its neighbours, copy the far layer.
+        h.state.store(kFinishing);
+        h.pins[0].fetch_add(1);
+        int64_t nk[7];
+        const int n = loader_.neighbours(key, nk);
+        int32_t ns[7];
+        int got = 0;
+        Status neighboursOk = okStatus();
+        for (; got < n; ++got) {
+          auto r = ensureDecoded(nk[got], lock);
+          if (!r) {
+            neighboursOk = r.error();
+            break;
+          }
+          ns[got] = *r;
+        }
+        if (neighboursOk) {
+          lock.unlock();
+          uint8_t* brick = segment_.data(uint32_t(s));
+          loader_.clearFaces(brick);
+          for (int i = 0; i < n; ++i) loader_.copyFace(key, brick, nk[i], segment_.data(uint32_t(ns[i])));
+          lock.lock();
+        }
+        for (int i = 0; i < got; ++i) serverUnpin(ns[i]);
+        h.state.store(neighboursOk ? kReady : kDecoded);
+        serverUnpin(s);
+        changed_.notify_all();
+        if (!neighboursOk) return neighboursOk.error();
+        continue;
+      }
+      if (st == kLoading || st == kFinishing) {
+        changed_.wait(lock);
+        continue;
+      }
+    }
+    if (!prefetched) {
+      // Everything this brick will read that is not cached, announced in one batch.
+      int64_t want[8];
+      int m = 0;
+      if (s < 0) want[m++] = key;
+      int64_t nk[7];
+      const int n = loader_.neighbours(key, nk);
+      for (int i = 0; i < n; ++i)
+        if (segment_.directory(nk[i]).load() < 0) want[m++] = nk[i];
+      prefetched = true;
+      if (m > 0) {
+        lock.unlock();
+        loader_.prefetch(want, m);
+        lock.lock();
+        continue;
+      }
+    }
+    if (s < 0) {
+      auto r = ensureDecoded(key, lock);
+      if (!r) return r.error();
+      serverUnpin(*r);  // it stays in the directory: the loop finishes it
+    }
+  }
+}
+
+}  // namespace brickray::dataserver

@@ -1,0 +1,85 @@
+// The DataServer's side of the shared-memory cache: which chunk lives in which slot, loading
+// (once per chunk however many clients ask at once), CLOCK eviction of unpinned slots, and
+// releasing the pins of clients that went away. No gRPC: the RPC adapter (server.cpp) calls it,
+// and the tests drive it directly with a synthetic ChunkLoader.
+//
+// Thread safety: every method may be called from any number of threads. One process-local
+// mutex guards state changes; loads and face copies run outside it, so slow loads of
+// different chunks overlap.
+#pragma once
+
+#include <chrono>
+#include <condition_variable>
+#include <cstdint>
+#include <mutex>
+
+#include "common/error.h"
+#include "dataserver/shm_segment.h"
+
+namespace brickray::dataserver {
+
+// How a slot is filled (common/brick.h's two-step assembly). The DataServer implements it over
+// the store and its peers.
+class ChunkLoader {
+ public:
+  virtual ~ChunkLoader() = default;
+  // Step 1: chunk `key`'s voxels into the brick's interior. Errors name the chunk.
+  virtual Status loadInterior(int64_t key, uint8_t* brick) = 0;
+  // The chunks whose interiors brick `key`'s far layer comes from; returns how many (≤ 7).
+  virtual int neighbours(int64_t key, int64_t out[7]) = 0;
+  // Step 2: zero the far layer, then copy each neighbour's share into it.
+  virtual void clearFaces(uint8_t* brick) = 0;
+  virtual void copyFace(int64_t key, uint8_t* brick, int64_t neighbour, const uint8_t* neighbourBrick) = 0;
+  // Called once per brick load with the keys it will read that are not cached yet (so a
+  // remote loader can fetch them in one batch).
+  virtual void prefetch(const int64_t* /*keys*/, int /*n*/) {}
+};
+
+struct SlotStats {
+  uint64_t hits = 0;      // clients' shared-memory hits (attached and gone)
+  uint64_t misses = 0;    // acquire() calls
+  uint64_t loads = 0;     // interiors loaded (chunks decoded)
+  uint64_t evictions = 0;
+  uint64_t failedLoads = 0;
+  uint64_t reclaimedPins = 0;
+  uint32_t clients = 0;
+  uint32_t slotsUsed = 0;
+};
+
+class SlotTable {
+ public:
+  // pinWait: how long acquire() waits for a slot when every slot is pinned.
+  SlotTable(const Segment& segment, ChunkLoader& loader,
+            std::chrono::milliseconds pinWait = std::chrono::milliseconds(30000));
+
+  // A client index for a new worker process (1 … kMaxClients−1).
+  Result<uint32_t> attach(int32_t pid);
+  // Releases every pin of the client and frees its index (its process is gone or done).
+  void detach(uint32_t client);
+
+  // Makes chunk `key` a ready brick and pins it once for `client`; returns the slot.
+  Result<int32_t> acquire(int64_t key, uint32_t client);
+
+  SlotStats stats() const;
+
+ private:
+  // Makes `key` at least decoded and pins it for the server (client 0). Lock held on entry
+  // and exit (released while loading).
+  Result<int32_t> ensureDecoded(int64_t key, std::unique_lock<std::mutex>& lock);
+  // A free slot, evicting an unreferenced unpinned one (CLOCK); waits while all are pinned.
+  Result<int32_t> allocate(std::unique_lock<std::mutex>& lock);
+  bool tryEvict(uint32_t s);
+  bool unpinned(uint32_t s) const;
+  void serverUnpin(int32_t s) const { segment_.unpin(s, 0); }
+
+  const Segment& segment_;
+  ChunkLoader& loader_;
+  std::chrono::milliseconds pinWait_;
+  mutable std::mutex mutex_;
+  std::condition_variable changed_;
+  uint32_t hand_ = 0;
+  uint32_t used_ = 0;
+  SlotStats stats_;
+};
+
+}  // namespace brickray::dataserver

@@ -1,0 +1,21 @@
+// What a DataServer reports (over gRPC, GetStats, and on exit): one plain struct, converted to
+// and from the protobuf message only in rpc_service.cpp.
+#pragma once
+
+#include <cstdint>
+#include <string>
+
+namespace brickray::dataserver {
+
+struct DataServerStats {
+  uint64_t hits = 0, misses = 0, loads = 0, storeReads = 0, peerFetches = 0, peerServed = 0, evictions = 0;
+  uint64_t bytesIn = 0, bytesOut = 0, storeBytes = 0, reclaimedPins = 0, failedLoads = 0;
+  uint32_t clients = 0, slots = 0, slotsUsed = 0;
+  uint64_t cacheBytes = 0;
+  int32_t node = 0, nodes = 1;
+};
+
+// "node 0/3: hits 123, misses 45, … " on one line.
+std::string formatStats(const DataServerStats& s);
+
+}  // namespace brickray::dataserver

@@ -1,0 +1,24 @@
+// gRPC helpers shared by every RPC adapter: channels that never go through a proxy, and the
+// mapping between brickray's Error (codes aligned with gRPC's) and grpc::Status.
+#pragma once
+
+#include <grpcpp/grpcpp.h>
+
+#include <memory>
+#include <string>
+
+#include "common/error.h"
+
+namespace brickray {
+
+constexpr int kMaxMessageBytes = 64 << 20;
+
+// A channel to "unix:/path" or "host:port": HTTP proxies disabled (a proxy variable in the
+// environment must not reroute loopback traffic), messages up to kMaxMessageBytes.
+std::shared_ptr<grpc::Channel> makeChannel(const std::string& address);
+
+grpc::Status toGrpc(const Error& e);
+// The status as an Error, its message prefixed with `context` ("DataServer at unix:/…: …").
+Error fromGrpc(const grpc::Status& s, const std::string& context);
+
+}  // namespace brickray
