@@ -87,7 +87,8 @@ Result<Segment> Segment::create(const std::string& name, const SegmentLayout& l)
     sh->key.store(-1);
   }
   for (uint64_t k = 0; k < l.keys; ++k) new (&s.directory(int64_t(k))) std::atomic<int32_t>(-1);
-  std::atomic_thread_fence(std::memory_order_release);
+  // No fence needed: clients learn the name only from the server's Attach reply, sent after
+  // this returns (the RPC's synchronisation orders the initialisation before their mapping).
   std::memcpy(h->magic, kMagic, sizeof kMagic);
   return s;
 }
@@ -107,7 +108,6 @@ Result<Segment> Segment::attach(const std::string& name) {
   s.name_ = name;
   s.base_ = static_cast<uint8_t*>(p);
   s.bytes_ = size_t(st.st_size);
-  std::atomic_thread_fence(std::memory_order_acquire);
   const SegmentHeader& h = s.header();
   if (std::memcmp(h.magic, kMagic, sizeof kMagic) != 0 || h.version != kVersion || h.segmentBytes != s.bytes_)
     return dataLoss("shared memory '" + name + "': not a brickray cache segment of version " +

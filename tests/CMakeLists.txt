@@ -5,7 +5,7 @@ include(GoogleTest)
 set(BRICKRAY_DATA_DIR "${PROJECT_SOURCE_DIR}/../shared/data" CACHE PATH
     "Folder with the real volumes (../shared/data); tests that need it skip when it is absent")
 
-add_library(brickray_test_support STATIC support/test_support.cpp)
+add_library(brickray_test_support STATIC support/test_support.cpp support/process.cpp)
 target_include_directories(brickray_test_support PUBLIC ${PROJECT_SOURCE_DIR})
 target_compile_definitions(brickray_test_support PUBLIC
   BRICKRAY_DATA_DIR="${BRICKRAY_DATA_DIR}"
@@ -90,3 +90,29 @@ add_test(NAME Interop.ZarrPython
   COMMAND bash ${CMAKE_CURRENT_SOURCE_DIR}/interop/zarr_python_test.sh $<TARGET_FILE:brickray> ${CMAKE_BINARY_DIR}
           ${BRICKRAY_DATA_DIR})
 set_tests_properties(Interop.ZarrPython PROPERTIES LABELS unit SKIP_RETURN_CODE 77 TIMEOUT 600)
+
+# Integration tests: real DataServer processes and worker-like clients on loopback (label
+# integration). brickray_cache_probe is the client process they start.
+add_executable(brickray_cache_probe tools/cache_probe.cpp)
+target_link_libraries(brickray_cache_probe PRIVATE brickray_dataserver_rpc)
+brickray_add_test_binary(brickray_integration_tests integration integration brickray_worker_node brickray_dataserver)
+if(TARGET brickray_integration_tests)
+  add_dependencies(brickray_integration_tests brickray_cache_probe brickray-dataserver)
+endif()
+
+# The slot table's pin protocol under ThreadSanitizer (label tsan): the segment and slot table
+# sources compiled into one instrumented test binary (gtest itself is not instrumented, which
+# TSan tolerates). The same test also runs uninstrumented in brickray_tsan_free_tests (unit).
+set(BRICKRAY_TSAN_SOURCES ${PROJECT_SOURCE_DIR}/dataserver/shm_segment.cpp ${PROJECT_SOURCE_DIR}/dataserver/slot_table.cpp
+    ${PROJECT_SOURCE_DIR}/common/error.cpp ${CMAKE_CURRENT_SOURCE_DIR}/tsan/slot_table_stress_test.cpp)
+add_executable(brickray_tsan_tests ${BRICKRAY_TSAN_SOURCES})
+target_include_directories(brickray_tsan_tests PRIVATE ${PROJECT_SOURCE_DIR})
+target_compile_options(brickray_tsan_tests PRIVATE -fsanitize=thread -O1 -g)
+target_link_options(brickray_tsan_tests PRIVATE -fsanitize=thread)
+target_link_libraries(brickray_tsan_tests PRIVATE GTest::gtest GTest::gtest_main Threads::Threads rt)
+gtest_discover_tests(brickray_tsan_tests WORKING_DIRECTORY ${CMAKE_BINARY_DIR} TEST_PREFIX "Tsan."
+  PROPERTIES LABELS tsan ENVIRONMENT "TSAN_OPTIONS=halt_on_error=1 exitcode=66" DISCOVERY_TIMEOUT 60)
+add_executable(brickray_tsan_free_tests ${BRICKRAY_TSAN_SOURCES})
+target_include_directories(brickray_tsan_free_tests PRIVATE ${PROJECT_SOURCE_DIR})
+target_link_libraries(brickray_tsan_free_tests PRIVATE GTest::gtest GTest::gtest_main Threads::Threads rt)
+gtest_discover_tests(brickray_tsan_free_tests WORKING_DIRECTORY ${CMAKE_BINARY_DIR} PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
