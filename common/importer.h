@@ -6,7 +6,9 @@
 #include <functional>
 #include <memory>
 #include <optional>
+#include <cstdio>
 #include <string>
+#include <vector>
 
 #include "common/error.h"
 #include "common/volume.h"
@@ -63,6 +65,45 @@ struct NiftiLayout {
   double slope = 1.0, inter = 0.0;
 };
 Result<NiftiLayout> niftiLayout(const std::string& path);
+
+// A NRRD file's layout from its header alone (teem with skipData), for streaming readers:
+// where each data file's voxels start. `streamable` is false for what is read whole instead:
+// encodings other than raw and gzip, a time axis stored first (interleaved), per-file skip
+// lists, and line/byte skips on gzip data; `whyNot` says which.
+struct NrrdLayout {
+  VolumeInfo info;
+  struct DataFile {
+    std::string path;
+    int64_t offset = 0;  // byte where its voxels start (raw: after line and byte skips)
+  };
+  std::vector<DataFile> files;  // the attached file itself, or the detached data files in order
+  int64_t elementsPerFile = 0;
+  bool gzip = false;
+  bool swap = false;  // stored byte order differs from the host's
+  bool streamable = false;
+  std::string whyNot;
+};
+Result<NrrdLayout> nrrdLayout(const std::string& path);
+
+// Reads slices [z0, z0 + n) of time step t, as stored (native byte order), from a streamable
+// layout. Fastest in file order (a gzip stream seeks backwards by starting over).
+class NrrdSlabReader {
+ public:
+  explicit NrrdSlabReader(NrrdLayout layout);
+  ~NrrdSlabReader();
+  NrrdSlabReader(const NrrdSlabReader&) = delete;
+  NrrdSlabReader& operator=(const NrrdSlabReader&) = delete;
+  const NrrdLayout& layout() const { return layout_; }
+  Status readStored(int64_t t, int64_t z0, int64_t n, void* out);
+
+ private:
+  Status readElements(int64_t first, int64_t count, uint8_t* out);
+  NrrdLayout layout_;
+  int openFile_ = -1;
+  void* gz_ = nullptr;     // gzFile of openFile_
+  std::FILE* raw_ = nullptr;
+  int64_t gzPos_ = 0;      // decompressed bytes read from openFile_
+};
 
 // Reads slices [z0, z0 + n) of time step t. Fastest when slabs come in file order (a gzip
 // stream seeks backwards by starting over).

@@ -13,6 +13,8 @@
 // so can't have min, max, spacing, or units set"); we report that with teem's own message
 // instead of guessing which of the two placements the writer meant.
 #include <teem/nrrd.h>
+#include <unistd.h>
+#include <zlib.h>
 
 #include <algorithm>
 #include <cctype>
@@ -29,6 +31,7 @@
 #include <system_error>
 #include <vector>
 
+#include "common/byte_order.h"
 #include "common/importer.h"
 
 namespace brickray {
@@ -107,6 +110,77 @@ void gatherAny(VoxelType type, const void* data, size_t first, size_t stride, si
   });
 }
 
+// The volume a NRRD header describes (checked), and which axis is time (−1: none). Works on a
+// header read with skipData (no voxels).
+Status nrrdInfo(const Nrrd& n, const std::string& path, VolumeInfo& info, int& timeAxis) {
+  const std::string where = "NRRD file '" + path + "': ";
+  const std::optional<VoxelType> type = voxelTypeOf(n.type);
+  if (!type)
+    return unimplemented(where + "type '" + typeName(n.type) +
+                         "' is not supported (supported: 8/16/32-bit integers, float, double)");
+  if (n.dim < 1 || n.dim > 4)
+    return unimplemented(where + "dimension " + std::to_string(n.dim) + " is not supported (1 to 4)");
+  if (n.spaceDim != 0 && n.spaceDim != 3)
+    return unimplemented(where + "space dimension " + std::to_string(n.spaceDim) + " is not supported (only 3)");
+  for (unsigned a = 0; a < n.dim; ++a)
+    if (n.axis[a].size == 0) return invalidArgument(where + "sizes: axis " + std::to_string(a) + " has size 0");
+
+  // Which axis is time. 4D: the axis without a space direction when directions are given,
+  // else the one non-spatial kind; x,y,z,t when the header says neither.
+  timeAxis = -1;
+  if (n.dim == 4) {
+    std::vector<unsigned> nonSpatial;
+    unsigned withDirection = 0;
+    for (unsigned a = 0; a < 4; ++a) withDirection += hasDirection(&n, a) ? 1 : 0;
+    for (unsigned a = 0; a < 4; ++a) {
+      const bool spatial = withDirection == 3 ? hasDirection(&n, a) : isSpatialKind(n.axis[a].kind);
+      if (!spatial) nonSpatial.push_back(a);
+    }
+    if (nonSpatial.empty()) {
+      timeAxis = 3;
+    } else if (nonSpatial.size() == 1 && (nonSpatial[0] == 0 || nonSpatial[0] == 3)) {
+      timeAxis = int(nonSpatial[0]);
+    } else {
+      std::string kinds;
+      for (unsigned a = 0; a < 4; ++a) kinds += (a ? " " : "") + kindName(n.axis[a].kind);
+      return unimplemented(where + "4D layout with kinds '" + kinds +
+                           "' is not supported: the time (non-spatial) axis must be the first or the last");
+    }
+  } else {
+    for (unsigned a = 0; a < n.dim; ++a)
+      if (!isSpatialKind(n.axis[a].kind) && !hasDirection(&n, a))
+        return unimplemented(where + "axis " + std::to_string(a) + " has kind '" + kindName(n.axis[a].kind) +
+                             "': only scalar volumes with spatial axes (plus a 4th time axis) are supported");
+  }
+
+  std::vector<unsigned> spatialAxes;
+  for (unsigned a = 0; a < n.dim; ++a)
+    if (int(a) != timeAxis) spatialAxes.push_back(a);
+
+  info = VolumeInfo{};
+  info.sourceType = *type;
+  info.sourcePath = path;
+  info.timesteps = timeAxis >= 0 ? int64_t(n.axis[timeAxis].size) : 1;
+  Vec3d columns[3] = {{1, 0, 0}, {0, 1, 0}, {0, 0, 1}};
+  int64_t dims[3] = {1, 1, 1};
+  for (size_t c = 0; c < spatialAxes.size(); ++c) {
+    const NrrdAxisInfo& ax = n.axis[spatialAxes[c]];
+    dims[c] = int64_t(ax.size);
+    if (hasDirection(&n, spatialAxes[c])) {
+      columns[c] = {ax.spaceDirection[0], ax.spaceDirection[1], ax.spaceDirection[2]};
+    } else if (std::isfinite(ax.spacing) && ax.spacing != 0.0) {
+      columns[c] = Vec3d{0, 0, 0};
+      columns[c][int(c)] = ax.spacing;
+    }
+  }
+  info.dims = {dims[0], dims[1], dims[2]};
+  info.axes = Mat3d::fromColumns(columns[0], columns[1], columns[2]);
+  if (n.spaceDim == 3 && std::isfinite(n.spaceOrigin[0]) && std::isfinite(n.spaceOrigin[1]) &&
+      std::isfinite(n.spaceOrigin[2]))
+    info.origin = {n.spaceOrigin[0], n.spaceOrigin[1], n.spaceOrigin[2]};
+  return okStatus();
+}
+
 class NrrdImporter final : public Importer {
  public:
   const char* name() const override { return "nrrd"; }
@@ -155,72 +229,11 @@ class NrrdImporter final : public Importer {
 
   static Result<Volume> toVolume(const Nrrd& n, const std::string& path) {
     const std::string where = "NRRD file '" + path + "': ";
-    const std::optional<VoxelType> type = voxelTypeOf(n.type);
-    if (!type)
-      return unimplemented(where + "type '" + typeName(n.type) +
-                           "' is not supported (supported: 8/16/32-bit integers, float, double)");
-    if (n.dim < 1 || n.dim > 4)
-      return unimplemented(where + "dimension " + std::to_string(n.dim) + " is not supported (1 to 4)");
-    if (n.spaceDim != 0 && n.spaceDim != 3)
-      return unimplemented(where + "space dimension " + std::to_string(n.spaceDim) + " is not supported (only 3)");
-    for (unsigned a = 0; a < n.dim; ++a)
-      if (n.axis[a].size == 0) return invalidArgument(where + "sizes: axis " + std::to_string(a) + " has size 0");
-    if (!n.data) return dataLoss(where + "teem returned no data");
-
-    // Which axis is time. 4D: the axis without a space direction when directions are given,
-    // else the one non-spatial kind; x,y,z,t when the header says neither.
-    int timeAxis = -1;
-    if (n.dim == 4) {
-      std::vector<unsigned> nonSpatial;
-      unsigned withDirection = 0;
-      for (unsigned a = 0; a < 4; ++a) withDirection += hasDirection(&n, a) ? 1 : 0;
-      for (unsigned a = 0; a < 4; ++a) {
-        const bool spatial = withDirection == 3 ? hasDirection(&n, a) : isSpatialKind(n.axis[a].kind);
-        if (!spatial) nonSpatial.push_back(a);
-      }
-      if (nonSpatial.empty()) {
-        timeAxis = 3;
-      } else if (nonSpatial.size() == 1 && (nonSpatial[0] == 0 || nonSpatial[0] == 3)) {
-        timeAxis = int(nonSpatial[0]);
-      } else {
-        std::string kinds;
-        for (unsigned a = 0; a < 4; ++a) kinds += (a ? " " : "") + kindName(n.axis[a].kind);
-        return unimplemented(where + "4D layout with kinds '" + kinds +
-                             "' is not supported: the time (non-spatial) axis must be the first or the last");
-      }
-    } else {
-      for (unsigned a = 0; a < n.dim; ++a)
-        if (!isSpatialKind(n.axis[a].kind) && !hasDirection(&n, a))
-          return unimplemented(where + "axis " + std::to_string(a) + " has kind '" + kindName(n.axis[a].kind) +
-                               "': only scalar volumes with spatial axes (plus a 4th time axis) are supported");
-    }
-
-    std::vector<unsigned> spatialAxes;
-    for (unsigned a = 0; a < n.dim; ++a)
-      if (int(a) != timeAxis) spatialAxes.push_back(a);
-
     VolumeInfo info;
-    info.sourceType = *type;
-    info.sourcePath = path;
-    info.timesteps = timeAxis >= 0 ? int64_t(n.axis[timeAxis].size) : 1;
-    Vec3d columns[3] = {{1, 0, 0}, {0, 1, 0}, {0, 0, 1}};
-    int64_t dims[3] = {1, 1, 1};
-    for (size_t c = 0; c < spatialAxes.size(); ++c) {
-      const NrrdAxisInfo& ax = n.axis[spatialAxes[c]];
-      dims[c] = int64_t(ax.size);
-      if (hasDirection(&n, spatialAxes[c])) {
-        columns[c] = {ax.spaceDirection[0], ax.spaceDirection[1], ax.spaceDirection[2]};
-      } else if (std::isfinite(ax.spacing) && ax.spacing != 0.0) {
-        columns[c] = Vec3d{0, 0, 0};
-        columns[c][int(c)] = ax.spacing;
-      }
-    }
-    info.dims = {dims[0], dims[1], dims[2]};
-    info.axes = Mat3d::fromColumns(columns[0], columns[1], columns[2]);
-    if (n.spaceDim == 3 && std::isfinite(n.spaceOrigin[0]) && std::isfinite(n.spaceOrigin[1]) &&
-        std::isfinite(n.spaceOrigin[2]))
-      info.origin = {n.spaceOrigin[0], n.spaceOrigin[1], n.spaceOrigin[2]};
-
+    int timeAxis = -1;
+    if (Status st = nrrdInfo(n, path, info, timeAxis); !st) return st.error();
+    if (!n.data) return dataLoss(where + "teem returned no data");
+    const VoxelType* type = &info.sourceType;
     // Split into time steps. Time last: contiguous blocks; time first: interleaved.
     const size_t voxels = size_t(info.voxelsPerStep());
     const size_t steps = size_t(info.timesteps);
@@ -243,5 +256,226 @@ class NrrdImporter final : public Importer {
 }  // namespace
 
 std::unique_ptr<Importer> makeNrrdImporter() { return std::make_unique<NrrdImporter>(); }
+
+namespace {
+
+// The byte after the header's blank line (attached data), or −1.
+int64_t attachedDataOffset(const std::string& path) {
+  std::FILE* f = std::fopen(path.c_str(), "rb");
+  if (!f) return -1;
+  int prev = -1, c;
+  int64_t pos = 0;
+  int64_t result = -1;
+  bool lineEmpty = true;
+  while ((c = std::fgetc(f)) != EOF) {
+    ++pos;
+    if (c == '\n') {
+      if (lineEmpty && prev != -1) {
+        result = pos;
+        break;
+      }
+      lineEmpty = true;
+    } else if (c != '\r') {
+      lineEmpty = false;
+    }
+    prev = c;
+  }
+  std::fclose(f);
+  return result;
+}
+
+// Skips `lines` lines then `bytes` bytes after `offset`; −1 when the file ends first.
+int64_t skipFrom(const std::string& path, int64_t offset, unsigned lines, int64_t bytes) {
+  std::FILE* f = std::fopen(path.c_str(), "rb");
+  if (!f) return -1;
+  if (fseeko(f, off_t(offset), SEEK_SET) != 0) {
+    std::fclose(f);
+    return -1;
+  }
+  int64_t pos = offset;
+  for (unsigned l = 0; l < lines;) {
+    const int c = std::fgetc(f);
+    if (c == EOF) {
+      std::fclose(f);
+      return -1;
+    }
+    ++pos;
+    if (c == '\n') ++l;
+  }
+  std::fclose(f);
+  return pos + bytes;
+}
+
+}  // namespace
+
+Result<NrrdLayout> nrrdLayout(const std::string& path) {
+  namespace fs = std::filesystem;
+  const std::string where = "NRRD file '" + path + "': ";
+  std::error_code ec;
+  if (!fs::is_regular_file(path, ec)) return notFound("NRRD file '" + path + "' not found (or not a regular file)");
+  NrrdPtr nrrd;
+  NrrdLayout l;
+  std::vector<std::string> names;
+  int timeAxis = -1;
+  {
+    std::lock_guard<std::mutex> lock(teemMutex());
+    nrrd.reset(nrrdNew());
+    NrrdIoState* nio = nrrdIoStateNew();
+    if (!nrrd || !nio) return resourceExhausted(where + "teem could not allocate");
+    nio->skipData = AIR_TRUE;
+    if (nrrdLoad(nrrd.get(), path.c_str(), nio) != 0) {
+      char* msg = biffGetDone(NRRD);
+      std::string text = msg ? oneLine(msg) : std::string("(teem gave no message)");
+      std::free(msg);
+      nrrdIoStateNix(nio);
+      return invalidArgument(where + "teem could not read it: " + text);
+    }
+    if (nio->format != nrrdFormatNRRD) {
+      nrrdIoStateNix(nio);
+      return invalidArgument(where + "not a NRRD file");
+    }
+    if (Status st = nrrdInfo(*nrrd, path, l.info, timeAxis); !st) {
+      nrrdIoStateNix(nio);
+      return st.error();
+    }
+    const std::string dir = fs::path(path).parent_path().string();
+    auto resolve = [&](const std::string& name) {
+      return fs::path(name).is_absolute() ? name : (fs::path(dir.empty() ? "." : dir) / name).string();
+    };
+    if (nio->dataFNFormat) {
+      const unsigned count = _nrrdDataFNNumber(nio);
+      for (unsigned i = 0; i < count; ++i) {
+        char buf[4096];
+        std::snprintf(buf, sizeof buf, nio->dataFNFormat, nio->dataFNMin + int(i) * nio->dataFNStep);
+        names.push_back(resolve(buf));
+      }
+    } else if (nio->dataFNArr && nio->dataFNArr->len > 0) {
+      for (unsigned i = 0; i < nio->dataFNArr->len; ++i) names.push_back(resolve(nio->dataFN[i]));
+    }
+    l.gzip = nio->encoding == nrrdEncodingGzip;
+    const bool raw = nio->encoding == nrrdEncodingRaw;
+    const size_t es = voxelTypeSize(l.info.sourceType);
+    l.swap = es > 1 && nio->endian != airEndianUnknown && nio->endian != airMyEndian();
+    if (!raw && !l.gzip)
+      l.whyNot = std::string("encoding '") + nio->encoding->name + "' is read whole";
+    else if (timeAxis == 0)
+      l.whyNot = "the time axis is stored first (interleaved): read whole";
+    else if (nio->dataFSkip)
+      l.whyNot = "per-file skip lists are read whole";
+    else if (l.gzip && (nio->lineSkip != 0 || nio->byteSkip != 0))
+      l.whyNot = "line/byte skips on gzip data are read whole";
+    const unsigned lineSkip = nio->lineSkip;
+    const int64_t byteSkip = nio->byteSkip;
+    nrrdIoStateNix(nio);
+
+    const int64_t total = l.info.voxelsPerStep() * l.info.timesteps;
+    const bool attached = names.empty();
+    if (attached) names.push_back(path);
+    if (total % int64_t(names.size()) != 0) return invalidArgument(where + "the voxels do not split evenly into its data files");
+    l.elementsPerFile = total / int64_t(names.size());
+    if (l.whyNot.empty()) {
+      const int64_t fileBytes = l.elementsPerFile * int64_t(es);
+      for (const auto& name : names) {
+        NrrdLayout::DataFile f{name, 0};
+        int64_t start = 0;
+        if (attached) {
+          start = attachedDataOffset(path);
+          if (start < 0) return dataLoss(where + "no blank line ends the header: no data");
+        }
+        if (raw) {
+          std::error_code e2;
+          const auto size = int64_t(fs::file_size(name, e2));
+          if (e2) return notFound(where + "data file '" + name + "': " + e2.message());
+          if (byteSkip == -1) {
+            f.offset = size - fileBytes;
+          } else {
+            f.offset = skipFrom(name, start, lineSkip, byteSkip);
+            if (f.offset < 0) return dataLoss(where + "data file '" + name + "' ends inside its line skip");
+          }
+          if (f.offset < 0 || f.offset + fileBytes > size)
+            return dataLoss(where + "data file '" + name + "' holds " + std::to_string(size - std::max<int64_t>(f.offset, 0)) +
+                            " bytes of voxels, the header needs " + std::to_string(fileBytes));
+        } else {
+          f.offset = start;  // the gzip stream starts here
+        }
+        l.files.push_back(f);
+      }
+      l.streamable = true;
+    }
+  }
+  return l;
+}
+
+NrrdSlabReader::NrrdSlabReader(NrrdLayout layout) : layout_(std::move(layout)) {}
+
+NrrdSlabReader::~NrrdSlabReader() {
+  if (gz_) gzclose(static_cast<gzFile>(gz_));
+  if (raw_) std::fclose(raw_);
+}
+
+Status NrrdSlabReader::readElements(int64_t first, int64_t count, uint8_t* out) {
+  const size_t es = voxelTypeSize(layout_.info.sourceType);
+  while (count > 0) {
+    const int fi = int(first / layout_.elementsPerFile);
+    const int64_t within = first % layout_.elementsPerFile;
+    const int64_t n = std::min(count, layout_.elementsPerFile - within);
+    const NrrdLayout::DataFile& f = layout_.files[size_t(fi)];
+    const std::string where = "NRRD data file '" + f.path + "'";
+    const size_t bytes = size_t(n) * es;
+    if (layout_.gzip) {
+      if (fi != openFile_ || gzPos_ > within * int64_t(es)) {
+        if (gz_) gzclose(static_cast<gzFile>(gz_));
+        gz_ = nullptr;
+        if (raw_) std::fclose(raw_);
+        // The stream starts at f.offset (after an attached header): open at that offset.
+        raw_ = std::fopen(f.path.c_str(), "rb");
+        if (!raw_ || fseeko(raw_, off_t(f.offset), SEEK_SET) != 0) return notFound(where + ": cannot open");
+        gz_ = gzdopen(dup(fileno(raw_)), "rb");
+        std::fclose(raw_);
+        raw_ = nullptr;
+        if (!gz_) return dataLoss(where + ": not a gzip stream");
+        openFile_ = fi;
+        gzPos_ = 0;
+      }
+      gzFile g = static_cast<gzFile>(gz_);
+      std::vector<uint8_t> skip(1 << 16);
+      while (gzPos_ < within * int64_t(es)) {
+        const int64_t want = std::min<int64_t>(int64_t(skip.size()), within * int64_t(es) - gzPos_);
+        const int got = gzread(g, skip.data(), unsigned(want));
+        if (got <= 0) return dataLoss(where + ": gzip data ends early");
+        gzPos_ += got;
+      }
+      size_t done = 0;
+      while (done < bytes) {
+        const unsigned want = unsigned(std::min<size_t>(bytes - done, size_t(1) << 30));
+        const int got = gzread(g, out + done, want);
+        if (got <= 0) return dataLoss(where + ": gzip data ends early (truncated or corrupt)");
+        done += size_t(got);
+      }
+      gzPos_ += int64_t(bytes);
+    } else {
+      if (fi != openFile_) {
+        if (raw_) std::fclose(raw_);
+        raw_ = std::fopen(f.path.c_str(), "rb");
+        if (!raw_) return notFound(where + ": cannot open: " + std::strerror(errno));
+        openFile_ = fi;
+      }
+      if (fseeko(raw_, off_t(f.offset + within * int64_t(es)), SEEK_SET) != 0 || std::fread(out, 1, bytes, raw_) != bytes)
+        return dataLoss(where + ": cannot read " + std::to_string(bytes) + " bytes (truncated?)");
+    }
+    if (layout_.swap) swapBytes(out, size_t(n), es);
+    first += n;
+    count -= n;
+    out += bytes;
+  }
+  return okStatus();
+}
+
+Status NrrdSlabReader::readStored(int64_t t, int64_t z0, int64_t n, void* out) {
+  if (!layout_.streamable) return failedPrecondition("NRRD file '" + layout_.info.sourcePath + "': " + layout_.whyNot);
+  const int64_t plane = layout_.info.dims.x * layout_.info.dims.y;
+  return readElements((t * layout_.info.dims.z + z0) * plane, n * plane, static_cast<uint8_t*>(out));
+}
+
 
 }  // namespace brickray

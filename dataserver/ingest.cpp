@@ -150,6 +150,17 @@ class NiftiSlabs final : public SlabSource {
   VolumeInfo info_;
 };
 
+class NrrdSlabs final : public SlabSource {
+ public:
+  explicit NrrdSlabs(NrrdLayout layout) : reader_(std::move(layout)) {}
+  const VolumeInfo& info() const override { return reader_.layout().info; }
+  std::string name() const override { return reader_.layout().info.sourcePath; }
+  Status readSlices(int64_t t, int64_t z0, int64_t n, void* out) override { return reader_.readStored(t, z0, n, out); }
+
+ private:
+  NrrdSlabReader reader_;
+};
+
 template <class T>
 void rangeOf(const void* data, size_t n, double& lo, double& hi) {
   const T* p = static_cast<const T*>(data);
@@ -185,6 +196,16 @@ Result<std::unique_ptr<SlabSource>> niftiSource(const std::string& path) {
   auto layout = niftiLayout(path);
   if (!layout) return layout.error();
   return std::unique_ptr<SlabSource>(new NiftiSlabs(std::move(layout).value()));
+}
+
+Result<std::unique_ptr<SlabSource>> nrrdSource(const std::string& path, std::string* note) {
+  auto layout = nrrdLayout(path);
+  if (!layout) return layout.error();
+  if (layout->streamable) return std::unique_ptr<SlabSource>(new NrrdSlabs(std::move(layout).value()));
+  if (note) *note = path + ": " + layout->whyNot;
+  auto volume = loadVolume(path, {});
+  if (!volume) return volume.error();
+  return volumeSource(std::make_shared<const Volume>(std::move(volume).value()));
 }
 
 Result<std::unique_ptr<SlabSource>> proceduralSource(const std::string& name, int64_t n, VoxelType type) {

@@ -48,6 +48,12 @@ Result<std::unique_ptr<SlabSource>> rawSource(const std::string& path, const Imp
 // float32 when the header scales the values (scl_slope/scl_inter).
 Result<std::unique_ptr<SlabSource>> niftiSource(const std::string& path);
 
+// A NRRD file (attached or detached header, raw or gzip encoding, one data file or a list)
+// read slab by slab in its stored type. What cannot be streamed (other encodings, a time axis
+// stored first, per-file skip lists) is loaded whole by the importer instead, and `note`
+// (when given) says why.
+Result<std::unique_ptr<SlabSource>> nrrdSource(const std::string& path, std::string* note = nullptr);
+
 // A procedural volume generated slice by slice (never held whole): "marschner-lobb", "sphere"
 // or "ramp" on n³ voxels over [−1, 1]³, in uint8 (the field scaled to [0, 255]) or float32.
 Result<std::unique_ptr<SlabSource>> proceduralSource(const std::string& name, int64_t n, VoxelType type);

@@ -300,3 +300,100 @@ TEST(IngestTest, RawFilesStreamLikeTheImporterReads) {
 
 }  // namespace
 }  // namespace brickray::ingest
+
+namespace brickray::ingest {
+namespace {
+
+// Every slice of every time step, read through the source, as floats.
+std::vector<float> allValues(SlabSource& s) {
+  const VolumeInfo& i = s.info();
+  const size_t plane = size_t(i.dims.x * i.dims.y), es = voxelTypeSize(i.sourceType);
+  std::vector<float> out;
+  std::vector<uint8_t> slice(plane * es);
+  for (int64_t t = 0; t < i.timesteps; ++t)
+    for (int64_t z = 0; z < i.dims.z; ++z) {
+      EXPECT_TRUE(s.readSlices(t, z, 1, slice.data()).ok());
+      dispatchVoxelType(i.sourceType, [&](auto zero) {
+        using T = decltype(zero);
+        for (size_t k = 0; k < plane; ++k) {
+          T v;
+          std::memcpy(&v, slice.data() + k * sizeof(T), sizeof(T));
+          out.push_back(float(v));
+        }
+        return 0;
+      });
+    }
+  return out;
+}
+
+void expectStreamsLikeTheImporter(const std::string& path, bool streamable) {
+  std::string note;
+  auto src = nrrdSource(path, &note);
+  ASSERT_TRUE(src.ok()) << src.error().toString();
+  EXPECT_EQ(note.empty(), streamable) << path << ": " << note;
+  auto whole = loadVolume(path, {});
+  ASSERT_TRUE(whole.ok()) << whole.error().toString();
+  EXPECT_EQ((*src)->info().dims, whole->info().dims) << path;
+  ASSERT_EQ((*src)->info().timesteps, whole->info().timesteps) << path;
+  std::vector<float> want;
+  for (int64_t t = 0; t < whole->info().timesteps; ++t) want.insert(want.end(), whole->step(t).begin(), whole->step(t).end());
+  const std::vector<float> got = allValues(**src);
+  ASSERT_EQ(got.size(), want.size()) << path;
+  EXPECT_EQ(0, std::memcmp(got.data(), want.data(), got.size() * 4)) << path;
+}
+
+void writeText(const std::string& path, const std::string& text) { std::ofstream(path, std::ios::binary) << text; }
+
+TEST(IngestTest, NrrdFilesStreamLikeTheImporterReads) {
+  const std::string dir = test::tempDir() + "/nrrd";
+  fs::create_directories(dir);
+  // Detached raw int16, big endian, one line and three bytes skipped: 5×4×3.
+  {
+    std::string data = "junk line\nxyz";
+    for (int i = 0; i < 60; ++i) {
+      const int16_t v = int16_t(i * 911 - 20000);
+      data += char(uint16_t(v) >> 8);
+      data += char(uint16_t(v) & 255);
+    }
+    writeText(dir + "/be.raw", data);
+    writeText(dir + "/be.nhdr",
+              "NRRD0004\ntype: short\ndimension: 3\nsizes: 5 4 3\nendian: big\nencoding: raw\nline skip: 1\n"
+              "byte skip: 3\ndata file: be.raw\n");
+    expectStreamsLikeTheImporter(dir + "/be.nhdr", true);
+  }
+  // Attached raw float with byte skip −1 (data at the end), 4D with time last: 3×3×2×4.
+  {
+    std::string data;
+    for (int i = 0; i < 72; ++i) {
+      const float v = float(i) * 0.25f - 3.0f;
+      data.append(reinterpret_cast<const char*>(&v), 4);
+    }
+    writeText(dir + "/t4.nrrd", "NRRD0004\ntype: float\ndimension: 4\nsizes: 3 3 2 4\nkinds: domain domain domain list\n"
+                                "endian: little\nencoding: raw\nbyte skip: -1\n\n" + data);
+    expectStreamsLikeTheImporter(dir + "/t4.nrrd", true);
+  }
+  // Time first (interleaved): read whole, with a note.
+  {
+    std::string data;
+    for (int i = 0; i < 72; ++i) data += char(i);
+    writeText(dir + "/tfirst.nrrd",
+              "NRRD0004\ntype: uchar\ndimension: 4\nsizes: 4 3 3 2\nkinds: list domain domain domain\nencoding: raw\n\n" + data);
+    expectStreamsLikeTheImporter(dir + "/tfirst.nrrd", false);
+  }
+  // Too short a data file is refused before any slab is read.
+  writeText(dir + "/short.raw", std::string(10, 'x'));
+  writeText(dir + "/short.nhdr", "NRRD0004\ntype: uchar\ndimension: 3\nsizes: 4 4 4\nencoding: raw\ndata file: short.raw\n");
+  auto bad = nrrdSource(dir + "/short.nhdr");
+  EXPECT_FALSE(bad.ok());
+  if (!bad.ok()) {
+    EXPECT_NE(bad.error().message.find("short"), std::string::npos) << bad.error().message;
+  }
+  if (!test::dataDir().empty()) {
+    for (const char* f : {"fuel/fuel_64x64x64_uint8.nhdr", "hydrogen/hydrogen_64x64x64_float32.nhdr",
+                          "headsq_ct/quarter.nhdr", "flair/FLAIR.nrrd", "neghip/neghip_66x66x66_uint8.nhdr"})
+      expectStreamsLikeTheImporter(test::dataPath(f), true);
+  }
+}
+
+}  // namespace
+}  // namespace brickray::ingest

@@ -293,7 +293,8 @@ int runTf(const std::string& scenePath) {
   return 0;
 }
 
-// Inputs: volume files (any importer; held in memory while they are written) or
+// Inputs: volume files (streamed where the format allows; otherwise held in memory while they
+// are written) or
 // "procedural:NAME:N[:uint8|float32]", generated slice by slice (never held whole).
 int runIngest(const std::vector<std::string>& inputs, const std::string& out, int64_t brick, int level,
               const std::string& vdbGrid) {
@@ -332,6 +333,14 @@ int runIngest(const std::vector<std::string>& inputs, const std::string& out, in
     if (endsWithIgnoringCase(in, ".vdb")) {
       auto src = ingest::vdbSource(in, vdbGrid);
       if (!src) return fail(src.error());
+      sources.push_back(std::move(src).value());
+      continue;
+    }
+    if (endsWithIgnoringCase(in, ".nrrd") || endsWithIgnoringCase(in, ".nhdr")) {  // streamed where it can be
+      std::string note;
+      auto src = ingest::nrrdSource(in, &note);
+      if (!src) return fail(src.error());
+      if (!note.empty()) std::fprintf(stderr, "note: %s\n", note.c_str());
       sources.push_back(std::move(src).value());
       continue;
     }
