@@ -26,6 +26,7 @@ include(cmake/BrickrayDependencies.cmake)
 add_subdirectory(common)
 add_subdirectory(proto)
 add_subdirectory(dataserver)
+add_subdirectory(master)
 add_subdirectory(worker)
 
 if(BRICKRAY_BUILD_TESTS)

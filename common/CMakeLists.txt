@@ -17,6 +17,7 @@ add_library(brickray_common
   zstd_codec.cpp
   zarr_store.cpp
   brick.cpp
+  tile_planes.cpp
 )
 target_include_directories(brickray_common PUBLIC ${PROJECT_SOURCE_DIR})
 target_include_directories(brickray_common PRIVATE ${BRICKRAY_NIFTI_INCLUDE} ${BRICKRAY_TEEM_INCLUDE})

@@ -42,4 +42,14 @@ Ray Camera::generateRay(int px, int py) const {
   return {desc_.eye + sx * r_ + sy * u_, f_};
 }
 
+CameraDesc orbitCamera(const CameraDesc& c, int i, int n) {
+  CameraDesc o = c;
+  const double th = 2.0 * 3.14159265358979323846 * double(i) / double(n);
+  const Vec3d k = c.up / length(c.up);
+  const Vec3d v = c.eye - c.lookAt;
+  const Vec3d r = v * std::cos(th) + cross(k, v) * std::sin(th) + k * (dot(k, v) * (1.0 - std::cos(th)));
+  o.eye = c.lookAt + r;
+  return o;
+}
+
 }  // namespace brickray

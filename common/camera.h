@@ -49,4 +49,9 @@ class Camera {
   double aspect_ = 1;
 };
 
+// Frame i of an orbit of n: the eye turned about the axis through lookAt along up by 2πi/n
+// (right-handed), lookAt and up kept. The CLI's --orbit and the client's orbits use it, so
+// both render the same views.
+CameraDesc orbitCamera(const CameraDesc& c, int i, int n);
+
 }  // namespace brickray

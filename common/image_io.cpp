@@ -93,23 +93,45 @@ Status encode(const char* formatHint, const OIIO::ImageSpec& spec, const void* p
   return okStatus();
 }
 
-Status writePngImpl(const Image& image, const std::string& path) {
-  if (auto s = checkImage(image, path); !s.ok()) return s;
+// 8-bit sRGB of the straight colour; alpha kept as is (4 channels) or dropped (3).
+std::vector<unsigned char> srgb8(const Image& image, int channels) {
   const size_t n = image.pixelCount();
-  std::vector<unsigned char> px(n * 4);
-  for (size_t i = 0; i < n * 4; ++i) {
-    float v = image.rgba[i];
-    v = v > 0.0f ? std::min(v, 1.0f) : 0.0f;  // also maps NaN to 0
-    if (i % 4 != 3) v = linearToSrgb(v);
-    px[i] = static_cast<unsigned char>(std::lround(v * 255.0f));
-  }
+  std::vector<unsigned char> px(n * size_t(channels));
+  for (size_t i = 0; i < n; ++i)
+    for (int c = 0; c < channels; ++c) {
+      float v = image.rgba[i * 4 + size_t(c)];
+      v = v > 0.0f ? std::min(v, 1.0f) : 0.0f;  // also maps NaN to 0
+      if (c != 3) v = linearToSrgb(v);
+      px[i * size_t(channels) + size_t(c)] = static_cast<unsigned char>(std::lround(v * 255.0f));
+    }
+  return px;
+}
+
+Status encodePngImpl(const Image& image, const std::string& what, Bytes& bytes) {
+  if (auto s = checkImage(image, what); !s.ok()) return s;
+  const std::vector<unsigned char> px = srgb8(image, 4);
   OIIO::ImageSpec spec(image.width, image.height, 4, OIIO::TypeDesc::UINT8);
   // Our colour is straight; without this OIIO assumes premultiplied and divides it by alpha.
   spec.attribute("oiio:UnassociatedAlpha", 1);
   spec.attribute("oiio:ColorSpace", "sRGB");
+  return encode("image.png", spec, px.data(), bytes, what);
+}
+
+Status writePngImpl(const Image& image, const std::string& path) {
   Bytes bytes;
-  if (auto s = encode("image.png", spec, px.data(), bytes, path); !s.ok()) return s;
+  if (auto s = encodePngImpl(image, path, bytes); !s.ok()) return s;
   return writeBytes(bytes, path);
+}
+
+Status encodeJpegImpl(const Image& image, int quality, Bytes& bytes) {
+  if (auto s = checkImage(image, "a JPEG frame"); !s.ok()) return s;
+  if (quality < 1 || quality > 100)
+    return invalidArgument("JPEG quality " + std::to_string(quality) + " is outside [1, 100]");
+  const std::vector<unsigned char> px = srgb8(image, 3);
+  OIIO::ImageSpec spec(image.width, image.height, 3, OIIO::TypeDesc::UINT8);
+  spec.attribute("oiio:ColorSpace", "sRGB");
+  spec.attribute("Compression", "jpeg:" + std::to_string(quality));
+  return encode("image.jpg", spec, px.data(), bytes, "a JPEG frame");
 }
 
 Status writeExrImpl(const Image& image, const std::string& path) {
@@ -235,6 +257,22 @@ auto guarded(const std::string& path, F&& f) -> decltype(f()) {
 
 Status writePng(const Image& image, const std::string& path) {
   return guarded(path, [&] { return writePngImpl(image, path); });
+}
+
+Result<std::vector<unsigned char>> encodePng(const Image& image) {
+  return guarded("a PNG frame", [&]() -> Result<Bytes> {
+    Bytes bytes;
+    if (auto s = encodePngImpl(image, "a PNG frame", bytes); !s.ok()) return s.error();
+    return bytes;
+  });
+}
+
+Result<std::vector<unsigned char>> encodeJpeg(const Image& image, int quality) {
+  return guarded("a JPEG frame", [&]() -> Result<Bytes> {
+    Bytes bytes;
+    if (auto s = encodeJpegImpl(image, quality, bytes); !s.ok()) return s.error();
+    return bytes;
+  });
 }
 
 Status writeExr(const Image& image, const std::string& path) {

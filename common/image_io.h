@@ -3,6 +3,7 @@
 #pragma once
 
 #include <string>
+#include <vector>
 
 #include "common/error.h"
 #include "common/image.h"
@@ -11,6 +12,10 @@ namespace brickray {
 
 // 8-bit sRGB PNG with straight alpha (RGBA).
 Status writePng(const Image& image, const std::string& path);
+// The bytes of the PNG writePng writes, in memory (frames streamed to clients).
+Result<std::vector<unsigned char>> encodePng(const Image& image);
+// An 8-bit sRGB JPEG (no alpha) at quality 1..100, in memory.
+Result<std::vector<unsigned char>> encodeJpeg(const Image& image, int quality);
 // Linear float EXR with channels R, G, B, A and Z (depth, +inf on a miss), and `value` when
 // the image has a value channel.
 Status writeExr(const Image& image, const std::string& path);

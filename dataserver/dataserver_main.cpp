@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "common/text.h"
 #include "dataserver/rpc_service.h"
 
 namespace {
@@ -41,19 +42,6 @@ bool parseBytes(const std::string& text, uint64_t& out) {
   if (!(v > 0)) return false;
   out = uint64_t(v * scale);
   return true;
-}
-
-std::vector<std::string> splitList(const std::string& s) {
-  std::vector<std::string> out;
-  size_t start = 0;
-  while (start <= s.size()) {
-    const size_t end = s.find(',', start);
-    const std::string item = s.substr(start, end == std::string::npos ? std::string::npos : end - start);
-    if (!item.empty()) out.push_back(item);
-    if (end == std::string::npos) break;
-    start = end + 1;
-  }
-  return out;
 }
 
 }  // namespace

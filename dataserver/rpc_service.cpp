@@ -10,6 +10,7 @@
 #include <unistd.h>
 
 #include <filesystem>
+#include <map>
 #include <mutex>
 
 #include "proto/grpc_util.h"
@@ -238,7 +239,17 @@ Result<std::unique_ptr<RpcServer>> startDataServer(const DataServerOptions& opti
 }
 
 Result<DataServerStats> fetchStats(const std::string& address) {
-  auto stub = pb::DataServer::NewStub(makeChannel(address));
+  // One channel per address for the process: callers poll every frame.
+  static std::mutex mutex;
+  static std::map<std::string, std::shared_ptr<grpc::Channel>> channels;
+  std::shared_ptr<grpc::Channel> channel;
+  {
+    std::lock_guard<std::mutex> lock(mutex);
+    auto& c = channels[address];
+    if (!c) c = makeChannel(address);
+    channel = c;
+  }
+  auto stub = pb::DataServer::NewStub(channel);
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
   pb::Stats reply;

@@ -30,6 +30,7 @@ brickray_add_test_binary(brickray_common_tests common unit)
 brickray_add_test_binary(brickray_render_tests render unit brickray_render brickray_dataserver)
 brickray_add_test_binary(brickray_stability_tests stability stability brickray_render)
 brickray_add_test_binary(brickray_golden_tests golden golden brickray_render)
+brickray_add_test_binary(brickray_master_tests master unit brickray_master)
 brickray_add_test_binary(brickray_dataserver_tests dataserver unit brickray_dataserver PkgConfig::OIIO OpenVDB::openvdb)
 
 if(BRICKRAY_BUILD_BENCHMARKS)
@@ -95,9 +96,10 @@ set_tests_properties(Interop.ZarrPython PROPERTIES LABELS unit SKIP_RETURN_CODE 
 # integration). brickray_cache_probe is the client process they start.
 add_executable(brickray_cache_probe tools/cache_probe.cpp)
 target_link_libraries(brickray_cache_probe PRIVATE brickray_dataserver_rpc)
-brickray_add_test_binary(brickray_integration_tests integration integration brickray_worker_node brickray_dataserver)
+brickray_add_test_binary(brickray_integration_tests integration integration brickray_worker_node brickray_dataserver
+  brickray_master_rpc brickray_proto nlohmann_json::nlohmann_json)
 if(TARGET brickray_integration_tests)
-  add_dependencies(brickray_integration_tests brickray_cache_probe brickray-dataserver)
+  add_dependencies(brickray_integration_tests brickray_cache_probe brickray-dataserver brickray-master brickray-worker brickray)
 endif()
 
 # The slot table's pin protocol under ThreadSanitizer (label tsan): the segment and slot table

@@ -4,6 +4,8 @@
 //   brickray tf SCENE.json
 //   brickray ingest INPUT... -o STORE.zarr [--brick 64] [--zstd-level N]
 //   brickray index STORE.zarr
+//   brickray cluster up|down ...
+//   brickray client --master HOST:PORT SCENE.json [--orbit N] [--timesteps A:B] [-o DIR]
 // Bad input ends the command with a message and exit status 1 (2 for usage errors); the
 // libraries below never exit.
 #include <tbb/global_control.h>
@@ -26,6 +28,8 @@
 #include "dataserver/ingest.h"
 #include "dataserver/tiff_source.h"
 #include "dataserver/vdb_source.h"
+#include "worker/cli/client_command.h"
+#include "worker/cli/cluster_command.h"
 #include "worker/node/dataserver_brick_source.h"
 #include "worker/render/in_memory_brick_source.h"
 #include "worker/render/store_brick_source.h"
@@ -71,18 +75,6 @@ struct RenderArgs {
   int orbit = 0;
   std::string dataserver;  // Unix socket of the node's DataServer: read the volume through it
 };
-
-// Frame i of an orbit of n: the eye turned about the axis through lookAt along up by 2πi/n
-// (right-handed), lookAt and up kept.
-CameraDesc orbitCamera(const CameraDesc& c, int i, int n) {
-  CameraDesc o = c;
-  const double th = 2.0 * 3.14159265358979323846 * double(i) / double(n);
-  const Vec3d k = c.up / length(c.up);
-  const Vec3d v = c.eye - c.lookAt;
-  const Vec3d r = v * std::cos(th) + cross(k, v) * std::sin(th) + k * (dot(k, v) * (1.0 - std::cos(th)));
-  o.eye = c.lookAt + r;
-  return o;
-}
 
 // OUT.png → OUT_007.png; a printf pattern (OUT_%03d.png) is used as it is.
 std::string framePath(const std::string& path, int i) {
@@ -483,6 +475,35 @@ int main(int argc, char** argv) {
       "index", "Compute the min/max grid sidecar (STORE/minmax/tN.grid) of a Zarr v3 array written by another tool");
   indexCmd->add_option("store", indexStore, "Zarr v3 array folder: (Z, Y, X) or (T, Z, Y, X), codecs bytes [+ zstd]")->required();
 
+  cli::ClusterCommand cluster = cli::addClusterCommand(app);
+
+  cli::ClientArgs ca;
+  CLI::App* clientCmd = app.add_subcommand(
+      "client", "Stream frames of a scene from a running cluster (brickray-master): an orbit and/or a time series; "
+                "writes DIR/orbit_NNN.png, DIR/time_NNN.png, DIR/summary.json and prints latency, fps and brick traffic");
+  clientCmd->add_option("--master", ca.master, "Master host:port (as printed by 'brickray cluster up')")->required();
+  clientCmd->add_option("scene", ca.scene, "Scene JSON file (volume.path names the dataset; see --dataset)")->required();
+  clientCmd->add_option("--dataset", ca.dataset,
+                        "Dataset name (default: the master's only dataset, or the one named like volume.path)");
+  clientCmd->add_option("--orbit", ca.orbit, "Stream N frames orbiting lookAt about up (the views of render --orbit)")
+      ->check(CLI::Range(1, 100000));
+  clientCmd->add_option("--timesteps", ca.timesteps, "Stream time steps A, A+S, ... below B (A:B or A:B:S)");
+  clientCmd->add_option("--frames", ca.frames, "Without --orbit/--timesteps: stream the scene's view N times")
+      ->check(CLI::Range(1, 100000))
+      ->capture_default_str();
+  clientCmd->add_option("-o,--output", ca.outDir, "Folder for the frames and summary.json")->capture_default_str();
+  clientCmd->add_option("--encoding", ca.encoding, "Frame encoding: png (8-bit sRGB), jpeg, or raw (float RGBA+Z, zstd)")
+      ->check(CLI::IsMember({"png", "jpeg", "raw"}))
+      ->capture_default_str();
+  clientCmd->add_option("--jpeg-quality", ca.jpegQuality, "JPEG quality")->check(CLI::Range(1, 100))->capture_default_str();
+  clientCmd->add_flag("--exr", ca.exr, "With --encoding raw: also write linear float EXRs");
+  clientCmd->add_option("--pipeline", ca.pipeline, "Frame requests kept in flight (1: one at a time)")
+      ->check(CLI::Range(1, 2))
+      ->capture_default_str();
+  clientCmd->add_option("--frame-timeout-ms", ca.frameTimeoutMs, "Give up when a frame takes longer than this")
+      ->check(CLI::Range(1, 86400000))
+      ->capture_default_str();
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -490,6 +511,8 @@ int main(int argc, char** argv) {
     return rc == 0 ? 0 : 2;
   }
   if (*render) return runRender(ra);
+  if (*clientCmd) return cli::runClient(ca);
+  if (cluster.command && *cluster.command) return cluster.run();
   if (*tfCmd) return runTf(tfScene);
   if (*ingestCmd) return runIngest(ingestInputs, ingestOut, ingestBrick, ingestLevel, ingestGrid);
   if (*indexCmd) {

@@ -1,0 +1,100 @@
+// A client's handle on brickray-master (proto/master.proto, service Master): the session
+// stream, one-shot frames, datasets and the cluster's status. No gRPC types in this header;
+// the client side's one place that converts the Master's messages.
+#pragma once
+
+#include <chrono>
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "common/error.h"
+#include "common/vec.h"
+#include "master/session.h"  // ViewChange
+
+namespace brickray::master {
+
+enum class FrameEncoding { kPng = 0, kJpeg = 1, kRawZstd = 2 };
+
+struct DatasetInfo {
+  std::string name;
+  std::string store;
+  Vec3l dims{0, 0, 0};
+  int64_t timesteps = 0;
+  std::string type;
+};
+
+struct WorkerStatus {
+  std::string name;
+  int node = 0;
+  int capacity = 0;
+  uint64_t tilesDone = 0;
+};
+
+struct ClusterStatus {
+  std::vector<WorkerStatus> workers;
+  int sessions = 0;
+  uint64_t framesRendered = 0;
+};
+
+struct ClientFrameStats {
+  double renderMs = 0, encodeMs = 0, workerMs = 0;
+  uint32_t tiles = 0, tilesReissued = 0, workers = 0;
+  uint64_t rays = 0, samples = 0;
+  uint64_t brickHits = 0, brickMisses = 0, peerBytes = 0, storeBytes = 0;
+};
+
+struct ClientFrame {
+  uint64_t sequence = 0;
+  uint64_t requestId = 0;
+  uint64_t sceneVersion = 0;
+  int width = 0, height = 0;
+  FrameEncoding encoding = FrameEncoding::kPng;
+  std::string image;  // encoded bytes (PNG/JPEG file contents, or the zstd planes)
+  bool hasValue = false;
+  ClientFrameStats stats;
+  uint64_t droppedBefore = 0;
+};
+
+
+// One session (a Connect stream). Calls from one thread at a time.
+class MasterSession {
+ public:
+  virtual ~MasterSession() = default;
+  // A JSON merge patch of the scene (the whole scene the first time); dataset "" keeps it.
+  // Returns the new scene version, or the master's error (INVALID_ARGUMENT naming the field).
+  virtual Result<uint64_t> updateScene(const std::string& dataset, const std::string& patch) = 0;
+  virtual Result<uint64_t> updateView(const ViewChange& view) = 0;
+  virtual Status setQuality(FrameEncoding encoding, int jpegQuality) = 0;
+  // Asks for a frame of the current scene; frames arrive with nextFrame().
+  virtual Status requestFrame(uint64_t requestId) = 0;
+  // The next frame (or the master's error for a request), waiting up to `timeout`.
+  virtual Result<ClientFrame> nextFrame(std::chrono::milliseconds timeout) = 0;
+  // Ends the stream (the master frees the session).
+  virtual void close() = 0;
+};
+
+class MasterClient {
+ public:
+  // "host:port" (or "unix:/path"); waits up to `wait` for the master to answer.
+  static Result<std::unique_ptr<MasterClient>> connect(const std::string& address,
+                                                       std::chrono::milliseconds wait = std::chrono::seconds(10));
+  ~MasterClient();
+
+  Result<std::vector<DatasetInfo>> listDatasets();
+  Result<ClusterStatus> status();
+  Result<ClientFrame> renderFrame(const std::string& dataset, const std::string& sceneJson, FrameEncoding encoding,
+                                  int jpegQuality = 90);
+  Result<std::unique_ptr<MasterSession>> openSession();
+  const std::string& address() const { return address_; }
+
+ private:
+  struct Rpc;
+  MasterClient();
+  std::unique_ptr<Rpc> rpc_;
+  std::string address_;
+};
+
+}  // namespace brickray::master

@@ -1,0 +1,178 @@
+#include "master/master_core.h"
+
+#include <algorithm>
+
+namespace brickray::master {
+
+using Clock = std::chrono::steady_clock;
+
+MasterCore::MasterCore(CoreOptions options)
+    : options_(options), scheduler_(SchedulerOptions{options.tileDeadline}) {}
+
+WorkerId MasterCore::addWorker(const std::string& name, int node, int capacity) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  const WorkerId w = nextWorker_++;
+  Worker& wk = workers_[w];
+  wk.info = WorkerInfo{name, node, std::max(1, capacity), 0};
+  scheduler_.addWorker(w, wk.info.capacity);
+  changed_.notify_all();
+  return w;
+}
+
+void MasterCore::removeWorker(WorkerId w) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (workers_.erase(w) == 0) return;
+  scheduler_.removeWorker(w);
+  changed_.notify_all();
+}
+
+std::optional<WorkItem> MasterCore::nextWork(WorkerId w, std::chrono::milliseconds timeout) {
+  std::unique_lock<std::mutex> lock(mutex_);
+  const auto deadline = Clock::now() + timeout;
+  for (;;) {
+    auto it = workers_.find(w);
+    if (stopped_ || it == workers_.end()) return std::nullopt;
+    const auto now = Clock::now();
+    scheduler_.expire(now);
+    WorkItem item;
+    item.forget.swap(it->second.forget);
+    if (auto task = scheduler_.next(w, now)) {
+      Job& job = jobs_.at(task->frame);
+      if (it->second.specSent.insert(task->frame).second) item.spec = WorkItem::Spec{task->frame, job.sceneJson, options_.tile};
+      if (task->attempt > 0) ++job.stats.tilesReissued;
+      item.task = task;
+      return item;
+    }
+    if (!item.empty() || now >= deadline) return item;
+    // Wake for new frames and freed capacity, and at the next tile deadline.
+    auto until = deadline;
+    if (auto d = scheduler_.nextDeadline()) until = std::min(until, *d + std::chrono::milliseconds(1));
+    changed_.wait_until(lock, until);
+  }
+}
+
+PixelRect MasterCore::tileRect(const Job& job, int tile) const {
+  const int t = options_.tile;
+  const int x = (tile % job.tilesX) * t, y = (tile / job.tilesX) * t;
+  return PixelRect{x, y, std::min(t, job.width - x), std::min(t, job.height - y)};
+}
+
+void MasterCore::retireLocked(FrameId f) {
+  scheduler_.cancelFrame(f);
+  scheduler_.retireFrame(f);
+  jobs_.erase(f);
+  for (auto& [id, wk] : workers_)
+    if (wk.specSent.erase(f)) wk.forget.push_back(f);
+  changed_.notify_all();
+}
+
+void MasterCore::tileDone(WorkerId w, FrameId f, int tile, const std::string& pixels, bool hasValue,
+                          const TileStats& stats) {
+  std::unique_lock<std::mutex> lock(mutex_);
+  auto jt = jobs_.find(f);
+  if (jt == jobs_.end() || tile < 0 || tile >= jt->second.tilesX * jt->second.tilesY) {
+    scheduler_.complete(w, f, tile);  // frees the worker's slot
+    changed_.notify_all();
+    return;
+  }
+  Job& job = jt->second;
+  // Decode first: a tile whose bytes are bad is a failed tile, not a completed one.
+  Image& img = job.image;
+  Status decoded = decodePlanes(pixels.data(), pixels.size(), tileRect(job, tile), hasValue, img);
+  if (!decoded) {
+    lock.unlock();
+    tileFailed(w, f, tile, decoded.error().message);
+    return;
+  }
+  if (!scheduler_.complete(w, f, tile)) {  // a duplicate: the first result was identical
+    changed_.notify_all();
+    return;
+  }
+  job.hasValue = job.hasValue || hasValue;
+  job.stats.workerMs += stats.renderMs;
+  job.stats.rays += stats.rays;
+  job.stats.samples += stats.samples;
+  job.contributors.insert(w);
+  if (auto wt = workers_.find(w); wt != workers_.end()) ++wt->second.info.tilesDone;
+  changed_.notify_all();
+  if (!scheduler_.frameDone(f)) return;
+
+  FrameOutput out;
+  out.image = std::move(job.image);
+  out.hasValue = job.hasValue;
+  out.stats = job.stats;
+  out.stats.tiles = uint32_t(job.tilesX * job.tilesY);
+  out.stats.workers = uint32_t(job.contributors.size());
+  out.stats.renderMs = std::chrono::duration<double, std::milli>(Clock::now() - job.start).count();
+  FrameCallback done = std::move(job.done);
+  ++framesRendered_;
+  retireLocked(f);
+  lock.unlock();
+  done(f, std::move(out));
+}
+
+void MasterCore::tileFailed(WorkerId w, FrameId f, int tile, const std::string& error) {
+  std::unique_lock<std::mutex> lock(mutex_);
+  auto jt = jobs_.find(f);
+  if (jt == jobs_.end()) {
+    scheduler_.complete(w, f, tile);
+    changed_.notify_all();
+    return;
+  }
+  Job& job = jt->second;
+  if (++job.failures[tile] < options_.maxTileFailures) {
+    scheduler_.fail(w, f, tile);
+    changed_.notify_all();
+    return;
+  }
+  FrameCallback done = std::move(job.done);
+  const std::string name = workers_.count(w) ? workers_[w].info.name : std::to_string(w);
+  retireLocked(f);
+  lock.unlock();
+  done(f, Error{ErrorCode::kInternal, "tile " + std::to_string(tile) + " failed " +
+                                          std::to_string(options_.maxTileFailures) + " times (last on worker " +
+                                          name + "): " + error});
+}
+
+FrameId MasterCore::submitFrame(int64_t affinity, int width, int height, const std::string& sceneJson,
+                                FrameCallback done) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  const FrameId f = nextFrame_++;
+  Job& job = jobs_[f];
+  job.width = width;
+  job.height = height;
+  job.tilesX = (width + options_.tile - 1) / options_.tile;
+  job.tilesY = (height + options_.tile - 1) / options_.tile;
+  job.sceneJson = sceneJson;
+  job.image = Image(width, height);
+  job.done = std::move(done);
+  job.start = Clock::now();
+  scheduler_.addFrame(f, job.tilesX, job.tilesY, affinity);
+  changed_.notify_all();
+  return f;
+}
+
+void MasterCore::cancelFrame(FrameId f) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  if (jobs_.count(f)) retireLocked(f);
+}
+
+std::vector<WorkerInfo> MasterCore::workers() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  std::vector<WorkerInfo> out;
+  for (const auto& [id, wk] : workers_) out.push_back(wk.info);
+  return out;
+}
+
+uint64_t MasterCore::framesRendered() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return framesRendered_;
+}
+
+void MasterCore::stop() {
+  std::lock_guard<std::mutex> lock(mutex_);
+  stopped_ = true;
+  changed_.notify_all();
+}
+
+}  // namespace brickray::master

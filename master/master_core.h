@@ -1,0 +1,135 @@
+// The master without gRPC (DESIGN.md: FrameScheduler → Compositor): frames of all sessions
+// are split into tiles and handed to connected workers by the FrameScheduler; tile results
+// are composed into the frame's image, and the frame's owner is called back when its last
+// tile arrives. master_service.cpp turns streams into these calls.
+//
+// Thread safety: every method may be called from any thread. Callbacks run on the thread
+// that delivered the last tile (or failed the frame), with no lock held.
+#pragma once
+
+#include <chrono>
+#include <condition_variable>
+#include <cstdint>
+#include <functional>
+#include <map>
+#include <mutex>
+#include <optional>
+#include <set>
+#include <string>
+#include <vector>
+
+#include "common/error.h"
+#include "common/image.h"
+#include "common/tile_planes.h"
+#include "master/frame_scheduler.h"
+
+namespace brickray::master {
+
+struct CoreOptions {
+  int tile = 64;                                  // tile edge in pixels
+  std::chrono::milliseconds tileDeadline{10000};  // re-issue a tile not back within this
+  int maxTileFailures = 3;                        // a tile failing this often fails its frame
+};
+
+struct TileStats {
+  double renderMs = 0.0;
+  uint64_t rays = 0, samples = 0;
+};
+
+struct FrameRunStats {
+  double renderMs = 0.0;  // submitted .. last tile composed
+  double workerMs = 0.0;  // sum over accepted tiles of the workers' render time
+  uint32_t tiles = 0, tilesReissued = 0, workers = 0;
+  uint64_t rays = 0, samples = 0;
+};
+
+struct FrameOutput {
+  Image image;
+  bool hasValue = false;
+  FrameRunStats stats;
+};
+
+// What a worker is to do next: forget finished frames, learn a frame, render a tile.
+struct WorkItem {
+  std::vector<FrameId> forget;
+  struct Spec {
+    FrameId frame = 0;
+    std::string sceneJson;
+    int tile = 64;
+  };
+  std::optional<Spec> spec;     // sent before the first task of a frame
+  std::optional<TileTask> task;
+  bool empty() const { return forget.empty() && !spec && !task; }
+};
+
+struct WorkerInfo {
+  std::string name;
+  int node = 0;
+  int capacity = 1;
+  uint64_t tilesDone = 0;
+};
+
+class MasterCore {
+ public:
+  using FrameCallback = std::function<void(FrameId, Result<FrameOutput>)>;
+
+  explicit MasterCore(CoreOptions options);
+  const CoreOptions& options() const { return options_; }
+
+  // Workers.
+  WorkerId addWorker(const std::string& name, int node, int capacity);
+  void removeWorker(WorkerId w);  // idempotent; its tiles in flight are re-issued
+  // Waits up to `timeout` for work for w; an empty item on timeout, nullopt once w is
+  // removed or the core stopped.
+  std::optional<WorkItem> nextWork(WorkerId w, std::chrono::milliseconds timeout);
+  // A tile's pixels (tile_planes.h encoding). Duplicates and results for cancelled frames
+  // are dropped; bytes that do not decode count as a failure of the tile.
+  void tileDone(WorkerId w, FrameId f, int tile, const std::string& pixels, bool hasValue, const TileStats& stats);
+  void tileFailed(WorkerId w, FrameId f, int tile, const std::string& error);
+
+  // Frames. `sceneJson` is what workers render (validated by the caller); `affinity` groups
+  // the frames of one session for tile→worker affinity. `done` is called exactly once
+  // unless the frame is cancelled.
+  FrameId submitFrame(int64_t affinity, int width, int height, const std::string& sceneJson, FrameCallback done);
+  // Drops a frame: no callback; late tiles are ignored.
+  void cancelFrame(FrameId f);
+
+  std::vector<WorkerInfo> workers() const;
+  uint64_t framesRendered() const;
+  // Wakes every waiter; nextWork returns nullopt from now on.
+  void stop();
+
+ private:
+  struct Job {
+    int width = 0, height = 0, tilesX = 0, tilesY = 0;
+    std::string sceneJson;
+    Image image;
+    bool hasValue = false;
+    FrameCallback done;
+    std::chrono::steady_clock::time_point start;
+    FrameRunStats stats;
+    std::set<WorkerId> contributors;
+    std::map<int, int> failures;
+  };
+  struct Worker {
+    WorkerInfo info;
+    std::set<FrameId> specSent;
+    std::vector<FrameId> forget;
+  };
+  PixelRect tileRect(const Job& job, int tile) const;
+  // Removes a frame's state (scheduler, job, the workers' specs); lock held.
+  void retireLocked(FrameId f);
+
+  CoreOptions options_;
+  mutable std::mutex mutex_;
+  std::condition_variable changed_;
+  FrameScheduler scheduler_;
+  std::map<FrameId, Job> jobs_;
+  std::map<WorkerId, Worker> workers_;
+  FrameId nextFrame_ = 1;
+  WorkerId nextWorker_ = 1;
+  uint64_t framesRendered_ = 0;
+  bool stopped_ = false;
+};
+
+}  // namespace brickray::master

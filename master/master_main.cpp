@@ -1,0 +1,77 @@
+// brickray-master: client sessions, the frame scheduler and compositor, and the tile stream
+// the workers pull from (DESIGN.md "Distribution").
+#include <CLI/CLI.hpp>
+
+#include <signal.h>
+
+#include <cstdio>
+#include <string>
+#include <vector>
+
+#include "common/text.h"
+#include "master/master_service.h"
+
+int main(int argc, char** argv) {
+  using namespace brickray;
+  using namespace brickray::master;
+  CLI::App app{
+      "brickray-master: serves client sessions (gRPC service brickray.v1.Master: Connect, RenderFrame, ListDatasets, "
+      "GetStatus) and hands frame tiles to workers (brickray.v1.Tiles), composes and encodes the frames. Also serves "
+      "grpc.health.v1 and server reflection."};
+  MasterServeOptions o;
+  std::vector<std::string> data;
+  std::string dataservers;
+  int deadlineMs = 10000;
+  app.add_option("--listen", o.listen, "host:port to serve on (port 0: ephemeral; the ready line prints it)")
+      ->capture_default_str();
+  app.add_option("--data", data, "Dataset store(s) (Zarr v3 folders); a dataset's name is its folder name without .zarr. "
+                                 "Every node's DataServer must serve the same store")
+      ->required();
+  app.add_option("--tile", o.core.tile, "Tile edge in pixels")->check(CLI::Range(1, 4096))->capture_default_str();
+  app.add_option("--max-pixels", o.limits.maxPixels, "Largest frame a client may ask for (width x height)")
+      ->check(CLI::Range(int64_t(1), int64_t(1) << 32))
+      ->capture_default_str();
+  app.add_option("--tile-deadline-ms", deadlineMs, "Re-issue a tile to another worker when not back within this")
+      ->check(CLI::Range(1, 3600000))
+      ->capture_default_str();
+  app.add_option("--dataservers", dataservers,
+                 "Comma-separated host:port of the nodes' DataServers: frames then report the brick traffic");
+  CLI11_PARSE(app, argc, argv);
+  o.core.tileDeadline = std::chrono::milliseconds(deadlineMs);
+  o.dataservers = splitList(dataservers);
+  for (const std::string& d : data) {
+    auto desc = describeDataset(d);
+    if (!desc) {
+      std::fprintf(stderr, "error: --data: %s\n", desc.error().message.c_str());
+      return 1;
+    }
+    o.datasets.push_back(*desc);
+  }
+
+  sigset_t signals;
+  sigemptyset(&signals);
+  sigaddset(&signals, SIGINT);
+  sigaddset(&signals, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+
+  auto server = startMaster(o);
+  if (!server) {
+    std::fprintf(stderr, "error: %s\n", server.error().message.c_str());
+    return 1;
+  }
+  const std::string host = o.listen.substr(0, o.listen.rfind(':'));
+  std::printf("master ready: listening on %s:%d, tile %d, dataset(s)", host.c_str(), (*server)->port(), o.core.tile);
+  for (const DatasetDesc& d : o.datasets)
+    std::printf(" %s (%lldx%lldx%lld %s, %lld time step(s))", d.name.c_str(), (long long)d.dims.x, (long long)d.dims.y,
+                (long long)d.dims.z, d.type.c_str(), (long long)d.timesteps);
+  std::printf("\n");
+  std::fflush(stdout);
+
+  int sig = 0;
+  sigwait(&signals, &sig);
+  std::printf("master: %s, stopping (%llu frame(s) rendered)\n", sig == SIGINT ? "SIGINT" : "SIGTERM",
+              (unsigned long long)(*server)->core().framesRendered());
+  std::fflush(stdout);
+  (*server)->shutdown();
+  return 0;
+}

@@ -1,0 +1,537 @@
+#include "master/master_service.h"
+
+// gRPC and protobuf before anything that may include OpenImageIO (TOOLCHAIN.md).
+#include <grpcpp/ext/proto_server_reflection_plugin.h>
+#include <grpcpp/grpcpp.h>
+#include <grpcpp/health_check_service_interface.h>
+
+#include "master.grpc.pb.h"
+
+#include <atomic>
+#include <condition_variable>
+#include <deque>
+#include <filesystem>
+#include <future>
+#include <mutex>
+#include <optional>
+#include <set>
+#include <thread>
+
+#include "common/brick.h"
+#include "common/image_io.h"
+#include "common/zarr_store.h"
+#include "dataserver/rpc_service.h"
+#include "proto/grpc_util.h"
+
+namespace brickray::master {
+namespace {
+
+namespace pb = ::brickray::v1;
+using Clock = std::chrono::steady_clock;
+
+struct Quality {
+  pb::Encoding encoding = pb::PNG;
+  int jpegQuality = 90;
+};
+
+Status checkQuality(const pb::Quality& q) {
+  if (!pb::Encoding_IsValid(q.encoding()))
+    return invalidArgument("quality.encoding: unknown encoding " + std::to_string(int(q.encoding())));
+  if (q.jpeg_quality() != 0 && (q.jpeg_quality() < 1 || q.jpeg_quality() > 100))
+    return invalidArgument("quality.jpeg_quality: " + std::to_string(q.jpeg_quality()) + " is outside [1, 100]");
+  return okStatus();
+}
+
+Quality fromProto(const pb::Quality& q) {
+  return Quality{q.encoding(), q.jpeg_quality() == 0 ? 90 : q.jpeg_quality()};
+}
+
+ViewChange fromProto(const pb::ViewUpdate& v) {
+  ViewChange c;
+  auto vec = [](const pb::Vec3& p) { return Vec3d{p.x(), p.y(), p.z()}; };
+  if (v.has_eye()) c.eye = vec(v.eye());
+  if (v.has_look_at()) c.lookAt = vec(v.look_at());
+  if (v.has_up()) c.up = vec(v.up());
+  if (v.has_fovy()) c.fovy = v.fovy();
+  if (v.has_height()) c.height = v.height();
+  if (v.has_timestep()) c.timestep = v.timestep();
+  return c;
+}
+
+// The frame's image in the client's encoding, and the per-frame stats.
+Status encodeFrame(const FrameOutput& out, const Quality& q, pb::Frame& frame) {
+  const auto t0 = Clock::now();
+  frame.set_width(out.image.width);
+  frame.set_height(out.image.height);
+  frame.set_encoding(q.encoding);
+  frame.set_has_value(out.hasValue && q.encoding == pb::RAW_ZSTD);
+  if (q.encoding == pb::RAW_ZSTD) {
+    auto bytes = encodePlanes(out.image, PixelRect{0, 0, out.image.width, out.image.height}, 1);
+    if (!bytes) return bytes.error();
+    frame.set_image(bytes->data(), bytes->size());
+  } else {
+    auto bytes = q.encoding == pb::JPEG ? encodeJpeg(out.image, q.jpegQuality) : encodePng(out.image);
+    if (!bytes) return bytes.error();
+    frame.set_image(bytes->data(), bytes->size());
+  }
+  pb::FrameStats* s = frame.mutable_stats();
+  s->set_render_ms(out.stats.renderMs);
+  s->set_encode_ms(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+  s->set_worker_ms(out.stats.workerMs);
+  s->set_tiles(out.stats.tiles);
+  s->set_tiles_reissued(out.stats.tilesReissued);
+  s->set_workers(out.stats.workers);
+  s->set_rays(out.stats.rays);
+  s->set_samples(out.stats.samples);
+  return okStatus();
+}
+
+// Brick traffic of the cluster's DataServers, summed; deltas between two polls are the
+// traffic of the frames in between.
+struct Traffic {
+  uint64_t hits = 0, misses = 0, peerBytes = 0, storeBytes = 0;
+  bool ok = false;
+};
+
+Traffic pollTraffic(const std::vector<std::string>& dataservers) {
+  Traffic t;
+  if (dataservers.empty()) return t;
+  t.ok = true;
+  for (const std::string& a : dataservers) {
+    auto s = dataserver::fetchStats(a);
+    if (!s) {
+      t.ok = false;
+      continue;
+    }
+    t.hits += s->hits;
+    t.misses += s->misses;
+    t.peerBytes += s->bytesIn;
+    t.storeBytes += s->storeBytes;
+  }
+  return t;
+}
+
+class Service final : public pb::Master::Service, public pb::Tiles::Service {
+ public:
+  explicit Service(const MasterServeOptions& o) : options_(o), core_(o.core) {}
+  MasterCore& core() { return core_; }
+  void stop() {
+    stopping_ = true;
+    core_.stop();
+    std::lock_guard<std::mutex> lock(sessionsMutex_);
+    for (auto* c : sessionContexts_) c->TryCancel();
+  }
+
+  // ----- workers -----------------------------------------------------------------------
+  grpc::Status Work(grpc::ServerContext* ctx, grpc::ServerReaderWriter<pb::MasterMessage, pb::WorkerMessage>* stream) override {
+    pb::WorkerMessage first;
+    if (!stream->Read(&first)) return grpc::Status::OK;
+    if (!first.has_hello())
+      return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT, "hello: the first message of a worker must be a WorkerHello");
+    const pb::WorkerHello& h = first.hello();
+    if (h.capacity() < 1 || h.capacity() > 1024)
+      return grpc::Status(grpc::StatusCode::INVALID_ARGUMENT,
+                          "hello.capacity: " + std::to_string(h.capacity()) + " is outside [1, 1024]");
+    const WorkerId w = core_.addWorker(h.name().empty() ? ctx->peer() : h.name(), h.node(), h.capacity());
+    std::fprintf(stderr, "master: worker %s (node %d, %d thread(s), %d in flight) connected\n", h.name().c_str(),
+                 h.node(), h.threads(), h.capacity());
+    {
+      pb::MasterMessage welcome;
+      welcome.set_welcome(uint64_t(w));
+      if (!stream->Write(welcome)) {
+        core_.removeWorker(w);
+        return grpc::Status::OK;
+      }
+    }
+    // Results arrive on this thread; tasks leave on the handler's.
+    std::thread reader([&] {
+      pb::WorkerMessage m;
+      while (stream->Read(&m)) {
+        if (!m.has_result()) continue;
+        const pb::TileResult& r = m.result();
+        if (!r.error().empty())
+          core_.tileFailed(w, FrameId(r.frame()), r.tile(), r.error());
+        else
+          core_.tileDone(w, FrameId(r.frame()), r.tile(), r.pixels(), r.has_value(),
+                         TileStats{r.render_ms(), r.rays(), r.samples()});
+      }
+      core_.removeWorker(w);  // its tiles in flight are re-issued to the others
+    });
+    for (;;) {
+      auto item = core_.nextWork(w, std::chrono::milliseconds(500));
+      if (!item || ctx->IsCancelled()) break;
+      bool ok = true;
+      for (FrameId f : item->forget) {
+        pb::MasterMessage m;
+        m.set_forget(uint64_t(f));
+        ok = ok && stream->Write(m);
+      }
+      if (item->spec) {
+        pb::MasterMessage m;
+        pb::FrameSpec* s = m.mutable_frame();
+        s->set_frame(uint64_t(item->spec->frame));
+        s->set_scene(item->spec->sceneJson);
+        s->set_tile(item->spec->tile);
+        ok = ok && stream->Write(m);
+      }
+      if (item->task) {
+        pb::MasterMessage m;
+        m.mutable_task()->set_frame(uint64_t(item->task->frame));
+        m.mutable_task()->set_tile(item->task->tile);
+        ok = ok && stream->Write(m);
+      }
+      if (!ok) break;
+    }
+    core_.removeWorker(w);
+    ctx->TryCancel();  // ends the reader's Read
+    reader.join();
+    std::fprintf(stderr, "master: worker %s disconnected\n", h.name().c_str());
+    return grpc::Status::OK;
+  }
+
+  // ----- clients -----------------------------------------------------------------------
+  grpc::Status ListDatasets(grpc::ServerContext*, const pb::ListDatasetsRequest*, pb::ListDatasetsReply* reply) override {
+    for (const DatasetDesc& d : options_.datasets) {
+      pb::Dataset* p = reply->add_datasets();
+      p->set_name(d.name);
+      p->set_store(d.store);
+      p->add_dims(d.dims.x);
+      p->add_dims(d.dims.y);
+      p->add_dims(d.dims.z);
+      p->set_timesteps(d.timesteps);
+      p->set_type(d.type);
+    }
+    return grpc::Status::OK;
+  }
+
+  grpc::Status GetStatus(grpc::ServerContext*, const pb::StatusRequest*, pb::ClusterStatus* reply) override {
+    for (const WorkerInfo& w : core_.workers()) {
+      pb::WorkerState* s = reply->add_workers();
+      s->set_name(w.name);
+      s->set_node(w.node);
+      s->set_capacity(w.capacity);
+      s->set_tiles_done(w.tilesDone);
+    }
+    reply->set_sessions(sessions_.load());
+    reply->set_frames_rendered(core_.framesRendered());
+    return grpc::Status::OK;
+  }
+
+  grpc::Status RenderFrame(grpc::ServerContext* ctx, const pb::RenderFrameRequest* req, pb::Frame* reply) override {
+    SessionScene scene(options_.datasets, options_.limits);
+    if (auto st = scene.applyPatch(req->dataset(), req->scene()); !st) return toGrpc(st.error());
+    if (auto st = checkQuality(req->quality()); !st) return toGrpc(st.error());
+    auto promise = std::make_shared<std::promise<Result<FrameOutput>>>();
+    auto result = promise->get_future();
+    const int64_t affinity = -int64_t(nextSession_.fetch_add(1)) - 1;
+    const FrameId f = core_.submitFrame(affinity, scene.scene().width, scene.scene().height, scene.sceneJson(),
+                                        [promise](FrameId, Result<FrameOutput> out) { promise->set_value(std::move(out)); });
+    while (result.wait_for(std::chrono::milliseconds(100)) != std::future_status::ready) {
+      if (ctx->IsCancelled() || stopping_) {
+        core_.cancelFrame(f);
+        return grpc::Status(grpc::StatusCode::CANCELLED, "the frame was cancelled");
+      }
+    }
+    Result<FrameOutput> out = result.get();
+    if (!out) return toGrpc(out.error());
+    if (auto st = encodeFrame(*out, fromProto(req->quality()), *reply); !st) return toGrpc(st.error());
+    reply->set_sequence(1);
+    reply->set_scene_version(scene.version());
+    return grpc::Status::OK;
+  }
+
+  grpc::Status Connect(grpc::ServerContext* ctx, grpc::ServerReaderWriter<pb::ServerMessage, pb::ClientMessage>* stream) override;
+
+ private:
+  MasterServeOptions options_;
+  MasterCore core_;
+  std::atomic<bool> stopping_{false};
+  std::atomic<int> sessions_{0};
+  std::atomic<int64_t> nextSession_{0};
+  std::mutex sessionsMutex_;
+  std::set<grpc::ServerContext*> sessionContexts_;
+};
+
+// One client session. The reader (a thread of its own) applies scene changes and frame
+// requests; this handler's thread encodes finished frames and writes them.
+//
+// Back-pressure: per session at most one frame renders, one request waits and one finished
+// frame waits to be written. A request arriving while another already waits replaces it (the
+// replaced one is dropped), and a frame rendering an older scene version than the newest
+// request is cancelled for it; a finished frame replaces one still unwritten. So a client
+// keeping up to two requests out gets every frame, a client that reads slowly gets the latest
+// ones, and one that never reads holds at most two frames of master memory.
+struct Request {
+  uint64_t id = 0;
+  uint64_t version = 0;
+};
+
+// A session's state, shared with the frame callbacks (which may run after the handler has
+// returned, until the core has let go of them).
+struct SessionState : std::enable_shared_from_this<SessionState> {
+  SessionState(MasterCore& c, const MasterServeOptions& o, int64_t a)
+      : core(c), affinity(a), scene(o.datasets, o.limits) {}
+
+  struct Finished {
+    Request request;
+    Result<FrameOutput> output = Error{};
+  };
+  static constexpr size_t kMaxReplies = 64;
+
+  MasterCore& core;
+  const int64_t affinity;
+  std::mutex mutex;
+  std::condition_variable cv;
+  SessionScene scene;
+  Quality quality;
+  std::optional<Request> pending;                        // waiting for the rendering frame
+  std::optional<std::pair<Request, FrameId>> rendering;
+  std::optional<Finished> finished;                      // waiting to be written
+  std::deque<pb::ServerMessage> replies;                 // acks and errors, bounded
+  bool closed = false;
+  uint64_t dropped = 0;
+
+  // Mutex held for all of these.
+  void reply(pb::ServerMessage m) {
+    if (replies.size() >= kMaxReplies) replies.pop_front();
+    replies.push_back(std::move(m));
+    cv.notify_all();
+  }
+  void replyError(const Error& e, uint64_t requestId) {
+    pb::ServerMessage m;
+    m.mutable_error()->set_code(int(e.code));
+    m.mutable_error()->set_message(e.message);
+    m.mutable_error()->set_request_id(requestId);
+    reply(std::move(m));
+  }
+  void ack(uint64_t version) {
+    pb::ServerMessage a;
+    a.mutable_ack()->set_scene_version(version);
+    if (scene.hasScene()) a.mutable_ack()->set_dataset(scene.dataset().name);
+    reply(std::move(a));
+  }
+  // Starts rendering r (nothing rendering).
+  void start(Request r) {
+    const Scene& s = scene.scene();
+    std::weak_ptr<SessionState> self = weak_from_this();
+    const FrameId f = core.submitFrame(affinity, s.width, s.height, scene.sceneJson(),
+                                       [self, r](FrameId id, Result<FrameOutput> out) {
+                                         if (auto st = self.lock()) st->frameDone(id, r, std::move(out));
+                                       });
+    rendering = std::make_pair(r, f);
+  }
+  void frameDone(FrameId id, Request r, Result<FrameOutput> out) {
+    std::lock_guard<std::mutex> lock(mutex);
+    if (!rendering || rendering->second != id) return;
+    rendering.reset();
+    if (finished) ++dropped;
+    finished = Finished{r, std::move(out)};
+    if (pending && !closed) {
+      const Request next = *pending;
+      pending.reset();
+      start(next);
+    }
+    cv.notify_all();
+  }
+  void request(uint64_t id) {
+    if (!scene.hasScene()) {
+      replyError(invalidArgument("frame: no scene yet (send a scene update first)"), id);
+      return;
+    }
+    const Request r{id, scene.version()};
+    if (!rendering) {
+      start(r);
+      return;
+    }
+    if (!pending) {  // a client may keep two requests out (one rendering, one waiting)
+      pending = r;
+      return;
+    }
+    // Over-subscribed: the newest request replaces the waiting one, and a frame rendering an
+    // outdated scene version gives way to it.
+    ++dropped;
+    pending = r;
+    if (rendering->first.version < r.version) {
+      core.cancelFrame(rendering->second);
+      ++dropped;
+      rendering.reset();
+      pending.reset();
+      start(r);
+    }
+  }
+  void close() {
+    closed = true;
+    if (rendering) core.cancelFrame(rendering->second);
+    rendering.reset();
+    pending.reset();
+    cv.notify_all();
+  }
+};
+
+// One client session. The reader (a thread of its own) applies scene changes and frame
+// requests; this handler's thread encodes finished frames and writes them.
+//
+// Back-pressure: per session at most one frame renders, one request waits and one finished
+// frame waits to be written. A request arriving while another already waits replaces it (the
+// replaced one is dropped), and a frame rendering an older scene version than the newest
+// request is cancelled for it; a finished frame replaces one still unwritten. So a client
+// keeping up to two requests out gets every frame, a client that reads slowly gets the latest
+// ones, and one that never reads holds at most two frames of master memory.
+grpc::Status Service::Connect(grpc::ServerContext* ctx,
+                              grpc::ServerReaderWriter<pb::ServerMessage, pb::ClientMessage>* stream) {
+  {
+    std::lock_guard<std::mutex> lock(sessionsMutex_);
+    sessionContexts_.insert(ctx);
+  }
+  ++sessions_;
+  auto state = std::make_shared<SessionState>(core_, options_, nextSession_.fetch_add(1) + 1);
+  SessionState& st = *state;
+
+  std::thread reader([&] {
+    pb::ClientMessage m;
+    while (stream->Read(&m)) {
+      std::lock_guard<std::mutex> lock(st.mutex);
+      switch (m.kind_case()) {
+        case pb::ClientMessage::kScene: {
+          auto v = st.scene.applyPatch(m.scene().dataset(), m.scene().patch());
+          if (v)
+            st.ack(*v);
+          else
+            st.replyError(v.error(), 0);
+          break;
+        }
+        case pb::ClientMessage::kView: {
+          auto v = st.scene.applyView(fromProto(m.view()));
+          if (v)
+            st.ack(*v);
+          else
+            st.replyError(v.error(), 0);
+          break;
+        }
+        case pb::ClientMessage::kQuality:
+          if (auto q = checkQuality(m.quality()); !q)
+            st.replyError(q.error(), 0);
+          else {
+            st.quality = fromProto(m.quality());
+            st.ack(st.scene.version());
+          }
+          break;
+        case pb::ClientMessage::kFrame:
+          st.request(m.frame().request_id());
+          break;
+        default:
+          st.replyError(invalidArgument("message: empty ClientMessage (set scene, view, quality or frame)"), 0);
+      }
+    }
+    std::lock_guard<std::mutex> lock(st.mutex);
+    st.close();
+  });
+
+  uint64_t sequence = 0;
+  Traffic last = pollTraffic(options_.dataservers);
+  for (;;) {
+    std::unique_lock<std::mutex> lock(st.mutex);
+    st.cv.wait(lock, [&] { return st.closed || st.finished || !st.replies.empty(); });
+    if (st.closed) break;
+    pb::ServerMessage out;
+    std::optional<SessionState::Finished> frame;
+    if (!st.replies.empty()) {
+      out = std::move(st.replies.front());
+      st.replies.pop_front();
+    } else {
+      frame = std::move(st.finished);
+      st.finished.reset();
+    }
+    const Quality q = st.quality;
+    const uint64_t droppedSoFar = st.dropped;
+    lock.unlock();
+    if (frame) {
+      Status encoded = frame->output ? encodeFrame(*frame->output, q, *out.mutable_frame()) : Status(frame->output.error());
+      if (!encoded) {
+        out.mutable_error()->set_code(int(encoded.error().code));
+        out.mutable_error()->set_message(encoded.error().message);
+        out.mutable_error()->set_request_id(frame->request.id);
+      } else {
+        pb::Frame* f = out.mutable_frame();
+        f->set_sequence(++sequence);
+        f->set_request_id(frame->request.id);
+        f->set_scene_version(frame->request.version);
+        f->set_dropped_before(droppedSoFar);
+        const Traffic now = pollTraffic(options_.dataservers);
+        if (now.ok && last.ok) {
+          f->mutable_stats()->set_brick_hits(now.hits - last.hits);
+          f->mutable_stats()->set_brick_misses(now.misses - last.misses);
+          f->mutable_stats()->set_peer_bytes(now.peerBytes - last.peerBytes);
+          f->mutable_stats()->set_store_bytes(now.storeBytes - last.storeBytes);
+        }
+        last = now;
+      }
+    }
+    if (!stream->Write(out)) break;
+  }
+  ctx->TryCancel();
+  reader.join();
+  {
+    std::lock_guard<std::mutex> lock(st.mutex);
+    st.close();
+  }
+  --sessions_;
+  std::lock_guard<std::mutex> lock(sessionsMutex_);
+  sessionContexts_.erase(ctx);
+  return grpc::Status::OK;
+}
+
+class Server final : public MasterServer {
+ public:
+  int port() const override { return port_; }
+  MasterCore& core() override { return service_->core(); }
+  void shutdown() override {
+    if (!server_) return;
+    service_->stop();
+    server_->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(2));
+    server_.reset();
+  }
+  ~Server() override { shutdown(); }
+
+  std::unique_ptr<Service> service_;
+  std::unique_ptr<grpc::Server> server_;
+  int port_ = 0;
+};
+
+}  // namespace
+
+Result<DatasetDesc> describeDataset(const std::string& storePath) {
+  auto reader = zarr::ArrayReader::open(storePath);
+  if (!reader) return reader.error();
+  auto vol = describeStore(reader->meta(), storePath);
+  if (!vol) return vol.error();
+  DatasetDesc d;
+  d.name = datasetName(storePath);
+  d.store = std::filesystem::absolute(storePath).lexically_normal().string();
+  d.dims = vol->info.dims;
+  d.timesteps = vol->info.timesteps;
+  d.type = voxelTypeName(vol->info.sourceType);
+  return d;
+}
+
+Result<std::unique_ptr<MasterServer>> startMaster(const MasterServeOptions& options) {
+  if (options.datasets.empty()) return invalidArgument("the master needs at least one dataset (--data)");
+  if (options.core.tile < 1 || options.core.tile > 4096)
+    return invalidArgument("--tile: " + std::to_string(options.core.tile) + " is outside [1, 4096]");
+  auto server = std::make_unique<Server>();
+  server->service_ = std::make_unique<Service>(options);
+  grpc::EnableDefaultHealthCheckService(true);
+  grpc::reflection::InitProtoReflectionServerBuilderPlugin();
+  grpc::ServerBuilder builder;
+  builder.AddListeningPort(options.listen, grpc::InsecureServerCredentials(), &server->port_);
+  builder.SetMaxReceiveMessageSize(kMaxMessageBytes);
+  builder.SetMaxSendMessageSize(kMaxMessageBytes);
+  builder.RegisterService(static_cast<pb::Master::Service*>(server->service_.get()));
+  builder.RegisterService(static_cast<pb::Tiles::Service*>(server->service_.get()));
+  server->server_ = builder.BuildAndStart();
+  if (!server->server_ || server->port_ == 0) return unavailable("cannot listen on " + options.listen);
+  server->server_->GetHealthCheckService()->SetServingStatus(true);
+  return std::unique_ptr<MasterServer>(std::move(server));
+}
+
+}  // namespace brickray::master

@@ -1,0 +1,40 @@
+// brickray-master's gRPC layer (proto/master.proto): the one place that converts the
+// master's messages. Serves Master (client sessions, one-shot frames, datasets, status) and
+// Tiles (workers) on one port, plus the standard health service and server reflection. The
+// header has no gRPC types.
+#pragma once
+
+#include <chrono>
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "common/error.h"
+#include "master/master_core.h"
+#include "master/session.h"
+
+namespace brickray::master {
+
+struct MasterServeOptions {
+  std::string listen = "127.0.0.1:0";    // host:port (port 0: ephemeral)
+  std::vector<DatasetDesc> datasets;     // at least one
+  SessionLimits limits;
+  CoreOptions core;
+  std::vector<std::string> dataservers;  // host:port of each node's DataServer, for brick traffic stats
+};
+
+class MasterServer {
+ public:
+  virtual ~MasterServer() = default;
+  virtual int port() const = 0;
+  virtual MasterCore& core() = 0;
+  // Ends sessions and worker streams and returns when every handler is done.
+  virtual void shutdown() = 0;
+};
+
+Result<std::unique_ptr<MasterServer>> startMaster(const MasterServeOptions& options);
+
+// The dataset of a store (its name, dimensions, time steps, type), read from its zarr.json.
+Result<DatasetDesc> describeDataset(const std::string& storePath);
+
+}  // namespace brickray::master

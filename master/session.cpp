@@ -1,0 +1,121 @@
+#include "master/session.h"
+
+#include <nlohmann/json.hpp>
+
+#include <cmath>
+#include <filesystem>
+
+#include "common/camera.h"
+
+namespace brickray::master {
+namespace {
+
+using json = nlohmann::json;
+
+std::string vecText(const Vec3d& v) {
+  return "[" + std::to_string(v.x) + ", " + std::to_string(v.y) + ", " + std::to_string(v.z) + "]";
+}
+
+bool finite(const Vec3d& v) { return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z); }
+
+}  // namespace
+
+std::string datasetName(const std::string& storePath) {
+  std::filesystem::path p(storePath);
+  while (p.has_parent_path() && p.filename().empty()) p = p.parent_path();  // trailing '/'
+  std::string name = p.filename().string();
+  if (name.size() > 5 && name.compare(name.size() - 5, 5, ".zarr") == 0) name.resize(name.size() - 5);
+  return name;
+}
+
+Result<uint64_t> SessionScene::adopt(const std::string& candidate, int d) {
+  // The store is the dataset's, whatever path the client's scene file had.
+  json j;
+  try {
+    j = json::parse(candidate);
+  } catch (const json::exception& e) {
+    return invalidArgument(std::string("scene: ") + e.what());
+  }
+  if (!j.is_object()) return invalidArgument("scene: must be a JSON object");
+  if (!j.contains("volume") || !j["volume"].is_object()) j["volume"] = json::object();
+  j["volume"]["path"] = datasets_[size_t(d)].store;
+  const std::string text = j.dump();
+  auto scene = parseScene(text, "");
+  if (!scene) return invalidArgument(scene.error().message);
+  const DatasetDesc& ds = datasets_[size_t(d)];
+  if (scene->timestep >= ds.timesteps)
+    return invalidArgument("volume.timestep: " + std::to_string(scene->timestep) + " is outside dataset '" + ds.name +
+                           "' (" + std::to_string(ds.timesteps) + " time step(s))");
+  const int64_t pixels = int64_t(scene->width) * int64_t(scene->height);
+  if (pixels > limits_.maxPixels)
+    return invalidArgument("image.width x image.height: " + std::to_string(scene->width) + "x" +
+                           std::to_string(scene->height) + " = " + std::to_string(pixels) +
+                           " pixels is over this master's limit of " + std::to_string(limits_.maxPixels) +
+                           " (brickray-master --max-pixels)");
+  if (auto cam = Camera::create(scene->camera, scene->width, scene->height); !cam)
+    return invalidArgument("camera: " + cam.error().message);
+  scene_ = std::move(scene).value();
+  json_ = text;
+  dataset_ = d;
+  return ++version_;
+}
+
+Result<uint64_t> SessionScene::applyPatch(const std::string& dataset, const std::string& patch) {
+  int d = dataset_;
+  if (!dataset.empty()) {
+    d = -1;
+    std::string names;
+    for (size_t i = 0; i < datasets_.size(); ++i) {
+      if (datasets_[i].name == dataset) d = int(i);
+      names += (i ? ", " : "") + datasets_[i].name;
+    }
+    if (d < 0) return invalidArgument("dataset: unknown dataset '" + dataset + "' (this master serves: " + names + ")");
+  } else if (d < 0) {
+    if (datasets_.size() != 1)
+      return invalidArgument("dataset: the first scene update must name a dataset (this master serves " +
+                             std::to_string(datasets_.size()) + ")");
+    d = 0;
+  }
+  json p;
+  try {
+    p = json::parse(patch);
+  } catch (const json::exception& e) {
+    return invalidArgument(std::string("patch: not JSON: ") + e.what());
+  }
+  if (!p.is_object()) return invalidArgument("patch: must be a JSON object (a merge patch of the scene)");
+  json current = json::parse(json_);
+  current.merge_patch(p);
+  return adopt(current.dump(), d);
+}
+
+Result<uint64_t> SessionScene::applyView(const ViewChange& view) {
+  if (!hasScene()) return invalidArgument("view: no scene yet (send a scene update first)");
+  json j = json::parse(json_);
+  json& cam = j["camera"];
+  auto setVec = [&](const char* key, const std::optional<Vec3d>& v) -> Status {
+    if (!v) return okStatus();
+    if (!finite(*v)) return invalidArgument(std::string("view.") + key + ": not finite " + vecText(*v));
+    cam[key] = {v->x, v->y, v->z};
+    return okStatus();
+  };
+  if (auto s = setVec("eye", view.eye); !s) return s.error();
+  if (auto s = setVec("lookAt", view.lookAt); !s) return s.error();
+  if (auto s = setVec("up", view.up); !s) return s.error();
+  if (view.fovy) {
+    if (!std::isfinite(*view.fovy) || *view.fovy <= 0.0 || *view.fovy >= 180.0)
+      return invalidArgument("view.fovy: " + std::to_string(*view.fovy) + " is outside (0, 180) degrees");
+    cam["fovy"] = *view.fovy;
+  }
+  if (view.height) {
+    if (!std::isfinite(*view.height) || *view.height <= 0.0)
+      return invalidArgument("view.height: " + std::to_string(*view.height) + " must be a positive number");
+    cam["height"] = *view.height;
+  }
+  if (view.timestep) {
+    if (*view.timestep < 0) return invalidArgument("view.timestep: " + std::to_string(*view.timestep) + " is negative");
+    j["volume"]["timestep"] = *view.timestep;
+  }
+  return adopt(j.dump(), dataset_);
+}
+
+}  // namespace brickray::master

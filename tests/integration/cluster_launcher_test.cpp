@@ -1,0 +1,296 @@
+// `brickray cluster up|down` as a user runs it: real DataServers, master and workers on
+// loopback, started and stopped by the launcher. What must hold afterwards is checked on the
+// system itself: every recorded pid is gone (kill(pid, 0) fails with ESRCH) and no
+// /dev/shm/brickray-<clusterid>-* segment is left.
+#include <gtest/gtest.h>
+
+#include <signal.h>
+#include <sys/prctl.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <nlohmann/json.hpp>
+
+#include <cerrno>
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <regex>
+#include <string>
+#include <thread>
+#include <vector>
+
+#include "tests/support/process.h"
+#include "tests/support/test_support.h"
+
+namespace {
+
+using namespace brickray;
+using namespace std::chrono_literals;
+namespace fs = std::filesystem;
+
+// 64³ sphere in 32³ bricks: 8 chunks, enough for two nodes to own some each.
+const std::string& store() {
+  static const std::string path = [] {
+    const std::string dir = test::tempDir();
+    const std::string out = dir + "/s.zarr";
+    test::Process ingest(test::binaryPath("brickray"), {"ingest", "procedural:sphere:64", "-o", out, "--brick", "32"},
+                         dir + "/ingest.log");
+    EXPECT_EQ(ingest.wait(120s), 0) << ingest.output();
+    return out;
+  }();
+  return path;
+}
+
+struct Record {
+  std::string clusterId;
+  std::string master;
+  pid_t supervisor = -1;
+  std::vector<std::string> names;
+  std::vector<pid_t> pids;  // the children, in start order
+  std::vector<std::string> shm;
+
+  pid_t pidOf(const std::string& name) const {
+    for (size_t i = 0; i < names.size(); ++i)
+      if (names[i] == name) return pids[i];
+    return -1;
+  }
+};
+
+bool readRecord(const std::string& runDir, Record& r) {
+  std::ifstream f(runDir + "/cluster.json");
+  if (!f) return false;
+  const nlohmann::json j = nlohmann::json::parse(f, nullptr, false);
+  if (j.is_discarded()) return false;
+  r.clusterId = j.value("clusterId", "");
+  r.master = j.value("master", "");
+  r.supervisor = j.at("supervisor").at("pid").get<pid_t>();
+  r.names.clear();
+  r.pids.clear();
+  for (const auto& c : j.at("children")) {
+    r.names.push_back(c.at("name").get<std::string>());
+    r.pids.push_back(c.at("pid").get<pid_t>());
+  }
+  r.shm = j.value("shm", std::vector<std::string>{});
+  return true;
+}
+
+// Gone: no such process at all (a zombie still answers kill(pid, 0)).
+bool gone(pid_t pid) { return kill(pid, 0) != 0 && errno == ESRCH; }
+
+std::vector<pid_t> stillThere(const std::vector<pid_t>& pids) {
+  std::vector<pid_t> out;
+  for (pid_t p : pids)
+    if (!gone(p)) out.push_back(p);
+  return out;
+}
+
+std::string pidList(const std::vector<pid_t>& pids) {
+  std::string s;
+  for (pid_t p : pids) s += (s.empty() ? "" : " ") + std::to_string(p);
+  return s;
+}
+
+// /dev/shm/brickray-<clusterid>-* (the cluster's segments, whoever should have removed them).
+std::vector<std::string> segments(const std::string& clusterId) {
+  std::vector<std::string> out;
+  const std::string prefix = "brickray-" + clusterId + "-";
+  for (const auto& e : fs::directory_iterator("/dev/shm"))
+    if (e.path().filename().string().rfind(prefix, 0) == 0) out.push_back(e.path().string());
+  return out;
+}
+
+std::string joined(const std::vector<std::string>& v) {
+  std::string s;
+  for (const auto& x : v) s += x + " ";
+  return s;
+}
+
+std::vector<std::string> upArgs(const std::string& runDir, int nodes, int workers) {
+  return {"cluster", "up", "--nodes", std::to_string(nodes), "--workers", std::to_string(workers), "--data", store(),
+          "--run-dir", runDir, "--threads", "1", "--cache-bytes", "16M", "--ready-timeout", "60"};
+}
+
+// Reaps orphans reparented to this process (it is a subreaper in the tests that need it).
+void reapOrphan(pid_t pid, std::chrono::milliseconds timeout) {
+  const auto end = std::chrono::steady_clock::now() + timeout;
+  while (std::chrono::steady_clock::now() < end) {
+    int st = 0;
+    const pid_t r = waitpid(pid, &st, WNOHANG);
+    if (r == pid || (r < 0 && errno == ECHILD)) return;
+    std::this_thread::sleep_for(20ms);
+  }
+}
+
+// While alive, orphans (the --background supervisor, the children of a SIGKILLed launcher)
+// become children of this process, so that they can be reaped and then really are gone,
+// whatever init does with zombies.
+class Subreaper {
+ public:
+  Subreaper() { prctl(PR_SET_CHILD_SUBREAPER, 1); }
+  ~Subreaper() { prctl(PR_SET_CHILD_SUBREAPER, 0); }
+};
+
+// A test that fails half-way leaves no cluster behind.
+class DownOnExit {
+ public:
+  explicit DownOnExit(std::string runDir) : runDir_(std::move(runDir)) {}
+  ~DownOnExit() {
+    if (!fs::exists(runDir_ + "/cluster.json")) return;
+    test::Process down(test::binaryPath("brickray"), {"cluster", "down", "--run-dir", runDir_},
+                       runDir_ + "/down-cleanup.log");
+    down.wait(60s);
+  }
+
+ private:
+  std::string runDir_;
+};
+
+TEST(ClusterLauncher, BackgroundUpThenDownLeavesNothing) {
+  Subreaper subreaper;
+  const std::string dir = test::tempDir();
+  const std::string run = dir + "/run";
+  DownOnExit cleanup(run);
+  std::vector<std::string> args = upArgs(run, 2, 2);
+  args.push_back("--background");
+  test::Process up(test::binaryPath("brickray"), args, dir + "/up.log");
+  ASSERT_EQ(up.wait(120s), 0) << up.output();
+  std::smatch m;
+  const std::string out = up.output();
+  const std::regex upLine("cluster up: master (127\\.0\\.0\\.1:[0-9]+), 2 node\\(s\\), 2 worker\\(s\\), run dir " +
+                          run);
+  ASSERT_TRUE(std::regex_search(out, m, upLine)) << out;
+
+  Record r;
+  ASSERT_TRUE(readRecord(run, r)) << "no readable " << run << "/cluster.json";
+  EXPECT_EQ(r.master, std::string(m[1]));
+  ASSERT_EQ(r.names, (std::vector<std::string>{"dataserver0", "dataserver1", "master", "worker0", "worker1"}));
+  std::vector<pid_t> all = r.pids;
+  all.push_back(r.supervisor);
+  EXPECT_TRUE(stillThere(all) == all) << "every recorded process runs while the cluster is up";
+  EXPECT_EQ(segments(r.clusterId).size(), 2u) << "one segment per node: " << joined(segments(r.clusterId));
+  for (const char* log : {"dataserver0.log", "dataserver1.log", "master.log", "worker0.log", "worker1.log"})
+    EXPECT_TRUE(fs::exists(run + "/" + log)) << log;
+
+  // A second cluster in the same run dir is refused, naming it; the first one is untouched.
+  test::Process again(test::binaryPath("brickray"), upArgs(run, 1, 1), dir + "/again.log");
+  EXPECT_EQ(again.wait(30s), 1) << again.output();
+  EXPECT_NE(again.output().find("already running in --run-dir " + run), std::string::npos) << again.output();
+  EXPECT_TRUE(stillThere(all) == all);
+
+  test::Process down(test::binaryPath("brickray"), {"cluster", "down", "--run-dir", run}, dir + "/down.log");
+  ASSERT_EQ(down.wait(60s), 0) << down.output();
+  EXPECT_NE(down.output().find("cluster down: stopped 6 process(es)"), std::string::npos) << down.output();
+  EXPECT_EQ(down.output().find("did not stop"), std::string::npos)
+      << "the supervisor stops on its own: " << down.output();
+  reapOrphan(r.supervisor, 10s);
+  EXPECT_EQ(stillThere(all), std::vector<pid_t>{}) << "left running: " << pidList(stillThere(all));
+  EXPECT_EQ(segments(r.clusterId), std::vector<std::string>{});
+  EXPECT_FALSE(fs::exists(run + "/cluster.json"));
+  EXPECT_FALSE(fs::exists(run + "/node0.sock"));
+
+  // Nothing recorded any more.
+  test::Process downAgain(test::binaryPath("brickray"), {"cluster", "down", "--run-dir", run}, dir + "/down2.log");
+  EXPECT_EQ(downAgain.wait(30s), 1);
+  EXPECT_NE(downAgain.output().find("no cluster recorded in " + run), std::string::npos) << downAgain.output();
+}
+
+TEST(ClusterLauncher, ASigkilledDataServerStopsTheClusterWithStatusOne) {
+  const std::string dir = test::tempDir();
+  const std::string run = dir + "/run";
+  test::Process up(test::binaryPath("brickray"), upArgs(run, 2, 2), dir + "/up.log");
+  ASSERT_TRUE(up.waitForOutput("cluster up:", 120s)) << up.output();
+  Record r;
+  ASSERT_TRUE(readRecord(run, r));
+  const pid_t victim = r.pidOf("dataserver1");
+  ASSERT_GT(victim, 0);
+  ASSERT_EQ(segments(r.clusterId).size(), 2u);
+
+  ASSERT_EQ(kill(victim, SIGKILL), 0);
+  EXPECT_EQ(up.wait(15s), 1) << up.output();
+  const std::string out = up.output();
+  EXPECT_NE(out.find("dataserver1 (pid " + std::to_string(victim) + ") was killed by signal 9 (SIGKILL)"),
+            std::string::npos)
+      << out;
+  EXPECT_EQ(stillThere(r.pids), std::vector<pid_t>{}) << "left running: " << pidList(stillThere(r.pids));
+  EXPECT_EQ(segments(r.clusterId), std::vector<std::string>{}) << "the killed DataServer's segment is unlinked too";
+  EXPECT_FALSE(fs::exists(run + "/cluster.json"));
+}
+
+TEST(ClusterLauncher, SigtermStopsTheClusterWithStatusZero) {
+  const std::string dir = test::tempDir();
+  const std::string run = dir + "/run";
+  test::Process up(test::binaryPath("brickray"), upArgs(run, 2, 3), dir + "/up.log");
+  ASSERT_TRUE(up.waitForOutput("cluster up:", 120s)) << up.output();
+  EXPECT_TRUE(std::regex_search(up.output(), std::regex("cluster up: master 127\\.0\\.0\\.1:[0-9]+, 2 node\\(s\\), 3 "
+                                                        "worker\\(s\\), run dir " + run + "\n")))
+      << up.output();
+  Record r;
+  ASSERT_TRUE(readRecord(run, r));
+  ASSERT_EQ(r.pids.size(), 6u);
+  EXPECT_EQ(stillThere(r.pids), r.pids);
+
+  up.signal(SIGTERM);
+  EXPECT_EQ(up.wait(30s), 0) << up.output();
+  EXPECT_EQ(stillThere(r.pids), std::vector<pid_t>{}) << "left running: " << pidList(stillThere(r.pids));
+  EXPECT_EQ(segments(r.clusterId), std::vector<std::string>{});
+  EXPECT_FALSE(fs::exists(run + "/cluster.json"));
+  EXPECT_FALSE(fs::exists(run + "/node1.sock"));
+}
+
+// PR_SET_PDEATHSIG: a launcher that cannot clean up (SIGKILL) still leaves no process; its
+// record stays until `down` (or the next `up`) clears it.
+TEST(ClusterLauncher, ASigkilledLauncherLeavesNoOrphans) {
+  Subreaper subreaper;
+  const std::string dir = test::tempDir();
+  const std::string run = dir + "/run";
+  test::Process up(test::binaryPath("brickray"), upArgs(run, 2, 2), dir + "/up.log");
+  ASSERT_TRUE(up.waitForOutput("cluster up:", 120s)) << up.output();
+  Record r;
+  ASSERT_TRUE(readRecord(run, r));
+  up.signal(SIGKILL);
+  EXPECT_EQ(up.wait(10s), 128 + SIGKILL);
+  const auto end = std::chrono::steady_clock::now() + 20s;
+  while (!stillThere(r.pids).empty() && std::chrono::steady_clock::now() < end) {
+    for (pid_t p : r.pids) waitpid(p, nullptr, WNOHANG);  // the orphans are this process's now
+    std::this_thread::sleep_for(20ms);
+  }
+  EXPECT_EQ(stillThere(r.pids), std::vector<pid_t>{}) << "orphans: " << pidList(stillThere(r.pids));
+  EXPECT_EQ(segments(r.clusterId), std::vector<std::string>{}) << "SIGTERMed DataServers remove their segments";
+
+  ASSERT_TRUE(fs::exists(run + "/cluster.json"));
+  test::Process down(test::binaryPath("brickray"), {"cluster", "down", "--run-dir", run}, dir + "/down.log");
+  EXPECT_EQ(down.wait(60s), 0) << down.output();
+  EXPECT_NE(down.output().find("cluster down: stopped 0 process(es)"), std::string::npos) << down.output();
+  EXPECT_FALSE(fs::exists(run + "/cluster.json"));
+}
+
+TEST(ClusterLauncher, BadOptionsAreNamed) {
+  const std::string dir = test::tempDir();
+  const std::string run = dir + "/run";
+  const std::string notAStore = dir + "/plain_folder";
+  fs::create_directories(notAStore);
+  struct Case {
+    std::vector<std::string> args;
+    std::string named;
+  };
+  const std::vector<Case> cases = {
+      {{"cluster", "up", "--run-dir", run}, "--data"},
+      {{"cluster", "up", "--data", notAStore, "--run-dir", run}, notAStore},
+      {{"cluster", "up", "--data", dir + "/no_such.zarr", "--run-dir", run}, dir + "/no_such.zarr"},
+      {{"cluster", "up", "--data", store(), "--nodes", "0", "--run-dir", run}, "--nodes"},
+      {{"cluster", "up", "--data", store(), "--workers", "257", "--run-dir", run}, "--workers"},
+      {{"cluster", "up", "--data", store(), "--fetch", "nfs", "--run-dir", run}, "--fetch"},
+  };
+  int i = 0;
+  for (const auto& c : cases) {
+    test::Process p(test::binaryPath("brickray"), c.args, dir + "/bad" + std::to_string(i++) + ".log");
+    const int rc = p.wait(30s);
+    EXPECT_NE(rc, 0) << c.named << ": " << p.output();
+    EXPECT_NE(rc, -1) << c.named << ": still running";
+    EXPECT_NE(p.output().find(c.named), std::string::npos) << "the message names " << c.named << ": " << p.output();
+  }
+  EXPECT_FALSE(fs::exists(run + "/cluster.json")) << "nothing was started";
+}
+
+}  // namespace

@@ -1,0 +1,424 @@
+// The cluster as real processes on loopback: DataServers, one master and workers, driven by
+// clients through the Master service. Every frame equals the single-process render of the
+// same scene, bit for bit, whatever the number of workers and nodes, also when a worker dies
+// in the middle of a frame; sessions are isolated; bad messages are named and survived.
+#include <gtest/gtest.h>
+
+// gRPC before anything that may include OpenImageIO (TOOLCHAIN.md).
+#include <grpcpp/grpcpp.h>
+
+#include "master.grpc.pb.h"
+
+#include <nlohmann/json.hpp>
+#include <signal.h>
+
+#include <cmath>
+#include <cstring>
+#include <fstream>
+#include <memory>
+#include <regex>
+#include <sstream>
+#include <thread>
+
+#include "common/scene.h"
+#include "common/tile_planes.h"
+#include "dataserver/ingest.h"
+#include "master/master_client.h"
+#include "proto/grpc_util.h"
+#include "tests/support/process.h"
+#include "tests/support/test_support.h"
+#include "worker/render/renderer.h"
+#include "worker/render/store_brick_source.h"
+
+namespace {
+
+using namespace brickray;
+using namespace std::chrono_literals;
+using json = nlohmann::json;
+
+// The embryo (256³ uint8) as a store of 32³ chunks, ingested once per test process.
+const std::string& embryoStore() {
+  static const std::string store = [] {
+    const std::string out = test::tempDir() + "/embryo.zarr";
+    auto src = ingest::nrrdSource(test::dataPath("embryo/embryo_256x256x256_uint8.nhdr"), nullptr);
+    EXPECT_TRUE(src.ok()) << src.error().toString();
+    ingest::Options o;
+    o.brick = 32;
+    auto sum = ingest::ingest({src->get()}, out, o);
+    EXPECT_TRUE(sum.ok()) << sum.error().toString();
+    return out;
+  }();
+  return store;
+}
+
+// scripts/scenes/embryo_MODE.json at width x height on the test store.
+std::string sceneJson(const std::string& mode, int width, int height, const json& extra = json::object()) {
+  std::ifstream in(test::sourceDir() + "/scripts/scenes/embryo_" + mode + ".json");
+  std::stringstream text;
+  text << in.rdbuf();
+  json j = json::parse(text.str());
+  j["volume"]["path"] = embryoStore();
+  j["image"] = {{"width", width}, {"height", height}};
+  j.merge_patch(extra);
+  return j.dump();
+}
+
+// The single-process render of a scene (the store read in process).
+Image reference(const std::string& sceneText) {
+  auto scene = parseScene(sceneText, "");
+  EXPECT_TRUE(scene.ok()) << scene.error().toString();
+  auto source = render::StoreBrickSource::open(embryoStore());
+  EXPECT_TRUE(source.ok());
+  auto frame = render::renderFrame(*scene, **source, {});
+  EXPECT_TRUE(frame.ok());
+  return frame->image;
+}
+
+Image decode(const master::ClientFrame& f) {
+  Image image(f.width, f.height);
+  EXPECT_EQ(f.encoding, master::FrameEncoding::kRawZstd);
+  EXPECT_TRUE(decodePlanes(f.image.data(), f.image.size(), PixelRect{0, 0, f.width, f.height}, f.hasValue, image).ok());
+  return image;
+}
+
+void expectSame(const Image& a, const Image& b, const std::string& what) {
+  ASSERT_EQ(a.width, b.width) << what;
+  ASSERT_EQ(a.height, b.height) << what;
+  EXPECT_EQ(0, std::memcmp(a.rgba.data(), b.rgba.data(), a.rgba.size() * 4)) << what << ": colour differs";
+  EXPECT_EQ(0, std::memcmp(a.depth.data(), b.depth.data(), a.depth.size() * 4)) << what << ": depth differs";
+  ASSERT_EQ(a.value.size(), b.value.size()) << what;
+  EXPECT_EQ(0, std::memcmp(a.value.data(), b.value.data(), a.value.size() * 4)) << what << ": value differs";
+}
+
+// M DataServers (peer fetch), one master and N workers with one thread each.
+class Cluster {
+ public:
+  Cluster(int nodes, int workers, std::vector<std::string> masterArgs = {}, int tile = 32) : nodes_(nodes) {
+    static int serial = 0;
+    prefix_ = test::tempDir() + "/c" + std::to_string(++serial);
+    std::vector<int> ports;
+    std::string peers;
+    for (int i = 0; i < nodes; ++i) {
+      ports.push_back(test::freePort());
+      peers += (i ? "," : "") + std::string("127.0.0.1:") + std::to_string(ports.back());
+    }
+    std::string dataservers = peers;
+    for (int i = 0; i < nodes; ++i) {
+      sockets_.push_back(prefix_ + "-node" + std::to_string(i) + ".sock");
+      dataservers_.push_back(std::make_unique<test::Process>(
+          test::binaryPath("brickray-dataserver"),
+          std::vector<std::string>{"--store", embryoStore(), "--socket", sockets_.back(), "--cache-bytes", "64M",
+                                   "--node", std::to_string(i), "--nodes", std::to_string(nodes), "--listen",
+                                   "127.0.0.1:" + std::to_string(ports[size_t(i)]), "--peers", peers},
+          prefix_ + "-ds" + std::to_string(i) + ".log"));
+    }
+    for (auto& d : dataservers_) EXPECT_TRUE(d->waitForOutput(" ready: ", 20s)) << d->output();
+    std::vector<std::string> args{"--data", embryoStore(), "--listen", "127.0.0.1:0", "--tile", std::to_string(tile),
+                                  "--dataservers", dataservers};
+    args.insert(args.end(), masterArgs.begin(), masterArgs.end());
+    master_ = std::make_unique<test::Process>(test::binaryPath("brickray-master"), args, prefix_ + "-master.log");
+    EXPECT_TRUE(master_->waitForOutput("master ready: ", 20s)) << master_->output();
+    std::smatch m;
+    const std::string out = master_->output();
+    if (std::regex_search(out, m, std::regex("listening on (127\\.0\\.0\\.1:[0-9]+)"))) address_ = m[1];
+    for (int j = 0; j < workers; ++j) addWorker();
+    auto c = master::MasterClient::connect(address_);
+    EXPECT_TRUE(c.ok()) << c.error().toString();
+    if (c) client_ = std::move(c).value();
+    waitForWorkers(workers);
+  }
+
+  // Starts worker j (named wJ) on node j mod M and waits until it is connected.
+  test::Process& addWorker() {
+    const int j = int(workers_.size());
+    workers_.push_back(std::make_unique<test::Process>(
+        test::binaryPath("brickray-worker"),
+        std::vector<std::string>{"--master", address_, "--dataserver", sockets_[size_t(j % nodes_)], "--threads", "1",
+                                 "--name", "w" + std::to_string(j)},
+        prefix_ + "-w" + std::to_string(j) + ".log"));
+    EXPECT_TRUE(workers_.back()->waitForOutput(" ready: ", 20s)) << workers_.back()->output();
+    return *workers_.back();
+  }
+
+  void waitForWorkers(size_t n) {
+    for (int i = 0; i < 200; ++i) {
+      auto st = client_->status();
+      if (st && st->workers.size() == n) return;
+      std::this_thread::sleep_for(50ms);
+    }
+    ADD_FAILURE() << "the master never saw " << n << " worker(s)";
+  }
+
+  uint64_t tilesDoneBy(const std::string& name) {
+    auto st = client_->status();
+    if (!st) return 0;
+    for (const auto& w : st->workers)
+      if (w.name == name) return w.tilesDone;
+    return 0;
+  }
+
+  master::MasterClient& client() { return *client_; }
+  const std::string& address() const { return address_; }
+  test::Process& worker(int j) { return *workers_[size_t(j)]; }
+  test::Process& masterProcess() { return *master_; }
+
+ private:
+  int nodes_;
+  std::string prefix_, address_;
+  std::vector<std::string> sockets_;
+  std::vector<std::unique_ptr<test::Process>> dataservers_, workers_;
+  std::unique_ptr<test::Process> master_;
+  std::unique_ptr<master::MasterClient> client_;
+};
+
+master::ClientFrame renderVia(Cluster& c, const std::string& scene) {
+  auto f = c.client().renderFrame("embryo", scene, master::FrameEncoding::kRawZstd);
+  EXPECT_TRUE(f.ok()) << f.error().toString();
+  return f ? *f : master::ClientFrame{};
+}
+
+TEST(Cluster, FramesEqualTheSingleProcessRenderForAnyWorkersAndNodes) {
+  BRICKRAY_REQUIRE_DATA();
+  const std::vector<std::string> modes{"iso", "dvr", "mip"};
+  std::vector<std::string> scenes;
+  std::vector<Image> refs;
+  for (const auto& m : modes) {
+    scenes.push_back(sceneJson(m, 160, 120));
+    refs.push_back(reference(scenes.back()));
+  }
+  for (auto [workers, nodes] : std::vector<std::pair<int, int>>{{1, 1}, {2, 1}, {2, 2}, {3, 2}}) {
+    Cluster c(nodes, workers);
+    const std::string what = std::to_string(workers) + " worker(s) on " + std::to_string(nodes) + " node(s)";
+    for (size_t i = 0; i < modes.size(); ++i) {
+      const master::ClientFrame f = renderVia(c, scenes[i]);
+      expectSame(decode(f), refs[i], what + ", " + modes[i]);
+      EXPECT_EQ(f.stats.tiles, 20u);  // 160x120 in 32-pixel tiles
+    }
+    // Every worker took part (tiles are pulled; 60 tiles over at most 3 workers).
+    for (int j = 0; j < workers; ++j) EXPECT_GT(c.tilesDoneBy("w" + std::to_string(j)), 0u) << what << ", w" << j;
+  }
+}
+
+TEST(Cluster, AnOrbitStreamedThroughASessionEqualsTheSingleProcessOrbit) {
+  BRICKRAY_REQUIRE_DATA();
+  Cluster c(2, 2);
+  const std::string text = sceneJson("dvr", 128, 96);
+  auto scene = parseScene(text, "");
+  ASSERT_TRUE(scene.ok());
+  auto s = c.client().openSession();
+  ASSERT_TRUE(s.ok());
+  ASSERT_TRUE((*s)->updateScene("embryo", text).ok());
+  ASSERT_TRUE((*s)->setQuality(master::FrameEncoding::kRawZstd, 0).ok());
+  uint64_t lastSeq = 0;
+  for (int i = 0; i < 4; ++i) {
+    master::ViewChange v;
+    v.eye = orbitCamera(scene->camera, i, 4).eye;
+    auto version = (*s)->updateView(v);
+    ASSERT_TRUE(version.ok()) << version.error().toString();
+    ASSERT_TRUE((*s)->requestFrame(uint64_t(i)).ok());
+    auto f = (*s)->nextFrame(60s);
+    ASSERT_TRUE(f.ok()) << f.error().toString();
+    EXPECT_EQ(f->requestId, uint64_t(i));
+    EXPECT_EQ(f->sceneVersion, *version);
+    EXPECT_GT(f->sequence, lastSeq);
+    lastSeq = f->sequence;
+    Scene view = *scene;
+    view.camera = orbitCamera(scene->camera, i, 4);
+    auto source = render::StoreBrickSource::open(embryoStore());
+    auto ref = render::renderFrame(view, **source, {});
+    ASSERT_TRUE(ref.ok());
+    expectSame(decode(*f), ref->image, "orbit frame " + std::to_string(i));
+  }
+}
+
+TEST(Cluster, AWorkerKilledInTheMiddleOfAFrameDoesNotChangeIt) {
+  BRICKRAY_REQUIRE_DATA();
+  Cluster c(1, 2, {}, 16);
+  // A slow frame: no early termination, small steps, 16-pixel tiles (256 tiles).
+  const std::string text = sceneJson("dvr", 256, 256, {{"render", {{"dvr", {{"step", 0.25}, {"ertThreshold", 1.0}}}}}});
+  const Image ref = reference(text);
+  auto s = c.client().openSession();
+  ASSERT_TRUE(s.ok());
+  ASSERT_TRUE((*s)->updateScene("embryo", text).ok());
+  ASSERT_TRUE((*s)->setQuality(master::FrameEncoding::kRawZstd, 0).ok());
+  ASSERT_TRUE((*s)->requestFrame(7).ok());
+  // Kill w1 once it has returned a few tiles (it holds more in flight).
+  bool killed = false;
+  for (int i = 0; i < 400 && !killed; ++i) {
+    if (c.tilesDoneBy("w1") >= 3) {
+      c.worker(1).signal(SIGKILL);
+      killed = true;
+    }
+    std::this_thread::sleep_for(5ms);
+  }
+  ASSERT_TRUE(killed) << "w1 never returned tiles";
+  auto f = (*s)->nextFrame(120s);
+  ASSERT_TRUE(f.ok()) << f.error().toString();
+  EXPECT_EQ(f->requestId, 7u);
+  expectSame(decode(*f), ref, "frame with w1 killed");
+  EXPECT_EQ(c.worker(1).wait(5s), 128 + SIGKILL);
+  c.waitForWorkers(1);
+  std::printf("tiles re-issued after the kill: %u, workers that returned tiles: %u\n", f->stats.tilesReissued,
+              f->stats.workers);
+}
+
+TEST(Cluster, AWorkerJoiningMidSessionReceivesTiles) {
+  BRICKRAY_REQUIRE_DATA();
+  Cluster c(1, 1);
+  const std::string text = sceneJson("mip", 128, 128);
+  const Image ref = reference(text);
+  auto s = c.client().openSession();
+  ASSERT_TRUE(s.ok());
+  ASSERT_TRUE((*s)->updateScene("", text).ok());  // the master's only dataset
+  ASSERT_TRUE((*s)->setQuality(master::FrameEncoding::kRawZstd, 0).ok());
+  ASSERT_TRUE((*s)->requestFrame(0).ok());
+  ASSERT_TRUE((*s)->nextFrame(60s).ok());
+  c.addWorker();
+  c.waitForWorkers(2);
+  uint64_t request = 1;
+  for (; request < 30 && c.tilesDoneBy("w1") == 0; ++request) {
+    ASSERT_TRUE((*s)->requestFrame(request).ok());
+    auto f = (*s)->nextFrame(60s);
+    ASSERT_TRUE(f.ok()) << f.error().toString();
+    expectSame(decode(*f), ref, "frame " + std::to_string(request));
+  }
+  EXPECT_GT(c.tilesDoneBy("w1"), 0u) << "the joining worker never got a tile in " << request << " frames";
+}
+
+TEST(Cluster, AClientThatDisconnectsFreesItsSession) {
+  BRICKRAY_REQUIRE_DATA();
+  Cluster c(1, 1);
+  auto s = c.client().openSession();
+  ASSERT_TRUE(s.ok());
+  ASSERT_TRUE((*s)->updateScene("embryo", sceneJson("iso", 64, 64)).ok());
+  EXPECT_EQ(c.client().status()->sessions, 1);
+  (*s)->close();
+  int sessions = -1;
+  for (int i = 0; i < 100 && sessions != 0; ++i) {
+    std::this_thread::sleep_for(20ms);
+    sessions = c.client().status()->sessions;
+  }
+  EXPECT_EQ(sessions, 0);
+}
+
+TEST(Cluster, TwoConcurrentClientsEachGetTheirOwnScene) {
+  BRICKRAY_REQUIRE_DATA();
+  Cluster c(2, 2);
+  const std::string isoText = sceneJson("iso", 96, 96), mipText = sceneJson("mip", 128, 80);
+  const Image isoRef = reference(isoText), mipRef = reference(mipText);
+  auto run = [&](const std::string& text, const Image& ref, const std::string& what) {
+    auto s = c.client().openSession();
+    ASSERT_TRUE(s.ok());
+    ASSERT_TRUE((*s)->updateScene("embryo", text).ok());
+    ASSERT_TRUE((*s)->setQuality(master::FrameEncoding::kRawZstd, 0).ok());
+    for (uint64_t i = 0; i < 4; ++i) {
+      ASSERT_TRUE((*s)->requestFrame(i).ok());
+      auto f = (*s)->nextFrame(60s);
+      ASSERT_TRUE(f.ok()) << f.error().toString();
+      expectSame(decode(*f), ref, what + " frame " + std::to_string(i));
+    }
+  };
+  std::thread a([&] { run(isoText, isoRef, "iso client"); });
+  std::thread b([&] { run(mipText, mipRef, "mip client"); });
+  a.join();
+  b.join();
+}
+
+int64_t rssKiB(pid_t pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
+  std::string line;
+  while (std::getline(in, line))
+    if (line.rfind("VmRSS:", 0) == 0) return std::stoll(line.substr(6));
+  return -1;
+}
+
+TEST(Cluster, AClientThatNeverReadsDoesNotGrowMasterMemory) {
+  BRICKRAY_REQUIRE_DATA();
+  Cluster c(1, 2);
+  namespace pb = ::brickray::v1;
+  // A raw stream that sends a scene and many frame requests and never reads a reply.
+  auto stub = pb::Master::NewStub(makeChannel(c.address()));
+  grpc::ClientContext ctx;
+  auto stream = stub->Connect(&ctx);
+  pb::ClientMessage m;
+  m.mutable_scene()->set_dataset("embryo");
+  m.mutable_scene()->set_patch(sceneJson("mip", 512, 512));  // 5 MB of raw pixels per frame
+  ASSERT_TRUE(stream->Write(m));
+  m.Clear();
+  m.mutable_quality()->set_encoding(pb::RAW_ZSTD);
+  ASSERT_TRUE(stream->Write(m));
+  std::this_thread::sleep_for(500ms);
+  const int64_t before = rssKiB(c.masterProcess().pid());
+  // 400 requests: unbounded queueing would hold hundreds of frames (GBs).
+  for (uint64_t i = 0; i < 400; ++i) {
+    m.Clear();
+    m.mutable_frame()->set_request_id(i);
+    ASSERT_TRUE(stream->Write(m));
+  }
+  std::this_thread::sleep_for(8s);  // the master renders what it keeps and blocks on the unread stream
+  const int64_t after = rssKiB(c.masterProcess().pid());
+  std::printf("master RSS before %lld KiB, after 400 unread frame requests %lld KiB\n", (long long)before,
+              (long long)after);
+  ASSERT_GT(before, 0);
+  // At most a frame rendering, one finished and one in the transport: a few frames of 5 MB.
+  EXPECT_LT(after - before, 64 * 1024) << "master memory grew with unread frames";
+  // And the master stopped rendering for the stalled session instead of queueing frames.
+  const uint64_t rendered = c.client().status()->framesRendered;
+  std::printf("frames rendered for the stalled session in 8 s: %llu\n", (unsigned long long)rendered);
+  EXPECT_LE(rendered, 6u) << "the master kept rendering frames nobody reads";
+  // The master still serves others.
+  const std::string text = sceneJson("iso", 64, 64);
+  expectSame(decode(renderVia(c, text)), reference(text), "another client meanwhile");
+  ctx.TryCancel();
+}
+
+TEST(Cluster, MalformedClientMessagesAreNamedAndTheSessionSurvives) {
+  BRICKRAY_REQUIRE_DATA();
+  Cluster c(1, 1, {"--max-pixels", "100000"});
+  auto s = c.client().openSession();
+  ASSERT_TRUE(s.ok());
+  auto expectInvalid = [&](Result<uint64_t> r, const std::string& field) {
+    ASSERT_FALSE(r.ok()) << field;
+    EXPECT_EQ(r.error().code, ErrorCode::kInvalidArgument) << r.error().toString();
+    EXPECT_NE(r.error().message.find(field), std::string::npos) << r.error().message;
+  };
+  expectInvalid((*s)->updateScene("no-such-dataset", sceneJson("iso", 64, 64)), "dataset");
+  expectInvalid((*s)->updateScene("embryo", "{not json"), "patch");
+  const std::string good = sceneJson("iso", 64, 64);
+  auto v1 = (*s)->updateScene("embryo", good);
+  ASSERT_TRUE(v1.ok()) << v1.error().toString();
+  master::ViewChange nan;
+  nan.eye = Vec3d{std::nan(""), 0, 0};
+  expectInvalid((*s)->updateView(nan), "view.eye");
+  master::ViewChange inf;
+  inf.lookAt = Vec3d{0, INFINITY, 0};
+  expectInvalid((*s)->updateView(inf), "view.lookAt");
+  expectInvalid((*s)->updateScene("", R"({"image": {"width": 0}})"), "image.width");
+  expectInvalid((*s)->updateScene("", R"({"image": {"width": 1000, "height": 1000}})"), "image.width x image.height");
+  expectInvalid((*s)->updateScene("", R"({"render": {"mode": "dvr", "iso": null, "dvr": {"step": -1}}})"),
+                "render.dvr.step");
+  expectInvalid((*s)->updateScene("", R"({"render": {"mode": "mip", "iso": null, "mip": {"step": 0}}})"),
+                "render.mip.step");
+  expectInvalid((*s)->updateScene("", R"({"volume": {"timestep": 5}})"), "volume.timestep");
+  master::ViewChange fov;
+  fov.fovy = 180.0;
+  expectInvalid((*s)->updateView(fov), "view.fovy");
+  auto q = (*s)->setQuality(master::FrameEncoding::kJpeg, 101);
+  ASSERT_FALSE(q.ok());
+  EXPECT_NE(q.error().message.find("quality.jpeg_quality"), std::string::npos) << q.error().message;
+  // The session goes on with the last good scene (version unchanged by the bad messages).
+  ASSERT_TRUE((*s)->setQuality(master::FrameEncoding::kRawZstd, 0).ok());
+  ASSERT_TRUE((*s)->requestFrame(1).ok());
+  auto f = (*s)->nextFrame(60s);
+  ASSERT_TRUE(f.ok()) << f.error().toString();
+  EXPECT_EQ(f->sceneVersion, *v1);
+  expectSame(decode(*f), reference(good), "frame after the bad messages");
+  // The unary call names the field too.
+  auto bad = c.client().renderFrame("embryo", sceneJson("iso", 64, 64, {{"camera", {{"fovy", -3}}}}),
+                                    master::FrameEncoding::kPng);
+  ASSERT_FALSE(bad.ok());
+  EXPECT_EQ(bad.error().code, ErrorCode::kInvalidArgument);
+  EXPECT_NE(bad.error().message.find("camera.fovy"), std::string::npos) << bad.error().message;
+}
+
+}  // namespace

@@ -1,0 +1,254 @@
+#include "worker/cli/client_command.h"
+
+#include <algorithm>
+#include <chrono>
+#include <cstring>
+#include <cstdio>
+#include <filesystem>
+#include <fstream>
+#include <map>
+#include <sstream>
+
+#include "common/camera.h"
+#include "common/image_io.h"
+#include "common/scene.h"
+#include "common/tile_planes.h"
+#include "master/master_client.h"
+
+namespace brickray::cli {
+namespace {
+
+using Clock = std::chrono::steady_clock;
+using master::ClientFrame;
+using master::FrameEncoding;
+
+int fail(const std::string& message) {
+  std::fprintf(stderr, "brickray client: error: %s\n", message.c_str());
+  return 1;
+}
+
+// "A:B" or "A:B:S": time steps A, A+S, ... below B.
+bool parseRange(const std::string& text, int64_t& a, int64_t& b, int64_t& s) {
+  s = 1;
+  char c1 = 0, c2 = 0;
+  std::istringstream in(text);
+  if (!(in >> a >> c1 >> b) || c1 != ':') return false;
+  if (in >> c2) {
+    if (c2 != ':' || !(in >> s)) return false;
+  }
+  std::string rest;
+  if (in >> rest) return false;
+  return a >= 0 && b > a && s > 0;
+}
+
+struct FrameJob {
+  std::string file;  // without extension
+  master::ViewChange view;
+};
+
+struct Totals {
+  std::vector<double> latencyMs;
+  double renderMs = 0, encodeMs = 0, workerMs = 0;
+  uint64_t tiles = 0, reissued = 0, hits = 0, misses = 0, peerBytes = 0, storeBytes = 0, bytes = 0;
+  double wallSeconds = 0;
+};
+
+Status writeFrame(const ClientFrame& f, const std::string& base, bool exr) {
+  if (f.encoding == FrameEncoding::kRawZstd) {
+    Image image(f.width, f.height);
+    if (auto st = decodePlanes(f.image.data(), f.image.size(), PixelRect{0, 0, f.width, f.height}, f.hasValue, image);
+        !st)
+      return st;
+    if (auto st = writePng(image, base + ".png"); !st) return st;
+    if (exr)
+      if (auto st = writeExr(image, base + ".exr"); !st) return st;
+    return okStatus();
+  }
+  const std::string path = base + (f.encoding == FrameEncoding::kJpeg ? ".jpg" : ".png");
+  std::ofstream out(path, std::ios::binary);
+  out.write(f.image.data(), std::streamsize(f.image.size()));
+  out.close();
+  if (!out) return Error{ErrorCode::kInternal, "cannot write '" + path + "'"};
+  return okStatus();
+}
+
+// Streams `jobs` through the session, keeping `depth` requests out, and writes each frame.
+Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& jobs, int depth,
+                   const ClientArgs& a, const std::string& label, Totals& t, std::FILE* summary, int& entries) {
+  std::map<uint64_t, Clock::time_point> sent;
+  size_t next = 0;
+  auto send = [&]() -> Status {
+    const FrameJob& j = jobs[next];
+    if (auto v = session.updateView(j.view); !v) return v.error();
+    sent[next] = Clock::now();
+    if (auto st = session.requestFrame(next); !st) return st;
+    ++next;
+    return okStatus();
+  };
+  const auto start = Clock::now();
+  while (next < jobs.size() && next < size_t(depth))
+    if (auto st = send(); !st) return st;
+  for (size_t done = 0; done < jobs.size(); ++done) {
+    auto f = session.nextFrame(std::chrono::milliseconds(a.frameTimeoutMs));
+    if (!f) return f.error();
+    const double ms = std::chrono::duration<double, std::milli>(Clock::now() - sent[f->requestId]).count();
+    if (next < jobs.size())
+      if (auto st = send(); !st) return st;
+    if (f->requestId >= jobs.size()) return Error{ErrorCode::kInternal, "the master answered an unknown request"};
+    if (auto st = writeFrame(*f, (std::filesystem::path(a.outDir) / jobs[f->requestId].file).string(), a.exr); !st)
+      return st;
+    const auto& s = f->stats;
+    t.latencyMs.push_back(ms);
+    t.renderMs += s.renderMs;
+    t.encodeMs += s.encodeMs;
+    t.workerMs += s.workerMs;
+    t.tiles += s.tiles;
+    t.reissued += s.tilesReissued;
+    t.hits += s.brickHits;
+    t.misses += s.brickMisses;
+    t.peerBytes += s.peerBytes;
+    t.storeBytes += s.storeBytes;
+    t.bytes += f->image.size();
+    const double hitPct = s.brickHits + s.brickMisses > 0 ? 100.0 * double(s.brickHits) / double(s.brickHits + s.brickMisses) : 100.0;
+    std::printf("%s frame %3llu: %7.1f ms latency (render %.1f, encode %.1f), %u tiles on %u worker(s)%s, "
+                "bricks %.3f%% hits, %.2f MB peer, %.2f MB store -> %s\n",
+                label.c_str(), (unsigned long long)f->requestId, ms, s.renderMs, s.encodeMs, s.tiles, s.workers,
+                s.tilesReissued ? (", " + std::to_string(s.tilesReissued) + " re-issued").c_str() : "", hitPct,
+                double(s.peerBytes) / 1e6, double(s.storeBytes) / 1e6, jobs[f->requestId].file.c_str());
+    std::fflush(stdout);
+    std::fprintf(summary,
+                 "%s{\"sequence\": \"%s\", \"frame\": %llu, \"file\": \"%s\", \"latencyMs\": %.3f, \"renderMs\": %.3f, "
+                 "\"encodeMs\": %.3f, \"workerMs\": %.3f, \"tiles\": %u, \"tilesReissued\": %u, \"workers\": %u, "
+                 "\"brickHits\": %llu, \"brickMisses\": %llu, \"peerBytes\": %llu, \"storeBytes\": %llu, \"bytes\": %zu}",
+                 entries++ > 0 ? ",\n    " : "\n    ", label.c_str(),
+                 (unsigned long long)f->requestId, jobs[f->requestId].file.c_str(), ms, s.renderMs, s.encodeMs,
+                 s.workerMs, s.tiles, s.tilesReissued, s.workers, (unsigned long long)s.brickHits,
+                 (unsigned long long)s.brickMisses, (unsigned long long)s.peerBytes, (unsigned long long)s.storeBytes,
+                 f->image.size());
+  }
+  t.wallSeconds += std::chrono::duration<double>(Clock::now() - start).count();
+  return okStatus();
+}
+
+void printTotals(const std::string& label, const Totals& t) {
+  if (t.latencyMs.empty()) return;
+  std::vector<double> l = t.latencyMs;
+  std::sort(l.begin(), l.end());
+  const double n = double(l.size());
+  std::printf("%s: %zu frame(s) in %.2f s, %.2f fps, latency median %.1f ms (min %.1f, max %.1f), render %.1f ms, "
+              "encode %.1f ms per frame; bricks moved between nodes %.2f MB (%.2f MB per frame), read from the store "
+              "%.2f MB, %.3f%% shared-memory hits; %llu tile(s) re-issued\n",
+              label.c_str(), l.size(), t.wallSeconds, n / t.wallSeconds, l[l.size() / 2], l.front(), l.back(),
+              t.renderMs / n, t.encodeMs / n, double(t.peerBytes) / 1e6, double(t.peerBytes) / 1e6 / n,
+              double(t.storeBytes) / 1e6,
+              t.hits + t.misses > 0 ? 100.0 * double(t.hits) / double(t.hits + t.misses) : 100.0,
+              (unsigned long long)t.reissued);
+}
+
+}  // namespace
+
+int runClient(const ClientArgs& a) {
+  std::ifstream in(a.scene);
+  if (!in) return fail("cannot read scene '" + a.scene + "'");
+  std::stringstream text;
+  text << in.rdbuf();
+  auto scene = loadScene(a.scene);  // the orbit's camera and the default time step
+  if (!scene) return fail(scene.error().message);
+  int64_t t0 = 0, t1 = 0, ts = 1;
+  if (!a.timesteps.empty() && !parseRange(a.timesteps, t0, t1, ts))
+    return fail("--timesteps '" + a.timesteps + "': expected A:B or A:B:S with 0 <= A < B and S > 0");
+  if (a.orbit == 0 && a.timesteps.empty() && a.frames < 1) return fail("--frames: must be at least 1");
+  FrameEncoding encoding = FrameEncoding::kPng;
+  if (a.encoding == "jpeg") encoding = FrameEncoding::kJpeg;
+  if (a.encoding == "raw") encoding = FrameEncoding::kRawZstd;
+  if (a.exr && encoding != FrameEncoding::kRawZstd) return fail("--exr needs --encoding raw (float pixels)");
+
+  auto client = master::MasterClient::connect(a.master, std::chrono::milliseconds(a.connectTimeoutMs));
+  if (!client) return fail(client.error().message);
+  auto datasets = (*client)->listDatasets();
+  if (!datasets) return fail(datasets.error().message);
+  std::string dataset = a.dataset;
+  if (dataset.empty()) {
+    // The master's only dataset, or the one named like the scene's volume.
+    std::string stem = std::filesystem::path(scene->volumePath).filename().string();
+    for (const char* ext : {".zarr", ".gz", ".nii", ".nhdr", ".nrrd", ".raw"})
+      if (stem.size() > std::strlen(ext) && stem.compare(stem.size() - std::strlen(ext), std::string::npos, ext) == 0)
+        stem.resize(stem.size() - std::strlen(ext));
+    for (const auto& d : *datasets)
+      if (d.name == stem) dataset = d.name;
+    if (dataset.empty() && datasets->size() == 1) dataset = datasets->front().name;
+    if (dataset.empty()) {
+      std::string names;
+      for (const auto& d : *datasets) names += " " + d.name;
+      return fail("--dataset: the scene's volume '" + scene->volumePath + "' matches none of the master's datasets:" +
+                  names);
+    }
+  }
+  std::error_code ec;
+  std::filesystem::create_directories(a.outDir, ec);
+  if (ec) return fail("-o '" + a.outDir + "': " + ec.message());
+
+  auto session = (*client)->openSession();
+  if (!session) return fail(session.error().message);
+  if (auto v = (*session)->updateScene(dataset, text.str()); !v) return fail("scene '" + a.scene + "': " + v.error().message);
+  if (auto st = (*session)->setQuality(encoding, a.jpegQuality); !st) return fail(st.error().message);
+  std::printf("client: master %s, dataset %s, %dx%d %s, %s frames to %s\n", a.master.c_str(), dataset.c_str(),
+              scene->width, scene->height, scene->mode.c_str(), a.encoding.c_str(), a.outDir.c_str());
+
+  const std::string summaryPath = (std::filesystem::path(a.outDir) / "summary.json").string();
+  std::FILE* summary = std::fopen(summaryPath.c_str(), "w");
+  if (!summary) return fail("cannot write '" + summaryPath + "'");
+  std::fprintf(summary, "{\n  \"master\": \"%s\",\n  \"dataset\": \"%s\",\n  \"frames\": [", a.master.c_str(),
+               dataset.c_str());
+  auto viewOf = [&](const CameraDesc& c, int64_t t) {
+    master::ViewChange v;
+    v.eye = c.eye;
+    v.lookAt = c.lookAt;
+    v.up = c.up;
+    v.timestep = t;
+    return v;
+  };
+  std::vector<std::pair<std::string, std::vector<FrameJob>>> sequences;
+  char name[64];
+  if (a.orbit > 0) {
+    std::vector<FrameJob> jobs;
+    for (int i = 0; i < a.orbit; ++i) {
+      std::snprintf(name, sizeof name, "orbit_%03d", i);
+      jobs.push_back({name, viewOf(orbitCamera(scene->camera, i, a.orbit), scene->timestep)});
+    }
+    sequences.emplace_back("orbit", std::move(jobs));
+  }
+  if (!a.timesteps.empty()) {
+    std::vector<FrameJob> jobs;
+    for (int64_t t = t0; t < t1; t += ts) {
+      std::snprintf(name, sizeof name, "time_%03lld", (long long)t);
+      jobs.push_back({name, viewOf(scene->camera, t)});
+    }
+    sequences.emplace_back("time", std::move(jobs));
+  }
+  if (sequences.empty()) {
+    std::vector<FrameJob> jobs;
+    for (int i = 0; i < a.frames; ++i) {
+      std::snprintf(name, sizeof name, "frame_%03d", i);
+      jobs.push_back({name, viewOf(scene->camera, scene->timestep)});
+    }
+    sequences.emplace_back("frames", std::move(jobs));
+  }
+  int entries = 0;
+  for (auto& [label, jobs] : sequences) {
+    Totals t;
+    Status st = runSequence(**session, jobs, a.pipeline, a, label, t, summary, entries);
+    if (!st) {
+      std::fclose(summary);
+      return fail(st.error().message);
+    }
+    printTotals(label, t);
+  }
+  std::fprintf(summary, "\n  ]\n}\n");
+  std::fclose(summary);
+  (*session)->close();
+  std::printf("client: wrote %s\n", summaryPath.c_str());
+  return 0;
+}
+
+}  // namespace brickray::cli

@@ -1,0 +1,28 @@
+// `brickray client`: streams frames of a scene from brickray-master (an orbit, a time series,
+// or repeated frames), writes them and a summary, and prints per-frame latency, fps and the
+// cluster's brick traffic.
+#pragma once
+
+#include <string>
+
+namespace brickray::cli {
+
+struct ClientArgs {
+  std::string master;        // host:port
+  std::string scene;         // scene JSON file
+  std::string dataset;       // "" : the master's only one, or the one named like volume.path
+  int orbit = 0;             // frames orbiting lookAt (like render --orbit)
+  std::string timesteps;     // "A:B[:S]"
+  int frames = 1;            // without --orbit / --timesteps: this many frames of the scene
+  std::string outDir = "frames";
+  std::string encoding = "png";  // png | jpeg | raw
+  int jpegQuality = 90;
+  bool exr = false;          // raw: also write EXR
+  int pipeline = 2;          // requests kept out (1: one frame at a time)
+  int connectTimeoutMs = 10000;
+  int frameTimeoutMs = 120000;
+};
+
+int runClient(const ClientArgs& args);
+
+}  // namespace brickray::cli

@@ -1,0 +1,214 @@
+#include "worker/tile_worker.h"
+
+#include <grpcpp/grpcpp.h>
+
+#include "master.grpc.pb.h"
+
+#include <tbb/global_control.h>
+#include <tbb/task_arena.h>
+#include <tbb/task_group.h>
+#include <unistd.h>
+
+#include <condition_variable>
+#include <functional>
+#include <map>
+#include <mutex>
+#include <optional>
+#include <thread>
+
+#include "common/scene.h"
+#include "common/tile_planes.h"
+#include "proto/grpc_util.h"
+#include "worker/render/renderer.h"
+
+namespace brickray::worker {
+namespace {
+
+namespace pb = ::brickray::v1;
+using Clock = std::chrono::steady_clock;
+
+// One frame as the worker renders it: its renderer and the full-size image its tiles are
+// written into (each tile's pixels once), shared by the tasks of the frame.
+struct FrameState {
+  int tile = 64;
+  std::optional<render::FrameRenderer> renderer;
+  std::string error;  // the frame could not be set up: every tile fails with this
+  Image image;
+};
+
+}  // namespace
+
+struct TileWorker::Impl {
+  TileWorkerOptions options;
+  render::BrickSource& source;
+  render::TraversalCache traversal;
+  render::VolumeCache volume;
+  std::atomic<bool> stopping{false};
+  std::atomic<uint64_t> tiles{0};
+  std::mutex contextMutex;
+  grpc::ClientContext* context = nullptr;
+
+  Impl(TileWorkerOptions o, render::BrickSource& s) : options(std::move(o)), source(s) {}
+
+  std::shared_ptr<FrameState> setUp(const pb::FrameSpec& spec) {
+    auto fs = std::make_shared<FrameState>();
+    fs->tile = spec.tile();
+    auto scene = parseScene(spec.scene(), "");
+    if (!scene) {
+      fs->error = scene.error().message;
+      return fs;
+    }
+    render::FrameOptions fopt;
+    fopt.tileSize = spec.tile();
+    fopt.cache = &traversal;
+    fopt.volumeCache = &volume;
+    auto fr = render::FrameRenderer::create(*scene, source, fopt);
+    if (!fr) {
+      fs->error = fr.error().message;
+      return fs;
+    }
+    fs->renderer.emplace(std::move(fr).value());
+    fs->image = fs->renderer->makeImage();
+    return fs;
+  }
+
+  // One stream with the master, until it ends. True when it got as far as the first message.
+  bool session(tbb::task_arena& arena, const std::function<void(const std::string&)>& onConnected) {
+    auto stub = pb::Tiles::NewStub(makeChannel(options.master));
+    grpc::ClientContext ctx;
+    {
+      std::lock_guard<std::mutex> lock(contextMutex);
+      if (stopping) return false;
+      context = &ctx;
+    }
+    auto stream = stub->Work(&ctx);
+    std::mutex writeMutex;
+    pb::WorkerMessage hello;
+    hello.mutable_hello()->set_name(options.name);
+    hello.mutable_hello()->set_node(options.node);
+    hello.mutable_hello()->set_threads(options.threads);
+    hello.mutable_hello()->set_capacity(options.capacity);
+    bool connected = false;
+    std::map<uint64_t, std::shared_ptr<FrameState>> frames;
+    tbb::task_group tasks;
+    if (stream->Write(hello)) {
+      pb::MasterMessage m;
+      while (stream->Read(&m)) {
+        if (!connected) {
+          connected = true;
+          onConnected(ctx.peer());
+        }
+        switch (m.kind_case()) {
+          case pb::MasterMessage::kFrame:
+            frames[m.frame().frame()] = setUp(m.frame());
+            break;
+          case pb::MasterMessage::kWelcome:
+            break;
+          case pb::MasterMessage::kForget:
+            frames.erase(m.forget());
+            break;
+          case pb::MasterMessage::kTask: {
+            const uint64_t f = m.task().frame();
+            const int tile = m.task().tile();
+            auto it = frames.find(f);
+            std::shared_ptr<FrameState> fs = it == frames.end() ? nullptr : it->second;
+            arena.execute([&] {
+              tasks.run([this, fs, f, tile, &stream, &writeMutex] {
+                pb::WorkerMessage out;
+                renderTile(fs, f, tile, *out.mutable_result());
+                std::lock_guard<std::mutex> lock(writeMutex);
+                stream->Write(out);
+                ++tiles;
+              });
+            });
+            break;
+          }
+          default:
+            break;
+        }
+      }
+    }
+    arena.execute([&] { tasks.wait(); });
+    {
+      std::lock_guard<std::mutex> lock(contextMutex);
+      context = nullptr;
+    }
+    stream->Finish();
+    return connected;
+  }
+
+  void renderTile(const std::shared_ptr<FrameState>& fs, uint64_t f, int tile, pb::TileResult& r) {
+    r.set_frame(f);
+    r.set_tile(tile);
+    if (!fs) {
+      r.set_error("frame " + std::to_string(f) + " was never specified to this worker");
+      return;
+    }
+    if (!fs->renderer) {
+      r.set_error(fs->error);
+      return;
+    }
+    const render::FrameRenderer& fr = *fs->renderer;
+    if (tile < 0 || tile >= fr.tileCount()) {
+      r.set_error("tile " + std::to_string(tile) + " is outside the frame's " + std::to_string(fr.tileCount()) + " tiles");
+      return;
+    }
+    const auto t0 = Clock::now();
+    render::RenderStats stats;
+    fr.renderTile(tile, fs->image, stats);
+    if (auto st = source.error(); !st) {
+      r.set_error(st.error().message);
+      return;
+    }
+    const int tilesX = (fr.width() + fs->tile - 1) / fs->tile;
+    const PixelRect rect{(tile % tilesX) * fs->tile, (tile / tilesX) * fs->tile, 0, 0};
+    const PixelRect full{rect.x, rect.y, std::min(fs->tile, fr.width() - rect.x), std::min(fs->tile, fr.height() - rect.y)};
+    auto bytes = encodePlanes(fs->image, full, 1);
+    if (!bytes) {
+      r.set_error(bytes.error().message);
+      return;
+    }
+    r.set_pixels(bytes->data(), bytes->size());
+    r.set_has_value(fr.hasValueChannel());
+    r.set_render_ms(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+    r.set_rays(uint64_t(stats.raysCast));
+    r.set_samples(uint64_t(stats.samplesTaken));
+  }
+};
+
+TileWorker::TileWorker(TileWorkerOptions options, render::BrickSource& source)
+    : impl_(std::make_unique<Impl>(std::move(options), source)) {}
+
+TileWorker::~TileWorker() = default;
+
+void TileWorker::run(const std::function<void(const std::string&)>& onConnected) {
+  const int threads = std::max(1, impl_->options.threads);
+  // `threads` render threads besides this one, which only reads the stream: no arena slot is
+  // reserved for it (oneTBB otherwise keeps one of `threads` for the caller, and with one
+  // thread no task would ever run while the caller waits on the stream).
+  tbb::global_control parallelism(tbb::global_control::max_allowed_parallelism, size_t(threads) + 1);
+  tbb::task_arena arena(threads, 0);
+  auto backoff = impl_->options.minBackoff;
+  while (!impl_->stopping) {
+    const auto t0 = Clock::now();
+    const bool connected = impl_->session(arena, onConnected);
+    if (impl_->stopping) break;
+    // A stream that lived resets the back-off; repeated failures to connect grow it.
+    if (connected && Clock::now() - t0 > std::chrono::seconds(1)) backoff = impl_->options.minBackoff;
+    std::fprintf(stderr, "worker %s: master %s %s; retrying in %lld ms\n", impl_->options.name.c_str(),
+                 impl_->options.master.c_str(), connected ? "went away" : "unreachable", (long long)backoff.count());
+    const auto until = Clock::now() + backoff;
+    while (!impl_->stopping && Clock::now() < until) std::this_thread::sleep_for(std::chrono::milliseconds(20));
+    backoff = std::min(impl_->options.maxBackoff, backoff * 2);
+  }
+}
+
+uint64_t TileWorker::tilesRendered() const { return impl_->tiles.load(); }
+
+void TileWorker::stop() {
+  std::lock_guard<std::mutex> lock(impl_->contextMutex);
+  impl_->stopping = true;
+  if (impl_->context) impl_->context->TryCancel();
+}
+
+}  // namespace brickray::worker

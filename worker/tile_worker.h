@@ -1,0 +1,43 @@
+// A worker process's link to the master (proto/master.proto, service Tiles): pulls tiles,
+// renders them on its threads through the render core and the node's BrickSource, and
+// returns their pixels. The worker side's one place that converts the Tiles messages; no
+// gRPC types in this header.
+#pragma once
+
+#include <atomic>
+#include <chrono>
+#include <cstdint>
+#include <functional>
+#include <memory>
+#include <string>
+
+#include "worker/render/brick_source.h"
+
+namespace brickray::worker {
+
+struct TileWorkerOptions {
+  std::string master;   // host:port
+  std::string name;
+  int node = 0;
+  int threads = 1;
+  int capacity = 2;     // tiles in flight
+  std::chrono::milliseconds minBackoff{100}, maxBackoff{5000};
+};
+
+class TileWorker {
+ public:
+  TileWorker(TileWorkerOptions options, render::BrickSource& source);
+  ~TileWorker();
+  // Serves the master until stop(): connects, renders tiles, and reconnects with exponential
+  // back-off whenever the master goes away. `onConnected` is told each time a stream is up.
+  void run(const std::function<void(const std::string&)>& onConnected);
+  // Thread-safe; run() returns soon after.
+  void stop();
+  uint64_t tilesRendered() const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace brickray::worker
