@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # Installs the Debian 12 packages brickray builds against (see ../shared/TOOLCHAIN.md), only
 # those that are missing, so it is cheap to re-run. Needs root or sudo for apt-get.
+# Extra package names as arguments are installed too (benchmark scripts ask for their plots').
 set -euo pipefail
 
 PACKAGES=(
@@ -10,6 +11,7 @@ PACKAGES=(
   libopenvdb-dev libboost-iostreams-dev libtbb-dev
   libgtest-dev googletest libbenchmark-dev nlohmann-json3-dev
   libcli11-dev libspdlog-dev libfmt-dev libhwy-dev libnifti2-dev libteem-dev
+  "$@"
 )
 
 missing=()

@@ -116,6 +116,7 @@ class Cluster {
     std::vector<std::string> args{"--data", embryoStore(), "--listen", "127.0.0.1:0", "--tile", std::to_string(tile),
                                   "--dataservers", dataservers};
     args.insert(args.end(), masterArgs.begin(), masterArgs.end());
+    masterArgs_ = args;
     master_ = std::make_unique<test::Process>(test::binaryPath("brickray-master"), args, prefix_ + "-master.log");
     EXPECT_TRUE(master_->waitForOutput("master ready: ", 20s)) << master_->output();
     std::smatch m;
@@ -157,6 +158,18 @@ class Cluster {
     return 0;
   }
 
+  // SIGKILLs the master and starts a new one on the same port (the workers reconnect).
+  void restartMaster() {
+    master_->signal(SIGKILL);
+    master_->wait(5s);
+    const std::string port = address_.substr(address_.rfind(':') + 1);
+    std::vector<std::string> args = masterArgs_;
+    for (size_t i = 0; i + 1 < args.size(); ++i)
+      if (args[i] == "--listen") args[i + 1] = "127.0.0.1:" + port;
+    master_ = std::make_unique<test::Process>(test::binaryPath("brickray-master"), args, prefix_ + "-master2.log");
+    EXPECT_TRUE(master_->waitForOutput("master ready: ", 20s)) << master_->output();
+  }
+
   master::MasterClient& client() { return *client_; }
   const std::string& address() const { return address_; }
   test::Process& worker(int j) { return *workers_[size_t(j)]; }
@@ -165,7 +178,7 @@ class Cluster {
  private:
   int nodes_;
   std::string prefix_, address_;
-  std::vector<std::string> sockets_;
+  std::vector<std::string> sockets_, masterArgs_;
   std::vector<std::unique_ptr<test::Process>> dataservers_, workers_;
   std::unique_ptr<test::Process> master_;
   std::unique_ptr<master::MasterClient> client_;
@@ -283,6 +296,19 @@ TEST(Cluster, AWorkerJoiningMidSessionReceivesTiles) {
     expectSame(decode(*f), ref, "frame " + std::to_string(request));
   }
   EXPECT_GT(c.tilesDoneBy("w1"), 0u) << "the joining worker never got a tile in " << request << " frames";
+}
+
+TEST(Cluster, WorkersReconnectWhenTheMasterComesBack) {
+  BRICKRAY_REQUIRE_DATA();
+  Cluster c(1, 2);
+  const std::string text = sceneJson("iso", 96, 64);
+  const Image ref = reference(text);
+  expectSame(decode(renderVia(c, text)), ref, "before the restart");
+  c.restartMaster();
+  EXPECT_TRUE(c.worker(0).waitForOutput("w0 reconnected", 30s)) << c.worker(0).output();
+  EXPECT_TRUE(c.worker(1).waitForOutput("w1 reconnected", 30s)) << c.worker(1).output();
+  c.waitForWorkers(2);  // the client's channel reconnects too
+  expectSame(decode(renderVia(c, text)), ref, "after the restart");
 }
 
 TEST(Cluster, AClientThatDisconnectsFreesItsSession) {

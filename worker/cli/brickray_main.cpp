@@ -497,6 +497,7 @@ int main(int argc, char** argv) {
       ->capture_default_str();
   clientCmd->add_option("--jpeg-quality", ca.jpegQuality, "JPEG quality")->check(CLI::Range(1, 100))->capture_default_str();
   clientCmd->add_flag("--exr", ca.exr, "With --encoding raw: also write linear float EXRs");
+  clientCmd->add_flag("--discard", ca.discard, "Receive the frames but write none of them (benchmarks); summary.json still");
   clientCmd->add_option("--pipeline", ca.pipeline, "Frame requests kept in flight (1: one at a time)")
       ->check(CLI::Range(1, 2))
       ->capture_default_str();

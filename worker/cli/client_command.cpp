@@ -95,8 +95,9 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
     if (next < jobs.size())
       if (auto st = send(); !st) return st;
     if (f->requestId >= jobs.size()) return Error{ErrorCode::kInternal, "the master answered an unknown request"};
-    if (auto st = writeFrame(*f, (std::filesystem::path(a.outDir) / jobs[f->requestId].file).string(), a.exr); !st)
-      return st;
+    if (!a.discard)
+      if (auto st = writeFrame(*f, (std::filesystem::path(a.outDir) / jobs[f->requestId].file).string(), a.exr); !st)
+        return st;
     const auto& s = f->stats;
     t.latencyMs.push_back(ms);
     t.renderMs += s.renderMs;
@@ -111,10 +112,11 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
     t.bytes += f->image.size();
     const double hitPct = s.brickHits + s.brickMisses > 0 ? 100.0 * double(s.brickHits) / double(s.brickHits + s.brickMisses) : 100.0;
     std::printf("%s frame %3llu: %7.1f ms latency (render %.1f, encode %.1f), %u tiles on %u worker(s)%s, "
-                "bricks %.3f%% hits, %.2f MB peer, %.2f MB store -> %s\n",
+                "bricks %.3f%% hits, %.2f MB peer, %.2f MB store%s%s\n",
                 label.c_str(), (unsigned long long)f->requestId, ms, s.renderMs, s.encodeMs, s.tiles, s.workers,
                 s.tilesReissued ? (", " + std::to_string(s.tilesReissued) + " re-issued").c_str() : "", hitPct,
-                double(s.peerBytes) / 1e6, double(s.storeBytes) / 1e6, jobs[f->requestId].file.c_str());
+                double(s.peerBytes) / 1e6, double(s.storeBytes) / 1e6, a.discard ? "" : " -> ",
+                a.discard ? "" : jobs[f->requestId].file.c_str());
     std::fflush(stdout);
     std::fprintf(summary,
                  "%s{\"sequence\": \"%s\", \"frame\": %llu, \"file\": \"%s\", \"latencyMs\": %.3f, \"renderMs\": %.3f, "

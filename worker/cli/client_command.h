@@ -18,6 +18,7 @@ struct ClientArgs {
   std::string encoding = "png";  // png | jpeg | raw
   int jpegQuality = 90;
   bool exr = false;          // raw: also write EXR
+  bool discard = false;      // receive frames without decoding or writing them (benchmarks)
   int pipeline = 2;          // requests kept out (1: one frame at a time)
   int connectTimeoutMs = 10000;
   int frameTimeoutMs = 120000;
