@@ -38,9 +38,12 @@ std::optional<WorkItem> MasterCore::nextWork(WorkerId w, std::chrono::millisecon
     item.forget.swap(it->second.forget);
     if (auto task = scheduler_.next(w, now)) {
       Job& job = jobs_.at(task->frame);
-      if (it->second.specSent.insert(task->frame).second) item.spec = WorkItem::Spec{task->frame, job.sceneJson, options_.tile};
+      if (it->second.specSent.insert(task->frame).second)
+        item.spec = WorkItem::Spec{task->frame, job.sceneJson, options_.tile, job.sceneVersion};
       if (task->attempt > 0) ++job.stats.tilesReissued;
       item.task = task;
+      item.rect = tileRect(job, task->tile);
+      item.sceneVersion = job.sceneVersion;
       return item;
     }
     if (!item.empty() || now >= deadline) return item;
@@ -135,7 +138,7 @@ void MasterCore::tileFailed(WorkerId w, FrameId f, int tile, const std::string& 
 }
 
 FrameId MasterCore::submitFrame(int64_t affinity, int width, int height, const std::string& sceneJson,
-                                FrameCallback done) {
+                                FrameCallback done, uint64_t sceneVersion) {
   std::lock_guard<std::mutex> lock(mutex_);
   const FrameId f = nextFrame_++;
   Job& job = jobs_[f];
@@ -144,6 +147,7 @@ FrameId MasterCore::submitFrame(int64_t affinity, int width, int height, const s
   job.tilesX = (width + options_.tile - 1) / options_.tile;
   job.tilesY = (height + options_.tile - 1) / options_.tile;
   job.sceneJson = sceneJson;
+  job.sceneVersion = sceneVersion;
   job.image = Image(width, height);
   job.done = std::move(done);
   job.start = Clock::now();

@@ -56,9 +56,12 @@ struct WorkItem {
     FrameId frame = 0;
     std::string sceneJson;
     int tile = 64;
+    uint64_t sceneVersion = 0;
   };
   std::optional<Spec> spec;     // sent before the first task of a frame
   std::optional<TileTask> task;
+  PixelRect rect;               // the task's pixels
+  uint64_t sceneVersion = 0;    // the task's frame's scene version
   bool empty() const { return forget.empty() && !spec && !task; }
 };
 
@@ -90,7 +93,8 @@ class MasterCore {
   // Frames. `sceneJson` is what workers render (validated by the caller); `affinity` groups
   // the frames of one session for tile→worker affinity. `done` is called exactly once
   // unless the frame is cancelled.
-  FrameId submitFrame(int64_t affinity, int width, int height, const std::string& sceneJson, FrameCallback done);
+  FrameId submitFrame(int64_t affinity, int width, int height, const std::string& sceneJson, FrameCallback done,
+                      uint64_t sceneVersion = 0);
   // Drops a frame: no callback; late tiles are ignored.
   void cancelFrame(FrameId f);
 
@@ -103,6 +107,7 @@ class MasterCore {
   struct Job {
     int width = 0, height = 0, tilesX = 0, tilesY = 0;
     std::string sceneJson;
+    uint64_t sceneVersion = 0;
     Image image;
     bool hasValue = false;
     FrameCallback done;

@@ -172,12 +172,18 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
         s->set_frame(uint64_t(item->spec->frame));
         s->set_scene(item->spec->sceneJson);
         s->set_tile(item->spec->tile);
+        s->set_scene_version(item->spec->sceneVersion);
         ok = ok && stream->Write(m);
       }
       if (item->task) {
         pb::MasterMessage m;
         m.mutable_task()->set_frame(uint64_t(item->task->frame));
         m.mutable_task()->set_tile(item->task->tile);
+        m.mutable_task()->set_x(item->rect.x);
+        m.mutable_task()->set_y(item->rect.y);
+        m.mutable_task()->set_width(item->rect.width);
+        m.mutable_task()->set_height(item->rect.height);
+        m.mutable_task()->set_scene_version(item->sceneVersion);
         ok = ok && stream->Write(m);
       }
       if (!ok) break;
@@ -314,10 +320,12 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
   void start(Request r) {
     const Scene& s = scene.scene();
     std::weak_ptr<SessionState> self = weak_from_this();
-    const FrameId f = core.submitFrame(affinity, s.width, s.height, scene.sceneJson(),
-                                       [self, r](FrameId id, Result<FrameOutput> out) {
-                                         if (auto st = self.lock()) st->frameDone(id, r, std::move(out));
-                                       });
+    const FrameId f = core.submitFrame(
+        affinity, s.width, s.height, scene.sceneJson(),
+        [self, r](FrameId id, Result<FrameOutput> out) {
+          if (auto st = self.lock()) st->frameDone(id, r, std::move(out));
+        },
+        r.version);
     rendering = std::make_pair(r, f);
   }
   void frameDone(FrameId id, Request r, Result<FrameOutput> out) {

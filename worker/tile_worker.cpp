@@ -6,7 +6,6 @@
 
 #include <tbb/global_control.h>
 #include <tbb/task_arena.h>
-#include <tbb/task_group.h>
 #include <unistd.h>
 
 #include <condition_variable>
@@ -90,7 +89,10 @@ struct TileWorker::Impl {
     hello.mutable_hello()->set_capacity(options.capacity);
     bool connected = false;
     std::map<uint64_t, std::shared_ptr<FrameState>> frames;
-    tbb::task_group tasks;
+    // Tiles in flight on the arena; the stream outlives them (waited for below).
+    std::mutex doneMutex;
+    std::condition_variable doneCv;
+    int inFlight = 0;
     if (stream->Write(hello)) {
       pb::MasterMessage m;
       while (stream->Read(&m)) {
@@ -110,16 +112,26 @@ struct TileWorker::Impl {
           case pb::MasterMessage::kTask: {
             const uint64_t f = m.task().frame();
             const int tile = m.task().tile();
+            const PixelRect given{m.task().x(), m.task().y(), m.task().width(), m.task().height()};
             auto it = frames.find(f);
             std::shared_ptr<FrameState> fs = it == frames.end() ? nullptr : it->second;
-            arena.execute([&] {
-              tasks.run([this, fs, f, tile, &stream, &writeMutex] {
-                pb::WorkerMessage out;
-                renderTile(fs, f, tile, *out.mutable_result());
+            {
+              std::lock_guard<std::mutex> lock(doneMutex);
+              ++inFlight;
+            }
+            // enqueue, not spawn: this thread is outside the arena and every slot is for the
+            // render threads, which take tiles in arrival order.
+            arena.enqueue([this, fs, f, tile, given, &stream, &writeMutex, &doneMutex, &doneCv, &inFlight] {
+              pb::WorkerMessage out;
+              renderTile(fs, f, tile, given, *out.mutable_result());
+              {
                 std::lock_guard<std::mutex> lock(writeMutex);
                 stream->Write(out);
-                ++tiles;
-              });
+              }
+              ++tiles;
+              std::lock_guard<std::mutex> lock(doneMutex);
+              --inFlight;
+              doneCv.notify_all();
             });
             break;
           }
@@ -128,7 +140,10 @@ struct TileWorker::Impl {
         }
       }
     }
-    arena.execute([&] { tasks.wait(); });
+    {
+      std::unique_lock<std::mutex> lock(doneMutex);
+      doneCv.wait(lock, [&] { return inFlight == 0; });
+    }
     {
       std::lock_guard<std::mutex> lock(contextMutex);
       context = nullptr;
@@ -137,7 +152,8 @@ struct TileWorker::Impl {
     return connected;
   }
 
-  void renderTile(const std::shared_ptr<FrameState>& fs, uint64_t f, int tile, pb::TileResult& r) {
+  void renderTile(const std::shared_ptr<FrameState>& fs, uint64_t f, int tile, const PixelRect& given,
+                  pb::TileResult& r) {
     r.set_frame(f);
     r.set_tile(tile);
     if (!fs) {
@@ -153,6 +169,17 @@ struct TileWorker::Impl {
       r.set_error("tile " + std::to_string(tile) + " is outside the frame's " + std::to_string(fr.tileCount()) + " tiles");
       return;
     }
+    // The master's rectangle must be the renderer's tile: both derive it from the tile size.
+    const int tilesX = (fr.width() + fs->tile - 1) / fs->tile;
+    const int x = (tile % tilesX) * fs->tile, y = (tile / tilesX) * fs->tile;
+    const PixelRect rect{x, y, std::min(fs->tile, fr.width() - x), std::min(fs->tile, fr.height() - y)};
+    if (given.x != rect.x || given.y != rect.y || given.width != rect.width || given.height != rect.height) {
+      r.set_error("tile " + std::to_string(tile) + ": the master's rectangle " + std::to_string(given.width) + "x" +
+                  std::to_string(given.height) + "+" + std::to_string(given.x) + "+" + std::to_string(given.y) +
+                  " is not the renderer's " + std::to_string(rect.width) + "x" + std::to_string(rect.height) + "+" +
+                  std::to_string(rect.x) + "+" + std::to_string(rect.y));
+      return;
+    }
     const auto t0 = Clock::now();
     render::RenderStats stats;
     fr.renderTile(tile, fs->image, stats);
@@ -160,10 +187,7 @@ struct TileWorker::Impl {
       r.set_error(st.error().message);
       return;
     }
-    const int tilesX = (fr.width() + fs->tile - 1) / fs->tile;
-    const PixelRect rect{(tile % tilesX) * fs->tile, (tile / tilesX) * fs->tile, 0, 0};
-    const PixelRect full{rect.x, rect.y, std::min(fs->tile, fr.width() - rect.x), std::min(fs->tile, fr.height() - rect.y)};
-    auto bytes = encodePlanes(fs->image, full, 1);
+    auto bytes = encodePlanes(fs->image, rect, 1);
     if (!bytes) {
       r.set_error(bytes.error().message);
       return;

@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 // gRPC before anything that may include OpenImageIO (TOOLCHAIN.md).
+#include <grpcpp/generic/generic_stub.h>
 #include <grpcpp/grpcpp.h>
 
 #include "master.grpc.pb.h"
@@ -12,14 +13,17 @@
 #include <nlohmann/json.hpp>
 #include <signal.h>
 
+#include <algorithm>
 #include <cmath>
 #include <cstring>
 #include <fstream>
+#include <future>
 #include <memory>
 #include <regex>
 #include <sstream>
 #include <thread>
 
+#include "common/image_io.h"
 #include "common/scene.h"
 #include "common/tile_planes.h"
 #include "dataserver/ingest.h"
@@ -103,6 +107,7 @@ class Cluster {
       peers += (i ? "," : "") + std::string("127.0.0.1:") + std::to_string(ports.back());
     }
     std::string dataservers = peers;
+    for (int p : ports) dataserverAddresses_.push_back("127.0.0.1:" + std::to_string(p));
     for (int i = 0; i < nodes; ++i) {
       sockets_.push_back(prefix_ + "-node" + std::to_string(i) + ".sock");
       dataservers_.push_back(std::make_unique<test::Process>(
@@ -174,11 +179,13 @@ class Cluster {
   const std::string& address() const { return address_; }
   test::Process& worker(int j) { return *workers_[size_t(j)]; }
   test::Process& masterProcess() { return *master_; }
+  const std::string& socket(int node) const { return sockets_[size_t(node)]; }
+  const std::string& dataserverAddress(int node) const { return dataserverAddresses_[size_t(node)]; }
 
  private:
   int nodes_;
   std::string prefix_, address_;
-  std::vector<std::string> sockets_, masterArgs_;
+  std::vector<std::string> sockets_, masterArgs_, dataserverAddresses_;
   std::vector<std::unique_ptr<test::Process>> dataservers_, workers_;
   std::unique_ptr<test::Process> master_;
   std::unique_ptr<master::MasterClient> client_;
@@ -188,6 +195,75 @@ master::ClientFrame renderVia(Cluster& c, const std::string& scene) {
   auto f = c.client().renderFrame("embryo", scene, master::FrameEncoding::kRawZstd);
   EXPECT_TRUE(f.ok()) << f.error().toString();
   return f ? *f : master::ClientFrame{};
+}
+
+// grpc.health.v1.Health/Check with an empty service name: the serialized reply, or "" on error.
+std::string healthCheck(const std::string& address) {
+  grpc::GenericStub stub(makeChannel(address));
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + 10s);
+  grpc::Slice empty(std::string{});  // HealthCheckRequest{} serializes to no bytes
+  grpc::ByteBuffer request(&empty, 1), reply;
+  std::promise<grpc::Status> done;
+  stub.UnaryCall(&ctx, "/grpc.health.v1.Health/Check", grpc::StubOptions(), &request, &reply,
+                 [&](grpc::Status st) { done.set_value(st); });
+  if (!done.get_future().get().ok()) return "";
+  std::vector<grpc::Slice> slices;
+  reply.Dump(&slices);
+  std::string out;
+  for (const auto& sl : slices) out.append(reinterpret_cast<const char*>(sl.begin()), sl.size());
+  return out;
+}
+
+// The service names server reflection lists (ServerReflectionRequest{list_services: ""}),
+// as the raw reply (the names appear in it verbatim).
+std::string reflectionListing(const std::string& address) {
+  grpc::GenericStub stub(makeChannel(address));
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + 10s);
+  grpc::CompletionQueue cq;
+  auto call = stub.PrepareCall(&ctx, "/grpc.reflection.v1alpha.ServerReflection/ServerReflectionInfo", &cq);
+  void* tag = nullptr;
+  bool ok = false;
+  call->StartCall(reinterpret_cast<void*>(1));
+  cq.Next(&tag, &ok);
+  if (!ok) return "";
+  const char request[] = {0x3a, 0x00};  // field 7 (list_services), empty string
+  grpc::Slice slice(request, sizeof request);
+  grpc::ByteBuffer out(&slice, 1), in;
+  call->Write(out, reinterpret_cast<void*>(2));
+  cq.Next(&tag, &ok);
+  call->Read(&in, reinterpret_cast<void*>(3));
+  cq.Next(&tag, &ok);
+  std::string text;
+  if (ok) {
+    std::vector<grpc::Slice> slices;
+    in.Dump(&slices);
+    for (const auto& sl : slices) text.append(reinterpret_cast<const char*>(sl.begin()), sl.size());
+  }
+  ctx.TryCancel();
+  grpc::Status st;
+  call->Finish(&st, reinterpret_cast<void*>(4));
+  cq.Next(&tag, &ok);
+  cq.Shutdown();
+  while (cq.Next(&tag, &ok)) {
+  }
+  return text;
+}
+
+TEST(Cluster, EveryServerAnswersHealthChecksAndReflection) {
+  BRICKRAY_REQUIRE_DATA();
+  Cluster c(2, 1);
+  const std::string serving = std::string("\x08\x01", 2);  // HealthCheckResponse{status: SERVING}
+  EXPECT_EQ(healthCheck(c.address()), serving) << "master";
+  EXPECT_EQ(healthCheck("unix:" + c.socket(0)), serving) << "DataServer socket";
+  EXPECT_EQ(healthCheck(c.dataserverAddress(1)), serving) << "DataServer TCP";
+  const std::string m = reflectionListing(c.address());
+  EXPECT_NE(m.find("brickray.v1.Master"), std::string::npos) << m;
+  EXPECT_NE(m.find("brickray.v1.Tiles"), std::string::npos) << m;
+  EXPECT_NE(m.find("grpc.health.v1.Health"), std::string::npos) << m;
+  const std::string d = reflectionListing(c.dataserverAddress(0));
+  EXPECT_NE(d.find("brickray.v1.DataServer"), std::string::npos) << d;
 }
 
 TEST(Cluster, FramesEqualTheSingleProcessRenderForAnyWorkersAndNodes) {
@@ -210,6 +286,45 @@ TEST(Cluster, FramesEqualTheSingleProcessRenderForAnyWorkersAndNodes) {
     // Every worker took part (tiles are pulled; 60 tiles over at most 3 workers).
     for (int j = 0; j < workers; ++j) EXPECT_GT(c.tilesDoneBy("w" + std::to_string(j)), 0u) << what << ", w" << j;
   }
+}
+
+TEST(Cluster, FramesComeEncodedAsTheClientAsks) {
+  BRICKRAY_REQUIRE_DATA();
+  Cluster c(1, 1);
+  const std::string text = sceneJson("dvr", 128, 96);
+  const Image ref = reference(text);
+  // PNG: the very bytes the single-process renderer writes.
+  auto png = c.client().renderFrame("embryo", text, master::FrameEncoding::kPng);
+  ASSERT_TRUE(png.ok()) << png.error().toString();
+  auto refPng = encodePng(ref);
+  ASSERT_TRUE(refPng.ok());
+  EXPECT_EQ(png->image, std::string(refPng->begin(), refPng->end()));
+  // JPEG: a baseline or progressive JPEG of the frame's size, much smaller than the PNG.
+  auto jpeg = c.client().renderFrame("embryo", text, master::FrameEncoding::kJpeg, 90);
+  ASSERT_TRUE(jpeg.ok()) << jpeg.error().toString();
+  const std::string& j = jpeg->image;
+  ASSERT_GT(j.size(), 4u);
+  EXPECT_EQ(uint8_t(j[0]), 0xFF);
+  EXPECT_EQ(uint8_t(j[1]), 0xD8);  // SOI
+  int width = 0, height = 0;
+  for (size_t i = 2; i + 9 < j.size();) {  // walk the markers to the start of frame
+    if (uint8_t(j[i]) != 0xFF) break;
+    const uint8_t marker = uint8_t(j[i + 1]);
+    const size_t len = size_t(uint8_t(j[i + 2])) << 8 | uint8_t(j[i + 3]);
+    if (marker == 0xC0 || marker == 0xC2) {
+      height = int(uint8_t(j[i + 5])) << 8 | uint8_t(j[i + 6]);
+      width = int(uint8_t(j[i + 7])) << 8 | uint8_t(j[i + 8]);
+      break;
+    }
+    i += 2 + len;
+  }
+  EXPECT_EQ(width, 128);
+  EXPECT_EQ(height, 96);
+  EXPECT_LT(j.size(), png->image.size());
+  // A bad quality is named.
+  auto bad = c.client().renderFrame("embryo", text, master::FrameEncoding::kJpeg, 101);
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.error().message.find("quality.jpeg_quality"), std::string::npos) << bad.error().message;
 }
 
 TEST(Cluster, AnOrbitStreamedThroughASessionEqualsTheSingleProcessOrbit) {
