@@ -255,9 +255,13 @@ bool FrameScheduler::complete(WorkerId w, FrameId f, int tile) {
   return true;
 }
 
-void FrameScheduler::fail(WorkerId w, FrameId f, int tile) {
-  if (!releaseSlot(w, f, tile)) return;
-  if (Frame* fr = liveFrame(f)) requeueIfLost(*fr, tile);
+bool FrameScheduler::fail(WorkerId w, FrameId f, int tile) {
+  if (!releaseSlot(w, f, tile)) return false;
+  Frame* fr = liveFrame(f);
+  if (!fr) return false;
+  const bool open = !fr->tiles[size_t(tile)].completed;
+  requeueIfLost(*fr, tile);
+  return open;
 }
 
 int FrameScheduler::expire(SchedulerClock::time_point now) {

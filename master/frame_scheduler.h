@@ -64,7 +64,8 @@ class FrameScheduler {
   // w could not render (f, tile): frees its slot and re-queues the tile at the front (unless
   // already completed, already queued, or another copy is in flight within its deadline).
   // Ignored when w holds no such slot.
-  void fail(WorkerId w, FrameId f, int tile);
+  // Returns true when the report counts: w held the slot and the tile is not completed yet.
+  bool fail(WorkerId w, FrameId f, int tile);
   // Re-queues (at the front) every in-flight tile issued at or before now - tileDeadline that is
   // not completed and not already re-queued since; the late worker keeps its slot until its
   // result comes or it is removed (a slow worker then takes fewer tiles). Returns how many were

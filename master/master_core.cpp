@@ -1,10 +1,28 @@
 #include "master/master_core.h"
 
 #include <algorithm>
+#include <limits>
 
 namespace brickray::master {
 
 using Clock = std::chrono::steady_clock;
+
+namespace {
+
+// Writes `tile` (rect's size) into `frame` at rect; a value channel is created on first use.
+void copyTile(const Image& tile, const PixelRect& rect, Image& frame) {
+  if (!tile.value.empty() && frame.value.size() != frame.pixelCount())
+    frame.value.assign(frame.pixelCount(), std::numeric_limits<float>::quiet_NaN());
+  for (int j = 0; j < rect.height; ++j) {
+    const size_t src = size_t(j) * size_t(rect.width);
+    const size_t dst = size_t(rect.y + j) * size_t(frame.width) + size_t(rect.x);
+    std::copy_n(&tile.rgba[src * 4], size_t(rect.width) * 4, &frame.rgba[dst * 4]);
+    std::copy_n(&tile.depth[src], size_t(rect.width), &frame.depth[dst]);
+    if (!tile.value.empty()) std::copy_n(&tile.value[src], size_t(rect.width), &frame.value[dst]);
+  }
+}
+
+}  // namespace
 
 MasterCore::MasterCore(CoreOptions options)
     : options_(options), scheduler_(SchedulerOptions{options.tileDeadline}) {}
@@ -79,18 +97,21 @@ void MasterCore::tileDone(WorkerId w, FrameId f, int tile, const std::string& pi
     return;
   }
   Job& job = jt->second;
-  // Decode first: a tile whose bytes are bad is a failed tile, not a completed one.
-  Image& img = job.image;
-  Status decoded = decodePlanes(pixels.data(), pixels.size(), tileRect(job, tile), hasValue, img);
+  // Decode into a scratch tile first: bytes that do not decode are a failed tile, and only the
+  // first result for the tile may write the frame (a late copy must not overwrite it).
+  const PixelRect rect = tileRect(job, tile);
+  Image scratch(rect.width, rect.height);
+  Status decoded = decodePlanes(pixels.data(), pixels.size(), PixelRect{0, 0, rect.width, rect.height}, hasValue, scratch);
   if (!decoded) {
     lock.unlock();
     tileFailed(w, f, tile, decoded.error().message);
     return;
   }
-  if (!scheduler_.complete(w, f, tile)) {  // a duplicate: the first result was identical
+  if (!scheduler_.complete(w, f, tile)) {  // a duplicate, or a tile not issued
     changed_.notify_all();
     return;
   }
+  copyTile(scratch, rect, job.image);
   job.hasValue = job.hasValue || hasValue;
   job.stats.workerMs += stats.renderMs;
   job.stats.rays += stats.rays;
@@ -123,8 +144,12 @@ void MasterCore::tileFailed(WorkerId w, FrameId f, int tile, const std::string& 
     return;
   }
   Job& job = jt->second;
+  // Only a report for a tile still open counts (not one of a late copy of a finished tile).
+  if (!scheduler_.fail(w, f, tile)) {
+    changed_.notify_all();
+    return;
+  }
   if (++job.failures[tile] < options_.maxTileFailures) {
-    scheduler_.fail(w, f, tile);
     changed_.notify_all();
     return;
   }

@@ -21,8 +21,8 @@ bool finite(const Vec3d& v) { return std::isfinite(v.x) && std::isfinite(v.y) &&
 }  // namespace
 
 std::string datasetName(const std::string& storePath) {
-  std::filesystem::path p(storePath);
-  while (p.has_parent_path() && p.filename().empty()) p = p.parent_path();  // trailing '/'
+  std::filesystem::path p = std::filesystem::absolute(storePath).lexically_normal();  // "." and "a/b/" too
+  while (p.has_relative_path() && p.filename().empty()) p = p.parent_path();           // trailing '/'
   std::string name = p.filename().string();
   if (name.size() > 5 && name.compare(name.size() - 5, 5, ".zarr") == 0) name.resize(name.size() - 5);
   return name;

@@ -181,10 +181,13 @@ struct TileWorker::Impl {
       return;
     }
     const auto t0 = Clock::now();
+    const uint64_t failuresBefore = source.failureCount();
     render::RenderStats stats;
     fr.renderTile(tile, fs->image, stats);
-    if (auto st = source.error(); !st) {
-      r.set_error(st.error().message);
+    // A brick failed while this tile rendered (maybe in another tile's thread: then the tile
+    // is re-issued needlessly, which costs time but never a wrong pixel).
+    if (source.failureCount() != failuresBefore) {
+      r.set_error(source.lastError().message);
       return;
     }
     auto bytes = encodePlanes(fs->image, rect, 1);

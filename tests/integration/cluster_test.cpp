@@ -16,6 +16,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <filesystem>
 #include <fstream>
 #include <future>
 #include <memory>
@@ -97,7 +98,9 @@ void expectSame(const Image& a, const Image& b, const std::string& what) {
 // M DataServers (peer fetch), one master and N workers with one thread each.
 class Cluster {
  public:
-  Cluster(int nodes, int workers, std::vector<std::string> masterArgs = {}, int tile = 32) : nodes_(nodes) {
+  Cluster(int nodes, int workers, std::vector<std::string> masterArgs = {}, int tile = 32,
+          const std::string& store = embryoStore())
+      : nodes_(nodes) {
     static int serial = 0;
     prefix_ = test::tempDir() + "/c" + std::to_string(++serial);
     std::vector<int> ports;
@@ -112,13 +115,13 @@ class Cluster {
       sockets_.push_back(prefix_ + "-node" + std::to_string(i) + ".sock");
       dataservers_.push_back(std::make_unique<test::Process>(
           test::binaryPath("brickray-dataserver"),
-          std::vector<std::string>{"--store", embryoStore(), "--socket", sockets_.back(), "--cache-bytes", "64M",
+          std::vector<std::string>{"--store", store, "--socket", sockets_.back(), "--cache-bytes", "64M",
                                    "--node", std::to_string(i), "--nodes", std::to_string(nodes), "--listen",
                                    "127.0.0.1:" + std::to_string(ports[size_t(i)]), "--peers", peers},
           prefix_ + "-ds" + std::to_string(i) + ".log"));
     }
     for (auto& d : dataservers_) EXPECT_TRUE(d->waitForOutput(" ready: ", 20s)) << d->output();
-    std::vector<std::string> args{"--data", embryoStore(), "--listen", "127.0.0.1:0", "--tile", std::to_string(tile),
+    std::vector<std::string> args{"--data", store, "--listen", "127.0.0.1:0", "--tile", std::to_string(tile),
                                   "--dataservers", dataservers};
     args.insert(args.end(), masterArgs.begin(), masterArgs.end());
     masterArgs_ = args;
@@ -424,6 +427,31 @@ TEST(Cluster, WorkersReconnectWhenTheMasterComesBack) {
   EXPECT_TRUE(c.worker(1).waitForOutput("w1 reconnected", 30s)) << c.worker(1).output();
   c.waitForWorkers(2);  // the client's channel reconnects too
   expectSame(decode(renderVia(c, text)), ref, "after the restart");
+}
+
+TEST(Cluster, ACorruptChunkFailsTheFrameNamingItAndTheClusterGoesOn) {
+  // A small store of 16³ chunks; chunk (1, 1, 1) truncated. No real data needed.
+  const std::string store = test::tempDir() + "/sphere.zarr";
+  auto src = ingest::proceduralSource("sphere", 64, VoxelType::kUInt8);
+  ASSERT_TRUE(src.ok());
+  ingest::Options o;
+  o.brick = 16;
+  ASSERT_TRUE(ingest::ingest({src->get()}, store, o).ok());
+  const std::string chunk = store + "/c/0/1/1/1";
+  std::filesystem::resize_file(chunk, std::filesystem::file_size(chunk) / 2);
+  Cluster c(1, 1, {}, 32, store);
+  json scene = {{"volume", {{"path", store}}},
+                {"camera", {{"eye", {3, 2.5, 2}}, {"lookAt", {0, 0, 0}}, {"up", {0, 0, 1}}}},  // world [-1, 1]³
+                {"image", {{"width", 64}, {"height", 64}}},
+                {"render", {{"mode", "xray"}, {"xray", {{"muScale", 0.01}}}}}};  // samples every brick on the ray
+  auto f = c.client().renderFrame("sphere", scene.dump(), master::FrameEncoding::kRawZstd);
+  ASSERT_FALSE(f.ok()) << "a frame through a truncated chunk must fail";
+  EXPECT_NE(f.error().message.find("c/0/1/1/1"), std::string::npos) << f.error().message;
+  // A view that needs no brick built from the bad chunk (bricks (0|1, 0|1, 0|1) are) still
+  // renders: the worker and its DataServer go on.
+  scene["camera"] = {{"eye", {0.8, 0.8, -3}}, {"lookAt", {0.8, 0.8, 0}}, {"up", {0, 1, 0}}, {"fovy", 5}};
+  auto ok = c.client().renderFrame("sphere", scene.dump(), master::FrameEncoding::kRawZstd);
+  EXPECT_TRUE(ok.ok()) << ok.error().toString();
 }
 
 TEST(Cluster, AClientThatDisconnectsFreesItsSession) {

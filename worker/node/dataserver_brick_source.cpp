@@ -37,7 +37,14 @@ Result<std::unique_ptr<DataServerBrickSource>> DataServerBrickSource::connect(co
 
 void DataServerBrickSource::fail(const Error& e) {
   std::lock_guard<std::mutex> lock(errorMutex_);
+  ++failures_;
+  last_ = e;
   if (!error_) error_ = e;
+}
+
+Error DataServerBrickSource::lastError() const {
+  std::lock_guard<std::mutex> lock(errorMutex_);
+  return last_ ? *last_ : Error{ErrorCode::kOk, ""};
 }
 
 Status DataServerBrickSource::error() const {

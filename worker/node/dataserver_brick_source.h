@@ -8,6 +8,7 @@
 // store source: callers check it after a frame.
 #pragma once
 
+#include <atomic>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -38,6 +39,8 @@ class DataServerBrickSource final : public render::BrickSource {
   double gridBuildSeconds() const override { return grids_->seconds(); }
   int gridsBuilt() const override { return grids_->built(); }
   Status error() const override;
+  uint64_t failureCount() const override { return failures_.load(); }
+  Error lastError() const override;
 
   dataserver::CacheClient& client() { return *client_; }
 
@@ -51,8 +54,9 @@ class DataServerBrickSource final : public render::BrickSource {
   std::unique_ptr<render::GridCache> grids_;
   std::vector<uint8_t> failedBrick_;  // what a brick that could not be loaded reads as
   double valueMin_ = 0.0, valueMax_ = -1.0;
+  std::atomic<uint64_t> failures_{0};
   mutable std::mutex errorMutex_;
-  std::optional<Error> error_;
+  std::optional<Error> error_, last_;
 };
 
 }  // namespace brickray::worker

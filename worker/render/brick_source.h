@@ -89,6 +89,12 @@ class BrickSource {
   // a brick that could not be loaded is served as NaN (float) or 0 (integer) voxels, so
   // callers check this after a frame (the CLI fails the render with it).
   virtual Status error() const { return okStatus(); }
+  // How many loads have failed so far (error() keeps only the first). A long-lived caller (a
+  // worker) compares it before and after a piece of work: a brick that failed is retried on
+  // its next use, so one bad moment does not poison later frames.
+  virtual uint64_t failureCount() const { return 0; }
+  // The most recent failure (code kOk and no message when there was none).
+  virtual Error lastError() const { return Error{ErrorCode::kOk, ""}; }
 
   // Seconds spent building grids so far, and how many were built (for --stats).
   virtual double gridBuildSeconds() const = 0;
