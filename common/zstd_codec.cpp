@@ -5,9 +5,9 @@
 namespace brickray {
 
 Result<std::vector<uint8_t>> zstdCompress(const void* data, size_t size, int level) {
-  if (level < 0 || level > ZSTD_maxCLevel())
-    return invalidArgument("zstd level " + std::to_string(level) + " is outside [0, " +
-                           std::to_string(ZSTD_maxCLevel()) + "]");
+  if (level < ZSTD_minCLevel() || level > ZSTD_maxCLevel())
+    return invalidArgument("zstd level " + std::to_string(level) + " is outside [" + std::to_string(ZSTD_minCLevel()) +
+                           ", " + std::to_string(ZSTD_maxCLevel()) + "]");
   std::vector<uint8_t> out(ZSTD_compressBound(size));
   const size_t n = ZSTD_compress(out.data(), out.size(), data, size, level);
   if (ZSTD_isError(n)) return internalError(std::string("zstd compression failed: ") + ZSTD_getErrorName(n));

@@ -11,7 +11,8 @@
 
 namespace brickray {
 
-// One zstd frame of `size` bytes at `data`, at `level` (1–22; 0 is zstd's default, 3).
+// One zstd frame of `size` bytes at `data`, at `level` (1–22; 0 is zstd's default, 3;
+// negative levels trade ratio for speed, down to ZSTD_minCLevel()).
 Result<std::vector<uint8_t>> zstdCompress(const void* data, size_t size, int level);
 
 // Decompresses one or more concatenated zstd frames. `expectedSize` is the exact decoded size

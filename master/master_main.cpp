@@ -34,6 +34,9 @@ int main(int argc, char** argv) {
   app.add_option("--tile-deadline-ms", deadlineMs, "Re-issue a tile to another worker when not back within this")
       ->check(CLI::Range(1, 3600000))
       ->capture_default_str();
+  app.add_option("--frame-zstd-level", o.frameZstdLevel, "zstd level of raw frames sent to clients (negative: faster)")
+      ->check(CLI::Range(-131072, 22))
+      ->capture_default_str();
   app.add_option("--dataservers", dataservers,
                  "Comma-separated host:port of the nodes' DataServers: frames then report the brick traffic");
   CLI11_PARSE(app, argc, argv);

@@ -7,6 +7,7 @@
 
 #include "master.grpc.pb.h"
 
+#include <algorithm>
 #include <atomic>
 #include <condition_variable>
 #include <deque>
@@ -59,14 +60,14 @@ ViewChange fromProto(const pb::ViewUpdate& v) {
 }
 
 // The frame's image in the client's encoding, and the per-frame stats.
-Status encodeFrame(const FrameOutput& out, const Quality& q, pb::Frame& frame) {
+Status encodeFrame(const FrameOutput& out, const Quality& q, int zstdLevel, pb::Frame& frame) {
   const auto t0 = Clock::now();
   frame.set_width(out.image.width);
   frame.set_height(out.image.height);
   frame.set_encoding(q.encoding);
   frame.set_has_value(out.hasValue && q.encoding == pb::RAW_ZSTD);
   if (q.encoding == pb::RAW_ZSTD) {
-    auto bytes = encodePlanes(out.image, PixelRect{0, 0, out.image.width, out.image.height}, 1);
+    auto bytes = encodePlanes(out.image, PixelRect{0, 0, out.image.width, out.image.height}, zstdLevel);
     if (!bytes) return bytes.error();
     frame.set_image(bytes->data(), bytes->size());
   } else {
@@ -240,7 +241,7 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
     }
     Result<FrameOutput> out = result.get();
     if (!out) return toGrpc(out.error());
-    if (auto st = encodeFrame(*out, fromProto(req->quality()), *reply); !st) return toGrpc(st.error());
+    if (auto st = encodeFrame(*out, fromProto(req->quality()), options_.frameZstdLevel, *reply); !st) return toGrpc(st.error());
     reply->set_sequence(1);
     reply->set_scene_version(scene.version());
     return grpc::Status::OK;
@@ -258,15 +259,7 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
   std::set<grpc::ServerContext*> sessionContexts_;
 };
 
-// One client session. The reader (a thread of its own) applies scene changes and frame
-// requests; this handler's thread encodes finished frames and writes them.
-//
-// Back-pressure: per session at most one frame renders, one request waits and one finished
-// frame waits to be written. A request arriving while another already waits replaces it (the
-// replaced one is dropped), and a frame rendering an older scene version than the newest
-// request is cancelled for it; a finished frame replaces one still unwritten. So a client
-// keeping up to two requests out gets every frame, a client that reads slowly gets the latest
-// ones, and one that never reads holds at most two frames of master memory.
+// A client's frame request and the scene version it was made at.
 struct Request {
   uint64_t id = 0;
   uint64_t version = 0;
@@ -284,15 +277,26 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
   };
   static constexpr size_t kMaxReplies = 64;
 
+  // A frame in the core; `output` is set when it finished before an older one.
+  struct Rendering {
+    Request request;
+    FrameId id = 0;
+    std::optional<Result<FrameOutput>> output;
+  };
+  // Two frames in the core let workers start the next frame's tiles while the last tiles of
+  // the current one finish (the scheduler serves frames oldest first).
+  static constexpr size_t kMaxRendering = 2;
+  static constexpr size_t kMaxFinished = 2;
+
   MasterCore& core;
   const int64_t affinity;
   std::mutex mutex;
   std::condition_variable cv;
   SessionScene scene;
   Quality quality;
-  std::optional<Request> pending;                        // waiting for the rendering frame
-  std::optional<std::pair<Request, FrameId>> rendering;
-  std::optional<Finished> finished;                      // waiting to be written
+  std::deque<Rendering> rendering;                       // in request order
+  std::optional<Request> pending;                        // waiting for room in the core
+  std::deque<Finished> finished;                         // in request order, waiting to be written
   std::deque<pb::ServerMessage> replies;                 // acks and errors, bounded
   bool closed = false;
   uint64_t dropped = 0;
@@ -316,29 +320,40 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
     if (scene.hasScene()) a.mutable_ack()->set_dataset(scene.dataset().name);
     reply(std::move(a));
   }
-  // Starts rendering r (nothing rendering).
+  // Submits r to the core (there is room).
   void start(Request r) {
     const Scene& s = scene.scene();
     std::weak_ptr<SessionState> self = weak_from_this();
     const FrameId f = core.submitFrame(
         affinity, s.width, s.height, scene.sceneJson(),
-        [self, r](FrameId id, Result<FrameOutput> out) {
-          if (auto st = self.lock()) st->frameDone(id, r, std::move(out));
+        [self](FrameId id, Result<FrameOutput> out) {
+          if (auto st = self.lock()) st->frameDone(id, std::move(out));
         },
         r.version);
-    rendering = std::make_pair(r, f);
+    rendering.push_back(Rendering{r, f, std::nullopt});
   }
-  void frameDone(FrameId id, Request r, Result<FrameOutput> out) {
-    std::lock_guard<std::mutex> lock(mutex);
-    if (!rendering || rendering->second != id) return;
-    rendering.reset();
-    if (finished) ++dropped;
-    finished = Finished{r, std::move(out)};
-    if (pending && !closed) {
+  void fill() {
+    while (!closed && pending && rendering.size() < kMaxRendering) {
       const Request next = *pending;
       pending.reset();
       start(next);
     }
+  }
+  void frameDone(FrameId id, Result<FrameOutput> out) {
+    std::lock_guard<std::mutex> lock(mutex);
+    auto it = std::find_if(rendering.begin(), rendering.end(), [&](const Rendering& x) { return x.id == id; });
+    if (it == rendering.end()) return;
+    it->output = std::move(out);
+    // Frames leave in request order; an unwritten one gives way when two more are waiting.
+    while (!rendering.empty() && rendering.front().output) {
+      if (finished.size() >= kMaxFinished) {
+        finished.pop_front();
+        ++dropped;
+      }
+      finished.push_back(Finished{rendering.front().request, std::move(*rendering.front().output)});
+      rendering.pop_front();
+    }
+    fill();
     cv.notify_all();
   }
   void request(uint64_t id) {
@@ -347,30 +362,31 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
       return;
     }
     const Request r{id, scene.version()};
-    if (!rendering) {
+    if (rendering.size() < kMaxRendering) {
       start(r);
       return;
     }
-    if (!pending) {  // a client may keep two requests out (one rendering, one waiting)
+    if (!pending) {
       pending = r;
       return;
     }
-    // Over-subscribed: the newest request replaces the waiting one, and a frame rendering an
-    // outdated scene version gives way to it.
+    // Over-subscribed: the newest request replaces the waiting one, and the newest frame in
+    // the core gives way to it when it shows an outdated scene version.
     ++dropped;
     pending = r;
-    if (rendering->first.version < r.version) {
-      core.cancelFrame(rendering->second);
+    Rendering& newest = rendering.back();
+    if (!newest.output && newest.request.version < r.version) {
+      core.cancelFrame(newest.id);
       ++dropped;
-      rendering.reset();
+      rendering.pop_back();
       pending.reset();
       start(r);
     }
   }
   void close() {
     closed = true;
-    if (rendering) core.cancelFrame(rendering->second);
-    rendering.reset();
+    for (const Rendering& x : rendering) core.cancelFrame(x.id);
+    rendering.clear();
     pending.reset();
     cv.notify_all();
   }
@@ -379,12 +395,13 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
 // One client session. The reader (a thread of its own) applies scene changes and frame
 // requests; this handler's thread encodes finished frames and writes them.
 //
-// Back-pressure: per session at most one frame renders, one request waits and one finished
-// frame waits to be written. A request arriving while another already waits replaces it (the
-// replaced one is dropped), and a frame rendering an older scene version than the newest
-// request is cancelled for it; a finished frame replaces one still unwritten. So a client
-// keeping up to two requests out gets every frame, a client that reads slowly gets the latest
-// ones, and one that never reads holds at most two frames of master memory.
+// Back-pressure: per session at most two frames are in the core, one request waits and two
+// finished frames wait to be written. A request arriving while another already waits replaces
+// it (the replaced one is dropped), and the newest frame in the core is cancelled for it when
+// it shows an older scene version; a third finished frame replaces the oldest unwritten one.
+// Frames are written in request order. So a client keeping up to three requests out gets
+// every frame, a client that reads slowly gets the latest ones, and one that never reads holds
+// a handful of frames of master memory, whatever it sends.
 grpc::Status Service::Connect(grpc::ServerContext* ctx,
                               grpc::ServerReaderWriter<pb::ServerMessage, pb::ClientMessage>* stream) {
   {
@@ -439,7 +456,7 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
   Traffic last = pollTraffic(options_.dataservers);
   for (;;) {
     std::unique_lock<std::mutex> lock(st.mutex);
-    st.cv.wait(lock, [&] { return st.closed || st.finished || !st.replies.empty(); });
+    st.cv.wait(lock, [&] { return st.closed || !st.finished.empty() || !st.replies.empty(); });
     if (st.closed) break;
     pb::ServerMessage out;
     std::optional<SessionState::Finished> frame;
@@ -447,14 +464,14 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
       out = std::move(st.replies.front());
       st.replies.pop_front();
     } else {
-      frame = std::move(st.finished);
-      st.finished.reset();
+      frame = std::move(st.finished.front());
+      st.finished.pop_front();
     }
     const Quality q = st.quality;
     const uint64_t droppedSoFar = st.dropped;
     lock.unlock();
     if (frame) {
-      Status encoded = frame->output ? encodeFrame(*frame->output, q, *out.mutable_frame()) : Status(frame->output.error());
+      Status encoded = frame->output ? encodeFrame(*frame->output, q, options_.frameZstdLevel, *out.mutable_frame()) : Status(frame->output.error());
       if (!encoded) {
         out.mutable_error()->set_code(int(encoded.error().code));
         out.mutable_error()->set_message(encoded.error().message);

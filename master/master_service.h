@@ -21,6 +21,7 @@ struct MasterServeOptions {
   SessionLimits limits;
   CoreOptions core;
   std::vector<std::string> dataservers;  // host:port of each node's DataServer, for brick traffic stats
+  int frameZstdLevel = 1;                // RAW_ZSTD frames' zstd level
 };
 
 class MasterServer {

@@ -41,6 +41,14 @@ mkdir -p "$out/single"
 s1="$(single 1)"
 s2="$(single 2)"
 echo "single process: 1 thread ${s1} ms/frame, 2 threads ${s2} ms/frame (median of $frames)"
+# The machine's own ceiling for two workers: two single-threaded renders at the same time.
+mkdir -p "$out/pair"
+"$bin/brickray" render "$scene" -o "$out/pair/a.png" --orbit "$frames" --threads 1 > "$out/pair/a.log" &
+pa=$!
+"$bin/brickray" render "$scene" -o "$out/pair/b.png" --orbit "$frames" --threads 1 > "$out/pair/b.log"
+wait "$pa"
+pair="$(cat "$out/pair/a.log" "$out/pair/b.log" | sed -n 's/^median //p' | awk '{s += $1} END {print s / NR}')"
+awk -v p="$pair" -v s="$s1" 'BEGIN { printf "two single-thread renders at once: %.1f ms/frame each, i.e. this machine scales 1 -> 2 cores with %.1f%% efficiency (the ceiling for 2 workers)\n", p, 100 * s / p }'
 
 # cluster N THREADS → "fps median_latency_ms peer_MB_per_frame render_ms encode_ms"
 cluster() {
@@ -51,13 +59,18 @@ cluster() {
           --cache-bytes 256M --data "$store" --run-dir "$run")"
   master="$(sed -n 's/^cluster up: master \([^,]*\),.*/\1/p' <<<"$up")"
   # Warm-up: bricks into the nodes' caches, traversal data into the workers'.
-  "$bin/brickray" client --master "$master" "$scene" --frames 2 --encoding "$encoding" -o "$out/warm" >/dev/null
-  local res
-  res="$("$bin/brickray" client --master "$master" "$scene" --orbit "$frames" --encoding "$encoding" \
-           -o "$out/frames_w${n}_t${threads}" | grep '^orbit: ')"
-  "$bin/brickray" cluster down --run-dir "$run" >/dev/null
-  cmp -s "$out/frames_w${n}_t${threads}/orbit_000.png" "$out/single/f_000.png" ||
+  # Its frame (the orbit's first view) must equal the single-process render.
+  local warm="$out/warm_w${n}_t${threads}"
+  "$bin/brickray" client --master "$master" "$scene" --frames 2 --encoding "$encoding" -o "$warm" > "$warm.log"
+  cmp -s "$warm/frame_000.png" "$out/single/f_000.png" ||
     echo "warning: $n worker(s): frame 0 differs from the single-process render" >&2
+  # The timed orbit; the client receives every frame but writes none (its PNG writing would
+  # compete with the workers for this machine's cores).
+  local res
+  res="$("$bin/brickray" client --master "$master" "$scene" --orbit "$frames" --encoding "$encoding" --discard \
+           -o "$out/orbit_w${n}_t${threads}" | grep '^orbit: ')"
+  "$bin/brickray" cluster down --run-dir "$run" >/dev/null
+  sed -nE 's/.*bricks moved between nodes ([0-9.]+) MB.*/  (warm-up, 2 frames from cold caches: \1 MB of bricks moved between nodes)/p' "$warm.log" >&2
   sed -nE 's/.* ([0-9.]+) fps, latency median ([0-9.]+) ms.*, render ([0-9.]+) ms, encode ([0-9.]+) ms per frame; bricks moved between nodes [0-9.]+ MB \(([0-9.]+) MB per frame\).*/\1 \2 \5 \3 \4/p' <<<"$res"
 }
 

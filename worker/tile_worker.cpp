@@ -190,7 +190,7 @@ struct TileWorker::Impl {
       r.set_error(source.lastError().message);
       return;
     }
-    auto bytes = encodePlanes(fs->image, rect, 1);
+    auto bytes = encodePlanes(fs->image, rect, options.tileZstdLevel);
     if (!bytes) {
       r.set_error(bytes.error().message);
       return;

@@ -21,6 +21,7 @@ struct TileWorkerOptions {
   int node = 0;
   int threads = 1;
   int capacity = 2;     // tiles in flight
+  int tileZstdLevel = 1;  // tile pixels' zstd level (negative: faster, larger)
   std::chrono::milliseconds minBackoff{100}, maxBackoff{5000};
 };
 

@@ -30,6 +30,9 @@ int main(int argc, char** argv) {
   app.add_option("--dataserver", socket, "Unix socket of the node's DataServer (default: $BRICKRAY_DATASERVER)");
   app.add_option("--threads", o.threads, "Render threads")->check(CLI::Range(1, 1024))->capture_default_str();
   app.add_option("--capacity", capacity, "Tiles in flight (default: 2 per thread)")->check(CLI::Range(1, 1024));
+  app.add_option("--tile-zstd-level", o.tileZstdLevel, "zstd level of the tile pixels sent to the master (negative: faster)")
+      ->check(CLI::Range(-131072, 22))
+      ->capture_default_str();
   app.add_option("--name", o.name, "Name in the master's logs and status (default worker-PID)");
   app.add_option("--node", node, "Node index reported to the master (default: the DataServer's)");
   CLI11_PARSE(app, argc, argv);

@@ -362,6 +362,42 @@ TEST(Cluster, AnOrbitStreamedThroughASessionEqualsTheSingleProcessOrbit) {
   }
 }
 
+TEST(Cluster, PipelinedRequestsArriveInOrderEachShowingItsView) {
+  BRICKRAY_REQUIRE_DATA();
+  Cluster c(2, 2);
+  const std::string text = sceneJson("mip", 96, 96);
+  auto scene = parseScene(text, "");
+  ASSERT_TRUE(scene.ok());
+  auto s = c.client().openSession();
+  ASSERT_TRUE(s.ok());
+  ASSERT_TRUE((*s)->updateScene("embryo", text).ok());
+  ASSERT_TRUE((*s)->setQuality(master::FrameEncoding::kRawZstd, 0).ok());
+  // Three requests out at once (two in the core, one waiting): every one is answered.
+  constexpr int kFrames = 3;
+  std::vector<uint64_t> versions;
+  for (int i = 0; i < kFrames; ++i) {
+    master::ViewChange v;
+    v.eye = orbitCamera(scene->camera, i, 8).eye;
+    auto version = (*s)->updateView(v);
+    ASSERT_TRUE(version.ok());
+    versions.push_back(*version);
+    ASSERT_TRUE((*s)->requestFrame(uint64_t(100 + i)).ok());
+  }
+  auto source = render::StoreBrickSource::open(embryoStore());
+  for (int i = 0; i < kFrames; ++i) {
+    auto f = (*s)->nextFrame(60s);
+    ASSERT_TRUE(f.ok()) << f.error().toString();
+    EXPECT_EQ(f->requestId, uint64_t(100 + i)) << "frames are written in request order";
+    EXPECT_EQ(f->sceneVersion, versions[size_t(i)]);
+    EXPECT_EQ(f->droppedBefore, 0u);
+    Scene view = *scene;
+    view.camera = orbitCamera(scene->camera, i, 8);
+    auto ref = render::renderFrame(view, **source, {});
+    ASSERT_TRUE(ref.ok());
+    expectSame(decode(*f), ref->image, "pipelined frame " + std::to_string(i));
+  }
+}
+
 TEST(Cluster, AWorkerKilledInTheMiddleOfAFrameDoesNotChangeIt) {
   BRICKRAY_REQUIRE_DATA();
   Cluster c(1, 2, {}, 16);
