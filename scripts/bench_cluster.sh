@@ -75,8 +75,8 @@ cluster() {
 }
 
 tsv="$out/bench_cluster.tsv"
-printf "workers\tthreads\tnodes\tfps\tms_per_frame\tefficiency\tpeer_MB_per_frame\tmaster_render_ms\tencode_ms\toverhead\n" > "$tsv"
-printf "%-8s %-8s %-6s %8s %12s %11s %14s %12s %10s %10s\n" workers threads nodes fps "ms/frame" efficiency "peer MB/frame" "render ms" "encode ms" overhead
+printf "workers\tthreads\tnodes\tfps\tms_per_frame\tefficiency\tpeer_MB_per_frame\tinflight_ms\tencode_ms\toverhead\n" > "$tsv"
+printf "%-8s %-8s %-6s %8s %12s %11s %14s %12s %10s %10s\n" workers threads nodes fps "ms/frame" efficiency "peer MB/frame" "in-flight ms" "encode ms" overhead
 fps1=""
 for n in $workers_list; do
   read -r fps lat peer rms ems < <(cluster "$n" 1)
