@@ -367,6 +367,14 @@ void FrameScheduler::recordAffinity(const Frame& frame, int tile, WorkerId w) {
   }
 }
 
+void FrameScheduler::forgetKey(int64_t affinityKey) {
+  auto kit = keys_.find(affinityKey);
+  if (kit == keys_.end()) return;
+  const std::vector<FrameId> live = kit->second.frames;
+  for (FrameId f : live) retireFrame(f);
+  keys_.erase(affinityKey);
+}
+
 void FrameScheduler::forgetFrameInKey(const Frame& frame, FrameId f) {
   auto kit = keys_.find(frame.affinityKey);
   if (kit == keys_.end()) return;

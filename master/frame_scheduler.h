@@ -77,6 +77,10 @@ class FrameScheduler {
   // frame of its key). An unfinished frame is cancelled first. Slots of late duplicate copies of
   // a finished frame stay with their workers until their results come or the worker is removed.
   void retireFrame(FrameId f);
+  // The key's session is over: its affinity is dropped (frames of it still live are cancelled
+  // first), so a long-running master keeps no state per past session.
+  void forgetKey(int64_t affinityKey);
+  size_t keyCount() const { return keys_.size(); }
   // Earliest deadline of an in-flight, uncompleted tile whose deadline has not yet been handled
   // by expire(); nullopt when there is none.
   std::optional<SchedulerClock::time_point> nextDeadline() const;

@@ -173,6 +173,7 @@ FrameId MasterCore::submitFrame(int64_t affinity, int width, int height, const s
   job.tilesY = (height + options_.tile - 1) / options_.tile;
   job.sceneJson = sceneJson;
   job.sceneVersion = sceneVersion;
+  job.affinity = affinity;
   job.image = Image(width, height);
   job.done = std::move(done);
   job.start = Clock::now();
@@ -184,6 +185,20 @@ FrameId MasterCore::submitFrame(int64_t affinity, int width, int height, const s
 void MasterCore::cancelFrame(FrameId f) {
   std::lock_guard<std::mutex> lock(mutex_);
   if (jobs_.count(f)) retireLocked(f);
+}
+
+void MasterCore::endAffinity(int64_t affinity) {
+  std::lock_guard<std::mutex> lock(mutex_);
+  std::vector<FrameId> mine;
+  for (const auto& [f, job] : jobs_)
+    if (job.affinity == affinity) mine.push_back(f);
+  for (FrameId f : mine) retireLocked(f);
+  scheduler_.forgetKey(affinity);
+}
+
+size_t MasterCore::affinityCount() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return scheduler_.keyCount();
 }
 
 std::vector<WorkerInfo> MasterCore::workers() const {

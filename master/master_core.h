@@ -97,6 +97,9 @@ class MasterCore {
                       uint64_t sceneVersion = 0);
   // Drops a frame: no callback; late tiles are ignored.
   void cancelFrame(FrameId f);
+  // The session of `affinity` ended: its frames are cancelled and its affinity state freed.
+  void endAffinity(int64_t affinity);
+  size_t affinityCount() const;
 
   std::vector<WorkerInfo> workers() const;
   uint64_t framesRendered() const;
@@ -108,6 +111,7 @@ class MasterCore {
     int width = 0, height = 0, tilesX = 0, tilesY = 0;
     std::string sceneJson;
     uint64_t sceneVersion = 0;
+    int64_t affinity = 0;
     Image image;
     bool hasValue = false;
     FrameCallback done;

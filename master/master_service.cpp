@@ -236,9 +236,11 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
     while (result.wait_for(std::chrono::milliseconds(100)) != std::future_status::ready) {
       if (ctx->IsCancelled() || stopping_) {
         core_.cancelFrame(f);
+        core_.endAffinity(affinity);
         return grpc::Status(grpc::StatusCode::CANCELLED, "the frame was cancelled");
       }
     }
+    core_.endAffinity(affinity);
     Result<FrameOutput> out = result.get();
     if (!out) return toGrpc(out.error());
     if (auto st = encodeFrame(*out, fromProto(req->quality()), options_.frameZstdLevel, *reply); !st) return toGrpc(st.error());
@@ -500,6 +502,7 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
     std::lock_guard<std::mutex> lock(st.mutex);
     st.close();
   }
+  core_.endAffinity(st.affinity);
   --sessions_;
   std::lock_guard<std::mutex> lock(sessionsMutex_);
   sessionContexts_.erase(ctx);

@@ -667,3 +667,36 @@ TEST(FrameScheduler, RandomScheduleAcceptsEachTileExactlyOnce) {
 
 }  // namespace
 }  // namespace brickray::master
+
+namespace brickray::master {
+namespace {
+
+TEST(FrameScheduler, ForgettingAKeyDropsItsAffinityAndCancelsItsFrames) {
+  FrameScheduler s = makeScheduler();
+  s.addWorker(1, 4);
+  s.addFrame(1, 2, 2, 5);  // key 5: finished, leaves affinity behind
+  while (auto t = s.next(1, t0)) EXPECT_TRUE(s.complete(1, t->frame, t->tile));
+  s.retireFrame(1);
+  s.addFrame(2, 2, 2, 5);  // key 5: still live
+  s.addFrame(3, 2, 2, 6);  // another session
+  EXPECT_EQ(s.keyCount(), 2u);
+  auto held = s.next(1, t0);
+  ASSERT_TRUE(held);
+  EXPECT_EQ(held->frame, 2);
+  s.forgetKey(5);
+  EXPECT_EQ(s.keyCount(), 1u);
+  EXPECT_FALSE(s.complete(1, 2, held->tile)) << "a result for a forgotten session's frame";
+  // Only the other session's frame is served now.
+  std::set<FrameId> frames;
+  while (auto t = s.next(1, t0)) {
+    frames.insert(t->frame);
+    s.complete(1, t->frame, t->tile);
+  }
+  EXPECT_EQ(frames, std::set<FrameId>{3});
+  EXPECT_TRUE(s.frameDone(3));
+  s.forgetKey(42);  // unknown: harmless
+  EXPECT_EQ(s.keyCount(), 1u);
+}
+
+}  // namespace
+}  // namespace brickray::master

@@ -964,3 +964,28 @@ TEST(MasterCore, FailuresOfLateCopiesOfACompletedTileDoNotFailTheFrame) {
 
 }  // namespace
 }  // namespace brickray::master
+
+namespace brickray::master {
+namespace {
+
+TEST(MasterCore, EndingASessionCancelsItsFramesAndFreesItsAffinity) {
+  MasterCore core(CoreOptions{});
+  int callbacks = 0;
+  auto count = [&](FrameId, Result<FrameOutput>) { ++callbacks; };
+  core.submitFrame(9, 64, 64, "{}", count);
+  core.submitFrame(10, 64, 64, "{}", count);
+  EXPECT_EQ(core.affinityCount(), 2u);
+  core.endAffinity(9);
+  EXPECT_EQ(core.affinityCount(), 1u);
+  // A worker now only sees session 10's frame.
+  const WorkerId w = core.addWorker("w", 0, 8);
+  auto item = core.nextWork(w, std::chrono::milliseconds(100));
+  ASSERT_TRUE(item && item->spec);
+  EXPECT_EQ(item->spec->frame, 2);
+  core.endAffinity(10);
+  EXPECT_EQ(core.affinityCount(), 0u);
+  EXPECT_EQ(callbacks, 0) << "cancelled frames get no callback";
+}
+
+}  // namespace
+}  // namespace brickray::master
