@@ -398,6 +398,45 @@ TEST(Cluster, PipelinedRequestsArriveInOrderEachShowingItsView) {
   }
 }
 
+TEST(Cluster, AFloodOfRequestsDropsFramesOfOutdatedScenesAndShowsTheLatest) {
+  BRICKRAY_REQUIRE_DATA();
+  Cluster c(1, 1);
+  // Slow frames (no early termination, small steps), so the flood arrives while A renders.
+  const std::string text = sceneJson("dvr", 192, 192, {{"render", {{"dvr", {{"step", 0.25}, {"ertThreshold", 1.0}}}}}});
+  auto scene = parseScene(text, "");
+  ASSERT_TRUE(scene.ok());
+  auto s = c.client().openSession();
+  ASSERT_TRUE(s.ok());
+  ASSERT_TRUE((*s)->updateScene("embryo", text).ok());
+  ASSERT_TRUE((*s)->setQuality(master::FrameEncoding::kRawZstd, 0).ok());
+  ASSERT_TRUE((*s)->requestFrame(1).ok());  // A, version v1
+  uint64_t latest = 0;
+  for (int i = 1; i <= 3; ++i) {            // B, C, D, each after a camera move
+    master::ViewChange v;
+    v.eye = orbitCamera(scene->camera, i, 12).eye;
+    auto version = (*s)->updateView(v);
+    ASSERT_TRUE(version.ok());
+    latest = *version;
+    ASSERT_TRUE((*s)->requestFrame(uint64_t(1 + i)).ok());
+  }
+  // A and B go to the scheduler, C waits; D replaces C, and B (an outdated view) gives way to D.
+  auto a = (*s)->nextFrame(120s);
+  ASSERT_TRUE(a.ok()) << a.error().toString();
+  EXPECT_EQ(a->requestId, 1u);
+  auto d = (*s)->nextFrame(120s);
+  ASSERT_TRUE(d.ok()) << d.error().toString();
+  EXPECT_EQ(d->requestId, 4u) << "the latest request is answered, the outdated ones are dropped";
+  EXPECT_EQ(d->sceneVersion, latest);
+  EXPECT_EQ(d->droppedBefore, 2u);
+  EXPECT_FALSE((*s)->nextFrame(2s).ok()) << "no frame for the dropped requests";
+  Scene view = *scene;
+  view.camera = orbitCamera(scene->camera, 3, 12);
+  auto source = render::StoreBrickSource::open(embryoStore());
+  auto ref = render::renderFrame(view, **source, {});
+  ASSERT_TRUE(ref.ok());
+  expectSame(decode(*d), ref->image, "the latest frame");
+}
+
 TEST(Cluster, AWorkerKilledInTheMiddleOfAFrameDoesNotChangeIt) {
   BRICKRAY_REQUIRE_DATA();
   Cluster c(1, 2, {}, 16);
