@@ -22,7 +22,7 @@ if [ -f "$data/asl_mpld_4d/mpld_asl.nii.gz" ]; then
   timesteps="0:25"
 else
   echo "demo: $data not found; using the built-in Marschner–Lobb volume (one time step) instead"
-  input="procedural:marschner-lobb:128"
+  input="procedural:marschner-lobb:128:float32"
   store="$out/marschner_lobb.zarr"
   scene_src="$root/scripts/scenes/marschner_lobb_dvr.json"
   timesteps=""
