@@ -34,9 +34,14 @@ Process::Process(const std::string& exe, const std::vector<std::string>& args, c
 }
 
 Process::~Process() {
+  // SIGTERM first: a DataServer then removes its shared-memory segment and socket (SIGKILL
+  // would leave the segment in /dev/shm after every test).
   if (running()) {
-    kill(pid_, SIGKILL);
-    wait(std::chrono::seconds(10));
+    kill(pid_, SIGTERM);
+    if (wait(std::chrono::seconds(5)) == -1) {
+      kill(pid_, SIGKILL);
+      wait(std::chrono::seconds(10));
+    }
   }
 }
 

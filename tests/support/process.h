@@ -14,7 +14,7 @@ class Process {
  public:
   // Starts `exe` with `args`; output goes to `log` (truncated).
   Process(const std::string& exe, const std::vector<std::string>& args, const std::string& log);
-  ~Process();  // SIGKILLs and reaps a child still running
+  ~Process();  // stops a child still running (SIGTERM, SIGKILL after 5 s) and reaps it
   Process(const Process&) = delete;
   Process& operator=(const Process&) = delete;
 
