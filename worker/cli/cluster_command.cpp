@@ -66,6 +66,8 @@ struct UpOptions {
   std::string cacheBytes = "1G";
   int port = 0;
   int tile = 64;
+  int64_t maxPixels = 4096LL * 4096LL;  // passed to the master
+  int tileDeadlineMs = 10000;           // passed to the master
   std::string fetch = "peer";
   std::string runDir;
   bool background = false;
@@ -580,7 +582,8 @@ Status Supervisor::startDataServers() {
 Status Supervisor::startMaster() {
   if (Status s = spawn(Role::kMaster, "master", exe(kMasterExe),
                        {"--listen", "127.0.0.1:" + std::to_string(o_.port), "--data", o_.data, "--dataservers",
-                        joinList(peers_), "--tile", std::to_string(o_.tile)},
+                        joinList(peers_), "--tile", std::to_string(o_.tile), "--max-pixels",
+                        std::to_string(o_.maxPixels), "--tile-deadline-ms", std::to_string(o_.tileDeadlineMs)},
                        "master ready: listening on ");
       !s)
     return s;
@@ -865,6 +868,8 @@ std::vector<std::string> supervisorArgs(const UpOptions& o, const std::string& s
           "--cache-bytes=" + o.cacheBytes,
           "--port=" + std::to_string(o.port),
           "--tile=" + std::to_string(o.tile),
+          "--max-pixels=" + std::to_string(o.maxPixels),
+          "--tile-deadline-ms=" + std::to_string(o.tileDeadlineMs),
           "--fetch=" + o.fetch,
           "--run-dir=" + o.runDir,
           std::string("--ready-timeout=") + timeout,
@@ -1128,6 +1133,13 @@ ClusterCommand addClusterCommand(CLI::App& app) {
       ->check(CLI::Range(0, 65535))
       ->capture_default_str();
   upCmd->add_option("--tile", up->tile, "Tile edge in pixels")->check(CLI::Range(1, 4096))->capture_default_str();
+  upCmd->add_option("--max-pixels", up->maxPixels, "Largest frame a client may ask for (width x height; the master's)")
+      ->check(CLI::Range(int64_t(1), int64_t(1) << 32))
+      ->capture_default_str();
+  upCmd->add_option("--tile-deadline-ms", up->tileDeadlineMs,
+                    "Re-issue a tile to another worker when not back within this (the master's)")
+      ->check(CLI::Range(1, 3600000))
+      ->capture_default_str();
   upCmd->add_option("--fetch", up->fetch, "Where a DataServer gets chunks it does not own: peer (the owner) or store")
       ->check(CLI::IsMember({"peer", "store"}))
       ->capture_default_str();
