@@ -1,6 +1,7 @@
 // Image buffers: linear float RGBA (straight, not premultiplied) plus a depth channel.
 #pragma once
 
+#include <algorithm>
 #include <cstddef>
 #include <limits>
 #include <vector>
@@ -27,6 +28,23 @@ struct Image {
   float& depthAt(int x, int y) { return depth[size_t(y) * size_t(width) + size_t(x)]; }
   float depthAt(int x, int y) const { return depth[size_t(y) * size_t(width) + size_t(x)]; }
 };
+
+// A rectangle of pixels, origin top-left.
+struct PixelRect {
+  int x = 0, y = 0, width = 0, height = 0;
+};
+
+// A frame of `pixels` along one axis cut into tiles of `tileSize`: how many (the last may be
+// smaller).
+inline int tilesAlong(int pixels, int tileSize) { return (pixels + tileSize - 1) / tileSize; }
+
+// The pixels of tile `tile` (row-major over the tile grid) of a width x height frame: the one
+// definition the renderer, the master and the workers share.
+inline PixelRect tileRect(int width, int height, int tileSize, int tile) {
+  const int tilesX = tilesAlong(width, tileSize);
+  const int x = (tile % tilesX) * tileSize, y = (tile / tilesX) * tileSize;
+  return PixelRect{x, y, std::min(tileSize, width - x), std::min(tileSize, height - y)};
+}
 
 // Linear <-> sRGB transfer (IEC 61966-2-1), for one channel in [0, 1].
 float linearToSrgb(float v);

@@ -12,10 +12,6 @@
 
 namespace brickray {
 
-struct PixelRect {
-  int x = 0, y = 0, width = 0, height = 0;
-};
-
 // The rectangle `r` of `image` (inside it) as planes; `level` is the zstd level (1: fast).
 Result<std::vector<uint8_t>> encodePlanes(const Image& image, const PixelRect& r, int level = 1);
 // Writes planes made by encodePlanes into rectangle `r` of `image`. `hasValue` says whether

@@ -60,7 +60,7 @@ std::optional<WorkItem> MasterCore::nextWork(WorkerId w, std::chrono::millisecon
         item.spec = WorkItem::Spec{task->frame, job.sceneJson, options_.tile, job.sceneVersion};
       if (task->attempt > 0) ++job.stats.tilesReissued;
       item.task = task;
-      item.rect = tileRect(job, task->tile);
+      item.rect = tileRect(job.width, job.height, options_.tile, task->tile);
       item.sceneVersion = job.sceneVersion;
       return item;
     }
@@ -70,12 +70,6 @@ std::optional<WorkItem> MasterCore::nextWork(WorkerId w, std::chrono::millisecon
     if (auto d = scheduler_.nextDeadline()) until = std::min(until, *d + std::chrono::milliseconds(1));
     changed_.wait_until(lock, until);
   }
-}
-
-PixelRect MasterCore::tileRect(const Job& job, int tile) const {
-  const int t = options_.tile;
-  const int x = (tile % job.tilesX) * t, y = (tile / job.tilesX) * t;
-  return PixelRect{x, y, std::min(t, job.width - x), std::min(t, job.height - y)};
 }
 
 void MasterCore::retireLocked(FrameId f) {
@@ -99,7 +93,7 @@ void MasterCore::tileDone(WorkerId w, FrameId f, int tile, const std::string& pi
   Job& job = jt->second;
   // Decode into a scratch tile first: bytes that do not decode are a failed tile, and only the
   // first result for the tile may write the frame (a late copy must not overwrite it).
-  const PixelRect rect = tileRect(job, tile);
+  const PixelRect rect = tileRect(job.width, job.height, options_.tile, tile);
   Image scratch(rect.width, rect.height);
   Status decoded = decodePlanes(pixels.data(), pixels.size(), PixelRect{0, 0, rect.width, rect.height}, hasValue, scratch);
   if (!decoded) {
@@ -169,8 +163,8 @@ FrameId MasterCore::submitFrame(int64_t affinity, int width, int height, const s
   Job& job = jobs_[f];
   job.width = width;
   job.height = height;
-  job.tilesX = (width + options_.tile - 1) / options_.tile;
-  job.tilesY = (height + options_.tile - 1) / options_.tile;
+  job.tilesX = tilesAlong(width, options_.tile);
+  job.tilesY = tilesAlong(height, options_.tile);
   job.sceneJson = sceneJson;
   job.sceneVersion = sceneVersion;
   job.affinity = affinity;

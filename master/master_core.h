@@ -125,7 +125,6 @@ class MasterCore {
     std::set<FrameId> specSent;
     std::vector<FrameId> forget;
   };
-  PixelRect tileRect(const Job& job, int tile) const;
   // Removes a frame's state (scheduler, job, the workers' specs); lock held.
   void retireLocked(FrameId f);
 

@@ -169,10 +169,9 @@ struct TileWorker::Impl {
       r.set_error("tile " + std::to_string(tile) + " is outside the frame's " + std::to_string(fr.tileCount()) + " tiles");
       return;
     }
-    // The master's rectangle must be the renderer's tile: both derive it from the tile size.
-    const int tilesX = (fr.width() + fs->tile - 1) / fs->tile;
-    const int x = (tile % tilesX) * fs->tile, y = (tile / tilesX) * fs->tile;
-    const PixelRect rect{x, y, std::min(fs->tile, fr.width() - x), std::min(fs->tile, fr.height() - y)};
+    // The master's rectangle must be the renderer's tile (both use tileRect; a master of
+    // another build could disagree, and its frame would then be composed wrongly).
+    const PixelRect rect = tileRect(fr.width(), fr.height(), fs->tile, tile);
     if (given.x != rect.x || given.y != rect.y || given.width != rect.width || given.height != rect.height) {
       r.set_error("tile " + std::to_string(tile) + ": the master's rectangle " + std::to_string(given.width) + "x" +
                   std::to_string(given.height) + "+" + std::to_string(given.x) + "+" + std::to_string(given.y) +

@@ -60,8 +60,8 @@ Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& sou
   fr.width_ = scene.width;
   fr.height_ = scene.height;
   fr.tileSize_ = options.tileSize;
-  fr.tilesX_ = (scene.width + options.tileSize - 1) / options.tileSize;
-  fr.tilesY_ = (scene.height + options.tileSize - 1) / options.tileSize;
+  fr.tilesX_ = tilesAlong(scene.width, options.tileSize);
+  fr.tilesY_ = tilesAlong(scene.height, options.tileSize);
 
   // The transfer function only where the mode colours through it (not for pure iso or xray).
   const bool needsTf = scene.mode == "dvr" || scene.mode == "mip" || scene.mode == "minip" || !scene.slices.empty();
@@ -320,11 +320,9 @@ void FrameRenderer::renderPixel(int x, int y, Image& img, RenderStats& st) const
 }
 
 void FrameRenderer::renderTile(int tile, Image& img, RenderStats& st) const {
-  const int ts = tileSize_;
-  const int x0 = (tile % tilesX_) * ts, y0 = (tile / tilesX_) * ts;
-  const int x1 = std::min(x0 + ts, width_), y1 = std::min(y0 + ts, height_);
-  for (int y = y0; y < y1; ++y)
-    for (int x = x0; x < x1; ++x) renderPixel(x, y, img, st);
+  const PixelRect r = tileRect(width_, height_, tileSize_, tile);
+  for (int y = r.y; y < r.y + r.height; ++y)
+    for (int x = r.x; x < r.x + r.width; ++x) renderPixel(x, y, img, st);
 }
 
 Result<FrameResult> renderFrame(const Scene& scene, BrickSource& source, const FrameOptions& options) {
