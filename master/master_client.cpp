@@ -56,7 +56,7 @@ class Session final : public MasterSession {
       pb::ServerMessage m;
       while (stream_->Read(&m)) {
         std::lock_guard<std::mutex> lock(mutex_);
-        if (m.has_ack() || (m.has_error() && m.error().request_id() == 0))
+        if (m.has_ack() || (m.has_error() && !m.error().frame()))
           acks_.push_back(m);
         else
           frames_.push_back(m);

@@ -87,6 +87,15 @@ Status encodeFrame(const FrameOutput& out, const Quality& q, int zstdLevel, pb::
   return okStatus();
 }
 
+// An error on the session stream; `frameRequest` when it answers a frame request.
+void setError(pb::ServerMessage& m, const Error& e, std::optional<uint64_t> frameRequest) {
+  pb::SessionError* err = m.mutable_error();
+  err->set_code(int(e.code));
+  err->set_message(e.message);
+  err->set_frame(frameRequest.has_value());
+  if (frameRequest) err->set_request_id(*frameRequest);
+}
+
 // Brick traffic of the cluster's DataServers, summed; deltas between two polls are the
 // traffic of the frames in between.
 struct Traffic {
@@ -309,11 +318,9 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
     replies.push_back(std::move(m));
     cv.notify_all();
   }
-  void replyError(const Error& e, uint64_t requestId) {
+  void replyError(const Error& e, std::optional<uint64_t> frameRequest = std::nullopt) {
     pb::ServerMessage m;
-    m.mutable_error()->set_code(int(e.code));
-    m.mutable_error()->set_message(e.message);
-    m.mutable_error()->set_request_id(requestId);
+    setError(m, e, frameRequest);
     reply(std::move(m));
   }
   void ack(uint64_t version) {
@@ -424,7 +431,7 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
           if (v)
             st.ack(*v);
           else
-            st.replyError(v.error(), 0);
+            st.replyError(v.error());
           break;
         }
         case pb::ClientMessage::kView: {
@@ -432,12 +439,12 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
           if (v)
             st.ack(*v);
           else
-            st.replyError(v.error(), 0);
+            st.replyError(v.error());
           break;
         }
         case pb::ClientMessage::kQuality:
           if (auto q = checkQuality(m.quality()); !q)
-            st.replyError(q.error(), 0);
+            st.replyError(q.error());
           else {
             st.quality = fromProto(m.quality());
             st.ack(st.scene.version());
@@ -447,7 +454,7 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
           st.request(m.frame().request_id());
           break;
         default:
-          st.replyError(invalidArgument("message: empty ClientMessage (set scene, view, quality or frame)"), 0);
+          st.replyError(invalidArgument("message: empty ClientMessage (set scene, view, quality or frame)"));
       }
     }
     std::lock_guard<std::mutex> lock(st.mutex);
@@ -475,9 +482,7 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
     if (frame) {
       Status encoded = frame->output ? encodeFrame(*frame->output, q, options_.frameZstdLevel, *out.mutable_frame()) : Status(frame->output.error());
       if (!encoded) {
-        out.mutable_error()->set_code(int(encoded.error().code));
-        out.mutable_error()->set_message(encoded.error().message);
-        out.mutable_error()->set_request_id(frame->request.id);
+        setError(out, encoded.error(), frame->request.id);
       } else {
         pb::Frame* f = out.mutable_frame();
         f->set_sequence(++sequence);

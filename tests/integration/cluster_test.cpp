@@ -626,6 +626,13 @@ TEST(Cluster, MalformedClientMessagesAreNamedAndTheSessionSurvives) {
     EXPECT_EQ(r.error().code, ErrorCode::kInvalidArgument) << r.error().toString();
     EXPECT_NE(r.error().message.find(field), std::string::npos) << r.error().message;
   };
+  // A frame request (id 0) before any scene: its error comes as the answer to that frame, and
+  // is not mistaken for the answer to the next scene change.
+  ASSERT_TRUE((*s)->requestFrame(0).ok());
+  auto early = (*s)->nextFrame(10s);
+  ASSERT_FALSE(early.ok());
+  EXPECT_EQ(early.error().code, ErrorCode::kInvalidArgument) << early.error().toString();
+  EXPECT_NE(early.error().message.find("frame: no scene yet"), std::string::npos) << early.error().message;
   expectInvalid((*s)->updateScene("no-such-dataset", sceneJson("iso", 64, 64)), "dataset");
   expectInvalid((*s)->updateScene("embryo", "{not json"), "patch");
   const std::string good = sceneJson("iso", 64, 64);
