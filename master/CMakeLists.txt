@@ -1,6 +1,6 @@
 # brickray_master: sessions, the frame scheduler and the compositor, without gRPC.
 add_library(brickray_master session.cpp frame_scheduler.cpp master_core.cpp)
-target_link_libraries(brickray_master PUBLIC brickray_common PRIVATE nlohmann_json::nlohmann_json)
+target_link_libraries(brickray_master PUBLIC brickray_common nlohmann_json::nlohmann_json)  # session.h names nlohmann::json
 
 # brickray_master_rpc: the Master and Tiles services and the client's handle (the one place
 # that converts the master's messages).

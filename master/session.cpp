@@ -28,15 +28,8 @@ std::string datasetName(const std::string& storePath) {
   return name;
 }
 
-Result<uint64_t> SessionScene::adopt(const std::string& candidate, int d) {
+Result<uint64_t> SessionScene::adopt(json j, int d) {
   // The store is the dataset's, whatever path the client's scene file had.
-  json j;
-  try {
-    j = json::parse(candidate);
-  } catch (const json::exception& e) {
-    return invalidArgument(std::string("scene: ") + e.what());
-  }
-  if (!j.is_object()) return invalidArgument("scene: must be a JSON object");
   if (!j.contains("volume") || !j["volume"].is_object()) j["volume"] = json::object();
   j["volume"]["path"] = datasets_[size_t(d)].store;
   const std::string text = j.dump();
@@ -85,7 +78,7 @@ Result<uint64_t> SessionScene::applyPatch(const std::string& dataset, const std:
   if (!p.is_object()) return invalidArgument("patch: must be a JSON object (a merge patch of the scene)");
   json current = json::parse(json_);
   current.merge_patch(p);
-  return adopt(current.dump(), d);
+  return adopt(std::move(current), d);
 }
 
 Result<uint64_t> SessionScene::applyView(const ViewChange& view) {
@@ -115,7 +108,7 @@ Result<uint64_t> SessionScene::applyView(const ViewChange& view) {
     if (*view.timestep < 0) return invalidArgument("view.timestep: " + std::to_string(*view.timestep) + " is negative");
     j["volume"]["timestep"] = *view.timestep;
   }
-  return adopt(j.dump(), dataset_);
+  return adopt(std::move(j), dataset_);
 }
 
 }  // namespace brickray::master

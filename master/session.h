@@ -6,6 +6,8 @@
 // field and leaves the scene and its version as they were.
 #pragma once
 
+#include <nlohmann/json_fwd.hpp>
+
 #include <cstdint>
 #include <optional>
 #include <string>
@@ -59,8 +61,9 @@ class SessionScene {
   const DatasetDesc& dataset() const { return datasets_[size_t(dataset_)]; }
 
  private:
-  // Parses and checks `candidate` (JSON text) for dataset d; on success it becomes the scene.
-  Result<uint64_t> adopt(const std::string& candidate, int d);
+  // Checks `candidate` (the scene as a JSON object) for dataset d; on success it becomes the
+  // scene.
+  Result<uint64_t> adopt(nlohmann::json candidate, int d);
 
   std::vector<DatasetDesc> datasets_;
   SessionLimits limits_;
