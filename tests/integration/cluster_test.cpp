@@ -69,14 +69,25 @@ std::string sceneJson(const std::string& mode, int width, int height, const json
 }
 
 // The single-process render of a scene (the store read in process).
+Image reference(const Scene& scene) {
+  auto source = render::StoreBrickSource::open(embryoStore());
+  EXPECT_TRUE(source.ok());
+  auto frame = render::renderFrame(scene, **source, {});
+  EXPECT_TRUE(frame.ok());
+  return frame->image;
+}
+
 Image reference(const std::string& sceneText) {
   auto scene = parseScene(sceneText, "");
   EXPECT_TRUE(scene.ok()) << scene.error().toString();
-  auto source = render::StoreBrickSource::open(embryoStore());
-  EXPECT_TRUE(source.ok());
-  auto frame = render::renderFrame(*scene, **source, {});
-  EXPECT_TRUE(frame.ok());
-  return frame->image;
+  return reference(*scene);
+}
+
+// The single-process render of frame i of an n-frame orbit of the scene.
+Image orbitReference(const Scene& scene, int i, int n) {
+  Scene view = scene;
+  view.camera = orbitCamera(scene.camera, i, n);
+  return reference(view);
 }
 
 Image decode(const master::ClientFrame& f) {
@@ -193,6 +204,16 @@ class Cluster {
   std::unique_ptr<test::Process> master_;
   std::unique_ptr<master::MasterClient> client_;
 };
+
+// A session on `text` that asks for raw float frames (the master's error when it refused).
+Result<std::unique_ptr<master::MasterSession>> rawSession(Cluster& c, const std::string& text,
+                                                          const std::string& dataset = "embryo") {
+  auto s = c.client().openSession();
+  if (!s) return s.error();
+  if (auto v = (*s)->updateScene(dataset, text); !v) return v.error();
+  if (auto q = (*s)->setQuality(master::FrameEncoding::kRawZstd, 0); !q) return q.error();
+  return s;
+}
 
 master::ClientFrame renderVia(Cluster& c, const std::string& scene) {
   auto f = c.client().renderFrame("embryo", scene, master::FrameEncoding::kRawZstd);
@@ -336,10 +357,8 @@ TEST(Cluster, AnOrbitStreamedThroughASessionEqualsTheSingleProcessOrbit) {
   const std::string text = sceneJson("dvr", 128, 96);
   auto scene = parseScene(text, "");
   ASSERT_TRUE(scene.ok());
-  auto s = c.client().openSession();
-  ASSERT_TRUE(s.ok());
-  ASSERT_TRUE((*s)->updateScene("embryo", text).ok());
-  ASSERT_TRUE((*s)->setQuality(master::FrameEncoding::kRawZstd, 0).ok());
+  auto s = rawSession(c, text);
+  ASSERT_TRUE(s.ok()) << s.error().toString();
   uint64_t lastSeq = 0;
   for (int i = 0; i < 4; ++i) {
     master::ViewChange v;
@@ -353,12 +372,7 @@ TEST(Cluster, AnOrbitStreamedThroughASessionEqualsTheSingleProcessOrbit) {
     EXPECT_EQ(f->sceneVersion, *version);
     EXPECT_GT(f->sequence, lastSeq);
     lastSeq = f->sequence;
-    Scene view = *scene;
-    view.camera = orbitCamera(scene->camera, i, 4);
-    auto source = render::StoreBrickSource::open(embryoStore());
-    auto ref = render::renderFrame(view, **source, {});
-    ASSERT_TRUE(ref.ok());
-    expectSame(decode(*f), ref->image, "orbit frame " + std::to_string(i));
+    expectSame(decode(*f), orbitReference(*scene, i, 4), "orbit frame " + std::to_string(i));
   }
 }
 
@@ -368,10 +382,8 @@ TEST(Cluster, PipelinedRequestsArriveInOrderEachShowingItsView) {
   const std::string text = sceneJson("mip", 96, 96);
   auto scene = parseScene(text, "");
   ASSERT_TRUE(scene.ok());
-  auto s = c.client().openSession();
-  ASSERT_TRUE(s.ok());
-  ASSERT_TRUE((*s)->updateScene("embryo", text).ok());
-  ASSERT_TRUE((*s)->setQuality(master::FrameEncoding::kRawZstd, 0).ok());
+  auto s = rawSession(c, text);
+  ASSERT_TRUE(s.ok()) << s.error().toString();
   // Three requests out at once (two in the core, one waiting): every one is answered.
   constexpr int kFrames = 3;
   std::vector<uint64_t> versions;
@@ -383,18 +395,13 @@ TEST(Cluster, PipelinedRequestsArriveInOrderEachShowingItsView) {
     versions.push_back(*version);
     ASSERT_TRUE((*s)->requestFrame(uint64_t(100 + i)).ok());
   }
-  auto source = render::StoreBrickSource::open(embryoStore());
   for (int i = 0; i < kFrames; ++i) {
     auto f = (*s)->nextFrame(60s);
     ASSERT_TRUE(f.ok()) << f.error().toString();
     EXPECT_EQ(f->requestId, uint64_t(100 + i)) << "frames are written in request order";
     EXPECT_EQ(f->sceneVersion, versions[size_t(i)]);
     EXPECT_EQ(f->droppedBefore, 0u);
-    Scene view = *scene;
-    view.camera = orbitCamera(scene->camera, i, 8);
-    auto ref = render::renderFrame(view, **source, {});
-    ASSERT_TRUE(ref.ok());
-    expectSame(decode(*f), ref->image, "pipelined frame " + std::to_string(i));
+    expectSame(decode(*f), orbitReference(*scene, i, 8), "pipelined frame " + std::to_string(i));
   }
 }
 
@@ -405,10 +412,8 @@ TEST(Cluster, AFloodOfRequestsDropsFramesOfOutdatedScenesAndShowsTheLatest) {
   const std::string text = sceneJson("dvr", 192, 192, {{"render", {{"dvr", {{"step", 0.25}, {"ertThreshold", 1.0}}}}}});
   auto scene = parseScene(text, "");
   ASSERT_TRUE(scene.ok());
-  auto s = c.client().openSession();
-  ASSERT_TRUE(s.ok());
-  ASSERT_TRUE((*s)->updateScene("embryo", text).ok());
-  ASSERT_TRUE((*s)->setQuality(master::FrameEncoding::kRawZstd, 0).ok());
+  auto s = rawSession(c, text);
+  ASSERT_TRUE(s.ok()) << s.error().toString();
   ASSERT_TRUE((*s)->requestFrame(1).ok());  // A, version v1
   uint64_t latest = 0;
   for (int i = 1; i <= 3; ++i) {            // B, C, D, each after a camera move
@@ -429,12 +434,7 @@ TEST(Cluster, AFloodOfRequestsDropsFramesOfOutdatedScenesAndShowsTheLatest) {
   EXPECT_EQ(d->sceneVersion, latest);
   EXPECT_EQ(d->droppedBefore, 2u);
   EXPECT_FALSE((*s)->nextFrame(2s).ok()) << "no frame for the dropped requests";
-  Scene view = *scene;
-  view.camera = orbitCamera(scene->camera, 3, 12);
-  auto source = render::StoreBrickSource::open(embryoStore());
-  auto ref = render::renderFrame(view, **source, {});
-  ASSERT_TRUE(ref.ok());
-  expectSame(decode(*d), ref->image, "the latest frame");
+  expectSame(decode(*d), orbitReference(*scene, 3, 12), "the latest frame");
 }
 
 TEST(Cluster, AWorkerKilledInTheMiddleOfAFrameDoesNotChangeIt) {
@@ -443,10 +443,8 @@ TEST(Cluster, AWorkerKilledInTheMiddleOfAFrameDoesNotChangeIt) {
   // A slow frame: no early termination, small steps, 16-pixel tiles (256 tiles).
   const std::string text = sceneJson("dvr", 256, 256, {{"render", {{"dvr", {{"step", 0.25}, {"ertThreshold", 1.0}}}}}});
   const Image ref = reference(text);
-  auto s = c.client().openSession();
-  ASSERT_TRUE(s.ok());
-  ASSERT_TRUE((*s)->updateScene("embryo", text).ok());
-  ASSERT_TRUE((*s)->setQuality(master::FrameEncoding::kRawZstd, 0).ok());
+  auto s = rawSession(c, text);
+  ASSERT_TRUE(s.ok()) << s.error().toString();
   ASSERT_TRUE((*s)->requestFrame(7).ok());
   // Kill w1 once it has returned a few tiles (it holds more in flight).
   bool killed = false;
@@ -473,10 +471,8 @@ TEST(Cluster, AWorkerJoiningMidSessionReceivesTiles) {
   Cluster c(1, 1);
   const std::string text = sceneJson("mip", 128, 128);
   const Image ref = reference(text);
-  auto s = c.client().openSession();
-  ASSERT_TRUE(s.ok());
-  ASSERT_TRUE((*s)->updateScene("", text).ok());  // the master's only dataset
-  ASSERT_TRUE((*s)->setQuality(master::FrameEncoding::kRawZstd, 0).ok());
+  auto s = rawSession(c, text, "");  // the master's only dataset
+  ASSERT_TRUE(s.ok()) << s.error().toString();
   ASSERT_TRUE((*s)->requestFrame(0).ok());
   ASSERT_TRUE((*s)->nextFrame(60s).ok());
   c.addWorker();
@@ -551,10 +547,8 @@ TEST(Cluster, TwoConcurrentClientsEachGetTheirOwnScene) {
   const std::string isoText = sceneJson("iso", 96, 96), mipText = sceneJson("mip", 128, 80);
   const Image isoRef = reference(isoText), mipRef = reference(mipText);
   auto run = [&](const std::string& text, const Image& ref, const std::string& what) {
-    auto s = c.client().openSession();
-    ASSERT_TRUE(s.ok());
-    ASSERT_TRUE((*s)->updateScene("embryo", text).ok());
-    ASSERT_TRUE((*s)->setQuality(master::FrameEncoding::kRawZstd, 0).ok());
+    auto s = rawSession(c, text);
+    ASSERT_TRUE(s.ok()) << s.error().toString();
     for (uint64_t i = 0; i < 4; ++i) {
       ASSERT_TRUE((*s)->requestFrame(i).ok());
       auto f = (*s)->nextFrame(60s);
