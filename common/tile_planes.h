@@ -14,9 +14,20 @@ namespace brickray {
 
 // The rectangle `r` of `image` (inside it) as planes; `level` is the zstd level (1: fast).
 Result<std::vector<uint8_t>> encodePlanes(const Image& image, const PixelRect& r, int level = 1);
-// Writes planes made by encodePlanes into rectangle `r` of `image`. `hasValue` says whether
-// the bytes carry a value plane (image.value is then sized to the image if empty). Errors
-// (DATA_LOSS) when the bytes do not decode to exactly that rectangle.
+// Planes of a width x height rectangle, decompressed and checked, in host byte order; not yet
+// placed in an image (the master checks a tile's bytes before it accepts the tile).
+struct DecodedPlanes {
+  int width = 0, height = 0;
+  bool hasValue = false;
+  std::vector<uint8_t> bytes;
+};
+// `hasValue` says whether the bytes carry a value plane. Errors (DATA_LOSS) when the bytes do
+// not decode to exactly a width x height rectangle.
+Result<DecodedPlanes> decompressPlanes(const void* data, size_t size, int width, int height, bool hasValue);
+// Writes the planes into `image` with their top-left corner at (x, y); the rectangle must be
+// inside the image. A value plane sizes image.value to the image if it is empty.
+void placePlanes(const DecodedPlanes& planes, int x, int y, Image& image);
+// Both: planes made by encodePlanes into rectangle `r` of `image`.
 Status decodePlanes(const void* data, size_t size, const PixelRect& r, bool hasValue, Image& image);
 
 }  // namespace brickray

@@ -1,28 +1,10 @@
 #include "master/master_core.h"
 
 #include <algorithm>
-#include <limits>
 
 namespace brickray::master {
 
 using Clock = std::chrono::steady_clock;
-
-namespace {
-
-// Writes `tile` (rect's size) into `frame` at rect; a value channel is created on first use.
-void copyTile(const Image& tile, const PixelRect& rect, Image& frame) {
-  if (!tile.value.empty() && frame.value.size() != frame.pixelCount())
-    frame.value.assign(frame.pixelCount(), std::numeric_limits<float>::quiet_NaN());
-  for (int j = 0; j < rect.height; ++j) {
-    const size_t src = size_t(j) * size_t(rect.width);
-    const size_t dst = size_t(rect.y + j) * size_t(frame.width) + size_t(rect.x);
-    std::copy_n(&tile.rgba[src * 4], size_t(rect.width) * 4, &frame.rgba[dst * 4]);
-    std::copy_n(&tile.depth[src], size_t(rect.width), &frame.depth[dst]);
-    if (!tile.value.empty()) std::copy_n(&tile.value[src], size_t(rect.width), &frame.value[dst]);
-  }
-}
-
-}  // namespace
 
 MasterCore::MasterCore(CoreOptions options)
     : options_(options), scheduler_(SchedulerOptions{options.tileDeadline}) {}
@@ -91,21 +73,20 @@ void MasterCore::tileDone(WorkerId w, FrameId f, int tile, const std::string& pi
     return;
   }
   Job& job = jt->second;
-  // Decode into a scratch tile first: bytes that do not decode are a failed tile, and only the
-  // first result for the tile may write the frame (a late copy must not overwrite it).
+  // Decompress first: bytes that do not decode are a failed tile. Only the first result for the
+  // tile is placed in the frame (a late copy must not overwrite it).
   const PixelRect rect = tileRect(job.width, job.height, options_.tile, tile);
-  Image scratch(rect.width, rect.height);
-  Status decoded = decodePlanes(pixels.data(), pixels.size(), PixelRect{0, 0, rect.width, rect.height}, hasValue, scratch);
-  if (!decoded) {
+  auto planes = decompressPlanes(pixels.data(), pixels.size(), rect.width, rect.height, hasValue);
+  if (!planes) {
     lock.unlock();
-    tileFailed(w, f, tile, decoded.error().message);
+    tileFailed(w, f, tile, planes.error().message);
     return;
   }
   if (!scheduler_.complete(w, f, tile)) {  // a duplicate, or a tile not issued
     changed_.notify_all();
     return;
   }
-  copyTile(scratch, rect, job.image);
+  placePlanes(*planes, rect.x, rect.y, job.image);
   job.hasValue = job.hasValue || hasValue;
   job.stats.workerMs += stats.renderMs;
   job.stats.rays += stats.rays;
