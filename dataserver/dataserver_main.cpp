@@ -1,7 +1,6 @@
 // brickray-dataserver: the per-node shared-memory brick cache and peer chunk service.
 #include <CLI/CLI.hpp>
 
-#include <signal.h>
 #include <unistd.h>
 
 #include <cctype>
@@ -9,6 +8,7 @@
 #include <string>
 #include <vector>
 
+#include "common/termination_signals.h"
 #include "common/text.h"
 #include "dataserver/rpc_service.h"
 
@@ -90,11 +90,7 @@ int main(int argc, char** argv) {
   serve.peers = splitList(peers);
 
   // Termination signals are taken by sigwait below, in this thread, after the server is up.
-  sigset_t signals;
-  sigemptyset(&signals);
-  sigaddset(&signals, SIGINT);
-  sigaddset(&signals, SIGTERM);
-  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  const TerminationSignals signals;
 
   auto server = startDataServer(options, serve);
   if (!server) {
@@ -110,9 +106,8 @@ int main(int argc, char** argv) {
   std::printf(", fetch %s\n", fetch.c_str());
   std::fflush(stdout);
 
-  int sig = 0;
-  sigwait(&signals, &sig);
-  std::printf("dataserver node %d: %s, stopping\n", node, sig == SIGINT ? "SIGINT" : "SIGTERM");
+  const int sig = signals.wait();
+  std::printf("dataserver node %d: %s, stopping\n", node, TerminationSignals::name(sig));
   (*server)->shutdown();
   const DataServerStats stats = core.stats();
   std::printf("%s\n", formatStats(stats).c_str());

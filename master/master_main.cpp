@@ -2,12 +2,11 @@
 // the workers pull from (DESIGN.md "Distribution").
 #include <CLI/CLI.hpp>
 
-#include <signal.h>
-
 #include <cstdio>
 #include <string>
 #include <vector>
 
+#include "common/termination_signals.h"
 #include "common/text.h"
 #include "master/master_service.h"
 
@@ -51,11 +50,7 @@ int main(int argc, char** argv) {
     o.datasets.push_back(*desc);
   }
 
-  sigset_t signals;
-  sigemptyset(&signals);
-  sigaddset(&signals, SIGINT);
-  sigaddset(&signals, SIGTERM);
-  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  const TerminationSignals signals;  // before the server's threads start
 
   auto server = startMaster(o);
   if (!server) {
@@ -70,9 +65,8 @@ int main(int argc, char** argv) {
   std::printf("\n");
   std::fflush(stdout);
 
-  int sig = 0;
-  sigwait(&signals, &sig);
-  std::printf("master: %s, stopping (%llu frame(s) rendered)\n", sig == SIGINT ? "SIGINT" : "SIGTERM",
+  const int sig = signals.wait();
+  std::printf("master: %s, stopping (%llu frame(s) rendered)\n", TerminationSignals::name(sig),
               (unsigned long long)(*server)->core().framesRendered());
   std::fflush(stdout);
   (*server)->shutdown();

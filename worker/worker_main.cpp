@@ -2,7 +2,6 @@
 // the node's DataServer (shared-memory bricks), reconnecting when the master goes away.
 #include <CLI/CLI.hpp>
 
-#include <signal.h>
 #include <unistd.h>
 
 #include <cstdio>
@@ -10,6 +9,7 @@
 #include <string>
 #include <thread>
 
+#include "common/termination_signals.h"
 #include "worker/node/dataserver_brick_source.h"
 #include "worker/tile_worker.h"
 
@@ -46,11 +46,7 @@ int main(int argc, char** argv) {
   }
   o.capacity = capacity > 0 ? capacity : 2 * o.threads;
 
-  sigset_t signals;
-  sigemptyset(&signals);
-  sigaddset(&signals, SIGINT);
-  sigaddset(&signals, SIGTERM);
-  pthread_sigmask(SIG_BLOCK, &signals, nullptr);
+  const TerminationSignals signals;  // before the DataServer client's threads start
 
   auto source = worker::DataServerBrickSource::connect(socket);
   if (!source) {
@@ -60,9 +56,8 @@ int main(int argc, char** argv) {
   o.node = node >= 0 ? node : (*source)->client().node();
   worker::TileWorker tw(o, **source);
   std::thread waiter([&] {
-    int sig = 0;
-    sigwait(&signals, &sig);
-    std::printf("worker %s: %s, stopping\n", o.name.c_str(), sig == SIGINT ? "SIGINT" : "SIGTERM");
+    const int sig = signals.wait();
+    std::printf("worker %s: %s, stopping\n", o.name.c_str(), TerminationSignals::name(sig));
     std::fflush(stdout);
     tw.stop();
   });
