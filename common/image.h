@@ -4,6 +4,7 @@
 #include <algorithm>
 #include <cstddef>
 #include <limits>
+#include <string>
 #include <vector>
 
 namespace brickray {
@@ -33,6 +34,12 @@ struct Image {
 struct PixelRect {
   int x = 0, y = 0, width = 0, height = 0;
 };
+
+// "WxH+X+Y", for messages.
+inline std::string toString(const PixelRect& r) {
+  return std::to_string(r.width) + "x" + std::to_string(r.height) + "+" + std::to_string(r.x) + "+" +
+         std::to_string(r.y);
+}
 
 // A frame of `pixels` along one axis cut into tiles of `tileSize`: how many (the last may be
 // smaller).

@@ -21,9 +21,8 @@ bool inside(const Image& image, const PixelRect& r) {
 
 Result<std::vector<uint8_t>> encodePlanes(const Image& image, const PixelRect& r, int level) {
   if (!inside(image, r))
-    return invalidArgument("rectangle " + std::to_string(r.width) + "x" + std::to_string(r.height) + "+" +
-                           std::to_string(r.x) + "+" + std::to_string(r.y) + " is not inside the " +
-                           std::to_string(image.width) + "x" + std::to_string(image.height) + " image");
+    return invalidArgument("rectangle " + toString(r) + " is not inside the " + std::to_string(image.width) + "x" +
+                           std::to_string(image.height) + " image");
   const bool hasValue = !image.value.empty();
   const size_t n = size_t(r.width) * size_t(r.height);
   std::vector<float> planes(n * floatsPerPixel(hasValue));

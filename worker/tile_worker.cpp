@@ -173,10 +173,8 @@ struct TileWorker::Impl {
     // another build could disagree, and its frame would then be composed wrongly).
     const PixelRect rect = tileRect(fr.width(), fr.height(), fs->tile, tile);
     if (given.x != rect.x || given.y != rect.y || given.width != rect.width || given.height != rect.height) {
-      r.set_error("tile " + std::to_string(tile) + ": the master's rectangle " + std::to_string(given.width) + "x" +
-                  std::to_string(given.height) + "+" + std::to_string(given.x) + "+" + std::to_string(given.y) +
-                  " is not the renderer's " + std::to_string(rect.width) + "x" + std::to_string(rect.height) + "+" +
-                  std::to_string(rect.x) + "+" + std::to_string(rect.y));
+      r.set_error("tile " + std::to_string(tile) + ": the master's rectangle " + toString(given) +
+                  " is not the renderer's " + toString(rect));
       return;
     }
     const auto t0 = Clock::now();
