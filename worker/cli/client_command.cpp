@@ -9,6 +9,8 @@
 #include <map>
 #include <sstream>
 
+#include <nlohmann/json.hpp>
+
 #include "common/camera.h"
 #include "common/image_io.h"
 #include "common/scene.h"
@@ -74,7 +76,7 @@ Status writeFrame(const ClientFrame& f, const std::string& base, bool exr) {
 
 // Streams `jobs` through the session, keeping `depth` requests out, and writes each frame.
 Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& jobs, int depth,
-                   const ClientArgs& a, const std::string& label, Totals& t, std::FILE* summary, int& entries) {
+                   const ClientArgs& a, const std::string& label, Totals& t, nlohmann::json& summary) {
   std::map<uint64_t, Clock::time_point> sent;
   size_t next = 0;
   auto send = [&]() -> Status {
@@ -118,15 +120,14 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
                 double(s.peerBytes) / 1e6, double(s.storeBytes) / 1e6, a.discard ? "" : " -> ",
                 a.discard ? "" : jobs[f->requestId].file.c_str());
     std::fflush(stdout);
-    std::fprintf(summary,
-                 "%s{\"sequence\": \"%s\", \"frame\": %llu, \"file\": \"%s\", \"latencyMs\": %.3f, \"renderMs\": %.3f, "
-                 "\"encodeMs\": %.3f, \"workerMs\": %.3f, \"tiles\": %u, \"tilesReissued\": %u, \"workers\": %u, "
-                 "\"brickHits\": %llu, \"brickMisses\": %llu, \"peerBytes\": %llu, \"storeBytes\": %llu, \"bytes\": %zu}",
-                 entries++ > 0 ? ",\n    " : "\n    ", label.c_str(),
-                 (unsigned long long)f->requestId, jobs[f->requestId].file.c_str(), ms, s.renderMs, s.encodeMs,
-                 s.workerMs, s.tiles, s.tilesReissued, s.workers, (unsigned long long)s.brickHits,
-                 (unsigned long long)s.brickMisses, (unsigned long long)s.peerBytes, (unsigned long long)s.storeBytes,
-                 f->image.size());
+    summary["frames"].push_back({{"sequence", label},         {"frame", f->requestId},
+                                 {"file", jobs[f->requestId].file}, {"latencyMs", ms},
+                                 {"renderMs", s.renderMs},     {"encodeMs", s.encodeMs},
+                                 {"workerMs", s.workerMs},     {"tiles", s.tiles},
+                                 {"tilesReissued", s.tilesReissued}, {"workers", s.workers},
+                                 {"brickHits", s.brickHits},   {"brickMisses", s.brickMisses},
+                                 {"peerBytes", s.peerBytes},   {"storeBytes", s.storeBytes},
+                                 {"bytes", f->image.size()}});
   }
   t.wallSeconds += std::chrono::duration<double>(Clock::now() - start).count();
   return okStatus();
@@ -198,10 +199,15 @@ int runClient(const ClientArgs& a) {
               scene->width, scene->height, scene->mode.c_str(), a.encoding.c_str(), a.outDir.c_str());
 
   const std::string summaryPath = (std::filesystem::path(a.outDir) / "summary.json").string();
-  std::FILE* summary = std::fopen(summaryPath.c_str(), "w");
-  if (!summary) return fail("cannot write '" + summaryPath + "'");
-  std::fprintf(summary, "{\n  \"master\": \"%s\",\n  \"dataset\": \"%s\",\n  \"frames\": [", a.master.c_str(),
-               dataset.c_str());
+  nlohmann::json summary = {{"master", a.master}, {"dataset", dataset}, {"frames", nlohmann::json::array()}};
+  // Written at the end, or with the frames so far when a sequence fails.
+  auto writeSummary = [&]() -> Status {
+    std::ofstream out(summaryPath);
+    out << summary.dump(2) << "\n";
+    out.close();
+    if (!out) return Error{ErrorCode::kInternal, "cannot write '" + summaryPath + "'"};
+    return okStatus();
+  };
   auto viewOf = [&](const CameraDesc& c, int64_t t) {
     master::ViewChange v;
     v.eye = c.eye;
@@ -236,18 +242,16 @@ int runClient(const ClientArgs& a) {
     }
     sequences.emplace_back("frames", std::move(jobs));
   }
-  int entries = 0;
   for (auto& [label, jobs] : sequences) {
     Totals t;
-    Status st = runSequence(**session, jobs, a.pipeline, a, label, t, summary, entries);
+    Status st = runSequence(**session, jobs, a.pipeline, a, label, t, summary);
     if (!st) {
-      std::fclose(summary);
+      if (auto w = writeSummary(); !w) std::fprintf(stderr, "brickray client: %s\n", w.error().message.c_str());
       return fail(st.error().message);
     }
     printTotals(label, t);
   }
-  std::fprintf(summary, "\n  ]\n}\n");
-  std::fclose(summary);
+  if (auto st = writeSummary(); !st) return fail(st.error().message);
   (*session)->close();
   std::printf("client: wrote %s\n", summaryPath.c_str());
   return 0;
