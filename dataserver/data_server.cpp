@@ -66,6 +66,7 @@ DataServerStats DataServerCore::stats() const {
   s.reclaimedPins = ss.reclaimedPins;
   s.clients = ss.clients;
   s.slotsUsed = ss.slotsUsed;
+  s.waitingForSlot = ss.waitingForSlot;
   s.slots = segment_.slots();
   s.cacheBytes = uint64_t(segment_.slots()) * segment_.header().slotBytes;
   s.storeReads = cs.storeReads;
@@ -86,7 +87,7 @@ std::string formatStats(const DataServerStats& s) {
          " B), peer fetches " + n(s.peerFetches) + " (" + n(s.bytesIn) + " B in), served to peers " + n(s.peerServed) +
          " (" + n(s.bytesOut) + " B out), evictions " + n(s.evictions) + ", failed loads " + n(s.failedLoads) +
          ", reclaimed pins " + n(s.reclaimedPins) + ", slots " + n(s.slotsUsed) + "/" + n(s.slots) + " (" +
-         n(s.cacheBytes) + " B), clients " + n(s.clients);
+         n(s.cacheBytes) + " B), clients " + n(s.clients) + ", waiting for a slot " + n(s.waitingForSlot);
 }
 
 Status DataServerCore::loadInterior(int64_t key, uint8_t* brick) {

@@ -76,6 +76,7 @@ void toProto(const DataServerStats& s, pb::Stats* p) {
   p->set_clients(s.clients);
   p->set_slots(s.slots);
   p->set_slots_used(s.slotsUsed);
+  p->set_waiting_for_slot(s.waitingForSlot);
   p->set_cache_bytes(s.cacheBytes);
   p->set_node(s.node);
   p->set_nodes(s.nodes);
@@ -98,6 +99,7 @@ DataServerStats fromProto(const pb::Stats& p) {
   s.clients = p.clients();
   s.slots = p.slots();
   s.slotsUsed = p.slots_used();
+  s.waitingForSlot = p.waiting_for_slot();
   s.cacheBytes = p.cache_bytes();
   s.node = p.node();
   s.nodes = p.nodes();

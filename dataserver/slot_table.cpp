@@ -90,7 +90,9 @@ Result<int32_t> SlotTable::allocate(std::unique_lock<std::mutex>& lock) {
     if (std::chrono::steady_clock::now() >= deadline)
       return resourceExhausted("all " + std::to_string(n) + " slots of the brick cache are pinned or loading; "
                                "raise --cache-bytes (a frame needs a few slots per render thread)");
+    ++stats_.waitingForSlot;
     changed_.wait_for(lock, std::chrono::milliseconds(1));
+    --stats_.waitingForSlot;
   }
 }
 

@@ -44,6 +44,7 @@ struct SlotStats {
   uint64_t reclaimedPins = 0;
   uint32_t clients = 0;
   uint32_t slotsUsed = 0;
+  uint32_t waitingForSlot = 0;  // acquire() calls waiting now because every slot is pinned or busy
 };
 
 class SlotTable {

@@ -11,6 +11,7 @@ struct DataServerStats {
   uint64_t hits = 0, misses = 0, loads = 0, storeReads = 0, peerFetches = 0, peerServed = 0, evictions = 0;
   uint64_t bytesIn = 0, bytesOut = 0, storeBytes = 0, reclaimedPins = 0, failedLoads = 0;
   uint32_t clients = 0, slots = 0, slotsUsed = 0;
+  uint32_t waitingForSlot = 0;  // Acquire calls waiting now for a slot (every slot pinned or loading)
   uint64_t cacheBytes = 0;
   int32_t node = 0, nodes = 1;
 };

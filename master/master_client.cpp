@@ -197,6 +197,18 @@ Result<ClusterStatus> MasterClient::status() {
     out.workers.push_back(WorkerStatus{w.name(), w.node(), w.capacity(), w.tiles_done()});
   out.sessions = reply.sessions();
   out.framesRendered = reply.frames_rendered();
+  for (const pb::SessionInfo& i : reply.session_info()) {
+    SessionStatus s;
+    s.id = i.id();
+    s.requests = i.requests();
+    s.framesRendered = i.frames_rendered();
+    s.framesWritten = i.frames_written();
+    s.dropped = i.dropped();
+    s.rendering = i.rendering();
+    s.pending = i.pending();
+    s.unwritten = i.unwritten();
+    out.sessionInfo.push_back(s);
+  }
   return out;
 }
 

@@ -33,10 +33,21 @@ struct WorkerStatus {
   uint64_t tilesDone = 0;
 };
 
+// proto/master.proto SessionInfo.
+struct SessionStatus {
+  uint64_t id = 0;
+  uint64_t requests = 0, framesRendered = 0, framesWritten = 0, dropped = 0;
+  uint32_t rendering = 0, unwritten = 0;
+  bool pending = false;
+  // Every request received so far is answered or dropped: nothing is left to render.
+  bool settled() const { return rendering == 0 && !pending; }
+};
+
 struct ClusterStatus {
   std::vector<WorkerStatus> workers;
   int sessions = 0;
   uint64_t framesRendered = 0;
+  std::vector<SessionStatus> sessionInfo;
 };
 
 struct ClientFrameStats {

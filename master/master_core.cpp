@@ -50,7 +50,9 @@ std::optional<WorkItem> MasterCore::nextWork(WorkerId w, std::chrono::millisecon
     // Wake for new frames and freed capacity, and at the next tile deadline.
     auto until = deadline;
     if (auto d = scheduler_.nextDeadline()) until = std::min(until, *d + std::chrono::milliseconds(1));
+    ++waiting_;
     changed_.wait_until(lock, until);
+    --waiting_;
   }
 }
 
@@ -186,6 +188,11 @@ std::vector<WorkerInfo> MasterCore::workers() const {
 uint64_t MasterCore::framesRendered() const {
   std::lock_guard<std::mutex> lock(mutex_);
   return framesRendered_;
+}
+
+int MasterCore::waitingWorkers() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  return waiting_;
 }
 
 void MasterCore::stop() {

@@ -103,6 +103,8 @@ class MasterCore {
 
   std::vector<WorkerInfo> workers() const;
   uint64_t framesRendered() const;
+  // Calls of nextWork now blocked waiting for work (idle workers).
+  int waitingWorkers() const;
   // Wakes every waiter; nextWork returns nullopt from now on.
   void stop();
 
@@ -137,6 +139,7 @@ class MasterCore {
   FrameId nextFrame_ = 1;
   WorkerId nextWorker_ = 1;
   uint64_t framesRendered_ = 0;
+  int waiting_ = 0;
   bool stopped_ = false;
 };
 

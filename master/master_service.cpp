@@ -13,6 +13,7 @@
 #include <deque>
 #include <filesystem>
 #include <future>
+#include <map>
 #include <mutex>
 #include <optional>
 #include <set>
@@ -120,6 +121,9 @@ Traffic pollTraffic(const std::vector<std::string>& dataservers) {
   }
   return t;
 }
+
+struct SessionState;
+void describeSession(SessionState& st, pb::SessionInfo& out);
 
 class Service final : public pb::Master::Service, public pb::Tiles::Service {
  public:
@@ -230,6 +234,10 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
     }
     reply->set_sessions(sessions_.load());
     reply->set_frames_rendered(core_.framesRendered());
+    std::lock_guard<std::mutex> lock(sessionsMutex_);
+    for (const auto& [ctx, st] : sessionStates_) describeSession(*st, *reply->add_session_info());
+    std::sort(reply->mutable_session_info()->begin(), reply->mutable_session_info()->end(),
+              [](const pb::SessionInfo& a, const pb::SessionInfo& b) { return a.id() < b.id(); });
     return grpc::Status::OK;
   }
 
@@ -268,6 +276,7 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
   std::atomic<int64_t> nextSession_{0};
   std::mutex sessionsMutex_;
   std::set<grpc::ServerContext*> sessionContexts_;
+  std::map<grpc::ServerContext*, std::shared_ptr<SessionState>> sessionStates_;
 };
 
 // A client's frame request and the scene version it was made at.
@@ -311,6 +320,10 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
   std::deque<pb::ServerMessage> replies;                 // acks and errors, bounded
   bool closed = false;
   uint64_t dropped = 0;
+  // For GetStatus (SessionInfo): requests received, frames finished by the core, frames
+  // written; `writing` while the handler writes a frame outside the lock.
+  uint64_t requests = 0, framesRendered = 0, framesWritten = 0;
+  bool writing = false;
 
   // Mutex held for all of these.
   void reply(pb::ServerMessage m) {
@@ -353,6 +366,7 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
     auto it = std::find_if(rendering.begin(), rendering.end(), [&](const Rendering& x) { return x.id == id; });
     if (it == rendering.end()) return;
     it->output = std::move(out);
+    ++framesRendered;
     // Frames leave in request order; an unwritten one gives way when two more are waiting.
     while (!rendering.empty() && rendering.front().output) {
       if (finished.size() >= kMaxFinished) {
@@ -366,6 +380,7 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
     cv.notify_all();
   }
   void request(uint64_t id) {
+    ++requests;
     if (!scene.hasScene()) {
       replyError(invalidArgument("frame: no scene yet (send a scene update first)"), id);
       return;
@@ -401,6 +416,18 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
   }
 };
 
+void describeSession(SessionState& st, pb::SessionInfo& out) {
+  std::lock_guard<std::mutex> lock(st.mutex);
+  out.set_id(uint64_t(st.affinity));
+  out.set_requests(st.requests);
+  out.set_frames_rendered(st.framesRendered);
+  out.set_frames_written(st.framesWritten);
+  out.set_dropped(st.dropped);
+  out.set_rendering(uint32_t(st.rendering.size()));
+  out.set_pending(st.pending.has_value());
+  out.set_unwritten(uint32_t(st.finished.size()) + (st.writing ? 1u : 0u));
+}
+
 // One client session. The reader (a thread of its own) applies scene changes and frame
 // requests; this handler's thread encodes finished frames and writes them.
 //
@@ -420,6 +447,10 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
   ++sessions_;
   auto state = std::make_shared<SessionState>(core_, options_, nextSession_.fetch_add(1) + 1);
   SessionState& st = *state;
+  {
+    std::lock_guard<std::mutex> lock(sessionsMutex_);
+    sessionStates_[ctx] = state;
+  }
 
   std::thread reader([&] {
     pb::ClientMessage m;
@@ -478,6 +509,7 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
     }
     const Quality q = st.quality;
     const uint64_t droppedSoFar = st.dropped;
+    st.writing = frame.has_value();
     lock.unlock();
     if (frame) {
       Status encoded = frame->output ? encodeFrame(*frame->output, q, options_.frameZstdLevel, *out.mutable_frame()) : Status(frame->output.error());
@@ -499,7 +531,12 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
         last = now;
       }
     }
-    if (!stream->Write(out)) break;
+    const bool written = stream->Write(out);
+    lock.lock();
+    st.writing = false;
+    if (frame && written) ++st.framesWritten;
+    lock.unlock();
+    if (!written) break;
   }
   ctx->TryCancel();
   reader.join();
@@ -511,6 +548,7 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
   --sessions_;
   std::lock_guard<std::mutex> lock(sessionsMutex_);
   sessionContexts_.erase(ctx);
+  sessionStates_.erase(ctx);
   return grpc::Status::OK;
 }
 

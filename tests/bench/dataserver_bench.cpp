@@ -40,7 +40,7 @@ namespace pb = brickray::v1;
 
 struct Dataset {
   std::string name, store;
-  int port = 0;
+  std::unique_ptr<test::PortReservation> port;  // held while the server runs
   std::string socket;
   std::unique_ptr<test::Process> server;  // node 0 of 2: owns about half the chunks
   std::vector<int64_t> owned;             // keys node 0 owns
@@ -94,9 +94,9 @@ bool setUp() {
     d->name = name;
     d->store = gTemp + "/" + name + ".zarr";
     if (!ingest::ingest({src}, d->store, o)) return false;
-    d->port = test::freePort();
+    d->port = std::make_unique<test::PortReservation>();
     d->socket = gTemp + "/" + name + ".sock";
-    const std::string self = "127.0.0.1:" + std::to_string(d->port);
+    const std::string self = d->port->address();
     d->server = std::make_unique<test::Process>(
         test::binaryPath("brickray-dataserver"),
         std::vector<std::string>{"--store", d->store, "--socket", d->socket, "--cache-bytes", "64M", "--node", "0",
@@ -180,7 +180,7 @@ void LocalMiss(benchmark::State& state) {
 
 void peerFetch(benchmark::State& state, bool decode) {
   Dataset& d = *gData[size_t(state.range(0))];
-  auto stub = pb::DataServer::NewStub(makeChannel("127.0.0.1:" + std::to_string(d.port)));
+  auto stub = pb::DataServer::NewStub(makeChannel(d.port->address()));
   auto reader = zarr::ArrayReader::open(d.store);
   size_t bytes = 0;
   int64_t i = 0;

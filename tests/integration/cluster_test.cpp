@@ -20,7 +20,6 @@
 #include <fstream>
 #include <future>
 #include <memory>
-#include <regex>
 #include <sstream>
 #include <thread>
 
@@ -46,11 +45,14 @@ const std::string& embryoStore() {
   static const std::string store = [] {
     const std::string out = test::tempDir() + "/embryo.zarr";
     auto src = ingest::nrrdSource(test::dataPath("embryo/embryo_256x256x256_uint8.nhdr"), nullptr);
-    EXPECT_TRUE(src.ok()) << src.error().toString();
+    if (!src) {
+      ADD_FAILURE() << src.error().toString();
+      return out;
+    }
     ingest::Options o;
     o.brick = 32;
     auto sum = ingest::ingest({src->get()}, out, o);
-    EXPECT_TRUE(sum.ok()) << sum.error().toString();
+    if (!sum) ADD_FAILURE() << sum.error().toString();
     return out;
   }();
   return store;
@@ -68,18 +70,29 @@ std::string sceneJson(const std::string& mode, int width, int height, const json
   return j.dump();
 }
 
-// The single-process render of a scene (the store read in process).
+// The single-process render of a scene (the store read in process). It must show something:
+// two blank frames would compare equal. An empty image (which no frame equals) on failure.
 Image reference(const Scene& scene) {
   auto source = render::StoreBrickSource::open(embryoStore());
-  EXPECT_TRUE(source.ok());
+  if (!source) {
+    ADD_FAILURE() << source.error().toString();
+    return {};
+  }
   auto frame = render::renderFrame(scene, **source, {});
-  EXPECT_TRUE(frame.ok());
+  if (!frame) {
+    ADD_FAILURE() << frame.error().toString();
+    return {};
+  }
+  test::expectNonTrivial(frame->image, "the single-process reference (" + scene.mode + ")");
   return frame->image;
 }
 
 Image reference(const std::string& sceneText) {
   auto scene = parseScene(sceneText, "");
-  EXPECT_TRUE(scene.ok()) << scene.error().toString();
+  if (!scene) {
+    ADD_FAILURE() << scene.error().toString();
+    return {};
+  }
   return reference(*scene);
 }
 
@@ -97,16 +110,13 @@ Image decode(const master::ClientFrame& f) {
   return image;
 }
 
-void expectSame(const Image& a, const Image& b, const std::string& what) {
-  ASSERT_EQ(a.width, b.width) << what;
-  ASSERT_EQ(a.height, b.height) << what;
-  EXPECT_EQ(0, std::memcmp(a.rgba.data(), b.rgba.data(), a.rgba.size() * 4)) << what << ": colour differs";
-  EXPECT_EQ(0, std::memcmp(a.depth.data(), b.depth.data(), a.depth.size() * 4)) << what << ": depth differs";
-  ASSERT_EQ(a.value.size(), b.value.size()) << what;
-  EXPECT_EQ(0, std::memcmp(a.value.data(), b.value.data(), a.value.size() * 4)) << what << ": value differs";
+void expectSame(const Image& frame, const Image& reference, const std::string& what) {
+  test::expectSameImage(frame, reference, what);
 }
 
-// M DataServers (peer fetch), one master and N workers with one thread each.
+// M DataServers (peer fetch), one master and N workers with one thread each. Every port is
+// reserved for the cluster's lifetime (test::PortReservation), so a restarted master gets its
+// port back and parallel tests never collide.
 class Cluster {
  public:
   Cluster(int nodes, int workers, std::vector<std::string> masterArgs = {}, int tile = 32,
@@ -114,33 +124,30 @@ class Cluster {
       : nodes_(nodes) {
     static int serial = 0;
     prefix_ = test::tempDir() + "/c" + std::to_string(++serial);
-    std::vector<int> ports;
     std::string peers;
     for (int i = 0; i < nodes; ++i) {
-      ports.push_back(test::freePort());
-      peers += (i ? "," : "") + std::string("127.0.0.1:") + std::to_string(ports.back());
+      ports_.emplace_back();
+      peers += (i ? "," : "") + ports_.back().address();
+      dataserverAddresses_.push_back(ports_.back().address());
     }
-    std::string dataservers = peers;
-    for (int p : ports) dataserverAddresses_.push_back("127.0.0.1:" + std::to_string(p));
     for (int i = 0; i < nodes; ++i) {
       sockets_.push_back(prefix_ + "-node" + std::to_string(i) + ".sock");
       dataservers_.push_back(std::make_unique<test::Process>(
           test::binaryPath("brickray-dataserver"),
           std::vector<std::string>{"--store", store, "--socket", sockets_.back(), "--cache-bytes", "64M",
                                    "--node", std::to_string(i), "--nodes", std::to_string(nodes), "--listen",
-                                   "127.0.0.1:" + std::to_string(ports[size_t(i)]), "--peers", peers},
+                                   dataserverAddresses_[size_t(i)], "--peers", peers},
           prefix_ + "-ds" + std::to_string(i) + ".log"));
     }
     for (auto& d : dataservers_) EXPECT_TRUE(d->waitForOutput(" ready: ", 20s)) << d->output();
-    std::vector<std::string> args{"--data", store, "--listen", "127.0.0.1:0", "--tile", std::to_string(tile),
-                                  "--dataservers", dataservers};
+    ports_.emplace_back();
+    address_ = ports_.back().address();
+    std::vector<std::string> args{"--data", store, "--listen", address_, "--tile", std::to_string(tile),
+                                  "--dataservers", peers};
     args.insert(args.end(), masterArgs.begin(), masterArgs.end());
     masterArgs_ = args;
     master_ = std::make_unique<test::Process>(test::binaryPath("brickray-master"), args, prefix_ + "-master.log");
     EXPECT_TRUE(master_->waitForOutput("master ready: ", 20s)) << master_->output();
-    std::smatch m;
-    const std::string out = master_->output();
-    if (std::regex_search(out, m, std::regex("listening on (127\\.0\\.0\\.1:[0-9]+)"))) address_ = m[1];
     for (int j = 0; j < workers; ++j) addWorker();
     auto c = master::MasterClient::connect(address_);
     EXPECT_TRUE(c.ok()) << c.error().toString();
@@ -160,13 +167,24 @@ class Cluster {
     return *workers_.back();
   }
 
+  // Starts a worker that takes up to `capacity` tiles and never answers
+  // (tests/tools/stall_worker.cpp); its log says "took N tile(s)".
+  test::Process& addStallWorker(const std::string& name, int capacity) {
+    stallers_.push_back(std::make_unique<test::Process>(
+        test::binaryPath("brickray_stall_worker"), std::vector<std::string>{address_, std::to_string(capacity), name},
+        prefix_ + "-" + name + ".log"));
+    EXPECT_TRUE(stallers_.back()->waitForOutput("welcome", 20s)) << stallers_.back()->output();
+    return *stallers_.back();
+  }
+
   void waitForWorkers(size_t n) {
-    for (int i = 0; i < 200; ++i) {
-      auto st = client_->status();
-      if (st && st->workers.size() == n) return;
-      std::this_thread::sleep_for(50ms);
-    }
-    ADD_FAILURE() << "the master never saw " << n << " worker(s)";
+    const bool seen = test::waitUntil(
+        [&] {
+          auto st = client_->status();
+          return st && st->workers.size() == n;
+        },
+        20s);
+    if (!seen) ADD_FAILURE() << "the master never saw " << n << " worker(s)";
   }
 
   uint64_t tilesDoneBy(const std::string& name) {
@@ -177,15 +195,36 @@ class Cluster {
     return 0;
   }
 
+  // The state of the master's only session (as GetStatus reports it).
+  master::SessionStatus session() {
+    auto st = client_->status();
+    EXPECT_TRUE(st.ok());
+    EXPECT_TRUE(st && st->sessionInfo.size() == 1) << "expected one session";
+    return st && st->sessionInfo.size() == 1 ? st->sessionInfo[0] : master::SessionStatus{};
+  }
+
+  // Waits until the only session has received `requests` frame requests and has nothing left
+  // to render; returns its state.
+  master::SessionStatus waitForSettledSession(uint64_t requests, std::chrono::milliseconds timeout) {
+    master::SessionStatus s;
+    const bool settled = test::waitUntil(
+        [&] {
+          auto st = client_->status();
+          if (!st || st->sessionInfo.size() != 1) return false;
+          s = st->sessionInfo[0];
+          return s.requests == requests && s.settled();
+        },
+        timeout);
+    EXPECT_TRUE(settled) << "the session never settled: " << s.requests << " requests, " << s.rendering
+                         << " rendering, pending " << s.pending;
+    return s;
+  }
+
   // SIGKILLs the master and starts a new one on the same port (the workers reconnect).
   void restartMaster() {
     master_->signal(SIGKILL);
     master_->wait(5s);
-    const std::string port = address_.substr(address_.rfind(':') + 1);
-    std::vector<std::string> args = masterArgs_;
-    for (size_t i = 0; i + 1 < args.size(); ++i)
-      if (args[i] == "--listen") args[i + 1] = "127.0.0.1:" + port;
-    master_ = std::make_unique<test::Process>(test::binaryPath("brickray-master"), args, prefix_ + "-master2.log");
+    master_ = std::make_unique<test::Process>(test::binaryPath("brickray-master"), masterArgs_, prefix_ + "-master2.log");
     EXPECT_TRUE(master_->waitForOutput("master ready: ", 20s)) << master_->output();
   }
 
@@ -199,8 +238,9 @@ class Cluster {
  private:
   int nodes_;
   std::string prefix_, address_;
+  std::vector<test::PortReservation> ports_;
   std::vector<std::string> sockets_, masterArgs_, dataserverAddresses_;
-  std::vector<std::unique_ptr<test::Process>> dataservers_, workers_;
+  std::vector<std::unique_ptr<test::Process>> dataservers_, workers_, stallers_;
   std::unique_ptr<test::Process> master_;
   std::unique_ptr<master::MasterClient> client_;
 };
@@ -407,9 +447,10 @@ TEST(Cluster, PipelinedRequestsArriveInOrderEachShowingItsView) {
 
 TEST(Cluster, AFloodOfRequestsDropsFramesOfOutdatedScenesAndShowsTheLatest) {
   BRICKRAY_REQUIRE_DATA();
-  Cluster c(1, 1);
-  // Slow frames (no early termination, small steps), so the flood arrives while A renders.
-  const std::string text = sceneJson("dvr", 192, 192, {{"render", {{"dvr", {{"step", 0.25}, {"ertThreshold", 1.0}}}}}});
+  // No worker until the whole flood has arrived: nothing renders meanwhile, so what the
+  // master keeps and drops depends only on the order of the requests.
+  Cluster c(1, 0);
+  const std::string text = sceneJson("dvr", 96, 96);
   auto scene = parseScene(text, "");
   ASSERT_TRUE(scene.ok());
   auto s = rawSession(c, text);
@@ -425,45 +466,82 @@ TEST(Cluster, AFloodOfRequestsDropsFramesOfOutdatedScenesAndShowsTheLatest) {
     ASSERT_TRUE((*s)->requestFrame(uint64_t(1 + i)).ok());
   }
   // A and B go to the scheduler, C waits; D replaces C, and B (an outdated view) gives way to D.
+  ASSERT_TRUE(test::waitUntil([&] { return c.session().requests == 4; }, 20s));
+  const master::SessionStatus before = c.session();
+  EXPECT_EQ(before.rendering, 2u);
+  EXPECT_FALSE(before.pending);
+  EXPECT_EQ(before.dropped, 2u);
+  EXPECT_EQ(before.framesRendered, 0u);
+  c.addWorker();
   auto a = (*s)->nextFrame(120s);
   ASSERT_TRUE(a.ok()) << a.error().toString();
   EXPECT_EQ(a->requestId, 1u);
+  expectSame(decode(*a), reference(text), "the first frame");
   auto d = (*s)->nextFrame(120s);
   ASSERT_TRUE(d.ok()) << d.error().toString();
   EXPECT_EQ(d->requestId, 4u) << "the latest request is answered, the outdated ones are dropped";
   EXPECT_EQ(d->sceneVersion, latest);
   EXPECT_EQ(d->droppedBefore, 2u);
-  EXPECT_FALSE((*s)->nextFrame(2s).ok()) << "no frame for the dropped requests";
   expectSame(decode(*d), orbitReference(*scene, 3, 12), "the latest frame");
+  // Nothing is left to come for the dropped requests.
+  const master::SessionStatus after = c.waitForSettledSession(4, 20s);
+  EXPECT_EQ(after.framesRendered, 2u);
+  EXPECT_EQ(after.framesWritten, 2u);
+  EXPECT_EQ(after.unwritten, 0u);
 }
 
-TEST(Cluster, AWorkerKilledInTheMiddleOfAFrameDoesNotChangeIt) {
+// Deterministic worker death: a worker that takes tiles and never answers holds part of a
+// frame before any other worker exists; it is SIGKILLed, a real worker joins, and exactly the
+// held tiles are re-issued (the deadline is far away). The frame is the single-process render.
+TEST(Cluster, AWorkerKilledHoldingTilesHasThemReissuedAndTheFrameIsUnchanged) {
   BRICKRAY_REQUIRE_DATA();
-  Cluster c(1, 2, {}, 16);
-  // A slow frame: no early termination, small steps, 16-pixel tiles (256 tiles).
-  const std::string text = sceneJson("dvr", 256, 256, {{"render", {{"dvr", {{"step", 0.25}, {"ertThreshold", 1.0}}}}}});
+  Cluster c(1, 0, {"--tile-deadline-ms", "600000"}, 16);
+  constexpr int kHeld = 5;
+  test::Process& staller = c.addStallWorker("stall", kHeld);
+  c.waitForWorkers(1);
+  const std::string text = sceneJson("dvr", 128, 128);  // 64 tiles of 16²
   const Image ref = reference(text);
   auto s = rawSession(c, text);
   ASSERT_TRUE(s.ok()) << s.error().toString();
   ASSERT_TRUE((*s)->requestFrame(7).ok());
-  // Kill w1 once it has returned a few tiles (it holds more in flight).
-  bool killed = false;
-  for (int i = 0; i < 400 && !killed; ++i) {
-    if (c.tilesDoneBy("w1") >= 3) {
-      c.worker(1).signal(SIGKILL);
-      killed = true;
-    }
-    std::this_thread::sleep_for(5ms);
-  }
-  ASSERT_TRUE(killed) << "w1 never returned tiles";
+  ASSERT_TRUE(staller.waitForOutput("took " + std::to_string(kHeld) + " tile(s)", 30s)) << staller.output();
+  staller.signal(SIGKILL);
+  EXPECT_EQ(staller.wait(10s), 128 + SIGKILL);
+  c.waitForWorkers(0);
+  c.addWorker();
   auto f = (*s)->nextFrame(120s);
   ASSERT_TRUE(f.ok()) << f.error().toString();
   EXPECT_EQ(f->requestId, 7u);
-  expectSame(decode(*f), ref, "frame with w1 killed");
-  EXPECT_EQ(c.worker(1).wait(5s), 128 + SIGKILL);
+  expectSame(decode(*f), ref, "the frame with a worker killed holding tiles");
+  EXPECT_EQ(f->stats.tilesReissued, uint32_t(kHeld)) << "the dead worker's tiles, and only those, went again";
+  EXPECT_EQ(f->stats.workers, 1u) << "only the live worker returned tiles";
+  EXPECT_EQ(c.tilesDoneBy("w0"), 64u);
+}
+
+// The same without a death: a worker that holds tiles and stays connected loses them at the
+// tile deadline to a worker that joins after it took them.
+TEST(Cluster, TilesHeldPastTheirDeadlineAreReissuedAndTheFrameIsUnchanged) {
+  BRICKRAY_REQUIRE_DATA();
+  Cluster c(1, 0, {"--tile-deadline-ms", "300"}, 16);
+  constexpr int kHeld = 3;
+  test::Process& staller = c.addStallWorker("stall", kHeld);
   c.waitForWorkers(1);
-  std::printf("tiles re-issued after the kill: %u, workers that returned tiles: %u\n", f->stats.tilesReissued,
-              f->stats.workers);
+  const std::string text = sceneJson("mip", 96, 64);  // 24 tiles
+  const Image ref = reference(text);
+  auto s = rawSession(c, text);
+  ASSERT_TRUE(s.ok()) << s.error().toString();
+  ASSERT_TRUE((*s)->requestFrame(3).ok());
+  ASSERT_TRUE(staller.waitForOutput("took " + std::to_string(kHeld) + " tile(s)", 30s)) << staller.output();
+  c.addWorker();
+  auto f = (*s)->nextFrame(120s);
+  ASSERT_TRUE(f.ok()) << f.error().toString();
+  expectSame(decode(*f), ref, "the frame with tiles held past their deadline");
+  EXPECT_TRUE(staller.running()) << "the staller stays connected: its tiles were re-issued at their deadline";
+  EXPECT_EQ(staller.output().find("took " + std::to_string(kHeld + 1)), std::string::npos)
+      << "a late worker keeps its slots and takes no more";
+  // Its tiles, and more only if the live worker itself took longer than 300 ms for one.
+  EXPECT_GE(f->stats.tilesReissued, uint32_t(kHeld));
+  EXPECT_EQ(f->stats.workers, 1u) << "only the live worker returned tiles";
 }
 
 TEST(Cluster, AWorkerJoiningMidSessionReceivesTiles) {
@@ -533,12 +611,9 @@ TEST(Cluster, AClientThatDisconnectsFreesItsSession) {
   ASSERT_TRUE((*s)->updateScene("embryo", sceneJson("iso", 64, 64)).ok());
   EXPECT_EQ(c.client().status()->sessions, 1);
   (*s)->close();
-  int sessions = -1;
-  for (int i = 0; i < 100 && sessions != 0; ++i) {
-    std::this_thread::sleep_for(20ms);
-    sessions = c.client().status()->sessions;
-  }
-  EXPECT_EQ(sessions, 0);
+  EXPECT_TRUE(test::waitUntil([&] { return c.client().status()->sessions == 0; }, 20s))
+      << "the session outlived its stream";
+  EXPECT_TRUE(c.client().status()->sessionInfo.empty());
 }
 
 TEST(Cluster, TwoConcurrentClientsEachGetTheirOwnScene) {
@@ -585,25 +660,33 @@ TEST(Cluster, AClientThatNeverReadsDoesNotGrowMasterMemory) {
   m.Clear();
   m.mutable_quality()->set_encoding(pb::RAW_ZSTD);
   ASSERT_TRUE(stream->Write(m));
-  std::this_thread::sleep_for(500ms);
+  ASSERT_TRUE(test::waitUntil([&] { return c.client().status()->sessions == 1; }, 20s));
   const int64_t before = rssKiB(c.masterProcess().pid());
   // 400 requests: unbounded queueing would hold hundreds of frames (GBs).
-  for (uint64_t i = 0; i < 400; ++i) {
+  constexpr uint64_t kRequests = 400;
+  for (uint64_t i = 0; i < kRequests; ++i) {
     m.Clear();
     m.mutable_frame()->set_request_id(i);
     ASSERT_TRUE(stream->Write(m));
   }
-  std::this_thread::sleep_for(8s);  // the master renders what it keeps and blocks on the unread stream
+  // The master has every request and nothing left to render: it rendered what it keeps and
+  // stopped, blocked on the unread stream.
+  const master::SessionStatus st = c.waitForSettledSession(kRequests, 120s);
   const int64_t after = rssKiB(c.masterProcess().pid());
-  std::printf("master RSS before %lld KiB, after 400 unread frame requests %lld KiB\n", (long long)before,
-              (long long)after);
+  std::printf("master RSS before %lld KiB, after %llu unread frame requests %lld KiB; frames rendered %llu, "
+              "written %llu, unwritten %u, dropped %llu\n",
+              (long long)before, (unsigned long long)kRequests, (long long)after,
+              (unsigned long long)st.framesRendered, (unsigned long long)st.framesWritten, st.unwritten,
+              (unsigned long long)st.dropped);
   ASSERT_GT(before, 0);
   // At most a frame rendering, one finished and one in the transport: a few frames of 5 MB.
   EXPECT_LT(after - before, 64 * 1024) << "master memory grew with unread frames";
-  // And the master stopped rendering for the stalled session instead of queueing frames.
-  const uint64_t rendered = c.client().status()->framesRendered;
-  std::printf("frames rendered for the stalled session in 8 s: %llu\n", (unsigned long long)rendered);
-  EXPECT_LE(rendered, 6u) << "the master kept rendering frames nobody reads";
+  // Requests 0 and 1 go to the scheduler at once and the last request waits for them: at least
+  // those 3 frames are rendered. A client that reads nothing stops the rendering after a few.
+  EXPECT_GE(st.framesRendered, 3u) << "the master must render the first two requests and the latest";
+  EXPECT_LE(st.framesRendered, 6u) << "the master kept rendering frames nobody reads";
+  EXPECT_GE(st.dropped, kRequests - st.framesRendered) << "every request it did not render was dropped";
+  EXPECT_LE(st.unwritten, 3u) << "two finished frames wait, one is in the transport";
   // The master still serves others.
   const std::string text = sceneJson("iso", 64, 64);
   expectSame(decode(renderVia(c, text)), reference(text), "another client meanwhile");

@@ -185,7 +185,8 @@ TEST(DataServerProcess, ASigkilledClientsPinsAreReclaimed) {
 
   // Time step 1 needs two free slots at a time: with 15 pinned, the reader waits.
   auto reader = probe("read", ds.socket(), 16, 16, "sigkill_reader");
-  std::this_thread::sleep_for(1500ms);
+  ASSERT_TRUE(test::waitUntil([&] { return ds.stats().waitingForSlot == 1; }, 30s))
+      << "the reader's Acquire never waited for a slot: " << reader->output();
   ASSERT_TRUE(reader->running()) << "the pins held the slots: " << reader->output();
 
   holder->signal(SIGKILL);
@@ -232,15 +233,15 @@ void runThreeNodes(bool peerMode) {
   const std::string name = peerMode ? "three_peer" : "three_store";
   const std::string store = ingestStore(patternVolume({128, 128, 128}, 1), 16, name);
   const int64_t keys = 512;
-  const int ports[3] = {test::freePort(), test::freePort(), test::freePort()};
+  const test::PortReservation ports[3];  // held until the nodes are gone
   std::string peers;
-  for (int i = 0; i < 3; ++i) peers += (i ? "," : "") + std::string("127.0.0.1:") + std::to_string(ports[i]);
+  for (int i = 0; i < 3; ++i) peers += (i ? "," : "") + ports[i].address();
   std::vector<std::unique_ptr<DataServerProc>> nodes;
   for (int i = 0; i < 3; ++i)
     nodes.push_back(std::make_unique<DataServerProc>(
         store, name + std::to_string(i),
         std::vector<std::string>{"--cache-bytes", "8M", "--chunk-cache-bytes", "64M", "--node", std::to_string(i),
-                                 "--nodes", "3", "--listen", "127.0.0.1:" + std::to_string(ports[i]), "--peers", peers,
+                                 "--nodes", "3", "--listen", ports[i].address(), "--peers", peers,
                                  "--fetch", peerMode ? "peer" : "store"}));
   for (auto& n : nodes) ASSERT_TRUE(n->ready()) << n->process().output();
   std::vector<std::unique_ptr<test::Process>> probes;

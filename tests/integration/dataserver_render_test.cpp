@@ -22,14 +22,6 @@ namespace {
 using namespace brickray;
 using namespace std::chrono_literals;
 
-void expectSame(const Image& a, const Image& b, const std::string& what) {
-  ASSERT_EQ(a.rgba.size(), b.rgba.size());
-  EXPECT_EQ(0, std::memcmp(a.rgba.data(), b.rgba.data(), a.rgba.size() * 4)) << what;
-  EXPECT_EQ(0, std::memcmp(a.depth.data(), b.depth.data(), a.depth.size() * 4)) << what;
-  ASSERT_EQ(a.value.size(), b.value.size());
-  EXPECT_EQ(0, std::memcmp(a.value.data(), b.value.data(), a.value.size() * 4)) << what;
-}
-
 // The whole store read into memory: the reference.
 std::shared_ptr<const Volume> readWhole(const std::string& store) {
   auto reader = zarr::ArrayReader::open(store);
@@ -83,7 +75,8 @@ void compareModes(const std::string& store, const std::string& cache, const std:
     auto b = render::renderFrame(scene, **cached, {});
     ASSERT_TRUE(a.ok() && b.ok());
     ASSERT_TRUE((*cached)->error().ok()) << (*cached)->error().error().toString();
-    expectSame(a->image, b->image, name + " " + scene.mode);
+    test::expectNonTrivial(a->image, name + " " + scene.mode + " in memory");
+    test::expectSameImage(b->image, a->image, name + " " + scene.mode);
   }
   auto st = (*cached)->client().stats();
   ASSERT_TRUE(st.ok());

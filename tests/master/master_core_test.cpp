@@ -282,6 +282,23 @@ class FakeWorker {
   std::vector<Taken> taskLog_;
 };
 
+// Waits until `n` calls of nextWork are blocked in the core (the state a wake-up test needs;
+// a fixed sleep would let the test pass without the call ever having waited).
+void waitUntilBlocked(const MasterCore& core, int n) {
+  const auto deadline = Clock::now() + kTimeout;
+  while (core.waitingWorkers() < n) {
+    ASSERT_LT(Clock::now(), deadline) << "nextWork never blocked";
+    std::this_thread::yield();
+  }
+}
+
+// Returns once more than `deadline` has passed since the call: a tile issued before it is
+// then past its deadline (a test with a 1 ms deadline waits ~1 ms, however loaded the machine).
+void sleepPastDeadline(std::chrono::milliseconds deadline) {
+  const auto end = Clock::now() + deadline;
+  while (Clock::now() <= end) std::this_thread::sleep_for(deadline / 4 + std::chrono::microseconds(50));
+}
+
 // Round-robin on one thread: every worker takes a task, then every taker delivers, until frame
 // f is called back. Returns false when the deadline passes first.
 bool drive(const std::vector<FakeWorker*>& workers, const Frames& frames, FrameId f) {
@@ -769,7 +786,8 @@ TEST(MasterCore, ACancelledFrameGetsNoCallbackAndLateResultsAreIgnored) {
   const FrameId f2 = core.submitFrame(1, p2.width, p2.height, sceneFor(p2), frames.callback());
   ASSERT_TRUE(drive({&a}, frames, f2));
   expectFrame(frames, f2, p2, 16);
-  std::this_thread::sleep_for(20ms);
+  // Callbacks run on the thread that delivers the last tile or fails the frame (this one), so
+  // a callback of the cancelled frames would have come already.
   EXPECT_FALSE(frames.has(f));
   EXPECT_FALSE(frames.has(unseen));
   EXPECT_EQ(frames.framesCalledBack(), 1u);
@@ -787,7 +805,7 @@ TEST(MasterCore, DuplicateResultsOfAnExpiredTileAreHarmless) {
   const FrameId f = core.submitFrame(1, p.width, p.height, sceneFor(p), frames.callback());
   std::optional<TileTask> ta = a.take();
   ASSERT_TRUE(ta);
-  std::this_thread::sleep_for(5ms);
+  sleepPastDeadline(o.tileDeadline);
   std::optional<TileTask> tb = b.take();  // the expired tile comes first
   ASSERT_TRUE(tb);
   EXPECT_EQ(tb->tile, ta->tile);
@@ -833,7 +851,7 @@ TEST(MasterCore, StopEndsNextWorkForEveryWorker) {
   MasterCore core(withTile(16));
   FakeWorker a(core, "alpha"), b(core, "beta");
   auto waiting = std::async(std::launch::async, [&] { return core.nextWork(a.id(), 30s); });
-  std::this_thread::sleep_for(20ms);
+  waitUntilBlocked(core, 1);
   core.stop();
   ASSERT_EQ(waiting.wait_for(10s), std::future_status::ready) << "a waiting nextWork was not woken by stop()";
   EXPECT_FALSE(waiting.get());
@@ -849,7 +867,7 @@ TEST(MasterCore, RemovingAWorkerEndsItsNextWork) {
   MasterCore core(withTile(16));
   FakeWorker a(core, "alpha"), b(core, "beta");
   auto waiting = std::async(std::launch::async, [&] { return core.nextWork(a.id(), 30s); });
-  std::this_thread::sleep_for(20ms);
+  waitUntilBlocked(core, 1);
   core.removeWorker(a.id());
   ASSERT_EQ(waiting.wait_for(10s), std::future_status::ready) << "a waiting nextWork was not woken by removeWorker()";
   EXPECT_FALSE(waiting.get());
@@ -864,7 +882,7 @@ TEST(MasterCore, AWaitingWorkerIsWokenByANewFrame) {
   Frames frames;
   FakeWorker a(core, "alpha");
   auto waiting = std::async(std::launch::async, [&] { return core.nextWork(a.id(), 30s); });
-  std::this_thread::sleep_for(20ms);
+  waitUntilBlocked(core, 1);
   const FrameParams p{16, 16, 1, false};
   const FrameId f = core.submitFrame(1, p.width, p.height, sceneFor(p), frames.callback());
   ASSERT_EQ(waiting.wait_for(10s), std::future_status::ready) << "submitFrame did not wake a waiting nextWork";
@@ -922,7 +940,7 @@ TEST(MasterCore, ALaterDuplicateDoesNotOverwriteTheFirstResult) {
   const FrameId f = core.submitFrame(1, p.width, p.height, sceneFor(p), frames.callback());
   std::optional<TileTask> ta = a.take();
   ASSERT_TRUE(ta);
-  std::this_thread::sleep_for(5ms);
+  sleepPastDeadline(o.tileDeadline);
   std::optional<TileTask> tb = b.take();
   ASSERT_TRUE(tb);
   ASSERT_EQ(tb->tile, ta->tile);
@@ -953,7 +971,7 @@ TEST(MasterCore, FailuresOfLateCopiesOfACompletedTileDoNotFailTheFrame) {
     }
     EXPECT_EQ(t->attempt, int(copies.size()));
     copies.emplace_back(w, *t);
-    std::this_thread::sleep_for(5ms);  // let it expire
+    sleepPastDeadline(o.tileDeadline);
   }
   const int tile = copies.front().second.tile;
   d.deliver(copies.back().second);  // the tile is complete

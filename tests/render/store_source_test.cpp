@@ -3,7 +3,6 @@
 // computed from the chunks agree; a corrupt chunk is reported, not hidden.
 #include <gtest/gtest.h>
 
-#include <cstring>
 #include <filesystem>
 #include <fstream>
 #include <memory>
@@ -25,14 +24,6 @@ Scene viewOf(const VolumeInfo& info, const std::string& mode) {
   Scene s = test::perspectiveView(info, mode, 48);
   s.shading = mode == "iso";
   return s;
-}
-
-void expectSame(const Image& a, const Image& b, const std::string& what) {
-  ASSERT_EQ(a.rgba.size(), b.rgba.size());
-  EXPECT_EQ(0, std::memcmp(a.rgba.data(), b.rgba.data(), a.rgba.size() * 4)) << what;
-  EXPECT_EQ(0, std::memcmp(a.depth.data(), b.depth.data(), a.depth.size() * 4)) << what;
-  ASSERT_EQ(a.value.size(), b.value.size());
-  EXPECT_EQ(0, std::memcmp(a.value.data(), b.value.data(), a.value.size() * 4)) << what;
 }
 
 void compareAllModes(std::shared_ptr<const Volume> vol, int64_t brick, const std::string& name) {
@@ -60,7 +51,11 @@ void compareAllModes(std::shared_ptr<const Volume> vol, int64_t brick, const std
     auto a = render::renderFrame(s, inMemory, {});
     auto b = render::renderFrame(s, fromStore, {});
     ASSERT_TRUE(a.ok() && b.ok());
-    expectSame(a->image, b->image, name + " brick " + std::to_string(brick) + " " + mode);
+    const std::string what = name + " brick " + std::to_string(brick) + " " + mode;
+    // Fuel's jet covers ~3-5% of this 48² view (63 pixels at the iso-value): 2% is still a
+    // picture, a blank frame has none.
+    test::expectNonTrivial(a->image, what + " in memory", 0.02);
+    test::expectSameImage(b->image, a->image, what);
   }
   EXPECT_TRUE(fromStore.error().ok());
   EXPECT_EQ(fromStore.gridsBuilt(), 0) << "the ingested sidecar grid is used";
@@ -78,7 +73,7 @@ void compareAllModes(std::shared_ptr<const Volume> vol, int64_t brick, const std
   auto a = render::renderFrame(s, inMemory, {});
   auto b = render::renderFrame(s, **again, {});
   ASSERT_TRUE(a.ok() && b.ok());
-  expectSame(a->image, b->image, name + " without sidecar");
+  test::expectSameImage(b->image, a->image, name + " without sidecar");
   EXPECT_EQ((*again)->gridsBuilt(), 1);
 }
 

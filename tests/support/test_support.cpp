@@ -1,10 +1,16 @@
 #include "tests/support/test_support.h"
 
 #include <gtest/gtest.h>
+#include <signal.h>
 #include <unistd.h>
 
+#include <cerrno>
 #include <cstdlib>
+#include <cstring>
 #include <filesystem>
+#include <set>
+#include <thread>
+#include <tuple>
 
 namespace brickray::test {
 
@@ -19,21 +25,97 @@ std::string dataDir() {
 
 std::string dataPath(const std::string& relative) { return dataDir() + "/" + relative; }
 
+namespace {
+
+namespace fs = std::filesystem;
+constexpr const char* kTempPrefix = "brickray-test-";
+
+// Removes $TMPDIR/brickray-test-PID folders whose process is gone (a crash or a timeout
+// skipped their cleanup). A pid that runs again belongs to someone else: its folder stays.
+void sweepDeadTempDirs() {
+  std::error_code ec;
+  for (const auto& e : fs::directory_iterator(fs::temp_directory_path(), ec)) {
+    const std::string name = e.path().filename().string();
+    if (name.rfind(kTempPrefix, 0) != 0) continue;
+    char* end = nullptr;
+    const long pid = std::strtol(name.c_str() + std::strlen(kTempPrefix), &end, 10);
+    if (pid <= 0 || *end != '\0' || pid == long(::getpid())) continue;
+    if (::kill(pid_t(pid), 0) != 0 && errno == ESRCH) fs::remove_all(e.path(), ec);
+  }
+}
+
+// This process's temp folder; removed with everything in it at exit.
+struct TempBase {
+  fs::path path;
+  TempBase() {
+    sweepDeadTempDirs();
+    path = fs::temp_directory_path() / (kTempPrefix + std::to_string(::getpid()));
+    fs::remove_all(path);
+    fs::create_directories(path);
+  }
+  ~TempBase() {
+    std::error_code ec;
+    fs::remove_all(path, ec);
+  }
+};
+
+}  // namespace
+
 std::string tempDir() {
-  namespace fs = std::filesystem;
-  static const std::string base = [] {
-    fs::path p = fs::temp_directory_path() / ("brickray-test-" + std::to_string(::getpid()));
-    fs::remove_all(p);
-    fs::create_directories(p);
-    return p.string();
-  }();
+  static TempBase base;
   static int counter = 0;
-  fs::path p = fs::path(base) / std::to_string(counter++);
+  fs::path p = base.path / std::to_string(counter++);
   fs::create_directories(p);
   return p.string();
 }
 
 std::string sourceDir() { return BRICKRAY_SOURCE_DIR; }
+
+bool waitUntil(const std::function<bool()>& condition, std::chrono::milliseconds timeout) {
+  const auto end = std::chrono::steady_clock::now() + timeout;
+  for (;;) {
+    if (condition()) return true;
+    if (std::chrono::steady_clock::now() >= end) return false;
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+}
+
+void expectSameImage(const Image& actual, const Image& expected, const std::string& what) {
+  ASSERT_EQ(actual.width, expected.width) << what << ": width";
+  ASSERT_EQ(actual.height, expected.height) << what << ": height";
+  const std::tuple<const char*, const std::vector<float>*, const std::vector<float>*, size_t> planes[] = {
+      {"colour", &actual.rgba, &expected.rgba, 4},
+      {"depth", &actual.depth, &expected.depth, 1},
+      {"value", &actual.value, &expected.value, 1}};
+  for (const auto& [name, a, e, perPixel] : planes) {
+    ASSERT_EQ(a->size(), e->size()) << what << ": " << name << " plane size";
+    if (a->empty() || std::memcmp(a->data(), e->data(), a->size() * sizeof(float)) == 0) continue;
+    size_t differing = 0, first = 0;
+    for (size_t i = 0; i < a->size(); ++i)
+      if (std::memcmp(&(*a)[i], &(*e)[i], sizeof(float)) != 0 && differing++ == 0) first = i;
+    const size_t pixel = first / perPixel;
+    ADD_FAILURE() << what << ": " << name << " differs in " << differing << " of " << a->size()
+                  << " floats; first at pixel (" << pixel % size_t(actual.width) << ", "
+                  << pixel / size_t(actual.width) << "): " << (*a)[first] << " instead of " << (*e)[first];
+  }
+}
+
+void expectNonTrivial(const Image& image, const std::string& what, double minShare, int minColours) {
+  ASSERT_GT(image.pixelCount(), 0u) << what << ": an empty image";
+  const float* bg = image.pixel(0, 0);
+  size_t differing = 0;
+  std::set<std::tuple<float, float, float, float>> colours;
+  for (int y = 0; y < image.height; ++y)
+    for (int x = 0; x < image.width; ++x) {
+      const float* p = image.pixel(x, y);
+      if (std::memcmp(p, bg, 4 * sizeof(float)) == 0) continue;
+      ++differing;
+      if (colours.size() < size_t(minColours)) colours.insert({p[0], p[1], p[2], p[3]});
+    }
+  EXPECT_GE(double(differing), minShare * double(image.pixelCount()))
+      << what << ": only " << differing << " of " << image.pixelCount() << " pixels differ from the background";
+  EXPECT_GE(colours.size(), size_t(minColours)) << what << ": only " << colours.size() << " distinct colours";
+}
 
 Scene perspectiveView(const VolumeInfo& info, const std::string& mode, int size) {
   Scene s;
