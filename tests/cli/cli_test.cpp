@@ -1,0 +1,298 @@
+// The `brickray` command as a user meets it: each run is a real process; its exit status is
+// checked, and every file it says it wrote is read back and compared with the same scene
+// rendered in this process (the PNG byte for byte against encodePng, the EXR float for float).
+// Bad input exits with status 1 and a message naming the file and the key; a bad command line
+// with status 2.
+#include <gtest/gtest.h>
+
+#include <nlohmann/json.hpp>
+
+#include <chrono>
+#include <filesystem>
+#include <fstream>
+#include <iterator>
+#include <memory>
+#include <regex>
+#include <string>
+#include <vector>
+
+#include "common/camera.h"
+#include "common/image_io.h"
+#include "common/importer.h"
+#include "common/scene.h"
+#include "common/zarr_store.h"
+#include "tests/support/leftovers.h"
+#include "tests/support/process.h"
+#include "tests/support/test_support.h"
+#include "worker/render/in_memory_brick_source.h"
+#include "worker/render/renderer.h"
+#include "worker/render/store_brick_source.h"
+
+namespace {
+
+using namespace brickray;
+using namespace std::chrono_literals;
+using json = nlohmann::json;
+namespace fs = std::filesystem;
+
+const bool kLeftoverCheck = (test::installLeftoverCheck(), true);
+
+struct CliRun {
+  int status = -1;
+  std::string output;  // stdout and stderr
+};
+
+// Runs `brickray ARGS...` to completion.
+CliRun brickray(const std::vector<std::string>& args) {
+  static int serial = 0;
+  const std::string log = test::tempDir() + "/run" + std::to_string(serial++) + ".log";
+  test::Process p(test::binaryPath("brickray"), args, log);
+  CliRun r;
+  r.status = p.wait(300s);
+  r.output = p.output();
+  return r;
+}
+
+std::string writeScene(const std::string& name, const json& scene) {
+  const std::string path = test::tempDir() + "/" + name;
+  std::ofstream(path) << scene.dump(2);
+  return path;
+}
+
+std::string readBytes(const std::string& path) {
+  std::ifstream in(path, std::ios::binary);
+  return std::string(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+}
+
+json mlScene(const std::string& mode, int width, int height) {
+  json s = {{"volume", {{"path", "procedural:marschner-lobb:41"}}},
+            {"camera", {{"eye", {2.6, -1.9, 2.2}}, {"lookAt", {0, 0, 0}}, {"up", {0, 0, 1}}}},
+            {"image", {{"width", width}, {"height", height}}},
+            {"render", {{"mode", mode}}}};
+  if (mode == "iso") s["render"]["iso"] = {{"values", {0.5}}};
+  if (mode == "mip") s["transferFunction"] = {{"colormap", "viridis"}};
+  return s;
+}
+
+// The scene file rendered in this process, as `brickray render` renders it.
+Image inProcess(const std::string& scenePath, const CameraDesc* camera = nullptr) {
+  auto scene = loadScene(scenePath);
+  if (!scene) {
+    ADD_FAILURE() << scene.error().toString();
+    return {};
+  }
+  if (camera) scene->camera = *camera;
+  std::unique_ptr<render::BrickSource> source;
+  if (fs::exists(fs::path(scene->volumePath) / "zarr.json")) {
+    auto s = render::StoreBrickSource::open(scene->volumePath);
+    if (!s) {
+      ADD_FAILURE() << s.error().toString();
+      return {};
+    }
+    source = std::move(s).value();
+  } else {
+    auto v = loadVolume(scene->volumePath, scene->import);
+    if (!v) {
+      ADD_FAILURE() << v.error().toString();
+      return {};
+    }
+    source = std::make_unique<render::InMemoryBrickSource>(std::make_shared<const Volume>(std::move(v).value()));
+  }
+  auto frame = render::renderFrame(*scene, *source, {});
+  if (!frame) {
+    ADD_FAILURE() << frame.error().toString();
+    return {};
+  }
+  return frame->image;
+}
+
+// The PNG file is the PNG of `expected`, byte for byte.
+void expectPngOf(const std::string& path, const Image& expected) {
+  auto png = encodePng(expected);
+  ASSERT_TRUE(png.ok()) << png.error().toString();
+  ASSERT_TRUE(fs::exists(path)) << path;
+  EXPECT_EQ(readBytes(path), std::string(png->begin(), png->end())) << path << " is not the PNG of the in-process render";
+}
+
+// The EXR file holds `expected`'s colour, depth and (where it has one) value planes, bit for bit.
+void expectExrOf(const std::string& path, const Image& expected) {
+  auto exr = readImage(path);
+  ASSERT_TRUE(exr.ok()) << exr.error().toString();
+  test::expectSameImage(*exr, expected, path);
+}
+
+TEST(Cli, RenderWritesThePngAndExrOfTheSceneAndItsStats) {
+  const std::string scene = writeScene("ml.json", mlScene("iso", 64, 48));
+  const std::string dir = test::tempDir();
+  const CliRun r = brickray({"render", scene, "-o", dir + "/ml.png", "--exr", dir + "/ml.exr", "--stats", "--threads", "2"});
+  ASSERT_EQ(r.status, 0) << r.output;
+  const Image want = inProcess(scene);
+  test::expectNonTrivial(want, "the in-process render");
+  expectPngOf(dir + "/ml.png", want);
+  expectExrOf(dir + "/ml.exr", want);
+  EXPECT_NE(r.output.find("wrote " + fs::absolute(dir + "/ml.png").string() + " (64x48)"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("ml.exr (R G B A Z, float)"), std::string::npos) << r.output;
+  // The stats describe this frame: 41³ voxels have 5³ leaves under one root (two levels), and
+  // the ray and hit counts are the image's.
+  size_t hits = 0;
+  for (float z : want.depth) hits += std::isfinite(z);
+  EXPECT_NE(r.output.find("min/max grid for time step 0: 2 level(s)"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("rays        3072 cast"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find(", " + std::to_string(hits) + " hit\n"), std::string::npos) << hits << " hits\n" << r.output;
+  EXPECT_NE(r.output.find("no Embree device"), std::string::npos) << r.output;
+}
+
+TEST(Cli, MipWritesTheValueChannel) {
+  const std::string scene = writeScene("ml_mip.json", mlScene("mip", 32, 24));
+  const std::string dir = test::tempDir();
+  const CliRun r = brickray({"render", scene, "-o", dir + "/mip.png", "--exr", dir + "/mip.exr", "--stats"});
+  ASSERT_EQ(r.status, 0) << r.output;
+  const Image want = inProcess(scene);
+  ASSERT_EQ(want.value.size(), want.pixelCount());
+  test::expectNonTrivial(want, "the in-process MIP");
+  expectPngOf(dir + "/mip.png", want);
+  expectExrOf(dir + "/mip.exr", want);
+  EXPECT_NE(r.output.find("(R G B A Z value, float)"), std::string::npos) << r.output;
+  std::smatch m;
+  ASSERT_TRUE(std::regex_search(r.output, m, std::regex("samples +([0-9]+) taken"))) << r.output;
+  EXPECT_GT(std::stoll(m[1]), 0) << r.output;
+  EXPECT_TRUE(std::regex_search(r.output, std::regex("scene +mip"))) << r.output;
+}
+
+TEST(Cli, AnOrbitWritesEachFrameOfTheOrbitAndItsTimes) {
+  const std::string scene = writeScene("orbit.json", mlScene("mip", 32, 24));
+  const std::string dir = test::tempDir();
+  const CliRun r = brickray({"render", scene, "-o", dir + "/orbit.png", "--orbit", "3", "--threads", "1"});
+  ASSERT_EQ(r.status, 0) << r.output;
+  EXPECT_TRUE(std::regex_search(r.output, std::regex("frame 0 [0-9.]+\nframe 1 [0-9.]+\nframe 2 [0-9.]+\nmedian [0-9.]+\n")))
+      << r.output;
+  EXPECT_NE(r.output.find("wrote 3 frames " + dir + "/orbit_000.png .. " + dir + "/orbit_002.png"), std::string::npos)
+      << r.output;
+  auto s = loadScene(scene);
+  ASSERT_TRUE(s.ok());
+  std::vector<Image> frames;
+  for (int i = 0; i < 3; ++i) {
+    const CameraDesc cam = orbitCamera(s->camera, i, 3);
+    frames.push_back(inProcess(scene, &cam));
+    test::expectNonTrivial(frames.back(), "orbit frame " + std::to_string(i));
+    expectPngOf(dir + "/orbit_00" + std::to_string(i) + ".png", frames.back());
+  }
+  EXPECT_NE(readBytes(dir + "/orbit_000.png"), readBytes(dir + "/orbit_001.png")) << "the orbit moved the camera";
+  EXPECT_FALSE(fs::exists(dir + "/orbit_003.png"));
+}
+
+TEST(Cli, TfPrintsTheResolvedTransferFunction) {
+  const std::string scene = writeScene("tf.json", mlScene("mip", 32, 24));
+  const CliRun r = brickray({"tf", scene});
+  ASSERT_EQ(r.status, 0) << r.output;
+  const json got = json::parse(r.output);
+  auto s = loadScene(scene);
+  ASSERT_TRUE(s.ok());
+  auto vol = loadVolume(s->volumePath, s->import);
+  ASSERT_TRUE(vol.ok());
+  float lo = INFINITY, hi = -INFINITY;
+  for (float v : vol->step(0)) {
+    lo = std::min(lo, v);
+    hi = std::max(hi, v);
+  }
+  auto tf = resolveTransferFunction(s->transferFunction, lo, hi);
+  ASSERT_TRUE(tf.ok());
+  ASSERT_EQ(got["colors"].size(), tf->colorPoints().size());
+  for (size_t i = 0; i < tf->colorPoints().size(); ++i) {
+    const auto& c = tf->colorPoints()[i];
+    EXPECT_FLOAT_EQ(float(got["colors"][i][0].get<double>()), float(c.value)) << i;
+    EXPECT_FLOAT_EQ(float(got["colors"][i][1].get<double>()), float(c.rgb.x)) << i;
+    EXPECT_FLOAT_EQ(float(got["colors"][i][2].get<double>()), float(c.rgb.y)) << i;
+    EXPECT_FLOAT_EQ(float(got["colors"][i][3].get<double>()), float(c.rgb.z)) << i;
+  }
+  // No opacity points in the scene: opacity 1 everywhere, one point.
+  ASSERT_EQ(got["opacity"].size(), 1u) << r.output;
+  EXPECT_EQ(got["opacity"][0][1].get<double>(), 1.0);
+  EXPECT_DOUBLE_EQ(got["opacityUnitDistance"].get<double>(), 0.05);  // 2/40, the voxel spacing
+  EXPECT_FLOAT_EQ(float(got["valueRange"][0].get<double>()), lo);
+  EXPECT_FLOAT_EQ(float(got["valueRange"][1].get<double>()), hi);
+}
+
+TEST(Cli, InfoDescribesTheVolume) {
+  const CliRun r = brickray({"info", "procedural:sphere:17"});
+  ASSERT_EQ(r.status, 0) << r.output;
+  auto vol = loadVolume("procedural:sphere:17", {});
+  ASSERT_TRUE(vol.ok());
+  const VolumeInfo& info = vol->info();
+  EXPECT_NE(r.output.find("dims        17 x 17 x 17, 1 time step(s)"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("type        " + std::string(voxelTypeName(info.sourceType))), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("bounds      -1 -1 -1 .. 1 1 1 (world), centre 0 0 0"), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("range[0]"), std::string::npos) << r.output;
+}
+
+TEST(Cli, IngestWritesAStoreThatRendersLikeTheVolumeAndIndexRewritesItsGrids) {
+  const std::string dir = test::tempDir();
+  const std::string store = dir + "/sphere.zarr";
+  const CliRun r = brickray({"ingest", "procedural:sphere:40:float32", "-o", store, "--brick", "16"});
+  ASSERT_EQ(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("ingested " + store), std::string::npos) << r.output;
+  ASSERT_TRUE(fs::exists(store + "/zarr.json"));
+  // The store, rendered by the command, is the procedural volume rendered in this process.
+  json s = mlScene("iso", 40, 32);
+  s["render"]["iso"]["values"] = {0.5};
+  s["volume"]["path"] = "procedural:sphere:40";
+  const std::string fromVolume = writeScene("sphere_volume.json", s);
+  s["volume"]["path"] = store;
+  const std::string fromStore = writeScene("sphere_store.json", s);
+  const Image want = inProcess(fromVolume);
+  test::expectNonTrivial(want, "the sphere");
+  const CliRun render = brickray({"render", fromStore, "-o", dir + "/store.png", "--exr", dir + "/store.exr"});
+  ASSERT_EQ(render.status, 0) << render.output;
+  expectPngOf(dir + "/store.png", want);
+  expectExrOf(dir + "/store.exr", want);
+  // index recomputes the grid sidecar, to the same bytes ingest wrote.
+  const std::string grid = readBytes(store + "/minmax/t0.grid");
+  ASSERT_FALSE(grid.empty());
+  fs::remove(store + "/minmax/t0.grid");
+  const CliRun index = brickray({"index", store});
+  ASSERT_EQ(index.status, 0) << index.output;
+  EXPECT_EQ(readBytes(store + "/minmax/t0.grid"), grid);
+}
+
+// Bad input: status 1, a message naming the file and what is wrong; nothing written.
+TEST(Cli, BadInputExitsWithStatusOneNamingFileAndKey) {
+  const std::string dir = test::tempDir();
+  struct Case {
+    std::string file, text, expect;
+  };
+  const Case cases[] = {
+      {"bad_json.json", "{\"volume\": {\"path\": \"x.raw\"},, }", "bad_json\\.json.*line 1"},
+      {"unknown_key.json",
+       R"({"volume":{"path":"procedural:sphere:8"},"camera":{"eye":[3,0,0],"lookAt":[0,0,0]},"render":{"iso":{"values":[0.5],"colour":[1,0,0]}}})",
+       "unknown_key\\.json.*render\\.iso\\.colour"},
+      {"missing_volume.json",
+       R"({"volume":{"path":"no_such_volume.nhdr"},"camera":{"eye":[3,0,0],"lookAt":[0,0,0]},"render":{"iso":{"values":[0.5]}}})",
+       "no_such_volume\\.nhdr.*not found"},
+      {"bad_tf.json",
+       R"({"volume":{"path":"procedural:marschner-lobb:41"},"camera":{"eye":[2.6,-1.9,2.2],"lookAt":[0,0,0],"up":[0,0,1]},"transferFunction":{"opacity":[[0.5,0.2],[0.1,0.4]]},"render":{"mode":"dvr"}})",
+       "bad_tf\\.json.*transferFunction\\.opacity\\[1\\].*must not decrease"},
+  };
+  for (const Case& c : cases) {
+    const std::string scene = dir + "/" + c.file;
+    std::ofstream(scene) << c.text;
+    const std::string out = dir + "/" + c.file + ".png";
+    const CliRun r = brickray({"render", scene, "-o", out});
+    EXPECT_EQ(r.status, 1) << c.file << ": " << r.output;
+    EXPECT_TRUE(std::regex_search(r.output, std::regex("brickray: error: .*" + c.expect))) << c.file << ": " << r.output;
+    EXPECT_FALSE(fs::exists(out)) << c.file << ": an image was written for a bad scene";
+  }
+}
+
+TEST(Cli, UsageErrorsExitWithStatusTwo) {
+  for (const std::vector<std::string>& args : std::vector<std::vector<std::string>>{
+           {"render"}, {"render", "x.json"}, {"render", "x.json", "-o", "x.png", "--threads", "0"}, {"no-such-command"},
+           {"render", "x.json", "-o", "x.png", "--no-such-flag"}}) {
+    const CliRun r = brickray(args);
+    std::string line;
+    for (const auto& a : args) line += a + " ";
+    EXPECT_EQ(r.status, 2) << line << ": " << r.output;
+    EXPECT_FALSE(r.output.empty()) << line << ": no message";
+  }
+}
+
+}  // namespace
