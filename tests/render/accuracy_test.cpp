@@ -12,7 +12,9 @@
 //
 // Metric: |t_method − t_ref| / cellWidth, cellWidth the voxel spacing (isotropic here).
 // marmitt and cardano must be within 1e-4 cell on at least 99.9% of the rays the reference
-// hits; neubauer's errors and misses are measured and printed, not asserted.
+// hits. neubauer is a fixed procedure (three interpolation steps) whose accuracy is a property
+// of the method: its share within 1e-4 cell, its misses and its hits more than a cell off are
+// held to the figures measured today (kNeubauer below), within a stated margin either way.
 
 #include <gtest/gtest.h>
 #include <tbb/parallel_for.h>
@@ -356,16 +358,59 @@ void record(const std::string& rawPrefix, const ErrorStats& s) {
   ::testing::Test::RecordProperty(prefix + "_false_hits", int(s.falseHits));
 }
 
+// ---------------------------------------------------------------------------------------------
+// Neubauer, calibrated
+//
+// What neubauer gives on each field of this file, measured on 2026-12-16 (GCC 12 -O3 Release
+// and -march=native -ffp-contract=fast, AMD EPYC: the same figures). A change to the method or
+// to the cells it is handed moves these by far more than the margins: the mutant doing one
+// interpolation step instead of three drops ml41 from 73% to 28% within 1e-4 cell and ml256 from
+// 94% to 55% (scripts/mutate.py). The margins leave room for what a compiler or a CPU's libm
+// legitimately changes (a few rays whose root sits within rounding of a cell face or of the
+// 1e-4 bar): the share within may move by kNeubauerWithinMargin percentage points (ml41: ±210
+// of 20978 rays), a count by kNeubauerCountMargin of itself plus kNeubauerCountSlack rays.
+// Beyond them either way, the method changed: re-measure (the printed tables) and update.
+struct NeubauerFigures {
+  const char* field;
+  double withinPct;    // share of reference hits within kWithin cell
+  int64_t missed;      // reference hits, neubauer misses
+  int64_t beyondCell;  // both hit, more than a cell apart
+};
+constexpr NeubauerFigures kNeubauer[] = {
+    {"ramp", 100.0, 0, 0},         {"ramp_plane", 100.0, 0, 0}, {"xyz", 99.3424, 5, 0},
+    {"sphere", 99.8018, 0, 0},     {"ml41", 73.0384, 36, 439},  {"ml256", 94.4592, 1, 4},
+};
+constexpr double kNeubauerWithinMargin = 1.0;  // percentage points
+constexpr double kNeubauerCountMargin = 0.2;
+constexpr int64_t kNeubauerCountSlack = 3;
+
+void expectCountNear(int64_t got, int64_t want, const std::string& what) {
+  const double slack = kNeubauerCountMargin * double(want) + double(kNeubauerCountSlack);
+  EXPECT_LE(std::fabs(double(got - want)), slack)
+      << what << ": " << got << ", calibrated " << want << " ± " << slack << " (see kNeubauer)";
+}
+
+void checkNeubauer(const std::string& field, const ErrorStats& s) {
+  // Neubauer needs a sign change between a segment's ends, so each hit it reports brackets a
+  // real crossing the reference also sees.
+  EXPECT_EQ(s.falseHits, 0) << field << " / " << s.label << ": hits where the reference has none";
+  const NeubauerFigures* cal = nullptr;
+  for (const NeubauerFigures& f : kNeubauer)
+    if (field == f.field) cal = &f;
+  ASSERT_NE(cal, nullptr) << "no neubauer calibration for field " << field;
+  EXPECT_NEAR(100.0 * s.withinFraction(), cal->withinPct, kNeubauerWithinMargin)
+      << field << " / neubauer: share of reference hits within " << kWithin << " cell (calibrated, see kNeubauer)";
+  expectCountNear(s.missed, cal->missed, field + " / neubauer missed");
+  expectCountNear(s.beyondCell, cal->beyondCell, field + " / neubauer more than a cell off");
+}
+
 // The assertions every field shares: marmitt and cardano within 1e-4 cell on >= 99.9% of the
-// reference's hits and hardly any hit the reference does not have; neubauer only printed.
+// reference's hits and hardly any hit the reference does not have; neubauer as calibrated.
 void checkMethods(const std::string& field, const std::vector<ErrorStats>& rows) {
   for (const ErrorStats& s : rows) {
     record(field + "_" + s.label, s);
     if (s.label.rfind("neubauer", 0) == 0) {
-      // Sanity only: neubauer needs a sign change between a segment's ends, so each hit it
-      // reports brackets a real crossing the reference also sees.
-      EXPECT_LE(double(s.falseHits), (1.0 - kPassFraction) * double(s.rays))
-          << field << " / " << s.label << ": " << s.falseHits << " hits where the reference has none";
+      checkNeubauer(field, s);
       continue;
     }
     EXPECT_GE(s.withinFraction(), kPassFraction)
@@ -677,6 +722,13 @@ void reportMisses(const std::string& field, int64_t rays, const MissCount& marmi
   ::testing::Test::RecordProperty(field + "_cardano_hits", int(marmitt.cardanoHits));
 }
 
+// Neubauer against cardano on the views of the missed-hit tests, measured with kNeubauer.
+struct NeubauerMisses {
+  const char* field;
+  int64_t missed, offByCell;
+};
+constexpr NeubauerMisses kNeubauerMisses[] = {{"ml41", 71, 648}, {"ml256", 2, 24}};
+
 void checkMisses(const std::string& field, const MissCount& marmitt, const MissCount& neubauer) {
   ASSERT_GT(marmitt.cardanoHits, 0);
   EXPECT_LE(double(marmitt.total()), (1.0 - kPassFraction) * double(marmitt.cardanoHits))
@@ -687,6 +739,14 @@ void checkMisses(const std::string& field, const MissCount& marmitt, const MissC
   // Neubauer skips cells whose ends have the same sign, so it can only lose hits relative to
   // marmitt, which splits each cell at the cubic's extrema.
   EXPECT_GE(neubauer.total(), marmitt.total()) << field;
+  EXPECT_EQ(neubauer.extra, 0) << field << ": neubauer hits where cardano has no root";
+  EXPECT_EQ(neubauer.cardanoRight, neubauer.disagree) << field << ": where they disagree, cardano is right";
+  const NeubauerMisses* cal = nullptr;
+  for (const NeubauerMisses& m : kNeubauerMisses)
+    if (field == m.field) cal = &m;
+  ASSERT_NE(cal, nullptr) << "no neubauer miss calibration for " << field;
+  expectCountNear(neubauer.missed, cal->missed, field + " / neubauer missed against cardano");
+  expectCountNear(neubauer.offByCell, cal->offByCell, field + " / neubauer more than a cell from cardano");
 }
 
 TEST(Accuracy, MissedHitsMarschnerLobb41) {
