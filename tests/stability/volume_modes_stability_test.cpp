@@ -1,12 +1,11 @@
 // Numerical stability of the volume modes (dvr, mip, minip, xray, slices): degenerate rays,
 // cameras inside the volume, non-finite voxels, thin volumes, extreme spacings and steps,
 // extreme early-termination thresholds. Every case checks: no crash, no NaN or Inf in any
-// colour, alpha in [0, 1], the same pixels with skipping on and off, and the answer where it
+// colour, alpha in [0, 1], the same pixels (colour, depth, value) with skipping on and off, and the answer where it
 // is known exactly.
 #include <gtest/gtest.h>
 
 #include <cmath>
-#include <cstring>
 #include <limits>
 #include <memory>
 #include <string>
@@ -15,6 +14,7 @@
 #include "common/procedural.h"
 #include "common/scene.h"
 #include "common/volume.h"
+#include "tests/support/test_support.h"
 #include "worker/render/in_memory_brick_source.h"
 #include "worker/render/renderer.h"
 
@@ -58,7 +58,8 @@ Image render(const Scene& s, render::BrickSource& src, bool skipping) {
   return r.ok() ? r->image : Image();
 }
 
-// No NaN/Inf colour, alpha in [0, 1], skipping on == off bit for bit; returns the image.
+// No NaN/Inf colour, alpha in [0, 1], skipping on == off bit for bit in every channel (colour,
+// depth, value); returns the image.
 Image checked(const Scene& s, render::BrickSource& src, const std::string& what) {
   const Image on = render(s, src, true), off = render(s, src, false);
   for (size_t i = 0; i < on.rgba.size(); ++i) {
@@ -67,10 +68,7 @@ Image checked(const Scene& s, render::BrickSource& src, const std::string& what)
       EXPECT_TRUE(on.rgba[i] >= 0.0f && on.rgba[i] <= 1.0f) << what;
     }
   }
-  EXPECT_EQ(on.rgba.size(), off.rgba.size());
-  EXPECT_EQ(0, std::memcmp(on.rgba.data(), off.rgba.data(), on.rgba.size() * sizeof(float)))
-      << what << ": skipping changed the pixels";
-  EXPECT_EQ(0, std::memcmp(on.value.data(), off.value.data(), on.value.size() * sizeof(float))) << what;
+  test::expectSameImage(on, off, what + ": skipping on against off");
   return on;
 }
 
