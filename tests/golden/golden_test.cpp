@@ -127,8 +127,9 @@ struct Comparison {
   int maxLevelDiff = 0;
   double meanLevelDiff = 0.0;     // over all channels of all pixels
   size_t hitFlips = 0;            // hit in one render, miss in the other
-  size_t depthMismatches = 0;     // both hit, relative error beyond kMaxDepthRelativeError
+  size_t depthMismatches = 0;     // both hit, relative error beyond depthBound
   double maxDepthRelError = 0.0;  // over the pixels both hit
+  double depthBound = kMaxDepthRelativeError;
   Image diff;
 
   double colorMismatchShare() const { return double(colorMismatches) / double(pixels); }
@@ -142,8 +143,9 @@ struct Comparison {
 // Diff image legend: exact pixels show the expected image's luminance dimmed to 30%; blue:
 // within tolerance but not equal; red: colour beyond tolerance (brighter = larger);
 // magenta: hit/miss flip; green: depth beyond tolerance with colour within it.
-Comparison compare(const Image& actual, const Image& expectedColor, const Image& expectedDepth) {
+Comparison compare(const Image& actual, const Image& expectedColor, const Image& expectedDepth, double depthBound) {
   Comparison c;
+  c.depthBound = depthBound;
   c.pixels = actual.pixelCount();
   c.diff = Image(actual.width, actual.height);
   double levelSum = 0.0;
@@ -171,7 +173,7 @@ Comparison compare(const Image& actual, const Image& expectedColor, const Image&
       } else if (hitA) {
         const double rel = std::abs(double(za) - double(ze)) / std::max(std::abs(double(ze)), 1e-30);
         c.maxDepthRelError = std::max(c.maxDepthRelError, rel);
-        depthBad = rel > kMaxDepthRelativeError;
+        depthBad = rel > depthBound;
         c.depthMismatches += depthBad;
       }
 
@@ -248,12 +250,15 @@ TEST_P(GoldenTest, MatchesBaseline) {
   ASSERT_EQ(expectedDepth->width, actual.width) << depthPath;
   ASSERT_EQ(expectedDepth->height, actual.height) << depthPath;
 
-  const Comparison c = compare(actual, *expected, *expectedDepth);
+  // MIP/MinIP depth is the extremum's place, ill-conditioned at flat maxima (tolerances.h).
+  const bool extremum = scene->mode == "mip" || scene->mode == "minip";
+  const Comparison c =
+      compare(actual, *expected, *expectedDepth, extremum ? kMaxExtremumDepthRelativeError : kMaxDepthRelativeError);
   std::printf(
       "[ golden   ] %s: of %zu pixels %zu differ, %zu by more than %d level(s) (max %d, mean %.4f); "
       "%zu hit flips, %zu depths beyond %.0e (max rel. error %.2e)\n",
       name.c_str(), c.pixels, c.colorDiffering, c.colorMismatches, kColorLevelsPerChannel, c.maxLevelDiff,
-      c.meanLevelDiff, c.hitFlips, c.depthMismatches, kMaxDepthRelativeError, c.maxDepthRelError);
+      c.meanLevelDiff, c.hitFlips, c.depthMismatches, c.depthBound, c.maxDepthRelError);
   if (c.ok()) return;
 
   const fs::path out = failuresDir();
@@ -271,7 +276,7 @@ TEST_P(GoldenTest, MatchesBaseline) {
                 << "; mean difference " << fmt(c.meanLevelDiff) << " levels (allowed " << fmt(kMaxMeanLevelDifference)
                 << ")\n"
                 << "  depth: " << c.hitFlips << " hit/miss flips + " << c.depthMismatches
-                << " depths beyond relative error " << fmt(kMaxDepthRelativeError) << " ("
+                << " depths beyond relative error " << fmt(c.depthBound) << " ("
                 << fmt(100.0 * c.depthMismatchShare()) << "%, allowed " << fmt(100.0 * kMaxDepthMismatchShare) << "%)\n"
                 << "  images: " << stem << "_{actual,expected,diff}.png and " << stem << "_actual.exr\n"
                 << "  diff legend: dimmed = equal, blue = within tolerance, red = colour beyond tolerance, "
