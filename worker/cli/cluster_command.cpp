@@ -217,35 +217,28 @@ Result<pid_t> spawnChild(const std::string& exe, const std::vector<std::string>&
   return pid;
 }
 
-// n distinct TCP ports on 127.0.0.1 that were free a moment ago (all bound at once, then
-// released): every DataServer needs all its peers' addresses before any of them starts.
-Result<std::vector<int>> pickFreePorts(int n) {
-  std::vector<int> fds, ports;
-  Error error;
-  bool failed = false;
-  for (int i = 0; i < n && !failed; ++i) {
+// n distinct TCP ports on 127.0.0.1, held: every DataServer needs all its peers' addresses
+// before any of them starts, so the ports are bound here (SO_REUSEPORT, never listening) and
+// the sockets stay open in `held` until the DataServers have bound the same ports (gRPC sets
+// SO_REUSEPORT too); meanwhile no other process is handed them. The caller closes `held`.
+Result<std::vector<int>> pickFreePorts(int n, std::vector<int>& held) {
+  std::vector<int> ports;
+  for (int i = 0; i < n; ++i) {
     const int fd = socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
-    if (fd < 0) {
-      failed = true;
-      error = internalError(std::string("cannot pick a free port: socket: ") + std::strerror(errno));
-      break;
-    }
-    fds.push_back(fd);
+    if (fd < 0) return internalError(std::string("cannot pick a free port: socket: ") + std::strerror(errno));
+    held.push_back(fd);
+    const int one = 1;
     sockaddr_in a{};
     a.sin_family = AF_INET;
     a.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
     a.sin_port = 0;
     socklen_t len = sizeof a;
-    if (bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0 ||
-        getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len) != 0) {
-      failed = true;
-      error = internalError(std::string("cannot pick a free port on 127.0.0.1: ") + std::strerror(errno));
-      break;
-    }
+    if (setsockopt(fd, SOL_SOCKET, SO_REUSEPORT, &one, sizeof one) != 0 ||
+        bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a) != 0 ||
+        getsockname(fd, reinterpret_cast<sockaddr*>(&a), &len) != 0)
+      return internalError(std::string("cannot pick a free port on 127.0.0.1: ") + std::strerror(errno));
     ports.push_back(ntohs(a.sin_port));
   }
-  for (int fd : fds) close(fd);
-  if (failed) return error;
   return ports;
 }
 
@@ -545,7 +538,14 @@ int Supervisor::run() {
 }
 
 Status Supervisor::start() {
-  if (auto ports = pickFreePorts(o_.nodes); !ports)
+  std::vector<int> held;  // the DataServers' ports, until they have bound them
+  struct CloseAll {
+    std::vector<int>& fds;
+    ~CloseAll() {
+      for (int fd : fds) close(fd);
+    }
+  } closeHeld{held};
+  if (auto ports = pickFreePorts(o_.nodes, held); !ports)
     return ports.error();
   else
     for (int p : *ports) peers_.push_back("127.0.0.1:" + std::to_string(p));
@@ -556,6 +556,8 @@ Status Supervisor::start() {
   }
   if (Status s = record("starting"); !s) return s;
   if (Status s = startDataServers(); !s) return s;
+  for (int fd : held) close(fd);
+  held.clear();
   if (Status s = startMaster(); !s) return s;
   if (Status s = startWorkers(); !s) return s;
   if (Status s = waitRegistered(); !s) return s;
