@@ -17,6 +17,11 @@ option(BRICKRAY_BUILD_BENCHMARKS "Build the brickray Google Benchmark binaries" 
 option(BRICKRAY_NATIVE "Compile for the host CPU (-march=native)" OFF)
 
 add_compile_options(-Wall -Wextra)
+# No fused multiply-add contraction anywhere: a pixel is a pure function of scene and volume,
+# and the render core's SIMD paths equal its scalar paths bit for bit only when every a·b + c
+# is rounded twice on every target (the default for ISO C++, made explicit for -march=native
+# and the per-target code Highway compiles with FMA enabled).
+add_compile_options(-ffp-contract=off)
 if(BRICKRAY_NATIVE)
   add_compile_options(-march=native)
 endif()

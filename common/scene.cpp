@@ -347,25 +347,20 @@ void parseRender(const json* j, Scene& scene) {
   const json empty = json::object();
   const Object o(j ? *j : empty, "render", {"mode", "iso", "shading", "dvr", "mip", "xray", "slices"});
   if (const json* v = o.find("mode")) {
-    const std::string mode = stringValue(*v, o.path("mode"));
-    const auto& names = renderModeNames();
-    if (std::find(names.begin(), names.end(), mode) == names.end()) {
-      std::string list;
-      for (const auto& n : names) list += (list.empty() ? "" : ", ") + n;
-      fail(o.path("mode") + ": unknown mode '" + mode + "' (accepted: " + list + ")");
-    }
-    scene.mode = mode;
+    auto mode = parseRenderMode(stringValue(*v, o.path("mode")));
+    if (!mode) fail(o.path("mode") + ": " + mode.error().message);
+    scene.mode = *mode;
   }
   // Blocks of other modes may stay in a scene (a client switching modes keeps them); they are
   // checked all the same.
-  if (scene.mode == "iso" || o.find("iso")) parseIso(o.find("iso"), scene);
-  scene.shading = scene.mode == "iso";
+  if (scene.mode == RenderMode::kIso || o.find("iso")) parseIso(o.find("iso"), scene);
+  scene.shading = scene.mode == RenderMode::kIso;
   if (const json* v = o.find("shading")) scene.shading = boolean(*v, o.path("shading"));
   if (const json* v = o.find("dvr")) parseDvr(*v, scene.dvr);
   if (const json* v = o.find("mip")) parseMip(*v, scene.mip);
-  parseXray(o.find("xray"), scene.xray, scene.mode == "xray");
+  parseXray(o.find("xray"), scene.xray, scene.mode == RenderMode::kXray);
   if (const json* v = o.find("slices")) parseSlices(*v, scene.slices);
-  if (scene.mode == "slice" && scene.slices.empty())
+  if (scene.mode == RenderMode::kSlice && scene.slices.empty())
     fail("missing required key 'render.slices' (render.mode 'slice')");
 }
 
@@ -525,7 +520,7 @@ Scene parseSceneOrThrow(const std::string& jsonText, const std::string& baseDir)
   if (const json* v = top.find("image")) parseImage(*v, scene);
   parseRender(top.find("render"), scene);
   if (const json* v = top.find("transferFunction")) parseTransferFunction(*v, baseDir, scene.transferFunction);
-  if (scene.mode == "dvr" && scene.transferFunction.opacity.empty())
+  if (scene.mode == RenderMode::kDvr && scene.transferFunction.opacity.empty())
     fail("missing required key 'transferFunction.opacity' (render.mode 'dvr')");
   if (const json* v = top.find("background")) parseBackground(*v, scene);
 
@@ -537,8 +532,35 @@ Scene parseSceneOrThrow(const std::string& jsonText, const std::string& baseDir)
 
 }  // namespace
 
+namespace {
+
+constexpr std::pair<RenderMode, const char*> kModeNames[] = {
+    {RenderMode::kIso, "iso"},     {RenderMode::kDvr, "dvr"},   {RenderMode::kMip, "mip"},
+    {RenderMode::kMinIp, "minip"}, {RenderMode::kXray, "xray"}, {RenderMode::kSlice, "slice"},
+};
+
+}  // namespace
+
+const char* renderModeName(RenderMode m) {
+  for (const auto& [mode, name] : kModeNames)
+    if (mode == m) return name;
+  return "?";
+}
+
+Result<RenderMode> parseRenderMode(const std::string& name) {
+  for (const auto& [mode, n] : kModeNames)
+    if (name == n) return mode;
+  std::string list;
+  for (const auto& n : renderModeNames()) list += (list.empty() ? "" : ", ") + n;
+  return invalidArgument("unknown mode '" + name + "' (accepted: " + list + ")");
+}
+
 const std::vector<std::string>& renderModeNames() {
-  static const std::vector<std::string> kNames{"iso", "dvr", "mip", "minip", "xray", "slice"};
+  static const std::vector<std::string> kNames = [] {
+    std::vector<std::string> v;
+    for (const auto& [mode, name] : kModeNames) v.push_back(name);
+    return v;
+  }();
   return kNames;
 }
 

@@ -25,7 +25,12 @@ struct IsoSurfaceDesc {
   float opacity = 1.0f;           // < 1: transparent, composited front to back
 };
 
-// The render modes (render.mode).
+// The render modes (render.mode): chosen once, when the scene is parsed; the render core keeps
+// one type per mode (worker/render/render_mode.h). The names below are the only place the mode
+// strings live.
+enum class RenderMode { kIso, kDvr, kMip, kMinIp, kXray, kSlice };
+const char* renderModeName(RenderMode m);
+Result<RenderMode> parseRenderMode(const std::string& name);
 const std::vector<std::string>& renderModeNames();  // iso, dvr, mip, minip, xray, slice
 
 // transferFunction: as written in the scene; resolved against the volume's value range by
@@ -83,7 +88,7 @@ struct Scene {
   int height = 512;
 
   // render
-  std::string mode = "iso";
+  RenderMode mode = RenderMode::kIso;
   std::vector<IsoSurfaceDesc> iso;
   IsoMethod isoMethod = IsoMethod::kMarmitt;
   // render.shading: Blinn–Phong with a headlight (iso: default on; dvr: gradient shading,

@@ -40,8 +40,7 @@ struct FrameState {
 struct TileWorker::Impl {
   TileWorkerOptions options;
   render::BrickSource& source;
-  render::TraversalCache traversal;
-  render::VolumeCache volume;
+  render::RenderCache cache;  // selectors and the transfer function, across frames
   std::atomic<bool> stopping{false};
   std::atomic<uint64_t> tiles{0};
   std::mutex contextMutex;
@@ -59,8 +58,7 @@ struct TileWorker::Impl {
     }
     render::FrameOptions fopt;
     fopt.tileSize = spec.tile();
-    fopt.cache = &traversal;
-    fopt.volumeCache = &volume;
+    fopt.cache = &cache;
     auto fr = render::FrameRenderer::create(*scene, source, fopt);
     if (!fr) {
       fs->error = fr.error().message;

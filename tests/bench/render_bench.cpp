@@ -135,7 +135,7 @@ Subject& marschnerLobb() {
 // benchmark measures the steady state of a moving camera (iso-derived data reused), and each
 // step of the iso-change benchmark pays for deriving it anew.
 Result<render::FrameResult> renderIn(tbb::task_arena& arena, const Scene& scene, render::BrickSource& source,
-                                     render::TraversalCache& cache) {
+                                     render::RenderCache& cache) {
   Result<render::FrameResult> frame = Error{};
   render::FrameOptions options;
   options.cache = &cache;
@@ -152,7 +152,7 @@ void renderBench(benchmark::State& state, Subject& (*subject)(), IsoMethod metho
   Scene scene = s.scene;
   scene.isoMethod = method;
   tbb::task_arena arena(threads);
-  render::TraversalCache cache;
+  render::RenderCache cache;
   render::RenderStats stats;
   for (auto _ : state) {
     auto frame = renderIn(arena, scene, *s.source, cache);
@@ -200,7 +200,7 @@ void isoChangeBench(benchmark::State& state, Subject& (*subject)(), int threads)
   }
   Scene scene = s.scene;
   tbb::task_arena arena(threads);
-  render::TraversalCache cache;
+  render::RenderCache cache;
   // One iteration changes the value to each of the cycle in turn, so every run sees them all.
   for (auto _ : state) {
     for (double iso : s.isoCycle) {
@@ -275,7 +275,7 @@ int writeViews(const std::string& dir) {
       status = 1;
       continue;
     }
-    render::TraversalCache cache;
+    render::RenderCache cache;
     auto frame = renderIn(arena, s->scene, *s->source, cache);
     if (!frame) {
       std::fprintf(stderr, "%s: %s\n", s->name.c_str(), frame.error().message.c_str());

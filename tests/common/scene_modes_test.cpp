@@ -38,7 +38,7 @@ TEST(SceneModesTest, DvrWithEveryKey) {
                                      "opacity": [[10, 0], [20, 0.5], [20, 0.7], [90, 1]]})"),
                       "");
   ASSERT_TRUE(s.ok()) << s.error().toString();
-  EXPECT_EQ(s->mode, "dvr");
+  EXPECT_EQ(s->mode, RenderMode::kDvr);
   EXPECT_TRUE(s->shading);
   EXPECT_EQ(s->dvr.step, 0.25);
   EXPECT_EQ(s->dvr.ertThreshold, 0.95);

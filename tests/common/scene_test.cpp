@@ -72,7 +72,7 @@ TEST(SceneTest, FullExampleWithEveryKey) {
   EXPECT_EQ(s.camera.fovy, 30.0);
   EXPECT_EQ(s.width, 640);
   EXPECT_EQ(s.height, 480);
-  EXPECT_EQ(s.mode, "iso");
+  EXPECT_EQ(s.mode, RenderMode::kIso);
   ASSERT_EQ(s.iso.size(), 2u);
   EXPECT_EQ(s.iso[0].value, 10.0);
   EXPECT_EQ(s.iso[1].value, 80.5);
@@ -110,7 +110,7 @@ TEST(SceneTest, Defaults) {
   EXPECT_EQ(s.camera.fovy, 45.0);
   EXPECT_EQ(s.width, 512);
   EXPECT_EQ(s.height, 512);
-  EXPECT_EQ(s.mode, "iso");
+  EXPECT_EQ(s.mode, RenderMode::kIso);
   EXPECT_EQ(s.isoMethod, IsoMethod::kMarmitt);
   EXPECT_TRUE(s.shading);
   EXPECT_EQ(s.background[0], 0.0f);
@@ -288,7 +288,7 @@ TEST(SceneErrorTest, RenderModes) {
   for (const char* mode : {"mip", "minip"}) {
     auto s = parseScene(withMode(mode), "");
     ASSERT_TRUE(s.ok()) << mode << ": " << s.error().message;
-    EXPECT_EQ(s->mode, mode);
+    EXPECT_STREQ(renderModeName(s->mode), mode);
     EXPECT_FALSE(s->shading) << "shading defaults to off outside iso";
   }
   expectError(withMode("volumetric"), {"render.mode", "volumetric", "accepted: iso, dvr, mip, minip, xray, slice"});

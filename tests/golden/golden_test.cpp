@@ -251,7 +251,7 @@ TEST_P(GoldenTest, MatchesBaseline) {
   ASSERT_EQ(expectedDepth->height, actual.height) << depthPath;
 
   // MIP/MinIP depth is the extremum's place, ill-conditioned at flat maxima (tolerances.h).
-  const bool extremum = scene->mode == "mip" || scene->mode == "minip";
+  const bool extremum = scene->mode == RenderMode::kMip || scene->mode == RenderMode::kMinIp;
   const Comparison c =
       compare(actual, *expected, *expectedDepth, extremum ? kMaxExtremumDepthRelativeError : kMaxDepthRelativeError);
   std::printf(

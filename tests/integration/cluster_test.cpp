@@ -83,7 +83,7 @@ Image reference(const Scene& scene) {
     ADD_FAILURE() << frame.error().toString();
     return {};
   }
-  test::expectNonTrivial(frame->image, "the single-process reference (" + scene.mode + ")");
+  test::expectNonTrivial(frame->image, std::string("the single-process reference (") + renderModeName(scene.mode) + ")");
   return frame->image;
 }
 

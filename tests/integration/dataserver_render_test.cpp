@@ -75,8 +75,9 @@ void compareModes(const std::string& store, const std::string& cache, const std:
     auto b = render::renderFrame(scene, **cached, {});
     ASSERT_TRUE(a.ok() && b.ok());
     ASSERT_TRUE((*cached)->error().ok()) << (*cached)->error().error().toString();
-    test::expectNonTrivial(a->image, name + " " + scene.mode + " in memory");
-    test::expectSameImage(b->image, a->image, name + " " + scene.mode);
+    const std::string what = name + " " + renderModeName(scene.mode);
+    test::expectNonTrivial(a->image, what + " in memory");
+    test::expectSameImage(b->image, a->image, what);
   }
   auto st = (*cached)->client().stats();
   ASSERT_TRUE(st.ok());

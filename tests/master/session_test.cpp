@@ -219,7 +219,7 @@ TEST(SessionScene, FirstPatchIsTheWholeScene) {
   EXPECT_EQ(sc.camera.lookAt, Vec3d(127.5, 127.5, 120));
   EXPECT_EQ(sc.camera.up, Vec3d(0, 0, 1));
   EXPECT_EQ(sc.camera.fovy, 30.0);
-  EXPECT_EQ(sc.mode, "iso");
+  EXPECT_EQ(sc.mode, RenderMode::kIso);
   ASSERT_EQ(sc.iso.size(), 1u);
   EXPECT_EQ(sc.iso[0].value, 40.0);
   EXPECT_EQ(sc.isoMethod, IsoMethod::kCardano);

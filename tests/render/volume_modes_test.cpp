@@ -116,7 +116,7 @@ TEST(VolumeModes, DvrSlabMatchesExpMinusSigmaL) {
 // Orthographic view down −z with one pixel per voxel column, rays through voxel centres.
 Scene columnScene(const VolumeInfo& info, const std::string& mode) {
   Scene s;
-  s.mode = mode;
+  s.mode = test::modeNamed(mode);
   const Vec3d sp = info.spacing();
   const double w = double(info.dims.x - 1) * sp.x, h = double(info.dims.y - 1) * sp.y;
   s.camera.type = CameraDesc::Type::kOrthographic;
@@ -352,7 +352,7 @@ TEST(VolumeModes, SliceAndIsoInDepthOrder) {
   EXPECT_NEAR(f[1], 0.45f, 2e-3);
   EXPECT_NEAR(front.depthAt(20, 20), 2.1, 1e-6);
   // The same slice alone (mode slice) and with dvr: it is there in every mode.
-  s.mode = "slice";
+  s.mode = RenderMode::kSlice;
   EXPECT_NEAR(render1(s, src, true).pixel(20, 20)[0], 0.45f, 2e-3);
 }
 
@@ -360,21 +360,21 @@ TEST(VolumeModes, ValueChannelCarriesTheRawResult) {
   Spheres sp;
   render::InMemoryBrickSource src(sp.vol);
   Scene s = sp.scene();
-  s.mode = "mip";
+  s.mode = RenderMode::kMip;
   s.mip.exact = true;
   const Image mip = render1(s, src, true);
   ASSERT_EQ(mip.value.size(), mip.pixelCount());
   // The centre column's largest distance is at the cube's faces z = ±1: 1 (within interpolation).
   EXPECT_NEAR(mip.value[size_t(20 * 41 + 20)], 1.0f, 1e-3);
-  s.mode = "minip";
+  s.mode = RenderMode::kMinIp;
   EXPECT_EQ(render1(s, src, true).value[size_t(20 * 41 + 20)], 0.0f);  // the centre voxel
-  s.mode = "xray";
+  s.mode = RenderMode::kXray;
   s.xray.muScale = 1.0;
   const Image x = render1(s, src, true);
   // ∫ |z| dz over [−1, 1] = 1 along the centre ray (the sampled interpolant: close).
   EXPECT_NEAR(x.value[size_t(20 * 41 + 20)], 1.0f, 5e-3);
   EXPECT_NEAR(x.pixel(20, 20)[0], std::exp(-x.value[size_t(20 * 41 + 20)]), 1e-6);
-  s.mode = "dvr";
+  s.mode = RenderMode::kDvr;
   EXPECT_TRUE(render1(s, src, true).value.empty()) << "dvr has no value channel";
 }
 
@@ -383,14 +383,15 @@ TEST(VolumeModes, ValueChannelCarriesTheRawResult) {
 namespace {
 
 // Between frames only what changed is derived again: a camera move reuses the transfer
-// function (and its max-opacity table) and the leaf flags; a new transfer function rebuilds
-// both; pure mip never builds the max-opacity table.
+// function (and its max-opacity table) and the value selector; a new transfer function
+// rebuilds both; pure mip never builds the max-opacity table, and its selector (finite leaves)
+// does not depend on the transfer function.
 TEST(VolumeModes, CachedAcrossFramesAndOnlyWhatTheModeNeeds) {
   auto vol = realOrProcedural("fuel/fuel_64x64x64_uint8.nhdr");
   render::InMemoryBrickSource src(vol);
-  render::VolumeCache cache;
+  render::RenderCache cache;
   render::FrameOptions o;
-  o.volumeCache = &cache;
+  o.cache = &cache;
   Scene s = perspectiveOf(vol->info(), "dvr", 32);
   s.transferFunction = rampTf(src);
   ASSERT_TRUE(render::renderFrame(s, src, o).ok());
@@ -400,20 +401,23 @@ TEST(VolumeModes, CachedAcrossFramesAndOnlyWhatTheModeNeeds) {
   s.camera.eye = s.camera.eye * 1.1;
   ASSERT_TRUE(render::renderFrame(s, src, o).ok());
   EXPECT_EQ(cache.transferFunctionsBuilt(), 1);
-  EXPECT_EQ(cache.leafFlagsBuilt(), 1);
+  EXPECT_EQ(cache.selectorsBuilt(), 1);
   EXPECT_EQ(cache.currentTransferFunction(), first);
   s.transferFunction.opacity.back().alpha = 0.5f;
   ASSERT_TRUE(render::renderFrame(s, src, o).ok());
   EXPECT_EQ(cache.transferFunctionsBuilt(), 2);
-  EXPECT_EQ(cache.leafFlagsBuilt(), 2);
+  EXPECT_EQ(cache.selectorsBuilt(), 2);
 
-  render::VolumeCache mipCache;
-  o.volumeCache = &mipCache;
-  s.mode = "mip";
+  render::RenderCache mipCache;
+  o.cache = &mipCache;
+  s.mode = RenderMode::kMip;
   ASSERT_TRUE(render::renderFrame(s, src, o).ok());
   ASSERT_TRUE(mipCache.currentTransferFunction());
   EXPECT_FALSE(mipCache.currentTransferFunction()->hasRangeMaxTable()) << "mip colours only";
-  EXPECT_EQ(mipCache.leafFlagsBuilt(), 0) << "mip has no static leaf flags";
+  EXPECT_EQ(mipCache.selectorsBuilt(), 1) << "mip's selector: the leaves with a finite value";
+  s.transferFunction.opacity.back().alpha = 0.25f;
+  ASSERT_TRUE(render::renderFrame(s, src, o).ok());
+  EXPECT_EQ(mipCache.selectorsBuilt(), 1) << "mip's selector does not depend on the transfer function";
 }
 
 }  // namespace
@@ -426,7 +430,7 @@ namespace {
 TEST(VolumeModes, SliceInDvrAndXrayInDepthOrder) {
   render::InMemoryBrickSource src(slabVolume());
   Scene s = test::orthographicView({31.5, 31.5, 100}, {31.5, 31.5, 0}, 10.0, 4);
-  s.mode = "dvr";
+  s.mode = RenderMode::kDvr;
   s.background[0] = s.background[1] = s.background[2] = s.background[3] = 0.0f;
   s.transferFunction.given = true;
   s.transferFunction.colors = {{0.0, {1.0f, 0.0f, 0.0f}}};  // red
@@ -452,7 +456,7 @@ TEST(VolumeModes, SliceInDvrAndXrayInDepthOrder) {
   EXPECT_NEAR(f.pixel(1, 1)[3], 1.0f, 1e-6);
   EXPECT_NEAR(f.depthAt(1, 1), 50.0f, 1e-4);  // the slice is the first layer
   // xray: the slice behind the slab, opacity 0.5, lit by the backlight and absorbed by the slab.
-  s.mode = "xray";
+  s.mode = RenderMode::kXray;
   s.xray.muScale = 0.05;
   s.slices.clear();
   const Image x0 = render1(s, src, true);

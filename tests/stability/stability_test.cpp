@@ -293,7 +293,7 @@ Scene isoScene(const CameraDesc& cam, int w, int h, double iso, IsoMethod m, boo
   s.camera = cam;
   s.width = w;
   s.height = h;
-  s.mode = "iso";
+  s.mode = brickray::RenderMode::kIso;
   s.iso = {{iso, {0.8f, 0.6f, 0.4f}}};
   s.isoMethod = m;
   s.shading = shading;

@@ -37,7 +37,7 @@ std::shared_ptr<const Volume> volumeOf(const Vec3l& dims, const Vec3d& spacing, 
 
 Scene sceneFor(const std::string& mode, const Vec3d& eye, const Vec3d& lookAt, int size = 24) {
   Scene s;
-  s.mode = mode;
+  s.mode = test::modeNamed(mode);
   s.camera.eye = eye;
   s.camera.lookAt = lookAt;
   s.camera.up = {0, 0, 1};
@@ -156,7 +156,7 @@ TEST(VolumeStability, ExtremeStepsAndThresholds) {
     Scene s = sceneFor("dvr", {40, -30, 35}, {9.5, 9.5, 9.5}, 12);
     s.dvr.step = s.mip.step = s.xray.step = step;
     for (const char* m : kModes) {
-      s.mode = m;
+      s.mode = test::modeNamed(m);
       checked(s, src, std::string(m) + " step " + std::to_string(step));
     }
   }

@@ -117,7 +117,7 @@ void expectNonTrivial(const Image& image, const std::string& what, double minSha
   EXPECT_GE(colours.size(), size_t(minColours)) << what << ": only " << colours.size() << " distinct colours";
 }
 
-Scene perspectiveView(const VolumeInfo& info, const std::string& mode, int size) {
+Scene perspectiveView(const VolumeInfo& info, RenderMode mode, int size) {
   Scene s;
   s.mode = mode;
   Vec3d c[8];
@@ -130,6 +130,19 @@ Scene perspectiveView(const VolumeInfo& info, const std::string& mode, int size)
   s.camera.fovy = 40;
   s.width = s.height = size;
   return s;
+}
+
+Scene perspectiveView(const VolumeInfo& info, const std::string& mode, int size) {
+  return perspectiveView(info, modeNamed(mode), size);
+}
+
+RenderMode modeNamed(const std::string& name) {
+  auto m = parseRenderMode(name);
+  if (!m) {
+    ADD_FAILURE() << m.error().message;
+    return RenderMode::kIso;
+  }
+  return *m;
 }
 
 Scene orthographicView(const Vec3d& eye, const Vec3d& lookAt, double height, int size) {

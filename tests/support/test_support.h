@@ -26,7 +26,10 @@ std::string sourceDir();
 
 // A scene of `mode` looking at the whole volume from a 3/4 view above it (perspective, fovy
 // 40, up +z), size x size pixels; the other keys at their defaults.
+Scene perspectiveView(const VolumeInfo& info, RenderMode mode, int size);
 Scene perspectiveView(const VolumeInfo& info, const std::string& mode, int size);
+// The render mode of a name ("dvr", ...); a test failure (and iso) for an unknown one.
+RenderMode modeNamed(const std::string& name);
 // An orthographic scene looking from eye to lookAt, up +y, image-plane height `height`,
 // size x size pixels; the other keys at their defaults.
 Scene orthographicView(const Vec3d& eye, const Vec3d& lookAt, double height, int size);

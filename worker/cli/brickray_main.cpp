@@ -88,8 +88,6 @@ std::string framePath(const std::string& path, int i) {
   return (p.parent_path() / (p.stem().string() + buf + p.extension().string())).string();
 }
 
-const char* yesNo(bool b) { return b ? "on" : "off"; }
-
 int runRender(const RenderArgs& a) {
   const auto tStart = Clock::now();
   auto scene = loadScene(a.scene);
@@ -117,11 +115,9 @@ int runRender(const RenderArgs& a) {
   };
   const double tLoad = secondsSince(tLoad0);
   const VolumeInfo& info = source.info();
-  render::TraversalCache cache;  // frames of one scene share the iso-derived traversal data
-  render::VolumeCache volumeCache;  // ... and the transfer function and leaf flags
+  render::RenderCache cache;  // frames of one scene share the value selector and the transfer function
   render::FrameOptions fopt;
   fopt.cache = &cache;
-  fopt.volumeCache = &volumeCache;
   fopt.tileSize = a.tile;
   fopt.useHierarchy = !a.noHierarchy;
 
@@ -190,23 +186,8 @@ int runRender(const RenderArgs& a) {
     std::printf("volume      %s: %lldx%lldx%lld %s, %lld time step(s), showing %lld\n", info.sourcePath.c_str(),
                 (long long)info.dims.x, (long long)info.dims.y, (long long)info.dims.z, voxelTypeName(info.sourceType),
                 (long long)info.timesteps, (long long)scene->timestep);
-    const std::string& m = scene->mode;
-    if (m == "iso")
-      std::printf("scene       iso %zu value(s), method %s, shading %s", scene->iso.size(), isoMethodName(scene->isoMethod),
-                  scene->shading ? "blinn-phong (gradients at hits)" : "off (no gradients)");
-    else if (m == "dvr")
-      std::printf("scene       dvr, step %g voxel(s), early termination at %g%s, shading %s, jitter %s",
-                  scene->dvr.step, scene->dvr.ertThreshold, scene->dvr.ertThreshold >= 1.0 ? " (off)" : "",
-                  scene->shading ? "gradient blinn-phong" : "off (no gradients)", yesNo(scene->dvr.jitter));
-    else if (m == "mip" || m == "minip")
-      std::printf("scene       %s, %s", m.c_str(),
-                  scene->mip.exact ? "exact extremum per cell segment"
-                                   : ("step " + std::to_string(scene->mip.step) + " voxel(s)").c_str());
-    else if (m == "xray")
-      std::printf("scene       xray, step %g voxel(s), mu = %g * (v - %g), clamped at 0", scene->xray.step,
-                  scene->xray.muScale, scene->xray.valueOffset);
-    else
-      std::printf("scene       slice");
+    const RenderMode m = scene->mode;
+    std::printf("scene       %s", frame->mode.c_str());
     std::printf(", %zu slice(s), %d thread(s), tile %d\n", scene->slices.size(), threads, a.tile);
     // The frame used a grid when it walked nodes; a store's sidecar grid is loaded, not built.
     if (source.gridsBuilt() > 0 || s.nodesVisited > 0) {
@@ -223,24 +204,24 @@ int runRender(const RenderArgs& a) {
     } else {
       std::printf("built       no min/max grid (%s)\n", a.noHierarchy ? "--no-hierarchy" : "no ray entered the volume");
     }
-    const auto tf = volumeCache.currentTransferFunction();
+    const auto tf = cache.currentTransferFunction();
     std::string tfLine = "no transfer function";
     if (tf)
       tfLine = std::string("transfer function (") + std::to_string(tf->colorPoints().size()) + " colour, " +
                std::to_string(tf->opacityPoints().size()) + " opacity points), " +
-               (tf->hasRangeMaxTable() ? "its max-opacity table and per-leaf opacity flags"
-                                       : "no max-opacity table (colours only)");
-    if (m == "xray" && !a.noHierarchy) tfLine += "; per-leaf absorption flags";
+               (tf->hasRangeMaxTable() ? "its max-opacity table" : "no max-opacity table (colours only)");
+    if (frame->selectorBytes > 0)
+      tfLine += "; a value selector of " + std::to_string(frame->selectorBytes) + " bytes (active nodes, leaf distances, cell bits)";
     std::printf("            no Embree device (the scene has no surfaces); %s\n", tfLine.c_str());
     if (s.samplesTaken > 0)
       std::printf("samples     %lld taken (%.1f per ray entering the volume)\n", (long long)s.samplesTaken,
                   s.raysEnteringVolume > 0 ? double(s.samplesTaken) / double(s.raysEnteringVolume) : 0.0);
     std::printf("rays        %lld cast, %lld culled by the active leaves' projection, %lld entered the volume",
                 (long long)s.raysCast, (long long)s.raysCulled, (long long)s.raysEnteringVolume);
-    if (m == "iso") std::printf(", %lld hit", (long long)s.raysHit);
+    if (m == RenderMode::kIso) std::printf(", %lld hit", (long long)s.raysHit);
     std::printf("\n");
     std::printf("nodes       %lld visited, %lld skipped\n", (long long)s.nodesVisited, (long long)s.nodesSkipped);
-    if (m == "iso" || s.cellsVisited > 0)
+    if (m == RenderMode::kIso || s.cellsVisited > 0)
       std::printf("cells       %lld visited, %lld skipped by corner range, %lld intersected\n", (long long)s.cellsVisited,
                 (long long)s.cellsSkipped, (long long)s.cellsIntersected);
     const double tGrid = source.gridBuildSeconds();

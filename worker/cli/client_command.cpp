@@ -196,7 +196,7 @@ int runClient(const ClientArgs& a) {
   if (auto v = (*session)->updateScene(dataset, text.str()); !v) return fail("scene '" + a.scene + "': " + v.error().message);
   if (auto st = (*session)->setQuality(encoding, a.jpegQuality); !st) return fail(st.error().message);
   std::printf("client: master %s, dataset %s, %dx%d %s, %s frames to %s\n", a.master.c_str(), dataset.c_str(),
-              scene->width, scene->height, scene->mode.c_str(), a.encoding.c_str(), a.outDir.c_str());
+              scene->width, scene->height, renderModeName(scene->mode), a.encoding.c_str(), a.outDir.c_str());
 
   const std::string summaryPath = (std::filesystem::path(a.outDir) / "summary.json").string();
   nlohmann::json summary = {{"master", a.master}, {"dataset", dataset}, {"frames", nlohmann::json::array()}};

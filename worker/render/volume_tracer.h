@@ -1,22 +1,20 @@
-// The volume render modes: direct volume rendering (DVR), maximum and minimum intensity
-// projection (MIP, MinIP) and X-ray absorption, plus point sampling for slices.
+// The sampled volume modes — direct volume rendering (DVR), maximum and minimum intensity
+// projection (MIP, MinIP) and X-ray absorption — on top of the segment iterator, plus point
+// sampling for slices.
 //
 // Every mode samples the trilinear interpolant at fixed positions along the ray,
 // t_k = t_entry + (k + u)·Δt (u = 0.5, or a per-pixel jitter), so a sample's position depends
-// on the ray alone: splitting the ray into segments (at slices), skipping empty space and
-// terminating early change which samples are taken, never where they are. Skipping uses the
-// min/max grid: a sample whose leaf (or an ancestor node) cannot contribute — zero opacity
-// for DVR, zero absorption for X-ray, a range not above the running maximum for MIP — is not
-// taken, and the walk leaps to the node's exit. Skipped samples contribute exactly nothing,
-// so images with skipping on and off are bit-identical.
+// on the ray alone. A sample belongs to the leaf whose segment holds its parameter and is
+// interpolated in the cell of that leaf holding its position (floor, clamped to the leaf), so
+// the same samples have the same values whether leaves are skipped or not. Skipping (the value
+// selector: zero opacity for DVR, zero absorption for X-ray; MIP/MinIP visit the leaves from
+// the most promising range down and pass every leaf and cell that cannot beat the extremum so
+// far) changes which samples are taken, never their values: skipped samples contribute exactly
+// nothing, so images with skipping on and off are bit-identical (tested).
 #pragma once
 
-#include <atomic>
-#include <functional>
 #include <limits>
 #include <memory>
-#include <mutex>
-#include <string>
 #include <optional>
 #include <vector>
 
@@ -25,62 +23,14 @@
 #include "common/scene.h"
 #include "common/transfer_function.h"
 #include "worker/render/brick_source.h"
-#include "worker/render/iso_intersect.h"
+#include "worker/render/index_ray.h"
 #include "worker/render/render_stats.h"
+#include "worker/render/segment_iterator.h"
+#include "worker/render/value_selector.h"
 
 namespace brickray::render {
 
 enum class VolumeMode { kDvr, kMip, kMinIp, kXray };
-
-// What dvr and xray derive per (time step, transfer function or μ mapping): per grid level a
-// flag "this node may contribute", and per leaf the chessboard distance (in leaves, capped at
-// 255) to the nearest contributing one.
-struct LeafFlags {
-  std::vector<std::vector<uint8_t>> active;
-  std::vector<uint8_t> distance;
-  // Per contributing leaf of 8³ cells (all but the last along an axis): a bit per cell "its
-  // corner range may contribute" and the box of those cells, derived the first time a ray
-  // enters the leaf (threads racing on a leaf compute the same words; the ready flag
-  // publishes them). A ray is clipped to the box, and a cell without its bit is passed
-  // without loading its corners.
-  std::vector<int32_t> slot;  // per leaf: index into the arrays below, −1 when not kept
-  std::unique_ptr<std::atomic<uint8_t>[]> ready;
-  std::unique_ptr<std::atomic<uint64_t>[]> bits;  // 8 words per slot
-  std::unique_ptr<std::atomic<uint32_t>[]> box;   // lo.xyz | hi.xyz << 12 (offsets in the leaf), 0: empty
-};
-
-// Keeps what the volume modes derive from a scene between frames, so a camera move rebuilds
-// nothing: the resolved transfer function (its max-opacity table included) while the
-// transfer function and the value range stay the same, and the LeafFlags of the last (source,
-// time step, mode, transfer function or μ mapping). Thread-safe. Keep one per BrickSource
-// (sources are recognised by address and dimensions).
-class VolumeCache {
- public:
-  Result<std::shared_ptr<const TransferFunction>> transferFunction(const TransferFunctionDesc& desc, double lo,
-                                                                   double hi);
-  // `owner` (the transfer function whose address is part of the key) is kept alive with the
-  // entry, so no later transfer function can reuse that address while the entry exists.
-  std::shared_ptr<const LeafFlags> leafFlags(const BrickSource* source, int64_t timestep, const std::string& key,
-                                             std::shared_ptr<const void> owner,
-                                             const std::function<LeafFlags()>& build);
-  int transferFunctionsBuilt() const;
-  int leafFlagsBuilt() const;
-  // The transfer function last handed out (null before the first).
-  std::shared_ptr<const TransferFunction> currentTransferFunction() const;
-
- private:
-  mutable std::mutex mutex_;
-  TransferFunctionDesc desc_;
-  double lo_ = 0, hi_ = 0;
-  std::shared_ptr<const TransferFunction> tf_;
-  const BrickSource* source_ = nullptr;
-  Vec3l dims_{0, 0, 0};
-  int64_t timestep_ = -1;
-  std::string key_;
-  std::shared_ptr<const void> owner_;
-  std::shared_ptr<const LeafFlags> flags_;
-  int tfBuilt_ = 0, flagsBuilt_ = 0;
-};
 
 struct VolumeTracerOptions {
   VolumeMode mode = VolumeMode::kDvr;
@@ -92,7 +42,7 @@ struct VolumeTracerOptions {
   double muScale = 0.0;        // xray: μ(v) = max(0, muScale·(v − valueOffset)) per world unit
   double valueOffset = 0.0;
   bool skipping = true;        // false: take every sample (the reference for the skipping tests)
-  VolumeCache* cache = nullptr;  // optional: reuse the leaf flags across frames
+  RenderCache* cache = nullptr;  // optional: reuse the value selector across frames
 };
 
 // Front-to-back accumulation of one ray, premultiplied: colour C and transmittance T. A
@@ -113,7 +63,7 @@ struct RayAccumulator {
   }
 };
 
-// Trilinear point sampling of one time step (for slices, and inside the tracer).
+// Trilinear point sampling of one time step (for slices).
 class VolumeSampler {
  public:
   VolumeSampler(BrickSource& source, int64_t timestep);
@@ -131,20 +81,17 @@ class VolumeSampler {
   BrickType type_;
 };
 
+struct TransferLookup;
+
 class VolumeTracer {
  public:
   static Result<VolumeTracer> create(BrickSource& source, int64_t timestep, const VolumeTracerOptions& options,
                                      std::shared_ptr<const TransferFunction> tf);
 
   // One ray, set up once and integrated segment by segment.
-  struct RayContext {
-    bool inside = false;  // the ray meets the volume box
-    double tEntry = 0.0, tExit = 0.0;  // world t of the box
-    Vec3d o, d, invd;     // index space, o at the entry (parameter s = t − tEntry)
-    bool moves[3];
-    int step[3];
-    double u = 0.5;       // sample offset in steps
-    Vec3d worldDir;
+  struct RayContext : IndexRay {
+    double u = 0.5;  // sample offset in steps
+    Vec3d worldDir{0, 0, 1};
   };
   RayContext prepare(const Ray& ray, double jitter) const;
 
@@ -153,54 +100,52 @@ class VolumeTracer {
   void integrate(const RayContext& rc, double ta, double tb, RayAccumulator& acc, RenderStats& stats) const;
 
   VolumeMode mode() const { return options_.mode; }
+  const VolumeTracerOptions& options() const { return options_; }
   // dvr/xray with skipping: per pixel, a lower bound of the ray parameter of any contributing
-  // sample (leafStartBounds over the contributing leaves); empty otherwise.
+  // sample (start_bounds.h over the active leaves); empty otherwise.
   std::vector<float> startBounds(const Camera& camera) const;
+  // The value selector (null without skipping).
+  const ValueSelector* selector() const { return selector_.get(); }
 
  private:
   VolumeTracer() = default;
-  struct Walk;
-  template <class T>
-  void walkLeaves(const RayContext& rc, double sa, double sb, RayAccumulator& acc, RenderStats& stats) const;
-  // bits (optional): the leaf's cell bits, the leaf's first cell at leafLo; lo..hi may then
-  // be the box of its set cells.
-  template <class T>
-  void leafSamples(const RayContext& rc, const Vec3l& lo, const Vec3l& hi, double s0, double s1, RayAccumulator& acc,
-                   RenderStats& stats, const std::atomic<uint64_t>* bits = nullptr, const Vec3l& leafLo = {0, 0, 0}) const;
-  // True when no sample of a cell with these corners can contribute (given the running
-  // extremum for mip/minip).
-  bool cellCannotContribute(const CellCorners& cc, const RayAccumulator& acc) const;
-  // The slot of leaf li (first cell leafLo) with its cell bits and box computed.
-  template <class T>
-  int32_t readySlot(int64_t li, const Vec3l& leafLo) const;
-  template <class T>
-  void exactCells(const RayContext& rc, const Vec3l& lo, const Vec3l& hi, double s0, double s1, RayAccumulator& acc,
-                  RenderStats& stats) const;
+  template <class T, VolumeMode M>
+  void walkInOrder(const RayContext& rc, double sa, double sb, RayAccumulator& acc, RenderStats& stats) const;
+  template <class T, VolumeMode M>
+  void walkOrdered(const RayContext& rc, double sa, double sb, RayAccumulator& acc, RenderStats& stats) const;
+  // The samples with s0 ≤ s_k < s1 of one leaf segment (cells seg.cellLo..seg.cellHi−1).
+  template <class T, VolumeMode M>
+  void leafSamples(const RayContext& rc, const LeafSegment& seg, double s0, double s1, RayAccumulator& acc,
+                   RenderStats& stats) const;
+  template <class T, VolumeMode M>
+  void exactCells(const RayContext& rc, const LeafSegment& seg, RayAccumulator& acc, RenderStats& stats) const;
+
+  // Whether a cell can contribute, from its corners: its value range against the zero-opacity
+  // stretches (dvr), μ ≤ 0 (xray), the running extremum (mip/minip). Self-contained, so the
+  // cached value selector can keep a copy for its cell bits.
+  struct CellTest {
+    VolumeMode mode = VolumeMode::kDvr;
+    std::shared_ptr<const TransferFunction> tf;
+    float zeroBelow = -std::numeric_limits<float>::infinity();  // opacity 0 at and below
+    float zeroAbove = std::numeric_limits<float>::infinity();   // ... and at and above
+    bool tfHasGaps = false;  // a zero-opacity point between non-zero ones
+    double muScale = 0.0, valueOffset = 0.0;
+    // True when no sample of a cell with these corners can contribute.
+    bool cannotContribute(const CellCorners& cc, const RayAccumulator& acc) const;
+  };
 
   BrickSource* source_ = nullptr;
-  const MinMaxGrid* grid_ = nullptr;
   int64_t timestep_ = 0;
   VolumeTracerOptions options_;
   std::shared_ptr<const TransferFunction> tf_;
-  std::shared_ptr<const LeafFlags> flags_;  // dvr/xray with skipping
-  const uint8_t* leafActive_ = nullptr;     // flags_->active[0]
-  const uint8_t* leafDistance_ = nullptr;
-  Vec3l leafDims_{1, 1, 1};
-  struct Lookup;
-  std::shared_ptr<const Lookup> lookup_;  // dvr: fast exact evaluation of the transfer function
-  Vec3d origin_;
-  Mat3d worldToIndex_;
-  Mat3d normalMatrix_;
-  Vec3l cellDims_{0, 0, 0};
-  int brickShift_ = 5;
+  std::shared_ptr<const ValueSelector> selector_;  // with skipping
+  const MinMaxGrid* grid_ = nullptr;               // with skipping
+  std::shared_ptr<const TransferLookup> lookup_;   // dvr: fast exact evaluation of the transfer function
+  VolumeSpace space_;
   BrickType type_ = BrickType::kFloat32;
-  double dt_ = 0.5;         // world step
+  double dt_ = 0.5;          // world step
   float opacityExp_ = 1.0f;  // opacity correction: 1 − (1 − α)^(step in voxels)
-  // dvr: the opacity is 0 at and below zeroBelow_ and at and above zeroAbove_
-  float zeroBelow_ = -std::numeric_limits<float>::infinity();
-  float zeroAbove_ = std::numeric_limits<float>::infinity();
-  bool tfHasGaps_ = false;  // a zero-opacity point between non-zero ones
-  bool perSampleCells_ = false;  // step ≥ 1 voxel: cells found per sample, not by the cell DDA
+  CellTest cellTest_;
   bool checkFinite_ = false;
 };
 

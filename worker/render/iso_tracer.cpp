@@ -1,0 +1,267 @@
+#include "worker/render/iso_tracer.h"
+
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <limits>
+#include <string>
+
+#include "worker/render/cell_access.h"
+#include "worker/render/dda.h"
+#include "worker/render/iso_intersect.h"
+#include "worker/render/start_bounds.h"
+
+namespace brickray::render {
+
+namespace {
+
+// The corner range [mn, mx] of a cell; true when it contains one of the iso-values (and, with
+// checkFinite, no corner is NaN or ±Inf: such a cell is never intersected).
+bool cornersMayHit(const CellCorners& cc, const float* iso, int n, bool checkFinite, float& mn, float& mx) {
+  mn = cc.v[0];
+  mx = cc.v[0];
+  for (int i = 1; i < 8; ++i) {
+    mn = std::min(mn, cc.v[i]);
+    mx = std::max(mx, cc.v[i]);
+  }
+  bool any = false;
+  for (int i = 0; i < n; ++i) any |= (mn <= iso[i] && iso[i] <= mx);
+  if (any && checkFinite)
+    for (int i = 0; i < 8; ++i) any &= std::isfinite(cc.v[i]);
+  return any;
+}
+
+}  // namespace
+
+// Per-ray state, on the stack of the calling thread.
+struct IsoTracer::Ray3 {
+  IndexRay r;
+  BrickCursor cursor;
+  const ValueSelector* sel = nullptr;  // null: the brute-force walk
+  bool checkFinite = true;
+  RenderStats* stats = nullptr;
+  // result
+  double sHit = 0.0;
+  int surface = -1;
+  CellCorners corners;
+  Vec3f local;
+
+  Ray3(BrickSource& source, int64_t t) : cursor(source, t) {}
+};
+
+Result<IsoTracer> IsoTracer::create(BrickSource& source, int64_t timestep, const std::vector<double>& isoValues,
+                                    const TracerOptions& options) {
+  auto space = VolumeSpace::of(source, timestep);
+  if (!space) return space.error();
+  if (isoValues.empty()) return invalidArgument("render.iso.values must not be empty");
+  if (int(isoValues.size()) > kMaxSurfaces)
+    return invalidArgument("render.iso.values holds " + std::to_string(isoValues.size()) +
+                           " values; at most " + std::to_string(kMaxSurfaces) + " are supported");
+  IsoTracer tr;
+  tr.lazy_ = std::make_shared<Lazy>();
+  tr.source_ = &source;
+  tr.brickType_ = source.brickType();
+  tr.timestep_ = timestep;
+  tr.isoCount_ = int(isoValues.size());
+  for (int i = 0; i < tr.isoCount_; ++i) {
+    if (!std::isfinite(isoValues[size_t(i)]))
+      return invalidArgument("render.iso.values[" + std::to_string(i) + "] is not finite");
+    tr.iso_[i] = float(isoValues[size_t(i)]);
+  }
+  tr.options_ = options;
+  tr.space_ = *space;
+  return tr;
+}
+
+const ValueSelector* IsoTracer::selector() const {
+  if (!options_.useHierarchy) return nullptr;
+  std::call_once(lazy_->once, [&] {
+    // The key: the iso-values, exactly (their float bits decide every test).
+    std::string key = "iso";
+    char buf[32];
+    for (int i = 0; i < isoCount_; ++i) {
+      std::snprintf(buf, sizeof buf, " %a", double(iso_[i]));
+      key += buf;
+    }
+    // The predicates own their data: a cached selector outlives this tracer.
+    const std::vector<float> iso(iso_, iso_ + isoCount_);
+    auto build = [&] {
+      const bool checkFinite = source_->grid(timestep_).hasNonFinite();
+      return ValueSelector::build(
+          *source_, timestep_,
+          [iso](const MinMaxGrid& g, int level, const Vec3l& n) {
+            return g.mayContainAny(level, n, iso.data(), int(iso.size()));
+          },
+          [iso, checkFinite](const CellCorners& cc) {
+            float mn, mx;
+            return cornersMayHit(cc, iso.data(), int(iso.size()), checkFinite, mn, mx);
+          });
+    };
+    lazy_->selector = options_.cache ? options_.cache->selector(source_, timestep_, key, nullptr, build)
+                                     : std::shared_ptr<const ValueSelector>(build());
+  });
+  return lazy_->selector.get();
+}
+
+bool IsoTracer::volumeInView(const Camera& camera) const { return render::volumeInView(camera, source_->info()); }
+
+std::vector<float> IsoTracer::startBounds(const Camera& camera) const {
+  const ValueSelector* sel = selector();
+  if (!sel || sel->grid().levelCount() == 0)
+    return std::vector<float>(size_t(camera.width()) * size_t(camera.height()), std::numeric_limits<float>::infinity());
+  return leafStartBounds(camera, source_->info(), sel->grid(), sel->leafFlags());
+}
+
+IsoHit IsoTracer::trace(const Ray& ray, RenderStats& stats, double tMin) const {
+  IsoHit out;
+  ++stats.raysCast;
+  if (space_.empty()) return out;
+  if (tMin == kInf) {
+    ++stats.raysCulled;
+    return out;
+  }
+  Ray3 rs(*source_, timestep_);
+  rs.r = space_.ray(ray, BoxPolicy::kExact);
+  if (!rs.r.inside) return out;
+  ++stats.raysEnteringVolume;
+  rs.stats = &stats;
+  rs.sel = selector();
+  rs.checkFinite = !rs.sel || rs.sel->grid().hasNonFinite();
+  // The origin stays at the box entry whatever tMin is, so every cell segment is the one the
+  // walk from the entry computes.
+  const double s0 = std::max(0.0, tMin - rs.r.tEntry);
+  if (!(s0 < rs.r.sEnd())) return out;
+
+  const bool hit = withBrickType(brickType_, [&](auto tag) {
+    using T = typename decltype(tag)::type;
+    return walkSegments<T>(rs, s0);
+  });
+  if (!hit) return out;
+
+  ++stats.raysHit;
+  out.hit = true;
+  out.t = rs.r.tEntry + rs.sHit;
+  out.surface = rs.surface;
+  if (options_.computeNormals) {
+    const Vec3f p{std::clamp(rs.local.x, 0.0f, 1.0f), std::clamp(rs.local.y, 0.0f, 1.0f),
+                  std::clamp(rs.local.z, 0.0f, 1.0f)};
+    out.normal = cellNormal(rs.corners, p, space_.normalMatrix, ray.dir);
+  }
+  return out;
+}
+
+template <class T>
+bool IsoTracer::walkSegments(Ray3& rs, double s0) const {
+  const double s1 = rs.r.sEnd();
+  if (!rs.sel) return walkCells<T>(rs, {0, 0, 0}, space_.cellDims, s0, s1);
+  SegmentIterator it;
+  it.start(rs.r, space_.leaves, rs.sel, s0, s1);
+  LeafSegment seg;
+  while (it.next(seg, *rs.stats))
+    if (walkLeaf<T>(rs, seg)) return true;
+  return false;
+}
+
+// An active leaf: the cells the ray crosses in the segment. A leaf that is one 8³ block (all
+// but the last along an axis) first clips the segment to the box of the block's set cells,
+// with the walk's crossing expressions, so the cells walked keep their exact segments.
+template <class T>
+bool IsoTracer::walkLeaf(Ray3& rs, const LeafSegment& seg) const {
+  const Vec3l& cLo = seg.cellLo;
+  const Vec3l& cHi = seg.cellHi;
+  if (!space_.leaves.regular(seg.leaf)) return walkCells<T>(rs, cLo, cHi, seg.s0, seg.s1);
+  const int32_t slot = rs.sel->blockSlot(seg.leaf);  // a regular leaf is block `leaf`
+  const ValueSelector::BlockCells bc = rs.sel->blockCells<T>(seg.leaf, slot);
+  if (bc.box == 0) return false;
+  Vec3l lo, hi;
+  double sa = seg.s0, sb = seg.s1;
+  if (!clipToCellBox(rs.r, bc.box, cLo, cHi, lo, hi, sa, sb)) return false;
+  return walkCells<T>(rs, lo, hi, sa, sb);
+}
+
+// The cells of [lo, hi) along the ray in [s0, s1). Inside the hierarchy the block bits reject a
+// cell before any voxel is loaded.
+template <class T>
+bool IsoTracer::walkCells(Ray3& rs, const Vec3l& lo, const Vec3l& hi, double s0, double s1) const {
+  Dda<IndexRay, CellBounds> w(rs.r, CellBounds{}, 1, lo, hi, s0);
+  const ValueSelector* sel = rs.sel;
+  int64_t blockKey = -1;
+  const std::atomic<uint64_t>* bits = nullptr;
+  for (;;) {
+    const double sc = w.segmentEnd(s1);
+    if (sc > w.s) {
+      bool candidate = true;
+      const Vec3l& c = w.idx;
+      if (sel) {
+        const Vec3l b{c.x >> 3, c.y >> 3, c.z >> 3};
+        const int64_t key = b.x + sel->blockDims().x * (b.y + sel->blockDims().y * b.z);
+        if (key != blockKey) {
+          blockKey = key;
+          bits = sel->blockCells<T>(b, sel->blockSlot(b)).bits;
+        }
+        ++rs.stats->cellsVisited;
+        candidate = ValueSelector::bitSet(bits, {c.x & 7, c.y & 7, c.z & 7});
+        if (!candidate) ++rs.stats->cellsSkipped;
+      }
+      if (candidate && visitCell<T>(rs, c, w.s, sc, sel != nullptr)) return true;
+    }
+    if (!w.advance(s1)) return false;
+  }
+}
+
+template <class T>
+bool IsoTracer::visitCell(Ray3& rs, const Vec3l& c, double s0, double s1, bool bitSet) const {
+  if (!bitSet) ++rs.stats->cellsVisited;  // else walkCells counted it with its bit test
+  const CellCorners cc = rs.cursor.template corners<T>(c);
+
+  // Corner range; a cell with a non-finite corner is never intersected (defined behaviour).
+  // With a single iso-value a set block bit already is this test's answer.
+  float mn = -std::numeric_limits<float>::infinity(), mx = std::numeric_limits<float>::infinity();
+  if (!(bitSet && isoCount_ == 1) && !cornersMayHit(cc, iso_, isoCount_, rs.checkFinite, mn, mx)) {
+    ++rs.stats->cellsSkipped;
+    return false;
+  }
+  ++rs.stats->cellsIntersected;
+
+  const Vec3d e = rs.r.o + rs.r.d * s0 - Vec3d(c);
+  const double len = s1 - s0;
+  double best = kInf;
+  int bestSurface = -1;
+  if (options_.method == IsoMethod::kCardano) {
+    double base4[4];
+    cellCubic<double>(cc, e, rs.r.d, base4);
+    for (int i = 0; i < isoCount_; ++i) {
+      if (!(mn <= iso_[i] && iso_[i] <= mx)) continue;
+      const double coef[4] = {base4[0], base4[1], base4[2], base4[3] - double(iso_[i])};
+      double s;
+      if (intersectCardano(coef, len, s) && s < best) {
+        best = s;
+        bestSurface = i;
+      }
+    }
+  } else {
+    float base4[4];
+    cellCubic<float>(cc, Vec3f(e), Vec3f(rs.r.d), base4);
+    const float lenf = float(len);
+    const float tol = float(1e-5 * space_.minSpacing);
+    for (int i = 0; i < isoCount_; ++i) {
+      if (!(mn <= iso_[i] && iso_[i] <= mx)) continue;
+      const float coef[4] = {base4[0], base4[1], base4[2], base4[3] - iso_[i]};
+      float s;
+      const bool found = options_.method == IsoMethod::kMarmitt ? intersectMarmitt(coef, lenf, tol, s)
+                                                                : intersectNeubauer(coef, lenf, s);
+      if (found && double(s) < best) {
+        best = double(s);
+        bestSurface = i;
+      }
+    }
+  }
+  if (bestSurface < 0) return false;
+  rs.sHit = s0 + best;
+  rs.surface = bestSurface;
+  rs.corners = cc;
+  rs.local = Vec3f(e + rs.r.d * best);
+  return true;
+}
+
+}  // namespace brickray::render

@@ -1,0 +1,71 @@
+// render.mode "dvr": direct volume rendering through the transfer function, front to back,
+// with early ray termination, optional gradient shading and per-pixel jitter, slices in depth
+// order.
+#include <cstdio>
+
+#include "worker/render/volume_mode.h"
+
+namespace brickray::render {
+namespace {
+
+// Deterministic per-pixel jitter in (0, 1): a 32-bit integer hash of the pixel (Wang/Jenkins
+// style mixing), independent of tiles and threads.
+double pixelJitter(int x, int y) {
+  uint32_t h = uint32_t(x) * 0x9E3779B1u ^ (uint32_t(y) + 0x7F4A7C15u) * 0x85EBCA77u;
+  h ^= h >> 16;
+  h *= 0x7FEB352Du;
+  h ^= h >> 15;
+  h *= 0x846CA68Bu;
+  h ^= h >> 16;
+  return (double(h >> 8) + 0.5) / double(1u << 24);
+}
+
+class DvrMode final : public VolumeModeBase {
+ public:
+  static Result<std::unique_ptr<ModeRenderer>> make(FrameSetup& setup, const PixelWriter& writer) {
+    const Scene& scene = setup.scene;
+    auto tf = setup.transferFunction();
+    if (!tf) return tf.error();
+    auto m = std::unique_ptr<DvrMode>(new DvrMode);
+    VolumeTracerOptions o;
+    o.mode = VolumeMode::kDvr;
+    o.step = scene.dvr.step;
+    o.ertThreshold = scene.dvr.ertThreshold;
+    o.earlyTermination = setup.options.earlyTermination;
+    o.shading = scene.shading;
+    m->jitter_ = scene.dvr.jitter;
+    return finish(std::move(m), setup, writer, o, *tf);
+  }
+
+  void renderPixel(const PixelRay& px, Image& img, RenderStats& st) const override {
+    const RayStart start = begin(px, jitter_ ? pixelJitter(px.x, px.y) : 0.5, st);
+    const VolumeTracer::RayContext& rc = start.rc;
+    const double tMin = start.tMin;
+    RayAccumulator acc;
+    double depth = kInf;
+    betweenSlices(px, acc, depth, true, [&](double ta, double tb) {
+      tracer_->integrate(rc, std::max(ta, tMin), tb, acc, st);
+      if (depth == kInf) depth = acc.depth;
+    });
+    writer_.write(img, px.x, px.y, acc.color, acc.transmittance, depth, false);
+  }
+
+  std::string describe() const override {
+    const VolumeTracerOptions& o = tracer_->options();
+    char buf[200];
+    std::snprintf(buf, sizeof buf, "dvr, step %g voxel(s), early termination at %g%s, shading %s, jitter %s", o.step,
+                  o.ertThreshold, o.ertThreshold >= 1.0 ? " (off)" : "",
+                  o.shading ? "gradient blinn-phong" : "off (no gradients)", jitter_ ? "on" : "off");
+    return buf;
+  }
+
+ private:
+  DvrMode() = default;
+  bool jitter_ = false;
+};
+
+}  // namespace
+
+void registerMode_dvr(ModeRegistry& r) { r.add(RenderMode::kDvr, &DvrMode::make); }
+
+}  // namespace brickray::render

@@ -1,0 +1,203 @@
+// The segment iterator (as Open VKL's interval iterator and pbrt-v4's RayMajorantIterator): a
+// ray's segments through the leaves of one time step's min/max grid, front to back, with their
+// conservative value range. With a value selector it yields only the leaves the selector marks
+// active, leaping over the inactive ones; without one it yields every leaf (the walk the
+// skipping tests compare against). The caller integrates each segment: iso-surfaces walk its
+// cells (iso_tracer.h), the volume modes take their samples in it (volume_tracer.h).
+//
+// Every segment is the exact [s_in, s_out) of the plain leaf walk (dda.h: crossings are
+// computed, never accumulated), so integrators see the same segments with and without a
+// selector, and whichever leaf the walk started in.
+//
+// Storage: an iterator is a small value (no heap, static_assert below), kept by the caller on
+// its stack; SegmentPacket holds W of them with a lane mask for packets of rays.
+#pragma once
+
+#include <algorithm>
+#include <cstdint>
+#include <string>
+
+#include "common/camera.h"
+#include "common/error.h"
+#include "worker/render/brick_source.h"
+
+#include "common/minmax_grid.h"
+#include "worker/render/dda.h"
+#include "worker/render/index_ray.h"
+#include "worker/render/render_stats.h"
+#include "worker/render/value_selector.h"
+
+namespace brickray::render {
+
+// The leaves of a volume of cellDims cells: floor(cells / 8) per axis (at least one), the last
+// taking the remainder, exactly as MinMaxGrid's level 0 (whether or not a grid was built).
+struct LeafGeometry {
+  Vec3l cellDims{0, 0, 0};
+  Vec3l leafDims{1, 1, 1};
+
+  LeafGeometry() = default;
+  explicit LeafGeometry(const Vec3l& cells) : cellDims(cells) {
+    for (int a = 0; a < 3; ++a) leafDims[a] = std::max<int64_t>(1, cells[a] / MinMaxGrid::kLeafCells);
+  }
+  // First cell of leaf i along axis a (i == leafDims[a]: the far end).
+  int64_t operator()(int a, int64_t i) const { return i >= leafDims[a] ? cellDims[a] : i * MinMaxGrid::kLeafCells; }
+  int64_t index(const Vec3l& l) const { return l.x + leafDims.x * (l.y + leafDims.y * l.z); }
+  Vec3l firstCell(const Vec3l& l) const { return {(*this)(0, l.x), (*this)(1, l.y), (*this)(2, l.z)}; }
+  Vec3l endCell(const Vec3l& l) const { return {(*this)(0, l.x + 1), (*this)(1, l.y + 1), (*this)(2, l.z + 1)}; }
+  // A leaf of exactly 8³ cells (all but the last along an axis, unless the cells divide evenly).
+  bool regular(const Vec3l& l) const {
+    for (int a = 0; a < 3; ++a)
+      if ((*this)(a, l[a] + 1) - (*this)(a, l[a]) != MinMaxGrid::kLeafCells) return false;
+    return true;
+  }
+};
+
+// LeafGeometry as a Dda partition (held by pointer: iterators stay small).
+struct LeafBounds {
+  const LeafGeometry* g = nullptr;
+  int64_t operator()(int a, int64_t i) const { return (*g)(a, i); }
+};
+
+// The index space of a source's time steps (DESIGN.md conventions): where its voxels sit in the
+// world, its cells and leaves. What every tracer of the render core starts from.
+struct VolumeSpace {
+  Vec3d origin{0, 0, 0};
+  Mat3d worldToIndex;
+  Mat3d normalMatrix;  // (index→world)^-T: maps index-space gradients to world space
+  Vec3l cellDims{0, 0, 0};
+  LeafGeometry leaves;
+  double minSpacing = 1.0;  // smallest voxel spacing (world units)
+
+  // The space of `source`, checking what every tracer needs: the time step exists, bricks are
+  // a power of two of at least a leaf, the axes are not degenerate.
+  static Result<VolumeSpace> of(BrickSource& source, int64_t timestep);
+  bool empty() const { return cellDims.x == 0 || cellDims.y == 0 || cellDims.z == 0; }
+  IndexRay ray(const Ray& r, BoxPolicy policy) const {
+    return makeIndexRay(r, origin, worldToIndex, cellDims, policy);
+  }
+};
+
+inline Result<VolumeSpace> VolumeSpace::of(BrickSource& source, int64_t timestep) {
+  const VolumeInfo& info = source.info();
+  if (timestep < 0 || timestep >= info.timesteps)
+    return invalidArgument("volume.timestep " + std::to_string(timestep) + " is out of range: the volume has " +
+                           std::to_string(info.timesteps) + " time step(s)");
+  const int64_t b = source.brickCells();
+  if (b < MinMaxGrid::kLeafCells || (b & (b - 1)) != 0)
+    return internalError("brick size must be a power of two of at least 8 cells");
+  if (info.axes.determinant() == 0.0) return invalidArgument("volume axes are degenerate");
+  VolumeSpace v;
+  v.origin = info.origin;
+  v.worldToIndex = info.axes.inverse();
+  v.normalMatrix = v.worldToIndex.transposed();
+  v.cellDims = {std::max<int64_t>(info.dims.x - 1, 0), std::max<int64_t>(info.dims.y - 1, 0),
+                std::max<int64_t>(info.dims.z - 1, 0)};
+  v.leaves = LeafGeometry(v.cellDims);
+  const Vec3d sp = info.spacing();
+  v.minSpacing = std::min({sp.x, sp.y, sp.z});
+  return v;
+}
+
+struct LeafSegment {
+  double s0 = 0.0, s1 = 0.0;  // [s0, s1) along the IndexRay (s = t − tEntry)
+  Vec3l leaf{0, 0, 0};
+  int64_t leafIndex = 0;      // row-major over the leaves
+  Vec3l cellLo{0, 0, 0}, cellHi{0, 0, 0};  // the leaf's cells
+};
+
+class SegmentIterator {
+ public:
+  SegmentIterator() = default;
+  // The segments of r within [s0, s1) (s0 ≥ 0, s1 ≤ r.sEnd()). sel == nullptr: every leaf.
+  void start(const IndexRay& r, const LeafGeometry& geo, const ValueSelector* sel, double s0, double s1) {
+    geo_ = &geo;
+    flags_ = sel ? sel->leafFlags().data() : nullptr;
+    distance_ = sel ? sel->leafDistance() : nullptr;
+    s1_ = s1;
+    done_ = !r.inside || !(s0 < s1) || (sel && sel->activeLeaves() == 0);
+    if (!done_) dda_.init(r, LeafBounds{&geo}, MinMaxGrid::kLeafCells, Vec3l{0, 0, 0}, geo.leafDims, s0);
+  }
+
+  // The next segment front to back; false when there is none left.
+  bool next(LeafSegment& out, RenderStats& st) {
+    while (!done_) {
+      Walk& w = dda_;
+      const int64_t li = geo_->index(w.idx);
+      ++st.nodesVisited;
+      if (distance_) {
+        const int k = distance_[li];
+        if (k >= 2) {
+          ++st.nodesSkipped;
+          if (!w.leap(k, s1_)) done_ = true;
+          continue;
+        }
+      }
+      const double sc = w.segmentEnd(s1_);
+      const bool yield = sc > w.s && (!flags_ || flags_[li]);
+      if (yield) {
+        out.s0 = w.s;
+        out.s1 = sc;
+        out.leaf = w.idx;
+        out.leafIndex = li;
+        out.cellLo = geo_->firstCell(w.idx);
+        out.cellHi = geo_->endCell(w.idx);
+      } else {
+        ++st.nodesSkipped;
+      }
+      if (!w.advance(s1_)) done_ = true;
+      if (yield) return true;
+    }
+    return false;
+  }
+
+ private:
+  using Walk = Dda<IndexRay, LeafBounds>;
+  Walk dda_;
+  const LeafGeometry* geo_ = nullptr;
+  const uint8_t* flags_ = nullptr;
+  const uint8_t* distance_ = nullptr;
+  double s1_ = 0.0;
+  bool done_ = true;
+};
+
+// An iterator is caller storage (no allocation per ray): keep it within a cache line pair.
+static_assert(sizeof(SegmentIterator) <= 192, "SegmentIterator grew: it lives on the stack of every ray");
+
+// W rays' segment iterators and a lane mask, in caller storage: the packet form. Each lane
+// walks its own ray; coherent() names the lanes whose current segment lies in the same leaf as
+// the first active lane's, so a packet integrates those lanes together (one brick, one block)
+// and the others in later rounds, until every lane is done. Lanes outside the mask are idle.
+template <int W>
+struct SegmentPacket {
+  static_assert(W >= 1 && W <= 32, "lane masks are 32-bit");
+  SegmentIterator it[W];
+  LeafSegment seg[W];
+  uint32_t pending = 0;  // lanes whose seg[] holds a segment not yet integrated
+
+  // Starts lane i (rays not inside the volume stay idle).
+  void start(int i, const IndexRay& r, const LeafGeometry& geo, const ValueSelector* sel, double s0, double s1,
+             RenderStats& st) {
+    it[i].start(r, geo, sel, s0, s1);
+    if (it[i].next(seg[i], st)) pending |= 1u << i;
+  }
+  // The lanes whose pending segment is in the leaf of the lowest pending lane (0 when none).
+  uint32_t coherent() const {
+    if (!pending) return 0;
+    const int first = __builtin_ctz(pending);
+    uint32_t m = 0;
+    for (uint32_t p = pending; p; p &= p - 1) {
+      const int i = __builtin_ctz(p);
+      if (seg[i].leafIndex == seg[first].leafIndex) m |= 1u << i;
+    }
+    return m;
+  }
+  // Lane i is done with its segment: fetch its next one (or retire the lane).
+  void advance(int i, RenderStats& st) {
+    pending &= ~(1u << i);
+    if (it[i].next(seg[i], st)) pending |= 1u << i;
+  }
+  // Lane i stops (early termination): no more segments for it.
+  void retire(int i) { pending &= ~(1u << i); }
+};
+
+}  // namespace brickray::render

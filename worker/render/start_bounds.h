@@ -1,0 +1,27 @@
+// Per-pixel start bounds: before a frame's rays, the boxes of the leaves a value selector
+// marks active are projected onto the image, so a ray whose pixel no box covers is not
+// traced, and elsewhere the walk starts at the least depth of the boxes over its pixel. The
+// walks keep the volume-box entry as their origin, so every cell segment, hence every pixel,
+// is the same as without bounds. Internal to worker/render.
+#pragma once
+
+#include <cstdint>
+#include <vector>
+
+#include "common/camera.h"
+#include "common/minmax_grid.h"
+#include "common/volume.h"
+
+namespace brickray::render {
+
+// Per pixel (row-major, camera.width() x camera.height()), a lower bound of the ray parameter
+// at which the pixel's ray can meet a leaf flagged in `active` (level-0 flags of g): the least
+// depth of the flagged leaves whose projected box covers the pixel, +inf where none does.
+// Conservative by a pixel (rasterised in 4x4 blocks).
+std::vector<float> leafStartBounds(const Camera& camera, const VolumeInfo& info, const MinMaxGrid& g,
+                                   const std::vector<uint8_t>& active);
+
+// True when some pixel's ray of the camera can enter the box of the volume's cells.
+bool volumeInView(const Camera& camera, const VolumeInfo& info);
+
+}  // namespace brickray::render
