@@ -15,6 +15,7 @@ set(CMAKE_RUNTIME_OUTPUT_DIRECTORY ${CMAKE_BINARY_DIR}/bin)
 option(BRICKRAY_BUILD_TESTS "Build the brickray test suite" ON)
 option(BRICKRAY_BUILD_BENCHMARKS "Build the brickray Google Benchmark binaries" ON)
 option(BRICKRAY_NATIVE "Compile for the host CPU (-march=native)" OFF)
+option(BRICKRAY_SIMD "Render-core SIMD kernels for AVX-512/AVX2/SSE4, picked at run time (OFF: Highway's scalar target only)" ON)
 
 add_compile_options(-Wall -Wextra)
 # No fused multiply-add contraction anywhere: a pixel is a pure function of scene and volume,

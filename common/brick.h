@@ -25,6 +25,11 @@ namespace brickray {
 // float32; integer types convert to float exactly, so every type yields the same pixels.
 enum class BrickType : uint8_t { kUInt8, kUInt16, kInt16, kFloat32 };
 
+// Bytes a reader may load past a brick's last voxel: the render core's SIMD kernels read a
+// row's two x-neighbouring uint8 voxels as one 32-bit word. Every holder of brick memory (the
+// in-memory volume, the store source, the DataServer's slots) allocates this much more.
+constexpr size_t kBrickReadSlack = 16;
+
 BrickType brickTypeFor(VoxelType stored);
 size_t brickElementSize(BrickType t);
 const char* brickTypeName(BrickType t);

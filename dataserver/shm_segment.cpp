@@ -1,5 +1,7 @@
 #include "dataserver/shm_segment.h"
 
+#include "common/brick.h"
+
 #include <fcntl.h>
 #include <sys/mman.h>
 #include <sys/stat.h>
@@ -27,7 +29,7 @@ std::string errnoText() { return std::strerror(errno); }
 Result<SegmentLayout> segmentLayout(uint64_t cacheBytes, uint64_t brickBytes, uint64_t keys) {
   SegmentLayout l;
   l.brickBytes = brickBytes;
-  l.slotBytes = roundUp(brickBytes, 4096);
+  l.slotBytes = roundUp(brickBytes + kBrickReadSlack, 4096);
   l.keys = keys;
   l.slots = cacheBytes / l.slotBytes;
   if (l.slots < kMinSlots)

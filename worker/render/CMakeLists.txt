@@ -35,6 +35,7 @@ add_library(brickray_render
   iso_intersect.cpp
   iso_tracer.cpp
   frame_renderer.cpp
+  sample_kernels.cpp
   start_bounds.cpp
   store_brick_source.cpp
   value_selector.cpp
@@ -43,4 +44,8 @@ add_library(brickray_render
   ${mode_index}
 )
 target_include_directories(brickray_render PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(brickray_render PUBLIC brickray_common TBB::tbb PRIVATE nlohmann_json::nlohmann_json)
+target_link_libraries(brickray_render PUBLIC brickray_common TBB::tbb PRIVATE nlohmann_json::nlohmann_json hwy::hwy)
+if(NOT BRICKRAY_SIMD)
+  # One target, the scalar one: the same kernels, one lane at a time (the same pixels).
+  set_source_files_properties(sample_kernels.cpp PROPERTIES COMPILE_DEFINITIONS HWY_COMPILE_ONLY_SCALAR)
+endif()

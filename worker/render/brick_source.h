@@ -4,6 +4,7 @@
 // min/max grid's leaf size 8, so a leaf macrocell never straddles two bricks). A brick view
 // gives the (B+1)³ voxels its cells need (clamped at the volume's far faces), addressed with
 // strides, so an in-memory volume serves views into its own array and a cache serves slots.
+// Integer views may be read up to kBrickReadSlack bytes past their last voxel (common/brick.h).
 //
 // A view may hold a pin on a cache slot (the node's shared-memory cache): the slot cannot be
 // evicted while the view lives, and the pin is released when the view is destroyed or

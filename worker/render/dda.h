@@ -30,7 +30,7 @@ template <class Ray, class Bound>
 inline int64_t startInterval(const Ray& r, int a, double pa, double invSize, double s, int64_t lo, int64_t hi,
                              Bound&& bound) {
   const double q = pa * invSize;
-  const double fl = std::floor(q);
+  const double fl = floorFast(q);
   const double f = std::min(std::max(fl, double(lo)), double(hi - 1));
   int64_t i = int64_t(f);
   if (!r.moves[a]) return i;
@@ -147,7 +147,7 @@ inline bool clipToCellBox(const Ray& r, uint32_t box, const Vec3l& cLo, const Ve
     if (!r.moves[a]) {
       // The walk's cell on this axis is floor(o) clamped to the leaf (a ray on the volume's
       // far face walks the last cell): the ray meets the box iff that cell is inside it.
-      const int64_t c = int64_t(std::min(std::max(std::floor(r.o[a]), double(cLo[a])), double(cHi[a] - 1)));
+      const int64_t c = int64_t(std::min(std::max(floorFast(r.o[a]), double(cLo[a])), double(cHi[a] - 1)));
       if (c < lo[a] || c >= hi[a]) return false;
       continue;
     }

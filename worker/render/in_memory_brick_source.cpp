@@ -39,7 +39,7 @@ HugeBuffer allocateHuge(size_t bytes) {
 
 template <class T>
 HugeBuffer narrowCopy(const std::vector<float>& v) {
-  HugeBuffer out = allocateHuge(v.size() * sizeof(T));
+  HugeBuffer out = allocateHuge(v.size() * sizeof(T) + kBrickReadSlack);
   T* p = reinterpret_cast<T*>(out.get());
   for (size_t i = 0; i < v.size(); ++i) p[i] = T(v[i]);
   return out;

@@ -18,6 +18,17 @@ namespace brickray::render {
 
 constexpr double kInf = std::numeric_limits<double>::infinity();
 
+// floor(x) for |x| < 2^62, inline (std::floor is a libm call on the x86-64 baseline, which has
+// no SSE4.1 rounding instruction). Exactly std::floor on that range.
+inline double floorFast(double x) {
+  const double t = double(int64_t(x));
+  return t > x ? t - 1.0 : t;
+}
+inline double ceilFast(double x) {
+  const double t = double(int64_t(x));
+  return t < x ? t + 1.0 : t;
+}
+
 struct IndexRay {
   bool inside = false;               // the ray meets the box [0, cellDims]
   double tEntry = 0.0, tExit = 0.0;  // world t of the box

@@ -28,6 +28,8 @@ struct FrameOptions {
   bool useHierarchy = true;     // false: no space skipping (iso: the brute-force cell walk)
   RenderCache* cache = nullptr;  // optional, kept by the caller across frames of one source
   bool earlyTermination = true;  // false: dvr ignores render.dvr.ertThreshold (tests)
+  bool packets = true;           // false: every pixel's ray on its own (the packet path's reference)
+  bool kernels = true;           // false: volume-mode samples one at a time (the SIMD kernels' reference)
 };
 
 struct FrameResult {

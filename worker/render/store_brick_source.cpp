@@ -50,7 +50,7 @@ StoreBrickSource::Brick* StoreBrickSource::get(int64_t key) {
 StoreBrickSource::Brick* StoreBrickSource::interior(int64_t t, const Vec3l& c) {
   Brick* br = get(assembler_->key(t, c));
   std::call_once(br->interior, [&] {
-    br->voxels.assign(assembler_->brickBytes(), 0);
+    br->voxels.assign(assembler_->brickBytes() + kBrickReadSlack, 0);
     auto r = reader_->readChunk(assembler_->chunkIndex(t, c));
     if (!r) {
       fail(r.error());

@@ -24,10 +24,12 @@ class VolumeModeBase : public ModeRenderer {
     writer_ = writer;
     options.skipping = setup.options.useHierarchy;
     options.cache = setup.options.cache;
+    options.kernels = setup.options.kernels;
     auto tracer = VolumeTracer::create(setup.source, setup.scene.timestep, options, std::move(tf));
     if (!tracer) return tracer.error();
     tracer_.emplace(std::move(tracer).value());
     startBounds_ = tracer_->startBounds(setup.camera);
+    packets_ = setup.options.packets && tracer_->packetsApply();
     width_ = setup.camera.width();
     return okStatus();
   }
@@ -57,6 +59,7 @@ class VolumeModeBase : public ModeRenderer {
   std::optional<VolumeTracer> tracer_;
   std::vector<float> startBounds_;  // dvr, xray with skipping: per pixel
   int width_ = 0;
+  bool packets_ = false;  // the tracer's packet path serves neighbouring pixels
 };
 
 }  // namespace brickray::render

@@ -10,7 +10,7 @@
 #include "worker/render/dda.h"
 #include "worker/render/iso_intersect.h"
 #include "worker/render/start_bounds.h"
-#include "worker/render/transfer_lookup.h"
+#include "worker/render/sample_kernels.h"
 
 namespace brickray::render {
 
@@ -35,9 +35,9 @@ inline Vec3f localOf(const Vec3d& p, const Vec3l& c) {
 
 // The cell of leaf [lo, hi) holding p (floor, clamped to the leaf).
 inline Vec3l cellInLeaf(const Vec3d& p, const Vec3l& lo, const Vec3l& hi) {
-  return {std::min(std::max(int64_t(std::floor(p.x)), lo.x), hi.x - 1),
-          std::min(std::max(int64_t(std::floor(p.y)), lo.y), hi.y - 1),
-          std::min(std::max(int64_t(std::floor(p.z)), lo.z), hi.z - 1)};
+  return {std::min(std::max(int64_t(floorFast(p.x)), lo.x), hi.x - 1),
+          std::min(std::max(int64_t(floorFast(p.y)), lo.y), hi.y - 1),
+          std::min(std::max(int64_t(floorFast(p.z)), lo.z), hi.z - 1)};
 }
 
 }  // namespace
@@ -80,13 +80,14 @@ Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep,
   vt.space_ = *space;
   vt.type_ = source.brickType();
   vt.dt_ = options.step * vt.space_.minSpacing;
+  vt.invDt_ = 1.0 / vt.dt_;
   vt.opacityExp_ = float(options.step);
   CellTest& ct = vt.cellTest_;
   ct.mode = options.mode;
   ct.muScale = options.muScale;
   ct.valueOffset = options.valueOffset;
   if (options.mode == VolumeMode::kDvr) {
-    vt.lookup_ = std::make_shared<TransferLookup>(*vt.tf_);
+    vt.classifier_ = std::make_shared<DvrClassifier>(*vt.tf_, vt.opacityExp_);
     ct.tf = vt.tf_;
     // The opacity is 0 up to the last zero point before the first non-zero one (and from the
     // first zero point after the last non-zero one): cells entirely there are transparent.
@@ -232,12 +233,13 @@ void VolumeTracer::walkInOrder(const RayContext& rc, double sa, double sb, RayAc
   SegmentIterator it;
   it.start(rc, space_.leaves, selector_.get(), sa, sb);
   LeafSegment seg;
+  BrickCursor cursor(*source_, timestep_);
   const bool exact = (M == VolumeMode::kMip || M == VolumeMode::kMinIp) && options_.exact;
   while (it.next(seg, stats)) {
     if (exact)
-      exactCells<T, M>(rc, seg, acc, stats);
+      exactCells<T, M>(rc, seg, cursor, acc, stats);
     else
-      leafSamples<T, M>(rc, seg, seg.s0, seg.s1, acc, stats);
+      leafSamples<T, M>(rc, seg, seg.s0, seg.s1, cursor, acc, stats);
     if (acc.done) return;
   }
 }
@@ -248,22 +250,31 @@ template <class T, VolumeMode M>
 void VolumeTracer::walkOrdered(const RayContext& rc, double sa, double sb, RayAccumulator& acc,
                                RenderStats& stats) const {
   constexpr bool isMax = M == VolumeMode::kMip;
+  // The leaves along the ray (segments, in order) and their bounds; visited from the best bound
+  // down (a heap: most leaves turn hopeless after the first few visits, so a full sort is
+  // wasted), equal bounds front first.
   struct Candidate {
     float bound;
-    LeafSegment seg;
+    int32_t index;   // into segments
+    double s0;
   };
-  // Per thread, reused across rays (a stack array of this size would cost its stack probes on
+  // Per thread, reused across rays (stack arrays of this size would cost their stack probes on
   // every call).
   thread_local std::vector<Candidate> candidates;
+  thread_local std::vector<LeafSegment> segments;
   constexpr int kMaxOrdered = 4096;
-  if (candidates.size() < size_t(kMaxOrdered)) candidates.resize(kMaxOrdered);
+  if (candidates.size() < size_t(kMaxOrdered)) {
+    candidates.resize(kMaxOrdered);
+    segments.resize(kMaxOrdered);
+  }
   Candidate* cand = candidates.data();
   int nc = 0;
+  BrickCursor cursor(*source_, timestep_);
   auto visit = [&](const LeafSegment& seg) {
     if (options_.exact)
-      exactCells<T, M>(rc, seg, acc, stats);
+      exactCells<T, M>(rc, seg, cursor, acc, stats);
     else
-      leafSamples<T, M>(rc, seg, seg.s0, seg.s1, acc, stats);
+      leafSamples<T, M>(rc, seg, seg.s0, seg.s1, cursor, acc, stats);
   };
   // A leaf whose bound cannot beat the extremum so far, or only tie it behind its depth.
   auto hopeless = [&](float b, double s0) {
@@ -271,144 +282,320 @@ void VolumeTracer::walkOrdered(const RayContext& rc, double sa, double sb, RayAc
     if (isMax ? b < acc.extremum : b > acc.extremum) return true;
     return b == acc.extremum && rc.tEntry + s0 >= acc.depth;
   };
+  // Heap order: the best bound on top; among equal bounds the nearest.
+  auto worse = [](const Candidate& a, const Candidate& b) {
+    if (a.bound != b.bound) return isMax ? a.bound < b.bound : a.bound > b.bound;
+    return a.s0 > b.s0;
+  };
   auto finish = [&] {
-    std::sort(cand, cand + nc, [&](const Candidate& a, const Candidate& b) {
-      if (a.bound != b.bound) return isMax ? a.bound > b.bound : a.bound < b.bound;
-      return a.seg.s0 < b.seg.s0;
-    });
-    for (int i = 0; i < nc; ++i) {
-      if (hopeless(cand[i].bound, cand[i].seg.s0)) {
-        // Sorted: every later leaf is at best tied; the ties still need their depth test.
-        if (isMax ? cand[i].bound < acc.extremum : cand[i].bound > acc.extremum) {
-          stats.nodesSkipped += nc - i;
+    std::make_heap(cand, cand + nc, worse);
+    for (int left = nc; left > 0; --left) {
+      std::pop_heap(cand, cand + left, worse);
+      const Candidate& c = cand[left - 1];
+      if (hopeless(c.bound, c.s0)) {
+        // Every later leaf is at best tied; the ties still need their depth test.
+        if (isMax ? c.bound < acc.extremum : c.bound > acc.extremum) {
+          stats.nodesSkipped += left;
           break;
         }
         ++stats.nodesSkipped;
         continue;
       }
-      visit(cand[i].seg);
+      visit(segments[size_t(c.index)]);
     }
     nc = 0;
   };
   SegmentIterator it;
   it.start(rc, space_.leaves, selector_.get(), sa, sb);
-  LeafSegment seg;
-  while (it.next(seg, stats)) {
-    if (nc == kMaxOrdered) finish();
-    cand[nc++] = {isMax ? grid_->nodeMax(0, seg.leaf) : grid_->nodeMin(0, seg.leaf), seg};
+  while (it.next(segments[size_t(nc)], stats)) {
+    const LeafSegment& seg = segments[size_t(nc)];
+    cand[nc] = {isMax ? grid_->nodeMax(0, seg.leaf) : grid_->nodeMin(0, seg.leaf), nc, seg.s0};
+    if (++nc == kMaxOrdered) finish();
   }
   finish();
 }
 
 // The samples of one leaf segment with s0 ≤ s_k < s1. Each sample is interpolated in the cell
-// of the leaf holding its position (floor, clamped to the leaf); a cell's corners are loaded
-// once for the run of samples inside it. With the selector, a regular leaf's samples are first
-// clipped to the box of its contributing cells (widened by a ten-millionth of a step, so a
-// sample whose position rounds into the box is never cut: the cell bits, not the box, decide),
-// and a sample in a cell without its bit is passed without loading the corners.
+// of the leaf holding its position (floor, clamped to the leaf). With the selector, a regular
+// leaf's samples are first clipped to the box of its contributing cells (widened by a
+// ten-millionth of a step, so a sample whose position rounds into the box is never cut: what a
+// sample outside the box adds is exactly nothing, as its cell cannot contribute).
+//
+// The values come from the SIMD kernel (sample_kernels.h) a batch at a time; what depends on
+// the order of the samples (compositing and early termination, the extremum and its depth, the
+// optical depth) runs over the batch in order. A leaf that straddles two bricks (the last leaf
+// along an axis can) and dvr with gradient shading take the samples one by one with the same
+// formulas, so every sample has the same value on every path.
 template <class T, VolumeMode M>
-void VolumeTracer::leafSamples(const RayContext& rc, const LeafSegment& seg, double s0, double s1,
-                               RayAccumulator& acc, RenderStats& stats) const {
+bool VolumeTracer::sampleRange(const RayContext& rc, const LeafSegment& seg, double s0, double s1, int64_t& k,
+                               int64_t& kEnd) const {
   const double dt = dt_, u = rc.u;
   const ValueSelector* sel = selector_.get();
-  const std::atomic<uint64_t>* bits = nullptr;  // a regular leaf's bits (one block)
-  const bool regular = space_.leaves.regular(seg.leaf);
-  if (sel && M != VolumeMode::kMip && M != VolumeMode::kMinIp && regular) {
+  if (sel && M != VolumeMode::kMip && M != VolumeMode::kMinIp && space_.leaves.regular(seg.leaf)) {
     const ValueSelector::BlockCells bc = sel->blockCells<T>(seg.leaf, sel->blockSlot(seg.leaf));
-    if (bc.box == 0) return;
+    if (bc.box == 0) return false;
     Vec3l blo, bhi;
     double ca = s0, cb = s1;
-    if (!clipToCellBox(rc, bc.box, seg.cellLo, seg.cellHi, blo, bhi, ca, cb)) return;
+    if (!clipToCellBox(rc, bc.box, seg.cellLo, seg.cellHi, blo, bhi, ca, cb)) return false;
     const double margin = 1e-7 * dt;
     s0 = std::max(s0, ca - margin);
     s1 = std::min(s1, cb + margin);
-    bits = bc.bits;
   }
-  auto sOf = [&](int64_t k) BRICKRAY_INLINE { return (double(k) + u) * dt; };
-  int64_t k = std::max<int64_t>(0, int64_t(std::ceil(s0 / dt - u)));
+  auto sOf = [&](int64_t i) BRICKRAY_INLINE { return (double(i) + u) * dt; };
+  // A first guess from the step's reciprocal, then exact by the samples' own parameters.
+  k = std::max<int64_t>(0, int64_t(ceilFast(s0 * invDt_ - u)));
   while (k > 0 && sOf(k - 1) >= s0) --k;
   while (sOf(k) < s0) ++k;
-  if (!(sOf(k) < s1)) return;
+  if (!(sOf(k) < s1)) return false;
+  kEnd = std::max<int64_t>(k + 1, int64_t(ceilFast(s1 * invDt_ - u)));
+  while (kEnd > k && sOf(kEnd - 1) >= s1) --kEnd;
+  while (sOf(kEnd) < s1) ++kEnd;
+  return true;
+}
 
-  BrickCursor cursor(*source_, timestep_);
-  const TransferLookup* lk = lookup_.get();
+bool VolumeTracer::kernelLeaf(const BrickCursor& cursor, const LeafSegment& seg) const {
+  const int shift = cursor.shift();
+  return (seg.cellLo.x >> shift) == ((seg.cellHi.x - 1) >> shift) &&
+         (seg.cellLo.y >> shift) == ((seg.cellHi.y - 1) >> shift) &&
+         (seg.cellLo.z >> shift) == ((seg.cellHi.z - 1) >> shift) &&
+         !(options_.mode == VolumeMode::kDvr && options_.shading) && options_.kernels;
+}
+
+template <class T, VolumeMode M>
+void VolumeTracer::leafSamples(const RayContext& rc, const LeafSegment& seg, double s0, double s1,
+                               BrickCursor& cursor, RayAccumulator& acc, RenderStats& stats) const {
+  const double dt = dt_, u = rc.u;
+  auto sOf = [&](int64_t i) BRICKRAY_INLINE { return (double(i) + u) * dt; };
+  int64_t k, kEnd;
+  if (!sampleRange<T, M>(rc, seg, s0, s1, k, kEnd)) return;
+  const BrickView& view = cursor.viewOf(seg.cellLo);
+  const bool batched = kernelLeaf(cursor, seg);
   const bool early = options_.earlyTermination;
   const float ertT = float(1.0 - options_.ertThreshold);  // stop when T ≤ 1 − threshold
-  // Cells rejected statically: a regular leaf's bits; elsewhere (the last leaf along an axis)
-  // the per-cell corner test, and for mip/minip the running extremum.
-  const bool cellTest = sel != nullptr && bits == nullptr;
-  int64_t taken = 0;
-  Vec3l cell{-1, -1, -1};
-  CellCorners cc{};
-  bool skip = false;
-  for (double s = sOf(k); s < s1; s = sOf(++k)) {
-    const Vec3d p = rc.o + rc.d * s;
-    const Vec3l c = cellInLeaf(p, seg.cellLo, seg.cellHi);
-    if (c != cell) {
-      cell = c;
-      ++stats.cellsVisited;
-      skip = bits && !ValueSelector::bitSet(bits, {c.x - seg.cellLo.x, c.y - seg.cellLo.y, c.z - seg.cellLo.z});
-      if (!skip) {
-        cc = cursor.template corners<T>(c);
-        skip = cellTest && cellTest_.cannotContribute(cc, acc);
-      }
-      if (skip) ++stats.cellsSkipped;
+
+  if (batched) {
+    SampleRun run;
+    fillRun(view, seg, run.voxels, run.type, run.strideY, run.strideZ, run.first, run.lo, run.hi);
+    for (int ax = 0; ax < 3; ++ax) {
+      run.o[ax] = rc.o[ax];
+      run.d[ax] = rc.d[ax];
     }
-    if (skip) continue;
-    const Vec3f f = localOf(p, c);
-    const float v = trilinear(cc, f);
-    if (checkFinite_ && !std::isfinite(v)) continue;
+    run.u = u;
+    run.dt = dt;
+    RunState st;
+    st.tEntry = rc.tEntry;
+    st.checkFinite = checkFinite_;
+    st.color = acc.color;
+    st.transmittance = acc.transmittance;
+    st.depth = acc.depth;
+    st.extremum = acc.extremum;
+    st.any = acc.any;
+    st.optical = acc.optical;
+    if constexpr (M == VolumeMode::kDvr) {
+      st.early = early;
+      st.ertT = ertT;
+      st.opacityExp = classifier_->rawAlpha() ? opacityExp_ : 0.0f;
+      dvrRun(run, *classifier_, k, kEnd, st);
+    } else if constexpr (M == VolumeMode::kXray) {
+      st.muScale = options_.muScale;
+      st.valueOffset = options_.valueOffset;
+      xrayRun(run, k, kEnd, st);
+    } else {
+      st.isMax = M == VolumeMode::kMip;
+      extremumRun(run, k, kEnd, st);
+    }
+    acc.color = st.color;
+    acc.transmittance = st.transmittance;
+    acc.depth = st.depth;
+    acc.done = st.done;
+    acc.extremum = st.extremum;
+    acc.any = st.any;
+    acc.optical = st.optical;
+    stats.samplesTaken += st.taken;
+    return;
+  }
+
+  // One sample at a time: the kernels' formulas (and the classifier's classifyOne).
+  int64_t taken = 0;
+  auto take = [&](float val, double s, float alpha, const Vec3f& col) BRICKRAY_INLINE {
+    if (checkFinite_ && !std::isfinite(val)) return false;
     ++taken;
     if constexpr (M == VolumeMode::kDvr) {
-      float a;
-      lk->opacity.eval(v, &a);
-      if (!(a > 0.0f)) continue;
-      // Opacity correction 1 − (1 − α)^e; the common steps 1/2 and 1/4 by square roots.
-      if (opacityExp_ == 0.5f)
-        a = 1.0f - std::sqrt(1.0f - a);
-      else if (opacityExp_ == 0.25f)
-        a = 1.0f - std::sqrt(std::sqrt(1.0f - a));
-      else if (opacityExp_ != 1.0f)
-        a = 1.0f - std::exp2(opacityExp_ * std::log2(1.0f - a));
-      float rgb[3];
-      lk->color.eval(v, rgb);
-      Vec3f col{rgb[0], rgb[1], rgb[2]};
-      if (options_.shading) col = shade(col, cellNormal(cc, f, space_.normalMatrix, rc.worldDir), rc.worldDir);
+      if (!(alpha > 0.0f)) return false;
+      if (classifier_->rawAlpha()) alpha = 1.0f - std::exp2(opacityExp_ * std::log2(1.0f - alpha));
       if (acc.depth == kInf) acc.depth = rc.tEntry + s;
-      acc.composite(col, a);
+      acc.composite(col, alpha);
       if (early && acc.transmittance <= ertT) {
         acc.done = true;
-        break;
+        return true;
       }
     } else if constexpr (M == VolumeMode::kMip || M == VolumeMode::kMinIp) {
       // The extremum and, among equal values, the nearest: the same whatever order the leaves
       // come in.
-      if (!acc.any || (M == VolumeMode::kMip ? v > acc.extremum : v < acc.extremum) ||
-          (v == acc.extremum && rc.tEntry + s < acc.depth)) {
-        acc.extremum = v;
+      if (!acc.any || (M == VolumeMode::kMip ? val > acc.extremum : val < acc.extremum) ||
+          (val == acc.extremum && rc.tEntry + s < acc.depth)) {
+        acc.extremum = val;
         acc.any = true;
         acc.depth = rc.tEntry + s;
       }
     } else {  // xray
-      const double mu = options_.muScale * (double(v) - options_.valueOffset);
+      const double mu = options_.muScale * (double(val) - options_.valueOffset);
       if (mu > 0.0) {
         if (acc.depth == kInf) acc.depth = rc.tEntry + s;
         acc.optical += mu * dt;
       }
     }
+    return false;
+  };
+  Vec3l cell{-1, -1, -1};
+  CellCorners cc{};
+  for (; k < kEnd; ++k) {
+    const double s = sOf(k);
+    const Vec3d p = rc.o + rc.d * s;
+    const Vec3l c = cellInLeaf(p, seg.cellLo, seg.cellHi);
+    if (c != cell) {
+      cell = c;
+      cc = cursor.template corners<T>(c);
+    }
+    const Vec3f f = localOf(p, c);
+    const float val = trilinear(cc, f);
+    float alpha = 0.0f;
+    Vec3f col{0, 0, 0};
+    if constexpr (M == VolumeMode::kDvr) {
+      classifier_->classifyOne(val, alpha, col);
+      if (options_.shading && alpha > 0.0f && std::isfinite(val))
+        col = shade(col, cellNormal(cc, f, space_.normalMatrix, rc.worldDir), rc.worldDir);
+    }
+    if (take(val, s, alpha, col)) break;
   }
   stats.samplesTaken += taken;
+}
+
+void VolumeTracer::fillRun(const BrickView& view, const LeafSegment& seg, const uint8_t*& voxels, BrickType& type,
+                           int32_t& strideY, int32_t& strideZ, int32_t first[3], int32_t lo[3], int32_t hi[3]) const {
+  voxels = static_cast<const uint8_t*>(view.voxels);
+  type = type_;
+  strideY = int32_t(view.strideY);
+  strideZ = int32_t(view.strideZ);
+  for (int ax = 0; ax < 3; ++ax) {
+    first[ax] = int32_t(view.firstVoxel[ax]);
+    lo[ax] = int32_t(seg.cellLo[ax]);
+    hi[ax] = int32_t(seg.cellHi[ax]);
+  }
+}
+
+bool VolumeTracer::packetsApply() const {
+  return options_.mode == VolumeMode::kDvr && !options_.shading && options_.kernels;
+}
+
+// A packet of rays, lanes grouped by the leaf their next segment is in (SegmentPacket): each
+// group's samples go through the packet kernel in lockstep, one brick view for all. Lanes of
+// other leaves wait for a later round, so each ray still meets its segments front to back and
+// gets exactly the pixels integrate() gives it.
+void VolumeTracer::integratePacket(const RayContext* rc, const double* ta, RayAccumulator* acc, int n,
+                                   RenderStats& stats) const {
+  withBrickType(type_, [&](auto tag) {
+    using T = typename decltype(tag)::type;
+    SegmentPacket<kPacketLanes> sp;
+    for (int i = 0; i < n; ++i) {
+      if (!rc[i].inside || acc[i].done) continue;
+      const double sa = std::max(ta[i], rc[i].tEntry) - rc[i].tEntry, sb = rc[i].sEnd();
+      if (sa < sb) sp.start(i, rc[i], space_.leaves, selector_.get(), sa, sb, stats);
+    }
+    PacketState ps;
+    ps.checkFinite = checkFinite_;
+    ps.early = options_.earlyTermination;
+    ps.ertT = float(1.0 - options_.ertThreshold);
+    ps.opacityExp = classifier_->rawAlpha() ? opacityExp_ : 0.0f;
+    for (int i = 0; i < n; ++i) {
+      ps.color[0][i] = acc[i].color.x;
+      ps.color[1][i] = acc[i].color.y;
+      ps.color[2][i] = acc[i].color.z;
+      ps.transmittance[i] = acc[i].transmittance;
+      ps.depth[i] = acc[i].depth;
+    }
+    BrickCursor cursor(*source_, timestep_);
+    PacketRun pr;
+    pr.dt = dt_;
+    const int shift = cursor.shift();
+    auto brickOf = [&](const LeafSegment& sg) {
+      return Vec3l{sg.cellLo.x >> shift, sg.cellLo.y >> shift, sg.cellLo.z >> shift};
+    };
+    for (uint32_t pending; (pending = sp.pending) != 0;) {
+      // The lanes whose next segment lies in the brick of the first pending lane's (and in one
+      // brick: the last leaf along an axis may straddle two, and is taken lane by lane).
+      const LeafSegment& first = sp.seg[__builtin_ctz(pending)];
+      const Vec3l brick = brickOf(first);
+      const BrickView& view = cursor.viewOf(first.cellLo);
+      uint32_t group = 0, single = 0;
+      for (uint32_t p = pending; p; p &= p - 1) {
+        const int i = __builtin_ctz(p);
+        if (!kernelLeaf(cursor, sp.seg[i]))
+          single |= (i == __builtin_ctz(pending)) ? 1u << i : 0u;
+        else if (brickOf(sp.seg[i]) == brick)
+          group |= 1u << i;
+      }
+      if (single) group = single;
+      if (single) {
+        // A leaf across two bricks: on its own (the same samples, the same values).
+        const int i = __builtin_ctz(single);
+        RayAccumulator a = acc[i];
+        a.color = {ps.color[0][i], ps.color[1][i], ps.color[2][i]};
+        a.transmittance = ps.transmittance[i];
+        a.depth = ps.depth[i];
+        BrickCursor own(*source_, timestep_);
+        leafSamples<T, VolumeMode::kDvr>(rc[i], sp.seg[i], sp.seg[i].s0, sp.seg[i].s1, own, a, stats);
+        ps.color[0][i] = a.color.x;
+        ps.color[1][i] = a.color.y;
+        ps.color[2][i] = a.color.z;
+        ps.transmittance[i] = a.transmittance;
+        ps.depth[i] = a.depth;
+        if (a.done) ps.done |= 1u << i;
+      } else {
+        int32_t lo[3], hi[3];
+        fillRun(view, first, pr.voxels, pr.type, pr.strideY, pr.strideZ, pr.first, lo, hi);
+        for (int i = 0; i < kPacketLanes; ++i) pr.k[i] = pr.kEnd[i] = 0;
+        for (uint32_t g = group; g; g &= g - 1) {
+          const int i = __builtin_ctz(g);
+          const LeafSegment& sg = sp.seg[i];
+          if (!sampleRange<T, VolumeMode::kDvr>(rc[i], sg, sg.s0, sg.s1, pr.k[i], pr.kEnd[i])) pr.k[i] = pr.kEnd[i] = 0;
+          for (int ax = 0; ax < 3; ++ax) {
+            pr.o[ax][i] = rc[i].o[ax];
+            pr.d[ax][i] = rc[i].d[ax];
+            pr.lo[ax][i] = int32_t(sg.cellLo[ax]);
+            pr.hi[ax][i] = int32_t(sg.cellHi[ax]);
+          }
+          pr.u[i] = rc[i].u;
+          pr.tEntry[i] = rc[i].tEntry;
+        }
+        dvrPacket(pr, *classifier_, ps);
+      }
+      for (uint32_t g = group; g; g &= g - 1) {
+        const int i = __builtin_ctz(g);
+        if (ps.done >> i & 1)
+          sp.retire(i);
+        else
+          sp.advance(i, stats);
+      }
+    }
+    for (int i = 0; i < n; ++i) {
+      acc[i].color = {ps.color[0][i], ps.color[1][i], ps.color[2][i]};
+      acc[i].transmittance = ps.transmittance[i];
+      acc[i].depth = ps.depth[i];
+      acc[i].done = acc[i].done || (ps.done >> i & 1);
+    }
+    stats.samplesTaken += ps.taken;
+  });
 }
 
 // MIP/MinIP exact: the cells of one leaf along the ray (the cell walk of the iso tracer, the
 // same crossing expressions), and in each the extremum of the interpolant over the cell's
 // segment, at its ends or where the cubic's derivative vanishes inside it.
 template <class T, VolumeMode M>
-void VolumeTracer::exactCells(const RayContext& rc, const LeafSegment& seg, RayAccumulator& acc,
+void VolumeTracer::exactCells(const RayContext& rc, const LeafSegment& seg, BrickCursor& cursor, RayAccumulator& acc,
                               RenderStats& stats) const {
   constexpr bool isMax = M == VolumeMode::kMip;
   Dda<IndexRay, CellBounds> w(rc, CellBounds{}, 1, seg.cellLo, seg.cellHi, seg.s0);
-  BrickCursor cursor(*source_, timestep_);
   auto better = [&](float v) { return !acc.any || (isMax ? v > acc.extremum : v < acc.extremum); };
   auto consider = [&](float v, double sv) {
     if (std::isfinite(v) && (better(v) || (v == acc.extremum && rc.tEntry + sv < acc.depth))) {

@@ -25,6 +25,7 @@
 #include "worker/render/brick_source.h"
 #include "worker/render/index_ray.h"
 #include "worker/render/render_stats.h"
+#include "worker/render/sample_kernels.h"
 #include "worker/render/segment_iterator.h"
 #include "worker/render/value_selector.h"
 
@@ -42,6 +43,7 @@ struct VolumeTracerOptions {
   double muScale = 0.0;        // xray: μ(v) = max(0, muScale·(v − valueOffset)) per world unit
   double valueOffset = 0.0;
   bool skipping = true;        // false: take every sample (the reference for the skipping tests)
+  bool kernels = true;         // false: no SIMD kernels, samples one at a time (their reference)
   RenderCache* cache = nullptr;  // optional: reuse the value selector across frames
 };
 
@@ -81,7 +83,7 @@ class VolumeSampler {
   BrickType type_;
 };
 
-struct TransferLookup;
+class BrickCursor;
 
 class VolumeTracer {
  public:
@@ -99,6 +101,11 @@ class VolumeTracer {
   // ray must come front to back and not overlap.
   void integrate(const RayContext& rc, double ta, double tb, RayAccumulator& acc, RenderStats& stats) const;
 
+  // The same for a packet of n ≤ kPacketLanes rays (neighbouring pixels) over [ta[i], +inf)
+  // each: each ray gets the bits integrate() gives it. dvr without shading (packetsApply()).
+  void integratePacket(const RayContext* rc, const double* ta, RayAccumulator* acc, int n, RenderStats& stats) const;
+  bool packetsApply() const;
+
   VolumeMode mode() const { return options_.mode; }
   const VolumeTracerOptions& options() const { return options_; }
   // dvr/xray with skipping: per pixel, a lower bound of the ray parameter of any contributing
@@ -115,10 +122,20 @@ class VolumeTracer {
   void walkOrdered(const RayContext& rc, double sa, double sb, RayAccumulator& acc, RenderStats& stats) const;
   // The samples with s0 ≤ s_k < s1 of one leaf segment (cells seg.cellLo..seg.cellHi−1).
   template <class T, VolumeMode M>
-  void leafSamples(const RayContext& rc, const LeafSegment& seg, double s0, double s1, RayAccumulator& acc,
-                   RenderStats& stats) const;
+  void leafSamples(const RayContext& rc, const LeafSegment& seg, double s0, double s1, BrickCursor& cursor,
+                   RayAccumulator& acc, RenderStats& stats) const;
+  // The sample indices [k, kEnd) of a leaf segment's part [s0, s1) (clipped to the box of its
+  // contributing cells where the selector has one); false when there is none.
   template <class T, VolumeMode M>
-  void exactCells(const RayContext& rc, const LeafSegment& seg, RayAccumulator& acc, RenderStats& stats) const;
+  bool sampleRange(const RayContext& rc, const LeafSegment& seg, double s0, double s1, int64_t& k,
+                   int64_t& kEnd) const;
+  // True when the kernels take this leaf (it lies in one brick; dvr without shading).
+  bool kernelLeaf(const BrickCursor& cursor, const LeafSegment& seg) const;
+  void fillRun(const BrickView& view, const LeafSegment& seg, const uint8_t*& voxels, BrickType& type, int32_t& strideY,
+               int32_t& strideZ, int32_t first[3], int32_t lo[3], int32_t hi[3]) const;
+  template <class T, VolumeMode M>
+  void exactCells(const RayContext& rc, const LeafSegment& seg, BrickCursor& cursor, RayAccumulator& acc,
+                  RenderStats& stats) const;
 
   // Whether a cell can contribute, from its corners: its value range against the zero-opacity
   // stretches (dvr), μ ≤ 0 (xray), the running extremum (mip/minip). Self-contained, so the
@@ -140,10 +157,11 @@ class VolumeTracer {
   std::shared_ptr<const TransferFunction> tf_;
   std::shared_ptr<const ValueSelector> selector_;  // with skipping
   const MinMaxGrid* grid_ = nullptr;               // with skipping
-  std::shared_ptr<const TransferLookup> lookup_;   // dvr: fast exact evaluation of the transfer function
+  std::shared_ptr<const DvrClassifier> classifier_;  // dvr: the transfer function per sample
   VolumeSpace space_;
   BrickType type_ = BrickType::kFloat32;
   double dt_ = 0.5;          // world step
+  double invDt_ = 2.0;
   float opacityExp_ = 1.0f;  // opacity correction: 1 − (1 − α)^(step in voxels)
   CellTest cellTest_;
   bool checkFinite_ = false;
