@@ -109,6 +109,12 @@ class MinMaxGrid {
   float nodeMin(int level, const Vec3l& n) const;
   float nodeMax(int level, const Vec3l& n) const;
 
+  // Leaf i (row-major) directly: its quantised bounds (monotone in the bound, 0..255) and the
+  // bounds they stand for (nodeMin/nodeMax at level 0).
+  uint8_t leafMinCode(int64_t i) const { return leaf_[size_t(2 * i)]; }
+  uint8_t leafMaxCode(int64_t i) const { return leaf_[size_t(2 * i + 1)]; }
+  float leafBound(uint8_t code) const { return dequant(code); }
+
   // True when the range of node n may contain one of the values.
   bool mayContainAny(int level, const Vec3l& n, const float* values, int count) const {
     const int64_t idx = index(level, n);

@@ -151,25 +151,31 @@ int FrameRenderer::sliceLayers(const Ray& ray, SliceLayer* layers) const {
 
 void FrameRenderer::renderTile(int tile, Image& img, RenderStats& st) const {
   const PixelRect r = tileRect(width_, height_, tileSize_, tile);
-  // Packets of up to 4x2 neighbouring pixels, each with its own slice layers.
+  // Blocks of 4x2 neighbouring pixels, row by row, handed to the mode a batch at a time: a
+  // block when pixels have slice layers (each its own), else up to kMaxPixelBatch pixels.
   constexpr int kPw = 4, kPh = 2;
+  const int batch = slices_.empty() ? kMaxPixelBatch : kPw * kPh;
   SliceLayer layers[kPw * kPh][kMaxSlices];
-  PixelRay px[kPw * kPh];
+  PixelRay px[kMaxPixelBatch];
+  int n = 0;
   for (int y0 = r.y; y0 < r.y + r.height; y0 += kPh)
     for (int x0 = r.x; x0 < r.x + r.width; x0 += kPw) {
-      int n = 0;
       for (int y = y0; y < std::min(y0 + kPh, r.y + r.height); ++y)
         for (int x = x0; x < std::min(x0 + kPw, r.x + r.width); ++x) {
           PixelRay& p = px[n];
           p.x = x;
           p.y = y;
           p.ray = camera_.generateRay(x, y);
-          p.slices = layers[n];
+          p.slices = slices_.empty() ? nullptr : layers[n];
           p.sliceCount = slices_.empty() ? 0 : sliceLayers(p.ray, layers[n]);
           ++n;
         }
-      mode_->renderPixels(px, n, img, st);
+      if (n + kPw * kPh > batch) {
+        mode_->renderPixels(px, n, img, st);
+        n = 0;
+      }
     }
+  if (n > 0) mode_->renderPixels(px, n, img, st);
 }
 
 Result<FrameResult> renderFrame(const Scene& scene, BrickSource& source, const FrameOptions& options) {

@@ -39,6 +39,9 @@ struct SliceLayer {
 };
 
 // One pixel's primary ray and the slice layers along it, front to back.
+// The most pixels FrameRenderer hands a mode at once.
+constexpr int kMaxPixelBatch = 64;
+
 struct PixelRay {
   int x = 0, y = 0;
   Ray ray;
@@ -81,8 +84,9 @@ class ModeRenderer {
   virtual bool valueChannel() const { return false; }
   // Renders one pixel: colour, depth (and value) of img at (px.x, px.y).
   virtual void renderPixel(const PixelRay& px, Image& img, RenderStats& stats) const = 0;
-  // A packet of pixels (n ≤ 16, neighbours in the image): by default one at a time; a mode with
-  // a packet path overrides it, giving every pixel the bits renderPixel gives it.
+  // A batch of pixels (n ≤ kMaxPixelBatch, neighbours in the image, in a coherent order): by
+  // default one at a time; a mode with a packet path overrides it, giving every pixel the bits
+  // renderPixel gives it.
   virtual void renderPixels(const PixelRay* px, int n, Image& img, RenderStats& stats) const {
     for (int i = 0; i < n; ++i) renderPixel(px[i], img, stats);
   }

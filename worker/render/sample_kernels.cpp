@@ -70,21 +70,30 @@ HWY_INLINE void RowPair(D df, const uint8_t* base, hn::Vec<hn::RebindToSigned<D>
   }
 }
 
-// The trilinear interpolant from cell offsets and local coordinates.
+// The trilinear interpolant of the cells at element offsets `off` from base (strides per lane),
+// at local coordinates f.
+template <class T, class D>
+HWY_INLINE hn::Vec<D> InterpolateAt(D df, const uint8_t* base, hn::Vec<hn::RebindToSigned<D>> off,
+                                     hn::Vec<hn::RebindToSigned<D>> sy, hn::Vec<hn::RebindToSigned<D>> sz,
+                                     hn::Vec<D> f[3]) {
+  hn::Vec<D> v0, v1, v2, v3, v4, v5, v6, v7;
+  RowPair<T>(df, base, off, v0, v1);
+  RowPair<T>(df, base, hn::Add(off, sy), v2, v3);
+  RowPair<T>(df, base, hn::Add(off, sz), v4, v5);
+  RowPair<T>(df, base, hn::Add(off, hn::Add(sy, sz)), v6, v7);
+  const auto x00 = Lerp(v0, v1, f[0]), x10 = Lerp(v2, v3, f[0]);
+  const auto x01 = Lerp(v4, v5, f[0]), x11 = Lerp(v6, v7, f[0]);
+  return Lerp(Lerp(x00, x10, f[1]), Lerp(x01, x11, f[1]), f[2]);
+}
+
+// The same from cell coordinates relative to the view's voxel 0, one view for all lanes.
 template <class T, class D>
 HWY_INLINE hn::Vec<D> Interpolate(D df, const uint8_t* voxels, int32_t strideY, int32_t strideZ,
                                    hn::Vec<hn::RebindToSigned<D>> c[3], hn::Vec<D> f[3]) {
   const hn::RebindToSigned<D> di;
   const auto sy = hn::Set(di, strideY), sz = hn::Set(di, strideZ);
   const auto off = hn::Add(c[0], hn::Add(hn::Mul(c[1], sy), hn::Mul(c[2], sz)));
-  hn::Vec<D> v0, v1, v2, v3, v4, v5, v6, v7;
-  RowPair<T>(df, voxels, off, v0, v1);
-  RowPair<T>(df, voxels, hn::Add(off, sy), v2, v3);
-  RowPair<T>(df, voxels, hn::Add(off, sz), v4, v5);
-  RowPair<T>(df, voxels, hn::Add(off, hn::Add(sy, sz)), v6, v7);
-  const auto x00 = Lerp(v0, v1, f[0]), x10 = Lerp(v2, v3, f[0]);
-  const auto x01 = Lerp(v4, v5, f[0]), x11 = Lerp(v6, v7, f[0]);
-  return Lerp(Lerp(x00, x10, f[1]), Lerp(x01, x11, f[1]), f[2]);
+  return InterpolateAt<T>(df, voxels, off, sy, sz, f);
 }
 
 // The interpolant at the batch of samples k, k+1, ... (one full vector; lanes past the run's end
@@ -130,12 +139,14 @@ constexpr size_t kRegEntries = 32;
 
 template <class D>
 struct GatherTable {
+  static constexpr bool kRegisters = false;
   const float* data;
   HWY_INLINE hn::Vec<D> operator()(hn::Vec<hn::RebindToSigned<D>> idx) const { return hn::GatherIndex(D(), data, idx); }
 };
 
 template <class D, int P>
 struct RegTable {  // P parts of Lanes(D) floats: up to kRegEntries
+  static constexpr bool kRegisters = true;
   hn::Vec<D> part[P];
   RegTable(const float* data, size_t) {  // data: kRegEntries floats
     const D d;
@@ -177,16 +188,25 @@ struct Classifier {
     const auto below = hn::Not(hn::Gt(v, hn::Set(df, t.x0)));  // NaN too
     const auto above = hn::Not(hn::Lt(v, hn::Set(df, t.xn)));
     const auto inside = hn::Not(hn::Or(below, above));
-    // The segment: from the bin, then forward while the next start is at or below v.
+    // The segment: the last whose start is at or below v. Small tables count the inner starts at
+    // or below v (no memory access); large ones start from the bin and go forward.
     const auto vc = hn::IfThenElse(inside, v, hn::Set(df, t.x0));
-    const auto bin = hn::Min(hn::ConvertTo(di, hn::Mul(hn::Sub(vc, hn::Set(df, t.x0)), hn::Set(df, t.scale))),
-                             hn::Set(di, int32_t(t.binSegment.size()) - 1));
-    auto seg = hn::GatherIndex(di, t.binSegment.data(), bin);
-    const auto insideI = hn::RebindMask(di, inside);
-    for (;;) {
-      const auto step = hn::And(insideI, hn::RebindMask(di, hn::Le(x(hn::Add(seg, hn::Set(di, 1))), vc)));
-      if (hn::AllFalse(di, step)) break;
-      seg = hn::Add(seg, hn::IfThenElseZero(step, hn::Set(di, 1)));
+    hn::Vec<hn::RebindToSigned<D>> seg;
+    if constexpr (Table::kRegisters) {
+      seg = hn::Zero(di);
+      const size_t segs = t.x.size() - 1;
+      for (size_t j = 1; j < segs; ++j)
+        seg = hn::Sub(seg, hn::VecFromMask(di, hn::RebindMask(di, hn::Le(hn::Set(df, t.x[j]), vc))));
+    } else {
+      const auto bin = hn::Min(hn::ConvertTo(di, hn::Mul(hn::Sub(vc, hn::Set(df, t.x0)), hn::Set(df, t.scale))),
+                               hn::Set(di, int32_t(t.binSegment.size()) - 1));
+      seg = hn::GatherIndex(di, t.binSegment.data(), bin);
+      const auto insideI = hn::RebindMask(di, inside);
+      for (;;) {
+        const auto step = hn::And(insideI, hn::RebindMask(di, hn::Le(x(hn::Add(seg, hn::Set(di, 1))), vc)));
+        if (hn::AllFalse(di, step)) break;
+        seg = hn::Add(seg, hn::IfThenElseZero(step, hn::Set(di, 1)));
+      }
     }
     const auto w = hn::Mul(hn::Sub(vc, x(seg)), invW(seg));
     const auto one = hn::Set(df, 1.0f);
@@ -286,44 +306,46 @@ void DvrRun(const SampleRun& r, const DvrClassifier& c, int64_t k, int64_t kEnd,
 }
 
 // ------------------------------------------------------------------------------------------
-// Packets: lanes are rays.
+// Streams: lanes are rays.
 
 template <class T>
-HWY_INLINE void DvrPacketScalar(const PacketRun& pr, const DvrClassifier& c, PacketState& ps) {
-  // One lane at a time, through the single-ray kernel: the same operations per sample.
+HWY_INLINE void DvrStreamScalar(StreamLanes& sl, const DvrClassifier& c) {
+  // One lane at a time, through the single-ray kernel: the same operations per sample. Every
+  // live lane runs to the end of its run, so all lanes come back idle.
   for (int i = 0; i < kPacketLanes; ++i) {
-    if (pr.k[i] >= pr.kEnd[i] || (ps.done >> i & 1)) continue;
+    if (sl.k[i] >= sl.kEnd[i] || (sl.done >> i & 1)) continue;
     SampleRun r;
-    r.voxels = pr.voxels;
-    r.type = pr.type;
-    r.strideY = pr.strideY;
-    r.strideZ = pr.strideZ;
+    r.voxels = sl.base + int64_t(sl.org[i]) * int64_t(sizeof(T));
+    r.type = sl.type;
+    r.strideY = sl.strideY[i];
+    r.strideZ = sl.strideZ[i];
     for (int a = 0; a < 3; ++a) {
-      r.first[a] = pr.first[a];
-      r.lo[a] = pr.lo[a][i];
-      r.hi[a] = pr.hi[a][i];
-      r.o[a] = pr.o[a][i];
-      r.d[a] = pr.d[a][i];
+      r.first[a] = sl.first[a][i];
+      r.lo[a] = int32_t(sl.lo[a][i]);
+      r.hi[a] = int32_t(sl.hiM1[a][i]) + 1;
+      r.o[a] = sl.o[a][i];
+      r.d[a] = sl.d[a][i];
     }
-    r.u = pr.u[i];
-    r.dt = pr.dt;
+    r.u = sl.u[i];
+    r.dt = sl.dt;
     RunState st;
-    st.tEntry = pr.tEntry[i];
-    st.checkFinite = ps.checkFinite;
-    st.early = ps.early;
-    st.ertT = ps.ertT;
-    st.opacityExp = ps.opacityExp;
-    st.color = {ps.color[0][i], ps.color[1][i], ps.color[2][i]};
-    st.transmittance = ps.transmittance[i];
-    st.depth = ps.depth[i];
-    WithClassifier<DF>(c, [&](const auto& cl) { DvrSamples<T>(r, cl, pr.k[i], pr.kEnd[i], st); });
-    ps.color[0][i] = st.color.x;
-    ps.color[1][i] = st.color.y;
-    ps.color[2][i] = st.color.z;
-    ps.transmittance[i] = st.transmittance;
-    ps.depth[i] = st.depth;
-    ps.taken += st.taken;
-    if (st.done) ps.done |= 1u << i;
+    st.tEntry = sl.tEntry[i];
+    st.checkFinite = sl.checkFinite;
+    st.early = sl.early;
+    st.ertT = sl.ertT;
+    st.opacityExp = sl.opacityExp;
+    st.color = {sl.color[0][i], sl.color[1][i], sl.color[2][i]};
+    st.transmittance = sl.transmittance[i];
+    st.depth = sl.depth[i];
+    WithClassifier<DF>(c, [&](const auto& cl) { DvrSamples<T>(r, cl, sl.k[i], sl.kEnd[i], st); });
+    sl.color[0][i] = st.color.x;
+    sl.color[1][i] = st.color.y;
+    sl.color[2][i] = st.color.z;
+    sl.transmittance[i] = st.transmittance;
+    sl.depth[i] = st.depth;
+    sl.taken += st.taken;
+    sl.k[i] = sl.kEnd[i];
+    if (st.done) sl.done |= 1u << i;
   }
 }
 
@@ -334,140 +356,143 @@ using DPH = hn::Half<DP>;
 using DPD = hn::Rebind<double, DPH>;
 using DPHI = hn::Rebind<int32_t, DPH>;
 
+// Lanes base .. base + Lanes(DP) − 1, until `refill` of them are idle.
 template <class T, class Classify>
-HWY_INLINE void DvrPacketLanes(const PacketRun& pr, const Classify& cl, PacketState& ps, int base) {
+HWY_INLINE void DvrStreamLanes(StreamLanes& sl, const Classify& cl, int base, int refill) {
   const DP dp;
   const DPI dpi;
   const DPH dh;
   const DPD dd;
   const DPHI dhi;
   const int L = int(hn::Lanes(dp)), LH = int(hn::Lanes(dd));
-  HWY_ALIGN int32_t count[hn::MaxLanes(dp)];
-  int32_t jmax = 0;
-  for (int i = 0; i < L; ++i) {
-    const int lane = base + i;
-    count[i] = (ps.done >> lane & 1) ? 0 : int32_t(pr.kEnd[lane] - pr.k[lane]);
-    jmax = std::max(jmax, count[i]);
-  }
-  if (jmax == 0) return;
-  const auto n = hn::Load(dpi, count);
-  // Per-lane rays, in halves of doubles.
-  hn::Vec<DPD> o[2][3], d[2][3], ku[2];
-  double kd[hn::MaxLanes(dp)];
-  for (int i = 0; i < L; ++i) kd[i] = double(pr.k[base + i]);
   const int halves = L / LH;
-  for (int h = 0; h < halves; ++h) {
-    for (int a = 0; a < 3; ++a) {
-      o[h][a] = hn::LoadU(dd, pr.o[a] + base + h * LH);
-      d[h][a] = hn::LoadU(dd, pr.d[a] + base + h * LH);
-    }
-    ku[h] = hn::LoadU(dd, kd + h * LH);
-  }
-  hn::Vec<DPD> uu[2], lo[2][3], hiM1[2][3];
-  double bound[2][3][hn::MaxLanes(dp)];
-  for (int a = 0; a < 3; ++a)
-    for (int i = 0; i < L; ++i) {
-      bound[0][a][i] = double(pr.lo[a][base + i]);
-      bound[1][a][i] = double(pr.hi[a][base + i] - 1);
-    }
-  for (int h = 0; h < halves; ++h) {
-    uu[h] = hn::LoadU(dd, pr.u + base + h * LH);
-    for (int a = 0; a < 3; ++a) {
-      lo[h][a] = hn::LoadU(dd, bound[0][a] + h * LH);
-      hiM1[h][a] = hn::LoadU(dd, bound[1][a] + h * LH);
-    }
-  }
-  auto color0 = hn::LoadU(dp, ps.color[0] + base), color1 = hn::LoadU(dp, ps.color[1] + base),
-       color2 = hn::LoadU(dp, ps.color[2] + base);
-  auto trans = hn::LoadU(dp, ps.transmittance + base);
+  auto k = hn::LoadU(dpi, sl.k + base);
+  const auto kEnd = hn::LoadU(dpi, sl.kEnd + base);
   HWY_ALIGN int32_t doneLanes[hn::MaxLanes(dp)];
-  for (int i = 0; i < L; ++i) doneLanes[i] = (ps.done >> (base + i) & 1) ? -1 : 0;
-  auto done = hn::RebindMask(dp, hn::Lt(hn::Load(dpi, doneLanes), hn::Zero(dpi)));
-  const auto dt = hn::Set(dd, pr.dt), zero = hn::Zero(dd), one = hn::Set(dd, 1.0);
-  const auto onef = hn::Set(dp, 1.0f), ertT = hn::Set(dp, ps.ertT);
-  HWY_ALIGN float alphaLanes[hn::MaxLanes(dp)];
-  for (int i = 0; i < L; ++i) alphaLanes[i] = ps.depth[base + i] == std::numeric_limits<double>::infinity() ? 1.0f : 0.0f;
-  auto depthUnset = hn::Gt(hn::Load(dp, alphaLanes), hn::Zero(dp));
-  for (int32_t j = 0; j < jmax; ++j) {
-    const auto active = hn::AndNot(done, hn::RebindMask(dp, hn::Lt(hn::Set(dpi, j), n)));
-    if (hn::AllFalse(dp, active)) break;
+  for (int i = 0; i < L; ++i) doneLanes[i] = (sl.done >> (base + i) & 1) ? -1 : 0;
+  auto done = hn::Lt(hn::Load(dpi, doneLanes), hn::Zero(dpi));
+  auto live = hn::AndNot(done, hn::Lt(k, kEnd));
+  if (int(L - hn::CountTrue(dpi, live)) >= refill) return;
+  // What idle lanes read: the first cell of a live lane's view.
+  const int anyLive = int(hn::FindFirstTrue(dpi, live));
+  const auto orgIdle = hn::Set(dpi, sl.org[base + anyLive]);
+  const auto syIdle = hn::Set(dpi, sl.strideY[base + anyLive]), szIdle = hn::Set(dpi, sl.strideZ[base + anyLive]);
+  const auto org = hn::LoadU(dpi, sl.org + base), sy = hn::LoadU(dpi, sl.strideY + base),
+             sz = hn::LoadU(dpi, sl.strideZ + base);
+  hn::Vec<DPI> first[3];
+  for (int a = 0; a < 3; ++a) first[a] = hn::LoadU(dpi, sl.first[a] + base);
+  hn::Vec<DPD> o[2][3], d[2][3], uu[2], lo[2][3], hiM1[2][3];
+  for (int h = 0; h < halves; ++h) {
+    const int at = base + h * LH;
+    for (int a = 0; a < 3; ++a) {
+      o[h][a] = hn::LoadU(dd, sl.o[a] + at);
+      d[h][a] = hn::LoadU(dd, sl.d[a] + at);
+      lo[h][a] = hn::LoadU(dd, sl.lo[a] + at);
+      hiM1[h][a] = hn::LoadU(dd, sl.hiM1[a] + at);
+    }
+    uu[h] = hn::LoadU(dd, sl.u + at);
+  }
+  auto color0 = hn::LoadU(dp, sl.color[0] + base), color1 = hn::LoadU(dp, sl.color[1] + base),
+       color2 = hn::LoadU(dp, sl.color[2] + base);
+  auto trans = hn::LoadU(dp, sl.transmittance + base);
+  const auto dt = hn::Set(dd, sl.dt), zero = hn::Zero(dd), one = hn::Set(dd, 1.0);
+  const auto onef = hn::Set(dp, 1.0f), ertT = hn::Set(dp, sl.ertT);
+  HWY_ALIGN float lanesF[hn::MaxLanes(dp)];
+  HWY_ALIGN int32_t kLanes[hn::MaxLanes(dp)];
+  for (int i = 0; i < L; ++i)
+    lanesF[i] = sl.depth[base + i] == std::numeric_limits<double>::infinity() ? 1.0f : 0.0f;
+  auto depthUnset = hn::Gt(hn::Load(dp, lanesF), hn::Zero(dp));
+  int64_t taken = 0;
+  for (;;) {
+    // s = (k + u)·dt per lane, p = o + d·s.
     hn::Vec<DPH> fh[2][3];
     hn::Vec<DPHI> ch[2][3];
     for (int h = 0; h < halves; ++h) {
-      // s = (k + j + u)·dt per lane, p = o + d·s.
-      const auto s = hn::Mul(hn::Add(hn::Add(ku[h], hn::Set(dd, double(j))), uu[h]), dt);
+      const auto kh = hn::PromoteTo(dd, h == 0 ? hn::LowerHalf(dhi, k) : hn::UpperHalf(dhi, k));
+      const auto s = hn::Mul(hn::Add(kh, uu[h]), dt);
       for (int a = 0; a < 3; ++a) {
         const auto p = hn::Add(o[h][a], hn::Mul(d[h][a], s));
         const auto cell = hn::Min(hn::Max(hn::Floor(p), lo[h][a]), hiM1[h][a]);
         fh[h][a] = hn::DemoteTo(dh, hn::Min(hn::Max(hn::Sub(p, cell), zero), one));
-        ch[h][a] = hn::Sub(hn::DemoteTo(dhi, cell), hn::Set(dhi, pr.first[a]));
+        ch[h][a] = hn::DemoteTo(dhi, cell);
       }
     }
     hn::Vec<DP> f[3];
     hn::Vec<DPI> c[3];
-    // Idle lanes (another leaf, or no samples left) read the brick's first cell.
-    const auto activeI = hn::RebindMask(dpi, active);
     for (int a = 0; a < 3; ++a) {
       f[a] = Join(dp, fh[halves - 1][a], fh[0][a]);
-      c[a] = hn::IfThenElseZero(activeI, Join(dpi, ch[halves - 1][a], ch[0][a]));
+      c[a] = hn::IfThenElseZero(live, hn::Sub(Join(dpi, ch[halves - 1][a], ch[0][a]), first[a]));
     }
-    const auto v = Interpolate<T>(dp, pr.voxels, pr.strideY, pr.strideZ, c, f);
+    // The cell's offset in elements from base; idle lanes read a live lane's first cell.
+    const auto syL = hn::IfThenElse(live, sy, syIdle), szL = hn::IfThenElse(live, sz, szIdle);
+    const auto off = hn::Add(hn::IfThenElse(live, org, orgIdle), hn::Add(c[0], hn::Add(hn::Mul(c[1], syL), hn::Mul(c[2], szL))));
+    const auto v = InterpolateAt<T>(dp, sl.base, off, syL, szL, f);
     hn::Vec<DP> out[4];
     cl(v, out);
-    const auto take = ps.checkFinite ? hn::And(active, hn::IsFinite(v)) : active;
-    ps.taken += int64_t(hn::CountTrue(dp, take));
+    const auto liveF = hn::RebindMask(dp, live);
+    const auto take = sl.checkFinite ? hn::And(liveF, hn::IsFinite(v)) : liveF;
+    taken += int64_t(hn::CountTrue(dp, take));
     auto a = hn::IfThenElseZero(take, out[0]);
-    if (ps.opacityExp != 0.0f) {  // a raw α: corrected per lane, as in the single-ray kernel
-      hn::Store(a, dp, alphaLanes);
+    if (sl.opacityExp != 0.0f) {  // a raw α: corrected per lane, as in the single-ray kernel
+      hn::Store(a, dp, lanesF);
       for (int i = 0; i < L; ++i)
-        if (alphaLanes[i] > 0.0f) alphaLanes[i] = 1.0f - std::exp2(ps.opacityExp * std::log2(1.0f - alphaLanes[i]));
-      a = hn::Load(dp, alphaLanes);
+        if (lanesF[i] > 0.0f) lanesF[i] = 1.0f - std::exp2(sl.opacityExp * std::log2(1.0f - lanesF[i]));
+      a = hn::Load(dp, lanesF);
     }
     // The depth of a lane's first contribution (once per ray: the test is a mask).
-    const auto first = hn::And(depthUnset, hn::Gt(a, hn::Zero(dp)));
-    if (!hn::AllFalse(dp, first)) {
-      hn::Store(hn::VecFromMask(dp, first), dp, alphaLanes);
+    const auto firstHit = hn::And(depthUnset, hn::Gt(a, hn::Zero(dp)));
+    if (!hn::AllFalse(dp, firstHit)) {
+      hn::Store(hn::VecFromMask(dp, firstHit), dp, lanesF);
+      hn::Store(k, dpi, kLanes);
       for (int i = 0; i < L; ++i) {
         const int lane = base + i;
-        if (alphaLanes[i] != 0.0f) ps.depth[lane] = pr.tEntry[lane] + (double(pr.k[lane] + j) + pr.u[lane]) * pr.dt;
+        if (lanesF[i] != 0.0f) sl.depth[lane] = sl.tEntry[lane] + (double(kLanes[i]) + sl.u[lane]) * sl.dt;
       }
-      depthUnset = hn::AndNot(first, depthUnset);
+      depthUnset = hn::AndNot(firstHit, depthUnset);
     }
     const auto ta = hn::Mul(trans, a);
     color0 = hn::Add(color0, hn::Mul(out[1], ta));
     color1 = hn::Add(color1, hn::Mul(out[2], ta));
     color2 = hn::Add(color2, hn::Mul(out[3], ta));
     trans = hn::Mul(trans, hn::Sub(onef, a));
-    if (ps.early) done = hn::Or(done, hn::And(take, hn::Le(trans, ertT)));
+    if (sl.early) done = hn::Or(done, hn::RebindMask(dpi, hn::And(take, hn::Le(trans, ertT))));
+    k = hn::Add(k, hn::IfThenElseZero(live, hn::Set(dpi, 1)));
+    live = hn::AndNot(done, hn::Lt(k, kEnd));
+    if (int(L - hn::CountTrue(dpi, live)) >= refill) break;
   }
-  hn::StoreU(color0, dp, ps.color[0] + base);
-  hn::StoreU(color1, dp, ps.color[1] + base);
-  hn::StoreU(color2, dp, ps.color[2] + base);
-  hn::StoreU(trans, dp, ps.transmittance + base);
-  hn::Store(hn::VecFromMask(dpi, hn::RebindMask(dpi, done)), dpi, doneLanes);
+  hn::StoreU(k, dpi, sl.k + base);
+  hn::StoreU(color0, dp, sl.color[0] + base);
+  hn::StoreU(color1, dp, sl.color[1] + base);
+  hn::StoreU(color2, dp, sl.color[2] + base);
+  hn::StoreU(trans, dp, sl.transmittance + base);
+  hn::Store(hn::VecFromMask(dpi, done), dpi, doneLanes);
   for (int i = 0; i < L; ++i)
-    if (doneLanes[i]) ps.done |= 1u << (base + i);
+    if (doneLanes[i]) sl.done |= 1u << (base + i);
+  sl.taken += taken;
 }
 
 template <class T>
-HWY_INLINE void DvrPacketTyped(const PacketRun& pr, const DvrClassifier& c, PacketState& ps) {
+HWY_INLINE void DvrStreamTyped(StreamLanes& sl, const DvrClassifier& c, int refill) {
   WithClassifier<DP>(c, [&](const auto& cl) {
-    for (int base = 0; base < kPacketLanes; base += int(hn::Lanes(DP()))) DvrPacketLanes<T>(pr, cl, ps, base);
+    const int L = int(hn::Lanes(DP()));
+    // Narrower targets take the lanes in groups, each until its share of idle lanes.
+    const int groupRefill = std::max(1, std::min(L, (refill * L + kPacketLanes - 1) / kPacketLanes));
+    for (int base = 0; base < kPacketLanes; base += L) DvrStreamLanes<T>(sl, cl, base, groupRefill);
   });
 }
 #else
 template <class T>
-HWY_INLINE void DvrPacketTyped(const PacketRun& pr, const DvrClassifier& c, PacketState& ps) {
-  DvrPacketScalar<T>(pr, c, ps);
+HWY_INLINE void DvrStreamTyped(StreamLanes& sl, const DvrClassifier& c, int) {
+  DvrStreamScalar<T>(sl, c);
 }
 #endif
 
-void DvrPacket(const PacketRun& pr, const DvrClassifier& c, PacketState& ps) {
-  switch (pr.type) {
-    case BrickType::kUInt8: DvrPacketTyped<uint8_t>(pr, c, ps); break;
-    case BrickType::kUInt16: DvrPacketTyped<uint16_t>(pr, c, ps); break;
-    case BrickType::kInt16: DvrPacketTyped<int16_t>(pr, c, ps); break;
-    case BrickType::kFloat32: DvrPacketTyped<float>(pr, c, ps); break;
+void DvrStream(StreamLanes& sl, const DvrClassifier& c, int refill) {
+  switch (sl.type) {
+    case BrickType::kUInt8: DvrStreamTyped<uint8_t>(sl, c, refill); break;
+    case BrickType::kUInt16: DvrStreamTyped<uint16_t>(sl, c, refill); break;
+    case BrickType::kInt16: DvrStreamTyped<int16_t>(sl, c, refill); break;
+    case BrickType::kFloat32: DvrStreamTyped<float>(sl, c, refill); break;
   }
 }
 
@@ -553,15 +578,15 @@ HWY_AFTER_NAMESPACE();
 namespace brickray::render {
 
 HWY_EXPORT(DvrRun);
-HWY_EXPORT(DvrPacket);
+HWY_EXPORT(DvrStream);
 HWY_EXPORT(ExtremumRun);
 HWY_EXPORT(XrayRun);
 
 void dvrRun(const SampleRun& run, const DvrClassifier& tf, int64_t k, int64_t kEnd, RunState& st) {
   HWY_DYNAMIC_DISPATCH(DvrRun)(run, tf, k, kEnd, st);
 }
-void dvrPacket(const PacketRun& run, const DvrClassifier& tf, PacketState& st) {
-  HWY_DYNAMIC_DISPATCH(DvrPacket)(run, tf, st);
+void dvrStream(StreamLanes& lanes, const DvrClassifier& tf, int refill) {
+  HWY_DYNAMIC_DISPATCH(DvrStream)(lanes, tf, refill);
 }
 void extremumRun(const SampleRun& run, int64_t k, int64_t kEnd, RunState& st) {
   HWY_DYNAMIC_DISPATCH(ExtremumRun)(run, k, kEnd, st);

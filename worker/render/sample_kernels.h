@@ -81,34 +81,35 @@ class DvrClassifier {
   bool raw_ = false;
 };
 
-// A packet of rays (neighbouring pixels) whose current segments lie in leaves of the same
-// brick: the brick view is shared, each lane has its own ray, leaf cells [lo, hi) and samples
-// [k, kEnd).
+// Rays streamed through SIMD lanes (lanes are rays): each lane holds one ray's run of samples
+// in one leaf, in its own brick view; the kernel steps every lane that has samples left, in
+// lockstep, and returns as soon as `refill` lanes or more have none (their run ended, or their
+// ray terminated), so the caller gives those lanes their next run — the next leaf of the same
+// ray, or a new ray. A lane's samples get exactly the operations dvrRun gives them.
 constexpr int kPacketLanes = 8;
-struct PacketRun {
-  const uint8_t* voxels = nullptr;
+struct StreamLanes {
+  const uint8_t* base = nullptr;  // the lanes' views lie within ±2^30 bytes of it
   BrickType type = BrickType::kFloat32;
-  int32_t strideY = 0, strideZ = 0;
-  int32_t first[3] = {0, 0, 0};
-  int32_t lo[3][kPacketLanes] = {}, hi[3][kPacketLanes] = {};
   double dt = 1.0;
-  double o[3][kPacketLanes] = {}, d[3][kPacketLanes] = {}, u[kPacketLanes] = {}, tEntry[kPacketLanes] = {};
-  int64_t k[kPacketLanes] = {}, kEnd[kPacketLanes] = {};  // k == kEnd: the lane has nothing here
-};
-
-// The packet's accumulation, per lane (RunState's dvr fields).
-struct PacketState {
   bool checkFinite = false, early = false;
-  float ertT = 0.0f, opacityExp = 0.0f;
+  float ertT = 0.0f, opacityExp = 0.0f;  // as RunState's
+  // Per lane: the view (voxel 0 at base + org elements, strides in elements, firstVoxel), the
+  // leaf's cells as doubles [lo, hiM1], the ray, its samples [k, kEnd).
+  int32_t org[kPacketLanes] = {}, strideY[kPacketLanes] = {}, strideZ[kPacketLanes] = {};
+  int32_t first[3][kPacketLanes] = {};
+  double lo[3][kPacketLanes] = {}, hiM1[3][kPacketLanes] = {};
+  double o[3][kPacketLanes] = {}, d[3][kPacketLanes] = {}, u[kPacketLanes] = {}, tEntry[kPacketLanes] = {};
+  int32_t k[kPacketLanes] = {}, kEnd[kPacketLanes] = {};  // k == kEnd: nothing left in this run
+  // Per lane, in and out: the ray's accumulation (RunState's dvr fields).
   float color[3][kPacketLanes] = {}, transmittance[kPacketLanes] = {};
   double depth[kPacketLanes] = {};
-  uint32_t done = 0;  // lanes that reached early termination
+  uint32_t done = 0;  // lanes whose ray reached early termination
   int64_t taken = 0;
 };
 
-// dvr over every lane's samples of a packet run, in lockstep; each lane gets exactly what
-// dvrRun gives its ray.
-void dvrPacket(const PacketRun& run, const DvrClassifier& tf, PacketState& st);
+// Steps the lanes as above (refill in 1..kPacketLanes). Reads up to kBrickReadSlack bytes past
+// a cell's last corner; idle lanes read a live lane's first cell.
+void dvrStream(StreamLanes& lanes, const DvrClassifier& tf, int refill);
 
 // The samples k .. kEnd−1 of a run, accumulated into st front to back (dvr stops at early
 // termination). Reads up to kBrickReadSlack bytes past a cell's last corner (brick_source.h).

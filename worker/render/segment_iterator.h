@@ -163,41 +163,31 @@ class SegmentIterator {
 // An iterator is caller storage (no allocation per ray): keep it within a cache line pair.
 static_assert(sizeof(SegmentIterator) <= 192, "SegmentIterator grew: it lives on the stack of every ray");
 
-// W rays' segment iterators and a lane mask, in caller storage: the packet form. Each lane
-// walks its own ray; coherent() names the lanes whose current segment lies in the same leaf as
-// the first active lane's, so a packet integrates those lanes together (one brick, one block)
-// and the others in later rounds, until every lane is done. Lanes outside the mask are idle.
+// The packet form, in caller storage: W lanes, each walking one ray of a stream of rays (its
+// own iterator), with a lane mask. A lane whose ray has no segment left takes the next ray;
+// lanes are integrated together while they have samples (sample_kernels.h, dvrStream).
 template <int W>
 struct SegmentPacket {
   static_assert(W >= 1 && W <= 32, "lane masks are 32-bit");
   SegmentIterator it[W];
-  LeafSegment seg[W];
-  uint32_t pending = 0;  // lanes whose seg[] holds a segment not yet integrated
+  int32_t ray[W];
+  uint32_t active = 0;  // lanes walking a ray
 
-  // Starts lane i (rays not inside the volume stay idle).
-  void start(int i, const IndexRay& r, const LeafGeometry& geo, const ValueSelector* sel, double s0, double s1,
-             RenderStats& st) {
+  // Lane i walks ray `index` (r) over [s0, s1).
+  void start(int i, int32_t index, const IndexRay& r, const LeafGeometry& geo, const ValueSelector* sel, double s0,
+             double s1) {
     it[i].start(r, geo, sel, s0, s1);
-    if (it[i].next(seg[i], st)) pending |= 1u << i;
+    ray[i] = index;
+    active |= 1u << i;
   }
-  // The lanes whose pending segment is in the leaf of the lowest pending lane (0 when none).
-  uint32_t coherent() const {
-    if (!pending) return 0;
-    const int first = __builtin_ctz(pending);
-    uint32_t m = 0;
-    for (uint32_t p = pending; p; p &= p - 1) {
-      const int i = __builtin_ctz(p);
-      if (seg[i].leafIndex == seg[first].leafIndex) m |= 1u << i;
-    }
-    return m;
+  // Lane i's next segment; false (and the lane inactive) when its ray has none left.
+  bool next(int i, LeafSegment& out, RenderStats& st) {
+    if (it[i].next(out, st)) return true;
+    active &= ~(1u << i);
+    return false;
   }
-  // Lane i is done with its segment: fetch its next one (or retire the lane).
-  void advance(int i, RenderStats& st) {
-    pending &= ~(1u << i);
-    if (it[i].next(seg[i], st)) pending |= 1u << i;
-  }
-  // Lane i stops (early termination): no more segments for it.
-  void retire(int i) { pending &= ~(1u << i); }
+  // Lane i stops walking its ray (early termination).
+  void retire(int i) { active &= ~(1u << i); }
 };
 
 }  // namespace brickray::render

@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <optional>
 #include <string>
 
 #include "worker/render/cell_access.h"
@@ -250,24 +251,21 @@ template <class T, VolumeMode M>
 void VolumeTracer::walkOrdered(const RayContext& rc, double sa, double sb, RayAccumulator& acc,
                                RenderStats& stats) const {
   constexpr bool isMax = M == VolumeMode::kMip;
-  // The leaves along the ray (segments, in order) and their bounds; visited from the best bound
-  // down (a heap: most leaves turn hopeless after the first few visits, so a full sort is
-  // wasted), equal bounds front first.
-  struct Candidate {
-    float bound;
-    int32_t index;   // into segments
-    double s0;
-  };
+  // The leaves along the ray (segments, in order) and their bounds, visited from the best bound
+  // down, equal bounds front first: a heap (most leaves turn hopeless after the first few
+  // visits, so a full sort is wasted) of 32-bit keys, the leaf's quantised bound (the grid's
+  // code, monotone in the bound; inverted for minip) above its place along the ray, inverted.
+  // The result does not depend on this order (ties go to the nearest sample); only the work does.
+  constexpr int kIndexBits = 12, kMaxOrdered = 1 << kIndexBits;
   // Per thread, reused across rays (stack arrays of this size would cost their stack probes on
   // every call).
-  thread_local std::vector<Candidate> candidates;
+  thread_local std::vector<uint32_t> candidates;
   thread_local std::vector<LeafSegment> segments;
-  constexpr int kMaxOrdered = 4096;
   if (candidates.size() < size_t(kMaxOrdered)) {
     candidates.resize(kMaxOrdered);
     segments.resize(kMaxOrdered);
   }
-  Candidate* cand = candidates.data();
+  uint32_t* cand = candidates.data();
   int nc = 0;
   BrickCursor cursor(*source_, timestep_);
   auto visit = [&](const LeafSegment& seg) {
@@ -276,40 +274,39 @@ void VolumeTracer::walkOrdered(const RayContext& rc, double sa, double sb, RayAc
     else
       leafSamples<T, M>(rc, seg, seg.s0, seg.s1, cursor, acc, stats);
   };
-  // A leaf whose bound cannot beat the extremum so far, or only tie it behind its depth.
-  auto hopeless = [&](float b, double s0) {
-    if (!acc.any) return false;
-    if (isMax ? b < acc.extremum : b > acc.extremum) return true;
-    return b == acc.extremum && rc.tEntry + s0 >= acc.depth;
-  };
-  // Heap order: the best bound on top; among equal bounds the nearest.
-  auto worse = [](const Candidate& a, const Candidate& b) {
-    if (a.bound != b.bound) return isMax ? a.bound < b.bound : a.bound > b.bound;
-    return a.s0 > b.s0;
+  const MinMaxGrid& grid = *grid_;
+  auto boundOf = [&](uint32_t key) {
+    const uint32_t code = key >> kIndexBits;
+    return grid.leafBound(uint8_t(isMax ? code : 255 - code));
   };
   auto finish = [&] {
-    std::make_heap(cand, cand + nc, worse);
+    std::make_heap(cand, cand + nc);
     for (int left = nc; left > 0; --left) {
-      std::pop_heap(cand, cand + left, worse);
-      const Candidate& c = cand[left - 1];
-      if (hopeless(c.bound, c.s0)) {
+      std::pop_heap(cand, cand + left);
+      const uint32_t key = cand[left - 1];
+      const LeafSegment& seg = segments[size_t(kMaxOrdered - 1 - int(key & (kMaxOrdered - 1)))];
+      if (acc.any) {
+        const float b = boundOf(key);
         // Every later leaf is at best tied; the ties still need their depth test.
-        if (isMax ? c.bound < acc.extremum : c.bound > acc.extremum) {
+        if (isMax ? b < acc.extremum : b > acc.extremum) {
           stats.nodesSkipped += left;
           break;
         }
-        ++stats.nodesSkipped;
-        continue;
+        if (b == acc.extremum && rc.tEntry + seg.s0 >= acc.depth) {
+          ++stats.nodesSkipped;
+          continue;
+        }
       }
-      visit(segments[size_t(c.index)]);
+      visit(seg);
     }
     nc = 0;
   };
   SegmentIterator it;
   it.start(rc, space_.leaves, selector_.get(), sa, sb);
   while (it.next(segments[size_t(nc)], stats)) {
-    const LeafSegment& seg = segments[size_t(nc)];
-    cand[nc] = {isMax ? grid_->nodeMax(0, seg.leaf) : grid_->nodeMin(0, seg.leaf), nc, seg.s0};
+    const int64_t li = segments[size_t(nc)].leafIndex;
+    const uint32_t code = isMax ? grid.leafMaxCode(li) : 255u - grid.leafMinCode(li);
+    cand[nc] = code << kIndexBits | uint32_t(kMaxOrdered - 1 - nc);
     if (++nc == kMaxOrdered) finish();
   }
   finish();
@@ -488,103 +485,126 @@ bool VolumeTracer::packetsApply() const {
   return options_.mode == VolumeMode::kDvr && !options_.shading && options_.kernels;
 }
 
-// A packet of rays, lanes grouped by the leaf their next segment is in (SegmentPacket): each
-// group's samples go through the packet kernel in lockstep, one brick view for all. Lanes of
-// other leaves wait for a later round, so each ray still meets its segments front to back and
-// gets exactly the pixels integrate() gives it.
-void VolumeTracer::integratePacket(const RayContext* rc, const double* ta, RayAccumulator* acc, int n,
+// A stream of rays through the lanes of the stream kernel (sample_kernels.h): each lane walks one
+// ray's segments front to back (SegmentPacket), a leaf at a time in its own brick view; a lane
+// whose run ends takes its ray's next segment, and a lane whose ray ends takes the stream's next
+// ray, so the lanes stay busy however the rays diverge. A leaf the kernel cannot take (across
+// two bricks, or a view too far from the others for 32-bit offsets) goes through leafSamples on
+// the lane's ray. Each ray meets its segments in order and gets exactly the bits integrate()
+// gives it.
+void VolumeTracer::integrateStream(const RayContext* rc, const double* ta, RayAccumulator* acc, int n,
                                    RenderStats& stats) const {
   withBrickType(type_, [&](auto tag) {
     using T = typename decltype(tag)::type;
-    SegmentPacket<kPacketLanes> sp;
-    for (int i = 0; i < n; ++i) {
-      if (!rc[i].inside || acc[i].done) continue;
-      const double sa = std::max(ta[i], rc[i].tEntry) - rc[i].tEntry, sb = rc[i].sEnd();
-      if (sa < sb) sp.start(i, rc[i], space_.leaves, selector_.get(), sa, sb, stats);
-    }
-    PacketState ps;
-    ps.checkFinite = checkFinite_;
-    ps.early = options_.earlyTermination;
-    ps.ertT = float(1.0 - options_.ertThreshold);
-    ps.opacityExp = classifier_->rawAlpha() ? opacityExp_ : 0.0f;
-    for (int i = 0; i < n; ++i) {
-      ps.color[0][i] = acc[i].color.x;
-      ps.color[1][i] = acc[i].color.y;
-      ps.color[2][i] = acc[i].color.z;
-      ps.transmittance[i] = acc[i].transmittance;
-      ps.depth[i] = acc[i].depth;
-    }
-    BrickCursor cursor(*source_, timestep_);
-    PacketRun pr;
-    pr.dt = dt_;
-    const int shift = cursor.shift();
-    auto brickOf = [&](const LeafSegment& sg) {
-      return Vec3l{sg.cellLo.x >> shift, sg.cellLo.y >> shift, sg.cellLo.z >> shift};
+    constexpr int L = kPacketLanes;
+    constexpr uint32_t kAll = (1u << L) - 1;
+    // Views within 2^29 bytes of the first: every lane's offsets from any other fit ±2^30.
+    constexpr intptr_t kReach = intptr_t(1) << 29;
+    // The kernel hands lanes back when this many are idle (and rays are left to give them).
+    constexpr int kRefill = 2;
+    SegmentPacket<L> sp;
+    std::optional<BrickCursor> cursor[L];
+    const uint8_t* view[L] = {};
+    StreamLanes sl;
+    sl.type = type_;
+    sl.dt = dt_;
+    sl.checkFinite = checkFinite_;
+    sl.early = options_.earlyTermination;
+    sl.ertT = float(1.0 - options_.ertThreshold);
+    sl.opacityExp = classifier_->rawAlpha() ? opacityExp_ : 0.0f;
+    intptr_t anchor = 0;
+    int nextRay = 0;
+    auto save = [&](int i) {  // lane i's accumulation into its ray's
+      RayAccumulator& a = acc[sp.ray[i]];
+      a.color = {sl.color[0][i], sl.color[1][i], sl.color[2][i]};
+      a.transmittance = sl.transmittance[i];
+      a.depth = sl.depth[i];
+      a.done = a.done || (sl.done >> i & 1);
     };
-    for (uint32_t pending; (pending = sp.pending) != 0;) {
-      // The lanes whose next segment lies in the brick of the first pending lane's (and in one
-      // brick: the last leaf along an axis may straddle two, and is taken lane by lane).
-      const LeafSegment& first = sp.seg[__builtin_ctz(pending)];
-      const Vec3l brick = brickOf(first);
-      const BrickView& view = cursor.viewOf(first.cellLo);
-      uint32_t group = 0, single = 0;
-      for (uint32_t p = pending; p; p &= p - 1) {
-        const int i = __builtin_ctz(p);
-        if (!kernelLeaf(cursor, sp.seg[i]))
-          single |= (i == __builtin_ctz(pending)) ? 1u << i : 0u;
-        else if (brickOf(sp.seg[i]) == brick)
-          group |= 1u << i;
-      }
-      if (single) group = single;
-      if (single) {
-        // A leaf across two bricks: on its own (the same samples, the same values).
-        const int i = __builtin_ctz(single);
-        RayAccumulator a = acc[i];
-        a.color = {ps.color[0][i], ps.color[1][i], ps.color[2][i]};
-        a.transmittance = ps.transmittance[i];
-        a.depth = ps.depth[i];
-        BrickCursor own(*source_, timestep_);
-        leafSamples<T, VolumeMode::kDvr>(rc[i], sp.seg[i], sp.seg[i].s0, sp.seg[i].s1, own, a, stats);
-        ps.color[0][i] = a.color.x;
-        ps.color[1][i] = a.color.y;
-        ps.color[2][i] = a.color.z;
-        ps.transmittance[i] = a.transmittance;
-        ps.depth[i] = a.depth;
-        if (a.done) ps.done |= 1u << i;
-      } else {
-        int32_t lo[3], hi[3];
-        fillRun(view, first, pr.voxels, pr.type, pr.strideY, pr.strideZ, pr.first, lo, hi);
-        for (int i = 0; i < kPacketLanes; ++i) pr.k[i] = pr.kEnd[i] = 0;
-        for (uint32_t g = group; g; g &= g - 1) {
-          const int i = __builtin_ctz(g);
-          const LeafSegment& sg = sp.seg[i];
-          if (!sampleRange<T, VolumeMode::kDvr>(rc[i], sg, sg.s0, sg.s1, pr.k[i], pr.kEnd[i])) pr.k[i] = pr.kEnd[i] = 0;
-          for (int ax = 0; ax < 3; ++ax) {
-            pr.o[ax][i] = rc[i].o[ax];
-            pr.d[ax][i] = rc[i].d[ax];
-            pr.lo[ax][i] = int32_t(sg.cellLo[ax]);
-            pr.hi[ax][i] = int32_t(sg.cellHi[ax]);
-          }
-          pr.u[i] = rc[i].u;
-          pr.tEntry[i] = rc[i].tEntry;
+    auto load = [&](int i, const RayAccumulator& a) {
+      sl.color[0][i] = a.color.x;
+      sl.color[1][i] = a.color.y;
+      sl.color[2][i] = a.color.z;
+      sl.transmittance[i] = a.transmittance;
+      sl.depth[i] = a.depth;
+      sl.done = a.done ? sl.done | 1u << i : sl.done & ~(1u << i);
+    };
+    auto takeRay = [&](int i) {
+      while (nextRay < n) {
+        const int r = nextRay++;
+        if (!rc[r].inside || acc[r].done) continue;
+        const double sa = std::max(ta[r], rc[r].tEntry) - rc[r].tEntry, sb = rc[r].sEnd();
+        if (!(sa < sb)) continue;
+        sp.start(i, r, rc[r], space_.leaves, selector_.get(), sa, sb);
+        load(i, acc[r]);
+        for (int ax = 0; ax < 3; ++ax) {
+          sl.o[ax][i] = rc[r].o[ax];
+          sl.d[ax][i] = rc[r].d[ax];
         }
-        dvrPacket(pr, *classifier_, ps);
+        sl.u[i] = rc[r].u;
+        sl.tEntry[i] = rc[r].tEntry;
+        return true;
       }
-      for (uint32_t g = group; g; g &= g - 1) {
-        const int i = __builtin_ctz(g);
-        if (ps.done >> i & 1)
+      return false;
+    };
+    // Gives lane i its next run; false when no ray is left for it.
+    auto refill = [&](int i) {
+      sl.k[i] = sl.kEnd[i] = 0;
+      for (;;) {
+        if (!(sp.active >> i & 1) && !takeRay(i)) return false;
+        const int r = sp.ray[i];
+        LeafSegment seg;
+        if ((sl.done >> i & 1) || !sp.next(i, seg, stats)) {
+          save(i);
           sp.retire(i);
-        else
-          sp.advance(i, stats);
+          continue;
+        }
+        int64_t k, kEnd;
+        if (!sampleRange<T, VolumeMode::kDvr>(rc[r], seg, seg.s0, seg.s1, k, kEnd)) continue;
+        BrickCursor& cur = *cursor[i];
+        const BrickView& v = cur.viewOf(seg.cellLo);
+        const uint8_t* vox = static_cast<const uint8_t*>(v.voxels);
+        if (!anchor) anchor = reinterpret_cast<intptr_t>(vox);
+        const intptr_t delta = reinterpret_cast<intptr_t>(vox) - anchor;
+        if (kernelLeaf(cur, seg) && delta > -kReach && delta < kReach && delta % intptr_t(sizeof(T)) == 0 &&
+            kEnd < int64_t(INT32_MAX)) {
+          view[i] = vox;
+          sl.strideY[i] = int32_t(v.strideY);
+          sl.strideZ[i] = int32_t(v.strideZ);
+          for (int ax = 0; ax < 3; ++ax) {
+            sl.first[ax][i] = int32_t(v.firstVoxel[ax]);
+            sl.lo[ax][i] = double(seg.cellLo[ax]);
+            sl.hiM1[ax][i] = double(seg.cellHi[ax] - 1);
+          }
+          sl.k[i] = int32_t(k);
+          sl.kEnd[i] = int32_t(kEnd);
+          return true;
+        }
+        RayAccumulator a;
+        a.color = {sl.color[0][i], sl.color[1][i], sl.color[2][i]};
+        a.transmittance = sl.transmittance[i];
+        a.depth = sl.depth[i];
+        leafSamples<T, VolumeMode::kDvr>(rc[r], seg, seg.s0, seg.s1, cur, a, stats);
+        load(i, a);
       }
+    };
+    uint32_t empty = 0;  // lanes with no ray left
+    for (int i = 0; i < L; ++i) {
+      cursor[i].emplace(*source_, timestep_);
+      if (!refill(i)) empty |= 1u << i;
     }
-    for (int i = 0; i < n; ++i) {
-      acc[i].color = {ps.color[0][i], ps.color[1][i], ps.color[2][i]};
-      acc[i].transmittance = ps.transmittance[i];
-      acc[i].depth = ps.depth[i];
-      acc[i].done = acc[i].done || (ps.done >> i & 1);
+    while (empty != kAll) {
+      // Offsets from a live lane's view.
+      const uint8_t* base = view[__builtin_ctz(~empty)];
+      for (int i = 0; i < L; ++i)
+        sl.org[i] = (empty >> i & 1) ? 0 : int32_t((reinterpret_cast<intptr_t>(view[i]) - reinterpret_cast<intptr_t>(base)) / intptr_t(sizeof(T)));
+      sl.base = base;
+      const int refillAt = std::min(L, __builtin_popcount(empty) + (nextRay < n ? kRefill : 1));
+      dvrStream(sl, *classifier_, refillAt);
+      for (int i = 0; i < L; ++i)
+        if (!(empty >> i & 1) && (sl.k[i] >= sl.kEnd[i] || (sl.done >> i & 1)) && !refill(i)) empty |= 1u << i;
     }
-    stats.samplesTaken += ps.taken;
+    stats.samplesTaken += sl.taken;
   });
 }
 

@@ -101,9 +101,10 @@ class VolumeTracer {
   // ray must come front to back and not overlap.
   void integrate(const RayContext& rc, double ta, double tb, RayAccumulator& acc, RenderStats& stats) const;
 
-  // The same for a packet of n ≤ kPacketLanes rays (neighbouring pixels) over [ta[i], +inf)
-  // each: each ray gets the bits integrate() gives it. dvr without shading (packetsApply()).
-  void integratePacket(const RayContext* rc, const double* ta, RayAccumulator* acc, int n, RenderStats& stats) const;
+  // The same for a stream of n rays (neighbouring pixels, best in a coherent order) over
+  // [ta[i], +inf) each, through SIMD lanes: each ray gets the bits integrate() gives it. dvr
+  // without shading (packetsApply()).
+  void integrateStream(const RayContext* rc, const double* ta, RayAccumulator* acc, int n, RenderStats& stats) const;
   bool packetsApply() const;
 
   VolumeMode mode() const { return options_.mode; }

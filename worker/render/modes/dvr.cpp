@@ -50,24 +50,24 @@ class DvrMode final : public VolumeModeBase {
     writer_.write(img, px.x, px.y, acc.color, acc.transmittance, depth, false);
   }
 
-  // A packet of neighbouring pixels without slices goes through the packet kernel: the same
-  // pixels as one at a time.
+  // Neighbouring pixels without slices stream through the SIMD lanes: the same pixels as one
+  // at a time.
   void renderPixels(const PixelRay* px, int n, Image& img, RenderStats& st) const override {
-    bool packet = packets_ && n > 1;
-    for (int i = 0; i < n && packet; ++i) packet = px[i].sliceCount == 0;
-    if (!packet) {
+    bool stream = packets_ && n > 1;
+    for (int i = 0; i < n && stream; ++i) stream = px[i].sliceCount == 0;
+    if (!stream) {
       for (int i = 0; i < n; ++i) renderPixel(px[i], img, st);
       return;
     }
-    VolumeTracer::RayContext rc[kPacketLanes];
-    double tMin[kPacketLanes];
-    RayAccumulator acc[kPacketLanes];
+    VolumeTracer::RayContext rc[kMaxPixelBatch];
+    double tMin[kMaxPixelBatch];
+    RayAccumulator acc[kMaxPixelBatch];
     for (int i = 0; i < n; ++i) {
       const RayStart start = begin(px[i], jitter_ ? pixelJitter(px[i].x, px[i].y) : 0.5, st);
       rc[i] = start.rc;
       tMin[i] = start.tMin;
     }
-    tracer_->integratePacket(rc, tMin, acc, n, st);
+    tracer_->integrateStream(rc, tMin, acc, n, st);
     for (int i = 0; i < n; ++i)
       writer_.write(img, px[i].x, px[i].y, acc[i].color, acc[i].transmittance, acc[i].depth, false);
   }
