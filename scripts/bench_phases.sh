@@ -14,7 +14,8 @@
 #   finding, shading;
 # - frame and other: tile loop, pixel writing, camera rays, volume load, grid build, PNG.
 # Shares are of the whole process, so the load and grid build (once per run) are in "other";
-# the "of trace" column leaves them out.
+# the "of trace" column leaves them out. Builds before the segment iterator (commit 00f0382 and
+# older) walked each leaf's cells inside leafSamples: there the cell walk counts as sampling.
 #
 # Environment: BRICKRAY_BUILD_DIR (default build; point it at an older build to compare),
 # BRICKRAY_DATA_DIR (default ../shared/data). Needs `perf` (Debian: linux-perf) with access
@@ -32,7 +33,8 @@ tmp="$(mktemp -d)"
 trap 'rm -rf "$tmp"' EXIT
 
 echo "host: $(nproc) CPU(s), $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), load $(cut -d' ' -f1-3 /proc/loadavg)"
-echo "build: $build ($(git -C "$root" rev-parse --short HEAD 2>/dev/null || echo '?'))"
+src="$(sed -n 's/^CMAKE_HOME_DIRECTORY:INTERNAL=//p' "$build/CMakeCache.txt" 2>/dev/null)"
+echo "build: $build (sources ${src:-?} at $(git -C "${src:-$root}" rev-parse --short HEAD 2>/dev/null || echo '?'))"
 echo "embryo 256^3 uint8, 512x512, 1 thread, $repeat frames per mode"
 printf "%-5s %10s %12s %24s %14s %18s\n" mode "ms/frame" "traversal" "sampling+compositing" "other" "of trace: trav/samp"
 for mode in iso dvr mip; do
@@ -53,14 +55,15 @@ traversal = re.compile(r"SegmentIterator|Dda<|dda|clipToCellBox|sampleRange|walk
                        r"walkCells|integrateStream|integratePacket|adjust_heap|pop_heap|make_heap|push_heap|"
                        r"__introsort|prepare|makeIndexRay|IndexRay|startBounds|leafStartBounds|nodeMax|nodeMin|"
                        r"LeafFlags|leafFlags|TraversalData|traverse|IsoTracer::trace|leafRange|nextLeaf|"
-                       r"VolumeTracer::integrate\b|BrickCursor|InMemoryBrickSource::brick\b")
-sampling = re.compile(r"DvrStream|DvrPacket|DvrRun|DvrSamples|ExtremumRun|Extremum|XrayRun|Xray|SampleBatch|"
+                       r"VolumeTracer::integrate\b|BrickCursor|InMemoryBrickSource::brick\b|walkLeaves|walkLevel|readySlot|"
+                       r"__insertion_sort|cellCannotContribute|cannotContribute|blockCells|ValueSelector")
+sampling = re.compile(r"DvrStream|extremumRun|dvrRun|xrayRun|fillRun|kernelLeaf|DvrPacket|DvrRun|DvrSamples|ExtremumRun|Extremum|XrayRun|Xray|SampleBatch|"
                       r"leafSamples|exactCells|trilinear|loadCorners|corners|classify|Classifier|visitCell|"
                       r"intersect|marmitt|neubauer|cardano|Marmitt|Neubauer|Cardano|cellCubic|shade|cellNormal|"
                       r"cellGradient|TransferFunction::|isoHit|refine")
 frame = re.compile(r"renderTile|renderPixel|PixelWriter|generateRay|Camera::")
 tot = {"traversal": 0.0, "sampling": 0.0, "other": 0.0}
-top = {"traversal": [], "sampling": []}
+top = {"traversal": [], "sampling": [], "other": []}
 for line in open(sys.argv[1]):
     m = re.match(r"\s*([0-9.]+)%\s+\[\.\]\s+(.*)$", line)
     if not m:
@@ -78,8 +81,8 @@ for line in open(sys.argv[1]):
 trace = tot["traversal"] + tot["sampling"]
 print(f"{sys.argv[2]:5} {sys.argv[3]:>10} {tot['traversal']:11.1f}% {tot['sampling']:23.1f}% {tot['other']:13.1f}% "
       f"{100 * tot['traversal'] / max(trace, 1e-9):10.0f}% / {100 * tot['sampling'] / max(trace, 1e-9):.0f}%")
-for k in ("traversal", "sampling"):
-    for pct, sym in sorted(top[k], reverse=True)[:4]:
+for k in ("traversal", "sampling", "other"):
+    for pct, sym in sorted(top[k], reverse=True)[:4 if k != "other" else 6]:
         name = re.sub(r"\(.*", "", sym)
         name = re.sub(r"<[^<>]*(<[^<>]*>[^<>]*)*>", "<>", name)[:90]
         print(f"        {k[:4]} {pct:5.1f}%  {name}")
