@@ -16,6 +16,7 @@ add_library(brickray_common
   transfer_function.cpp
   zstd_codec.cpp
   zarr_store.cpp
+  multiscale.cpp
   brick.cpp
   tile_planes.cpp
 )

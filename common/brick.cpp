@@ -64,6 +64,7 @@ Result<StoreVolume> describeStore(const zarr::ArrayMeta& meta, const std::string
   if (attrs.is_object() && attrs.contains("brickray") && attrs["brickray"].is_object()) {
     const auto& br = attrs["brickray"];
     try {
+      s.placed = br.contains("axes") || br.contains("origin");
       if (br.contains("axes")) {
         const auto& a = br["axes"];
         auto col = [&](int i) { return Vec3d{a[i][0].get<double>(), a[i][1].get<double>(), a[i][2].get<double>()}; };
@@ -90,6 +91,24 @@ Result<StoreVolume> describeStore(const zarr::ArrayMeta& meta, const std::string
   }
   if (s.info.axes.determinant() == 0.0) return invalidArgument(path + "/zarr.json: attributes.brickray.axes are degenerate");
   return s;
+}
+
+Result<std::vector<StoreVolume>> describeLevels(const zarr::Multiscale& store) {
+  std::vector<StoreVolume> out;
+  for (const zarr::LevelRef& l : store.levels) {
+    auto v = describeStore(l.meta, l.path);
+    if (!v) return v.error();
+    if (!v->placed && l.hasOmePlacement) {
+      v->info.axes = Mat3d::diagonal(l.scale);
+      v->info.origin = l.translation;
+    }
+    if (!out.empty() && v->info.timesteps != out[0].info.timesteps)
+      return invalidArgument(l.path + ": level " + std::to_string(out.size()) + " has " +
+                             std::to_string(v->info.timesteps) + " time steps, level 0 has " +
+                             std::to_string(out[0].info.timesteps));
+    out.push_back(*v);
+  }
+  return out;
 }
 
 std::string storeGridPath(const std::string& store, int64_t t) {

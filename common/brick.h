@@ -17,6 +17,7 @@
 
 #include "common/error.h"
 #include "common/volume.h"
+#include "common/multiscale.h"
 #include "common/zarr_store.h"
 
 namespace brickray {
@@ -43,9 +44,13 @@ struct StoreVolume {
   int64_t brick = 0;
   BrickType type = BrickType::kFloat32;
   bool haveRange = false;  // attributes.brickray.valueRange was present
+  bool placed = false;     // attributes.brickray gave the placement (axes or origin)
   double valueMin = 0.0, valueMax = -1.0;
 };
 Result<StoreVolume> describeStore(const zarr::ArrayMeta& meta, const std::string& path);
+// Every level of a store (common/multiscale.h): describeStore of each level's array, placed by
+// the OME transformations where the array has no brickray placement.
+Result<std::vector<StoreVolume>> describeLevels(const zarr::Multiscale& store);
 
 // The store's sidecar min/max grid of time step t: STORE/minmax/tN.grid.
 std::string storeGridPath(const std::string& store, int64_t t);

@@ -7,15 +7,19 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cctype>
 #include <cmath>
 #include <cerrno>
 #include <cstdio>
 #include <cstring>
 #include <filesystem>
+#include <fstream>
 #include <limits>
+#include <optional>
 
 #include "common/byte_order.h"
 #include "common/minmax_grid.h"
+#include "common/multiscale.h"
 #include "common/procedural.h"
 #include "common/zarr_store.h"
 
@@ -222,12 +226,193 @@ Result<std::unique_ptr<SlabSource>> proceduralSource(const std::string& name, in
   return invalidArgument("unknown procedural volume '" + name + "' (known: marschner-lobb, sphere, ramp)");
 }
 
+namespace {
+
+// The levels of a store being written, fed one level-0 slab at a time: each level keeps a slab
+// of B of its own slices, cuts it into chunks when full, builds its grid and value range, and
+// hands every second slice pair, averaged (zarr::downsampleSlices), to the level above. Memory:
+// one slab per level (≈ 1.15 level-0 slabs in all) plus a slice pair per level.
+class LevelChain {
+ public:
+  struct Level {
+    VolumeInfo info;       // this level's placement
+    std::string path;      // its array's folder
+    std::optional<zarr::ArrayWriter> writer;  // null: level 0 of `brickray index --levels` (kept as is)
+    std::vector<uint8_t> slab;
+    int64_t slabSlices = 0, zNext = 0;
+    std::optional<MinMaxGrid::Builder> grid;
+    double lo = INFINITY, hi = -INFINITY;
+    std::vector<uint8_t> pending, down;
+    bool havePending = false;
+    nlohmann::json ranges = nlohmann::json::array();
+  };
+
+  LevelChain(VoxelType type, int64_t brick) : type_(type), es_(voxelTypeSize(type)), B_(brick) {}
+  std::vector<Level> levels;
+
+  void beginStep() {
+    for (Level& l : levels) {
+      l.slabSlices = l.zNext = 0;
+      l.havePending = false;
+      l.lo = INFINITY;
+      l.hi = -INFINITY;
+      l.grid.emplace(l.info.dims);
+      const size_t plane = size_t(l.info.dims.x * l.info.dims.y) * es_;
+      l.slab.resize(size_t(B_) * plane);
+      l.pending.resize(plane);
+      const Vec3l up = zarr::levelDims(l.info.dims, 1);
+      l.down.resize(size_t(up.x * up.y) * es_);
+    }
+  }
+  // The voxel buffers the chain holds (every level's slab, pending and downsampled slices):
+  // about (B + 2) slices of level 0 times 4/3 (each level's slice a quarter of the one below),
+  // whatever the volume's depth.
+  int64_t bufferBytes() const {
+    int64_t n = 0;
+    for (const Level& l : levels) n += int64_t(l.slab.capacity() + l.pending.capacity() + l.down.capacity());
+    return n;
+  }
+  // Level 0's slab (its `slab` buffer, nz slices) of time step tOut.
+  Status level0Slab(int64_t tOut, int64_t nz, Summary& sum) { return processSlab(0, tOut, nz, sum); }
+  // The step's last slices, up the chain; then each level's grid and range.
+  Status endStep(int64_t tOut, Summary& sum) {
+    for (size_t k = 0; k < levels.size(); ++k) {
+      Level& l = levels[k];
+      if (l.slabSlices > 0)
+        if (auto st = processSlab(k, tOut, l.slabSlices, sum); !st) return st;
+      if (l.havePending && k + 1 < levels.size()) {
+        zarr::downsampleSlices(type_, l.pending.data(), nullptr, l.info.dims, l.down.data());
+        l.havePending = false;
+        if (auto st = pushSlice(k + 1, tOut, l.down.data(), sum); !st) return st;
+      }
+    }
+    for (Level& l : levels) {
+      l.ranges.push_back(l.lo <= l.hi ? nlohmann::json::array({l.lo, l.hi}) : nlohmann::json::array({nullptr, nullptr}));
+      if (l.writer)
+        if (auto st = writeGrid(l.path, std::max<int64_t>(tOut, 0), l.grid->finish()); !st) return st;
+    }
+    return okStatus();
+  }
+
+ private:
+  Status pushSlice(size_t k, int64_t tOut, const uint8_t* slice, Summary& sum) {
+    Level& l = levels[k];
+    const size_t plane = size_t(l.info.dims.x * l.info.dims.y) * es_;
+    std::memcpy(l.slab.data() + size_t(l.slabSlices) * plane, slice, plane);
+    if (++l.slabSlices == B_) return processSlab(k, tOut, B_, sum);
+    return okStatus();
+  }
+
+  Status processSlab(size_t k, int64_t tOut, int64_t nz, Summary& sum) {
+    Level& l = levels[k];
+    const Vec3l& d = l.info.dims;
+    const int64_t plane = d.x * d.y, z0 = l.zNext;
+    l.zNext += nz;
+    l.slabSlices = 0;
+    if (l.writer) {
+      dispatchVoxelType(type_, [&](auto zero) {
+        rangeOf<decltype(zero)>(l.slab.data(), size_t(nz * plane), l.lo, l.hi);
+        return 0;
+      });
+      zarr::addSlicesOfType(*l.grid, type_, l.slab.data(), z0, nz, plane, scratch_);
+      // The slab's chunks, cut and compressed in parallel, then written in order.
+      const int64_t cy = (d.y + B_ - 1) / B_, cx = (d.x + B_ - 1) / B_;
+      std::vector<Result<std::vector<uint8_t>>> encoded(size_t(cy * cx), Error{});
+      const size_t es = es_;
+      const int64_t B = B_;
+      tbb::parallel_for(int64_t(0), cy * cx, [&](int64_t c) {
+        const int64_t j = c / cx, i = c % cx;
+        std::vector<uint8_t> chunk(size_t(B * B * B) * es, 0);  // fill value 0 beyond the edges
+        const int64_t y0 = j * B, x0 = i * B, ny = std::min(B, d.y - y0), nx = std::min(B, d.x - x0);
+        for (int64_t z = 0; z < nz; ++z)
+          for (int64_t y = 0; y < ny; ++y)
+            std::memcpy(&chunk[size_t((z * B + y) * B) * es], &l.slab[size_t(z * plane + (y0 + y) * d.x + x0) * es],
+                        size_t(nx) * es);
+        encoded[size_t(c)] = l.writer->encode(chunk.data());
+      });
+      for (int64_t c = 0; c < cy * cx; ++c) {
+        if (!encoded[size_t(c)]) return encoded[size_t(c)].error();
+        // tOut < 0: an array without a time axis (levels added to another tool's 3D array).
+        const std::vector<int64_t> index = tOut < 0 ? std::vector<int64_t>{z0 / B_, c / cx, c % cx}
+                                                    : std::vector<int64_t>{tOut, z0 / B_, c / cx, c % cx};
+        if (auto st = l.writer->writeEncoded(index, *encoded[size_t(c)]); !st) return st.error();
+        ++sum.chunks;
+      }
+    }
+    if (k + 1 >= levels.size()) return okStatus();
+    // Every slice pair, averaged, to the level above.
+    for (int64_t z = 0; z < nz; ++z) {
+      const uint8_t* slice = l.slab.data() + size_t(z * plane) * es_;
+      if (!l.havePending) {
+        std::memcpy(l.pending.data(), slice, size_t(plane) * es_);
+        l.havePending = true;
+        continue;
+      }
+      zarr::downsampleSlices(type_, l.pending.data(), slice, d, l.down.data());
+      l.havePending = false;
+      if (auto st = pushSlice(k + 1, tOut, l.down.data(), sum); !st) return st;
+    }
+    return okStatus();
+  }
+
+  VoxelType type_;
+  size_t es_;
+  int64_t B_;
+  std::vector<float> scratch_;
+};
+
+nlohmann::json placementJson(const VolumeInfo& v) {
+  nlohmann::json b;
+  const Vec3d sp = v.spacing();
+  b["spacing"] = {sp.x, sp.y, sp.z};
+  b["origin"] = {v.origin.x, v.origin.y, v.origin.z};
+  b["axes"] = nlohmann::json::array();
+  for (int c = 0; c < 3; ++c) {
+    const Vec3d col = v.axes.column(c);
+    b["axes"].push_back({col.x, col.y, col.z});
+  }
+  return b;
+}
+
+// One level's array: shape (T, Z, Y, X), chunk (1, B, B, B).
+Result<zarr::ArrayWriter> levelWriter(const std::string& path, const Vec3l& d, int64_t T, int64_t B, VoxelType type,
+                                      int zstdLevel) {
+  zarr::ArrayMeta meta;
+  meta.shape = {T, d.z, d.y, d.x};
+  meta.chunkShape = {1, B, B, B};
+  meta.dataType = type;
+  meta.zstdLevel = zstdLevel;
+  meta.dimensionNames = {"t", "z", "y", "x"};
+  return zarr::ArrayWriter::create(path, meta);
+}
+
+// Finishes every written level's array (its attributes: placement, value ranges, sources).
+Status finishLevels(LevelChain& chain, const std::vector<std::string>& sources, Summary& sum) {
+  for (size_t k = 0; k < chain.levels.size(); ++k) {
+    LevelChain::Level& l = chain.levels[k];
+    if (!l.writer) continue;
+    nlohmann::json attrs;
+    attrs["brickray"] = placementJson(l.info);
+    attrs["brickray"]["valueRange"] = l.ranges;
+    attrs["brickray"]["sources"] = sources;
+    if (chain.levels.size() > 1) attrs["brickray"]["level"] = k;
+    l.writer->setAttributesJson(attrs.dump());
+    if (auto st = l.writer->finish(); !st) return st;
+    sum.bytesOut += l.writer->bytesWritten();
+  }
+  return okStatus();
+}
+
+}  // namespace
+
 Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string& path, const Options& options) {
   const auto start = std::chrono::steady_clock::now();
   if (inputs.empty()) return invalidArgument("ingest: no input");
   const int64_t B = options.brick;
   if (B < 8 || B > 1024 || (B & (B - 1)) != 0)
     return invalidArgument("--brick " + std::to_string(B) + ": must be a power of two in [8, 1024]");
+  if (options.levels < 0 || options.levels > 30)
+    return invalidArgument("--levels " + std::to_string(options.levels) + ": must be auto or 1 … 30");
   const VolumeInfo& first = inputs[0]->info();
   int64_t T = 0;
   for (SlabSource* in : inputs) {
@@ -243,98 +428,280 @@ Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string
     T += i.timesteps;
   }
   const Vec3l& d = first.dims;
-  zarr::ArrayMeta meta;
-  meta.shape = {T, d.z, d.y, d.x};
-  meta.chunkShape = {1, B, B, B};
-  meta.dataType = first.sourceType;
-  meta.zstdLevel = options.zstdLevel;
-  meta.dimensionNames = {"t", "z", "y", "x"};
-  auto writer = zarr::ArrayWriter::create(path, meta);
-  if (!writer) return writer.error();
-
+  // levels 1: a plain array (the single-level store); else an OME-Zarr group, level k in PATH/k.
+  const bool group = options.levels != 1;
+  const int L = options.levels == 0 ? zarr::autoLevels(d, B) : options.levels;
+  if (group) {
+    std::error_code ec;
+    if (std::filesystem::exists(path, ec) && !std::filesystem::is_empty(path, ec))
+      return invalidArgument("store '" + path + "' exists and is not empty (remove it first)");
+  }
+  LevelChain chain(first.sourceType, B);
+  for (int k = 0; k < L; ++k) {
+    LevelChain::Level l;
+    l.info = zarr::levelInfo(first, k);
+    l.path = group ? (std::filesystem::path(path) / std::to_string(k)).string() : path;
+    auto w = levelWriter(l.path, l.info.dims, T, B, first.sourceType, options.zstdLevel);
+    if (!w) return w.error();
+    l.writer.emplace(std::move(w).value());
+    chain.levels.push_back(std::move(l));
+  }
   const size_t es = voxelTypeSize(first.sourceType);
   const int64_t plane = d.x * d.y;
-  const int64_t cz = (d.z + B - 1) / B, cy = (d.y + B - 1) / B, cx = (d.x + B - 1) / B;
-  std::vector<uint8_t> slab(size_t(B * plane) * es);
-  std::vector<float> scratch;
+  const int64_t cz = (d.z + B - 1) / B;
   Summary sum;
   sum.timesteps = T;
-  nlohmann::json ranges = nlohmann::json::array();
+  sum.levels = L;
   std::vector<std::string> sources;
   int64_t tOut = 0, slabsDone = 0;
   const int64_t slabsAll = T * cz;
   for (SlabSource* in : inputs) {
     sources.push_back(in->name());
     for (int64_t t = 0; t < in->info().timesteps; ++t, ++tOut) {
-      double lo = INFINITY, hi = -INFINITY;
-      MinMaxGrid::Builder grid(d);
+      chain.beginStep();
+      sum.bufferBytes = std::max(sum.bufferBytes, chain.bufferBytes());
+      std::vector<uint8_t>& slab = chain.levels[0].slab;
       for (int64_t k = 0; k < cz; ++k) {
         const int64_t z0 = k * B, nz = std::min(B, d.z - z0);
         if (auto st = in->readSlices(t, z0, nz, slab.data()); !st)
           return Error{st.error().code, "input '" + in->name() + "': " + st.error().message};
         sum.bytesIn += nz * plane * int64_t(es);
-        dispatchVoxelType(first.sourceType, [&](auto zero) {
-          rangeOf<decltype(zero)>(slab.data(), size_t(nz * plane), lo, hi);
-          return 0;
-        });
-        zarr::addSlicesOfType(grid, first.sourceType, slab.data(), z0, nz, plane, scratch);
-        // The slab's chunks, cut and compressed in parallel, then written in order.
-        std::vector<Result<std::vector<uint8_t>>> encoded(size_t(cy * cx), Error{});
-        tbb::parallel_for(int64_t(0), cy * cx, [&](int64_t c) {
-          const int64_t j = c / cx, i = c % cx;
-          std::vector<uint8_t> chunk(size_t(B * B * B) * es, 0);  // fill value 0 beyond the edges
-          const int64_t y0 = j * B, x0 = i * B, ny = std::min(B, d.y - y0), nx = std::min(B, d.x - x0);
-          for (int64_t z = 0; z < nz; ++z)
-            for (int64_t y = 0; y < ny; ++y)
-              std::memcpy(&chunk[size_t((z * B + y) * B) * es], &slab[size_t(z * plane + (y0 + y) * d.x + x0) * es],
-                          size_t(nx) * es);
-          encoded[size_t(c)] = writer->encode(chunk.data());
-        });
-        for (int64_t c = 0; c < cy * cx; ++c) {
-          if (!encoded[size_t(c)]) return encoded[size_t(c)].error();
-          if (auto st = writer->writeEncoded({tOut, k, c / cx, c % cx}, *encoded[size_t(c)]); !st) return st.error();
-          ++sum.chunks;
-        }
+        if (auto st = chain.level0Slab(tOut, nz, sum); !st) return st.error();
         ++slabsDone;
         if (options.progress) options.progress(slabsDone, slabsAll);
       }
-      ranges.push_back(lo <= hi ? nlohmann::json::array({lo, hi}) : nlohmann::json::array({nullptr, nullptr}));
-      if (auto st = writeGrid(path, tOut, grid.finish()); !st) return st.error();
+      if (auto st = chain.endStep(tOut, sum); !st) return st.error();
     }
   }
-  nlohmann::json attrs;
-  auto& b = attrs["brickray"];
-  const Vec3d sp = first.spacing();
-  b["spacing"] = {sp.x, sp.y, sp.z};
-  b["origin"] = {first.origin.x, first.origin.y, first.origin.z};
-  b["axes"] = nlohmann::json::array();
-  for (int c = 0; c < 3; ++c) {
-    const Vec3d col = first.axes.column(c);
-    b["axes"].push_back({col.x, col.y, col.z});
+  if (auto st = finishLevels(chain, sources, sum); !st) return st.error();
+  if (group) {
+    nlohmann::json attrs = {{"ome", nlohmann::json::parse(zarr::omeAttributes(L, first.spacing(), first.origin, true,
+                                                                              std::filesystem::path(path).filename()))}};
+    attrs["brickray"] = placementJson(first);
+    attrs["brickray"]["levels"] = L;
+    attrs["brickray"]["sources"] = sources;
+    if (auto st = zarr::writeGroupMeta(path, attrs.dump()); !st) return st.error();
   }
-  b["valueRange"] = ranges;
-  b["sources"] = sources;
-  writer->setAttributesJson(attrs.dump());
-  if (auto st = writer->finish(); !st) return st.error();
-  sum.bytesOut = writer->bytesWritten();
   sum.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   return sum;
 }
 
-Result<int64_t> index(const std::string& store, const std::function<void(int64_t, int64_t)>& progress) {
-  auto reader = zarr::ArrayReader::open(store);
-  if (!reader) return reader.error();
-  auto layout = zarr::volumeLayout(reader->meta(), store);
-  if (!layout) return layout.error();
-  const int64_t T = layout->timesteps;
-  for (int64_t t = 0; t < T; ++t) {
-    auto grid = zarr::computeGrid(*reader, t, [&](int64_t done, int64_t all) {
-      if (progress) progress(t * all + done, T * all);
-    });
-    if (!grid) return grid.error();
-    if (auto st = writeGrid(store, t, *grid); !st) return st.error();
+namespace {
+
+// Time step t's sidecar grid of every level of a store (computed from its chunks).
+Result<int64_t> indexLevels(const zarr::Multiscale& ms, const std::function<void(int64_t, int64_t)>& progress) {
+  int64_t T = 0, done = 0, all = 0;
+  for (const zarr::LevelRef& l : ms.levels) {
+    auto layout = zarr::volumeLayout(l.meta, l.path);
+    if (!layout) return layout.error();
+    all += layout->timesteps;
+    T = layout->timesteps;
+  }
+  for (const zarr::LevelRef& l : ms.levels) {
+    auto reader = zarr::ArrayReader::open(l.path);
+    if (!reader) return reader.error();
+    const int64_t steps = zarr::volumeLayout(l.meta, l.path)->timesteps;
+    for (int64_t t = 0; t < steps; ++t, ++done) {
+      auto grid = zarr::computeGrid(*reader, t, [&](int64_t d, int64_t a) {
+        if (progress) progress(done * a + d, all * a);
+      });
+      if (!grid) return grid.error();
+      if (auto st = writeGrid(l.path, t, *grid); !st) return st.error();
+    }
   }
   return T;
+}
+
+// The name of the level after `names` (all digits: the next number; PREFIXdigits: the same
+// prefix and the next number; otherwise the level's index).
+std::string nextLevelName(const std::vector<std::string>& names, int index) {
+  const std::string& last = names.back();
+  size_t p = last.size();
+  while (p > 0 && std::isdigit(static_cast<unsigned char>(last[p - 1]))) --p;
+  if (p == last.size()) return std::to_string(index);
+  return last.substr(0, p) + std::to_string(std::stoll(last.substr(p)) + 1);
+}
+
+// The array folder of a plain array moved one level down, into ROOT/0: ROOT becomes a group.
+Status moveArrayDown(const std::string& root) {
+  namespace fs = std::filesystem;
+  const fs::path tmp = fs::path(root) / ".level0.partial", dst = fs::path(root) / "0";
+  std::error_code ec;
+  if (fs::exists(dst, ec)) return invalidArgument("'" + dst.string() + "' exists: cannot make '" + root + "' a group");
+  fs::create_directories(tmp, ec);
+  if (ec) return dataLoss("cannot create '" + tmp.string() + "': " + ec.message());
+  // zarr.json last, so an interruption leaves either the array or the moved one complete.
+  std::vector<fs::path> entries;
+  for (const auto& e : fs::directory_iterator(root)) {
+    if (e.path() == tmp || e.path().filename() == "zarr.json") continue;
+    entries.push_back(e.path());
+  }
+  entries.push_back(fs::path(root) / "zarr.json");
+  for (const fs::path& e : entries) {
+    fs::rename(e, tmp / e.filename(), ec);
+    if (ec) return dataLoss("cannot move '" + e.string() + "' into '" + tmp.string() + "': " + ec.message());
+  }
+  fs::rename(tmp, dst, ec);
+  if (ec) return dataLoss("cannot rename '" + tmp.string() + "' to '" + dst.string() + "': " + ec.message());
+  // OME-Zarr 0.5 wants dimension_names on every level's array, naming the group's axes.
+  const std::string metaPath = (dst / "zarr.json").string();
+  std::ifstream in(metaPath);
+  nlohmann::json j = nlohmann::json::parse(in, nullptr, false);
+  if (!j.is_object() || !j.contains("shape") || !j["shape"].is_array())
+    return dataLoss(metaPath + ": not an array's zarr.json after the move");
+  if (!j.contains("dimension_names") || !j["dimension_names"].is_array()) {
+    j["dimension_names"] = j["shape"].size() == 4 ? nlohmann::json{"t", "z", "y", "x"} : nlohmann::json{"z", "y", "x"};
+    const std::string text = j.dump(2);
+    if (auto st = zarr::writeFileAtomically(metaPath, text.data(), text.size()); !st) return st;
+  }
+  return okStatus();
+}
+
+class ArraySlabs final : public SlabSource {
+ public:
+  ArraySlabs(zarr::ArrayReader reader, VolumeInfo info) : reader_(std::move(reader)), info_(std::move(info)) {}
+  const VolumeInfo& info() const override { return info_; }
+  std::string name() const override { return reader_.path(); }
+  Status readSlices(int64_t t, int64_t z0, int64_t n, void* out) override {
+    return zarr::readSlices(reader_, t, z0, n, out);
+  }
+
+ private:
+  zarr::ArrayReader reader_;
+  VolumeInfo info_;
+};
+
+}  // namespace
+
+Result<int64_t> index(const std::string& store, const std::function<void(int64_t, int64_t)>& progress) {
+  auto ms = zarr::openMultiscale(store);
+  if (!ms) return ms.error();
+  return indexLevels(*ms, progress);
+}
+
+Result<LevelsAdded> addLevels(const std::string& store, int levels, const std::function<void(int64_t, int64_t)>& progress) {
+  namespace fs = std::filesystem;
+  if (levels < 0 || levels > 30) return invalidArgument("--levels " + std::to_string(levels) + ": must be auto or 1 … 30");
+  auto ms = zarr::openMultiscale(store);
+  if (!ms) return ms.error();
+  auto vols = describeLevels(*ms);
+  if (!vols) return vols.error();
+  const StoreVolume& v0 = (*vols)[0];
+  const int want = levels == 0 ? zarr::autoLevels(v0.info.dims, v0.brick) : levels;
+  LevelsAdded out;
+  out.before = int(ms->levels.size());
+  out.after = std::max(out.before, want);
+  if (want > out.before) {
+    if (!ms->group) {
+      if (auto st = moveArrayDown(store); !st) return st.error();
+      ms->levels[0].name = "0";
+      ms->levels[0].path = (fs::path(store) / "0").string();
+    }
+    // The coarsest level, read slab by slab, starts the chain; the new levels follow it.
+    const zarr::LevelRef& base = ms->levels.back();
+    const StoreVolume& bv = vols->back();
+    auto reader = zarr::ArrayReader::open(base.path);
+    if (!reader) return reader.error();
+    const VoxelType type = base.meta.dataType;
+    const int64_t B = bv.brick, T = bv.info.timesteps;
+    LevelChain chain(type, B);
+    std::vector<std::string> names;
+    for (const auto& l : ms->levels) names.push_back(l.name);
+    {
+      LevelChain::Level l;
+      l.info = bv.info;
+      l.path = base.path;
+      chain.levels.push_back(std::move(l));
+    }
+    for (int k = out.before; k < want; ++k) {
+      LevelChain::Level l;
+      l.info = zarr::levelInfo(bv.info, k - out.before + 1);
+      const std::string name = nextLevelName(names, k);
+      names.push_back(name);
+      l.path = (fs::path(store) / name).string();
+      zarr::ArrayMeta meta;
+      const Vec3l& d = l.info.dims;
+      if (bv.layout.hasTime) {
+        meta.shape = {T, d.z, d.y, d.x};
+        meta.chunkShape = {1, B, B, B};
+        meta.dimensionNames = {"t", "z", "y", "x"};
+      } else {
+        meta.shape = {d.z, d.y, d.x};
+        meta.chunkShape = {B, B, B};
+        meta.dimensionNames = {"z", "y", "x"};
+      }
+      meta.dataType = type;
+      auto w = zarr::ArrayWriter::create(l.path, meta);
+      if (!w) return w.error();
+      l.writer.emplace(std::move(w).value());
+      chain.levels.push_back(std::move(l));
+    }
+    ArraySlabs src(std::move(reader).value(), bv.info);
+    const Vec3l& d = bv.info.dims;
+    const int64_t cz = (d.z + B - 1) / B;
+    Summary sum;
+    std::vector<uint8_t>& slab = chain.levels[0].slab;
+    for (int64_t t = 0; t < T; ++t) {
+      chain.beginStep();
+      sum.bufferBytes = std::max(sum.bufferBytes, chain.bufferBytes());
+      for (int64_t k = 0; k < cz; ++k) {
+        const int64_t z0 = k * B, nz = std::min(B, d.z - z0);
+        if (auto st = src.readSlices(t, z0, nz, slab.data()); !st) return st.error();
+        if (auto st = chain.level0Slab(bv.layout.hasTime ? t : -1, nz, sum); !st) return st.error();
+        if (progress) progress(t * cz + k + 1, T * cz);
+      }
+      if (auto st = chain.endStep(bv.layout.hasTime ? t : -1, sum); !st) return st.error();
+    }
+    if (auto st = finishLevels(chain, {store}, sum); !st) return st.error();
+    // The group's metadata: the datasets so far, and the new ones (2× the coarsest, with the
+    // voxel centres of the mean).
+    nlohmann::json attrs = nlohmann::json::parse(ms->group ? ms->groupAttributesJson : std::string("{}"));
+    if (!ms->group) {
+      attrs = nlohmann::json::parse(zarr::omeAttributes(out.after, v0.info.spacing(), v0.info.origin, v0.layout.hasTime,
+                                                        fs::path(store).filename()));
+      attrs = {{"ome", attrs}};
+      attrs["brickray"] = placementJson(v0.info);
+    } else {
+      nlohmann::json& ome = attrs.contains("ome") ? attrs["ome"] : attrs;
+      nlohmann::json& datasets = ome["multiscales"][0]["datasets"];
+      const zarr::LevelRef& last = ms->levels.back();
+      const size_t rank = last.meta.shape.size();
+      for (int k = out.before; k < want; ++k) {
+        const double f = std::ldexp(1.0, k - out.before + 1), half = (f - 1.0) / 2.0;
+        nlohmann::json scale = nlohmann::json::array(), trans = nlohmann::json::array();
+        if (rank == 4) {
+          scale.push_back(1.0);
+          trans.push_back(0.0);
+        }
+        // In the dataset's own terms: the multiscale's transformations apply on top of these,
+        // so the new scale and translation are relative to the coarsest dataset's.
+        const nlohmann::json lastT = datasets.back()["coordinateTransformations"];
+        std::vector<double> ls(rank, 1.0), lt(rank, 0.0);
+        for (const auto& tr : lastT) {
+          if (tr.value("type", "") == "scale")
+            for (size_t a = 0; a < rank; ++a) ls[a] = tr["scale"][a].get<double>();
+          if (tr.value("type", "") == "translation")
+            for (size_t a = 0; a < rank; ++a) lt[a] = tr["translation"][a].get<double>();
+        }
+        for (size_t a = rank - 3; a < rank; ++a) {
+          scale.push_back(ls[a] * f);
+          trans.push_back(lt[a] + ls[a] * half);
+        }
+        datasets.push_back({{"path", names[size_t(k)]},
+                            {"coordinateTransformations",
+                             nlohmann::json::array({{{"type", "scale"}, {"scale", scale}},
+                                                    {{"type", "translation"}, {"translation", trans}}})}});
+      }
+      if (attrs.contains("brickray") && attrs["brickray"].is_object()) attrs["brickray"]["levels"] = out.after;
+    }
+    if (auto st = zarr::writeGroupMeta(store, attrs.dump()); !st) return st.error();
+    out.chunks = sum.chunks;
+  }
+  auto again = zarr::openMultiscale(store);
+  if (!again) return again.error();
+  auto n = indexLevels(*again, {});
+  if (!n) return n.error();
+  return out;
 }
 
 }  // namespace brickray::ingest

@@ -7,11 +7,14 @@
 // time steps. The array's metadata is written last: an interrupted ingest leaves a folder
 // without zarr.json, which no reader takes for a store.
 //
-// Store layout: STORE/zarr.json, shape (T, Z, Y, X), chunk (1, B, B, B), the source's data
-// type; attributes "brickray": {"spacing", "origin", "axes" (columns: world step per index
-// i, j, k), "valueRange": [[min, max] per time step, finite values], "sources"}. Beside the
-// chunks, STORE/minmax/tN.grid holds time step N's multi-level min/max grid (the binary form
-// of MinMaxGrid::serialize(), at storeGridPath()), computed while the slabs stream by.
+// Store layout, one level: STORE/zarr.json, shape (T, Z, Y, X), chunk (1, B, B, B), the
+// source's data type; attributes "brickray": {"spacing", "origin", "axes" (columns: world
+// step per index i, j, k), "valueRange": [[min, max] per time step, finite values],
+// "sources"}. Beside the chunks, STORE/minmax/tN.grid holds time step N's multi-level min/max
+// grid (the binary form of MinMaxGrid::serialize(), at storeGridPath()), computed while the
+// slabs stream by. With levels of detail, STORE is an OME-Zarr 0.5 image group
+// (common/multiscale.h) and each level STORE/k such an array, written from the same stream of
+// slabs (each level's slab cut into chunks as it fills).
 #pragma once
 
 #include <functional>
@@ -61,25 +64,44 @@ Result<std::unique_ptr<SlabSource>> proceduralSource(const std::string& name, in
 struct Options {
   int64_t brick = 64;   // chunk edge in voxels, a power of two ≥ 8
   int zstdLevel = 3;
+  // Levels of detail: 1 writes a plain array (the single-level store); 0 (auto: halve until
+  // the volume fits one brick) or N ≥ 2 an OME-Zarr 0.5 image group, level k in PATH/k
+  // (common/multiscale.h).
+  int levels = 1;
   // Called after each slab with (slabs done, slabs in all); may be empty.
   std::function<void(int64_t, int64_t)> progress;
 };
 
 struct Summary {
   int64_t timesteps = 0;
-  int64_t chunks = 0;
+  int64_t chunks = 0;   // over every level
+  int levels = 1;
   int64_t bytesIn = 0;   // voxel bytes read
-  int64_t bytesOut = 0;  // chunk bytes written (compressed)
+  int64_t bytesOut = 0;  // chunk bytes written (compressed), every level
   double seconds = 0.0;
+  // The most voxel bytes held at once in slab buffers, over every level (the pyramid is built
+  // while streaming: about (brick + 2) slices of level 0, not the volume).
+  int64_t bufferBytes = 0;
 };
 
 // Writes the inputs (their time steps one after another) to a new store at `path`. All inputs
 // must agree in dims and type. Errors name the input or the store.
 Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string& path, const Options& options);
 
-// Computes the min/max grid sidecar of every time step of a Zarr v3 array written by any tool
-// (bytes [+ zstd] codecs, 3D (Z, Y, X) or 4D (T, Z, Y, X)), reading one chunk row at a time.
-// Returns the number of grids written.
+// Computes the min/max grid sidecar of every time step of every level of a store written by
+// any tool (a Zarr v3 array or an OME-Zarr group of them; bytes [+ zstd] codecs, 3D (Z, Y, X)
+// or 4D (T, Z, Y, X)), reading one chunk row at a time. Returns the number of time steps.
 Result<int64_t> index(const std::string& store, const std::function<void(int64_t, int64_t)>& progress = {});
+
+// Adds levels of detail to a store until it has `levels` (0: auto), each the 2×2×2 mean of
+// the one below, computed from the coarsest level it has, slab by slab: a plain array first
+// moves into STORE/0 and STORE becomes an OME-Zarr 0.5 group; a group (brickray's or another
+// tool's) gets its new datasets appended. Then indexes every level.
+struct LevelsAdded {
+  int before = 1, after = 1;
+  int64_t chunks = 0;
+};
+Result<LevelsAdded> addLevels(const std::string& store, int levels,
+                              const std::function<void(int64_t, int64_t)>& progress = {});
 
 }  // namespace brickray::ingest

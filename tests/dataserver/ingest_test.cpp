@@ -15,6 +15,7 @@
 
 #include "common/importer.h"
 #include "common/minmax_grid.h"
+#include "common/multiscale.h"
 #include "common/zarr_store.h"
 #include "tests/support/test_support.h"
 
@@ -238,6 +239,136 @@ TEST(IngestTest, GridSidecarsEqualTheInMemoryGridAndIndexRecomputesThem) {
   auto missing = index(test::tempDir() + "/nothing.zarr");
   ASSERT_FALSE(missing.ok());
   EXPECT_NE(missing.error().message.find("nothing.zarr"), std::string::npos);
+}
+
+// A volume of the given dims whose values exercise the pyramid's rounding (negative and odd
+// sums for signed types).
+std::shared_ptr<const Volume> rampVolume(VoxelType type, const Vec3l& dims, int64_t timesteps = 1) {
+  VolumeInfo info;
+  info.dims = dims;
+  info.timesteps = timesteps;
+  info.sourceType = type;
+  info.axes = Mat3d::diagonal({0.5, 1.0, 2.0});
+  info.origin = {1, 2, 3};
+  std::vector<std::vector<float>> steps;
+  const bool isFloat = type == VoxelType::kFloat32 || type == VoxelType::kFloat64;
+  const bool isSigned = type == VoxelType::kInt8 || type == VoxelType::kInt16 || type == VoxelType::kInt32 || isFloat;
+  for (int64_t t = 0; t < timesteps; ++t) {
+    std::vector<float> v(size_t(dims.x * dims.y * dims.z));
+    for (size_t i = 0; i < v.size(); ++i) {
+      const int64_t r = (int64_t(i) * 37 + t * 11) % 201;
+      v[i] = isFloat ? float(r) * 0.37f - 20.0f : float(isSigned ? r - 100 : r);
+    }
+    steps.push_back(std::move(v));
+  }
+  return std::make_shared<const Volume>(info, std::move(steps));
+}
+
+// Level k + 1 from level k, written here independently of common/multiscale.cpp: the mean of
+// each 2×2×2 block (fewer voxels at an odd far edge), integers rounded half up
+// (floor((2·sum + n) / (2·n))), floats as the double mean rounded once.
+std::vector<double> meanUp(const std::vector<double>& v, const Vec3l& d, bool isFloat, Vec3l& up) {
+  up = {(d.x + 1) / 2, (d.y + 1) / 2, (d.z + 1) / 2};
+  std::vector<double> out(size_t(up.x * up.y * up.z));
+  for (int64_t z = 0; z < up.z; ++z)
+    for (int64_t y = 0; y < up.y; ++y)
+      for (int64_t x = 0; x < up.x; ++x) {
+        double sum = 0;
+        int n = 0;
+        for (int64_t dz = 0; dz < 2; ++dz)
+          for (int64_t dy = 0; dy < 2; ++dy)
+            for (int64_t dx = 0; dx < 2; ++dx) {
+              const int64_t X = 2 * x + dx, Y = 2 * y + dy, Z = 2 * z + dz;
+              if (X >= d.x || Y >= d.y || Z >= d.z) continue;
+              sum += v[size_t(X + d.x * (Y + d.y * Z))];
+              ++n;
+            }
+        out[size_t(x + up.x * (y + up.y * z))] =
+            isFloat ? double(float(sum / n)) : std::floor((2.0 * sum + n) / (2.0 * n));
+      }
+  return out;
+}
+
+TEST(IngestTest, PyramidLevelsAreTheRoundedMeanOfTheLevelBelowWithTheirOwnGrids) {
+  for (VoxelType type : {VoxelType::kUInt8, VoxelType::kInt16, VoxelType::kFloat32}) {
+    auto vol = rampVolume(type, {19, 11, 13}, 2);
+    auto src = volumeSource(vol);
+    Options o;
+    o.brick = 8;
+    o.levels = 0;
+    const std::string path = test::tempDir() + "/pyramid_" + voxelTypeName(type) + ".zarr";
+    auto sum = ingest({src.get()}, path, o);
+    ASSERT_TRUE(sum.ok()) << sum.error().toString();
+    EXPECT_EQ(sum->levels, 3);  // 19x11x13 → 10x6x7 → 5x3x4 (fits one 8³ brick)
+    auto ms = zarr::openMultiscale(path);
+    ASSERT_TRUE(ms.ok()) << ms.error().toString();
+    ASSERT_TRUE(ms->group);
+    ASSERT_EQ(ms->levels.size(), 3u);
+    const bool isFloat = type == VoxelType::kFloat32;
+    for (int64_t t = 0; t < 2; ++t) {
+      std::vector<double> want(vol->step(t).begin(), vol->step(t).end());
+      Vec3l d = vol->info().dims;
+      for (size_t k = 0; k < 3; ++k) {
+        const std::string what = std::string(voxelTypeName(type)) + " level " + std::to_string(k) + " step " +
+                                 std::to_string(t);
+        if (k > 0) {
+          Vec3l up;
+          want = meanUp(want, d, isFloat, up);
+          d = up;
+        }
+        auto r = zarr::ArrayReader::open(ms->levels[k].path);
+        ASSERT_TRUE(r.ok()) << r.error().toString();
+        ASSERT_EQ(r->meta().dataType, type) << what;
+        ASSERT_EQ(r->meta().shape, (std::vector<int64_t>{2, d.z, d.y, d.x})) << what;
+        std::vector<float> level(size_t(d.x * d.y * d.z));
+        const int64_t B = 8;
+        int64_t wrong = 0;
+        for (int64_t cz = 0; cz * B < d.z; ++cz)
+          for (int64_t cy = 0; cy * B < d.y; ++cy)
+            for (int64_t cx = 0; cx * B < d.x; ++cx) {
+              auto c = r->readChunk({t, cz, cy, cx});
+              ASSERT_TRUE(c.ok()) << c.error().toString();
+              for (int64_t z = 0; z < B && cz * B + z < d.z; ++z)
+                for (int64_t y = 0; y < B && cy * B + y < d.y; ++y)
+                  for (int64_t x = 0; x < B && cx * B + x < d.x; ++x) {
+                    const size_t i = size_t(x + B * (y + B * z));
+                    const double got = dispatchVoxelType(type, [&](auto zero) {
+                      using T = decltype(zero);
+                      T v;
+                      std::memcpy(&v, c->data() + i * sizeof(T), sizeof(T));
+                      return double(v);
+                    });
+                    const size_t g = size_t((cx * B + x) + d.x * ((cy * B + y) + d.y * (cz * B + z)));
+                    level[g] = float(got);
+                    if (got != want[g]) ++wrong;
+                  }
+            }
+        EXPECT_EQ(wrong, 0) << what;
+        // The level's grid sidecar is the grid of the level's own voxels.
+        std::ifstream f(storeGridPath(ms->levels[k].path, t), std::ios::binary);
+        ASSERT_TRUE(f) << storeGridPath(ms->levels[k].path, t);
+        std::vector<uint8_t> got((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+        EXPECT_EQ(got, MinMaxGrid::build(level.data(), d).serialize()) << what;
+      }
+    }
+  }
+}
+
+TEST(IngestTest, APyramidIsBuiltWhileStreamingInMemoryOfAFewSlabsNotTheVolume) {
+  const Vec3l dims{48, 40, 640};
+  auto vol = rampVolume(VoxelType::kUInt8, dims);
+  auto src = volumeSource(vol);
+  Options o;
+  o.brick = 16;
+  o.levels = 0;
+  auto sum = ingest({src.get()}, test::tempDir() + "/tall.zarr", o);
+  ASSERT_TRUE(sum.ok()) << sum.error().toString();
+  EXPECT_EQ(sum->levels, 7);  // z: 640 → 320 → … → 10
+  const int64_t plane = dims.x * dims.y, volume = plane * dims.z;
+  // Each level holds a slab of B of its slices and two more; a level's slice is a quarter of
+  // the one below (plus odd-edge rounding): at most 4/3 of level 0's share over all levels.
+  EXPECT_LE(sum->bufferBytes, (16 + 2) * (plane * 4 / 3 + 64)) << sum->bufferBytes;
+  EXPECT_LT(sum->bufferBytes, volume / 20);
 }
 
 }  // namespace
