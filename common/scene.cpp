@@ -313,6 +313,34 @@ void parseXray(const json* j, XrayOptions& x, bool required) {
   if (const json* v = o.find("valueOffset")) x.valueOffset = finiteNumber(*v, o.path("valueOffset"));
 }
 
+void parseLod(const json& j, LodOptions& l) {
+  const Object o(j, "render.lod", {"mode", "level", "footprint", "wait"});
+  if (const json* v = o.find("mode")) {
+    const std::string m = stringValue(*v, o.path("mode"));
+    if (m == "auto") l.mode = LodMode::kAuto;
+    else if (m == "full") l.mode = LodMode::kFull;
+    else if (m == "level") l.mode = LodMode::kLevel;
+    else fail(o.path("mode") + ": unknown mode '" + m + "' (accepted: auto, full, level)");
+  }
+  if (const json* v = o.find("level")) {
+    l.level = int(numberIn(*v, o.path("level"), 0, 30));
+    if (double(l.level) != v->get<double>()) fail(o.path("level") + ": must be an integer level, got " + v->dump());
+    if (!o.find("mode")) l.mode = LodMode::kLevel;
+    else if (l.mode != LodMode::kLevel) fail(o.path("level") + ": needs render.lod.mode 'level'");
+  } else if (l.mode == LodMode::kLevel) {
+    fail("missing required key 'render.lod.level' (render.lod.mode 'level')");
+  }
+  if (const json* v = o.find("footprint")) l.footprint = numberIn(*v, o.path("footprint"), 1.0 / 64.0, 64.0);
+  if (const json* v = o.find("wait")) {
+    const std::string w = stringValue(*v, o.path("wait"));
+    if (w == "exact") l.wait = LodWait::kExact;
+    else if (w == "resident")
+      fail(o.path("wait") + ": 'resident' (progressive frames from resident levels) is not implemented yet; "
+           "use 'exact'");
+    else fail(o.path("wait") + ": unknown value '" + w + "' (accepted: exact)");
+  }
+}
+
 void parseSlices(const json& j, std::vector<SliceDesc>& slices) {
   const std::string path = "render.slices";
   arrayOf(j, path, 1, 64, "an array of 1 to 64 slice objects");
@@ -345,7 +373,7 @@ void parseSlices(const json& j, std::vector<SliceDesc>& slices) {
 
 void parseRender(const json* j, Scene& scene) {
   const json empty = json::object();
-  const Object o(j ? *j : empty, "render", {"mode", "iso", "shading", "dvr", "mip", "xray", "slices"});
+  const Object o(j ? *j : empty, "render", {"mode", "iso", "shading", "dvr", "mip", "xray", "slices", "lod"});
   if (const json* v = o.find("mode")) {
     auto mode = parseRenderMode(stringValue(*v, o.path("mode")));
     if (!mode) fail(o.path("mode") + ": " + mode.error().message);
@@ -360,6 +388,7 @@ void parseRender(const json* j, Scene& scene) {
   if (const json* v = o.find("mip")) parseMip(*v, scene.mip);
   parseXray(o.find("xray"), scene.xray, scene.mode == RenderMode::kXray);
   if (const json* v = o.find("slices")) parseSlices(*v, scene.slices);
+  if (const json* v = o.find("lod")) parseLod(*v, scene.lod);
   if (scene.mode == RenderMode::kSlice && scene.slices.empty())
     fail("missing required key 'render.slices' (render.mode 'slice')");
 }

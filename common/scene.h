@@ -71,6 +71,24 @@ struct MipOptions {
   bool exact = false;  // render.mip.exact: exact extremum of the trilinear interpolant per cell
 };
 
+// render.lod: levels of detail of a multiresolution store (common/multiscale.h).
+enum class LodMode : uint8_t {
+  kDefault,  // auto when the store has levels, else full
+  kAuto,     // per ray segment, the level whose voxel matches the pixel footprint there
+  kFull,     // level 0 everywhere: the render of a single-level store, bit for bit
+  kLevel,    // one level (render.lod.level) everywhere
+};
+enum class LodWait : uint8_t {
+  kExact,     // a frame waits for the bricks it needs
+  kResident,  // planned (progressive frames from resident levels); the parser rejects it today
+};
+struct LodOptions {
+  LodMode mode = LodMode::kDefault;
+  int level = 0;           // render.lod.level (mode "level"), clamped to the store's levels
+  double footprint = 1.0;  // render.lod.footprint: pixel footprint scale (larger: coarser levels)
+  LodWait wait = LodWait::kExact;
+};
+
 struct XrayOptions {
   double step = 0.5;         // render.xray.step, in voxels
   double muScale = 0.0;      // render.xray.muScale: μ = muScale·(v − valueOffset), clamped at 0, per world unit
@@ -98,6 +116,7 @@ struct Scene {
   MipOptions mip;  // mip and minip
   XrayOptions xray;
   std::vector<SliceDesc> slices;  // render.slices: alone (mode slice) or with any mode
+  LodOptions lod;
   TransferFunctionDesc transferFunction;
 
   float background[4] = {0.0f, 0.0f, 0.0f, 1.0f};  // linear RGBA

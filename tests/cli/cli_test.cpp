@@ -231,13 +231,21 @@ TEST(Cli, IngestWritesAStoreThatRendersLikeTheVolumeAndIndexRewritesItsGrids) {
   const CliRun r = brickray({"ingest", "procedural:sphere:40:float32", "-o", store, "--brick", "16"});
   ASSERT_EQ(r.status, 0) << r.output;
   EXPECT_NE(r.output.find("ingested " + store), std::string::npos) << r.output;
-  ASSERT_TRUE(fs::exists(store + "/zarr.json"));
-  // The store, rendered by the command, is the procedural volume rendered in this process.
+  // The default, --levels auto: an OME-Zarr image group, halved down to one brick (40 → 20 → 10).
+  EXPECT_NE(r.output.find("3 level(s)"), std::string::npos) << r.output;
+  const json root = json::parse(readBytes(store + "/zarr.json"));
+  EXPECT_EQ(root["node_type"], "group");
+  EXPECT_EQ(root["attributes"]["ome"]["version"], "0.5");
+  ASSERT_EQ(root["attributes"]["ome"]["multiscales"][0]["datasets"].size(), 3u);
+  for (const char* level : {"0", "1", "2"}) ASSERT_TRUE(fs::exists(store + "/" + level + "/zarr.json")) << level;
+  // The store, rendered by the command at lod "full", is the procedural volume rendered in
+  // this process.
   json s = mlScene("iso", 40, 32);
   s["render"]["iso"]["values"] = {0.5};
   s["volume"]["path"] = "procedural:sphere:40";
   const std::string fromVolume = writeScene("sphere_volume.json", s);
   s["volume"]["path"] = store;
+  s["render"]["lod"] = {{"mode", "full"}};
   const std::string fromStore = writeScene("sphere_store.json", s);
   const Image want = inProcess(fromVolume);
   test::expectNonTrivial(want, "the sphere");
@@ -245,13 +253,26 @@ TEST(Cli, IngestWritesAStoreThatRendersLikeTheVolumeAndIndexRewritesItsGrids) {
   ASSERT_EQ(render.status, 0) << render.output;
   expectPngOf(dir + "/store.png", want);
   expectExrOf(dir + "/store.exr", want);
-  // index recomputes the grid sidecar, to the same bytes ingest wrote.
-  const std::string grid = readBytes(store + "/minmax/t0.grid");
-  ASSERT_FALSE(grid.empty());
-  fs::remove(store + "/minmax/t0.grid");
-  const CliRun index = brickray({"index", store});
-  ASSERT_EQ(index.status, 0) << index.output;
-  EXPECT_EQ(readBytes(store + "/minmax/t0.grid"), grid);
+  // index recomputes every level's grid sidecar, to the same bytes ingest wrote.
+  for (const char* level : {"0", "1", "2"}) {
+    const std::string path = store + "/" + level + "/minmax/t0.grid";
+    const std::string grid = readBytes(path);
+    ASSERT_FALSE(grid.empty()) << path;
+    fs::remove(path);
+    const CliRun index = brickray({"index", store});
+    ASSERT_EQ(index.status, 0) << index.output;
+    EXPECT_EQ(readBytes(path), grid) << path;
+  }
+  // --levels 1: the single-level array of earlier versions, which still renders.
+  const std::string flat = dir + "/flat.zarr";
+  ASSERT_EQ(brickray({"ingest", "procedural:sphere:40:float32", "-o", flat, "--brick", "16", "--levels", "1"}).status, 0);
+  EXPECT_EQ(json::parse(readBytes(flat + "/zarr.json"))["node_type"], "array");
+  s["volume"]["path"] = flat;
+  s["render"].erase("lod");
+  const std::string fromFlat = writeScene("sphere_flat.json", s);
+  const CliRun renderFlat = brickray({"render", fromFlat, "-o", dir + "/flat.png"});
+  ASSERT_EQ(renderFlat.status, 0) << renderFlat.output;
+  expectPngOf(dir + "/flat.png", want);
 }
 
 // Bad input: status 1, a message naming the file and what is wrong; nothing written.

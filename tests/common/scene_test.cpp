@@ -322,4 +322,36 @@ TEST(SceneTest, IsoMethodNamesRoundTrip) {
 }
 
 }  // namespace
+// render.lod: mode, level, footprint, wait; defaults and every bad value named.
+TEST(SceneTest, LevelOfDetailOptions) {
+  auto d = parseScene(minimalScene(), "");
+  ASSERT_TRUE(d.ok());
+  EXPECT_EQ(d->lod.mode, LodMode::kDefault);
+  EXPECT_EQ(d->lod.footprint, 1.0);
+  EXPECT_EQ(d->lod.wait, LodWait::kExact);
+  auto lod = [](const std::string& body) {
+    return replaced(minimalScene(), R"("render": {)", R"("render": {"lod": )" + body + ", ");
+  };
+  auto a = parseScene(lod(R"({"mode": "auto", "footprint": 2})"), "");
+  ASSERT_TRUE(a.ok()) << a.error().toString();
+  EXPECT_EQ(a->lod.mode, LodMode::kAuto);
+  EXPECT_EQ(a->lod.footprint, 2.0);
+  auto l = parseScene(lod(R"({"level": 2})"), "");
+  ASSERT_TRUE(l.ok()) << l.error().toString();
+  EXPECT_EQ(l->lod.mode, LodMode::kLevel);
+  EXPECT_EQ(l->lod.level, 2);
+  auto f = parseScene(lod(R"({"mode": "full", "wait": "exact"})"), "");
+  ASSERT_TRUE(f.ok()) << f.error().toString();
+  EXPECT_EQ(f->lod.mode, LodMode::kFull);
+  expectError(lod(R"({"mode": "fast"})"), {"render.lod.mode", "fast"});
+  expectError(lod(R"({"mode": "level"})"), {"render.lod.level"});
+  expectError(lod(R"({"level": 1.5})"), {"render.lod.level", "integer"});
+  expectError(lod(R"({"mode": "full", "level": 1})"), {"render.lod.level", "'level'"});
+  expectError(lod(R"({"footprint": 0})"), {"render.lod.footprint"});
+  expectError(lod(R"({"footprint": 100})"), {"render.lod.footprint"});
+  expectError(lod(R"({"wait": "resident"})"), {"render.lod.wait", "not implemented"});
+  expectError(lod(R"({"wait": "soon"})"), {"render.lod.wait", "soon"});
+  expectError(lod(R"({"speed": 1})"), {"render.lod", "speed"});
+}
+
 }  // namespace brickray

@@ -34,6 +34,7 @@ add_library(brickray_render
   in_memory_brick_source.cpp
   iso_intersect.cpp
   iso_tracer.cpp
+  lod.cpp
   frame_renderer.cpp
   sample_kernels.cpp
   start_bounds.cpp

@@ -63,6 +63,39 @@ struct BrickView {
   }
 };
 
+// The distinct bricks of one source a frame read (for --stats: "bricks touched by level"): a
+// bitmap over brick indices, set with one relaxed load when the bit is already there. The frame
+// renderer resets it before a frame and reads it after.
+class BrickTouches {
+ public:
+  void reset(const Vec3l& bricks) {
+    bricks_ = bricks;
+    const size_t words = size_t((bricks.x * bricks.y * bricks.z + 63) / 64);
+    if (words != words_) {
+      bits_ = std::make_unique<std::atomic<uint64_t>[]>(words);
+      words_ = words;
+    }
+    for (size_t i = 0; i < words_; ++i) bits_[i].store(0, std::memory_order_relaxed);
+    count_.store(0, std::memory_order_relaxed);
+  }
+  void touch(const Vec3l& b) {
+    if (words_ == 0 || b.x < 0 || b.y < 0 || b.z < 0 || b.x >= bricks_.x || b.y >= bricks_.y || b.z >= bricks_.z)
+      return;
+    const int64_t i = (b.z * bricks_.y + b.y) * bricks_.x + b.x;
+    std::atomic<uint64_t>& w = bits_[size_t(i >> 6)];
+    const uint64_t m = uint64_t(1) << (i & 63);
+    if (w.load(std::memory_order_relaxed) & m) return;
+    if (!(w.fetch_or(m, std::memory_order_relaxed) & m)) count_.fetch_add(1, std::memory_order_relaxed);
+  }
+  int64_t count() const { return count_.load(std::memory_order_relaxed); }
+
+ private:
+  Vec3l bricks_{0, 0, 0};
+  std::unique_ptr<std::atomic<uint64_t>[]> bits_;
+  size_t words_ = 0;
+  std::atomic<int64_t> count_{0};
+};
+
 class BrickSource {
  public:
   virtual ~BrickSource() = default;
@@ -100,7 +133,30 @@ class BrickSource {
   // Seconds spent building grids so far, and how many were built (for --stats).
   virtual double gridBuildSeconds() const = 0;
   virtual int gridsBuilt() const = 0;
+
+  // Levels of detail (multiresolution stores, common/multiscale.h): level 0 is this source,
+  // level k ≥ 1 a coarser source of the same volume with its own placement (info()), bricks
+  // and grids, living as long as this one. Sources without levels have one.
+  virtual int levelCount() const { return 1; }
+  BrickTouches touches;  // the render core marks each brick it reads
+  virtual BrickSource& level(int k) {
+    (void)k;
+    return *this;
+  }
 };
+
+// Clears every level's BrickTouches (before a frame), and reads them into out[k] (after it).
+inline void resetBrickTouches(BrickSource& s) {
+  for (int k = 0; k < s.levelCount(); ++k) {
+    BrickSource& l = s.level(k);
+    const int64_t b = l.brickCells();
+    const Vec3l d = l.info().dims;
+    l.touches.reset({(d.x + b - 1) / b, (d.y + b - 1) / b, (d.z + b - 1) / b});
+  }
+}
+inline void countBrickTouches(BrickSource& s, int64_t* out, int n) {
+  for (int k = 0; k < s.levelCount() && k < n; ++k) out[k] = s.level(k).touches.count();
+}
 
 // The finite value range over every time step's grid (for stores without recorded ranges).
 inline void valueRangeFromGrids(BrickSource& s, double& lo, double& hi) {

@@ -38,6 +38,7 @@ class BrickCursor {
     const Vec3l b{cell.x >> shift_, cell.y >> shift_, cell.z >> shift_};
     if (b != brick_) {
       view_ = source_->brick(t_, b);
+      source_->touches.touch(b);
       brick_ = b;
     }
     return view_;

@@ -88,6 +88,7 @@ Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& sou
   fr.tilesX_ = tilesAlong(scene.width, options.tileSize);
   fr.tilesY_ = tilesAlong(scene.height, options.tileSize);
   FrameSetup setup(scene, source, options, fr.camera_);
+  fr.lod_ = setup.lod;
 
   if (!scene.slices.empty()) {
     auto tf = setup.transferFunction();
@@ -185,6 +186,7 @@ Result<FrameResult> renderFrame(const Scene& scene, BrickSource& source, const F
   if (!fr) return fr.error();
   FrameResult result;
   result.image = fr->makeImage();
+  resetBrickTouches(source);
   tbb::combinable<RenderStats> stats;
   tbb::parallel_for(tbb::blocked_range<int>(0, fr->tileCount(), 1), [&](const tbb::blocked_range<int>& r) {
     RenderStats& st = stats.local();
@@ -192,7 +194,10 @@ Result<FrameResult> renderFrame(const Scene& scene, BrickSource& source, const F
   });
   result.renderSeconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   stats.combine_each([&](const RenderStats& s) { result.stats += s; });
+  countBrickTouches(source, result.stats.levelBricks, RenderStats::kLevels);
   result.mode = fr->mode().describe();
+  result.lod = fr->lod().describe();
+  result.levels = fr->lod().levelCount();
   if (const ValueSelector* sel = fr->mode().selector()) result.selectorBytes = sel->bytes();
   return result;
 }

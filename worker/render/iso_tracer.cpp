@@ -112,33 +112,35 @@ std::vector<float> IsoTracer::startBounds(const Camera& camera) const {
   return leafStartBounds(camera, source_->info(), sel->grid(), sel->leafFlags());
 }
 
-IsoHit IsoTracer::trace(const Ray& ray, RenderStats& stats, double tMin) const {
+IsoHit IsoTracer::trace(const Ray& ray, RenderStats& stats, double tMin, double tMax, bool countRay) const {
   IsoHit out;
-  ++stats.raysCast;
+  if (countRay) ++stats.raysCast;
   if (space_.empty()) return out;
   if (tMin == kInf) {
-    ++stats.raysCulled;
+    if (countRay) ++stats.raysCulled;
     return out;
   }
   Ray3 rs(*source_, timestep_);
   rs.r = space_.ray(ray, BoxPolicy::kExact);
   if (!rs.r.inside) return out;
-  ++stats.raysEnteringVolume;
+  if (countRay) ++stats.raysEnteringVolume;
   rs.stats = &stats;
   rs.sel = selector();
   rs.checkFinite = !rs.sel || rs.sel->grid().hasNonFinite();
   // The origin stays at the box entry whatever tMin is, so every cell segment is the one the
   // walk from the entry computes.
   const double s0 = std::max(0.0, tMin - rs.r.tEntry);
-  if (!(s0 < rs.r.sEnd())) return out;
+  const double s1 = std::min(rs.r.sEnd(), tMax - rs.r.tEntry);
+  if (!(s0 < s1)) return out;
+  out.entered = true;
 
   const bool hit = withBrickType(brickType_, [&](auto tag) {
     using T = typename decltype(tag)::type;
-    return walkSegments<T>(rs, s0);
+    return walkSegments<T>(rs, s0, s1);
   });
   if (!hit) return out;
 
-  ++stats.raysHit;
+  if (countRay) ++stats.raysHit;
   out.hit = true;
   out.t = rs.r.tEntry + rs.sHit;
   out.surface = rs.surface;
@@ -151,8 +153,7 @@ IsoHit IsoTracer::trace(const Ray& ray, RenderStats& stats, double tMin) const {
 }
 
 template <class T>
-bool IsoTracer::walkSegments(Ray3& rs, double s0) const {
-  const double s1 = rs.r.sEnd();
+bool IsoTracer::walkSegments(Ray3& rs, double s0, double s1) const {
   if (!rs.sel) return walkCells<T>(rs, {0, 0, 0}, space_.cellDims, s0, s1);
   SegmentIterator it;
   it.start(rs.r, space_.leaves, rs.sel, s0, s1);

@@ -10,6 +10,7 @@
 // same hits bit for bit (tested).
 #pragma once
 
+#include <limits>
 #include <memory>
 #include <mutex>
 #include <vector>
@@ -30,6 +31,7 @@ struct IsoHit {
   double t = 0.0;         // world units along the normalised ray direction
   int surface = -1;       // index into the iso-values
   Vec3d normal{0, 0, 0};  // world space, unit, facing the ray (only when normals are requested)
+  bool entered = false;   // the ray met the volume's box in [tMin, tMax)
 };
 
 struct TracerOptions {
@@ -49,9 +51,11 @@ class IsoTracer {
   static Result<IsoTracer> create(BrickSource& source, int64_t timestep, const std::vector<double>& isoValues,
                                   const TracerOptions& options);
 
-  // The first hit with t >= tMin (tMin: a start bound, or just past the previous hit of a
-  // transparent surface; +inf skips the ray).
-  IsoHit trace(const Ray& ray, RenderStats& stats, double tMin = 0.0) const;
+  // The first hit with tMin <= t < tMax (tMin: a start bound, or just past the previous hit of
+  // a transparent surface; +inf skips the ray; tMax: the end of a level-of-detail span).
+  // countRay false: the ray is not counted in stats (a further span of a counted ray).
+  IsoHit trace(const Ray& ray, RenderStats& stats, double tMin = 0.0,
+               double tMax = std::numeric_limits<double>::infinity(), bool countRay = true) const;
 
   // Per pixel (row-major), a lower bound of the ray parameter of any hit: the least depth of
   // the active leaves whose projected box covers the pixel, +inf where none does (see
@@ -66,7 +70,7 @@ class IsoTracer {
   IsoTracer() = default;
   struct Ray3;  // per-ray state (iso_tracer.cpp)
   template <class T>
-  bool walkSegments(Ray3& rs, double s0) const;
+  bool walkSegments(Ray3& rs, double s0, double s1) const;
   template <class T>
   bool walkLeaf(Ray3& rs, const LeafSegment& seg) const;
   template <class T>

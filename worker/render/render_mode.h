@@ -23,6 +23,7 @@
 #include "common/scene.h"
 #include "common/transfer_function.h"
 #include "worker/render/brick_source.h"
+#include "worker/render/lod.h"
 #include "worker/render/render_stats.h"
 #include "worker/render/value_selector.h"
 #include "worker/render/volume_tracer.h"
@@ -53,11 +54,12 @@ struct PixelRay {
 class FrameSetup {
  public:
   FrameSetup(const Scene& scene, BrickSource& source, const FrameOptions& options, const Camera& camera)
-      : scene(scene), source(source), options(options), camera(camera) {}
+      : scene(scene), source(source), options(options), camera(camera), lod(LodPlan::make(scene, source, camera)) {}
   const Scene& scene;
   BrickSource& source;
   const FrameOptions& options;
   const Camera& camera;
+  LodPlan lod;  // the levels of detail rays use
   // The scene's transfer function resolved against the volume's value range (kept in the
   // frame options' RenderCache across frames when there is one). Resolved once per frame.
   Result<std::shared_ptr<const TransferFunction>> transferFunction();

@@ -38,6 +38,8 @@ struct FrameResult {
   double renderSeconds = 0.0;
   std::string mode;  // the mode and its settings (ModeRenderer::describe)
   size_t selectorBytes = 0;  // the value selector the frame used (0: none)
+  std::string lod;           // the levels of detail (LodPlan::describe)
+  int levels = 1;            // the source's levels of detail
 };
 
 // One frame's immutable render context: camera, the mode, slices. renderTile() may be called
@@ -58,12 +60,14 @@ class FrameRenderer {
   // Renders tile `tile` (row-major over the tile grid) into image (width() x height()).
   void renderTile(int tile, Image& image, RenderStats& stats) const;
   const ModeRenderer& mode() const { return *mode_; }
+  const LodPlan& lod() const { return lod_; }
 
  private:
   explicit FrameRenderer(Camera camera) : camera_(std::move(camera)) {}
   int sliceLayers(const Ray& ray, SliceLayer* layers) const;
 
   Camera camera_;
+  LodPlan lod_;
   std::unique_ptr<ModeRenderer> mode_;
   std::shared_ptr<VolumeSampler> sampler_;  // slices
   std::shared_ptr<const TransferFunction> tf_;  // slices

@@ -217,6 +217,12 @@ struct Classifier {
         // Opacity correction 1 − (1 − α)^e for e = 1/2, 1/4; NaN values contribute nothing.
         if (t.exponent == 1) val = hn::Sub(one, hn::Sqrt(hn::Sub(one, val)));
         if (t.exponent == 2) val = hn::Sub(one, hn::Sqrt(hn::Sqrt(hn::Sub(one, val))));
+        if (t.exponent >= 3) {  // e = 2, 4: (1 − α) squared once or twice
+          auto tr = hn::Sub(one, val);
+          tr = hn::Mul(tr, tr);
+          if (t.exponent == 4) tr = hn::Mul(tr, tr);
+          val = hn::Sub(one, tr);
+        }
         val = hn::IfThenZeroElse(hn::IsNaN(v), val);
       }
       out[ch] = val;
@@ -639,7 +645,11 @@ DvrClassifier::DvrClassifier(const TransferFunction& tf, float opacityExponent) 
   std::vector<float> fx;
   for (double x : xs)
     if (fx.empty() || float(x) > fx.back()) fx.push_back(float(x));
-  t_.exponent = opacityExponent == 0.5f ? 1 : opacityExponent == 0.25f ? 2 : 0;
+  t_.exponent = opacityExponent == 0.5f    ? 1
+                : opacityExponent == 0.25f ? 2
+                : opacityExponent == 2.0f  ? 3
+                : opacityExponent == 4.0f  ? 4
+                                           : 0;
   raw_ = opacityExponent != 1.0f && t_.exponent == 0;
   for (int c = 0; c < 4; ++c) {
     t_.first[c] = float(ch[c].y.front());
@@ -702,6 +712,12 @@ void DvrClassifier::classifyOne(float v, float& a, Vec3f& rgb) const {
   float alpha = out[0];
   if (t.exponent == 1) alpha = 1.0f - std::sqrt(1.0f - alpha);
   if (t.exponent == 2) alpha = 1.0f - std::sqrt(std::sqrt(1.0f - alpha));
+  if (t.exponent >= 3) {
+    float tr = 1.0f - alpha;
+    tr = tr * tr;
+    if (t.exponent == 4) tr = tr * tr;
+    alpha = 1.0f - tr;
+  }
   a = std::isnan(v) ? 0.0f : alpha;
   rgb = {out[1], out[2], out[3]};
 }

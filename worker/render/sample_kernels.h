@@ -55,7 +55,8 @@ struct RunState {
 
 // A transfer function's opacity and colour as one piecewise-linear function over the union of
 // their points (exact: the same lines, evaluated per merged segment), with the opacity
-// corrected for the step, 1 − (1 − α)^e: in the kernels for e = 1, 1/2 and 1/4 (square roots);
+// corrected for the step, 1 − (1 − α)^e: in the kernels for e = 1, 1/2, 1/4 (square roots), 2
+// and 4 (squares: coarser levels of detail);
 // for other steps α stays raw (rawAlpha()) and the caller corrects it.
 class DvrClassifier {
  public:
@@ -72,7 +73,8 @@ class DvrClassifier {
     // The same padded to 32 entries, for lookups from registers when x has at most 32 entries.
     std::vector<float> regX, regInvWidth, regY[4], regDy[4];
     float first[4] = {0, 0, 0, 0}, last[4] = {0, 0, 0, 0};  // values below x0 and from xn on
-    int exponent = 0;                 // 0: α as is; 1: 1 − √(1 − α); 2: 1 − √√(1 − α)
+    // 0: α as is; 1: 1 − √(1 − α); 2: 1 − √√(1 − α); 3: 1 − (1 − α)²; 4: 1 − (1 − α)⁴
+    int exponent = 0;
   };
   const Tables& tables() const { return t_; }
 

@@ -7,10 +7,32 @@
 namespace brickray::render {
 
 Result<std::unique_ptr<StoreBrickSource>> StoreBrickSource::open(const std::string& path) {
+  auto ms = zarr::openMultiscale(path);
+  if (!ms) return ms.error();
+  auto vols = describeLevels(*ms);
+  if (!vols) return vols.error();
+  auto s = openLevel(ms->levels[0], (*vols)[0], true);
+  if (!s) return s.error();
+  for (size_t k = 1; k < ms->levels.size(); ++k) {
+    auto l = openLevel(ms->levels[k], (*vols)[k], false);
+    if (!l) return l.error();
+    (*s)->levels_.push_back(std::move(l).value());
+  }
+  return s;
+}
+
+int64_t StoreBrickSource::chunksDecoded() const {
+  int64_t n = chunksDecoded_.load();
+  for (const auto& l : levels_) n += l->chunksDecoded();
+  return n;
+}
+
+Result<std::unique_ptr<StoreBrickSource>> StoreBrickSource::openLevel(const zarr::LevelRef& level, const StoreVolume& v,
+                                                                      bool needRange) {
+  const std::string& path = level.path;
   auto reader = zarr::ArrayReader::open(path);
   if (!reader) return reader.error();
-  auto vol = describeStore(reader->meta(), path);
-  if (!vol) return vol.error();
+  const StoreVolume* vol = &v;
   std::unique_ptr<StoreBrickSource> s(new StoreBrickSource());
   s->volume_ = *vol;
   s->layout_ = vol->layout;
@@ -22,7 +44,9 @@ Result<std::unique_ptr<StoreBrickSource>> StoreBrickSource::open(const std::stri
   s->assembler_.emplace(reader->meta(), *vol);
   s->reader_.emplace(std::move(reader).value());
   s->grids_ = std::make_unique<GridCache>(vol->layout.timesteps);
-  if (!vol->haveRange) {  // another tool's store: the range from every time step's grid
+  // Another tool's store: level 0's range from every time step's grid (coarser levels' ranges
+  // serve nothing: transfer functions span level 0's).
+  if (!vol->haveRange && needRange) {
     valueRangeFromGrids(*s, s->valueMin_, s->valueMax_);
     if (auto st = s->error(); !st) return st.error();
   }
@@ -35,8 +59,12 @@ void StoreBrickSource::fail(const Error& e) {
 }
 
 Status StoreBrickSource::error() const {
-  std::lock_guard<std::mutex> lock(errorMutex_);
-  if (error_) return *error_;
+  {
+    std::lock_guard<std::mutex> lock(errorMutex_);
+    if (error_) return *error_;
+  }
+  for (const auto& l : levels_)
+    if (auto st = l->error(); !st) return st;
   return okStatus();
 }
 

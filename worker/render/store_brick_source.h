@@ -28,7 +28,10 @@ namespace brickray::render {
 
 class StoreBrickSource final : public BrickSource {
  public:
+  // A store: a Zarr v3 array, or an OME-Zarr image group whose levels become level(k).
   static Result<std::unique_ptr<StoreBrickSource>> open(const std::string& path);
+  int levelCount() const override { return 1 + int(levels_.size()); }
+  BrickSource& level(int k) override { return k == 0 ? *this : *levels_[size_t(k - 1)]; }
 
   const VolumeInfo& info() const override { return info_; }
   int64_t brickCells() const override { return brick_; }
@@ -42,11 +45,13 @@ class StoreBrickSource final : public BrickSource {
   double gridBuildSeconds() const override { return grids_->seconds(); }
   int gridsBuilt() const override { return grids_->built(); }
 
-  Status error() const override;
-  int64_t chunksDecoded() const { return chunksDecoded_.load(); }
+  Status error() const override;  // this level's or any other level's first error
+  int64_t chunksDecoded() const;   // over every level
 
  private:
   StoreBrickSource() = default;
+  static Result<std::unique_ptr<StoreBrickSource>> openLevel(const zarr::LevelRef& level, const StoreVolume& volume,
+                                                             bool needRange);
   struct Brick {
     std::once_flag interior, ready;
     bool failed = false;          // its chunk could not be read
@@ -68,6 +73,7 @@ class StoreBrickSource final : public BrickSource {
   std::map<int64_t, std::unique_ptr<Brick>> bricks_;  // by BrickAssembler::key
   std::unique_ptr<GridCache> grids_;  // one per time step, made once the layout is known
   std::atomic<int64_t> chunksDecoded_{0};
+  std::vector<std::unique_ptr<StoreBrickSource>> levels_;  // 1, 2, … (level 0 is this)
   mutable std::mutex errorMutex_;
   std::optional<Error> error_;
 };

@@ -84,7 +84,9 @@ void ValueSelector::computeBlock(const Vec3l& block, int32_t slot) const {
   // A block lies inside one brick (bricks are multiples of 8 cells wide).
   const Vec3l lo{block.x * 8, block.y * 8, block.z * 8};
   const Vec3l hi = vmin(lo + Vec3l(8, 8, 8), grid_->cellDims());
-  const BrickView v = source_->brick(timestep_, {lo.x >> brickShift_, lo.y >> brickShift_, lo.z >> brickShift_});
+  const Vec3l b{lo.x >> brickShift_, lo.y >> brickShift_, lo.z >> brickShift_};
+  const BrickView v = source_->brick(timestep_, b);
+  source_->touches.touch(b);
   uint64_t words[8] = {};
   uint32_t bl[3] = {8, 8, 8}, bh[3] = {0, 0, 0};
   for (int64_t z = lo.z; z < hi.z; ++z)

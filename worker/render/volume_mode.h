@@ -1,12 +1,14 @@
-// What the sampled volume modes (dvr, mip/minip, xray) share as ModeRenderers: their
-// VolumeTracer, per-pixel start bounds, the pixel writer, and the start of each ray.
-// Internal to worker/render (modes/).
+// What the sampled volume modes (dvr, mip/minip, xray) share as ModeRenderers: a VolumeTracer
+// per level of detail the frame uses (lod.h), per-pixel start bounds, the pixel writer, the
+// start of each ray and its integration span by span. Internal to worker/render (modes/).
 #pragma once
 
+#include <algorithm>
 #include <memory>
 #include <optional>
 #include <vector>
 
+#include "worker/render/lod.h"
 #include "worker/render/render_mode.h"
 #include "worker/render/renderer.h"
 #include "worker/render/volume_tracer.h"
@@ -15,25 +17,41 @@ namespace brickray::render {
 
 class VolumeModeBase : public ModeRenderer {
  public:
-  const ValueSelector* selector() const override { return tracer_->selector(); }
+  const ValueSelector* selector() const override { return primary().selector(); }
 
  protected:
-  // Creates the tracer for these options and, where the mode has them, the start bounds.
+  // Creates the tracers for these options (one per level the plan uses, each on that level's
+  // source, the transfer function's opacity kept per level-0 length) and, where the mode has
+  // them, the start bounds (the least over the levels).
   Status setUp(FrameSetup& setup, const PixelWriter& writer, VolumeTracerOptions options,
                std::shared_ptr<const TransferFunction> tf) {
     writer_ = writer;
+    lod_ = setup.lod;
     options.skipping = setup.options.useHierarchy;
     options.cache = setup.options.cache;
     options.kernels = setup.options.kernels;
-    auto tracer = VolumeTracer::create(setup.source, setup.scene.timestep, options, std::move(tf));
-    if (!tracer) return tracer.error();
-    tracer_.emplace(std::move(tracer).value());
-    startBounds_ = tracer_->startBounds(setup.camera);
-    packets_ = setup.options.packets && tracer_->packetsApply();
+    const Vec3d sp0 = setup.source.info().spacing();
     width_ = setup.camera.width();
+    tracers_.resize(size_t(lod_.levelCount()));
+    for (int k = 0; k < lod_.levelCount(); ++k) {
+      if (!lod_.used(k)) continue;
+      VolumeTracerOptions o = options;
+      if (k > 0) o.opacityUnit = std::min({sp0.x, sp0.y, sp0.z});
+      auto tracer = VolumeTracer::create(setup.source.level(k), setup.scene.timestep, o, tf);
+      if (!tracer) return tracer.error();
+      tracers_[size_t(k)].emplace(std::move(tracer).value());
+      if (primary_ < 0) primary_ = k;
+      std::vector<float> b = tracers_[size_t(k)]->startBounds(setup.camera);
+      if (startBounds_.empty())
+        startBounds_ = std::move(b);
+      else if (!b.empty())
+        for (size_t i = 0; i < b.size(); ++i) startBounds_[i] = std::min(startBounds_[i], b[i]);
+    }
+    if (lod_.uniform()) primary_ = lod_.uniformLevel();
+    packets_ = setup.options.packets && primary().packetsApply();
     return okStatus();
   }
-  // The factory's last step: the tracer for these options, then the mode as a ModeRenderer.
+  // The factory's last step: the tracers for these options, then the mode as a ModeRenderer.
   template <class Mode>
   static Result<std::unique_ptr<ModeRenderer>> finish(std::unique_ptr<Mode> m, FrameSetup& setup,
                                                       const PixelWriter& writer, const VolumeTracerOptions& o,
@@ -41,22 +59,50 @@ class VolumeModeBase : public ModeRenderer {
     if (Status s = m->setUp(setup, writer, o, std::move(tf)); !s) return s.error();
     return std::unique_ptr<ModeRenderer>(std::move(m));
   }
-  // The ray of a pixel in index space (counted), with nothing contributing before tMin.
+  // A pixel's ray (counted), with nothing contributing before tMin; rc is the ray in the
+  // primary level's index space (the only level of a uniform plan).
   struct RayStart {
+    const Ray* ray;
+    double jitter;
     VolumeTracer::RayContext rc;
     double tMin;
   };
   RayStart begin(const PixelRay& px, double jitter, RenderStats& st) const {
-    RayStart r{tracer_->prepare(px.ray, jitter), 0.0};
+    RayStart r{&px.ray, jitter, primary().prepare(px.ray, jitter), 0.0};
     ++st.raysCast;
     if (r.rc.inside) ++st.raysEnteringVolume;
     r.tMin = startBounds_.empty() ? 0.0 : double(startBounds_[size_t(px.y) * size_t(width_) + size_t(px.x)]);
     if (r.tMin == kInf) ++st.raysCulled;
     return r;
   }
+  // Integrates [ta, tb) (world t) of the ray into acc, span by span of the levels of detail.
+  void integrate(const RayStart& r, double ta, double tb, RayAccumulator& acc, RenderStats& st) const {
+    ta = std::max(ta, r.tMin);
+    if (lod_.uniform()) {
+      const int64_t before = st.samplesTaken;
+      primary().integrate(r.rc, ta, tb, acc, st);
+      st.levelSamples[size_t(primary_)] += st.samplesTaken - before;
+      return;
+    }
+    LevelSpan spans[LodPlan::kMaxLevels];
+    const int n = lod_.spans(ta, tb, spans);
+    for (int i = 0; i < n && !acc.done; ++i) {
+      const VolumeTracer& tr = tracer(spans[i].level);
+      const int64_t before = st.samplesTaken;
+      if (spans[i].level == primary_)
+        tr.integrate(r.rc, spans[i].t0, spans[i].t1, acc, st);
+      else
+        tr.integrate(tr.prepare(*r.ray, r.jitter), spans[i].t0, spans[i].t1, acc, st);
+      st.levelSamples[size_t(spans[i].level)] += st.samplesTaken - before;
+    }
+  }
+  const VolumeTracer& primary() const { return *tracers_[size_t(primary_)]; }
+  const VolumeTracer& tracer(int level) const { return *tracers_[size_t(level)]; }
 
   PixelWriter writer_;
-  std::optional<VolumeTracer> tracer_;
+  LodPlan lod_;
+  std::vector<std::optional<VolumeTracer>> tracers_;  // per level; set for the levels used
+  int primary_ = -1;
   std::vector<float> startBounds_;  // dvr, xray with skipping: per pixel
   int width_ = 0;
   bool packets_ = false;  // the tracer's packet path serves neighbouring pixels

@@ -57,7 +57,9 @@ bool VolumeSampler::valueAt(const Vec3d& world, float& value) const {
   for (int a = 0; a < 3; ++a)
     if (!(p[a] >= 0.0 && p[a] <= double(cellDims_[a]))) return false;
   const Vec3l c = cellOf(p, cellDims_);
-  const BrickView v = source_->brick(timestep_, {c.x >> brickShift_, c.y >> brickShift_, c.z >> brickShift_});
+  const Vec3l b{c.x >> brickShift_, c.y >> brickShift_, c.z >> brickShift_};
+  const BrickView v = source_->brick(timestep_, b);
+  source_->touches.touch(b);
   const CellCorners cc = withBrickType(type_, [&](auto tag) {
     using T = typename decltype(tag)::type;
     return loadCorners<T>(v, c);
@@ -83,6 +85,7 @@ Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep,
   vt.dt_ = options.step * vt.space_.minSpacing;
   vt.invDt_ = 1.0 / vt.dt_;
   vt.opacityExp_ = float(options.step);
+  if (options.opacityUnit > 0.0) vt.opacityExp_ = float(options.step * (vt.space_.minSpacing / options.opacityUnit));
   CellTest& ct = vt.cellTest_;
   ct.mode = options.mode;
   ct.muScale = options.muScale;
@@ -492,8 +495,8 @@ bool VolumeTracer::packetsApply() const {
 // two bricks, or a view too far from the others for 32-bit offsets) goes through leafSamples on
 // the lane's ray. Each ray meets its segments in order and gets exactly the bits integrate()
 // gives it.
-void VolumeTracer::integrateStream(const RayContext* rc, const double* ta, RayAccumulator* acc, int n,
-                                   RenderStats& stats) const {
+void VolumeTracer::integrateStream(const RayContext* rc, const double* ta, const double* tb, RayAccumulator* acc,
+                                   int n, RenderStats& stats) const {
   withBrickType(type_, [&](auto tag) {
     using T = typename decltype(tag)::type;
     constexpr int L = kPacketLanes;
@@ -533,7 +536,8 @@ void VolumeTracer::integrateStream(const RayContext* rc, const double* ta, RayAc
       while (nextRay < n) {
         const int r = nextRay++;
         if (!rc[r].inside || acc[r].done) continue;
-        const double sa = std::max(ta[r], rc[r].tEntry) - rc[r].tEntry, sb = rc[r].sEnd();
+        const double sa = std::max(ta[r], rc[r].tEntry) - rc[r].tEntry;
+        const double sb = tb ? std::min(tb[r], rc[r].tExit) - rc[r].tEntry : rc[r].sEnd();
         if (!(sa < sb)) continue;
         sp.start(i, r, rc[r], space_.leaves, selector_.get(), sa, sb);
         load(i, acc[r]);

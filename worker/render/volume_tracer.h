@@ -45,6 +45,10 @@ struct VolumeTracerOptions {
   bool skipping = true;        // false: take every sample (the reference for the skipping tests)
   bool kernels = true;         // false: no SIMD kernels, samples one at a time (their reference)
   RenderCache* cache = nullptr;  // optional: reuse the value selector across frames
+  // dvr: the world length the transfer function's opacity is for (0: this source's smallest
+  // spacing, the step unit); a coarser level of detail gets level 0's, so a sample Δt long
+  // absorbs what Δt of level 0 does: α' = 1 − (1 − α)^(Δt / unit).
+  double opacityUnit = 0.0;
 };
 
 // Front-to-back accumulation of one ray, premultiplied: colour C and transmittance T. A
@@ -102,9 +106,10 @@ class VolumeTracer {
   void integrate(const RayContext& rc, double ta, double tb, RayAccumulator& acc, RenderStats& stats) const;
 
   // The same for a stream of n rays (neighbouring pixels, best in a coherent order) over
-  // [ta[i], +inf) each, through SIMD lanes: each ray gets the bits integrate() gives it. dvr
-  // without shading (packetsApply()).
-  void integrateStream(const RayContext* rc, const double* ta, RayAccumulator* acc, int n, RenderStats& stats) const;
+  // [ta[i], tb[i]) each (tb null: to the volume's exit), through SIMD lanes: each ray gets the
+  // bits integrate() gives it. dvr without shading (packetsApply()).
+  void integrateStream(const RayContext* rc, const double* ta, const double* tb, RayAccumulator* acc, int n,
+                       RenderStats& stats) const;
   bool packetsApply() const;
 
   VolumeMode mode() const { return options_.mode; }

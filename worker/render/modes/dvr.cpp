@@ -44,7 +44,7 @@ class DvrMode final : public VolumeModeBase {
     RayAccumulator acc;
     double depth = kInf;
     betweenSlices(px, acc, depth, true, [&](double ta, double tb) {
-      tracer_->integrate(rc, std::max(ta, tMin), tb, acc, st);
+      integrate(start, ta, tb, acc, st);
       if (depth == kInf) depth = acc.depth;
     });
     writer_.write(img, px.x, px.y, acc.color, acc.transmittance, depth, false);
@@ -60,20 +60,48 @@ class DvrMode final : public VolumeModeBase {
       return;
     }
     VolumeTracer::RayContext rc[kMaxPixelBatch];
-    double tMin[kMaxPixelBatch];
+    double ta[kMaxPixelBatch], tb[kMaxPixelBatch];
     RayAccumulator acc[kMaxPixelBatch];
+    RayStart start[kMaxPixelBatch];
     for (int i = 0; i < n; ++i) {
-      const RayStart start = begin(px[i], jitter_ ? pixelJitter(px[i].x, px[i].y) : 0.5, st);
-      rc[i] = start.rc;
-      tMin[i] = start.tMin;
+      start[i] = begin(px[i], jitter_ ? pixelJitter(px[i].x, px[i].y) : 0.5, st);
+      rc[i] = start[i].rc;
+      ta[i] = start[i].tMin;
     }
-    tracer_->integrateStream(rc, tMin, acc, n, st);
+    if (lod_.uniform()) {
+      const int64_t before = st.samplesTaken;
+      primary().integrateStream(rc, ta, nullptr, acc, n, st);
+      st.levelSamples[size_t(primary_)] += st.samplesTaken - before;
+    } else {
+      // Level by level, front to back: each ray's span of the level (at most one: levels
+      // grow along the ray), rays without one skipped.
+      for (int k = 0; k < lod_.levelCount(); ++k) {
+        if (!lod_.used(k)) continue;
+        bool any = false;
+        for (int i = 0; i < n; ++i) {
+          LevelSpan spans[LodPlan::kMaxLevels];
+          const int m = lod_.spans(start[i].tMin, kInf, spans);
+          ta[i] = tb[i] = kInf;
+          for (int j = 0; j < m; ++j)
+            if (spans[j].level == k) {
+              ta[i] = spans[j].t0;
+              tb[i] = spans[j].t1;
+              rc[i] = k == primary_ ? start[i].rc : tracer(k).prepare(px[i].ray, start[i].jitter);
+              any = true;
+            }
+        }
+        if (!any) continue;
+        const int64_t before = st.samplesTaken;
+        tracer(k).integrateStream(rc, ta, tb, acc, n, st);
+        st.levelSamples[size_t(k)] += st.samplesTaken - before;
+      }
+    }
     for (int i = 0; i < n; ++i)
       writer_.write(img, px[i].x, px[i].y, acc[i].color, acc[i].transmittance, acc[i].depth, false);
   }
 
   std::string describe() const override {
-    const VolumeTracerOptions& o = tracer_->options();
+    const VolumeTracerOptions& o = primary().options();
     char buf[200];
     std::snprintf(buf, sizeof buf, "dvr, step %g voxel(s), early termination at %g%s, shading %s, jitter %s", o.step,
                   o.ertThreshold, o.ertThreshold >= 1.0 ? " (off)" : "",

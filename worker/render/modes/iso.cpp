@@ -5,6 +5,7 @@
 
 #include "worker/render/cell_access.h"
 #include "worker/render/iso_tracer.h"
+#include "worker/render/lod.h"
 #include "worker/render/render_mode.h"
 #include "worker/render/renderer.h"
 
@@ -35,23 +36,101 @@ class IsoMode final : public ModeRenderer {
     topt.useHierarchy = setup.options.useHierarchy;
     topt.computeNormals = scene.shading;  // no gradients without shading
     topt.cache = setup.options.cache;
-    auto tracer = IsoTracer::create(setup.source, scene.timestep, values, topt);
-    if (!tracer) return tracer.error();
-    m->tracer_.emplace(std::move(tracer).value());
+    m->lod_ = setup.lod;
+    const LodPlan& lod = m->lod_;
+    // A tracer per level the plan uses, and (auto) the level below each, which refines hits.
+    std::vector<bool> need(size_t(lod.levelCount()), false);
+    for (int k = 0; k < lod.levelCount(); ++k)
+      if (lod.used(k)) {
+        need[size_t(k)] = true;
+        if (k > 0 && !lod.uniform()) need[size_t(k - 1)] = true;
+      }
+    m->tracers_.resize(need.size());
+    for (int k = 0; k < lod.levelCount(); ++k) {
+      if (!need[size_t(k)]) continue;
+      // Coarse levels of an auto plan need the gradient at their hits (the grazing test).
+      TracerOptions lopt = topt;
+      lopt.computeNormals = topt.computeNormals || (k > 0 && !lod.uniform());
+      auto tracer = IsoTracer::create(setup.source.level(k), scene.timestep, values, lopt);
+      if (!tracer) return tracer.error();
+      m->tracers_[size_t(k)].emplace(std::move(tracer).value());
+      const Vec3d sp = setup.source.level(k).info().spacing();
+      m->voxel_.resize(need.size(), 0.0);
+      m->voxel_[size_t(k)] = std::max({sp.x, sp.y, sp.z});
+      // Start bounds per pixel (the least over the levels), only when some ray can enter the
+      // volume (else the grid would be built for nothing).
+      if (!lod.used(k) || !setup.options.useHierarchy || !m->tracers_[size_t(k)]->volumeInView(setup.camera)) continue;
+      std::vector<float> b = m->tracers_[size_t(k)]->startBounds(setup.camera);
+      if (m->startBounds_.empty())
+        m->startBounds_ = std::move(b);
+      else
+        for (size_t i = 0; i < b.size(); ++i) m->startBounds_[i] = std::min(m->startBounds_[i], b[i]);
+      if (m->primary_ < 0) m->primary_ = k;
+    }
+    if (lod.uniform()) m->primary_ = lod.uniformLevel();
+    if (m->primary_ < 0)
+      for (int k = 0; k < lod.levelCount() && m->primary_ < 0; ++k)
+        if (lod.used(k)) m->primary_ = k;
     const Vec3d sp = setup.source.info().spacing();
     m->epsilon_ = 1e-4 * std::min({sp.x, sp.y, sp.z});
-    // Start bounds per pixel, only when some ray can enter the volume (else the grid would be
-    // built for nothing).
-    if (setup.options.useHierarchy && m->tracer_->volumeInView(setup.camera))
-      m->startBounds_ = m->tracer_->startBounds(setup.camera);
     m->width_ = setup.camera.width();
     return std::unique_ptr<ModeRenderer>(std::move(m));
+  }
+
+  // The first hit at or beyond tMin: on the uniform level, or span by span of the levels of
+  // detail. A hit on a coarse level k where the ray meets the surface at a grazing angle
+  // (|cos| < kGrazing: silhouettes, where a coarse surface may be hit and the finer one
+  // missed) is refined on level k − 1 within ±2 level-k voxels: the finer crossing replaces
+  // it, and when there is none the search goes on behind it (at most kRefinements times per
+  // span, then the coarse hit stands). Other coarse hits stand as found.
+  static constexpr double kGrazing = 0.5;
+  static constexpr int kRefinements = 4;
+  IsoHit firstHit(const Ray& ray, double tMin, RenderStats& st) const {
+    if (lod_.uniform()) {
+      IsoHit h = tracers_[size_t(primary_)]->trace(ray, st, tMin);
+      if (h.hit) ++st.levelHits[size_t(primary_)];
+      return h;
+    }
+    LevelSpan spans[LodPlan::kMaxLevels];
+    const int n = lod_.spans(tMin, kInf, spans);
+    ++st.raysCast;
+    if (tMin == kInf) ++st.raysCulled;
+    bool entered = false;
+    IsoHit h;
+    int level = -1;
+    for (int i = 0; i < n && !h.hit; ++i) {
+      const int k = spans[i].level;
+      double t0 = spans[i].t0;
+      for (int tries = 0; tries <= kRefinements && !h.hit && t0 < spans[i].t1; ++tries) {
+        h = tracers_[size_t(k)]->trace(ray, st, t0, spans[i].t1, false);
+        entered = entered || h.entered;
+        if (!h.hit) break;
+        level = k;
+        if (k == 0 || tries == kRefinements || std::abs(dot(h.normal, ray.dir)) >= kGrazing) break;
+        const double d = 2.0 * voxel_[size_t(k)];
+        const IsoHit r = tracers_[size_t(k - 1)]->trace(ray, st, std::max(tMin, h.t - d), h.t + d, false);
+        if (r.hit) {
+          h = r;
+          level = k - 1;
+          break;
+        }
+        t0 = h.t + d;  // the finer level has no surface here: look behind
+        h.hit = false;
+      }
+    }
+    if (entered) ++st.raysEnteringVolume;
+    if (h.hit) {
+      ++st.raysHit;
+      ++st.levelHits[size_t(level)];
+      if (!shading_) h.normal = Vec3d{0, 0, 0};
+    }
+    return h;
   }
 
   void renderPixel(const PixelRay& px, Image& img, RenderStats& st) const override {
     const double tMin =
         startBounds_.empty() ? 0.0 : double(startBounds_[size_t(px.y) * size_t(width_) + size_t(px.x)]);
-    IsoHit h = tracer_->trace(px.ray, st, tMin);
+    IsoHit h = firstHit(px.ray, tMin, st);
     auto colour = [&](const IsoHit& hit) {
       const Vec3f& base = colors_[size_t(hit.surface)];
       return shading_ ? shade(base, hit.normal, px.ray.dir) : base;
@@ -82,7 +161,7 @@ class IsoMode final : public ModeRenderer {
         if (++layers >= kMaxIsoLayers)
           h.hit = false;
         else
-          h = tracer_->trace(px.ray, st, std::max(tMin, h.t + epsilon_));
+          h = firstHit(px.ray, std::max(tMin, h.t + epsilon_), st);
       } else if (si < px.sliceCount) {
         if (acc.depth == kInf) acc.depth = px.slices[si].t;
         acc.composite(px.slices[si].color, px.slices[si].alpha);
@@ -100,12 +179,17 @@ class IsoMode final : public ModeRenderer {
                   shading_ ? "blinn-phong (gradients at hits)" : "off (no gradients)");
     return buf;
   }
-  const ValueSelector* selector() const override { return startBounds_.empty() ? nullptr : tracer_->selector(); }
+  const ValueSelector* selector() const override {
+    return startBounds_.empty() ? nullptr : tracers_[size_t(primary_)]->selector();
+  }
 
  private:
   IsoMode() = default;
   PixelWriter writer_;
-  std::optional<IsoTracer> tracer_;
+  LodPlan lod_;
+  std::vector<std::optional<IsoTracer>> tracers_;  // per level (those the plan uses, and the ones below for refining)
+  std::vector<double> voxel_;                       // per level: largest spacing
+  int primary_ = -1;
   std::vector<Vec3f> colors_;
   std::vector<float> opacity_;
   bool opaque_ = true;      // every iso-surface opaque: the first hit is the pixel

@@ -33,14 +33,14 @@ class MipMode final : public VolumeModeBase {
   void renderPixel(const PixelRay& px, Image& img, RenderStats& st) const override {
     const RayStart start = begin(px, 0.5, st);
     const VolumeTracer::RayContext& rc = start.rc;
-    const bool isMax = tracer_->mode() == VolumeMode::kMip;
+    const bool isMax = primary().mode() == VolumeMode::kMip;
     RayAccumulator acc;
     double depth = kInf;
     bool anyValue = false;
     float value = 0.0f;  // the extremum over the whole ray
     betweenSlices(px, acc, depth, false, [&](double ta, double tb) {
       RayAccumulator seg;
-      tracer_->integrate(rc, ta, tb, seg, st);
+      integrate(start, ta, tb, seg, st);
       if (!seg.any) return;
       if (!anyValue || (isMax ? seg.extremum > value : seg.extremum < value)) value = seg.extremum;
       anyValue = true;
@@ -53,7 +53,7 @@ class MipMode final : public VolumeModeBase {
   }
 
   std::string describe() const override {
-    const VolumeTracerOptions& o = tracer_->options();
+    const VolumeTracerOptions& o = primary().options();
     const std::string how = o.exact ? "exact extremum per cell segment" : "step " + std::to_string(o.step) + " voxel(s)";
     return std::string(o.mode == VolumeMode::kMip ? "mip" : "minip") + ", " + how;
   }

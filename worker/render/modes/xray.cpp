@@ -32,7 +32,7 @@ class XrayMode final : public VolumeModeBase {
     double depth = kInf;
     betweenSlices(px, acc, depth, false, [&](double ta, double tb) {
       const double before = acc.optical;
-      tracer_->integrate(rc, std::max(ta, tMin), tb, acc, st);
+      integrate(start, ta, tb, acc, st);
       acc.transmittance *= float(std::exp(-(acc.optical - before)));
       if (depth == kInf) depth = acc.depth;
     });
@@ -41,7 +41,7 @@ class XrayMode final : public VolumeModeBase {
   }
 
   std::string describe() const override {
-    const VolumeTracerOptions& o = tracer_->options();
+    const VolumeTracerOptions& o = primary().options();
     char buf[160];
     std::snprintf(buf, sizeof buf, "xray, step %g voxel(s), mu = %g * (v - %g), clamped at 0", o.step, o.muScale,
                   o.valueOffset);
