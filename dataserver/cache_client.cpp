@@ -60,6 +60,10 @@ Result<std::unique_ptr<CacheClient>> CacheClient::connect(const std::string& soc
   c->metaJson_ = reply.store_meta_json();
   c->node_ = reply.node();
   c->nodes_ = reply.nodes();
+  c->group_ = reply.group();
+  c->groupAttributesJson_ = reply.group_attributes_json();
+  for (const auto& l : reply.levels()) c->levels_.push_back({l.name(), l.meta_json(), l.key_base()});
+  if (c->levels_.empty()) c->levels_.push_back({"", c->metaJson_, 0});
   return c;
 }
 
@@ -82,14 +86,16 @@ Result<int32_t> CacheClient::acquire(int64_t key) {
   return reply.slot();
 }
 
-Result<std::vector<uint8_t>> CacheClient::grid(int64_t t, bool& computed) {
+Result<std::vector<uint8_t>> CacheClient::grid(int64_t t, bool& computed, int level) {
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(600));
   pb::GridRequest req;
   req.set_timestep(t);
+  req.set_level(level);
   pb::GridReply reply;
   const grpc::Status st = rpc_->stub->GetGrid(&ctx, req, &reply);
-  if (!st.ok()) return fromGrpc(st, "DataServer at " + rpc_->address + ": grid of time step " + std::to_string(t));
+  if (!st.ok()) return fromGrpc(st, "DataServer at " + rpc_->address + ": grid of time step " + std::to_string(t) +
+                                    (level > 0 ? " of level " + std::to_string(level) : ""));
   computed = reply.computed();
   return std::vector<uint8_t>(reply.grid().begin(), reply.grid().end());
 }

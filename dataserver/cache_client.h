@@ -19,6 +19,10 @@ namespace brickray::dataserver {
 
 class CacheClient {
  public:
+  struct Level {
+    std::string name, metaJson;
+    int64_t keyBase = 0;
+  };
   // Connects to the DataServer listening on `socket`, retrying until `wait` has passed.
   static Result<std::unique_ptr<CacheClient>> connect(const std::string& socket,
                                                       std::chrono::milliseconds wait = std::chrono::seconds(10));
@@ -27,7 +31,10 @@ class CacheClient {
   const Segment& segment() const { return segment_; }
   uint32_t client() const { return client_; }
   const std::string& storePath() const { return storePath_; }
-  const std::string& metaJson() const { return metaJson_; }
+  const std::string& metaJson() const { return metaJson_; }  // level 0's zarr.json
+  const std::vector<Level>& levels() const { return levels_; }
+  bool group() const { return group_; }
+  const std::string& groupAttributesJson() const { return groupAttributesJson_; }
   int node() const { return node_; }
   int nodes() const { return nodes_; }
 
@@ -36,7 +43,7 @@ class CacheClient {
   void release(int32_t slot) const { segment_.unpin(slot, client_); }
   const uint8_t* data(int32_t slot) const { return segment_.data(uint32_t(slot)); }
 
-  Result<std::vector<uint8_t>> grid(int64_t t, bool& computed);
+  Result<std::vector<uint8_t>> grid(int64_t t, bool& computed, int level = 0);
   Result<DataServerStats> stats();
 
  private:
@@ -45,7 +52,9 @@ class CacheClient {
   std::unique_ptr<Rpc> rpc_;
   Segment segment_;
   uint32_t client_ = 0;
-  std::string storePath_, metaJson_;
+  std::string storePath_, metaJson_, groupAttributesJson_ = "{}";
+  std::vector<Level> levels_;
+  bool group_ = false;
   int node_ = 0, nodes_ = 1;
 };
 

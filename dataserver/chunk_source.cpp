@@ -13,21 +13,32 @@ int ownerOf(int64_t key, int nodes) {
   return int(z % uint64_t(nodes));
 }
 
-ChunkSource::ChunkSource(const zarr::ArrayReader& reader, const BrickAssembler& assembler, int node, int nodes,
-                         FetchMode mode, PeerFetch peerFetch, uint64_t cacheBytes)
-    : reader_(reader),
-      assembler_(assembler),
+ChunkSource::ChunkSource(std::vector<ChunkLevel> levels, int node, int nodes, FetchMode mode, PeerFetch peerFetch,
+                         uint64_t cacheBytes)
+    : levels_(std::move(levels)),
       node_(node),
       nodes_(nodes),
       mode_(mode),
       peerFetch_(std::move(peerFetch)),
       capacity_(cacheBytes) {}
 
+const ChunkLevel* ChunkSource::locate(int64_t key, int64_t& local) const {
+  for (size_t i = levels_.size(); i-- > 0;)
+    if (key >= levels_[i].keyBase) {
+      local = key - levels_[i].keyBase;
+      return local < levels_[i].assembler->keys() ? &levels_[i] : nullptr;
+    }
+  return nullptr;
+}
+
 std::string ChunkSource::chunkName(int64_t key) const {
-  int64_t t;
+  int64_t local, t;
   Vec3l c;
-  assembler_.decompose(key, t, c);
-  return zarr::chunkKey(assembler_.chunkIndex(t, c));
+  const ChunkLevel* l = locate(key, local);
+  if (!l) return "chunk key " + std::to_string(key);
+  l->assembler->decompose(local, t, c);
+  const std::string k = zarr::chunkKey(l->assembler->chunkIndex(t, c));
+  return l->name.empty() ? k : l->name + "/" + k;
 }
 
 ChunkStats ChunkSource::stats() const {
@@ -36,10 +47,12 @@ ChunkStats ChunkSource::stats() const {
 }
 
 Result<StoredChunk> ChunkSource::readStore(int64_t key) {
-  int64_t t;
+  int64_t local, t;
   Vec3l c;
-  assembler_.decompose(key, t, c);
-  auto r = reader_.readEncoded(assembler_.chunkIndex(t, c));
+  const ChunkLevel* l = locate(key, local);
+  if (!l) return outOfRange("chunk key " + std::to_string(key) + " is outside the dataset");
+  l->assembler->decompose(local, t, c);
+  auto r = l->reader->readEncoded(l->assembler->chunkIndex(t, c));
   if (!r) return r.error();
   std::lock_guard<std::mutex> lock(mutex_);
   ++stats_.storeReads;

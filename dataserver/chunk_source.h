@@ -46,10 +46,20 @@ struct ChunkStats {
   uint64_t peerServed = 0, bytesOut = 0;
 };
 
+// One level of the store as the chunk cache sees it: its array, its brick layout and the first
+// key of its chunks. A store's levels number their chunks one after another, finest first
+// (level k's key = keyBase_k + BrickAssembler::key), so one key names a chunk of any level.
+struct ChunkLevel {
+  const zarr::ArrayReader* reader = nullptr;
+  const BrickAssembler* assembler = nullptr;
+  int64_t keyBase = 0;
+  std::string name;  // the level's dataset path in the group ("" for a plain array)
+};
+
 class ChunkSource {
  public:
-  ChunkSource(const zarr::ArrayReader& reader, const BrickAssembler& assembler, int node, int nodes, FetchMode mode,
-              PeerFetch peerFetch, uint64_t cacheBytes);
+  ChunkSource(std::vector<ChunkLevel> levels, int node, int nodes, FetchMode mode, PeerFetch peerFetch,
+              uint64_t cacheBytes);
 
   int node() const { return node_; }
   int nodes() const { return nodes_; }
@@ -59,8 +69,10 @@ class ChunkSource {
   void prefetch(const int64_t* keys, int n);
   // For a peer: a chunk this node owns (FAILED_PRECONDITION when it does not own it).
   Result<StoredChunk> serve(int64_t key, int fromNode);
-  // The chunk's Zarr key ("c/0/1/2/3") for messages.
+  // The chunk's Zarr key ("c/0/1/2/3", "1/c/0/1/2" in level 1 of a group) for messages.
   std::string chunkName(int64_t key) const;
+  // The level holding `key` and the key within it (null when no level holds it).
+  const ChunkLevel* locate(int64_t key, int64_t& local) const;
   ChunkStats stats() const;
 
  private:
@@ -76,8 +88,7 @@ class ChunkSource {
   void publish(int64_t key, const Result<StoredChunk>& r);
   Result<StoredChunk> getFrom(int64_t key, bool own);
 
-  const zarr::ArrayReader& reader_;
-  const BrickAssembler& assembler_;
+  std::vector<ChunkLevel> levels_;
   int node_, nodes_;
   FetchMode mode_;
   PeerFetch peerFetch_;

@@ -2,6 +2,7 @@
 
 #include <unistd.h>
 
+#include <algorithm>
 #include <fstream>
 #include <iterator>
 #include <filesystem>
@@ -18,35 +19,61 @@ Result<std::unique_ptr<DataServerCore>> DataServerCore::open(const DataServerOpt
     s->options_.shmName = "/brickray-ds-" + std::to_string(getpid()) + "-" + std::to_string(options.node);
   if (s->options_.shmName[0] != '/') s->options_.shmName = "/" + s->options_.shmName;
   if (s->options_.chunkCacheBytes == 0) s->options_.chunkCacheBytes = std::max<uint64_t>(options.cacheBytes / 4, 1 << 20);
-  auto reader = zarr::ArrayReader::open(options.store);
-  if (!reader) return reader.error();
-  auto vol = describeStore(reader->meta(), options.store);
-  if (!vol) return vol.error();
-  s->volume_ = *vol;
-  s->reader_.emplace(std::move(reader).value());
-  s->metaJson_ = zarr::arrayMetaJson(s->reader_->meta());
-  s->assembler_.emplace(s->reader_->meta(), s->volume_);
-  auto layout = segmentLayout(options.cacheBytes, s->assembler_->brickBytes(), uint64_t(s->assembler_->keys()));
+  auto ms = zarr::openMultiscale(options.store);
+  if (!ms) return ms.error();
+  auto vols = describeLevels(*ms);
+  if (!vols) return vols.error();
+  s->group_ = ms->group;
+  s->groupAttributesJson_ = ms->groupAttributesJson;
+  uint64_t brickBytes = 0;
+  std::vector<ChunkLevel> chunkLevels;
+  for (size_t k = 0; k < ms->levels.size(); ++k) {
+    auto reader = zarr::ArrayReader::open(ms->levels[k].path);
+    if (!reader) return reader.error();
+    auto l = std::make_unique<ServedLevel>();
+    l->name = ms->levels[k].name;
+    l->volume = (*vols)[k];
+    l->reader.emplace(std::move(reader).value());
+    l->metaJson = zarr::arrayMetaJson(l->reader->meta());
+    l->assembler.emplace(l->reader->meta(), l->volume);
+    l->keyBase = s->keys_;
+    l->grids.resize(size_t(l->volume.info.timesteps));
+    s->keys_ += l->assembler->keys();
+    brickBytes = std::max<uint64_t>(brickBytes, l->assembler->brickBytes());
+    chunkLevels.push_back({&*l->reader, &*l->assembler, l->keyBase, l->name});
+    s->levels_.push_back(std::move(l));
+  }
+  auto layout = segmentLayout(options.cacheBytes, brickBytes, uint64_t(s->keys_));
   if (!layout) return layout.error();
   auto seg = Segment::create(s->options_.shmName, *layout);
   if (!seg) return seg.error();
   s->segment_ = std::move(seg).value();
   s->slots_ = std::make_unique<SlotTable>(s->segment_, *s, options.pinWait);
-  s->chunks_ = std::make_unique<ChunkSource>(*s->reader_, *s->assembler_, options.node, options.nodes, options.fetch,
+  s->chunks_ = std::make_unique<ChunkSource>(std::move(chunkLevels), options.node, options.nodes, options.fetch,
                                              std::move(peerFetch), s->options_.chunkCacheBytes);
-  s->grids_.resize(size_t(vol->info.timesteps));
   return s;
 }
 
-Result<std::vector<uint8_t>> DataServerCore::grid(int64_t t, bool& computed) {
-  if (t < 0 || t >= volume_.info.timesteps)
+ServedLevel& DataServerCore::locate(int64_t key, int64_t& local) const {
+  size_t i = levels_.size() - 1;
+  while (i > 0 && key < levels_[i]->keyBase) --i;
+  local = key - levels_[i]->keyBase;
+  return *levels_[i];
+}
+
+Result<std::vector<uint8_t>> DataServerCore::grid(int64_t t, bool& computed, int level) {
+  if (level < 0 || level >= levelCount())
+    return outOfRange("level " + std::to_string(level) + " is outside the store (0 … " + std::to_string(levelCount() - 1) +
+                      ")");
+  ServedLevel& l = *levels_[size_t(level)];
+  if (t < 0 || t >= l.volume.info.timesteps)
     return outOfRange("time step " + std::to_string(t) + " is outside the dataset (0 … " +
-                      std::to_string(volume_.info.timesteps - 1) + ")");
+                      std::to_string(l.volume.info.timesteps - 1) + ")");
   std::lock_guard<std::mutex> lock(gridMutex_);
-  auto& slot = grids_[size_t(t)];
+  auto& slot = l.grids[size_t(t)];
   if (!slot) {
     bool c = false;
-    auto g = storeGrid(*reader_, volume_, t, c);
+    auto g = storeGrid(*l.reader, l.volume, t, c);
     if (!g) return g.error();
     slot.emplace(g->serialize(), c);
   }
@@ -93,30 +120,49 @@ std::string formatStats(const DataServerStats& s) {
 Status DataServerCore::loadInterior(int64_t key, uint8_t* brick) {
   auto bytes = chunks_->get(key);
   if (!bytes) return bytes.error();
-  int64_t t;
+  int64_t local, t;
   Vec3l c;
-  assembler_->decompose(key, t, c);
-  auto decoded = reader_->decode(**bytes, zarr::chunkKey(assembler_->chunkIndex(t, c)));
+  ServedLevel& l = locate(key, local);
+  l.assembler->decompose(local, t, c);
+  auto decoded = l.reader->decode(**bytes, zarr::chunkKey(l.assembler->chunkIndex(t, c)));
   if (!decoded) return decoded.error();
-  assembler_->fillInterior(t, c, decoded->data(), brick);
+  l.assembler->fillInterior(t, c, decoded->data(), brick);
   return okStatus();
 }
 
 int DataServerCore::neighbours(int64_t key, int64_t out[7]) {
-  int64_t t;
+  int64_t local, t;
   Vec3l c, n[7];
-  assembler_->decompose(key, t, c);
-  const int k = assembler_->neighbours(c, n);
-  for (int i = 0; i < k; ++i) out[i] = assembler_->key(t, n[i]);
+  ServedLevel& l = locate(key, local);
+  l.assembler->decompose(local, t, c);
+  const int k = l.assembler->neighbours(c, n);
+  for (int i = 0; i < k; ++i) out[i] = l.keyBase + l.assembler->key(t, n[i]);
   return k;
 }
 
+void DataServerCore::clearFaces(int64_t key, uint8_t* brick) {
+  int64_t local;
+  locate(key, local).assembler->clearFaces(brick);
+}
+
 void DataServerCore::copyFace(int64_t key, uint8_t* brick, int64_t neighbour, const uint8_t* neighbourBrick) {
-  int64_t t, tn;
+  int64_t local, localN, t, tn;
   Vec3l c, n;
-  assembler_->decompose(key, t, c);
-  assembler_->decompose(neighbour, tn, n);
-  assembler_->copyFace(c, brick, n, neighbourBrick);
+  ServedLevel& l = locate(key, local);
+  locate(neighbour, localN);
+  l.assembler->decompose(local, t, c);
+  l.assembler->decompose(localN, tn, n);
+  l.assembler->copyFace(c, brick, n, neighbourBrick);
+}
+
+// A brick of level k covers 8^k bricks' worth of the volume and serves every ray that is far
+// enough away: it stays k more CLOCK sweeps than a level-0 brick of the same recency.
+int DataServerCore::retention(int64_t key) {
+  int64_t local;
+  const ServedLevel& l = locate(key, local);
+  for (size_t k = 0; k < levels_.size(); ++k)
+    if (levels_[k].get() == &l) return int(k);
+  return 0;
 }
 
 }  // namespace brickray::dataserver

@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "common/brick.h"
+#include "common/multiscale.h"
 #include "common/error.h"
 #include "common/zarr_store.h"
 #include "dataserver/chunk_source.h"
@@ -31,6 +32,18 @@ struct DataServerOptions {
   std::chrono::milliseconds pinWait{30000};
 };
 
+// One level of the store the DataServer serves (a plain array is one level; an OME-Zarr
+// group one per dataset, finest first). Its chunks' keys start at keyBase.
+struct ServedLevel {
+  std::string name;      // the dataset's path in the group; "" for a plain array
+  std::string metaJson;  // its zarr.json
+  std::optional<zarr::ArrayReader> reader;
+  StoreVolume volume;
+  std::optional<BrickAssembler> assembler;
+  int64_t keyBase = 0;
+  std::vector<std::optional<std::pair<std::vector<uint8_t>, bool>>> grids;  // by time step
+};
+
 class DataServerCore final : public ChunkLoader {
  public:
   static Result<std::unique_ptr<DataServerCore>> open(const DataServerOptions& options, PeerFetch peerFetch);
@@ -39,36 +52,43 @@ class DataServerCore final : public ChunkLoader {
   const Segment& segment() const { return segment_; }
   SlotTable& slots() { return *slots_; }
   ChunkSource& chunks() { return *chunks_; }
-  const zarr::ArrayMeta& meta() const { return reader_->meta(); }
-  const std::string& metaJson() const { return metaJson_; }
-  const BrickAssembler& assembler() const { return *assembler_; }
-  const StoreVolume& volume() const { return volume_; }
+  // Level 0's array (the whole store when it has one level).
+  const zarr::ArrayMeta& meta() const { return levels_[0]->reader->meta(); }
+  const std::string& metaJson() const { return levels_[0]->metaJson; }
+  const BrickAssembler& assembler() const { return *levels_[0]->assembler; }
+  const StoreVolume& volume() const { return levels_[0]->volume; }
+  int levelCount() const { return int(levels_.size()); }
+  const ServedLevel& level(int k) const { return *levels_[size_t(k)]; }
+  bool group() const { return group_; }
+  const std::string& groupAttributesJson() const { return groupAttributesJson_; }
+  int64_t keys() const { return keys_; }  // over every level
 
-  // Time step t's min/max grid, serialized: the store's sidecar, else computed from the store
-  // (once; kept in memory).
-  Result<std::vector<uint8_t>> grid(int64_t t, bool& computed);
+  // Time step t's min/max grid of level k, serialized: the level's sidecar, else computed from
+  // its chunks (once; kept in memory).
+  Result<std::vector<uint8_t>> grid(int64_t t, bool& computed, int level = 0);
 
   DataServerStats stats() const;
 
-  // ChunkLoader.
+  // ChunkLoader (keys of every level, ChunkLevel).
   Status loadInterior(int64_t key, uint8_t* brick) override;
   int neighbours(int64_t key, int64_t out[7]) override;
-  void clearFaces(uint8_t* brick) override { assembler_->clearFaces(brick); }
+  void clearFaces(int64_t key, uint8_t* brick) override;
   void copyFace(int64_t key, uint8_t* brick, int64_t neighbour, const uint8_t* neighbourBrick) override;
   void prefetch(const int64_t* keys, int n) override { chunks_->prefetch(keys, n); }
+  int retention(int64_t key) override;
 
  private:
   DataServerCore() = default;
+  ServedLevel& locate(int64_t key, int64_t& local) const;
   DataServerOptions options_;
-  std::optional<zarr::ArrayReader> reader_;
-  std::string metaJson_;
-  StoreVolume volume_;
-  std::optional<BrickAssembler> assembler_;
+  std::vector<std::unique_ptr<ServedLevel>> levels_;
+  bool group_ = false;
+  std::string groupAttributesJson_ = "{}";
+  int64_t keys_ = 0;
   Segment segment_;
   std::unique_ptr<SlotTable> slots_;
   std::unique_ptr<ChunkSource> chunks_;
   std::mutex gridMutex_;
-  std::vector<std::optional<std::pair<std::vector<uint8_t>, bool>>> grids_;
 };
 
 }  // namespace brickray::dataserver

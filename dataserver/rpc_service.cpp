@@ -123,6 +123,14 @@ class Service final : public pb::DataServer::Service {
     reply.set_store_meta_json(core_.metaJson());
     reply.set_node(core_.options().node);
     reply.set_nodes(core_.options().nodes);
+    reply.set_group(core_.group());
+    reply.set_group_attributes_json(core_.groupAttributesJson());
+    for (int k = 0; k < core_.levelCount(); ++k) {
+      pb::StoreLevel* l = reply.add_levels();
+      l->set_name(core_.level(k).name);
+      l->set_meta_json(core_.level(k).metaJson);
+      l->set_key_base(core_.level(k).keyBase);
+    }
     if (stream->Write(reply)) {
       // The client sends nothing more: Read returns when it closes the stream, its process
       // dies (the socket closes) or the server shuts down.
@@ -142,7 +150,7 @@ class Service final : public pb::DataServer::Service {
 
   grpc::Status GetGrid(grpc::ServerContext*, const pb::GridRequest* req, pb::GridReply* reply) override {
     bool computed = false;
-    auto g = core_.grid(req->timestep(), computed);
+    auto g = core_.grid(req->timestep(), computed, req->level());
     if (!g) return toGrpc(g.error());
     reply->set_grid(g->data(), g->size());
     reply->set_computed(computed);
@@ -155,7 +163,7 @@ class Service final : public pb::DataServer::Service {
       if (ctx->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "fetch cancelled");
       pb::ChunkData out;
       out.set_key(key);
-      if (key < 0 || key >= core_.assembler().keys()) {
+      if (key < 0 || key >= core_.keys()) {
         out.set_error("chunk key " + std::to_string(key) + " is outside the dataset");
         out.set_error_code(int(ErrorCode::kOutOfRange));
       } else {

@@ -1,11 +1,17 @@
 #include "dataserver/slot_table.h"
 
+#include <algorithm>
+
 #include <thread>
 
 namespace brickray::dataserver {
 
 SlotTable::SlotTable(const Segment& segment, ChunkLoader& loader, std::chrono::milliseconds pinWait)
-    : segment_(segment), loader_(loader), pinWait_(pinWait) {}
+    : segment_(segment),
+      loader_(loader),
+      pinWait_(pinWait),
+      retention_(segment.slots(), 0),
+      chances_(segment.slots(), 0) {}
 
 Result<uint32_t> SlotTable::attach(int32_t pid) {
   std::lock_guard<std::mutex> lock(mutex_);
@@ -71,7 +77,7 @@ Result<int32_t> SlotTable::allocate(std::unique_lock<std::mutex>& lock) {
   const auto deadline = std::chrono::steady_clock::now() + pinWait_;
   for (;;) {
     // Two sweeps: the first clears reference bits, the second finds what they protected.
-    for (uint32_t i = 0; i < 2 * n; ++i) {
+    for (uint64_t i = 0; i < uint64_t(2 + maxRetention_) * n; ++i) {
       const uint32_t s = hand_;
       hand_ = (hand_ + 1) % n;
       SlotHeader& h = segment_.slot(s);
@@ -82,7 +88,14 @@ Result<int32_t> SlotTable::allocate(std::unique_lock<std::mutex>& lock) {
         return int32_t(s);
       }
       if (st != kReady && st != kDecoded) continue;
-      if (h.referenced.exchange(0, std::memory_order_relaxed)) continue;
+      if (h.referenced.exchange(0, std::memory_order_relaxed)) {
+        chances_[s] = retention_[s];
+        continue;
+      }
+      if (chances_[s] > 0) {
+        --chances_[s];
+        continue;
+      }
       if (tryEvict(s)) return int32_t(s);
     }
     // Every slot is pinned or busy. Clients release pins in shared memory without telling the
@@ -117,6 +130,8 @@ Result<int32_t> SlotTable::ensureDecoded(int64_t key, std::unique_lock<std::mute
     h.key.store(key);
     h.state.store(kLoading);
     h.referenced.store(1, std::memory_order_relaxed);
+    retention_[size_t(*slot)] = chances_[size_t(*slot)] = uint8_t(std::clamp(loader_.retention(key), 0, 7));
+    maxRetention_ = std::max<int>(maxRetention_, retention_[size_t(*slot)]);
     segment_.directory(key).store(*slot, std::memory_order_release);
     lock.unlock();
     Status st = loader_.loadInterior(key, segment_.data(uint32_t(*slot)));
@@ -177,7 +192,7 @@ Result<int32_t> SlotTable::acquire(int64_t key, uint32_t client) {
         if (neighboursOk) {
           lock.unlock();
           uint8_t* brick = segment_.data(uint32_t(s));
-          loader_.clearFaces(brick);
+          loader_.clearFaces(key, brick);
           for (int i = 0; i < n; ++i) loader_.copyFace(key, brick, nk[i], segment_.data(uint32_t(ns[i])));
           lock.lock();
         }

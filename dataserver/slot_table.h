@@ -1,6 +1,9 @@
 // The DataServer's side of the shared-memory cache: which chunk lives in which slot, loading
 // (once per chunk however many clients ask at once), CLOCK eviction of unpinned slots, and
-// releasing the pins of clients that went away. No gRPC: the RPC adapter (server.cpp) calls it,
+// releasing the pins of clients that went away. Eviction is CLOCK with a per-brick retention
+// (ChunkLoader::retention): a slot whose reference bit is clear survives that many more
+// sweeps, and a reference restores them, so between bricks of equal recency the ones with
+// higher retention (coarser levels) stay. No gRPC: the RPC adapter (server.cpp) calls it,
 // and the tests drive it directly with a synthetic ChunkLoader.
 //
 // Thread safety: every method may be called from any number of threads. One process-local
@@ -12,6 +15,7 @@
 #include <condition_variable>
 #include <cstdint>
 #include <mutex>
+#include <vector>
 
 #include "common/error.h"
 #include "dataserver/shm_segment.h"
@@ -27,12 +31,15 @@ class ChunkLoader {
   virtual Status loadInterior(int64_t key, uint8_t* brick) = 0;
   // The chunks whose interiors brick `key`'s far layer comes from; returns how many (≤ 7).
   virtual int neighbours(int64_t key, int64_t out[7]) = 0;
-  // Step 2: zero the far layer, then copy each neighbour's share into it.
-  virtual void clearFaces(uint8_t* brick) = 0;
+  // Step 2: zero brick `key`'s far layer, then copy each neighbour's share into it.
+  virtual void clearFaces(int64_t key, uint8_t* brick) = 0;
   virtual void copyFace(int64_t key, uint8_t* brick, int64_t neighbour, const uint8_t* neighbourBrick) = 0;
   // Called once per brick load with the keys it will read that are not cached yet (so a
   // remote loader can fetch them in one batch).
   virtual void prefetch(const int64_t* /*keys*/, int /*n*/) {}
+  // How many extra CLOCK sweeps an unreferenced brick `key` survives (0 … 7): the DataServer
+  // keeps coarse levels of detail longer than fine ones of the same recency.
+  virtual int retention(int64_t /*key*/) { return 0; }
 };
 
 struct SlotStats {
@@ -78,6 +85,8 @@ class SlotTable {
   std::chrono::milliseconds pinWait_;
   mutable std::mutex mutex_;
   std::condition_variable changed_;
+  std::vector<uint8_t> retention_, chances_;  // by slot
+  int maxRetention_ = 0;
   uint32_t hand_ = 0;
   uint32_t used_ = 0;
   SlotStats stats_;

@@ -30,7 +30,10 @@ ClientFrame fromProto(const pb::Frame& f) {
   const pb::FrameStats& s = f.stats();
   c.stats = ClientFrameStats{s.render_ms(), s.encode_ms(), s.worker_ms(), s.tiles(),      s.tiles_reissued(),
                              s.workers(),   s.rays(),      s.samples(),   s.brick_hits(), s.brick_misses(),
-                             s.peer_bytes(), s.store_bytes()};
+                             s.peer_bytes(), s.store_bytes(), {}, {}, {}};
+  c.stats.levelSamples.assign(s.level_samples().begin(), s.level_samples().end());
+  c.stats.levelHits.assign(s.level_hits().begin(), s.level_hits().end());
+  c.stats.levelBricks.assign(s.level_bricks().begin(), s.level_bricks().end());
   return c;
 }
 

@@ -55,6 +55,8 @@ struct ClientFrameStats {
   uint32_t tiles = 0, tilesReissued = 0, workers = 0;
   uint64_t rays = 0, samples = 0;
   uint64_t brickHits = 0, brickMisses = 0, peerBytes = 0, storeBytes = 0;
+  // Per level of detail (empty for single-level stores): samples, iso hits, bricks read.
+  std::vector<uint64_t> levelSamples, levelHits, levelBricks;
 };
 
 struct ClientFrame {

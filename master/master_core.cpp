@@ -93,6 +93,7 @@ void MasterCore::tileDone(WorkerId w, FrameId f, int tile, const std::string& pi
   job.stats.workerMs += stats.renderMs;
   job.stats.rays += stats.rays;
   job.stats.samples += stats.samples;
+  job.stats.levels.add(stats.levels);
   job.contributors.insert(w);
   if (auto wt = workers_.find(w); wt != workers_.end()) ++wt->second.info.tilesDone;
   changed_.notify_all();

@@ -31,9 +31,24 @@ struct CoreOptions {
   int maxTileFailures = 3;                        // a tile failing this often fails its frame
 };
 
+// Per level of detail (empty for single-level stores).
+struct LevelCounts {
+  std::vector<uint64_t> samples, hits, bricks;
+  void add(const LevelCounts& o) {
+    auto sum = [](std::vector<uint64_t>& a, const std::vector<uint64_t>& b) {
+      if (a.size() < b.size()) a.resize(b.size(), 0);
+      for (size_t i = 0; i < b.size(); ++i) a[i] += b[i];
+    };
+    sum(samples, o.samples);
+    sum(hits, o.hits);
+    sum(bricks, o.bricks);
+  }
+};
+
 struct TileStats {
   double renderMs = 0.0;
   uint64_t rays = 0, samples = 0;
+  LevelCounts levels;
 };
 
 struct FrameRunStats {
@@ -41,6 +56,7 @@ struct FrameRunStats {
   double workerMs = 0.0;  // sum over accepted tiles of the workers' render time
   uint32_t tiles = 0, tilesReissued = 0, workers = 0;
   uint64_t rays = 0, samples = 0;
+  LevelCounts levels;
 };
 
 struct FrameOutput {

@@ -21,6 +21,7 @@
 
 #include "common/brick.h"
 #include "common/image_io.h"
+#include "common/multiscale.h"
 #include "common/zarr_store.h"
 #include "dataserver/rpc_service.h"
 #include "proto/grpc_util.h"
@@ -85,6 +86,9 @@ Status encodeFrame(const FrameOutput& out, const Quality& q, int zstdLevel, pb::
   s->set_workers(out.stats.workers);
   s->set_rays(out.stats.rays);
   s->set_samples(out.stats.samples);
+  for (uint64_t v : out.stats.levels.samples) s->add_level_samples(v);
+  for (uint64_t v : out.stats.levels.hits) s->add_level_hits(v);
+  for (uint64_t v : out.stats.levels.bricks) s->add_level_bricks(v);
   return okStatus();
 }
 
@@ -166,8 +170,13 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
         if (!r.error().empty())
           core_.tileFailed(w, FrameId(r.frame()), r.tile(), r.error());
         else
-          core_.tileDone(w, FrameId(r.frame()), r.tile(), r.pixels(), r.has_value(),
-                         TileStats{r.render_ms(), r.rays(), r.samples()});
+        {
+          TileStats ts{r.render_ms(), r.rays(), r.samples(), {}};
+          ts.levels.samples.assign(r.level_samples().begin(), r.level_samples().end());
+          ts.levels.hits.assign(r.level_hits().begin(), r.level_hits().end());
+          ts.levels.bricks.assign(r.level_bricks().begin(), r.level_bricks().end());
+          core_.tileDone(w, FrameId(r.frame()), r.tile(), r.pixels(), r.has_value(), ts);
+        }
       }
       core_.removeWorker(w);  // its tiles in flight are re-issued to the others
     });
@@ -572,10 +581,11 @@ class Server final : public MasterServer {
 }  // namespace
 
 Result<DatasetDesc> describeDataset(const std::string& storePath) {
-  auto reader = zarr::ArrayReader::open(storePath);
-  if (!reader) return reader.error();
-  auto vol = describeStore(reader->meta(), storePath);
-  if (!vol) return vol.error();
+  auto ms = zarr::openMultiscale(storePath);
+  if (!ms) return ms.error();
+  auto vols = describeLevels(*ms);
+  if (!vols) return vols.error();
+  const StoreVolume* vol = &(*vols)[0];
   DatasetDesc d;
   d.name = datasetName(storePath);
   d.store = std::filesystem::absolute(storePath).lexically_normal().string();

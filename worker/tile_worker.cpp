@@ -33,6 +33,11 @@ struct FrameState {
   std::optional<render::FrameRenderer> renderer;
   std::string error;  // the frame could not be set up: every tile fails with this
   Image image;
+  // Distinct bricks per level this worker read for the frame, as reported with its tiles so
+  // far: each tile reports what was added since (the sum over a worker's tiles is its
+  // working set, while frames do not overlap on the worker).
+  std::mutex touchMutex;
+  int64_t touchesReported[render::RenderStats::kLevels] = {};
 };
 
 }  // namespace
@@ -66,6 +71,7 @@ struct TileWorker::Impl {
     }
     fs->renderer.emplace(std::move(fr).value());
     fs->image = fs->renderer->makeImage();
+    render::resetBrickTouches(source);
     return fs;
   }
 
@@ -195,6 +201,18 @@ struct TileWorker::Impl {
     r.set_render_ms(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
     r.set_rays(uint64_t(stats.raysCast));
     r.set_samples(uint64_t(stats.samplesTaken));
+    const int levels = std::min(fr.lod().levelCount(), render::RenderStats::kLevels);
+    if (levels > 1) {
+      int64_t now[render::RenderStats::kLevels] = {};
+      render::countBrickTouches(source, now, levels);
+      std::lock_guard<std::mutex> lock(fs->touchMutex);
+      for (int k = 0; k < levels; ++k) {
+        r.add_level_samples(uint64_t(stats.levelSamples[k]));
+        r.add_level_hits(uint64_t(stats.levelHits[k]));
+        r.add_level_bricks(uint64_t(std::max<int64_t>(0, now[k] - fs->touchesReported[k])));
+        fs->touchesReported[k] = std::max(fs->touchesReported[k], now[k]);
+      }
+    }
   }
 };
 

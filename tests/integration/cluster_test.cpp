@@ -352,6 +352,70 @@ TEST(Cluster, FramesEqualTheSingleProcessRenderForAnyWorkersAndNodes) {
   }
 }
 
+// The embryo as a pyramid (OME-Zarr group, levels 256 → 128 → 64 → 32 → 16 … with 32³ bricks),
+// named "embryo" too: ingested once per test process.
+const std::string& embryoPyramid() {
+  static const std::string store = [] {
+    const std::string out = test::tempDir() + "/lod/embryo.zarr";
+    std::filesystem::create_directories(test::tempDir() + "/lod");
+    auto src = ingest::nrrdSource(test::dataPath("embryo/embryo_256x256x256_uint8.nhdr"), nullptr);
+    if (!src) {
+      ADD_FAILURE() << src.error().toString();
+      return out;
+    }
+    ingest::Options o;
+    o.brick = 32;
+    o.levels = 0;
+    auto sum = ingest::ingest({src->get()}, out, o);
+    if (!sum) ADD_FAILURE() << sum.error().toString();
+    return out;
+  }();
+  return store;
+}
+
+// Whether a coarse level (k ≥ 1) has a count.
+bool coarseUsed(const std::vector<uint64_t>& v) {
+  return std::any_of(v.begin() + std::min<ptrdiff_t>(1, ptrdiff_t(v.size())), v.end(), [](uint64_t x) { return x > 0; });
+}
+
+// render.lod auto through the cluster: every frame equals the single-process render of the
+// pyramid, for any workers and nodes (bricks of every level fetched from their owners through
+// 64 MiB caches), and its stats name the levels, their shares and their bricks.
+TEST(Cluster, LevelsOfDetailGiveTheSingleProcessRenderForAnyWorkersAndNodes) {
+  BRICKRAY_REQUIRE_DATA();
+  const std::vector<std::string> modes{"iso", "dvr", "mip"};
+  std::vector<std::string> scenes;
+  std::vector<Image> refs;
+  auto source = render::StoreBrickSource::open(embryoPyramid());
+  ASSERT_TRUE(source.ok()) << source.error().toString();
+  ASSERT_GE((*source)->levelCount(), 4);
+  for (const auto& m : modes) {
+    json j = json::parse(sceneJson(m, 160, 120));
+    j["volume"]["path"] = embryoPyramid();
+    scenes.push_back(j.dump());
+    auto scene = parseScene(scenes.back(), "");
+    ASSERT_TRUE(scene.ok());
+    auto frame = render::renderFrame(*scene, **source, {});
+    ASSERT_TRUE(frame.ok()) << frame.error().toString();
+    test::expectNonTrivial(frame->image, "the single-process lod reference (" + m + ")");
+    int64_t coarse = 0;
+    for (int k = 1; k < render::RenderStats::kLevels; ++k) coarse += frame->stats.levelSamples[k] + frame->stats.levelHits[k];
+    EXPECT_GT(coarse, 0) << m << ": this view should read a coarse level\n" << render::levelShares(frame->stats, 8, "  ");
+    refs.push_back(frame->image);
+  }
+  for (auto [workers, nodes] : std::vector<std::pair<int, int>>{{1, 1}, {3, 2}}) {
+    Cluster c(nodes, workers, {}, 32, embryoPyramid());
+    const std::string what = std::to_string(workers) + " worker(s) on " + std::to_string(nodes) + " node(s)";
+    for (size_t i = 0; i < modes.size(); ++i) {
+      const master::ClientFrame f = renderVia(c, scenes[i]);
+      expectSame(decode(f), refs[i], what + ", lod auto " + modes[i]);
+      const auto& shares = modes[i] == "iso" ? f.stats.levelHits : f.stats.levelSamples;
+      EXPECT_TRUE(coarseUsed(shares)) << what << ", " << modes[i];
+      EXPECT_TRUE(coarseUsed(f.stats.levelBricks)) << what << ", " << modes[i];
+    }
+  }
+}
+
 TEST(Cluster, FramesComeEncodedAsTheClientAsks) {
   BRICKRAY_REQUIRE_DATA();
   Cluster c(1, 1);

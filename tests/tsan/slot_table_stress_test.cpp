@@ -43,7 +43,7 @@ class SyntheticLoader final : public ChunkLoader {
     out[0] = key + 1;
     return 1;
   }
-  void clearFaces(uint8_t* brick) override { std::memset(brick + kInterior, 0, kFace); }
+  void clearFaces(int64_t, uint8_t* brick) override { std::memset(brick + kInterior, 0, kFace); }
   void copyFace(int64_t, uint8_t* brick, int64_t, const uint8_t* n) override { std::memcpy(brick + kInterior, n, kFace); }
 };
 

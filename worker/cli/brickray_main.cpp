@@ -2,7 +2,7 @@
 //   brickray render SCENE.json -o OUT.png [--exr OUT.exr] [--threads N] [--stats] [--orbit N] ...
 //   brickray info VOLUME
 //   brickray tf SCENE.json
-//   brickray ingest INPUT... -o STORE.zarr [--brick 64] [--zstd-level N]
+//   brickray ingest INPUT... -o STORE.zarr [--brick 64] [--zstd-level N] [--levels auto|N]
 //   brickray index STORE.zarr
 //   brickray cluster up|down ...
 //   brickray client --master HOST:PORT SCENE.json [--orbit N] [--timesteps A:B] [-o DIR]
@@ -18,6 +18,7 @@
 #include <vector>
 #include <cstdio>
 #include <filesystem>
+#include <functional>
 #include <memory>
 #include <string>
 
@@ -216,6 +217,10 @@ int runRender(const RenderArgs& a) {
     if (s.samplesTaken > 0)
       std::printf("samples     %lld taken (%.1f per ray entering the volume)\n", (long long)s.samplesTaken,
                   s.raysEnteringVolume > 0 ? double(s.samplesTaken) / double(s.raysEnteringVolume) : 0.0);
+    if (frame->levels > 1) {
+      std::printf("lod         %s\n", frame->lod.c_str());
+      std::printf("%s", render::levelShares(s, frame->levels, "            ").c_str());
+    }
     std::printf("rays        %lld cast, %lld culled by the active leaves' projection, %lld entered the volume",
                 (long long)s.raysCast, (long long)s.raysCulled, (long long)s.raysEnteringVolume);
     if (m == RenderMode::kIso) std::printf(", %lld hit", (long long)s.raysHit);
@@ -269,8 +274,31 @@ int runTf(const std::string& scenePath) {
 // Inputs: volume files (streamed where the format allows; otherwise held in memory while they
 // are written) or
 // "procedural:NAME:N[:uint8|float32]", generated slice by slice (never held whole).
+// "auto" → 0, else a level count in [1, 30].
+Result<int> parseLevels(const std::string& text) {
+  if (text == "auto") return 0;
+  char* end = nullptr;
+  const long n = std::strtol(text.c_str(), &end, 10);
+  if (text.empty() || *end != '\0' || n < 1 || n > 30)
+    return invalidArgument("--levels '" + text + "': expected auto or a level count in [1, 30]");
+  return int(n);
+}
+
+std::function<void(int64_t, int64_t)> progressBar(const char* unit) {
+  if (!isatty(2)) return {};
+  return [unit](int64_t done, int64_t all) {
+    const int width = 40, fill = int(width * done / std::max<int64_t>(all, 1));
+    std::fprintf(stderr, "\r[%s%s] %3d%%  %s %lld/%lld", std::string(size_t(fill), '#').c_str(),
+                 std::string(size_t(width - fill), '.').c_str(), int(100 * done / std::max<int64_t>(all, 1)), unit,
+                 (long long)done, (long long)all);
+    if (done == all) std::fprintf(stderr, "\n");
+  };
+}
+
 int runIngest(const std::vector<std::string>& inputs, const std::string& out, int64_t brick, int level,
-              const std::string& vdbGrid) {
+              const std::string& vdbGrid, const std::string& levelsText) {
+  auto levels = parseLevels(levelsText);
+  if (!levels) return fail(levels.error());
   std::vector<std::unique_ptr<ingest::SlabSource>> sources;
   for (const std::string& in : inputs) {
     if (in.rfind("procedural:", 0) == 0) {
@@ -338,21 +366,15 @@ int runIngest(const std::vector<std::string>& inputs, const std::string& out, in
   ingest::Options opt;
   opt.brick = brick;
   opt.zstdLevel = level;
-  const bool tty = isatty(2);
-  if (tty)
-    opt.progress = [](int64_t done, int64_t all) {
-      const int width = 40, fill = int(width * done / std::max<int64_t>(all, 1));
-      std::fprintf(stderr, "\r[%s%s] %3d%%  slab %lld/%lld", std::string(size_t(fill), '#').c_str(),
-                   std::string(size_t(width - fill), '.').c_str(), int(100 * done / std::max<int64_t>(all, 1)),
-                   (long long)done, (long long)all);
-      if (done == all) std::fprintf(stderr, "\n");
-    };
+  opt.levels = *levels;
+  opt.progress = progressBar("slab");
   auto sum = ingest::ingest(raw, out, opt);
   if (!sum) return fail(sum.error());
   const double mbIn = double(sum->bytesIn) / 1e6, mbOut = double(sum->bytesOut) / 1e6;
-  std::printf("ingested %s: %lld time step(s), %lld chunks of %lld^3, %.1f MB in, %.1f MB out (ratio %.2f), %.2f s, %.1f MB/s\n",
-              std::filesystem::absolute(out).string().c_str(), (long long)sum->timesteps, (long long)sum->chunks,
-              (long long)brick, mbIn, mbOut, mbOut > 0 ? mbIn / mbOut : 0.0, sum->seconds,
+  std::printf("ingested %s: %lld time step(s), %d level(s), %lld chunks of %lld^3, %.1f MB in, %.1f MB out (ratio %.2f), "
+              "%.2f s, %.1f MB/s\n",
+              std::filesystem::absolute(out).string().c_str(), (long long)sum->timesteps, sum->levels,
+              (long long)sum->chunks, (long long)brick, mbIn, mbOut, mbOut > 0 ? mbIn / mbOut : 0.0, sum->seconds,
               sum->seconds > 0 ? mbIn / sum->seconds : 0.0);
   return 0;
 }
@@ -450,11 +472,24 @@ int main(int argc, char** argv) {
   ingestCmd->add_option("--zstd-level", ingestLevel, "zstd level (default 3)")->check(CLI::Range(0, 22));
   std::string ingestGrid;
   ingestCmd->add_option("--grid", ingestGrid, ".vdb inputs: the grid to read (default: the first float or double grid)");
+  std::string ingestLevels = "auto";
+  ingestCmd->add_option("--levels", ingestLevels,
+                        "Levels of detail: auto (halve until the volume fits one brick) or N; with more than one the "
+                        "store is an OME-Zarr 0.5 image group, level k in STORE/k, each the 2x2x2 mean of the one "
+                        "below; 1 writes a single Zarr v3 array")
+      ->capture_default_str();
 
-  std::string indexStore;
+  std::string indexStore, indexLevels;
   CLI::App* indexCmd = app.add_subcommand(
-      "index", "Compute the min/max grid sidecar (STORE/minmax/tN.grid) of a Zarr v3 array written by another tool");
-  indexCmd->add_option("store", indexStore, "Zarr v3 array folder: (Z, Y, X) or (T, Z, Y, X), codecs bytes [+ zstd]")->required();
+      "index", "Compute the min/max grid sidecars (minmax/tN.grid) of a store written by another tool, every level; "
+               "with --levels, add levels of detail first");
+  indexCmd->add_option("store", indexStore,
+                       "A Zarr v3 array folder ((Z, Y, X) or (T, Z, Y, X), codecs bytes [+ zstd]) or an OME-Zarr image "
+                       "group of them")
+      ->required();
+  indexCmd->add_option("--levels", indexLevels,
+                       "Add levels (2x2x2 means, from the coarsest there is) until the store has auto or N of them; a "
+                       "plain array moves to STORE/0 and STORE becomes an OME-Zarr 0.5 group");
 
   cli::ClusterCommand cluster = cli::addClusterCommand(app);
 
@@ -496,13 +531,22 @@ int main(int argc, char** argv) {
   if (*clientCmd) return cli::runClient(ca);
   if (cluster.command && *cluster.command) return cluster.run();
   if (*tfCmd) return runTf(tfScene);
-  if (*ingestCmd) return runIngest(ingestInputs, ingestOut, ingestBrick, ingestLevel, ingestGrid);
+  if (*ingestCmd) return runIngest(ingestInputs, ingestOut, ingestBrick, ingestLevel, ingestGrid, ingestLevels);
   if (*indexCmd) {
     const auto t0 = Clock::now();
+    if (!indexLevels.empty()) {
+      auto levels = parseLevels(indexLevels);
+      if (!levels) return fail(levels.error());
+      auto added = ingest::addLevels(indexStore, *levels, progressBar("slab"));
+      if (!added) return fail(added.error());
+      std::printf("%s: %d level(s) before, %d now (%lld chunks written), grids of every level written (%.2f s)\n",
+                  indexStore.c_str(), added->before, added->after, (long long)added->chunks, secondsSince(t0));
+      return 0;
+    }
     auto n = ingest::index(indexStore);
     if (!n) return fail(n.error());
-    std::printf("indexed %s: %lld time step(s), grids in %s (%.2f s)\n", indexStore.c_str(), (long long)*n,
-                (std::filesystem::path(indexStore) / "minmax").string().c_str(), secondsSince(t0));
+    std::printf("indexed %s: %lld time step(s), grids in minmax/ of every level (%.2f s)\n", indexStore.c_str(),
+                (long long)*n, secondsSince(t0));
     return 0;
   }
   if (*info) {

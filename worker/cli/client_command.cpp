@@ -75,6 +75,25 @@ Status writeFrame(const ClientFrame& f, const std::string& base, bool exr) {
 }
 
 // Streams `jobs` through the session, keeping `depth` requests out, and writes each frame.
+// ", levels 0: 12.0% 1: 88.0% of samples, bricks 0: 310 1: 96" (empty for one level).
+std::string levelSummary(const master::ClientFrameStats& s) {
+  const bool samples = !s.levelSamples.empty() && std::any_of(s.levelSamples.begin(), s.levelSamples.end(), [](uint64_t v) { return v > 0; });
+  const std::vector<uint64_t>& v = samples ? s.levelSamples : s.levelHits;
+  if (v.size() < 2 && s.levelBricks.size() < 2) return "";
+  uint64_t all = 0;
+  for (uint64_t x : v) all += x;
+  std::string out = ", levels";
+  char buf[48];
+  for (size_t k = 0; k < v.size(); ++k) {
+    std::snprintf(buf, sizeof buf, " %zu: %.1f%%", k, all > 0 ? 100.0 * double(v[k]) / double(all) : 0.0);
+    out += buf;
+  }
+  out += samples ? " of samples" : " of hits";
+  out += ", bricks";
+  for (size_t k = 0; k < s.levelBricks.size(); ++k) out += " " + std::to_string(k) + ": " + std::to_string(s.levelBricks[k]);
+  return out;
+}
+
 Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& jobs, int depth,
                    const ClientArgs& a, const std::string& label, Totals& t, nlohmann::json& summary) {
   std::map<uint64_t, Clock::time_point> sent;
@@ -113,11 +132,12 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
     t.storeBytes += s.storeBytes;
     t.bytes += f->image.size();
     const double hitPct = s.brickHits + s.brickMisses > 0 ? 100.0 * double(s.brickHits) / double(s.brickHits + s.brickMisses) : 100.0;
+    const std::string lod = levelSummary(s);
     std::printf("%s frame %3llu: %7.1f ms latency (render %.1f, encode %.1f), %u tiles on %u worker(s)%s, "
-                "bricks %.3f%% hits, %.2f MB peer, %.2f MB store%s%s\n",
+                "bricks %.3f%% hits, %.2f MB peer, %.2f MB store%s%s%s\n",
                 label.c_str(), (unsigned long long)f->requestId, ms, s.renderMs, s.encodeMs, s.tiles, s.workers,
                 s.tilesReissued ? (", " + std::to_string(s.tilesReissued) + " re-issued").c_str() : "", hitPct,
-                double(s.peerBytes) / 1e6, double(s.storeBytes) / 1e6, a.discard ? "" : " -> ",
+                double(s.peerBytes) / 1e6, double(s.storeBytes) / 1e6, lod.c_str(), a.discard ? "" : " -> ",
                 a.discard ? "" : jobs[f->requestId].file.c_str());
     std::fflush(stdout);
     summary["frames"].push_back({{"sequence", label},         {"frame", f->requestId},
@@ -127,7 +147,9 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
                                  {"tilesReissued", s.tilesReissued}, {"workers", s.workers},
                                  {"brickHits", s.brickHits},   {"brickMisses", s.brickMisses},
                                  {"peerBytes", s.peerBytes},   {"storeBytes", s.storeBytes},
-                                 {"bytes", f->image.size()}});
+                                 {"bytes", f->image.size()},
+                                 {"levelSamples", s.levelSamples}, {"levelHits", s.levelHits},
+                                 {"levelBricks", s.levelBricks}});
   }
   t.wallSeconds += std::chrono::duration<double>(Clock::now() - start).count();
   return okStatus();

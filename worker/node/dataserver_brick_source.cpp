@@ -1,38 +1,79 @@
 #include "worker/node/dataserver_brick_source.h"
 
+#include <algorithm>
 #include <cstring>
 #include <limits>
 
 namespace brickray::worker {
 
 Result<std::unique_ptr<DataServerBrickSource>> DataServerBrickSource::connect(const std::string& socket) {
-  auto client = dataserver::CacheClient::connect(socket);
-  if (!client) return client.error();
-  const std::string where = (*client)->storePath() + " (served by the DataServer at " + socket + ")";
-  auto meta = zarr::parseArrayMeta((*client)->metaJson(), where);
-  if (!meta) return meta.error();
-  auto vol = describeStore(*meta, (*client)->storePath());
-  if (!vol) return vol.error();
-  std::unique_ptr<DataServerBrickSource> s(new DataServerBrickSource());
-  s->client_ = std::move(client).value();
-  s->volume_ = *vol;
-  s->assembler_.emplace(*meta, *vol);
-  if (uint64_t(s->assembler_->keys()) != uint64_t(s->client_->segment().keys()) ||
-      s->assembler_->brickBytes() != s->client_->segment().header().brickBytes)
+  auto connected = dataserver::CacheClient::connect(socket);
+  if (!connected) return connected.error();
+  std::shared_ptr<dataserver::CacheClient> client = std::move(connected).value();
+  const std::string where = client->storePath() + " (served by the DataServer at " + socket + ")";
+  std::vector<std::pair<std::string, zarr::ArrayMeta>> datasets;
+  for (const auto& l : client->levels()) {
+    auto meta = zarr::parseArrayMeta(l.metaJson, where + (l.name.empty() ? "" : ", level " + l.name));
+    if (!meta) return meta.error();
+    datasets.emplace_back(l.name, *meta);
+  }
+  std::vector<StoreVolume> vols;
+  if (client->group()) {
+    auto ms = zarr::describeMultiscale(client->storePath(), client->groupAttributesJson(), datasets);
+    if (!ms) return ms.error();
+    auto v = describeLevels(*ms);
+    if (!v) return v.error();
+    vols = std::move(v).value();
+  } else {
+    auto v = describeStore(datasets[0].second, client->storePath());
+    if (!v) return v.error();
+    vols.push_back(*v);
+  }
+  std::vector<std::unique_ptr<DataServerBrickSource>> levels;
+  uint64_t keys = 0, brickBytes = 0;
+  for (size_t k = 0; k < vols.size(); ++k) {
+    auto l = openLevel(client, int(k), datasets[k].second, vols[k], client->levels()[k].keyBase, k == 0);
+    if (!l) return l.error();
+    keys += uint64_t((*l)->assembler_->keys());
+    brickBytes = std::max<uint64_t>(brickBytes, (*l)->assembler_->brickBytes());
+    levels.push_back(std::move(l).value());
+  }
+  if (keys != uint64_t(client->segment().keys()) || brickBytes != client->segment().header().brickBytes)
     return failedPrecondition("the DataServer at " + socket + ": its shared-memory segment does not match its store");
-  s->grids_ = std::make_unique<render::GridCache>(vol->info.timesteps);
+  std::unique_ptr<DataServerBrickSource> s = std::move(levels[0]);
+  for (size_t k = 1; k < levels.size(); ++k) s->levels_.push_back(std::move(levels[k]));
+  return s;
+}
+
+Result<std::unique_ptr<DataServerBrickSource>> DataServerBrickSource::openLevel(
+    std::shared_ptr<dataserver::CacheClient> client, int level, const zarr::ArrayMeta& meta, const StoreVolume& vol,
+    int64_t keyBase, bool needRange) {
+  std::unique_ptr<DataServerBrickSource> s(new DataServerBrickSource());
+  s->client_ = std::move(client);
+  s->level_ = level;
+  s->keyBase_ = keyBase;
+  s->volume_ = vol;
+  s->assembler_.emplace(meta, vol);
+  s->grids_ = std::make_unique<render::GridCache>(vol.info.timesteps);
   s->failedBrick_.assign(s->assembler_->brickBytes(), 0);
-  if (vol->type == BrickType::kFloat32) {
+  if (vol.type == BrickType::kFloat32) {
     const float nan = std::numeric_limits<float>::quiet_NaN();
     for (size_t i = 0; i < s->failedBrick_.size() / 4; ++i) std::memcpy(s->failedBrick_.data() + i * 4, &nan, 4);
   }
-  s->valueMin_ = vol->valueMin;
-  s->valueMax_ = vol->valueMax;
-  if (!vol->haveRange) {
+  s->valueMin_ = vol.valueMin;
+  s->valueMax_ = vol.valueMax;
+  // Another tool's store: level 0's range from its grids (transfer functions span level 0's).
+  if (!vol.haveRange && needRange) {
     valueRangeFromGrids(*s, s->valueMin_, s->valueMax_);
     if (auto st = s->error(); !st) return st.error();
   }
   return s;
+}
+
+uint64_t DataServerBrickSource::failureCount() const {
+  uint64_t n = failures_.load();
+  for (const auto& l : levels_) n += l->failureCount();
+  return n;
 }
 
 void DataServerBrickSource::fail(const Error& e) {
@@ -43,13 +84,22 @@ void DataServerBrickSource::fail(const Error& e) {
 }
 
 Error DataServerBrickSource::lastError() const {
-  std::lock_guard<std::mutex> lock(errorMutex_);
-  return last_ ? *last_ : Error{ErrorCode::kOk, ""};
+  {
+    std::lock_guard<std::mutex> lock(errorMutex_);
+    if (last_) return *last_;
+  }
+  for (const auto& l : levels_)
+    if (Error e = l->lastError(); e.code != ErrorCode::kOk) return e;
+  return Error{ErrorCode::kOk, ""};
 }
 
 Status DataServerBrickSource::error() const {
-  std::lock_guard<std::mutex> lock(errorMutex_);
-  if (error_) return *error_;
+  {
+    std::lock_guard<std::mutex> lock(errorMutex_);
+    if (error_) return *error_;
+  }
+  for (const auto& l : levels_)
+    if (auto st = l->error(); !st) return st;
   return okStatus();
 }
 
@@ -59,7 +109,7 @@ render::BrickView DataServerBrickSource::brick(int64_t t, const Vec3l& b) {
   v.strideY = E;
   v.strideZ = E * E;
   v.firstVoxel = {b.x * B, b.y * B, b.z * B};
-  auto slot = client_->acquire(assembler_->key(t, b));
+  auto slot = client_->acquire(keyBase_ + assembler_->key(t, b));
   if (!slot) {
     fail(slot.error());
     v.voxels = failedBrick_.data();
@@ -74,12 +124,14 @@ render::BrickView DataServerBrickSource::brick(int64_t t, const Vec3l& b) {
 const MinMaxGrid& DataServerBrickSource::grid(int64_t t) {
   return grids_->get(t, [&](int64_t step, MinMaxGrid& grid) {
     bool computed = false;
-    auto bytes = client_->grid(step, computed);
+    auto bytes = client_->grid(step, computed, level_);
     if (!bytes) {
       fail(bytes.error());
       return false;
     }
-    auto g = MinMaxGrid::deserialize(*bytes, "the grid of time step " + std::to_string(step) + " from the DataServer");
+    auto g = MinMaxGrid::deserialize(*bytes, "the grid of time step " + std::to_string(step) +
+                                                       (level_ > 0 ? " of level " + std::to_string(level_) : "") +
+                                                       " from the DataServer");
     if (!g) {
       fail(g.error());
       return false;

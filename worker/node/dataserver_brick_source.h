@@ -23,8 +23,11 @@ namespace brickray::worker {
 
 class DataServerBrickSource final : public render::BrickSource {
  public:
-  // Attaches to the DataServer listening on `socket`.
+  // Attaches to the DataServer listening on `socket`. A multiresolution store's levels become
+  // level(k), all through the one attachment (level k's keys start at its key base).
   static Result<std::unique_ptr<DataServerBrickSource>> connect(const std::string& socket);
+  int levelCount() const override { return 1 + int(levels_.size()); }
+  BrickSource& level(int k) override { return k == 0 ? *this : *levels_[size_t(k - 1)]; }
 
   const VolumeInfo& info() const override { return volume_.info; }
   int64_t brickCells() const override { return volume_.brick; }
@@ -38,17 +41,24 @@ class DataServerBrickSource final : public render::BrickSource {
   }
   double gridBuildSeconds() const override { return grids_->seconds(); }
   int gridsBuilt() const override { return grids_->built(); }
-  Status error() const override;
-  uint64_t failureCount() const override { return failures_.load(); }
+  Status error() const override;  // this level's or any other level's first error
+  uint64_t failureCount() const override;
   Error lastError() const override;
 
   dataserver::CacheClient& client() { return *client_; }
 
  private:
   DataServerBrickSource() = default;
+  static Result<std::unique_ptr<DataServerBrickSource>> openLevel(std::shared_ptr<dataserver::CacheClient> client,
+                                                                  int level, const zarr::ArrayMeta& meta,
+                                                                  const StoreVolume& vol, int64_t keyBase,
+                                                                  bool needRange);
   void fail(const Error& e);
 
-  std::unique_ptr<dataserver::CacheClient> client_;
+  std::shared_ptr<dataserver::CacheClient> client_;
+  int level_ = 0;
+  int64_t keyBase_ = 0;
+  std::vector<std::unique_ptr<DataServerBrickSource>> levels_;  // 1, 2, … (level 0 is this)
   StoreVolume volume_;
   std::optional<BrickAssembler> assembler_;
   std::unique_ptr<render::GridCache> grids_;
