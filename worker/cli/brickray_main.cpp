@@ -13,6 +13,8 @@
 
 #include <CLI/CLI.hpp>
 #include <unistd.h>
+#include <nlohmann/json.hpp>
+
 #include <algorithm>
 #include <chrono>
 #include <vector>
@@ -412,6 +414,65 @@ int runInfo(const std::string& path, const ImportOptions& options) {
   return 0;
 }
 
+// brickray compare A B: how far image B is from image A (the reference): PSNR over linear RGB
+// (peak 1; colour as read: EXR linear, PNG decoded to linear), the largest channel error, and
+// with depth in both (EXR Z) the share of pixels whose hit/miss agrees and the depth error
+// where both hit. Exit 0; 1 when an image cannot be read or the sizes differ.
+int compareImages(const std::string& a, const std::string& b, bool json) {
+  auto ia = readImage(a);
+  if (!ia) return fail(ia.error());
+  auto ib = readImage(b);
+  if (!ib) return fail(ib.error());
+  if (ia->width != ib->width || ia->height != ib->height)
+    return fail(invalidArgument(b + " is " + std::to_string(ib->width) + "x" + std::to_string(ib->height) + ", " + a +
+                                " is " + std::to_string(ia->width) + "x" + std::to_string(ia->height)));
+  const size_t n = ia->pixelCount();
+  double se = 0.0, maxErr = 0.0;
+  for (size_t i = 0; i < n; ++i)
+    for (int c = 0; c < 3; ++c) {
+      const double d = double(ia->rgba[i * 4 + size_t(c)]) - double(ib->rgba[i * 4 + size_t(c)]);
+      se += d * d;
+      maxErr = std::max(maxErr, std::abs(d));
+    }
+  const double mse = se / double(3 * n);
+  const double psnr = mse > 0.0 ? 10.0 * std::log10(1.0 / mse) : std::numeric_limits<double>::infinity();
+  size_t agree = 0, bothHit = 0, hitsA = 0;
+  std::vector<double> depthErr;
+  for (size_t i = 0; i < n; ++i) {
+    const bool ha = std::isfinite(ia->depth[i]), hb = std::isfinite(ib->depth[i]);
+    agree += ha == hb ? 1 : 0;
+    hitsA += ha ? 1 : 0;
+    if (ha && hb) {
+      ++bothHit;
+      depthErr.push_back(std::abs(double(ia->depth[i]) - double(ib->depth[i])));
+    }
+  }
+  std::sort(depthErr.begin(), depthErr.end());
+  const double agreePct = 100.0 * double(agree) / double(n);
+  const double dMed = depthErr.empty() ? 0.0 : depthErr[depthErr.size() / 2];
+  const double dP99 = depthErr.empty() ? 0.0 : depthErr[std::min(depthErr.size() - 1, depthErr.size() * 99 / 100)];
+  const double dMax = depthErr.empty() ? 0.0 : depthErr.back();
+  if (json) {
+    nlohmann::json j{{"psnr", std::isfinite(psnr) ? nlohmann::json(psnr) : nlohmann::json("inf")},
+                     {"maxError", maxErr},
+                     {"pixels", n},
+                     {"hitMissAgreement", agreePct / 100.0},
+                     {"hitsReference", hitsA},
+                     {"bothHit", bothHit},
+                     {"depthErrorMedian", dMed},
+                     {"depthErrorP99", dP99},
+                     {"depthErrorMax", dMax}};
+    std::printf("%s\n", j.dump().c_str());
+  } else {
+    std::printf("psnr        %.2f dB (linear RGB, peak 1), max error %.4f\n", psnr, maxErr);
+    std::printf("hit/miss    %.3f%% of %zu pixels agree (%zu hits in the reference, %zu in both)\n", agreePct, n, hitsA,
+                bothHit);
+    if (!depthErr.empty())
+      std::printf("depth       error where both hit: median %.4g, p99 %.4g, max %.4g (world units)\n", dMed, dP99, dMax);
+  }
+  return 0;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -494,6 +555,14 @@ int main(int argc, char** argv) {
   cli::ClusterCommand cluster = cli::addClusterCommand(app);
 
   cli::ClientArgs ca;
+  std::string cmpA, cmpB;
+  bool cmpJson = false;
+  CLI::App* compareCmd = app.add_subcommand(
+      "compare", "Compare an image with a reference: PSNR (linear RGB), and from EXR depth the hit/miss agreement and "
+                 "depth error");
+  compareCmd->add_option("reference", cmpA, "Reference image (PNG or EXR; EXR for depth)")->required();
+  compareCmd->add_option("image", cmpB, "Image to compare (same size)")->required();
+  compareCmd->add_flag("--json", cmpJson, "Print one JSON object instead of text");
   CLI::App* clientCmd = app.add_subcommand(
       "client", "Stream frames of a scene from a running cluster (brickray-master): an orbit and/or a time series; "
                 "writes DIR/orbit_NNN.png, DIR/time_NNN.png, DIR/summary.json and prints latency, fps and brick traffic");
@@ -528,6 +597,7 @@ int main(int argc, char** argv) {
     return rc == 0 ? 0 : 2;
   }
   if (*render) return runRender(ra);
+  if (*compareCmd) return compareImages(cmpA, cmpB, cmpJson);
   if (*clientCmd) return cli::runClient(ca);
   if (cluster.command && *cluster.command) return cluster.run();
   if (*tfCmd) return runTf(tfScene);
