@@ -1,6 +1,8 @@
 // Image buffers: linear float RGBA (straight, not premultiplied) plus a depth channel.
 #pragma once
 
+#include <cstdint>
+
 #include <algorithm>
 #include <cstddef>
 #include <limits>
@@ -55,6 +57,10 @@ inline PixelRect tileRect(int width, int height, int tileSize, int tile) {
 
 // Linear <-> sRGB transfer (IEC 61966-2-1), for one channel in [0, 1].
 float linearToSrgb(float v);
+// The 8-bit sRGB code of a linear value clamped to [0, 1] (NaN → 0): exactly
+// lround(linearToSrgb(v) · 255), found among the 255 linear thresholds where the code steps
+// (computed once from linearToSrgb itself) instead of a pow per value.
+uint8_t linearToSrgb8(float v);
 float srgbToLinear(float v);
 
 }  // namespace brickray

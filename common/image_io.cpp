@@ -100,8 +100,11 @@ std::vector<unsigned char> srgb8(const Image& image, int channels) {
   for (size_t i = 0; i < n; ++i)
     for (int c = 0; c < channels; ++c) {
       float v = image.rgba[i * 4 + size_t(c)];
+      if (c != 3) {
+        px[i * size_t(channels) + size_t(c)] = linearToSrgb8(v);
+        continue;
+      }
       v = v > 0.0f ? std::min(v, 1.0f) : 0.0f;  // also maps NaN to 0
-      if (c != 3) v = linearToSrgb(v);
       px[i * size_t(channels) + size_t(c)] = static_cast<unsigned char>(std::lround(v * 255.0f));
     }
   return px;
@@ -114,6 +117,9 @@ Status encodePngImpl(const Image& image, const std::string& what, Bytes& bytes) 
   // Our colour is straight; without this OIIO assumes premultiplied and divides it by alpha.
   spec.attribute("oiio:UnassociatedAlpha", 1);
   spec.attribute("oiio:ColorSpace", "sRGB");
+  // zlib level 1 ("fast"): frames are encoded per view while the user moves, and the
+  // level only changes the size (about +10% here), never a pixel.
+  spec.attribute("png:compressionLevel", 1);
   return encode("image.png", spec, px.data(), bytes, what);
 }
 

@@ -2,6 +2,7 @@
 
 #include <OpenImageIO/imageio.h>
 #include <gtest/gtest.h>
+#include <algorithm>
 
 #include <cmath>
 #include <cstring>
@@ -52,6 +53,41 @@ TEST(SrgbTest, InverseOfEachOther) {
     EXPECT_NEAR(srgbToLinear(linearToSrgb(v)), v, 2e-6f) << v;
     EXPECT_NEAR(linearToSrgb(srgbToLinear(v)), v, 2e-6f) << v;
   }
+}
+
+// The 8-bit code from the threshold table is the direct formula's, for floats spread over
+// [0, 1] (every 61st bit pattern, 17M values), for every float within 2048 ulps of each
+// code step, and for the values outside [0, 1].
+TEST(SrgbTest, EightBitCodesFromTheTableEqualTheFormula) {
+  auto direct = [](float v) {
+    v = v > 0.0f ? std::min(v, 1.0f) : 0.0f;
+    return int(std::lround(linearToSrgb(v) * 255.0f));
+  };
+  auto fromBits = [](uint32_t b) {
+    float v;
+    std::memcpy(&v, &b, 4);
+    return v;
+  };
+  int64_t wrong = 0;
+  for (uint32_t b = 0; b <= 0x3f800000u; b += 61) wrong += int(linearToSrgb8(fromBits(b))) != direct(fromBits(b));
+  for (int c = 1; c <= 255; ++c) {
+    // The step to code c lies between the last float below it and the first at or above.
+    uint32_t lo = 0, hi = 0x3f800000u;
+    while (lo < hi) {
+      const uint32_t mid = lo + (hi - lo) / 2;
+      if (direct(fromBits(mid)) >= c) hi = mid; else lo = mid + 1;
+    }
+    for (int64_t d = -2048; d <= 2048; ++d) {
+      const int64_t b = int64_t(lo) + d;
+      if (b < 0 || b > 0x3f800000) continue;
+      wrong += int(linearToSrgb8(fromBits(uint32_t(b)))) != direct(fromBits(uint32_t(b)));
+    }
+  }
+  EXPECT_EQ(wrong, 0);
+  for (float v : {-1.0f, -0.0f, 0.0f, 1.0f, 1.5f, std::numeric_limits<float>::infinity(),
+                  -std::numeric_limits<float>::infinity()})
+    EXPECT_EQ(int(linearToSrgb8(v)), direct(v)) << v;
+  EXPECT_EQ(int(linearToSrgb8(std::numeric_limits<float>::quiet_NaN())), 0);
 }
 
 TEST(SrgbTest, Monotonic) {
