@@ -86,12 +86,33 @@ std::vector<float> leafStartBounds(const Camera& camera, const VolumeInfo& info,
   const Vec3l& ld = g.levelDims(0);
   const Vec3d sp = info.spacing();
   const double margin = 1e-6 * std::max({sp.x, sp.y, sp.z});
-  for (int64_t z = 0; z < ld.z; ++z)
-    for (int64_t y = 0; y < ld.y; ++y)
-      for (int64_t x = 0; x < ld.x; ++x) {
-        if (!active[size_t(x + ld.x * (y + ld.y * z))]) continue;
+  // Large grids are projected in groups of G³ leaves (a group is active when any of its
+  // leaves is), so the pass stays at most kMaxBoxes boxes: a looser bound, never a wrong one.
+  constexpr int64_t kMaxBoxes = int64_t(1) << 15;
+  int64_t G = 1;
+  auto groups = [&](int64_t n) { return (n + G - 1) / G; };
+  while (groups(ld.x) * groups(ld.y) * groups(ld.z) > kMaxBoxes) G *= 2;
+  const Vec3l gd{groups(ld.x), groups(ld.y), groups(ld.z)};
+  std::vector<uint8_t> grouped;
+  const std::vector<uint8_t>* flags = &active;
+  if (G > 1) {
+    grouped.assign(size_t(gd.x * gd.y * gd.z), 0);
+    for (int64_t z = 0; z < ld.z; ++z)
+      for (int64_t y = 0; y < ld.y; ++y) {
+        const uint8_t* row = active.data() + size_t(ld.x * (y + ld.y * z));
+        uint8_t* out = grouped.data() + size_t(gd.x * (y / G + gd.y * (z / G)));
+        for (int64_t x = 0; x < ld.x; ++x) out[x / G] |= row[x];
+      }
+    flags = &grouped;
+  }
+  for (int64_t z = 0; z < gd.z; ++z)
+    for (int64_t y = 0; y < gd.y; ++y)
+      for (int64_t x = 0; x < gd.x; ++x) {
+        if (!(*flags)[size_t(x + gd.x * (y + gd.y * z))]) continue;
+        const Vec3l first{x * G, y * G, z * G};
+        const Vec3l last{std::min(x * G + G, ld.x) - 1, std::min(y * G + G, ld.y) - 1, std::min(z * G + G, ld.z) - 1};
         Vec3d corners[8];
-        info.indexBoxCorners(Vec3d(g.nodeFirstCell(0, {x, y, z})), Vec3d(g.nodeEndCell(0, {x, y, z})), corners);
+        info.indexBoxCorners(Vec3d(g.nodeFirstCell(0, first)), Vec3d(g.nodeEndCell(0, last)), corners);
         double x0, x1, y0, y1, tLow;
         bool full;
         if (!proj.project(corners, x0, x1, y0, y1, tLow, full)) continue;
