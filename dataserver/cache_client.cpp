@@ -100,6 +100,17 @@ Result<std::vector<uint8_t>> CacheClient::grid(int64_t t, bool& computed, int le
   return std::vector<uint8_t>(reply.grid().begin(), reply.grid().end());
 }
 
+Status CacheClient::prefetch(const std::vector<int64_t>& keys) {
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+  pb::PrefetchRequest req;
+  for (int64_t k : keys) req.add_keys(k);
+  pb::PrefetchReply reply;
+  const grpc::Status st = rpc_->stub->Prefetch(&ctx, req, &reply);
+  if (!st.ok()) return fromGrpc(st, "DataServer at " + rpc_->address + ": prefetch");
+  return okStatus();
+}
+
 Result<DataServerStats> CacheClient::stats() { return fetchStats(rpc_->address); }
 
 }  // namespace brickray::dataserver

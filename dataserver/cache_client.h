@@ -44,6 +44,8 @@ class CacheClient {
   const uint8_t* data(int32_t slot) const { return segment_.data(uint32_t(slot)); }
 
   Result<std::vector<uint8_t>> grid(int64_t t, bool& computed, int level = 0);
+  // Asks the DataServer to load these bricks ahead (returns once they are queued).
+  Status prefetch(const std::vector<int64_t>& keys);
   Result<DataServerStats> stats();
 
  private:

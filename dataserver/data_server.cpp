@@ -51,7 +51,50 @@ Result<std::unique_ptr<DataServerCore>> DataServerCore::open(const DataServerOpt
   s->slots_ = std::make_unique<SlotTable>(s->segment_, *s, options.pinWait);
   s->chunks_ = std::make_unique<ChunkSource>(std::move(chunkLevels), options.node, options.nodes, options.fetch,
                                              std::move(peerFetch), s->options_.chunkCacheBytes);
+  DataServerCore* core = s.get();
+  constexpr int kAheadThreads = 2;
+  for (int i = 0; i < kAheadThreads; ++i) s->aheadThreads_.emplace_back([core] { core->aheadLoop(); });
   return s;
+}
+
+DataServerCore::~DataServerCore() {
+  {
+    std::lock_guard<std::mutex> lock(aheadMutex_);
+    stopAhead_ = true;
+  }
+  aheadCv_.notify_all();
+  for (std::thread& t : aheadThreads_) t.join();
+}
+
+void DataServerCore::loadAhead(std::vector<int64_t> keys) {
+  {
+    std::lock_guard<std::mutex> lock(aheadMutex_);
+    // Appended in order (taken from the front); the oldest go when the queue is long: they
+    // belong to a view the user has left.
+    ahead_.insert(ahead_.end(), keys.begin(), keys.end());
+    constexpr size_t kMaxQueued = 1 << 14;
+    if (ahead_.size() > kMaxQueued) ahead_.erase(ahead_.begin(), ahead_.end() - kMaxQueued);
+  }
+  aheadCv_.notify_all();
+}
+
+void DataServerCore::aheadLoop() {
+  for (;;) {
+    int64_t key;
+    {
+      std::unique_lock<std::mutex> lock(aheadMutex_);
+      aheadCv_.wait(lock, [&] { return stopAhead_ || !ahead_.empty(); });
+      if (stopAhead_) return;
+      key = ahead_.front();
+      ahead_.pop_front();
+    }
+    // Errors are not reported here: the frame that needs the brick will load it and name them.
+    auto r = slots_->prefetch(key, options_.prefetchShare);
+    if (r.ok() && !*r) {  // the share is full: drop the rest of this request
+      std::lock_guard<std::mutex> lock(aheadMutex_);
+      ahead_.clear();
+    }
+  }
 }
 
 ServedLevel& DataServerCore::locate(int64_t key, int64_t& local) const {
@@ -94,6 +137,9 @@ DataServerStats DataServerCore::stats() const {
   s.clients = ss.clients;
   s.slotsUsed = ss.slotsUsed;
   s.waitingForSlot = ss.waitingForSlot;
+  s.prefetchLoads = ss.prefetchLoads;
+  s.prefetchUsed = ss.prefetchUsed;
+  s.prefetchSkipped = ss.prefetchSkipped;
   s.slots = segment_.slots();
   s.cacheBytes = uint64_t(segment_.slots()) * segment_.header().slotBytes;
   s.storeReads = cs.storeReads;
@@ -114,7 +160,8 @@ std::string formatStats(const DataServerStats& s) {
          " B), peer fetches " + n(s.peerFetches) + " (" + n(s.bytesIn) + " B in), served to peers " + n(s.peerServed) +
          " (" + n(s.bytesOut) + " B out), evictions " + n(s.evictions) + ", failed loads " + n(s.failedLoads) +
          ", reclaimed pins " + n(s.reclaimedPins) + ", slots " + n(s.slotsUsed) + "/" + n(s.slots) + " (" +
-         n(s.cacheBytes) + " B), clients " + n(s.clients) + ", waiting for a slot " + n(s.waitingForSlot);
+         n(s.cacheBytes) + " B), clients " + n(s.clients) + ", waiting for a slot " + n(s.waitingForSlot) +
+         ", prefetched " + n(s.prefetchLoads) + " (used " + n(s.prefetchUsed) + ", skipped " + n(s.prefetchSkipped) + ")";
 }
 
 Status DataServerCore::loadInterior(int64_t key, uint8_t* brick) {

@@ -4,6 +4,9 @@
 #pragma once
 
 #include <chrono>
+#include <condition_variable>
+#include <deque>
+#include <thread>
 #include <memory>
 #include <mutex>
 #include <optional>
@@ -30,6 +33,9 @@ struct DataServerOptions {
   FetchMode fetch = FetchMode::kPeer;
   std::string shmName;                    // "/brickray-…"; empty: "/brickray-ds-<pid>-<node>"
   std::chrono::milliseconds pinWait{30000};
+  // Bricks loaded ahead (Prefetch: the next time step's working set) and not pinned by a
+  // client yet may hold at most this share of the slots.
+  double prefetchShare = 0.25;
 };
 
 // One level of the store the DataServer serves (a plain array is one level; an OME-Zarr
@@ -63,6 +69,11 @@ class DataServerCore final : public ChunkLoader {
   const std::string& groupAttributesJson() const { return groupAttributesJson_; }
   int64_t keys() const { return keys_; }  // over every level
 
+  // Queues bricks to load ahead, in the background and in order, within
+  // options().prefetchShare of the cache (at most 16384 queued: the oldest go first).
+  void loadAhead(std::vector<int64_t> keys);
+  ~DataServerCore() override;
+
   // Time step t's min/max grid of level k, serialized: the level's sidecar, else computed from
   // its chunks (once; kept in memory).
   Result<std::vector<uint8_t>> grid(int64_t t, bool& computed, int level = 0);
@@ -89,6 +100,13 @@ class DataServerCore final : public ChunkLoader {
   std::unique_ptr<SlotTable> slots_;
   std::unique_ptr<ChunkSource> chunks_;
   std::mutex gridMutex_;
+  // The load-ahead queue and its thread.
+  void aheadLoop();
+  std::mutex aheadMutex_;
+  std::condition_variable aheadCv_;
+  std::deque<int64_t> ahead_;
+  bool stopAhead_ = false;
+  std::vector<std::thread> aheadThreads_;  // kAheadThreads loads overlap (store reads, peer fetches, decodes)
 };
 
 }  // namespace brickray::dataserver

@@ -68,10 +68,17 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"peer", "store"}))
       ->capture_default_str();
   app.add_option("--shm-name", shmName, "POSIX shared-memory object name (default /brickray-ds-PID-NODE)");
+  double prefetchShare = 0.25;
+  app.add_option("--prefetch-share", prefetchShare,
+                 "Share of the cache that bricks loaded ahead (the next time step's, for workers) may hold before "
+                 "a client uses them; 0 turns loading ahead off")
+      ->check(CLI::Range(0.0, 0.9))
+      ->capture_default_str();
   CLI11_PARSE(app, argc, argv);
 
   DataServerOptions options;
   options.store = store;
+  options.prefetchShare = prefetchShare;
   if (!parseBytes(cacheText, options.cacheBytes)) {
     std::fprintf(stderr, "error: --cache-bytes '%s' is not a size (e.g. 268435456, 256M, 2G)\n", cacheText.c_str());
     return 2;

@@ -77,6 +77,9 @@ void toProto(const DataServerStats& s, pb::Stats* p) {
   p->set_slots(s.slots);
   p->set_slots_used(s.slotsUsed);
   p->set_waiting_for_slot(s.waitingForSlot);
+  p->set_prefetch_loads(s.prefetchLoads);
+  p->set_prefetch_used(s.prefetchUsed);
+  p->set_prefetch_skipped(s.prefetchSkipped);
   p->set_cache_bytes(s.cacheBytes);
   p->set_node(s.node);
   p->set_nodes(s.nodes);
@@ -100,6 +103,9 @@ DataServerStats fromProto(const pb::Stats& p) {
   s.slots = p.slots();
   s.slotsUsed = p.slots_used();
   s.waitingForSlot = p.waiting_for_slot();
+  s.prefetchLoads = p.prefetch_loads();
+  s.prefetchUsed = p.prefetch_used();
+  s.prefetchSkipped = p.prefetch_skipped();
   s.cacheBytes = p.cache_bytes();
   s.node = p.node();
   s.nodes = p.nodes();
@@ -178,6 +184,17 @@ class Service final : public pb::DataServer::Service {
       }
       if (!writer->Write(out)) return grpc::Status(grpc::StatusCode::CANCELLED, "the peer went away");
     }
+    return grpc::Status::OK;
+  }
+
+  grpc::Status Prefetch(grpc::ServerContext*, const pb::PrefetchRequest* req, pb::PrefetchReply* reply) override {
+    std::vector<int64_t> keys(req->keys().begin(), req->keys().end());
+    for (int64_t k : keys)
+      if (k < 0 || k >= core_.keys())
+        return toGrpc(outOfRange("brick key " + std::to_string(k) + " is outside the dataset (0 … " +
+                                 std::to_string(core_.keys() - 1) + ")"));
+    reply->set_queued(uint32_t(keys.size()));
+    core_.loadAhead(std::move(keys));
     return grpc::Status::OK;
   }
 

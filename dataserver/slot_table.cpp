@@ -11,7 +11,16 @@ SlotTable::SlotTable(const Segment& segment, ChunkLoader& loader, std::chrono::m
       loader_(loader),
       pinWait_(pinWait),
       retention_(segment.slots(), 0),
-      chances_(segment.slots(), 0) {}
+      chances_(segment.slots(), 0),
+      prefetched_(segment.slots(), 0) {}
+
+void SlotTable::notePrefetchUse(uint32_t s) const {
+  // Lock held.
+  if (!prefetched_[s] || !segment_.slot(s).referenced.load(std::memory_order_relaxed)) return;
+  prefetched_[s] = 0;
+  --prefetchedUnused_;
+  ++stats_.prefetchUsed;
+}
 
 Result<uint32_t> SlotTable::attach(int32_t pid) {
   std::lock_guard<std::mutex> lock(mutex_);
@@ -45,6 +54,8 @@ SlotStats SlotTable::stats() const {
   SlotStats s = stats_;
   for (uint32_t c = 1; c < kMaxClients; ++c)
     if (segment_.client(c).pid.load() != 0) s.hits += segment_.client(c).hits.load(std::memory_order_relaxed);
+  for (uint32_t i = 0; i < segment_.slots(); ++i) notePrefetchUse(i);
+  s.prefetchUsed = stats_.prefetchUsed;
   s.slotsUsed = used_;
   return s;
 }
@@ -88,6 +99,7 @@ Result<int32_t> SlotTable::allocate(std::unique_lock<std::mutex>& lock) {
         return int32_t(s);
       }
       if (st != kReady && st != kDecoded) continue;
+      notePrefetchUse(s);
       if (h.referenced.exchange(0, std::memory_order_relaxed)) {
         chances_[s] = retention_[s];
         continue;
@@ -96,7 +108,13 @@ Result<int32_t> SlotTable::allocate(std::unique_lock<std::mutex>& lock) {
         --chances_[s];
         continue;
       }
-      if (tryEvict(s)) return int32_t(s);
+      if (tryEvict(s)) {
+        if (prefetched_[s]) {  // loaded ahead and never used
+          prefetched_[s] = 0;
+          --prefetchedUnused_;
+        }
+        return int32_t(s);
+      }
     }
     // Every slot is pinned or busy. Clients release pins in shared memory without telling the
     // server, so poll until the deadline.
@@ -161,6 +179,35 @@ Result<int32_t> SlotTable::acquire(int64_t key, uint32_t client) {
     return notFound("client " + std::to_string(client) + " is not attached");
   std::unique_lock<std::mutex> lock(mutex_);
   ++stats_.misses;
+  return acquireFor(key, client, lock);
+}
+
+Result<bool> SlotTable::prefetch(int64_t key, double maxShare) {
+  if (key < 0 || key >= segment_.keys())
+    return outOfRange("brick key " + std::to_string(key) + " is outside the dataset (0 … " +
+                      std::to_string(segment_.keys() - 1) + ")");
+  std::unique_lock<std::mutex> lock(mutex_);
+  const int32_t there = segment_.directory(key).load();
+  if (there >= 0 && segment_.slot(uint32_t(there)).state.load() == kReady) return true;
+  if (double(prefetchedUnused_ + 1) > maxShare * double(segment_.slots())) {
+    ++stats_.prefetchSkipped;
+    return false;
+  }
+  auto s = acquireFor(key, 0, lock);  // pinned for the server (client 0) …
+  if (!s) return s.error();
+  SlotHeader& h = segment_.slot(uint32_t(*s));
+  if (there < 0 && !prefetched_[size_t(*s)]) {
+    prefetched_[size_t(*s)] = 1;
+    ++prefetchedUnused_;
+    ++stats_.prefetchLoads;
+    h.referenced.store(0, std::memory_order_relaxed);  // a client's pin sets it again
+  }
+  serverUnpin(*s);  // … and released: it stays ready, unpinned
+  changed_.notify_all();
+  return true;
+}
+
+Result<int32_t> SlotTable::acquireFor(int64_t key, uint32_t client, std::unique_lock<std::mutex>& lock) {
   bool prefetched = false;
   for (;;) {
     const int32_t s = segment_.directory(key).load();

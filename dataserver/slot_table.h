@@ -52,6 +52,9 @@ struct SlotStats {
   uint32_t clients = 0;
   uint32_t slotsUsed = 0;
   uint32_t waitingForSlot = 0;  // acquire() calls waiting now because every slot is pinned or busy
+  uint64_t prefetchLoads = 0;   // bricks made ready by prefetch() that were not resident
+  uint64_t prefetchUsed = 0;    // … of which a client pinned later (the prefetch hits)
+  uint64_t prefetchSkipped = 0; // keys prefetch() left out: its share of the cache was full
 };
 
 class SlotTable {
@@ -67,6 +70,10 @@ class SlotTable {
 
   // Makes chunk `key` a ready brick and pins it once for `client`; returns the slot.
   Result<int32_t> acquire(int64_t key, uint32_t client);
+  // Makes chunk `key` a ready brick without pinning it (the next time step's working set,
+  // loaded ahead). Prefetched bricks no client has pinned yet hold at most `maxShare` of the
+  // slots; keys beyond that are skipped. Returns whether the brick is resident now.
+  Result<bool> prefetch(int64_t key, double maxShare);
 
   SlotStats stats() const;
 
@@ -85,11 +92,16 @@ class SlotTable {
   std::chrono::milliseconds pinWait_;
   mutable std::mutex mutex_;
   std::condition_variable changed_;
+  Result<int32_t> acquireFor(int64_t key, uint32_t client, std::unique_lock<std::mutex>& lock);
+  // A prefetched slot a client has pinned since (its reference bit set) counts as used.
+  void notePrefetchUse(uint32_t s) const;
   std::vector<uint8_t> retention_, chances_;  // by slot
+  mutable std::vector<uint8_t> prefetched_;   // by slot: loaded by prefetch(), not pinned by a client yet
+  mutable uint32_t prefetchedUnused_ = 0;
   int maxRetention_ = 0;
   uint32_t hand_ = 0;
   uint32_t used_ = 0;
-  SlotStats stats_;
+  mutable SlotStats stats_;
 };
 
 }  // namespace brickray::dataserver

@@ -13,6 +13,7 @@ struct DataServerStats {
   uint32_t clients = 0, slots = 0, slotsUsed = 0;
   uint32_t waitingForSlot = 0;  // Acquire calls waiting now for a slot (every slot pinned or loading)
   uint64_t cacheBytes = 0;
+  uint64_t prefetchLoads = 0, prefetchUsed = 0, prefetchSkipped = 0;  // bricks loaded ahead, later pinned, left out
   int32_t node = 0, nodes = 1;
 };
 

@@ -34,6 +34,8 @@ ClientFrame fromProto(const pb::Frame& f) {
   c.stats.levelSamples.assign(s.level_samples().begin(), s.level_samples().end());
   c.stats.levelHits.assign(s.level_hits().begin(), s.level_hits().end());
   c.stats.levelBricks.assign(s.level_bricks().begin(), s.level_bricks().end());
+  c.stats.prefetchLoads = s.prefetch_loads();
+  c.stats.prefetchUsed = s.prefetch_used();
   return c;
 }
 

@@ -57,6 +57,7 @@ struct ClientFrameStats {
   uint64_t brickHits = 0, brickMisses = 0, peerBytes = 0, storeBytes = 0;
   // Per level of detail (empty for single-level stores): samples, iso hits, bricks read.
   std::vector<uint64_t> levelSamples, levelHits, levelBricks;
+  uint64_t prefetchLoads = 0, prefetchUsed = 0;  // bricks loaded ahead, prefetched bricks used
 };
 
 struct ClientFrame {

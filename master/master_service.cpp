@@ -104,7 +104,7 @@ void setError(pb::ServerMessage& m, const Error& e, std::optional<uint64_t> fram
 // Brick traffic of the cluster's DataServers, summed; deltas between two polls are the
 // traffic of the frames in between.
 struct Traffic {
-  uint64_t hits = 0, misses = 0, peerBytes = 0, storeBytes = 0;
+  uint64_t hits = 0, misses = 0, peerBytes = 0, storeBytes = 0, prefetchLoads = 0, prefetchUsed = 0;
   bool ok = false;
 };
 
@@ -122,6 +122,8 @@ Traffic pollTraffic(const std::vector<std::string>& dataservers) {
     t.misses += s->misses;
     t.peerBytes += s->bytesIn;
     t.storeBytes += s->storeBytes;
+    t.prefetchLoads += s->prefetchLoads;
+    t.prefetchUsed += s->prefetchUsed;
   }
   return t;
 }
@@ -536,6 +538,8 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
           f->mutable_stats()->set_brick_misses(now.misses - last.misses);
           f->mutable_stats()->set_peer_bytes(now.peerBytes - last.peerBytes);
           f->mutable_stats()->set_store_bytes(now.storeBytes - last.storeBytes);
+          f->mutable_stats()->set_prefetch_loads(now.prefetchLoads - last.prefetchLoads);
+          f->mutable_stats()->set_prefetch_used(now.prefetchUsed - last.prefetchUsed);
         }
         last = now;
       }

@@ -37,6 +37,7 @@ struct FrameState {
   // far: each tile reports what was added since (the sum over a worker's tiles is its
   // working set, while frames do not overlap on the worker).
   std::mutex touchMutex;
+  int64_t timestep = 0;
   int64_t touchesReported[render::RenderStats::kLevels] = {};
 };
 
@@ -72,6 +73,7 @@ struct TileWorker::Impl {
     fs->renderer.emplace(std::move(fr).value());
     fs->image = fs->renderer->makeImage();
     render::resetBrickTouches(source);
+    fs->timestep = scene->timestep;
     return fs;
   }
 
@@ -185,6 +187,9 @@ struct TileWorker::Impl {
     const uint64_t failuresBefore = source.failureCount();
     render::RenderStats stats;
     fr.renderTile(tile, fs->image, stats);
+    // The bricks this tile read for the first time in the frame: the next time step's at the
+    // same places and levels are loaded ahead while the frame goes on (playback).
+    if (options.prefetch && fs->timestep + 1 < source.info().timesteps) source.prefetchStep(fs->timestep + 1);
     // A brick failed while this tile rendered (maybe in another tile's thread: then the tile
     // is re-issued needlessly, which costs time but never a wrong pixel).
     if (source.failureCount() != failuresBefore) {

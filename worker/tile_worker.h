@@ -22,6 +22,9 @@ struct TileWorkerOptions {
   int threads = 1;
   int capacity = 2;     // tiles in flight
   int tileZstdLevel = 1;  // tile pixels' zstd level (negative: faster, larger)
+  // After each tile of time step t, load ahead step t + 1's bricks at the places and levels
+  // the tile read first in its frame (BrickSource::prefetchStep).
+  bool prefetch = true;
   std::chrono::milliseconds minBackoff{100}, maxBackoff{5000};
 };
 

@@ -33,6 +33,10 @@ int main(int argc, char** argv) {
   app.add_option("--tile-zstd-level", o.tileZstdLevel, "zstd level of the tile pixels sent to the master (negative: faster)")
       ->check(CLI::Range(-131072, 22))
       ->capture_default_str();
+  bool noPrefetch = false;
+  app.add_flag("--no-prefetch", noPrefetch,
+               "Do not load the next time step's working set ahead (by default, after each tile of step t, the "
+               "DataServer is asked for step t+1's bricks at the places and levels the tile read)");
   app.add_option("--name", o.name, "Name in the master's logs and status (default worker-PID)");
   app.add_option("--node", node, "Node index reported to the master (default: the DataServer's)");
   CLI11_PARSE(app, argc, argv);
@@ -45,6 +49,7 @@ int main(int argc, char** argv) {
     return 2;
   }
   o.capacity = capacity > 0 ? capacity : 2 * o.threads;
+  o.prefetch = !noPrefetch;
 
   const TerminationSignals signals;  // before the DataServer client's threads start
 

@@ -25,8 +25,10 @@
 
 #include "common/image_io.h"
 #include "common/scene.h"
+#include "common/volume.h"
 #include "common/tile_planes.h"
 #include "dataserver/ingest.h"
+#include "dataserver/rpc_service.h"
 #include "master/master_client.h"
 #include "proto/grpc_util.h"
 #include "tests/support/process.h"
@@ -414,6 +416,57 @@ TEST(Cluster, LevelsOfDetailGiveTheSingleProcessRenderForAnyWorkersAndNodes) {
       EXPECT_TRUE(coarseUsed(f.stats.levelBricks)) << what << ", " << modes[i];
     }
   }
+}
+
+// Playing a time series through the cluster: after each tile of step t the worker asks its
+// DataServer to load step t+1's bricks at the same places ahead; the frames are still the
+// single-process renders, and the DataServer reports bricks loaded ahead and later used.
+TEST(Cluster, PrefetchLoadsTheNextTimeStepAheadAndNeverChangesAPixel) {
+  // 48³ × 4 steps, a blob moving along x; 16³ bricks (27 per step).
+  VolumeInfo info;
+  info.dims = {48, 48, 48};
+  info.timesteps = 4;
+  info.sourceType = VoxelType::kUInt8;
+  std::vector<std::vector<float>> steps;
+  for (int64_t t = 0; t < info.timesteps; ++t) {
+    std::vector<float> v(size_t(48 * 48 * 48));
+    for (int64_t z = 0; z < 48; ++z)
+      for (int64_t y = 0; y < 48; ++y)
+        for (int64_t x = 0; x < 48; ++x) {
+          const double dx = double(x) - 16.0 - 4.0 * double(t), dy = double(y) - 24.0, dz = double(z) - 24.0;
+          v[size_t(x + 48 * (y + 48 * z))] = float(std::max(0.0, 250.0 - 0.6 * (dx * dx + dy * dy + dz * dz)));
+        }
+    steps.push_back(std::move(v));
+  }
+  auto vol = std::make_shared<const Volume>(info, std::move(steps));
+  auto src = ingest::volumeSource(vol);
+  ingest::Options o;
+  o.brick = 16;
+  const std::string store = test::tempDir() + "/blob.zarr";
+  ASSERT_TRUE(ingest::ingest({src.get()}, store, o).ok());
+  auto source = render::StoreBrickSource::open(store);
+  ASSERT_TRUE(source.ok()) << source.error().toString();
+  Cluster c(1, 1, {}, 16, store);
+  for (int64_t t = 0; t < info.timesteps; ++t) {
+    json scene = {{"volume", {{"path", store}, {"timestep", t}}},
+                  {"camera", {{"eye", {110, -60, 90}}, {"lookAt", {23.5, 23.5, 23.5}}, {"up", {0, 0, 1}}}},
+                  {"image", {{"width", 64}, {"height", 64}}},
+                  {"transferFunction", {{"colormap", "viridis"}, {"opacity", {{20, 0.0}, {250, 0.6}}}}},
+                  {"render", {{"mode", "dvr"}}}};
+    auto parsed = parseScene(scene.dump(), "");
+    ASSERT_TRUE(parsed.ok());
+    auto ref = render::renderFrame(*parsed, **source, {});
+    ASSERT_TRUE(ref.ok());
+    test::expectNonTrivial(ref->image, "the blob at step " + std::to_string(t), 0.02);
+    auto f = c.client().renderFrame("blob", scene.dump(), master::FrameEncoding::kRawZstd);
+    ASSERT_TRUE(f.ok()) << f.error().toString();
+    expectSame(decode(*f), ref->image, "step " + std::to_string(t) + " with prefetch");
+  }
+  auto st = dataserver::fetchStats(c.dataserverAddress(0));
+  ASSERT_TRUE(st.ok()) << st.error().toString();
+  EXPECT_GT(st->prefetchLoads, 0u);
+  EXPECT_GT(st->prefetchUsed, 0u);
+  EXPECT_LE(st->prefetchUsed, st->prefetchLoads);
 }
 
 TEST(Cluster, FramesComeEncodedAsTheClientAsks) {

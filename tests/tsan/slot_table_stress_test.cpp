@@ -118,4 +118,91 @@ TEST(SlotTableStress, EvictionUnderConcurrentReadersNeverServesAnotherKey) {
     for (uint32_t c = 1; c < kMaxClients; ++c) EXPECT_EQ(seg->slot(s).pins[c].load(), 0u) << "slot " << s;
 }
 
+// Loading ahead: prefetch() makes bricks ready without a pin, within its share of the slots
+// (beyond it keys are skipped); a client's pin of a prefetched brick counts as used once;
+// retention keeps coarse bricks (higher retention) over fine ones of the same recency.
+class LevelledLoader final : public ChunkLoader {
+ public:
+  Status loadInterior(int64_t key, uint8_t* brick) override {
+    for (size_t i = 0; i < kInterior; ++i) brick[i] = pattern(key, i);
+    return okStatus();
+  }
+  int neighbours(int64_t, int64_t*) override { return 0; }
+  void clearFaces(int64_t, uint8_t* brick) override { std::memset(brick + kInterior, 0, kFace); }
+  void copyFace(int64_t, uint8_t*, int64_t, const uint8_t*) override {}
+  int retention(int64_t key) override { return key >= 100 ? 2 : 0; }  // keys ≥ 100: a coarse level
+};
+
+TEST(SlotTablePrefetch, LoadsAheadWithinItsShareAndCountsUse) {
+  auto layout = segmentLayout(16 * 4096, kBytes, kKeys);
+  ASSERT_TRUE(layout.ok());
+  auto seg = Segment::create("/brickray-prefetch-" + std::to_string(getpid()), *layout);
+  ASSERT_TRUE(seg.ok()) << seg.error().toString();
+  ASSERT_EQ(seg->slots(), 16u);
+  LevelledLoader loader;
+  SlotTable table(*seg, loader, std::chrono::milliseconds(2000));
+  // A quarter of 16 slots: 4 bricks ahead, the 5th skipped.
+  for (int64_t k = 0; k < 4; ++k) {
+    auto r = table.prefetch(k, 0.25);
+    ASSERT_TRUE(r.ok()) << r.error().toString();
+    EXPECT_TRUE(*r) << k;
+  }
+  auto fifth = table.prefetch(4, 0.25);
+  ASSERT_TRUE(fifth.ok());
+  EXPECT_FALSE(*fifth);
+  SlotStats st = table.stats();
+  EXPECT_EQ(st.prefetchLoads, 4u);
+  EXPECT_EQ(st.prefetchSkipped, 1u);
+  EXPECT_EQ(st.prefetchUsed, 0u);
+  // Ready without an acquire: a client's shared-memory pin finds them.
+  auto client = table.attach(4242);
+  ASSERT_TRUE(client.ok());
+  for (int64_t k = 0; k < 2; ++k) {
+    const int32_t s = seg->pinIfReady(k, *client);
+    ASSERT_GE(s, 0) << k;
+    EXPECT_EQ(seg->data(uint32_t(s))[17], pattern(k, 17)) << k;
+    EXPECT_EQ(seg->data(uint32_t(s))[kInterior - 1], pattern(k, kInterior - 1)) << k;
+    seg->unpin(s, *client);
+    seg->unpin(seg->pinIfReady(k, *client), *client);  // a second pin: still one use
+  }
+  st = table.stats();
+  EXPECT_EQ(st.prefetchUsed, 2u);
+  // Used ones no longer count against the share: two more fit.
+  EXPECT_TRUE(*table.prefetch(5, 0.25));
+  EXPECT_TRUE(*table.prefetch(6, 0.25));
+  EXPECT_FALSE(*table.prefetch(7, 0.25));
+  // A resident brick is not loaded again.
+  EXPECT_TRUE(*table.prefetch(0, 0.25));
+  EXPECT_EQ(table.stats().prefetchLoads, 6u);
+  table.detach(*client);
+}
+
+TEST(SlotTablePrefetch, CoarseBricksOutliveFineOnesOfTheSameRecency) {
+  auto layout = segmentLayout(16 * 4096, kBytes, kKeys);
+  ASSERT_TRUE(layout.ok());
+  auto seg = Segment::create("/brickray-retention-" + std::to_string(getpid()), *layout);
+  ASSERT_TRUE(seg.ok()) << seg.error().toString();
+  LevelledLoader loader;
+  SlotTable table(*seg, loader, std::chrono::milliseconds(2000));
+  auto client = table.attach(4343);
+  ASSERT_TRUE(client.ok());
+  // 8 coarse (keys 100…107) and 8 fine (0…7) bricks fill the 16 slots, then 8 more fine ones
+  // (8…15) need room: the fine ones go, every coarse one stays.
+  auto use = [&](int64_t k) {
+    auto s = table.acquire(k, *client);
+    ASSERT_TRUE(s.ok()) << s.error().toString();
+    seg->unpin(*s, *client);
+  };
+  for (int64_t k = 0; k < 8; ++k) {
+    use(100 + k);
+    use(k);
+  }
+  for (int64_t k = 8; k < 16; ++k) use(k);
+  for (int64_t k = 0; k < 8; ++k) EXPECT_GE(seg->directory(100 + k).load(), 0) << "coarse brick " << 100 + k;
+  int fineLeft = 0;
+  for (int64_t k = 0; k < 8; ++k) fineLeft += seg->directory(k).load() >= 0 ? 1 : 0;
+  EXPECT_EQ(fineLeft, 0);
+  table.detach(*client);
+}
+
 }  // namespace

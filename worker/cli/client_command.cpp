@@ -51,7 +51,7 @@ struct FrameJob {
 struct Totals {
   std::vector<double> latencyMs;
   double renderMs = 0, encodeMs = 0, workerMs = 0;
-  uint64_t tiles = 0, reissued = 0, hits = 0, misses = 0, peerBytes = 0, storeBytes = 0, bytes = 0;
+  uint64_t tiles = 0, reissued = 0, hits = 0, misses = 0, peerBytes = 0, storeBytes = 0, bytes = 0, prefetchLoads = 0, prefetchUsed = 0;
   double wallSeconds = 0;
 };
 
@@ -130,9 +130,13 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
     t.misses += s.brickMisses;
     t.peerBytes += s.peerBytes;
     t.storeBytes += s.storeBytes;
+    t.prefetchLoads += s.prefetchLoads;
+    t.prefetchUsed += s.prefetchUsed;
     t.bytes += f->image.size();
     const double hitPct = s.brickHits + s.brickMisses > 0 ? 100.0 * double(s.brickHits) / double(s.brickHits + s.brickMisses) : 100.0;
-    const std::string lod = levelSummary(s);
+    std::string lod = levelSummary(s);
+    if (s.prefetchLoads || s.prefetchUsed)
+      lod += ", prefetch " + std::to_string(s.prefetchLoads) + " loaded ahead, " + std::to_string(s.prefetchUsed) + " used";
     std::printf("%s frame %3llu: %7.1f ms latency (render %.1f, encode %.1f), %u tiles on %u worker(s)%s, "
                 "bricks %.3f%% hits, %.2f MB peer, %.2f MB store%s%s%s\n",
                 label.c_str(), (unsigned long long)f->requestId, ms, s.renderMs, s.encodeMs, s.tiles, s.workers,
@@ -149,7 +153,8 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
                                  {"peerBytes", s.peerBytes},   {"storeBytes", s.storeBytes},
                                  {"bytes", f->image.size()},
                                  {"levelSamples", s.levelSamples}, {"levelHits", s.levelHits},
-                                 {"levelBricks", s.levelBricks}});
+                                 {"levelBricks", s.levelBricks}, {"prefetchLoads", s.prefetchLoads},
+                                 {"prefetchUsed", s.prefetchUsed}});
   }
   t.wallSeconds += std::chrono::duration<double>(Clock::now() - start).count();
   return okStatus();
@@ -168,6 +173,10 @@ void printTotals(const std::string& label, const Totals& t) {
               double(t.storeBytes) / 1e6,
               t.hits + t.misses > 0 ? 100.0 * double(t.hits) / double(t.hits + t.misses) : 100.0,
               (unsigned long long)t.reissued);
+  if (t.prefetchLoads || t.prefetchUsed)
+    std::printf("%s: prefetch: %llu brick(s) loaded ahead, %llu used by later frames (%.1f%%)\n", label.c_str(),
+                (unsigned long long)t.prefetchLoads, (unsigned long long)t.prefetchUsed,
+                t.prefetchLoads ? 100.0 * double(t.prefetchUsed) / double(t.prefetchLoads) : 0.0);
 }
 
 }  // namespace

@@ -69,6 +69,7 @@ struct UpOptions {
   int64_t maxPixels = 4096LL * 4096LL;  // passed to the master
   int tileDeadlineMs = 10000;           // passed to the master
   std::string fetch = "peer";
+  std::string prefetchShare = "0.25";  // passed to the DataServers
   std::string runDir;
   bool background = false;
   // Hidden: "LOCKFD,REPORTFD" in the supervisor that `--background` execs (inherited fds).
@@ -571,8 +572,8 @@ Status Supervisor::startDataServers() {
     if (Status s = spawn(Role::kDataServer, "dataserver" + std::to_string(i), exe(kDataServerExe),
                          {"--store", o_.data, "--socket", sockets_[size_t(i)], "--cache-bytes", o_.cacheBytes,
                           "--node", std::to_string(i), "--nodes", std::to_string(o_.nodes), "--listen",
-                          "127.0.0.1:" + port, "--peers", peers, "--fetch", o_.fetch, "--shm-name",
-                          shmNames_[size_t(i)]},
+                          "127.0.0.1:" + port, "--peers", peers, "--fetch", o_.fetch, "--prefetch-share",
+                          o_.prefetchShare, "--shm-name", shmNames_[size_t(i)]},
                          " ready: ");
         !s)
       return s;
@@ -873,6 +874,7 @@ std::vector<std::string> supervisorArgs(const UpOptions& o, const std::string& s
           "--max-pixels=" + std::to_string(o.maxPixels),
           "--tile-deadline-ms=" + std::to_string(o.tileDeadlineMs),
           "--fetch=" + o.fetch,
+          "--prefetch-share=" + o.prefetchShare,
           "--run-dir=" + o.runDir,
           std::string("--ready-timeout=") + timeout,
           "--supervise=" + std::to_string(lockFd) + "," + std::to_string(reportFd)};
@@ -1144,6 +1146,11 @@ ClusterCommand addClusterCommand(CLI::App& app) {
       ->capture_default_str();
   upCmd->add_option("--fetch", up->fetch, "Where a DataServer gets chunks it does not own: peer (the owner) or store")
       ->check(CLI::IsMember({"peer", "store"}))
+      ->capture_default_str();
+  upCmd->add_option("--prefetch-share", up->prefetchShare,
+                    "Share of each DataServer's cache that bricks loaded ahead (the next time step's working set) "
+                    "may hold before a worker uses them; 0 turns loading ahead off")
+      ->check(CLI::Range(0.0, 0.9))
       ->capture_default_str();
   upCmd->add_option("--run-dir", up->runDir, "Folder for the logs, node sockets and cluster.json (created)")
       ->capture_default_str();

@@ -70,6 +70,20 @@ Result<std::unique_ptr<DataServerBrickSource>> DataServerBrickSource::openLevel(
   return s;
 }
 
+void DataServerBrickSource::prefetchStep(int64_t t) {
+  if (t < 0 || t >= volume_.info.timesteps) return;
+  std::vector<int64_t> keys;
+  std::lock_guard<std::mutex> lock(prefetchMutex_);
+  auto add = [&](DataServerBrickSource& l) {
+    l.touches.forEachNew([&](const Vec3l& b) { keys.push_back(l.keyBase_ + l.assembler_->key(t, b)); });
+  };
+  // Coarse levels first: they serve most rays and are the fewest bricks.
+  for (size_t k = levels_.size(); k-- > 0;) add(*levels_[k]);
+  add(*this);
+  if (keys.empty()) return;
+  if (auto st = client_->prefetch(keys); !st) fail(st.error());
+}
+
 uint64_t DataServerBrickSource::failureCount() const {
   uint64_t n = failures_.load();
   for (const auto& l : levels_) n += l->failureCount();

@@ -41,6 +41,7 @@ class DataServerBrickSource final : public render::BrickSource {
   }
   double gridBuildSeconds() const override { return grids_->seconds(); }
   int gridsBuilt() const override { return grids_->built(); }
+  void prefetchStep(int64_t t) override;  // one Prefetch request over every level
   Status error() const override;  // this level's or any other level's first error
   uint64_t failureCount() const override;
   Error lastError() const override;
@@ -65,6 +66,7 @@ class DataServerBrickSource final : public render::BrickSource {
   std::vector<uint8_t> failedBrick_;  // what a brick that could not be loaded reads as
   double valueMin_ = 0.0, valueMax_ = -1.0;
   std::atomic<uint64_t> failures_{0};
+  std::mutex prefetchMutex_;
   mutable std::mutex errorMutex_;
   std::optional<Error> error_, last_;
 };

@@ -77,6 +77,7 @@ class BrickTouches {
     }
     for (size_t i = 0; i < words_; ++i) bits_[i].store(0, std::memory_order_relaxed);
     count_.store(0, std::memory_order_relaxed);
+    sent_.assign(words_, 0);
   }
   void touch(const Vec3l& b) {
     if (words_ == 0 || b.x < 0 || b.y < 0 || b.z < 0 || b.x >= bricks_.x || b.y >= bricks_.y || b.z >= bricks_.z)
@@ -88,12 +89,26 @@ class BrickTouches {
     if (!(w.fetch_or(m, std::memory_order_relaxed) & m)) count_.fetch_add(1, std::memory_order_relaxed);
   }
   int64_t count() const { return count_.load(std::memory_order_relaxed); }
+  // Calls fn(brick) for every brick touched since the last call (or the reset), once: the
+  // working set as the frame discovers it. One caller at a time (touch() may run meanwhile: a
+  // brick it sets during the call is reported by the next).
+  template <class Fn>
+  void forEachNew(Fn&& fn) {
+    for (size_t w = 0; w < words_; ++w)
+      for (uint64_t bits = bits_[w].load(std::memory_order_relaxed) & ~sent_[w]; bits; bits &= bits - 1) {
+        const int bit = __builtin_ctzll(bits);
+        sent_[w] |= uint64_t(1) << bit;
+        const int64_t i = int64_t(w) * 64 + bit;
+        fn(Vec3l{i % bricks_.x, (i / bricks_.x) % bricks_.y, i / (bricks_.x * bricks_.y)});
+      }
+  }
 
  private:
   Vec3l bricks_{0, 0, 0};
   std::unique_ptr<std::atomic<uint64_t>[]> bits_;
   size_t words_ = 0;
   std::atomic<int64_t> count_{0};
+  std::vector<uint64_t> sent_;  // forEachNew's
 };
 
 class BrickSource {
@@ -139,6 +154,11 @@ class BrickSource {
   // and grids, living as long as this one. Sources without levels have one.
   virtual int levelCount() const { return 1; }
   BrickTouches touches;  // the render core marks each brick it reads
+  // Loads ahead, in the background, time step t's bricks at the places (and levels) this
+  // frame has touched since the last call (its working set, as the rays discover it), where
+  // the source has a cache to fill; never blocks on them. Sources that keep every brick do
+  // nothing.
+  virtual void prefetchStep(int64_t /*t*/) {}
   virtual BrickSource& level(int k) {
     (void)k;
     return *this;
