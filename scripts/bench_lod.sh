@@ -12,8 +12,13 @@
 # STORE: a pyramid written by `brickray ingest --levels auto` (the issue's volume:
 #   python3 ../shared/tools/make_large_volume.py 8 DIR   (2048³ uint8, 8 GiB; needs numpy)
 #   brickray ingest DIR/embryo_x8_2048x2048x2048_uint8.raw -o STORE --levels auto)
+# Also: the cold start (the first frame's latency from a fresh cluster) and, with
+# BENCH_PLAYBACK_STORE (a multi-step pyramid, e.g. make_large_volume.py 4 DIR --steps 8), the
+# DVR playback of its time steps at lod auto with loading ahead on (--prefetch-share 0.25) and
+# off (0), with the prefetch hits.
 # Environment: BRICKRAY_BUILD_DIR (default build), BENCH_FRAMES (default 36), BENCH_MODES
-# (default "dvr iso"), BENCH_ERROR_VIEWS (default 6; 0 skips the error runs).
+# (default "dvr iso"), BENCH_ERROR_VIEWS (default 6; 0 skips the error runs),
+# BENCH_PLAYBACK_STORE (default none).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 build="$(realpath -m "${BRICKRAY_BUILD_DIR:-$root/build}")"
@@ -59,13 +64,14 @@ up="$("$bin/brickray" cluster up --background --nodes 2 --workers 2 --threads 1 
         --run-dir "$run")"
 master="$(sed -n 's/^cluster up: master \([^,]*\),.*/\1/p' <<<"$up")"
 echo "$up"
+first=1
 
 # client SCENE DIR ARGS… → the client's totals line ("orbit: N frame(s) in …")
 client() {
   local scene="$1" dir="$2"
   shift 2
   "$bin/brickray" client --master "$master" "$scene" -o "$dir" "$@" > "$dir.log"
-  grep -E '^(orbit|frames): ' "$dir.log" | tail -1
+  grep -E '^(orbit|frames|time): [0-9]+ frame' "$dir.log" | tail -1
 }
 
 summary="$out/bench_lod.tsv"
@@ -79,6 +85,10 @@ for mode in $modes; do
   # Two warm-up frames of the first view, then the timed orbit (frames received, not written).
   mkdir -p "$out/$mode"
   client "$out/scenes/${mode}_auto.json" "$out/$mode/warm" --frames 2 --discard > /dev/null
+  if ((first)); then
+    sed -nE 's/^frames frame +0: +([0-9.]+) ms latency.*/cold start: the first frame ('"$mode"' auto, exact) from fresh DataServer and worker caches (the OS page cache may hold the files) in \1 ms/p' "$out/$mode/warm.log"
+    first=0
+  fi
   t="$(client "$out/scenes/${mode}_auto.json" "$out/$mode/auto_orbit" --orbit "$frames" --discard)"
   echo "$mode auto, $frames-frame orbit: $t"
   { grep -m1 'levels ' "$out/$mode/auto_orbit.log" || true; } | sed 's/.*\(levels .*\)/  frame 0: \1/'
@@ -120,6 +130,38 @@ for mode in sorted({r["mode"] for r in rows}):
         print(f"{mode:5} {s:8} {statistics.median(p):8.2f} ({min(p):6.2f}) {statistics.median(a):11.3f}% ({min(a):6.3f}%)"
               f" {statistics.median(dm):17.4g} {max(dx):14.4g}")
 PY
+fi
+if [[ -n "${BENCH_PLAYBACK_STORE:-}" ]]; then
+  pstore="$(realpath -m "$BENCH_PLAYBACK_STORE")"
+  "$bin/brickray" cluster down --run-dir "$run" > /dev/null
+  steps="$(python3 - "$root" "$pstore" "$out/scenes/playback.json" <<'PY'
+import json, sys
+root, store, path = sys.argv[1:]
+meta = json.load(open(f"{store}/zarr.json"))
+if meta.get("node_type") == "group":
+    level0 = meta["attributes"]["ome"]["multiscales"][0]["datasets"][0]["path"]
+    meta = json.load(open(f"{store}/{level0}/zarr.json"))
+n = meta["shape"][-1]
+j = json.load(open(f"{root}/scripts/scenes/embryo_dvr.json"))
+j["volume"]["path"] = store
+for k in ("eye", "lookAt"):
+    j["camera"][k] = [v * (n - 1) / 255.0 for v in j["camera"][k]]
+json.dump(j, open(path, "w"), indent=1)
+print(meta["shape"][0] if len(meta["shape"]) == 4 else 1)
+PY
+)"
+  mkdir -p "$out/playback"
+  for share in 0.25 0; do
+    up="$("$bin/brickray" cluster up --background --nodes 2 --workers 2 --threads 1 --cache-bytes 256M --data "$pstore" \
+            --run-dir "$run" --prefetch-share "$share")"
+    master="$(sed -n 's/^cluster up: master \([^,]*\),.*/\1/p' <<<"$up")"
+    client "$out/scenes/playback.json" "$out/playback/warm_$share" --frames 2 --discard > /dev/null
+    t="$(client "$out/scenes/playback.json" "$out/playback/play_$share" --timesteps "0:$steps" --discard)"
+    echo "playback of $steps time steps (dvr auto), prefetch share $share: $t"
+    grep -h 'prefetch:' "$out/playback/play_$share.log" || true
+    record dvr "playback, prefetch share $share" "$t"
+    "$bin/brickray" cluster down --run-dir "$run" > /dev/null
+  done
 fi
 echo "tables: $summary${views:+ and $out/bench_lod_error.tsv}"
 column -t -s $'\t' "$summary"
