@@ -90,9 +90,12 @@ void DataServerCore::aheadLoop() {
     }
     // Errors are not reported here: the frame that needs the brick will load it and name them.
     auto r = slots_->prefetch(key, options_.prefetchShare);
-    if (r.ok() && !*r) {  // the share is full: drop the rest of this request
-      std::lock_guard<std::mutex> lock(aheadMutex_);
-      ahead_.clear();
+    if (r.ok() && !*r) {
+      // The share is full until workers use what was loaded ahead: keep the key and look
+      // again shortly (the queue stays bounded; its oldest keys go first when it overflows).
+      std::unique_lock<std::mutex> lock(aheadMutex_);
+      ahead_.push_front(key);
+      aheadCv_.wait_for(lock, std::chrono::milliseconds(20), [&] { return stopAhead_; });
     }
   }
 }

@@ -34,8 +34,8 @@ struct DataServerOptions {
   std::string shmName;                    // "/brickray-…"; empty: "/brickray-ds-<pid>-<node>"
   std::chrono::milliseconds pinWait{30000};
   // Bricks loaded ahead (Prefetch: the next time step's working set) and not pinned by a
-  // client yet may hold at most this share of the slots.
-  double prefetchShare = 0.25;
+  // client yet may hold at most this share of the slots; further keys wait.
+  double prefetchShare = 0.5;
 };
 
 // One level of the store the DataServer serves (a plain array is one level; an OME-Zarr

@@ -68,7 +68,7 @@ int main(int argc, char** argv) {
       ->check(CLI::IsMember({"peer", "store"}))
       ->capture_default_str();
   app.add_option("--shm-name", shmName, "POSIX shared-memory object name (default /brickray-ds-PID-NODE)");
-  double prefetchShare = 0.25;
+  double prefetchShare = 0.5;
   app.add_option("--prefetch-share", prefetchShare,
                  "Share of the cache that bricks loaded ahead (the next time step's, for workers) may hold before "
                  "a client uses them; 0 turns loading ahead off")

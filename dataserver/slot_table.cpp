@@ -127,6 +127,12 @@ Result<int32_t> SlotTable::allocate(std::unique_lock<std::mutex>& lock) {
   }
 }
 
+namespace {
+// The slots this thread's prefetch() call filled (the brick and the neighbours decoded for its
+// far layer), recorded by ensureDecoded while the call runs; null otherwise.
+thread_local std::vector<int32_t>* tlsAheadSlots = nullptr;
+}  // namespace
+
 Result<int32_t> SlotTable::ensureDecoded(int64_t key, std::unique_lock<std::mutex>& lock) {
   for (;;) {
     const int32_t s = segment_.directory(key).load();
@@ -135,7 +141,9 @@ Result<int32_t> SlotTable::ensureDecoded(int64_t key, std::unique_lock<std::mute
       const uint32_t st = h.state.load();
       if (st == kDecoded || st == kFinishing || st == kReady) {
         h.pins[0].fetch_add(1);
-        h.referenced.store(1, std::memory_order_relaxed);
+        // The server reading a neighbour is recent use for CLOCK, but not a client's use of a
+        // brick loaded ahead (that reference bit is left for the client's pin).
+        if (!prefetched_[size_t(s)]) h.referenced.store(1, std::memory_order_relaxed);
         return s;
       }
       changed_.wait(lock);  // loading
@@ -143,6 +151,7 @@ Result<int32_t> SlotTable::ensureDecoded(int64_t key, std::unique_lock<std::mute
     }
     auto slot = allocate(lock);
     if (!slot) return slot.error();
+    if (tlsAheadSlots) tlsAheadSlots->push_back(*slot);
     SlotHeader& h = segment_.slot(uint32_t(*slot));
     h.pins[0].fetch_add(1);
     h.key.store(key);
@@ -189,18 +198,36 @@ Result<bool> SlotTable::prefetch(int64_t key, double maxShare) {
   std::unique_lock<std::mutex> lock(mutex_);
   const int32_t there = segment_.directory(key).load();
   if (there >= 0 && segment_.slot(uint32_t(there)).state.load() == kReady) return true;
-  if (double(prefetchedUnused_ + 1) > maxShare * double(segment_.slots())) {
-    ++stats_.prefetchSkipped;
-    return false;
+  const double cap = maxShare * double(segment_.slots());
+  // (The last brick's neighbours may take the count past the cap by up to 7 slots.)
+  if (double(prefetchedUnused_ + 1) > cap) {
+    // Clients pin in shared memory without telling the server: count their uses first.
+    for (uint32_t i = 0; i < segment_.slots(); ++i) notePrefetchUse(i);
+    if (double(prefetchedUnused_ + 1) > cap) {
+      ++stats_.prefetchSkipped;
+      return false;
+    }
   }
+  std::vector<int32_t> filled;
+  tlsAheadSlots = &filled;
   auto s = acquireFor(key, 0, lock);  // pinned for the server (client 0) …
+  tlsAheadSlots = nullptr;
   if (!s) return s.error();
-  SlotHeader& h = segment_.slot(uint32_t(*s));
-  if (there < 0 && !prefetched_[size_t(*s)]) {
-    prefetched_[size_t(*s)] = 1;
+  // Every slot this call filled (and the brick's own, when it was decoded but not finished)
+  // counts against the share until a client uses it or it is evicted.
+  if (there >= 0) filled.push_back(*s);
+  for (int32_t f : filled) {
+    SlotHeader& h = segment_.slot(uint32_t(f));
+    const uint32_t st = h.state.load();
+    if (prefetched_[size_t(f)] || (st != kReady && st != kDecoded)) continue;
+    prefetched_[size_t(f)] = 1;
     ++prefetchedUnused_;
     ++stats_.prefetchLoads;
     h.referenced.store(0, std::memory_order_relaxed);  // a client's pin sets it again
+    // Unreferenced until then, it would be the first to go: it survives the most sweeps
+    // instead (the share bounds how many slots this protects).
+    chances_[size_t(f)] = 7;
+    maxRetention_ = 7;
   }
   serverUnpin(*s);  // … and released: it stays ready, unpinned
   changed_.notify_all();

@@ -52,9 +52,9 @@ struct SlotStats {
   uint32_t clients = 0;
   uint32_t slotsUsed = 0;
   uint32_t waitingForSlot = 0;  // acquire() calls waiting now because every slot is pinned or busy
-  uint64_t prefetchLoads = 0;   // bricks made ready by prefetch() that were not resident
+  uint64_t prefetchLoads = 0;   // slots prefetch() filled (bricks, and neighbours decoded for their far layers)
   uint64_t prefetchUsed = 0;    // … of which a client pinned later (the prefetch hits)
-  uint64_t prefetchSkipped = 0; // keys prefetch() left out: its share of the cache was full
+  uint64_t prefetchSkipped = 0; // prefetch() calls that found its share of the cache full
 };
 
 class SlotTable {
@@ -71,8 +71,10 @@ class SlotTable {
   // Makes chunk `key` a ready brick and pins it once for `client`; returns the slot.
   Result<int32_t> acquire(int64_t key, uint32_t client);
   // Makes chunk `key` a ready brick without pinning it (the next time step's working set,
-  // loaded ahead). Prefetched bricks no client has pinned yet hold at most `maxShare` of the
-  // slots; keys beyond that are skipped. Returns whether the brick is resident now.
+  // loaded ahead). The slots it fills (the brick and the neighbours decoded for its far layer)
+  // count against `maxShare` of the slots until a client pins them or they are evicted; a key
+  // arriving when that share is full is skipped (the last brick's neighbours may exceed it by
+  // up to 7 slots). Returns whether the brick is resident now.
   Result<bool> prefetch(int64_t key, double maxShare);
 
   SlotStats stats() const;

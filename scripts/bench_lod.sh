@@ -14,7 +14,7 @@
 #   brickray ingest DIR/embryo_x8_2048x2048x2048_uint8.raw -o STORE --levels auto)
 # Also: the cold start (the first frame's latency from a fresh cluster) and, with
 # BENCH_PLAYBACK_STORE (a multi-step pyramid, e.g. make_large_volume.py 4 DIR --steps 8), the
-# DVR playback of its time steps at lod auto with loading ahead on (--prefetch-share 0.25) and
+# DVR playback of its time steps at lod auto with loading ahead on (--prefetch-share 0.5) and
 # off (0), with the prefetch hits.
 # Environment: BRICKRAY_BUILD_DIR (default build), BENCH_FRAMES (default 36), BENCH_MODES
 # (default "dvr iso"), BENCH_ERROR_VIEWS (default 6; 0 skips the error runs),
@@ -151,7 +151,7 @@ print(meta["shape"][0] if len(meta["shape"]) == 4 else 1)
 PY
 )"
   mkdir -p "$out/playback"
-  for share in 0.25 0; do
+  for share in 0.5 0; do
     up="$("$bin/brickray" cluster up --background --nodes 2 --workers 2 --threads 1 --cache-bytes 256M --data "$pstore" \
             --run-dir "$run" --prefetch-share "$share")"
     master="$(sed -n 's/^cluster up: master \([^,]*\),.*/\1/p' <<<"$up")"

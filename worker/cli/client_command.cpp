@@ -174,9 +174,9 @@ void printTotals(const std::string& label, const Totals& t) {
               t.hits + t.misses > 0 ? 100.0 * double(t.hits) / double(t.hits + t.misses) : 100.0,
               (unsigned long long)t.reissued);
   if (t.prefetchLoads || t.prefetchUsed)
-    std::printf("%s: prefetch: %llu brick(s) loaded ahead, %llu used by later frames (%.1f%%)\n", label.c_str(),
-                (unsigned long long)t.prefetchLoads, (unsigned long long)t.prefetchUsed,
-                t.prefetchLoads ? 100.0 * double(t.prefetchUsed) / double(t.prefetchLoads) : 0.0);
+    std::printf("%s: prefetch: %llu brick(s) loaded ahead during these frames; %llu prefetch hit(s) (bricks loaded "
+                "ahead, then read by a worker; a few may have been loaded before the first frame)\n",
+                label.c_str(), (unsigned long long)t.prefetchLoads, (unsigned long long)t.prefetchUsed);
 }
 
 }  // namespace

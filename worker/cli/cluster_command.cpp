@@ -69,7 +69,7 @@ struct UpOptions {
   int64_t maxPixels = 4096LL * 4096LL;  // passed to the master
   int tileDeadlineMs = 10000;           // passed to the master
   std::string fetch = "peer";
-  std::string prefetchShare = "0.25";  // passed to the DataServers
+  std::string prefetchShare = "0.5";  // passed to the DataServers
   std::string runDir;
   bool background = false;
   // Hidden: "LOCKFD,REPORTFD" in the supervisor that `--background` execs (inherited fds).

@@ -73,7 +73,6 @@ Result<std::unique_ptr<DataServerBrickSource>> DataServerBrickSource::openLevel(
 void DataServerBrickSource::prefetchStep(int64_t t) {
   if (t < 0 || t >= volume_.info.timesteps) return;
   std::vector<int64_t> keys;
-  std::lock_guard<std::mutex> lock(prefetchMutex_);
   auto add = [&](DataServerBrickSource& l) {
     l.touches.forEachNew([&](const Vec3l& b) { keys.push_back(l.keyBase_ + l.assembler_->key(t, b)); });
   };
@@ -81,7 +80,9 @@ void DataServerBrickSource::prefetchStep(int64_t t) {
   for (size_t k = levels_.size(); k-- > 0;) add(*levels_[k]);
   add(*this);
   if (keys.empty()) return;
-  if (auto st = client_->prefetch(keys); !st) fail(st.error());
+  // Loading ahead is a hint: a failed request costs playback speed, never a frame, so it is
+  // counted, not reported as the source's error.
+  if (auto st = client_->prefetch(keys); !st) ++prefetchFailures_;
 }
 
 uint64_t DataServerBrickSource::failureCount() const {

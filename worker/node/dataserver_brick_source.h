@@ -42,6 +42,7 @@ class DataServerBrickSource final : public render::BrickSource {
   double gridBuildSeconds() const override { return grids_->seconds(); }
   int gridsBuilt() const override { return grids_->built(); }
   void prefetchStep(int64_t t) override;  // one Prefetch request over every level
+  uint64_t prefetchFailures() const { return prefetchFailures_.load(); }
   Status error() const override;  // this level's or any other level's first error
   uint64_t failureCount() const override;
   Error lastError() const override;
@@ -66,7 +67,7 @@ class DataServerBrickSource final : public render::BrickSource {
   std::vector<uint8_t> failedBrick_;  // what a brick that could not be loaded reads as
   double valueMin_ = 0.0, valueMax_ = -1.0;
   std::atomic<uint64_t> failures_{0};
-  std::mutex prefetchMutex_;
+  std::atomic<uint64_t> prefetchFailures_{0};
   mutable std::mutex errorMutex_;
   std::optional<Error> error_, last_;
 };

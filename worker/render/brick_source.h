@@ -68,16 +68,20 @@ struct BrickView {
 // renderer resets it before a frame and reads it after.
 class BrickTouches {
  public:
+  // The first call sizes the bitmap; later calls (a source's dims never change) only clear
+  // it, so a touch() racing with a reset (frames overlapping on a worker) is a miscount in the
+  // statistics, never a bad access.
   void reset(const Vec3l& bricks) {
-    bricks_ = bricks;
-    const size_t words = size_t((bricks.x * bricks.y * bricks.z + 63) / 64);
-    if (words != words_) {
-      bits_ = std::make_unique<std::atomic<uint64_t>[]>(words);
-      words_ = words;
+    std::lock_guard<std::mutex> lock(sentMutex_);
+    if (words_ == 0) {
+      bricks_ = bricks;
+      words_ = size_t((bricks.x * bricks.y * bricks.z + 63) / 64);
+      bits_ = std::make_unique<std::atomic<uint64_t>[]>(words_);
+      sent_.assign(words_, 0);
     }
     for (size_t i = 0; i < words_; ++i) bits_[i].store(0, std::memory_order_relaxed);
+    std::fill(sent_.begin(), sent_.end(), uint64_t(0));
     count_.store(0, std::memory_order_relaxed);
-    sent_.assign(words_, 0);
   }
   void touch(const Vec3l& b) {
     if (words_ == 0 || b.x < 0 || b.y < 0 || b.z < 0 || b.x >= bricks_.x || b.y >= bricks_.y || b.z >= bricks_.z)
@@ -90,10 +94,11 @@ class BrickTouches {
   }
   int64_t count() const { return count_.load(std::memory_order_relaxed); }
   // Calls fn(brick) for every brick touched since the last call (or the reset), once: the
-  // working set as the frame discovers it. One caller at a time (touch() may run meanwhile: a
+  // working set as the frame discovers it. Callers are serialised (touch() may run meanwhile: a
   // brick it sets during the call is reported by the next).
   template <class Fn>
   void forEachNew(Fn&& fn) {
+    std::lock_guard<std::mutex> lock(sentMutex_);
     for (size_t w = 0; w < words_; ++w)
       for (uint64_t bits = bits_[w].load(std::memory_order_relaxed) & ~sent_[w]; bits; bits &= bits - 1) {
         const int bit = __builtin_ctzll(bits);
@@ -108,6 +113,7 @@ class BrickTouches {
   std::unique_ptr<std::atomic<uint64_t>[]> bits_;
   size_t words_ = 0;
   std::atomic<int64_t> count_{0};
+  std::mutex sentMutex_;
   std::vector<uint64_t> sent_;  // forEachNew's
 };
 
