@@ -122,7 +122,7 @@ void expectSame(const Image& frame, const Image& reference, const std::string& w
 class Cluster {
  public:
   Cluster(int nodes, int workers, std::vector<std::string> masterArgs = {}, int tile = 32,
-          const std::string& store = embryoStore())
+          const std::string& store = embryoStore(), const std::string& cacheBytes = "64M")
       : nodes_(nodes) {
     static int serial = 0;
     prefix_ = test::tempDir() + "/c" + std::to_string(++serial);
@@ -136,7 +136,7 @@ class Cluster {
       sockets_.push_back(prefix_ + "-node" + std::to_string(i) + ".sock");
       dataservers_.push_back(std::make_unique<test::Process>(
           test::binaryPath("brickray-dataserver"),
-          std::vector<std::string>{"--store", store, "--socket", sockets_.back(), "--cache-bytes", "64M",
+          std::vector<std::string>{"--store", store, "--socket", sockets_.back(), "--cache-bytes", cacheBytes,
                                    "--node", std::to_string(i), "--nodes", std::to_string(nodes), "--listen",
                                    dataserverAddresses_[size_t(i)], "--peers", peers},
           prefix_ + "-ds" + std::to_string(i) + ".log"));
@@ -381,8 +381,9 @@ bool coarseUsed(const std::vector<uint64_t>& v) {
 }
 
 // render.lod auto through the cluster: every frame equals the single-process render of the
-// pyramid, for any workers and nodes (bricks of every level fetched from their owners through
-// 64 MiB caches), and its stats name the levels, their shares and their bricks.
+// pyramid, for any workers and nodes and cache sizes (bricks of every level fetched from their
+// owners through 64 MiB caches, or evicted under way through 6 MiB ones), and its stats name
+// the levels, their shares and their bricks.
 TEST(Cluster, LevelsOfDetailGiveTheSingleProcessRenderForAnyWorkersAndNodes) {
   BRICKRAY_REQUIRE_DATA();
   const std::vector<std::string> modes{"iso", "dvr", "mip"};
@@ -405,15 +406,30 @@ TEST(Cluster, LevelsOfDetailGiveTheSingleProcessRenderForAnyWorkersAndNodes) {
     EXPECT_GT(coarse, 0) << m << ": this view should read a coarse level\n" << render::levelShares(frame->stats, 8, "  ");
     refs.push_back(frame->image);
   }
-  for (auto [workers, nodes] : std::vector<std::pair<int, int>>{{1, 1}, {3, 2}}) {
-    Cluster c(nodes, workers, {}, 32, embryoPyramid());
-    const std::string what = std::to_string(workers) + " worker(s) on " + std::to_string(nodes) + " node(s)";
+  struct Setup {
+    int workers, nodes;
+    const char* cache;
+  };
+  for (const Setup& setup : {Setup{1, 1, "64M"}, Setup{3, 2, "64M"}, Setup{2, 2, "6M"}}) {
+    const int workers = setup.workers, nodes = setup.nodes;
+    Cluster c(nodes, workers, {}, 32, embryoPyramid(), setup.cache);
+    const std::string what = std::to_string(workers) + " worker(s) on " + std::to_string(nodes) + " node(s), " +
+                             setup.cache + " caches";
     for (size_t i = 0; i < modes.size(); ++i) {
       const master::ClientFrame f = renderVia(c, scenes[i]);
       expectSame(decode(f), refs[i], what + ", lod auto " + modes[i]);
       const auto& shares = modes[i] == "iso" ? f.stats.levelHits : f.stats.levelSamples;
       EXPECT_TRUE(coarseUsed(shares)) << what << ", " << modes[i];
       EXPECT_TRUE(coarseUsed(f.stats.levelBricks)) << what << ", " << modes[i];
+    }
+    if (std::string(setup.cache) == "6M") {  // the small caches did evict while rendering
+      uint64_t evictions = 0;
+      for (int n = 0; n < nodes; ++n) {
+        auto st = dataserver::fetchStats(c.dataserverAddress(n));
+        ASSERT_TRUE(st.ok()) << st.error().toString();
+        evictions += st->evictions;
+      }
+      EXPECT_GT(evictions, 0u) << what;
     }
   }
 }
