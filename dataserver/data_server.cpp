@@ -67,6 +67,7 @@ DataServerCore::~DataServerCore() {
 }
 
 void DataServerCore::loadAhead(std::vector<int64_t> keys) {
+  if (!(options_.prefetchShare > 0.0)) return;  // loading ahead is off
   {
     std::lock_guard<std::mutex> lock(aheadMutex_);
     // Appended in order (taken from the front); the oldest go when the queue is long: they
