@@ -8,6 +8,8 @@
 #include <nlohmann/json.hpp>
 
 #include <chrono>
+#include <cmath>
+#include <limits>
 #include <filesystem>
 #include <fstream>
 #include <iterator>
@@ -273,6 +275,58 @@ TEST(Cli, IngestWritesAStoreThatRendersLikeTheVolumeAndIndexRewritesItsGrids) {
   const CliRun renderFlat = brickray({"render", fromFlat, "-o", dir + "/flat.png"});
   ASSERT_EQ(renderFlat.status, 0) << renderFlat.output;
   expectPngOf(dir + "/flat.png", want);
+}
+
+// brickray compare: PSNR over linear RGB, hit/miss agreement and depth error from EXR Z, in
+// text and JSON, against values computed here; a size mismatch is an error naming both files.
+TEST(Cli, CompareMeasuresPsnrHitMissAgreementAndDepthError) {
+  const std::string dir = test::tempDir();
+  Image a(8, 4);
+  for (int y = 0; y < 4; ++y)
+    for (int x = 0; x < 8; ++x) {
+      float* p = a.pixel(x, y);
+      p[0] = 0.1f * float(x);
+      p[1] = 0.2f;
+      p[2] = 0.05f * float(y);
+      p[3] = 1.0f;
+      a.depthAt(x, y) = x < 6 ? 10.0f + float(x) : std::numeric_limits<float>::infinity();
+    }
+  Image b = a;
+  b.pixel(2, 1)[0] += 0.1f;                              // one channel off by 0.1
+  b.depthAt(3, 2) += 0.5f;                               // one depth off by 0.5
+  b.depthAt(7, 3) = 4.0f;                                // a hit where the reference misses
+  b.depthAt(0, 0) = std::numeric_limits<float>::infinity();  // a miss where it hits
+  ASSERT_TRUE(writeExr(a, dir + "/a.exr").ok());
+  ASSERT_TRUE(writeExr(b, dir + "/b.exr").ok());
+  const CliRun same = brickray({"compare", dir + "/a.exr", dir + "/a.exr", "--json"});
+  ASSERT_EQ(same.status, 0) << same.output;
+  const json js = json::parse(same.output);
+  EXPECT_EQ(js["psnr"], "inf");
+  EXPECT_EQ(js["hitMissAgreement"].get<double>(), 1.0);
+  const CliRun diff = brickray({"compare", dir + "/a.exr", dir + "/b.exr", "--json"});
+  ASSERT_EQ(diff.status, 0) << diff.output;
+  const json jd = json::parse(diff.output);
+  const double d = double(b.pixel(2, 1)[0]) - double(a.pixel(2, 1)[0]);
+  const double mse = d * d / (3.0 * 32.0);
+  EXPECT_NEAR(jd["psnr"].get<double>(), 10.0 * std::log10(1.0 / mse), 1e-6);
+  EXPECT_NEAR(jd["maxError"].get<double>(), d, 1e-6);
+  EXPECT_DOUBLE_EQ(jd["hitMissAgreement"].get<double>(), 30.0 / 32.0);
+  EXPECT_EQ(jd["hitsReference"].get<int>(), 24);
+  EXPECT_EQ(jd["bothHit"].get<int>(), 23);
+  EXPECT_DOUBLE_EQ(jd["depthErrorMax"].get<double>(), 0.5);
+  EXPECT_DOUBLE_EQ(jd["depthErrorMedian"].get<double>(), 0.0);
+  const CliRun text = brickray({"compare", dir + "/a.exr", dir + "/b.exr"});
+  ASSERT_EQ(text.status, 0) << text.output;
+  EXPECT_NE(text.output.find("93.750% of 32 pixels agree"), std::string::npos) << text.output;
+  Image c(4, 4);
+  ASSERT_TRUE(writeExr(c, dir + "/c.exr").ok());
+  const CliRun bad = brickray({"compare", dir + "/a.exr", dir + "/c.exr"});
+  EXPECT_EQ(bad.status, 1) << bad.output;
+  EXPECT_NE(bad.output.find("c.exr is 4x4"), std::string::npos) << bad.output;
+  EXPECT_NE(bad.output.find("a.exr is 8x4"), std::string::npos) << bad.output;
+  const CliRun missing = brickray({"compare", dir + "/a.exr", dir + "/none.exr"});
+  EXPECT_EQ(missing.status, 1);
+  EXPECT_NE(missing.output.find("none.exr"), std::string::npos) << missing.output;
 }
 
 // Bad input: status 1, a message naming the file and what is wrong; nothing written.
