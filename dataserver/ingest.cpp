@@ -231,7 +231,7 @@ namespace {
 // The levels of a store being written, fed one level-0 slab at a time: each level keeps a slab
 // of B of its own slices, cuts it into chunks when full, builds its grid and value range, and
 // hands every second slice pair, averaged (zarr::downsampleSlices), to the level above. Memory:
-// one slab per level (≈ 1.15 level-0 slabs in all) plus a slice pair per level.
+// one slab and two slices per level (bufferBytes()).
 class LevelChain {
  public:
   struct Level {
@@ -374,16 +374,37 @@ nlohmann::json placementJson(const VolumeInfo& v) {
   return b;
 }
 
-// One level's array: shape (T, Z, Y, X), chunk (1, B, B, B).
+// One level's array: shape (T, Z, Y, X), chunk (1, B, B, B); without a time axis (levels added
+// to another tool's 3D array) (Z, Y, X), chunk (B, B, B).
 Result<zarr::ArrayWriter> levelWriter(const std::string& path, const Vec3l& d, int64_t T, int64_t B, VoxelType type,
-                                      int zstdLevel) {
+                                      int zstdLevel, bool hasTime = true) {
   zarr::ArrayMeta meta;
-  meta.shape = {T, d.z, d.y, d.x};
-  meta.chunkShape = {1, B, B, B};
+  meta.shape = hasTime ? std::vector<int64_t>{T, d.z, d.y, d.x} : std::vector<int64_t>{d.z, d.y, d.x};
+  meta.chunkShape = hasTime ? std::vector<int64_t>{1, B, B, B} : std::vector<int64_t>{B, B, B};
   meta.dataType = type;
   meta.zstdLevel = zstdLevel;
-  meta.dimensionNames = {"t", "z", "y", "x"};
+  meta.dimensionNames = hasTime ? std::vector<std::string>{"t", "z", "y", "x"} : std::vector<std::string>{"z", "y", "x"};
   return zarr::ArrayWriter::create(path, meta);
+}
+
+// Time step t of `in`, slab by slab of B slices, through the chain as its level 0's step tOut
+// (tOut < 0: an array without a time axis); afterSlab() after each slab.
+Status feedStep(LevelChain& chain, SlabSource& in, int64_t t, int64_t tOut, int64_t B, Summary& sum,
+                const std::function<void()>& afterSlab) {
+  chain.beginStep();
+  sum.bufferBytes = std::max(sum.bufferBytes, chain.bufferBytes());
+  std::vector<uint8_t>& slab = chain.levels[0].slab;
+  const Vec3l& d = in.info().dims;
+  const int64_t bytesPerSlice = d.x * d.y * int64_t(voxelTypeSize(in.info().sourceType));
+  for (int64_t z0 = 0; z0 < d.z; z0 += B) {
+    const int64_t nz = std::min(B, d.z - z0);
+    if (auto st = in.readSlices(t, z0, nz, slab.data()); !st)
+      return Error{st.error().code, "input '" + in.name() + "': " + st.error().message};
+    sum.bytesIn += nz * bytesPerSlice;
+    if (auto st = chain.level0Slab(tOut, nz, sum); !st) return st;
+    afterSlab();
+  }
+  return chain.endStep(tOut, sum);
 }
 
 // Finishes every written level's array (its attributes: placement, value ranges, sources).
@@ -446,8 +467,6 @@ Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string
     l.writer.emplace(std::move(w).value());
     chain.levels.push_back(std::move(l));
   }
-  const size_t es = voxelTypeSize(first.sourceType);
-  const int64_t plane = d.x * d.y;
   const int64_t cz = (d.z + B - 1) / B;
   Summary sum;
   sum.timesteps = T;
@@ -458,19 +477,11 @@ Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string
   for (SlabSource* in : inputs) {
     sources.push_back(in->name());
     for (int64_t t = 0; t < in->info().timesteps; ++t, ++tOut) {
-      chain.beginStep();
-      sum.bufferBytes = std::max(sum.bufferBytes, chain.bufferBytes());
-      std::vector<uint8_t>& slab = chain.levels[0].slab;
-      for (int64_t k = 0; k < cz; ++k) {
-        const int64_t z0 = k * B, nz = std::min(B, d.z - z0);
-        if (auto st = in->readSlices(t, z0, nz, slab.data()); !st)
-          return Error{st.error().code, "input '" + in->name() + "': " + st.error().message};
-        sum.bytesIn += nz * plane * int64_t(es);
-        if (auto st = chain.level0Slab(tOut, nz, sum); !st) return st.error();
+      auto st = feedStep(chain, *in, t, tOut, B, sum, [&] {
         ++slabsDone;
         if (options.progress) options.progress(slabsDone, slabsAll);
-      }
-      if (auto st = chain.endStep(tOut, sum); !st) return st.error();
+      });
+      if (!st) return st.error();
     }
   }
   if (auto st = finishLevels(chain, sources, sum); !st) return st.error();
@@ -488,20 +499,24 @@ Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string
 
 namespace {
 
-// Time step t's sidecar grid of every level of a store (computed from its chunks).
-Result<int64_t> indexLevels(const zarr::Multiscale& ms, const std::function<void(int64_t, int64_t)>& progress) {
-  int64_t T = 0, done = 0, all = 0;
-  for (const zarr::LevelRef& l : ms.levels) {
-    auto layout = zarr::volumeLayout(l.meta, l.path);
+// Every time step's sidecar grid of the first `count` levels of a store (all when negative),
+// computed from their chunks. Returns level 0's time steps.
+Result<int64_t> indexLevels(const zarr::Multiscale& ms, const std::function<void(int64_t, int64_t)>& progress,
+                            int count = -1) {
+  const size_t n = count < 0 ? ms.levels.size() : std::min(ms.levels.size(), size_t(count));
+  std::vector<int64_t> steps;
+  int64_t done = 0, all = 0;
+  for (size_t k = 0; k < n; ++k) {
+    auto layout = zarr::volumeLayout(ms.levels[k].meta, ms.levels[k].path);
     if (!layout) return layout.error();
+    steps.push_back(layout->timesteps);
     all += layout->timesteps;
-    T = layout->timesteps;
   }
-  for (const zarr::LevelRef& l : ms.levels) {
+  for (size_t k = 0; k < n; ++k) {
+    const zarr::LevelRef& l = ms.levels[k];
     auto reader = zarr::ArrayReader::open(l.path);
     if (!reader) return reader.error();
-    const int64_t steps = zarr::volumeLayout(l.meta, l.path)->timesteps;
-    for (int64_t t = 0; t < steps; ++t, ++done) {
+    for (int64_t t = 0; t < steps[k]; ++t, ++done) {
       auto grid = zarr::computeGrid(*reader, t, [&](int64_t d, int64_t a) {
         if (progress) progress(done * a + d, all * a);
       });
@@ -509,7 +524,7 @@ Result<int64_t> indexLevels(const zarr::Multiscale& ms, const std::function<void
       if (auto st = writeGrid(l.path, t, *grid); !st) return st.error();
     }
   }
-  return T;
+  return steps.empty() ? int64_t(0) : steps[0];
 }
 
 // The name of the level after `names` (all digits: the next number; PREFIXdigits: the same
@@ -619,38 +634,21 @@ Result<LevelsAdded> addLevels(const std::string& store, int levels, const std::f
       const std::string name = nextLevelName(names, k);
       names.push_back(name);
       l.path = (fs::path(store) / name).string();
-      zarr::ArrayMeta meta;
-      const Vec3l& d = l.info.dims;
-      if (bv.layout.hasTime) {
-        meta.shape = {T, d.z, d.y, d.x};
-        meta.chunkShape = {1, B, B, B};
-        meta.dimensionNames = {"t", "z", "y", "x"};
-      } else {
-        meta.shape = {d.z, d.y, d.x};
-        meta.chunkShape = {B, B, B};
-        meta.dimensionNames = {"z", "y", "x"};
-      }
-      meta.dataType = type;
-      auto w = zarr::ArrayWriter::create(l.path, meta);
+      auto w = levelWriter(l.path, l.info.dims, T, B, type, zarr::ArrayMeta{}.zstdLevel, bv.layout.hasTime);
       if (!w) return w.error();
       l.writer.emplace(std::move(w).value());
       chain.levels.push_back(std::move(l));
     }
     ArraySlabs src(std::move(reader).value(), bv.info);
-    const Vec3l& d = bv.info.dims;
-    const int64_t cz = (d.z + B - 1) / B;
+    const int64_t cz = (bv.info.dims.z + B - 1) / B;
     Summary sum;
-    std::vector<uint8_t>& slab = chain.levels[0].slab;
+    int64_t slabsDone = 0;
     for (int64_t t = 0; t < T; ++t) {
-      chain.beginStep();
-      sum.bufferBytes = std::max(sum.bufferBytes, chain.bufferBytes());
-      for (int64_t k = 0; k < cz; ++k) {
-        const int64_t z0 = k * B, nz = std::min(B, d.z - z0);
-        if (auto st = src.readSlices(t, z0, nz, slab.data()); !st) return st.error();
-        if (auto st = chain.level0Slab(bv.layout.hasTime ? t : -1, nz, sum); !st) return st.error();
-        if (progress) progress(t * cz + k + 1, T * cz);
-      }
-      if (auto st = chain.endStep(bv.layout.hasTime ? t : -1, sum); !st) return st.error();
+      auto st = feedStep(chain, src, t, bv.layout.hasTime ? t : -1, B, sum, [&] {
+        ++slabsDone;
+        if (progress) progress(slabsDone, T * cz);
+      });
+      if (!st) return st.error();
     }
     if (auto st = finishLevels(chain, {store}, sum); !st) return st.error();
     // The group's metadata: the datasets so far, and the new ones (2× the coarsest, with the
@@ -697,9 +695,10 @@ Result<LevelsAdded> addLevels(const std::string& store, int levels, const std::f
     if (auto st = zarr::writeGroupMeta(store, attrs.dump()); !st) return st.error();
     out.chunks = sum.chunks;
   }
+  // The levels there were (the new ones got their grids as they were written).
   auto again = zarr::openMultiscale(store);
   if (!again) return again.error();
-  auto n = indexLevels(*again, {});
+  auto n = indexLevels(*again, {}, out.before);
   if (!n) return n.error();
   return out;
 }

@@ -96,7 +96,8 @@ Result<int64_t> index(const std::string& store, const std::function<void(int64_t
 // Adds levels of detail to a store until it has `levels` (0: auto), each the 2×2×2 mean of
 // the one below, computed from the coarsest level it has, slab by slab: a plain array first
 // moves into STORE/0 and STORE becomes an OME-Zarr 0.5 group; a group (brickray's or another
-// tool's) gets its new datasets appended. Then indexes every level.
+// tool's) gets its new datasets appended, each with its grids. Then indexes the levels there
+// were.
 struct LevelsAdded {
   int before = 1, after = 1;
   int64_t chunks = 0;
