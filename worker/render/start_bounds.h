@@ -5,6 +5,7 @@
 // is the same as without bounds. Internal to worker/render.
 #pragma once
 
+#include <algorithm>
 #include <cstdint>
 #include <vector>
 
@@ -21,6 +22,15 @@ namespace brickray::render {
 // projected in groups of 2³, 4³, … leaves.
 std::vector<float> leafStartBounds(const Camera& camera, const VolumeInfo& info, const MinMaxGrid& g,
                                    const std::vector<uint8_t>& active);
+
+// Bounds of several levels of detail: the least per pixel (empty `more`: nothing to add).
+inline void keepLeastBounds(std::vector<float>& bounds, std::vector<float> more) {
+  if (bounds.empty()) {
+    bounds = std::move(more);
+    return;
+  }
+  for (size_t i = 0; i < more.size(); ++i) bounds[i] = std::min(bounds[i], more[i]);
+}
 
 // True when some pixel's ray of the camera can enter the box of the volume's cells.
 bool volumeInView(const Camera& camera, const VolumeInfo& info);

@@ -11,6 +11,7 @@
 #include "worker/render/lod.h"
 #include "worker/render/render_mode.h"
 #include "worker/render/renderer.h"
+#include "worker/render/start_bounds.h"
 #include "worker/render/volume_tracer.h"
 
 namespace brickray::render {
@@ -41,11 +42,7 @@ class VolumeModeBase : public ModeRenderer {
       if (!tracer) return tracer.error();
       tracers_[size_t(k)].emplace(std::move(tracer).value());
       if (primary_ < 0) primary_ = k;
-      std::vector<float> b = tracers_[size_t(k)]->startBounds(setup.camera);
-      if (startBounds_.empty())
-        startBounds_ = std::move(b);
-      else if (!b.empty())
-        for (size_t i = 0; i < b.size(); ++i) startBounds_[i] = std::min(startBounds_[i], b[i]);
+      keepLeastBounds(startBounds_, tracers_[size_t(k)]->startBounds(setup.camera));
     }
     if (lod_.uniform()) primary_ = lod_.uniformLevel();
     packets_ = setup.options.packets && primary().packetsApply();
@@ -75,25 +72,28 @@ class VolumeModeBase : public ModeRenderer {
     if (r.tMin == kInf) ++st.raysCulled;
     return r;
   }
+  // Runs sample(), which takes samples of level k, counting them as that level's.
+  template <class Fn>
+  static void onLevel(int k, RenderStats& st, Fn&& sample) {
+    const int64_t before = st.samplesTaken;
+    sample();
+    st.levelSamples[size_t(k)] += st.samplesTaken - before;
+  }
   // Integrates [ta, tb) (world t) of the ray into acc, span by span of the levels of detail.
   void integrate(const RayStart& r, double ta, double tb, RayAccumulator& acc, RenderStats& st) const {
     ta = std::max(ta, r.tMin);
     if (lod_.uniform()) {
-      const int64_t before = st.samplesTaken;
-      primary().integrate(r.rc, ta, tb, acc, st);
-      st.levelSamples[size_t(primary_)] += st.samplesTaken - before;
+      onLevel(primary_, st, [&] { primary().integrate(r.rc, ta, tb, acc, st); });
       return;
     }
     LevelSpan spans[LodPlan::kMaxLevels];
     const int n = lod_.spans(ta, tb, spans);
     for (int i = 0; i < n && !acc.done; ++i) {
-      const VolumeTracer& tr = tracer(spans[i].level);
-      const int64_t before = st.samplesTaken;
-      if (spans[i].level == primary_)
-        tr.integrate(r.rc, spans[i].t0, spans[i].t1, acc, st);
-      else
-        tr.integrate(tr.prepare(*r.ray, r.jitter), spans[i].t0, spans[i].t1, acc, st);
-      st.levelSamples[size_t(spans[i].level)] += st.samplesTaken - before;
+      const int k = spans[i].level;
+      const VolumeTracer& tr = tracer(k);
+      onLevel(k, st, [&] {
+        tr.integrate(k == primary_ ? r.rc : tr.prepare(*r.ray, r.jitter), spans[i].t0, spans[i].t1, acc, st);
+      });
     }
   }
   const VolumeTracer& primary() const { return *tracers_[size_t(primary_)]; }

@@ -69,31 +69,29 @@ class DvrMode final : public VolumeModeBase {
       ta[i] = start[i].tMin;
     }
     if (lod_.uniform()) {
-      const int64_t before = st.samplesTaken;
-      primary().integrateStream(rc, ta, nullptr, acc, n, st);
-      st.levelSamples[size_t(primary_)] += st.samplesTaken - before;
+      onLevel(primary_, st, [&] { primary().integrateStream(rc, ta, nullptr, acc, n, st); });
     } else {
       // Level by level, front to back: each ray's span of the level (at most one: levels
-      // grow along the ray), rays without one skipped.
+      // grow along the ray; spans found once per ray), rays without one skipped.
+      LevelSpan spans[kMaxPixelBatch][LodPlan::kMaxLevels];
+      int count[kMaxPixelBatch], next[kMaxPixelBatch];
+      for (int i = 0; i < n; ++i) {
+        count[i] = lod_.spans(start[i].tMin, kInf, spans[i]);
+        next[i] = 0;
+      }
       for (int k = 0; k < lod_.levelCount(); ++k) {
         if (!lod_.used(k)) continue;
         bool any = false;
         for (int i = 0; i < n; ++i) {
-          LevelSpan spans[LodPlan::kMaxLevels];
-          const int m = lod_.spans(start[i].tMin, kInf, spans);
           ta[i] = tb[i] = kInf;
-          for (int j = 0; j < m; ++j)
-            if (spans[j].level == k) {
-              ta[i] = spans[j].t0;
-              tb[i] = spans[j].t1;
-              rc[i] = k == primary_ ? start[i].rc : tracer(k).prepare(px[i].ray, start[i].jitter);
-              any = true;
-            }
+          if (next[i] == count[i] || spans[i][next[i]].level != k) continue;
+          const LevelSpan& sp = spans[i][next[i]++];
+          ta[i] = sp.t0;
+          tb[i] = sp.t1;
+          rc[i] = k == primary_ ? start[i].rc : tracer(k).prepare(px[i].ray, start[i].jitter);
+          any = true;
         }
-        if (!any) continue;
-        const int64_t before = st.samplesTaken;
-        tracer(k).integrateStream(rc, ta, tb, acc, n, st);
-        st.levelSamples[size_t(k)] += st.samplesTaken - before;
+        if (any) onLevel(k, st, [&] { tracer(k).integrateStream(rc, ta, tb, acc, n, st); });
       }
     }
     for (int i = 0; i < n; ++i)

@@ -8,6 +8,7 @@
 #include "worker/render/lod.h"
 #include "worker/render/render_mode.h"
 #include "worker/render/renderer.h"
+#include "worker/render/start_bounds.h"
 
 namespace brickray::render {
 namespace {
@@ -46,6 +47,8 @@ class IsoMode final : public ModeRenderer {
         if (k > 0 && !lod.uniform()) need[size_t(k - 1)] = true;
       }
     m->tracers_.resize(need.size());
+    m->voxel_.assign(need.size(), 0.0);
+    m->primary_ = lod.uniform() ? lod.uniformLevel() : -1;
     for (int k = 0; k < lod.levelCount(); ++k) {
       if (!need[size_t(k)]) continue;
       // Coarse levels of an auto plan need the gradient at their hits (the grazing test).
@@ -55,22 +58,14 @@ class IsoMode final : public ModeRenderer {
       if (!tracer) return tracer.error();
       m->tracers_[size_t(k)].emplace(std::move(tracer).value());
       const Vec3d sp = setup.source.level(k).info().spacing();
-      m->voxel_.resize(need.size(), 0.0);
       m->voxel_[size_t(k)] = std::max({sp.x, sp.y, sp.z});
+      if (!lod.used(k)) continue;  // refines hits only
+      if (m->primary_ < 0) m->primary_ = k;
       // Start bounds per pixel (the least over the levels), only when some ray can enter the
       // volume (else the grid would be built for nothing).
-      if (!lod.used(k) || !setup.options.useHierarchy || !m->tracers_[size_t(k)]->volumeInView(setup.camera)) continue;
-      std::vector<float> b = m->tracers_[size_t(k)]->startBounds(setup.camera);
-      if (m->startBounds_.empty())
-        m->startBounds_ = std::move(b);
-      else
-        for (size_t i = 0; i < b.size(); ++i) m->startBounds_[i] = std::min(m->startBounds_[i], b[i]);
-      if (m->primary_ < 0) m->primary_ = k;
+      if (setup.options.useHierarchy && m->tracers_[size_t(k)]->volumeInView(setup.camera))
+        keepLeastBounds(m->startBounds_, m->tracers_[size_t(k)]->startBounds(setup.camera));
     }
-    if (lod.uniform()) m->primary_ = lod.uniformLevel();
-    if (m->primary_ < 0)
-      for (int k = 0; k < lod.levelCount() && m->primary_ < 0; ++k)
-        if (lod.used(k)) m->primary_ = k;
     const Vec3d sp = setup.source.info().spacing();
     m->epsilon_ = 1e-4 * std::min({sp.x, sp.y, sp.z});
     m->width_ = setup.camera.width();
