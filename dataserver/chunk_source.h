@@ -54,6 +54,7 @@ struct ChunkLevel {
   const BrickAssembler* assembler = nullptr;
   int64_t keyBase = 0;
   std::string name;  // the level's dataset path in the group ("" for a plain array)
+  int level = 0;     // its index, finest first
 };
 
 class ChunkSource {

@@ -40,7 +40,7 @@ Result<std::unique_ptr<DataServerCore>> DataServerCore::open(const DataServerOpt
     l->grids.resize(size_t(l->volume.info.timesteps));
     s->keys_ += l->assembler->keys();
     brickBytes = std::max<uint64_t>(brickBytes, l->assembler->brickBytes());
-    chunkLevels.push_back({&*l->reader, &*l->assembler, l->keyBase, l->name});
+    chunkLevels.push_back({&*l->reader, &*l->assembler, l->keyBase, l->name, int(k)});
     s->levels_.push_back(std::move(l));
   }
   auto layout = segmentLayout(options.cacheBytes, brickBytes, uint64_t(s->keys_));
@@ -101,11 +101,9 @@ void DataServerCore::aheadLoop() {
   }
 }
 
+// Keys reach the loader checked against the segment's key count, so some level holds each.
 ServedLevel& DataServerCore::locate(int64_t key, int64_t& local) const {
-  size_t i = levels_.size() - 1;
-  while (i > 0 && key < levels_[i]->keyBase) --i;
-  local = key - levels_[i]->keyBase;
-  return *levels_[i];
+  return *levels_[size_t(chunks_->locate(key, local)->level)];
 }
 
 Result<std::vector<uint8_t>> DataServerCore::grid(int64_t t, bool& computed, int level) {
@@ -210,10 +208,7 @@ void DataServerCore::copyFace(int64_t key, uint8_t* brick, int64_t neighbour, co
 // enough away: it stays k more CLOCK sweeps than a level-0 brick of the same recency.
 int DataServerCore::retention(int64_t key) {
   int64_t local;
-  const ServedLevel& l = locate(key, local);
-  for (size_t k = 0; k < levels_.size(); ++k)
-    if (levels_[k].get() == &l) return int(k);
-  return 0;
+  return chunks_->locate(key, local)->level;
 }
 
 }  // namespace brickray::dataserver
