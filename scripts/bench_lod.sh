@@ -36,9 +36,12 @@ run="$out/run"
 trap '"$bin/brickray" cluster down --run-dir "$run" >/dev/null 2>&1 || true' EXIT
 echo "host: $(nproc) CPU(s), $(grep -m1 'model name' /proc/cpuinfo | cut -d: -f2 | sed 's/^ //'), load $(cut -d' ' -f1-3 /proc/loadavg)"
 
-# The scenes: scripts/scenes/embryo_MODE.json with the camera scaled from the embryo's 256³ to
-# the store's level-0 dims, one file per LOD setting.
-python3 - "$root" "$store" "$out/scenes" <<'PY'
+# scale_scenes STORE DIR: scripts/scenes/embryo_MODE.json with the camera scaled from the
+# embryo's 256³ to the store's level-0 dims, DIR/MODE_SETTING.json per LOD setting (auto,
+# fp0.5, fp2, full); prints the store's time steps.
+scale_scenes() {
+  mkdir -p "$2"
+  python3 - "$root" "$1" "$2" <<'PY'
 import json, sys
 root, store, outdir = sys.argv[1:]
 meta = json.load(open(f"{store}/zarr.json"))
@@ -57,8 +60,11 @@ for mode in ("dvr", "iso"):
     for name, lod in settings.items():
         j["render"]["lod"] = lod
         json.dump(j, open(f"{outdir}/{mode}_{name}.json", "w"), indent=1)
-print(f"scenes: the embryo views scaled x{f:.3f} to {n}^3")
+print(meta["shape"][0] if len(meta["shape"]) == 4 else 1)
 PY
+}
+scale_scenes "$store" "$out/scenes" > /dev/null
+echo "scenes: the embryo views scaled to the store's level 0"
 
 up="$("$bin/brickray" cluster up --background --nodes 2 --workers 2 --threads 1 --cache-bytes 256M --data "$store" \
         --run-dir "$run")"
@@ -134,29 +140,14 @@ fi
 if [[ -n "${BENCH_PLAYBACK_STORE:-}" ]]; then
   pstore="$(realpath -m "$BENCH_PLAYBACK_STORE")"
   "$bin/brickray" cluster down --run-dir "$run" > /dev/null
-  steps="$(python3 - "$root" "$pstore" "$out/scenes/playback.json" <<'PY'
-import json, sys
-root, store, path = sys.argv[1:]
-meta = json.load(open(f"{store}/zarr.json"))
-if meta.get("node_type") == "group":
-    level0 = meta["attributes"]["ome"]["multiscales"][0]["datasets"][0]["path"]
-    meta = json.load(open(f"{store}/{level0}/zarr.json"))
-n = meta["shape"][-1]
-j = json.load(open(f"{root}/scripts/scenes/embryo_dvr.json"))
-j["volume"]["path"] = store
-for k in ("eye", "lookAt"):
-    j["camera"][k] = [v * (n - 1) / 255.0 for v in j["camera"][k]]
-json.dump(j, open(path, "w"), indent=1)
-print(meta["shape"][0] if len(meta["shape"]) == 4 else 1)
-PY
-)"
+  steps="$(scale_scenes "$pstore" "$out/scenes_playback")"
   mkdir -p "$out/playback"
   for share in 0.5 0; do
     up="$("$bin/brickray" cluster up --background --nodes 2 --workers 2 --threads 1 --cache-bytes 256M --data "$pstore" \
             --run-dir "$run" --prefetch-share "$share")"
     master="$(sed -n 's/^cluster up: master \([^,]*\),.*/\1/p' <<<"$up")"
-    client "$out/scenes/playback.json" "$out/playback/warm_$share" --frames 2 --discard > /dev/null
-    t="$(client "$out/scenes/playback.json" "$out/playback/play_$share" --timesteps "0:$steps" --discard)"
+    client "$out/scenes_playback/dvr_auto.json" "$out/playback/warm_$share" --frames 2 --discard > /dev/null
+    t="$(client "$out/scenes_playback/dvr_auto.json" "$out/playback/play_$share" --timesteps "0:$steps" --discard)"
     echo "playback of $steps time steps (dvr auto), prefetch share $share: $t"
     grep -h 'prefetch:' "$out/playback/play_$share.log" || true
     record dvr "playback, prefetch share $share" "$t"

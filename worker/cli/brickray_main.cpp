@@ -273,10 +273,7 @@ int runTf(const std::string& scenePath) {
   return 0;
 }
 
-// Inputs: volume files (streamed where the format allows; otherwise held in memory while they
-// are written) or
-// "procedural:NAME:N[:uint8|float32]", generated slice by slice (never held whole).
-// "auto" → 0, else a level count in [1, 30].
+// --levels: "auto" → 0, else a level count in [1, 30].
 Result<int> parseLevels(const std::string& text) {
   if (text == "auto") return 0;
   char* end = nullptr;
@@ -297,6 +294,9 @@ std::function<void(int64_t, int64_t)> progressBar(const char* unit) {
   };
 }
 
+// Inputs: volume files (streamed where the format allows; otherwise held in memory while they
+// are written) or "procedural:NAME:N[:uint8|float32]", generated slice by slice (never held
+// whole).
 int runIngest(const std::vector<std::string>& inputs, const std::string& out, int64_t brick, int level,
               const std::string& vdbGrid, const std::string& levelsText) {
   auto levels = parseLevels(levelsText);
