@@ -334,10 +334,8 @@ void parseLod(const json& j, LodOptions& l) {
   if (const json* v = o.find("wait")) {
     const std::string w = stringValue(*v, o.path("wait"));
     if (w == "exact") l.wait = LodWait::kExact;
-    else if (w == "resident")
-      fail(o.path("wait") + ": 'resident' (progressive frames from resident levels) is not implemented yet; "
-           "use 'exact'");
-    else fail(o.path("wait") + ": unknown value '" + w + "' (accepted: exact)");
+    else if (w == "resident") l.wait = LodWait::kResident;
+    else fail(o.path("wait") + ": unknown value '" + w + "' (accepted: exact, resident)");
   }
 }
 

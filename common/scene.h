@@ -80,7 +80,7 @@ enum class LodMode : uint8_t {
 };
 enum class LodWait : uint8_t {
   kExact,     // a frame waits for the bricks it needs
-  kResident,  // planned (progressive frames from resident levels); the parser rejects it today
+  kResident,  // a frame never waits for a brick that is not resident: progressive frames
 };
 struct LodOptions {
   LodMode mode = LodMode::kDefault;

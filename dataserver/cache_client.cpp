@@ -67,14 +67,15 @@ Result<std::unique_ptr<CacheClient>> CacheClient::connect(const std::string& soc
   return c;
 }
 
+int32_t CacheClient::tryAcquire(int64_t key) {
+  if (key < 0 || key >= segment_.keys()) return -1;
+  const int32_t s = segment_.pinIfReady(key, client_);
+  if (s >= 0) segment_.client(client_).hits.fetch_add(1, std::memory_order_relaxed);
+  return s;
+}
+
 Result<int32_t> CacheClient::acquire(int64_t key) {
-  if (key >= 0 && key < segment_.keys()) {
-    const int32_t s = segment_.pinIfReady(key, client_);
-    if (s >= 0) {
-      segment_.client(client_).hits.fetch_add(1, std::memory_order_relaxed);
-      return s;
-    }
-  }
+  if (const int32_t s = tryAcquire(key); s >= 0) return s;
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(120));
   pb::AcquireRequest req;
@@ -100,11 +101,12 @@ Result<std::vector<uint8_t>> CacheClient::grid(int64_t t, bool& computed, int le
   return std::vector<uint8_t>(reply.grid().begin(), reply.grid().end());
 }
 
-Status CacheClient::prefetch(const std::vector<int64_t>& keys) {
+Status CacheClient::prefetch(const std::vector<int64_t>& keys, bool demand) {
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
   pb::PrefetchRequest req;
   for (int64_t k : keys) req.add_keys(k);
+  req.set_demand(demand);
   pb::PrefetchReply reply;
   const grpc::Status st = rpc_->stub->Prefetch(&ctx, req, &reply);
   if (!st.ok()) return fromGrpc(st, "DataServer at " + rpc_->address + ": prefetch");

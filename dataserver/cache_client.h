@@ -40,12 +40,15 @@ class CacheClient {
 
   // Pins chunk `key` ready in its slot and returns the slot; release it with release().
   Result<int32_t> acquire(int64_t key);
+  // Pins chunk `key` when it is ready in shared memory (a hit), else returns -1 at once.
+  int32_t tryAcquire(int64_t key);
   void release(int32_t slot) const { segment_.unpin(slot, client_); }
   const uint8_t* data(int32_t slot) const { return segment_.data(uint32_t(slot)); }
 
   Result<std::vector<uint8_t>> grid(int64_t t, bool& computed, int level = 0);
-  // Asks the DataServer to load these bricks ahead (returns once they are queued).
-  Status prefetch(const std::vector<int64_t>& keys);
+  // Asks the DataServer to load these bricks ahead (returns once they are queued); with
+  // `demand`, bricks needed now, loaded before those (Prefetch's demand).
+  Status prefetch(const std::vector<int64_t>& keys, bool demand = false);
   Result<DataServerStats> stats();
 
  private:

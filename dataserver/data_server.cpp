@@ -79,13 +79,31 @@ void DataServerCore::loadAhead(std::vector<int64_t> keys) {
   aheadCv_.notify_all();
 }
 
+void DataServerCore::loadNow(std::vector<int64_t> keys) {
+  {
+    std::lock_guard<std::mutex> lock(aheadMutex_);
+    now_.insert(now_.end(), keys.begin(), keys.end());
+    constexpr size_t kMaxQueued = 1 << 14;
+    if (now_.size() > kMaxQueued) now_.erase(now_.begin(), now_.end() - kMaxQueued);
+  }
+  aheadCv_.notify_all();
+}
+
 void DataServerCore::aheadLoop() {
   for (;;) {
     int64_t key;
     {
       std::unique_lock<std::mutex> lock(aheadMutex_);
-      aheadCv_.wait(lock, [&] { return stopAhead_ || !ahead_.empty(); });
+      aheadCv_.wait(lock, [&] { return stopAhead_ || !ahead_.empty() || !now_.empty(); });
       if (stopAhead_) return;
+      if (!now_.empty()) {
+        key = now_.front();
+        now_.pop_front();
+        lock.unlock();
+        // Errors are not reported here either: the exact pass of the frame names them.
+        (void)slots_->load(key);
+        continue;
+      }
       key = ahead_.front();
       ahead_.pop_front();
     }
@@ -96,7 +114,7 @@ void DataServerCore::aheadLoop() {
       // again shortly (the queue stays bounded; its oldest keys go first when it overflows).
       std::unique_lock<std::mutex> lock(aheadMutex_);
       ahead_.push_front(key);
-      aheadCv_.wait_for(lock, std::chrono::milliseconds(20), [&] { return stopAhead_; });
+      aheadCv_.wait_for(lock, std::chrono::milliseconds(20), [&] { return stopAhead_ || !now_.empty(); });
     }
   }
 }

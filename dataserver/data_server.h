@@ -72,6 +72,10 @@ class DataServerCore final : public ChunkLoader {
   // Queues bricks to load ahead, in the background and in order, within
   // options().prefetchShare of the cache (at most 16384 queued: the oldest go first).
   void loadAhead(std::vector<int64_t> keys);
+  // Queues bricks a frame needs now (progressive frames missed them): loaded before any key
+  // loadAhead queued, by the same threads, outside the prefetch share and even with prefetch
+  // off (at most 16384 queued: the oldest go first).
+  void loadNow(std::vector<int64_t> keys);
   ~DataServerCore() override;
 
   // Time step t's min/max grid of level k, serialized: the level's sidecar, else computed from
@@ -105,6 +109,7 @@ class DataServerCore final : public ChunkLoader {
   std::mutex aheadMutex_;
   std::condition_variable aheadCv_;
   std::deque<int64_t> ahead_;
+  std::deque<int64_t> now_;  // loadNow's keys: served first
   bool stopAhead_ = false;
   std::vector<std::thread> aheadThreads_;  // kAheadThreads loads overlap (store reads, peer fetches, decodes)
 };

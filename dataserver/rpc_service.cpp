@@ -194,7 +194,10 @@ class Service final : public pb::DataServer::Service {
         return toGrpc(outOfRange("brick key " + std::to_string(k) + " is outside the dataset (0 … " +
                                  std::to_string(core_.keys() - 1) + ")"));
     reply->set_queued(uint32_t(keys.size()));
-    core_.loadAhead(std::move(keys));
+    if (req->demand())
+      core_.loadNow(std::move(keys));
+    else
+      core_.loadAhead(std::move(keys));
     return grpc::Status::OK;
   }
 

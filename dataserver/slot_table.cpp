@@ -191,6 +191,21 @@ Result<int32_t> SlotTable::acquire(int64_t key, uint32_t client) {
   return acquireFor(key, client, lock);
 }
 
+Status SlotTable::load(int64_t key) {
+  if (key < 0 || key >= segment_.keys())
+    return outOfRange("brick key " + std::to_string(key) + " is outside the dataset (0 … " +
+                      std::to_string(segment_.keys() - 1) + ")");
+  std::unique_lock<std::mutex> lock(mutex_);
+  const int32_t there = segment_.directory(key).load();
+  if (there >= 0 && segment_.slot(uint32_t(there)).state.load() == kReady) return okStatus();
+  ++stats_.misses;
+  auto s = acquireFor(key, 0, lock);  // pinned for the server (client 0) …
+  if (!s) return s.error();
+  serverUnpin(*s);  // … and released: it stays ready, unpinned, referenced
+  changed_.notify_all();
+  return okStatus();
+}
+
 Result<bool> SlotTable::prefetch(int64_t key, double maxShare) {
   if (key < 0 || key >= segment_.keys())
     return outOfRange("brick key " + std::to_string(key) + " is outside the dataset (0 … " +

@@ -76,6 +76,9 @@ class SlotTable {
   // arriving when that share is full is skipped (the last brick's neighbours may exceed it by
   // up to 7 slots). Returns whether the brick is resident now.
   Result<bool> prefetch(int64_t key, double maxShare);
+  // Makes chunk `key` a ready brick without pinning it, as a client's acquire() would (no
+  // share, counted as a miss): a brick a client asked for without waiting (DataServerCore::loadNow).
+  Status load(int64_t key);
 
   SlotStats stats() const;
 

@@ -255,6 +255,19 @@ bool FrameScheduler::complete(WorkerId w, FrameId f, int tile) {
   return true;
 }
 
+bool FrameScheduler::reopen(FrameId f, int tile) {
+  Frame* fr = liveFrame(f);
+  if (fr == nullptr || tile < 0 || tile >= static_cast<int>(fr->tiles.size())) return false;
+  TileState& ts = fr->tiles[tile];
+  if (!ts.completed) return false;
+  ts.completed = false;
+  ++fr->remaining;
+  ts.queued = true;
+  ++fr->requeuedCount;
+  fr->requeued.push_back(tile);
+  return true;
+}
+
 bool FrameScheduler::fail(WorkerId w, FrameId f, int tile) {
   if (!releaseSlot(w, f, tile)) return false;
   Frame* fr = liveFrame(f);

@@ -71,6 +71,10 @@ class FrameScheduler {
   // result comes or it is removed (a slow worker then takes fewer tiles). Returns how many were
   // re-queued.
   int expire(SchedulerClock::time_point now);
+  // A completed tile of a live frame is to be rendered again (a progressive frame's exact pass):
+  // it is queued at the front as if lost, and its next result counts as its first. Returns
+  // false (and does nothing) for an unknown or cancelled frame or a tile not completed.
+  bool reopen(FrameId f, int tile);
   bool frameDone(FrameId f) const;      // every tile completed (false for unknown frames)
   int tilesRemaining(FrameId f) const;  // tiles not yet completed (0 for unknown)
   // Removes a finished or cancelled frame's bookkeeping (affinity from it is kept for the next

@@ -27,6 +27,8 @@ ClientFrame fromProto(const pb::Frame& f) {
   c.image = f.image();
   c.hasValue = f.has_value();
   c.droppedBefore = f.dropped_before();
+  c.refining = f.refining();
+  c.superseded = f.superseded();
   const pb::FrameStats& s = f.stats();
   c.stats = ClientFrameStats{s.render_ms(), s.encode_ms(), s.worker_ms(), s.tiles(),      s.tiles_reissued(),
                              s.workers(),   s.rays(),      s.samples(),   s.brick_hits(), s.brick_misses(),
@@ -36,6 +38,7 @@ ClientFrame fromProto(const pb::Frame& f) {
   c.stats.levelBricks.assign(s.level_bricks().begin(), s.level_bricks().end());
   c.stats.prefetchLoads = s.prefetch_loads();
   c.stats.prefetchUsed = s.prefetch_used();
+  c.stats.completeness = s.completeness();
   return c;
 }
 

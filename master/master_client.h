@@ -58,6 +58,7 @@ struct ClientFrameStats {
   // Per level of detail (empty for single-level stores): samples, iso hits, bricks read.
   std::vector<uint64_t> levelSamples, levelHits, levelBricks;
   uint64_t prefetchLoads = 0, prefetchUsed = 0;  // bricks loaded ahead, prefetched bricks used
+  double completeness = 1.0;  // share of rays at their level of detail (progressive frames)
 };
 
 struct ClientFrame {
@@ -70,6 +71,10 @@ struct ClientFrame {
   bool hasValue = false;
   ClientFrameStats stats;
   uint64_t droppedBefore = 0;
+  // Progressive frames (render.lod.wait resident): more frames answer this request; the last
+  // has refining false (the exact frame) or is superseded (no image: the view moved on, and the
+  // last frame received for the request stands).
+  bool refining = false, superseded = false;
 };
 
 

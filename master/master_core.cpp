@@ -40,7 +40,9 @@ std::optional<WorkItem> MasterCore::nextWork(WorkerId w, std::chrono::millisecon
       Job& job = jobs_.at(task->frame);
       if (it->second.specSent.insert(task->frame).second)
         item.spec = WorkItem::Spec{task->frame, job.sceneJson, options_.tile, job.sceneVersion};
-      if (task->attempt > 0) ++job.stats.tilesReissued;
+      // A tile's first issue in the exact pass is not a re-issue.
+      if (task->attempt > 0 && !(job.refining && job.refineIssued.insert(task->tile).second)) ++job.stats.tilesReissued;
+      item.exact = !job.progress || job.refining;
       item.task = task;
       item.rect = tileRect(job.width, job.height, options_.tile, task->tile);
       item.sceneVersion = job.sceneVersion;
@@ -91,26 +93,71 @@ void MasterCore::tileDone(WorkerId w, FrameId f, int tile, const std::string& pi
   placePlanes(*planes, rect.x, rect.y, job.image);
   job.hasValue = job.hasValue || hasValue;
   job.stats.workerMs += stats.renderMs;
-  job.stats.rays += stats.rays;
   job.stats.samples += stats.samples;
   job.stats.levels.add(stats.levels);
+  job.tileRays[size_t(tile)] = stats.rays;
+  job.tileCoarsened[size_t(tile)] = stats.raysCoarsened;
   job.contributors.insert(w);
   if (auto wt = workers_.find(w); wt != workers_.end()) ++wt->second.info.tilesDone;
   changed_.notify_all();
-  if (!scheduler_.frameDone(f)) return;
+  // A late copy of a first-pass tile that arrived in the exact pass: that tile is not exact.
+  if (job.refining && stats.raysCoarsened > 0) scheduler_.reopen(f, tile);
+  if (!scheduler_.frameDone(f)) {
+    if (!job.refining) return;
+    // The exact pass: the frame as it stands, at most every kProgressInterval.
+    if (Clock::now() - job.lastProgress < kProgressInterval) return;
+    job.lastProgress = Clock::now();
+    FrameOutput out = outputLocked(job, true);
+    FrameCallback progress = job.progress;
+    lock.unlock();
+    progress(f, std::move(out));
+    return;
+  }
+  if (job.progress && !job.refining) {
+    bool coarse = false;
+    for (uint64_t c : job.tileCoarsened) coarse = coarse || c > 0;
+    if (coarse) {
+      // The first pass is in: show it, and render its tiles with coarser rays again, waiting.
+      FrameOutput out = outputLocked(job, true);
+      job.refining = true;
+      job.lastProgress = Clock::now();
+      for (int t = 0; t < job.tilesX * job.tilesY; ++t)
+        if (job.tileCoarsened[size_t(t)] > 0) scheduler_.reopen(f, t);
+      changed_.notify_all();
+      FrameCallback progress = job.progress;
+      lock.unlock();
+      progress(f, std::move(out));
+      return;
+    }
+  }
 
-  FrameOutput out;
-  out.image = std::move(job.image);
-  out.hasValue = job.hasValue;
-  out.stats = job.stats;
-  out.stats.tiles = uint32_t(job.tilesX * job.tilesY);
-  out.stats.workers = uint32_t(job.contributors.size());
-  out.stats.renderMs = std::chrono::duration<double, std::milli>(Clock::now() - job.start).count();
+  FrameOutput out = outputLocked(job, false);
   FrameCallback done = std::move(job.done);
   ++framesRendered_;
   retireLocked(f);
   lock.unlock();
   done(f, std::move(out));
+}
+
+FrameOutput MasterCore::outputLocked(Job& job, bool copy) const {
+  FrameOutput out;
+  if (copy)
+    out.image = job.image;
+  else
+    out.image = std::move(job.image);
+  out.hasValue = job.hasValue;
+  out.stats = job.stats;
+  uint64_t rays = 0, coarsened = 0;
+  for (size_t t = 0; t < job.tileRays.size(); ++t) {
+    rays += job.tileRays[t];
+    coarsened += job.tileCoarsened[t];
+  }
+  out.stats.rays = rays;
+  out.stats.completeness = rays > 0 ? 1.0 - double(coarsened) / double(rays) : 1.0;
+  out.stats.tiles = uint32_t(job.tilesX * job.tilesY);
+  out.stats.workers = uint32_t(job.contributors.size());
+  out.stats.renderMs = std::chrono::duration<double, std::milli>(Clock::now() - job.start).count();
+  return out;
 }
 
 void MasterCore::tileFailed(WorkerId w, FrameId f, int tile, const std::string& error) {
@@ -141,7 +188,7 @@ void MasterCore::tileFailed(WorkerId w, FrameId f, int tile, const std::string& 
 }
 
 FrameId MasterCore::submitFrame(int64_t affinity, int width, int height, const std::string& sceneJson,
-                                FrameCallback done, uint64_t sceneVersion) {
+                                FrameCallback done, uint64_t sceneVersion, FrameCallback progress) {
   std::lock_guard<std::mutex> lock(mutex_);
   const FrameId f = nextFrame_++;
   Job& job = jobs_[f];
@@ -154,6 +201,9 @@ FrameId MasterCore::submitFrame(int64_t affinity, int width, int height, const s
   job.affinity = affinity;
   job.image = Image(width, height);
   job.done = std::move(done);
+  job.progress = std::move(progress);
+  job.tileRays.assign(size_t(job.tilesX * job.tilesY), 0);
+  job.tileCoarsened.assign(size_t(job.tilesX * job.tilesY), 0);
   job.start = Clock::now();
   scheduler_.addFrame(f, job.tilesX, job.tilesY, affinity);
   changed_.notify_all();

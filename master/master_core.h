@@ -49,6 +49,7 @@ struct TileStats {
   double renderMs = 0.0;
   uint64_t rays = 0, samples = 0;
   LevelCounts levels;
+  uint64_t raysCoarsened = 0;  // progressive frames: rays coarser than their level (not resident)
 };
 
 struct FrameRunStats {
@@ -57,6 +58,9 @@ struct FrameRunStats {
   uint32_t tiles = 0, tilesReissued = 0, workers = 0;
   uint64_t rays = 0, samples = 0;
   LevelCounts levels;
+  // Share of the frame's rays at their level of detail (1: exact; progressive frames below 1
+  // until their exact pass).
+  double completeness = 1.0;
 };
 
 struct FrameOutput {
@@ -78,6 +82,7 @@ struct WorkItem {
   std::optional<TileTask> task;
   PixelRect rect;               // the task's pixels
   uint64_t sceneVersion = 0;    // the task's frame's scene version
+  bool exact = true;            // wait for every brick (false: a progressive frame's first pass)
   bool empty() const { return forget.empty() && !spec && !task; }
 };
 
@@ -109,8 +114,16 @@ class MasterCore {
   // Frames. `sceneJson` is what workers render (validated by the caller); `affinity` groups
   // the frames of one session for tile→worker affinity. `done` is called exactly once
   // unless the frame is cancelled.
+  //
+  // With `progress` (progressive frames, render.lod.wait resident) the first pass's tiles do
+  // not wait for bricks: when its last tile arrives and some rays were rendered coarser than
+  // their level (TileStats::raysCoarsened), `progress` gets that frame (its completeness below
+  // 1) and the tiles with coarser rays are rendered again, waiting for their bricks (the exact
+  // pass); `progress` gets the frame again at most every kProgressInterval while they arrive,
+  // and `done` gets the exact frame. Without `progress`, every tile waits for its bricks.
   FrameId submitFrame(int64_t affinity, int width, int height, const std::string& sceneJson, FrameCallback done,
-                      uint64_t sceneVersion = 0);
+                      uint64_t sceneVersion = 0, FrameCallback progress = nullptr);
+  static constexpr std::chrono::milliseconds kProgressInterval{250};
   // Drops a frame: no callback; late tiles are ignored.
   void cancelFrame(FrameId f);
   // The session of `affinity` ended: its frames are cancelled and its affinity state freed.
@@ -137,7 +150,15 @@ class MasterCore {
     FrameRunStats stats;
     std::set<WorkerId> contributors;
     std::map<int, int> failures;
+    // Progressive frames.
+    FrameCallback progress;
+    bool refining = false;                    // the exact pass is on
+    std::vector<uint64_t> tileRays, tileCoarsened;  // by tile: the result placed in the image
+    std::set<int> refineIssued;               // tiles issued in the exact pass (re-issues count after)
+    std::chrono::steady_clock::time_point lastProgress;
   };
+  // The frame as composed so far, for `progress` or `done`; lock held.
+  FrameOutput outputLocked(Job& job, bool copy) const;
   struct Worker {
     WorkerInfo info;
     std::set<FrameId> specSent;

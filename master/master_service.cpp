@@ -89,6 +89,7 @@ Status encodeFrame(const FrameOutput& out, const Quality& q, int zstdLevel, pb::
   for (uint64_t v : out.stats.levels.samples) s->add_level_samples(v);
   for (uint64_t v : out.stats.levels.hits) s->add_level_hits(v);
   for (uint64_t v : out.stats.levels.bricks) s->add_level_bricks(v);
+  s->set_completeness(out.stats.completeness);
   return okStatus();
 }
 
@@ -177,6 +178,7 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
           ts.levels.samples.assign(r.level_samples().begin(), r.level_samples().end());
           ts.levels.hits.assign(r.level_hits().begin(), r.level_hits().end());
           ts.levels.bricks.assign(r.level_bricks().begin(), r.level_bricks().end());
+          ts.raysCoarsened = r.rays_coarsened();
           core_.tileDone(w, FrameId(r.frame()), r.tile(), r.pixels(), r.has_value(), ts);
         }
       }
@@ -209,6 +211,7 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
         m.mutable_task()->set_width(item->rect.width);
         m.mutable_task()->set_height(item->rect.height);
         m.mutable_task()->set_scene_version(item->sceneVersion);
+        m.mutable_task()->set_exact(item->exact);
         ok = ok && stream->Write(m);
       }
       if (!ok) break;
@@ -305,6 +308,9 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
   struct Finished {
     Request request;
     Result<FrameOutput> output = Error{};
+    FrameId frame = 0;
+    bool refining = false;    // a progressive frame: more follow for the request
+    bool superseded = false;  // its exact pass was given up for a newer request (no image)
   };
   static constexpr size_t kMaxReplies = 64;
 
@@ -313,6 +319,7 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
     Request request;
     FrameId id = 0;
     std::optional<Result<FrameOutput>> output;
+    bool shown = false;  // a progressive frame of it went to `finished`
   };
   // Two frames in the core let workers start the next frame's tiles while the last tiles of
   // the current one finish (the scheduler serves frames oldest first).
@@ -357,12 +364,17 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
   void start(Request r) {
     const Scene& s = scene.scene();
     std::weak_ptr<SessionState> self = weak_from_this();
+    MasterCore::FrameCallback progress;
+    if (s.lod.wait == LodWait::kResident)
+      progress = [self](FrameId id, Result<FrameOutput> out) {
+        if (auto st = self.lock()) st->frameProgress(id, std::move(out));
+      };
     const FrameId f = core.submitFrame(
         affinity, s.width, s.height, scene.sceneJson(),
         [self](FrameId id, Result<FrameOutput> out) {
           if (auto st = self.lock()) st->frameDone(id, std::move(out));
         },
-        r.version);
+        r.version, std::move(progress));
     rendering.push_back(Rendering{r, f, std::nullopt});
   }
   void fill() {
@@ -372,22 +384,48 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
       start(next);
     }
   }
+  // Progressive frames not written yet of core frame f (a later frame of it replaces them).
+  void dropProgress(FrameId f) {
+    finished.erase(std::remove_if(finished.begin(), finished.end(),
+                                  [&](const Finished& x) { return x.refining && x.frame == f; }),
+                   finished.end());
+  }
+  // The last frame for a request: an unwritten one gives way when two more are waiting.
+  void finish(Finished x) {
+    dropProgress(x.frame);
+    if (finished.size() >= kMaxFinished) {
+      finished.pop_front();
+      ++dropped;
+    }
+    finished.push_back(std::move(x));
+  }
+  // Frames leave in request order.
+  void flush() {
+    while (!rendering.empty() && rendering.front().output) {
+      finish(Finished{rendering.front().request, std::move(*rendering.front().output), rendering.front().id});
+      rendering.pop_front();
+    }
+    fill();
+    cv.notify_all();
+  }
   void frameDone(FrameId id, Result<FrameOutput> out) {
     std::lock_guard<std::mutex> lock(mutex);
     auto it = std::find_if(rendering.begin(), rendering.end(), [&](const Rendering& x) { return x.id == id; });
     if (it == rendering.end()) return;
     it->output = std::move(out);
     ++framesRendered;
-    // Frames leave in request order; an unwritten one gives way when two more are waiting.
-    while (!rendering.empty() && rendering.front().output) {
-      if (finished.size() >= kMaxFinished) {
-        finished.pop_front();
-        ++dropped;
-      }
-      finished.push_back(Finished{rendering.front().request, std::move(*rendering.front().output)});
-      rendering.pop_front();
-    }
-    fill();
+    flush();
+  }
+  // A progressive frame (render.lod.wait resident): only the oldest frame in the core shows
+  // one (frames leave in request order), replacing its unwritten one, and only into room
+  // that no last frame needs.
+  void frameProgress(FrameId id, Result<FrameOutput> out) {
+    std::lock_guard<std::mutex> lock(mutex);
+    if (rendering.empty() || rendering.front().id != id || rendering.front().output) return;
+    dropProgress(id);
+    if (finished.size() >= kMaxFinished) return;
+    finished.push_back(Finished{rendering.front().request, std::move(out), id, true});
+    rendering.front().shown = true;
     cv.notify_all();
   }
   void request(uint64_t id) {
@@ -397,6 +435,17 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
       return;
     }
     const Request r{id, scene.version()};
+    // A newer view gives up the exact pass of the oldest frame once it has been shown: the
+    // client keeps that progressive frame for its request.
+    if (!rendering.empty() && rendering.front().shown && !rendering.front().output &&
+        rendering.front().request.version < r.version) {
+      core.cancelFrame(rendering.front().id);
+      Finished x{rendering.front().request, FrameOutput{}, rendering.front().id};
+      x.superseded = true;
+      finish(std::move(x));
+      rendering.pop_front();
+      flush();
+    }
     if (rendering.size() < kMaxRendering) {
       start(r);
       return;
@@ -523,7 +572,9 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
     st.writing = frame.has_value();
     lock.unlock();
     if (frame) {
-      Status encoded = frame->output ? encodeFrame(*frame->output, q, options_.frameZstdLevel, *out.mutable_frame()) : Status(frame->output.error());
+      Status encoded = frame->superseded ? okStatus()
+                       : frame->output   ? encodeFrame(*frame->output, q, options_.frameZstdLevel, *out.mutable_frame())
+                                         : Status(frame->output.error());
       if (!encoded) {
         setError(out, encoded.error(), frame->request.id);
       } else {
@@ -532,6 +583,8 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
         f->set_request_id(frame->request.id);
         f->set_scene_version(frame->request.version);
         f->set_dropped_before(droppedSoFar);
+        f->set_refining(frame->refining);
+        f->set_superseded(frame->superseded);
         const Traffic now = pollTraffic(options_.dataservers);
         if (now.ok && last.ok) {
           f->mutable_stats()->set_brick_hits(now.hits - last.hits);

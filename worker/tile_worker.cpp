@@ -119,6 +119,7 @@ struct TileWorker::Impl {
             const uint64_t f = m.task().frame();
             const int tile = m.task().tile();
             const PixelRect given{m.task().x(), m.task().y(), m.task().width(), m.task().height()};
+            const bool exact = m.task().exact();
             auto it = frames.find(f);
             std::shared_ptr<FrameState> fs = it == frames.end() ? nullptr : it->second;
             {
@@ -127,9 +128,9 @@ struct TileWorker::Impl {
             }
             // enqueue, not spawn: this thread is outside the arena and every slot is for the
             // render threads, which take tiles in arrival order.
-            arena.enqueue([this, fs, f, tile, given, &stream, &writeMutex, &doneMutex, &doneCv, &inFlight] {
+            arena.enqueue([this, fs, f, tile, given, exact, &stream, &writeMutex, &doneMutex, &doneCv, &inFlight] {
               pb::WorkerMessage out;
-              renderTile(fs, f, tile, given, *out.mutable_result());
+              renderTile(fs, f, tile, given, exact, *out.mutable_result());
               {
                 std::lock_guard<std::mutex> lock(writeMutex);
                 stream->Write(out);
@@ -158,7 +159,7 @@ struct TileWorker::Impl {
     return connected;
   }
 
-  void renderTile(const std::shared_ptr<FrameState>& fs, uint64_t f, int tile, const PixelRect& given,
+  void renderTile(const std::shared_ptr<FrameState>& fs, uint64_t f, int tile, const PixelRect& given, bool exact,
                   pb::TileResult& r) {
     r.set_frame(f);
     r.set_tile(tile);
@@ -186,7 +187,7 @@ struct TileWorker::Impl {
     const auto t0 = Clock::now();
     const uint64_t failuresBefore = source.failureCount();
     render::RenderStats stats;
-    fr.renderTile(tile, fs->image, stats);
+    fr.renderTile(tile, fs->image, stats, exact);
     // The bricks this tile read for the first time in the frame: the next time step's at the
     // same places and levels are loaded ahead while the frame goes on (playback).
     if (options.prefetch && fs->timestep + 1 < source.info().timesteps) source.prefetchStep(fs->timestep + 1);
@@ -206,6 +207,7 @@ struct TileWorker::Impl {
     r.set_render_ms(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
     r.set_rays(uint64_t(stats.raysCast));
     r.set_samples(uint64_t(stats.samplesTaken));
+    r.set_rays_coarsened(uint64_t(stats.raysCoarsened));
     const int levels = std::min(fr.lod().levelCount(), render::RenderStats::kLevels);
     if (levels > 1) {
       int64_t now[render::RenderStats::kLevels] = {};

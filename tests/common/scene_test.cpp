@@ -349,8 +349,10 @@ TEST(SceneTest, LevelOfDetailOptions) {
   expectError(lod(R"({"mode": "full", "level": 1})"), {"render.lod.level", "'level'"});
   expectError(lod(R"({"footprint": 0})"), {"render.lod.footprint"});
   expectError(lod(R"({"footprint": 100})"), {"render.lod.footprint"});
-  expectError(lod(R"({"wait": "resident"})"), {"render.lod.wait", "not implemented"});
-  expectError(lod(R"({"wait": "soon"})"), {"render.lod.wait", "soon"});
+  auto r = parseScene(lod(R"({"wait": "resident"})"), "");
+  ASSERT_TRUE(r.ok()) << r.error().toString();
+  EXPECT_EQ(r->lod.wait, LodWait::kResident);
+  expectError(lod(R"({"wait": "soon"})"), {"render.lod.wait", "soon", "exact, resident"});
   expectError(lod(R"({"speed": 1})"), {"render.lod", "speed"});
 }
 

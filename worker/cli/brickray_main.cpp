@@ -223,6 +223,10 @@ int runRender(const RenderArgs& a) {
       std::printf("lod         %s\n", frame->lod.c_str());
       std::printf("%s", render::levelShares(s, frame->levels, "            ").c_str());
     }
+    if (frame->progressive)
+      std::printf("progressive first pass (render.lod.wait resident) in %.1f ms, %.2f%% of rays at their level of "
+                  "detail; %lld ray(s) rendered again waiting for their bricks (the image is the exact frame)\n",
+                  frame->firstPassSeconds * 1e3, 100.0 * frame->firstPassCompleteness, (long long)frame->exactPassRays);
     std::printf("rays        %lld cast, %lld culled by the active leaves' projection, %lld entered the volume",
                 (long long)s.raysCast, (long long)s.raysCulled, (long long)s.raysEnteringVolume);
     if (m == RenderMode::kIso) std::printf(", %lld hit", (long long)s.raysHit);

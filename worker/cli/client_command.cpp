@@ -50,6 +50,8 @@ struct FrameJob {
 
 struct Totals {
   std::vector<double> latencyMs;
+  std::vector<double> progressMs;  // progressive frames: latency of each request's first frame
+  uint64_t progressive = 0, superseded = 0;
   double renderMs = 0, encodeMs = 0, workerMs = 0;
   uint64_t tiles = 0, reissued = 0, hits = 0, misses = 0, peerBytes = 0, storeBytes = 0, bytes = 0, prefetchLoads = 0, prefetchUsed = 0;
   double wallSeconds = 0;
@@ -109,13 +111,37 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
   const auto start = Clock::now();
   while (next < jobs.size() && next < size_t(depth))
     if (auto st = send(); !st) return st;
-  for (size_t done = 0; done < jobs.size(); ++done) {
+  // Progressive frames (render.lod.wait resident): the last one per request, written in its
+  // place when the request's exact pass is superseded.
+  std::map<uint64_t, ClientFrame> shown;
+  for (size_t done = 0; done < jobs.size();) {
     auto f = session.nextFrame(std::chrono::milliseconds(a.frameTimeoutMs));
     if (!f) return f.error();
     const double ms = std::chrono::duration<double, std::milli>(Clock::now() - sent[f->requestId]).count();
+    if (f->requestId >= jobs.size()) return Error{ErrorCode::kInternal, "the master answered an unknown request"};
+    if (f->refining) {
+      if (!shown.count(f->requestId)) t.progressMs.push_back(ms);
+      ++t.progressive;
+      std::printf("%s frame %3llu: %7.1f ms latency, progressive: %.1f%% of rays at their level of detail\n",
+                  label.c_str(), (unsigned long long)f->requestId, ms, 100.0 * f->stats.completeness);
+      std::fflush(stdout);
+      summary["frames"].push_back({{"sequence", label}, {"frame", f->requestId}, {"latencyMs", ms},
+                                   {"progressive", true}, {"completeness", f->stats.completeness},
+                                   {"renderMs", f->stats.renderMs}});
+      shown[f->requestId] = std::move(f).value();
+      continue;
+    }
+    if (f->superseded) {
+      auto it = shown.find(f->requestId);
+      if (it == shown.end()) return Error{ErrorCode::kInternal, "the master superseded a request it had shown nothing for"};
+      ++t.superseded;
+      f = std::move(it->second);
+      f->superseded = true;
+    }
+    shown.erase(f->requestId);
+    ++done;
     if (next < jobs.size())
       if (auto st = send(); !st) return st;
-    if (f->requestId >= jobs.size()) return Error{ErrorCode::kInternal, "the master answered an unknown request"};
     if (!a.discard)
       if (auto st = writeFrame(*f, (std::filesystem::path(a.outDir) / jobs[f->requestId].file).string(), a.exr); !st)
         return st;
@@ -137,6 +163,11 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
     std::string lod = levelSummary(s);
     if (s.prefetchLoads || s.prefetchUsed)
       lod += ", prefetch " + std::to_string(s.prefetchLoads) + " loaded ahead, " + std::to_string(s.prefetchUsed) + " used";
+    if (f->superseded) {
+      char buf[96];
+      std::snprintf(buf, sizeof buf, ", superseded: the progressive frame at %.1f%% stands", 100.0 * s.completeness);
+      lod += buf;
+    }
     std::printf("%s frame %3llu: %7.1f ms latency (render %.1f, encode %.1f), %u tiles on %u worker(s)%s, "
                 "bricks %.3f%% hits, %.2f MB peer, %.2f MB store%s%s%s\n",
                 label.c_str(), (unsigned long long)f->requestId, ms, s.renderMs, s.encodeMs, s.tiles, s.workers,
@@ -154,7 +185,8 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
                                  {"bytes", f->image.size()},
                                  {"levelSamples", s.levelSamples}, {"levelHits", s.levelHits},
                                  {"levelBricks", s.levelBricks}, {"prefetchLoads", s.prefetchLoads},
-                                 {"prefetchUsed", s.prefetchUsed}});
+                                 {"prefetchUsed", s.prefetchUsed}, {"completeness", s.completeness},
+                                 {"superseded", f->superseded}});
   }
   t.wallSeconds += std::chrono::duration<double>(Clock::now() - start).count();
   return okStatus();
@@ -173,6 +205,14 @@ void printTotals(const std::string& label, const Totals& t) {
               double(t.storeBytes) / 1e6,
               t.hits + t.misses > 0 ? 100.0 * double(t.hits) / double(t.hits + t.misses) : 100.0,
               (unsigned long long)t.reissued);
+  if (!t.progressMs.empty()) {
+    std::vector<double> p = t.progressMs;
+    std::sort(p.begin(), p.end());
+    std::printf("%s: progressive frames: %llu, first of a request after %.1f ms median (min %.1f, max %.1f); %llu "
+                "request(s) superseded before their exact frame\n",
+                label.c_str(), (unsigned long long)t.progressive, p[p.size() / 2], p.front(), p.back(),
+                (unsigned long long)t.superseded);
+  }
   if (t.prefetchLoads || t.prefetchUsed)
     std::printf("%s: prefetch: %llu brick(s) loaded ahead during these frames; %llu prefetch hit(s) (bricks loaded "
                 "ahead, then read by a worker; a few may have been loaded before the first frame)\n",

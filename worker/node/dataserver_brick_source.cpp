@@ -85,6 +85,20 @@ void DataServerBrickSource::prefetchStep(int64_t t) {
   if (auto st = client_->prefetch(keys); !st) ++prefetchFailures_;
 }
 
+void DataServerBrickSource::requestMissing() {
+  std::vector<int64_t> keys;
+  for (int k = levelCount(); k-- > 0;) {
+    DataServerBrickSource& l = k == 0 ? *this : *levels_[size_t(k - 1)];
+    std::lock_guard<std::mutex> lock(l.missingMutex_);
+    keys.insert(keys.end(), l.missing_.begin(), l.missing_.end());
+    l.missing_.clear();
+  }
+  if (keys.empty()) return;
+  // Coarse levels first (the loop's order): they serve the next pass's fallbacks. A failed
+  // request costs the exact pass a wait, never a pixel.
+  if (auto st = client_->prefetch(keys, true); !st) ++prefetchFailures_;
+}
+
 uint64_t DataServerBrickSource::failureCount() const {
   uint64_t n = failures_.load();
   for (const auto& l : levels_) n += l->failureCount();
@@ -124,7 +138,26 @@ render::BrickView DataServerBrickSource::brick(int64_t t, const Vec3l& b) {
   v.strideY = E;
   v.strideZ = E * E;
   v.firstVoxel = {b.x * B, b.y * B, b.z * B};
-  auto slot = client_->acquire(keyBase_ + assembler_->key(t, b));
+  const int64_t key = keyBase_ + assembler_->key(t, b);
+  if (render::residentOnly.on) {
+    // Progressive frames: a brick that is not resident is asked for and read as the failed
+    // brick, without an error; the renderer renders these pixels again on a coarser level.
+    const int32_t s = client_->tryAcquire(key);
+    if (s < 0) {
+      render::residentOnly.missed = true;
+      {
+        std::lock_guard<std::mutex> lock(missingMutex_);
+        missing_.insert(key);
+      }
+      v.voxels = failedBrick_.data();
+      return v;
+    }
+    v.voxels = client_->data(s);
+    v.pinOwner = this;
+    v.pin = s;
+    return v;
+  }
+  auto slot = client_->acquire(key);
   if (!slot) {
     fail(slot.error());
     v.voxels = failedBrick_.data();

@@ -13,6 +13,7 @@
 #include <mutex>
 #include <optional>
 #include <string>
+#include <unordered_set>
 #include <vector>
 
 #include "common/brick.h"
@@ -42,6 +43,7 @@ class DataServerBrickSource final : public render::BrickSource {
   double gridBuildSeconds() const override { return grids_->seconds(); }
   int gridsBuilt() const override { return grids_->built(); }
   void prefetchStep(int64_t t) override;  // one Prefetch request over every level
+  void requestMissing() override;         // one demand Prefetch request over every level
   uint64_t prefetchFailures() const { return prefetchFailures_.load(); }
   Status error() const override;  // this level's or any other level's first error
   uint64_t failureCount() const override;
@@ -68,6 +70,8 @@ class DataServerBrickSource final : public render::BrickSource {
   double valueMin_ = 0.0, valueMax_ = -1.0;
   std::atomic<uint64_t> failures_{0};
   std::atomic<uint64_t> prefetchFailures_{0};
+  std::mutex missingMutex_;
+  std::unordered_set<int64_t> missing_;  // keys residentOnly missed, not requested yet
   mutable std::mutex errorMutex_;
   std::optional<Error> error_, last_;
 };

@@ -24,6 +24,7 @@
 #include "common/brick.h"
 #include "common/minmax_grid.h"
 #include "common/volume.h"
+#include "worker/render/resident.h"
 
 namespace brickray::render {
 
@@ -165,6 +166,9 @@ class BrickSource {
   // the source has a cache to fill; never blocks on them. Sources that keep every brick do
   // nothing.
   virtual void prefetchStep(int64_t /*t*/) {}
+  // Asks for the bricks (of every level) that rendering with residentOnly missed since the last
+  // call, to be loaded now in the background; never blocks on them.
+  virtual void requestMissing() {}
   virtual BrickSource& level(int k) {
     (void)k;
     return *this;

@@ -120,7 +120,47 @@ Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& sou
   auto mode = factory(setup, writer);
   if (!mode) return mode.error();
   fr.mode_ = std::move(mode).value();
+  if (scene.lod.wait == LodWait::kResident && fr.lod_.levelCount() > 1) {
+    fr.progressive_ = true;
+    fr.scene_ = std::make_shared<const Scene>(scene);
+    fr.source_ = &source;
+    fr.options_ = options;
+    fr.writer_ = writer;
+    for (int s = 1; s < fr.lod_.levelCount(); ++s) fr.coarser_.push_back(std::make_unique<Coarser>());
+  }
   return fr;
+}
+
+const ModeRenderer* FrameRenderer::coarser(int s) const {
+  Coarser& c = *coarser_[size_t(s - 1)];
+  std::call_once(c.once, [&] {
+    FrameSetup setup(*scene_, *source_, options_, camera_);
+    setup.lod = lod_.coarsened(s);
+    auto m = ModeRegistry::instance().find(scene_->mode)(setup, writer_);
+    if (m) c.mode = std::move(m).value();
+  });
+  return c.mode.get();
+}
+
+void FrameRenderer::renderResident(const PixelRay* px, int n, Image& img, RenderStats& st) const {
+  const int last = lod_.levelCount() - 1;
+  for (int s = 0; s <= last; ++s) {
+    const ModeRenderer* mode = s == 0 ? mode_.get() : coarser(s);
+    if (!mode) break;
+    // The coarsest level is waited for (one brick for a pyramid made down to one brick).
+    residentOnly = ResidentOnly{s < last, false};
+    RenderStats attempt;
+    mode->renderPixels(px, n, img, attempt);
+    const bool missed = residentOnly.missed;
+    residentOnly = ResidentOnly{};
+    if (!missed) {
+      if (s > 0) attempt.raysCoarsened += n;
+      st += attempt;
+      return;
+    }
+  }
+  // A coarser mode could not be made: wait for the bricks.
+  mode_->renderPixels(px, n, img, st);
 }
 
 Image FrameRenderer::makeImage() const {
@@ -150,7 +190,14 @@ int FrameRenderer::sliceLayers(const Ray& ray, SliceLayer* layers) const {
   return n;
 }
 
-void FrameRenderer::renderTile(int tile, Image& img, RenderStats& st) const {
+void FrameRenderer::renderTile(int tile, Image& img, RenderStats& st, bool exact) const {
+  const bool resident = progressive_ && !exact;
+  auto render = [&](const PixelRay* p, int count) {
+    if (resident)
+      renderResident(p, count, img, st);
+    else
+      mode_->renderPixels(p, count, img, st);
+  };
   const PixelRect r = tileRect(width_, height_, tileSize_, tile);
   // Blocks of 4x2 neighbouring pixels, row by row, handed to the mode a batch at a time: a
   // block when pixels have slice layers (each its own), else up to kMaxPixelBatch pixels.
@@ -172,11 +219,12 @@ void FrameRenderer::renderTile(int tile, Image& img, RenderStats& st) const {
           ++n;
         }
       if (n + kPw * kPh > batch) {
-        mode_->renderPixels(px, n, img, st);
+        render(px, n);
         n = 0;
       }
     }
-  if (n > 0) mode_->renderPixels(px, n, img, st);
+  if (n > 0) render(px, n);
+  if (resident) source_->requestMissing();
 }
 
 Result<FrameResult> renderFrame(const Scene& scene, BrickSource& source, const FrameOptions& options) {
@@ -188,12 +236,34 @@ Result<FrameResult> renderFrame(const Scene& scene, BrickSource& source, const F
   result.image = fr->makeImage();
   resetBrickTouches(source);
   tbb::combinable<RenderStats> stats;
+  std::vector<uint8_t> coarse(size_t(fr->tileCount()), 0);  // tiles with rays coarser than their level
   tbb::parallel_for(tbb::blocked_range<int>(0, fr->tileCount(), 1), [&](const tbb::blocked_range<int>& r) {
     RenderStats& st = stats.local();
-    for (int tile = r.begin(); tile < r.end(); ++tile) fr->renderTile(tile, result.image, st);
+    for (int tile = r.begin(); tile < r.end(); ++tile) {
+      const int64_t before = st.raysCoarsened;
+      fr->renderTile(tile, result.image, st);
+      coarse[size_t(tile)] = st.raysCoarsened > before;
+    }
   });
-  result.renderSeconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   stats.combine_each([&](const RenderStats& s) { result.stats += s; });
+  result.progressive = fr->progressive();
+  if (result.progressive) {
+    // The first pass is what a cluster shows first; the frame returned is the exact one: the
+    // tiles with coarser rays again, waiting for their bricks.
+    result.firstPassSeconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
+    result.firstPassCompleteness =
+        result.stats.raysCast > 0 ? 1.0 - double(result.stats.raysCoarsened) / double(result.stats.raysCast) : 1.0;
+    tbb::combinable<RenderStats> exact;
+    tbb::parallel_for(tbb::blocked_range<int>(0, fr->tileCount(), 1), [&](const tbb::blocked_range<int>& r) {
+      for (int tile = r.begin(); tile < r.end(); ++tile)
+        if (coarse[size_t(tile)]) fr->renderTile(tile, result.image, exact.local(), true);
+    });
+    exact.combine_each([&](const RenderStats& s) {
+      result.stats.samplesTaken += s.samplesTaken;
+      result.exactPassRays += s.raysCast;
+    });
+  }
+  result.renderSeconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - start).count();
   countBrickTouches(source, result.stats.levelBricks, RenderStats::kLevels);
   result.mode = fr->mode().describe();
   result.lod = fr->lod().describe();

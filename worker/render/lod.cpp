@@ -73,6 +73,27 @@ int LodPlan::spans(double t0, double t1, LevelSpan* out) const {
   return m;
 }
 
+LodPlan LodPlan::coarsened(int s) const {
+  LodPlan p = *this;
+  const int n = levelCount();
+  s = std::max(0, std::min(s, n - 1));
+  if (s == 0) return p;
+  if (uniform_) {
+    p.uniformLevel_ = std::min(n - 1, uniformLevel_ + s);
+    std::fill(p.used_.begin(), p.used_.end(), false);
+    p.used_[size_t(p.uniformLevel_)] = true;
+    return p;
+  }
+  // Level k (k ≥ s) serves what level k − s served; the coarsest also everything coarser.
+  for (int k = 0; k < n; ++k) {
+    p.start_[size_t(k)] = k <= s ? 0.0 : start_[size_t(k - s)];
+    p.used_[size_t(k)] = false;
+  }
+  for (int k = 0; k < n; ++k)
+    if (used_[size_t(k)]) p.used_[size_t(std::min(n - 1, k + s))] = true;
+  return p;
+}
+
 std::string LodPlan::describe() const {
   char buf[256];
   if (levelCount() == 1) return "one level (the store has no levels of detail)";

@@ -42,6 +42,9 @@ class LodPlan {
   int spans(double t0, double t1, LevelSpan* out) const;
   // Where level k starts (auto, perspective): level k serves [start(k), start(k + 1)).
   double start(int level) const { return start_[size_t(level)]; }
+  // The plan with every span s levels coarser (at most the coarsest level): where progressive
+  // frames render a ray whose bricks are not resident (render.lod.wait resident).
+  LodPlan coarsened(int s) const;
   // One line for --stats.
   std::string describe() const;
 

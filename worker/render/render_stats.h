@@ -18,6 +18,9 @@ struct RenderStats {
   int64_t cellsSkipped = 0;    // ... of which the corner range ruled out every iso-value
   int64_t cellsIntersected = 0;  // cells where a method solved for a root
   int64_t samplesTaken = 0;    // volume modes: samples interpolated (exact mip: values evaluated)
+  // Progressive frames (render.lod.wait resident): rays rendered coarser than their level of
+  // detail because a brick they needed was not resident (completeness = 1 − this / raysCast).
+  int64_t raysCoarsened = 0;
   // Levels of detail (lod.h): samples (volume modes) or hits (iso) per level.
   static constexpr int kLevels = 16;
   int64_t levelSamples[kLevels] = {};
@@ -35,6 +38,7 @@ struct RenderStats {
     cellsSkipped += o.cellsSkipped;
     cellsIntersected += o.cellsIntersected;
     samplesTaken += o.samplesTaken;
+    raysCoarsened += o.raysCoarsened;
     for (int k = 0; k < kLevels; ++k) {
       levelSamples[k] += o.levelSamples[k];
       levelHits[k] += o.levelHits[k];

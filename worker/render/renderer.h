@@ -7,6 +7,7 @@
 #pragma once
 
 #include <memory>
+#include <mutex>
 #include <string>
 #include <vector>
 
@@ -40,11 +41,18 @@ struct FrameResult {
   size_t selectorBytes = 0;  // the value selector the frame used (0: none)
   std::string lod;           // the levels of detail (LodPlan::describe)
   int levels = 1;            // the source's levels of detail
+  // render.lod.wait resident on a source with levels: the first pass did not wait for bricks
+  // (stats count it: raysCoarsened); its tiles with coarser rays were rendered again, waiting
+  // (exactPassRays), so the image is the exact frame.
+  bool progressive = false;
+  double firstPassSeconds = 0.0, firstPassCompleteness = 1.0;
+  int64_t exactPassRays = 0;
 };
 
 // One frame's immutable render context: camera, the mode, slices. renderTile() may be called
-// for the tiles in any order, from any thread, each tile at most once per image; the pixels do
-// not depend on the order or the thread.
+// for the tiles in any order, from any thread, one call per tile of an image at a time (a
+// progressive frame's exact pass renders a tile again); the pixels do not depend on the order
+// or the thread.
 class FrameRenderer {
  public:
   static Result<FrameRenderer> create(const Scene& scene, BrickSource& source, const FrameOptions& options);
@@ -57,15 +65,39 @@ class FrameRenderer {
   bool hasValueChannel() const { return mode_->valueChannel(); }
   // An image of the frame's size, with a value channel when the mode has one.
   Image makeImage() const;
-  // Renders tile `tile` (row-major over the tile grid) into image (width() x height()).
-  void renderTile(int tile, Image& image, RenderStats& stats) const;
+  // Renders tile `tile` (row-major over the tile grid) into image (width() x height()). With
+  // render.lod.wait resident (progressive() true) and `exact` false, the tile does not wait
+  // for bricks that are not resident: a batch of pixels that missed one is rendered again one
+  // level coarser (lod.coarsened), down to the coarsest level, which is waited for; its rays
+  // count in stats.raysCoarsened and the missed bricks are asked for (requestMissing). With
+  // `exact`, or without resident, every brick is waited for: the frame of wait exact.
+  void renderTile(int tile, Image& image, RenderStats& stats, bool exact = false) const;
+  // Resident mode on a source with levels of detail (the frame may come out coarser first).
+  bool progressive() const { return progressive_; }
   const ModeRenderer& mode() const { return *mode_; }
   const LodPlan& lod() const { return lod_; }
 
  private:
   explicit FrameRenderer(Camera camera) : camera_(std::move(camera)) {}
   int sliceLayers(const Ray& ray, SliceLayer* layers) const;
+  // The batch without waiting for bricks: each level coarser until nothing is missed.
+  void renderResident(const PixelRay* px, int n, Image& img, RenderStats& st) const;
+  // The mode with every span s levels coarser (s ≥ 1), made on first use; null when it could
+  // not be made (the batch then waits for its bricks).
+  const ModeRenderer* coarser(int s) const;
 
+  // Progressive frames: what coarser() needs to make a mode (the scene, source and options the
+  // frame was created with).
+  struct Coarser {
+    std::once_flag once;
+    std::unique_ptr<ModeRenderer> mode;
+  };
+  bool progressive_ = false;
+  std::shared_ptr<const Scene> scene_;
+  BrickSource* source_ = nullptr;
+  FrameOptions options_;
+  PixelWriter writer_;
+  std::vector<std::unique_ptr<Coarser>> coarser_;  // [s − 1]
   Camera camera_;
   LodPlan lod_;
   std::unique_ptr<ModeRenderer> mode_;

@@ -120,6 +120,7 @@ class SegmentIterator {
 
   // The next segment front to back; false when there is none left.
   bool next(LeafSegment& out, RenderStats& st) {
+    if (residentOnly.missed) return false;  // a progressive frame's batch will be rendered coarser
     while (!done_) {
       Walk& w = dda_;
       const int64_t li = geo_->index(w.idx);

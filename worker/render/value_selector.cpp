@@ -85,8 +85,16 @@ void ValueSelector::computeBlock(const Vec3l& block, int32_t slot) const {
   const Vec3l lo{block.x * 8, block.y * 8, block.z * 8};
   const Vec3l hi = vmin(lo + Vec3l(8, 8, 8), grid_->cellDims());
   const Vec3l b{lo.x >> brickShift_, lo.y >> brickShift_, lo.z >> brickShift_};
+  // A progressive frame's brick that is not resident must not become the block's bits: the
+  // block stays to be computed, and this thread's ray (which reads whatever bits are there) is
+  // thrown away and rendered again coarser (resident.h).
+  const bool missedBefore = residentOnly.missed;
+  residentOnly.missed = false;
   const BrickView v = source_->brick(timestep_, b);
   source_->touches.touch(b);
+  const bool missed = residentOnly.missed;
+  residentOnly.missed = missedBefore || missed;
+  if (missed) return;
   uint64_t words[8] = {};
   uint32_t bl[3] = {8, 8, 8}, bh[3] = {0, 0, 0};
   for (int64_t z = lo.z; z < hi.z; ++z)

@@ -116,7 +116,7 @@ class ValueSelector {
 // dimensions: keep the cache no longer than its source.
 class RenderCache {
  public:
-  static constexpr size_t kSelectors = 4;
+  static constexpr size_t kSelectors = 8;
 
   Result<std::shared_ptr<const TransferFunction>> transferFunction(const TransferFunctionDesc& desc, double lo,
                                                                    double hi);
