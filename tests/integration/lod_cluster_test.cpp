@@ -1,7 +1,8 @@
 // Levels of detail and loading ahead through the cluster (real processes on loopback): frames
 // at render.lod auto equal the single-process render of the pyramid for any workers, nodes and
 // cache sizes; a time series played with the next step loaded ahead is unchanged, and the
-// DataServer reports the bricks loaded ahead and used.
+// DataServer reports the bricks loaded ahead and used; progressive frames from cold caches
+// converge to the exact frame bit for bit.
 #include "tests/integration/cluster_fixture.h"
 
 namespace {
@@ -75,6 +76,121 @@ TEST(Cluster, LevelsOfDetailGiveTheSingleProcessRenderForAnyWorkersAndNodes) {
       }
       EXPECT_GT(evictions, 0u) << what;
     }
+  }
+}
+
+// The single-process render of a scene on the pyramid.
+Image pyramidReference(const std::string& text) {
+  auto scene = parseScene(text, "");
+  auto source = render::StoreBrickSource::open(embryoPyramid());
+  if (!scene || !source) {
+    ADD_FAILURE() << "cannot render the reference";
+    return {};
+  }
+  auto frame = render::renderFrame(*scene, **source, {});
+  if (!frame) {
+    ADD_FAILURE() << frame.error().toString();
+    return {};
+  }
+  test::expectNonTrivial(frame->image, "the single-process reference on the pyramid");
+  return frame->image;
+}
+
+// Progressive frames (render.lod.wait resident) from cold caches: the first frame of a request
+// comes without waiting for bricks (rays fall back to coarser levels; its completeness below
+// 1), the next ones refine it, and the last one is the exact frame, equal to the single-process
+// render bit for bit; once the bricks are resident in the node's cache a request is answered
+// by the exact frame alone (two nodes' caches may each still miss what the other node's
+// workers read before). A request whose exact pass a newer view gave up is answered (superseded) after at
+// least one frame of its own, and the newest request's last frame is exact.
+TEST(Cluster, ProgressiveFramesFromColdCachesConvergeToTheExactFrameBitForBit) {
+  BRICKRAY_REQUIRE_DATA();
+  for (const int nodes : {1, 2})
+  for (const std::string mode : {"dvr", "iso"}) {
+    SCOPED_TRACE(std::to_string(nodes) + " node(s), " + mode);
+    json j = json::parse(sceneJson(mode, 160, 120));
+    j["volume"]["path"] = embryoPyramid();
+    j["render"]["lod"] = {{"wait", "resident"}};
+    const std::string text = j.dump();
+    const Image ref = pyramidReference(text);  // in process: both passes, the exact frame
+    ASSERT_GT(ref.width, 0);
+    Cluster c(nodes, 2, {}, 32, embryoPyramid(), "64M");
+    auto s = rawSession(c, text);
+    ASSERT_TRUE(s.ok()) << s.error().toString();
+    // Every frame of one request, up to the last (refining false).
+    auto framesOf = [&](uint64_t request) {
+      std::vector<master::ClientFrame> out;
+      for (;;) {
+        auto f = (*s)->nextFrame(60s);
+        EXPECT_TRUE(f.ok()) << f.error().toString();
+        if (!f) return out;
+        EXPECT_EQ(f->requestId, request);
+        out.push_back(*f);
+        if (!f->refining) return out;
+      }
+    };
+    ASSERT_TRUE((*s)->requestFrame(1).ok());
+    const std::vector<master::ClientFrame> cold = framesOf(1);
+    ASSERT_GE(cold.size(), 2u) << mode << ": a cold cache gives a progressive frame first";
+    EXPECT_LT(cold.front().stats.completeness, 1.0) << mode;
+    for (size_t i = 0; i < cold.size(); ++i) {
+      EXPECT_EQ(cold[i].refining, i + 1 < cold.size()) << mode << " frame " << i;
+      EXPECT_GE(cold[i].stats.completeness, 0.0) << mode;
+      if (i > 0) EXPECT_GE(cold[i].stats.completeness, cold[i - 1].stats.completeness) << mode << " frame " << i;
+      test::expectNonTrivial(decode(cold[i]), mode + " progressive frame " + std::to_string(i), 0.02);
+    }
+    EXPECT_FALSE(cold.back().superseded);
+    EXPECT_EQ(cold.back().stats.completeness, 1.0) << mode;
+    expectSame(decode(cold.back()), ref, mode + ": the last frame from cold caches");
+    // Warm: the exact frame at once.
+    ASSERT_TRUE((*s)->requestFrame(2).ok());
+    const std::vector<master::ClientFrame> warm = framesOf(2);
+    ASSERT_FALSE(warm.empty());
+    if (nodes == 1) EXPECT_EQ(warm.size(), 1u) << mode;
+    EXPECT_EQ(warm.back().stats.completeness, 1.0);
+    expectSame(decode(warm.back()), ref, mode + ": warm");
+    // A close-up (level 0's bricks, not resident yet), then at once another view: the first
+    // request may be superseded, and is answered either way.
+    const std::vector<double> eye = j["camera"]["eye"], at = j["camera"]["lookAt"];
+    std::vector<double> closer(3);
+    for (int a = 0; a < 3; ++a) closer[size_t(a)] = at[size_t(a)] + 0.3 * (eye[size_t(a)] - at[size_t(a)]);
+    master::ViewChange v;
+    v.eye = Vec3d{closer[0], closer[1], closer[2]};
+    ASSERT_TRUE((*s)->updateView(v).ok());
+    ASSERT_TRUE((*s)->requestFrame(3).ok());
+    auto first = (*s)->nextFrame(60s);
+    ASSERT_TRUE(first.ok()) << first.error().toString();
+    EXPECT_EQ(first->requestId, 3u);
+    v.eye = Vec3d{closer[0] + 20.0, closer[1], closer[2]};
+    ASSERT_TRUE((*s)->updateView(v).ok());
+    ASSERT_TRUE((*s)->requestFrame(4).ok());
+    bool answered3 = !first->refining, superseded3 = false;
+    int frames3 = 1;
+    std::vector<master::ClientFrame> last;
+    while (true) {
+      auto f = (*s)->nextFrame(60s);
+      ASSERT_TRUE(f.ok()) << f.error().toString();
+      if (f->requestId == 3) {
+        ASSERT_FALSE(answered3) << "a frame for request 3 after its last";
+        answered3 = !f->refining;
+        superseded3 = f->superseded;
+        ++frames3;
+        if (f->superseded) EXPECT_TRUE(f->image.empty());
+        continue;
+      }
+      EXPECT_EQ(f->requestId, 4u);
+      EXPECT_TRUE(answered3) << "request 3 answered before request 4's frames";
+      last.push_back(*f);
+      if (!f->refining) break;
+    }
+    EXPECT_FALSE(last.back().superseded);
+    EXPECT_EQ(last.back().stats.completeness, 1.0);
+    std::printf("%d node(s), %s: the close-up's request was answered by %d frame(s)%s; the next view's by %zu\n",
+                nodes, mode.c_str(), frames3, superseded3 ? ", its exact pass superseded" : ", the last exact",
+                last.size());
+    json far = j;
+    far["camera"]["eye"] = {closer[0] + 20.0, closer[1], closer[2]};
+    expectSame(decode(last.back()), pyramidReference(far.dump()), mode + ": the newest view's last frame");
   }
 }
 

@@ -361,6 +361,44 @@ TEST(FrameScheduler, FailRequeuesAtTheFront) {
   EXPECT_TRUE(s.frameDone(1));
 }
 
+// A progressive frame's exact pass: completed tiles reopened are issued again (before any
+// other frame's tiles), their next result counts once, and the frame is done again after it.
+TEST(FrameScheduler, ReopenedTilesAreIssuedAgainAndCompleteOnce) {
+  FrameScheduler s = makeScheduler();
+  s.addWorker(1, 1);
+  s.addFrame(1, 2, 2, 0);
+  EXPECT_FALSE(s.reopen(1, 0)) << "a tile not completed is not reopened";
+  EXPECT_EQ(renderAlone(s, 1, 1).size(), 4u);
+  ASSERT_TRUE(s.frameDone(1));
+  s.addFrame(2, 2, 2, 0);
+  EXPECT_TRUE(s.reopen(1, 3));
+  EXPECT_TRUE(s.reopen(1, 1));
+  EXPECT_FALSE(s.reopen(1, 1)) << "already reopened";
+  EXPECT_FALSE(s.reopen(1, 4)) << "outside the frame";
+  EXPECT_FALSE(s.reopen(9, 0)) << "an unknown frame";
+  EXPECT_FALSE(s.frameDone(1));
+  EXPECT_EQ(s.tilesRemaining(1), 2);
+  // Frame 1 is older than frame 2: its reopened tiles come first, in reopen order.
+  std::optional<TileTask> a = s.next(1, t0);
+  ASSERT_TRUE(a);
+  EXPECT_EQ(a->frame, 1);
+  EXPECT_EQ(a->tile, 3);
+  EXPECT_EQ(a->attempt, 1);
+  EXPECT_TRUE(s.complete(1, 1, 3));
+  EXPECT_FALSE(s.complete(1, 1, 3)) << "a duplicate";
+  std::optional<TileTask> b = s.next(1, t0);
+  ASSERT_TRUE(b);
+  EXPECT_EQ(b->frame, 1);
+  EXPECT_EQ(b->tile, 1);
+  EXPECT_TRUE(s.complete(1, 1, 1));
+  EXPECT_TRUE(s.frameDone(1));
+  std::optional<TileTask> c = s.next(1, t0);
+  ASSERT_TRUE(c);
+  EXPECT_EQ(c->frame, 2);
+  s.cancelFrame(1);
+  EXPECT_FALSE(s.reopen(1, 0)) << "a cancelled frame";
+}
+
 TEST(FrameScheduler, FailIsLeftToAnotherCopyThatCanStillDeliver) {
   FrameScheduler s = makeScheduler();
   for (WorkerId w : {1, 2, 3}) s.addWorker(w, 1);

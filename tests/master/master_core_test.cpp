@@ -219,6 +219,7 @@ class FakeWorker {
       EXPECT_EQ(item->sceneVersion, known_.at(t.frame).sceneVersion) << name_ << ": frame " << t.frame;
     }
     taskLog_.push_back({t, bool(item->spec)});
+    lastExact_ = item->exact;
     return t;
   }
 
@@ -263,6 +264,7 @@ class FakeWorker {
     bool withSpec;
   };
   const std::vector<Taken>& taskLog() const { return taskLog_; }
+  bool lastExact() const { return lastExact_; }  // the last task's WorkItem::exact
 
  private:
   struct Known {
@@ -280,6 +282,7 @@ class FakeWorker {
   std::map<FrameId, std::string> specJson_;
   std::vector<FrameId> forgotten_;
   std::vector<Taken> taskLog_;
+  bool lastExact_ = true;
 };
 
 // Waits until `n` calls of nextWork are blocked in the core (the state a wake-up test needs;
@@ -371,6 +374,82 @@ TEST(MasterCore, OneWorkerComposesTheFrameExactly) {
   EXPECT_EQ(ws[0].name, "alpha");
   EXPECT_EQ(ws[0].tilesDone, 12u);
   EXPECT_EQ(a.taskLog().size(), 12u);
+}
+
+// Progressive frames: the first pass's tasks do not wait for bricks (exact false); when its last
+// tile is in and some tiles had rays on coarser levels, `progress` gets that frame (its
+// completeness the share of rays at their level), those tiles are issued again waiting
+// (exact, not counted as re-issues; a result that is still coarse reopens its tile), and `done`
+// gets the frame of exact tiles. Without `progress`, every task waits.
+TEST(MasterCore, ProgressiveFramesShowTheFirstPassThenRenderCoarseTilesAgainExactly) {
+  MasterCore core(withTile(32));
+  Frames frames, progress;
+  FakeWorker a(core, "alpha");
+  const FrameParams p{64, 64, 5, false}, coarse{64, 64, 6, false};  // 2 x 2 tiles
+  const Image coarseImage = synthetic(coarse);
+  const uint64_t n = 32 * 32;
+  const FrameId f = core.submitFrame(1, p.width, p.height, sceneFor(p), frames.callback(), 7, progress.callback());
+  Image shown = synthetic(p);  // what the first pass composes: tiles 0 and 3 coarse
+  for (int i = 0; i < 4; ++i) {
+    std::optional<TileTask> t = a.take();
+    ASSERT_TRUE(t);
+    EXPECT_FALSE(a.lastExact()) << "tile " << t->tile << " of the first pass";
+    const bool isCoarse = t->tile == 0 || t->tile == 3;
+    if (isCoarse) {
+      const PixelRect r = a.rect(*t);
+      for (int y = r.y; y < r.y + r.height; ++y)
+        for (int x = r.x; x < r.x + r.width; ++x) {
+          std::memcpy(shown.pixel(x, y), coarseImage.pixel(x, y), 4 * sizeof(float));
+          shown.depthAt(x, y) = coarseImage.depthAt(x, y);
+        }
+    }
+    TileStats st{1.0, n, 2 * n};
+    st.raysCoarsened = isCoarse ? n / 4 : 0;
+    core.tileDone(a.id(), t->frame, t->tile, a.pixels(*t, isCoarse ? &coarseImage : nullptr), false, st);
+  }
+  ASSERT_EQ(progress.calls(f), 1);
+  EXPECT_FALSE(frames.has(f)) << "the exact pass is still to come";
+  {
+    const Result<FrameOutput>& r = progress.result(f);
+    ASSERT_TRUE(r.ok()) << r.error().toString();
+    expectSameImage(r->image, shown);
+    EXPECT_DOUBLE_EQ(r->stats.completeness, 1.0 - double(2 * n / 4) / double(4 * n));
+  }
+  // The exact pass: tiles 0 and 3 only, waiting; a coarse result (a late copy) reopens its tile.
+  std::vector<int> again;
+  for (int i = 0; i < 3; ++i) {
+    std::optional<TileTask> t = a.take();
+    ASSERT_TRUE(t) << "exact-pass task " << i;
+    EXPECT_TRUE(a.lastExact());
+    again.push_back(t->tile);
+    TileStats st{1.0, n, 2 * n};
+    st.raysCoarsened = i == 0 ? 1 : 0;
+    core.tileDone(a.id(), t->frame, t->tile, a.pixels(*t, i == 0 ? &coarseImage : nullptr), false, st);
+  }
+  EXPECT_EQ(again[0], again[2]) << "the coarse result's tile came back";
+  std::sort(again.begin(), again.end());
+  EXPECT_EQ(again, (std::vector<int>{0, 0, 3}));
+  ASSERT_TRUE(frames.has(f));
+  EXPECT_EQ(frames.calls(f), 1);
+  const Result<FrameOutput>& r = frames.result(f);
+  ASSERT_TRUE(r.ok()) << r.error().toString();
+  expectSameImage(r->image, synthetic(p));
+  EXPECT_EQ(r->stats.rays, 4 * n) << "each tile's rays once, from the result in the image";
+  EXPECT_EQ(r->stats.samples, 7 * 2 * n) << "the samples of every pass: the work done";
+  EXPECT_DOUBLE_EQ(r->stats.completeness, 1.0);
+  EXPECT_EQ(r->stats.tilesReissued, 1u) << "only the coarse exact-pass result's re-issue counts";
+  EXPECT_FALSE(a.take()) << "nothing left";
+
+  // Without `progress` the same frame waits from the start, and one callback brings it.
+  const FrameId g = core.submitFrame(1, p.width, p.height, sceneFor(p), frames.callback(), 8);
+  for (int i = 0; i < 4; ++i) {
+    std::optional<TileTask> t = a.take();
+    ASSERT_TRUE(t);
+    EXPECT_TRUE(a.lastExact());
+    a.deliver(*t);
+  }
+  expectFrame(frames, g, p, 32);
+  EXPECT_EQ(progress.calls(g), 0);
 }
 
 TEST(MasterCore, AFrameWithAValueChannelKeepsIt) {

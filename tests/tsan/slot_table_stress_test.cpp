@@ -177,6 +177,36 @@ TEST(SlotTablePrefetch, LoadsAheadWithinItsShareAndCountsUse) {
   table.detach(*client);
 }
 
+// A brick a client asked for without waiting (progressive frames): load() makes it ready
+// without a pin, outside the prefetch share (which it neither needs nor fills), once.
+TEST(SlotTablePrefetch, LoadMakesABrickReadyOutsideThePrefetchShare) {
+  auto layout = segmentLayout(16 * 4096, kBytes, kKeys);
+  ASSERT_TRUE(layout.ok());
+  auto seg = Segment::create("/brickray-load-" + std::to_string(getpid()), *layout);
+  ASSERT_TRUE(seg.ok()) << seg.error().toString();
+  LevelledLoader loader;
+  SlotTable table(*seg, loader, std::chrono::milliseconds(2000));
+  auto client = table.attach(4243);
+  ASSERT_TRUE(client.ok());
+  EXPECT_LT(seg->pinIfReady(3, *client), 0) << "not resident yet";
+  for (int64_t k = 0; k < 8; ++k) ASSERT_TRUE(table.load(k).ok()) << k;
+  ASSERT_TRUE(table.load(3).ok());  // resident: nothing happens
+  SlotStats st = table.stats();
+  EXPECT_EQ(st.loads, 8u);
+  EXPECT_EQ(st.misses, 8u);
+  EXPECT_EQ(st.prefetchLoads, 0u);
+  EXPECT_EQ(st.slotsUsed, 8u);
+  const int32_t s = seg->pinIfReady(3, *client);
+  ASSERT_GE(s, 0);
+  EXPECT_EQ(seg->data(uint32_t(s))[kInterior - 1], pattern(3, kInterior - 1));
+  seg->unpin(s, *client);
+  for (uint32_t i = 0; i < seg->slots(); ++i) EXPECT_EQ(seg->slot(i).pins[0].load(), 0u) << "slot " << i << ": a server pin";
+  // The share is still whole: a quarter of 16 slots takes 4 bricks ahead.
+  for (int64_t k = 20; k < 24; ++k) EXPECT_TRUE(*table.prefetch(k, 0.25)) << k;
+  EXPECT_FALSE(table.load(kKeys).ok()) << "a key outside the segment";
+  table.detach(*client);
+}
+
 TEST(SlotTablePrefetch, CoarseBricksOutliveFineOnesOfTheSameRecency) {
   auto layout = segmentLayout(16 * 4096, kBytes, kKeys);
   ASSERT_TRUE(layout.ok());
