@@ -12,13 +12,16 @@
 # STORE: a pyramid written by `brickray ingest --levels auto` (the issue's volume:
 #   python3 ../shared/tools/make_large_volume.py 8 DIR   (2048³ uint8, 8 GiB; needs numpy)
 #   brickray ingest DIR/embryo_x8_2048x2048x2048_uint8.raw -o STORE --levels auto)
-# Also: the cold start (the first frame's latency from a fresh cluster) and, with
+# Also: the cold start (the first frame's latency from a fresh cluster), and with BENCH_COLD=1
+# (the default) the cold start of each mode from a fresh cluster with the store's files
+# dropped from the OS page cache (posix_fadvise, these files only): at wait exact the exact
+# frame's latency, at wait resident the first progressive frame's and the exact frame's; and, with
 # BENCH_PLAYBACK_STORE (a multi-step pyramid, e.g. make_large_volume.py 4 DIR --steps 8), the
 # DVR playback of its time steps at lod auto with loading ahead on (--prefetch-share 0.5) and
 # off (0), with the prefetch hits.
 # Environment: BRICKRAY_BUILD_DIR (default build), BENCH_FRAMES (default 36), BENCH_MODES
 # (default "dvr iso"), BENCH_ERROR_VIEWS (default 6; 0 skips the error runs),
-# BENCH_PLAYBACK_STORE (default none).
+# BENCH_PLAYBACK_STORE (default none), BENCH_COLD (default 1; 0 skips the cold starts).
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 build="$(realpath -m "${BRICKRAY_BUILD_DIR:-$root/build}")"
@@ -51,7 +54,8 @@ if meta.get("node_type") == "group":
 n = meta["shape"][-1]
 f = (n - 1) / 255.0
 settings = {"auto": {"mode": "auto"}, "fp0.5": {"mode": "auto", "footprint": 0.5},
-            "fp2": {"mode": "auto", "footprint": 2}, "full": {"mode": "full"}}
+            "fp2": {"mode": "auto", "footprint": 2}, "full": {"mode": "full"},
+            "resident": {"mode": "auto", "wait": "resident"}}
 for mode in ("dvr", "iso"):
     j = json.load(open(f"{root}/scripts/scenes/embryo_{mode}.json"))
     j["volume"]["path"] = store
@@ -136,6 +140,36 @@ for mode in sorted({r["mode"] for r in rows}):
         print(f"{mode:5} {s:8} {statistics.median(p):8.2f} ({min(p):6.2f}) {statistics.median(a):11.3f}% ({min(a):6.3f}%)"
               f" {statistics.median(dm):17.4g} {max(dx):14.4g}")
 PY
+fi
+if [[ "${BENCH_COLD:-1}" != 0 ]]; then
+  # A fresh cluster per run: empty DataServer caches, fresh workers, the store not in the
+  # page cache.
+  for mode in $modes; do
+    for wait in auto resident; do
+      "$bin/brickray" cluster down --run-dir "$run" > /dev/null
+      up="$("$bin/brickray" cluster up --background --nodes 2 --workers 2 --threads 1 --cache-bytes 256M --data "$store" \
+              --run-dir "$run")"
+      master="$(sed -n 's/^cluster up: master \([^,]*\),.*/\1/p' <<<"$up")"
+      python3 - "$store" <<'PY'
+import os, sys
+for top, _, files in os.walk(sys.argv[1]):
+    for f in files:
+        fd = os.open(os.path.join(top, f), os.O_RDONLY)
+        os.posix_fadvise(fd, 0, 0, os.POSIX_FADV_DONTNEED)
+        os.close(fd)
+PY
+      client "$out/scenes/${mode}_$wait.json" "$out/$mode/cold_$wait" --frames 1 --discard > /dev/null
+      log="$out/$mode/cold_$wait.log"
+      exact="$(sed -nE 's/^frames frame +0: +([0-9.]+) ms latency \(render.*/\1/p' "$log")"
+      if [[ $wait == resident ]]; then
+        firstp="$(sed -nE 's/^frames frame +0: +([0-9.]+) ms latency, progressive: ([0-9.]+)%.*/\1 ms (\2% of rays at their level)/p' "$log" | head -1)"
+        n="$(grep -c 'progressive:' "$log" || true)"
+        echo "cold start, $mode auto, wait resident: first progressive frame after ${firstp:-none}, $n progressive frame(s), the exact frame after $exact ms"
+      else
+        echo "cold start, $mode auto, wait exact: the exact frame after $exact ms"
+      fi
+    done
+  done
 fi
 if [[ -n "${BENCH_PLAYBACK_STORE:-}" ]]; then
   pstore="$(realpath -m "$BENCH_PLAYBACK_STORE")"
