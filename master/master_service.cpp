@@ -391,11 +391,23 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
                    finished.end());
   }
   // The last frame for a request: an unwritten one gives way when two more are waiting.
+  // A superseded answer goes behind the progressive frame that stands for its request, and
+  // takes no room (it has no image).
   void finish(Finished x) {
-    dropProgress(x.frame);
-    if (finished.size() >= kMaxFinished) {
-      finished.pop_front();
-      ++dropped;
+    if (!x.superseded) {
+      dropProgress(x.frame);
+      if (finished.size() >= kMaxFinished) {
+        const Finished& old = finished.front();
+        const FrameId f = old.frame;
+        const bool shown = old.refining;
+        finished.pop_front();
+        ++dropped;
+        // The superseded answer of a dropped progressive frame would answer with nothing.
+        if (shown)
+          finished.erase(std::remove_if(finished.begin(), finished.end(),
+                                        [&](const Finished& y) { return y.superseded && y.frame == f; }),
+                         finished.end());
+      }
     }
     finished.push_back(std::move(x));
   }
@@ -426,7 +438,22 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
     if (finished.size() >= kMaxFinished) return;
     finished.push_back(Finished{rendering.front().request, std::move(out), id, true});
     rendering.front().shown = true;
+    // A newer view already waits (a client keeping requests out while the view moves, or a
+    // time series playing): it goes first, this request keeps the frame just shown.
+    const uint64_t v = rendering.front().request.version;
+    if ((rendering.size() > 1 && rendering[1].request.version > v) || (pending && pending->version > v))
+      supersedeFront();
     cv.notify_all();
+  }
+  // Gives up the oldest frame's exact pass (it has been shown): its request is answered by a
+  // superseded frame, and the frames behind it may go on.
+  void supersedeFront() {
+    core.cancelFrame(rendering.front().id);
+    Finished x{rendering.front().request, FrameOutput{}, rendering.front().id};
+    x.superseded = true;
+    finish(std::move(x));
+    rendering.pop_front();
+    flush();
   }
   void request(uint64_t id) {
     ++requests;
@@ -438,14 +465,8 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
     // A newer view gives up the exact pass of the oldest frame once it has been shown: the
     // client keeps that progressive frame for its request.
     if (!rendering.empty() && rendering.front().shown && !rendering.front().output &&
-        rendering.front().request.version < r.version) {
-      core.cancelFrame(rendering.front().id);
-      Finished x{rendering.front().request, FrameOutput{}, rendering.front().id};
-      x.superseded = true;
-      finish(std::move(x));
-      rendering.pop_front();
-      flush();
-    }
+        rendering.front().request.version < r.version)
+      supersedeFront();
     if (rendering.size() < kMaxRendering) {
       start(r);
       return;

@@ -7,32 +7,57 @@
 
 namespace brickray::render {
 
-std::vector<uint8_t> chessboardDistance(const std::vector<uint8_t>& flags, const Vec3l& d) {
-  std::vector<uint8_t> dist(flags.size());
-  for (size_t i = 0; i < flags.size(); ++i) dist[i] = flags[i] ? 0 : 255;
-  auto at = [&](int64_t x, int64_t y, int64_t z) -> uint8_t& { return dist[size_t(x + d.x * (y + d.y * z))]; };
-  auto pass = [&](int dir) {
-    const int64_t zb = dir > 0 ? 0 : d.z - 1, yb = dir > 0 ? 0 : d.y - 1, xb = dir > 0 ? 0 : d.x - 1;
-    for (int64_t z = zb; z >= 0 && z < d.z; z += dir)
-      for (int64_t y = yb; y >= 0 && y < d.y; y += dir)
-        for (int64_t x = xb; x >= 0 && x < d.x; x += dir) {
-          uint8_t& c = at(x, y, z);
-          if (c == 0) continue;
-          int best = c;
-          // The 13 neighbours already visited in this raster order.
-          for (int dz = -1; dz <= 0; ++dz)
-            for (int dy = -1; dy <= 1; ++dy)
-              for (int dx = -1; dx <= 1; ++dx) {
-                if (dz == 0 && (dy > 0 || (dy == 0 && dx >= 0))) continue;
-                const int64_t nx = x + dir * dx, ny = y + dir * dy, nz = z + dir * dz;
-                if (nx < 0 || ny < 0 || nz < 0 || nx >= d.x || ny >= d.y || nz >= d.z) continue;
-                best = std::min(best, at(nx, ny, nz) + 1);
-              }
-          c = uint8_t(std::min(best, 255));
+std::vector<uint8_t> chessboardDistance(const std::vector<uint8_t>& flags, const Vec3l& dims) {
+  // The two-pass chamfer with the 26-neighbourhood at unit weights (exact for L∞), on a copy
+  // padded by one node of 255 on every side so that no neighbour read is bounds-checked. A
+  // row's 12 neighbours in rows already done are taken row-wide (vectorised: the sizes are
+  // locals, which byte stores cannot alias), then the row's own neighbour in one serial sweep.
+  // 255 + 1 saturates.
+  const int64_t nx = dims.x, ny = dims.y, nz = dims.z;
+  const int64_t px = nx + 2, py = ny + 2, pz = nz + 2;
+  std::vector<uint8_t> p(size_t(px * py * pz), 255);
+  for (int64_t z = 0; z < nz; ++z)
+    for (int64_t y = 0; y < ny; ++y) {
+      const uint8_t* f = &flags[size_t(nx * (y + ny * z))];
+      uint8_t* row = &p[size_t(px * ((y + 1) + py * (z + 1))) + 1];
+      for (int64_t x = 0; x < nx; ++x) row[x] = f[x] ? 0 : 255;
+    }
+  std::vector<uint8_t> m(static_cast<size_t>(px));
+  auto pass = [&](int64_t dir) {
+    // Offsets (in the padded array) of the 12 neighbours in the plane and row before, in this
+    // pass's order.
+    int64_t off[12];
+    int n = 0;
+    for (int64_t dy = -1; dy <= 1; ++dy)
+      for (int64_t dx = -1; dx <= 1; ++dx) off[n++] = dir * (-px * py + dy * px + dx);
+    for (int64_t dx = -1; dx <= 1; ++dx) off[n++] = dir * (-px + dx);
+    uint8_t* __restrict mm = m.data();
+    for (int64_t zi = 0; zi < nz; ++zi)
+      for (int64_t yi = 0; yi < ny; ++yi) {
+        const int64_t z = dir > 0 ? zi + 1 : nz - zi, y = dir > 0 ? yi + 1 : ny - yi;
+        uint8_t* row = &p[size_t(px * (y + py * z))];
+        const uint8_t* __restrict q0 = row + off[0];
+        for (int64_t x = 1; x <= nx; ++x) mm[x] = q0[x];
+        for (int k = 1; k < 12; ++k) {
+          const uint8_t* __restrict q = row + off[k];
+          for (int64_t x = 1; x <= nx; ++x) mm[x] = mm[x] < q[x] ? mm[x] : q[x];
         }
+        for (int64_t x = 1; x <= nx; ++x) mm[x] = uint8_t(mm[x] + (mm[x] != 255));
+        uint8_t prev = 255;
+        for (int64_t i = 1; i <= nx; ++i) {
+          const int64_t x = dir > 0 ? i : nx + 1 - i;
+          const uint8_t c = std::min({row[x], mm[x], uint8_t(prev + (prev != 255))});
+          row[x] = c;
+          prev = c;
+        }
+      }
   };
   pass(1);
   pass(-1);
+  std::vector<uint8_t> dist(flags.size());
+  for (int64_t z = 0; z < nz; ++z)
+    for (int64_t y = 0; y < ny; ++y)
+      std::copy_n(&p[size_t(px * ((y + 1) + py * (z + 1))) + 1], nx, &dist[size_t(nx * (y + ny * z))]);
   return dist;
 }
 
