@@ -88,7 +88,6 @@ Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& sou
   fr.tilesX_ = tilesAlong(scene.width, options.tileSize);
   fr.tilesY_ = tilesAlong(scene.height, options.tileSize);
   FrameSetup setup(scene, source, options, fr.camera_);
-  fr.lod_ = setup.lod;
 
   if (!scene.slices.empty()) {
     auto tf = setup.transferFunction();
@@ -120,6 +119,7 @@ Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& sou
   auto mode = factory(setup, writer);
   if (!mode) return mode.error();
   fr.mode_ = std::move(mode).value();
+  fr.lod_ = setup.lod;  // as the mode left it (without the levels no ray can find anything on)
   if (scene.lod.wait == LodWait::kResident && fr.lod_.levelCount() > 1) {
     fr.progressive_ = true;
     fr.scene_ = std::make_shared<const Scene>(scene);

@@ -73,6 +73,49 @@ int LodPlan::spans(double t0, double t1, LevelSpan* out) const {
   return m;
 }
 
+void LodPlan::dropEmptyLevels(BrickSource& source, int64_t t, const Camera& camera, const NodeTestFor& testFor) {
+  if (uniform_) return;
+  const Vec3d eye = camera.desc().eye;
+  int kept = -1, lastUsed = -1;
+  for (int k = 0; k < levelCount(); ++k) {
+    if (!used_[size_t(k)]) continue;
+    lastUsed = k;
+    BrickSource& level = source.level(k);
+    const MinMaxGrid& g = level.grid(t);
+    const VolumeInfo& info = level.info();
+    if (g.levelCount() == 0) {
+      kept = k;
+      continue;
+    }
+    const NodeTest contributes = testFor(g);
+    int h = 0;
+    auto nodes = [&](int l) { const Vec3l& d = g.levelDims(l); return d.x * d.y * d.z; };
+    while (h + 1 < g.levelCount() && nodes(h) > 32768) ++h;
+    const Vec3l& d = g.levelDims(h);
+    bool any = false;
+    for (int64_t z = 0; z < d.z && !any; ++z)
+      for (int64_t y = 0; y < d.y && !any; ++y)
+        for (int64_t x = 0; x < d.x && !any; ++x) {
+          const Vec3l n{x, y, z};
+          if (!contributes(g, h, n)) continue;
+          // The node's voxels (its cells and their far corners), in world space.
+          Vec3d corners[8];
+          info.indexBoxCorners(Vec3d(g.nodeFirstCell(h, n)), Vec3d(g.nodeEndCell(h, n)), corners);
+          Vec3d c{0, 0, 0};
+          for (const Vec3d& p : corners) c = c + p * 0.125;
+          double r = 0.0;
+          for (const Vec3d& p : corners) r = std::max(r, length(p - c));
+          const double dc = length(c - eye);
+          any = dc - r < start_[size_t(k + 1)] && dc + r >= start_[size_t(k)];
+        }
+    if (any)
+      kept = k;
+    else
+      used_[size_t(k)] = false;
+  }
+  if (kept < 0 && lastUsed >= 0) used_[size_t(lastUsed)] = true;
+}
+
 LodPlan LodPlan::coarsened(int s) const {
   LodPlan p = *this;
   const int n = levelCount();

@@ -11,6 +11,7 @@
 // mode level one level.
 #pragma once
 
+#include <functional>
 #include <vector>
 
 #include "common/camera.h"
@@ -42,6 +43,16 @@ class LodPlan {
   int spans(double t0, double t1, LevelSpan* out) const;
   // Where level k starts (auto, perspective): level k serves [start(k), start(k + 1)).
   double start(int level) const { return start_[size_t(level)]; }
+  // The mode's node test (the value selector's): whether a node of a level's grid may contribute.
+  using NodeTest = std::function<bool(const MinMaxGrid& grid, int gridLevel, const Vec3l& node)>;
+  using NodeTestFor = std::function<NodeTest(const MinMaxGrid& grid)>;  // the test on a level's grid
+  // Drops (auto, perspective) each used level whose span holds no node of the level's own grid
+  // that may contribute (tested at a grid level of at most 32³ nodes, each node bounded by a
+  // sphere): rays would find nothing there, so the level's value selector and start bounds are
+  // not built and the pixels are the same. When no level has such a node, the coarsest used
+  // level stays (rays need one to walk). A pure function of scene, store and camera.
+  void dropEmptyLevels(BrickSource& source, int64_t t, const Camera& camera, const NodeTestFor& testFor);
+
   // The plan with every span s levels coarser (at most the coarsest level): where progressive
   // frames render a ray whose bricks are not resident (render.lod.wait resident).
   LodPlan coarsened(int s) const;

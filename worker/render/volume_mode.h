@@ -27,6 +27,11 @@ class VolumeModeBase : public ModeRenderer {
   Status setUp(FrameSetup& setup, const PixelWriter& writer, VolumeTracerOptions options,
                std::shared_ptr<const TransferFunction> tf) {
     writer_ = writer;
+    if (setup.options.useHierarchy)
+      setup.lod.dropEmptyLevels(setup.source, setup.scene.timestep, setup.camera,
+                                [&](const MinMaxGrid& g) -> LodPlan::NodeTest {
+                                  return VolumeTracer::nodeTest(options, tf, g);
+                                });
     lod_ = setup.lod;
     options.skipping = setup.options.useHierarchy;
     options.cache = setup.options.cache;

@@ -122,22 +122,34 @@ Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep,
   vt.grid_ = &source.grid(timestep);
   vt.checkFinite_ = vt.grid_->hasNonFinite();
   const MinMaxGrid& g = *vt.grid_;
-  ValueSelector::NodePredicate node;
   std::string key;
   std::shared_ptr<const void> owner;
+  ValueSelector::NodePredicate node = nodeTest(options, vt.tf_, g, &key, &owner);
+  // The cell predicate owns a copy of what it needs: a cached selector outlives this tracer.
+  auto cell = [test = ct](const CellCorners& cc) { return !test.cannotContribute(cc, RayAccumulator{}); };
+  auto build = [&] { return ValueSelector::build(source, timestep, node, cell); };
+  vt.selector_ = options.cache ? options.cache->selector(&source, timestep, key, owner, build)
+                               : std::shared_ptr<const ValueSelector>(build());
+  return vt;
+}
+
+ValueSelector::NodePredicate VolumeTracer::nodeTest(const VolumeTracerOptions& options,
+                                                  std::shared_ptr<const TransferFunction> tf, const MinMaxGrid& g,
+                                                  std::string* key, std::shared_ptr<const void>* owner) {
+  ValueSelector::NodePredicate node;
   char buf[160];
   // A value can exceed its node's range by an ulp of interpolation rounding: the X-ray test
   // widens the range by a relative 1e-6 of the volume range (maxOpacity has its own margin).
   const double slack = 1e-6 * std::max(1.0, double(g.valueMax()) - double(g.valueMin()));
   switch (options.mode) {
     case VolumeMode::kDvr: {
-      std::shared_ptr<const TransferFunction> tfp = vt.tf_;
+      std::shared_ptr<const TransferFunction> tfp = tf;
       node = [tfp](const MinMaxGrid& grid, int level, const Vec3l& n) {
         const float lo = grid.nodeMin(level, n), hi = grid.nodeMax(level, n);
         return lo <= hi && tfp->maxOpacity(lo, hi) > 0.0f;
       };
       std::snprintf(buf, sizeof buf, "dvr %p", static_cast<const void*>(tfp.get()));
-      owner = tfp;
+      if (owner) *owner = tfp;
       break;
     }
     case VolumeMode::kXray: {
@@ -158,13 +170,8 @@ Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep,
       std::snprintf(buf, sizeof buf, "finite");
       break;
   }
-  key = buf;
-  // The cell predicate owns a copy of what it needs: a cached selector outlives this tracer.
-  auto cell = [test = ct](const CellCorners& cc) { return !test.cannotContribute(cc, RayAccumulator{}); };
-  auto build = [&] { return ValueSelector::build(source, timestep, node, cell); };
-  vt.selector_ = options.cache ? options.cache->selector(&source, timestep, key, owner, build)
-                               : std::shared_ptr<const ValueSelector>(build());
-  return vt;
+  if (key) *key = buf;
+  return node;
 }
 
 std::vector<float> VolumeTracer::startBounds(const Camera& camera) const {

@@ -37,6 +37,15 @@ class IsoMode final : public ModeRenderer {
     topt.useHierarchy = setup.options.useHierarchy;
     topt.computeNormals = scene.shading;  // no gradients without shading
     topt.cache = setup.options.cache;
+    if (setup.options.useHierarchy) {
+      std::vector<float> iso;
+      for (double v : values) iso.push_back(float(v));  // as the tracer tests them
+      setup.lod.dropEmptyLevels(setup.source, scene.timestep, setup.camera, [&iso](const MinMaxGrid&) {
+        return LodPlan::NodeTest([iso](const MinMaxGrid& g, int l, const Vec3l& n) {
+          return g.mayContainAny(l, n, iso.data(), int(iso.size()));
+        });
+      });
+    }
     m->lod_ = setup.lod;
     const LodPlan& lod = m->lod_;
     // A tracer per level the plan uses, and (auto) the level below each, which refines hits.
