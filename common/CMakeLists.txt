@@ -2,6 +2,7 @@
 # Zarr store and the zstd codec.
 add_library(brickray_common
   error.cpp
+  memory.cpp
   volume.cpp
   importer.cpp
   raw_importer.cpp

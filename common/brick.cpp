@@ -1,5 +1,7 @@
 #include "common/brick.h"
 
+#include <cmath>
+
 #include <nlohmann/json.hpp>
 
 #include <algorithm>
@@ -63,30 +65,51 @@ Result<StoreVolume> describeStore(const zarr::ArrayMeta& meta, const std::string
   const nlohmann::json attrs = nlohmann::json::parse(meta.attributesJson, nullptr, false);
   if (attrs.is_object() && attrs.contains("brickray") && attrs["brickray"].is_object()) {
     const auto& br = attrs["brickray"];
-    try {
-      s.placed = br.contains("axes") || br.contains("origin");
-      if (br.contains("axes")) {
-        const auto& a = br["axes"];
-        auto col = [&](int i) { return Vec3d{a[i][0].get<double>(), a[i][1].get<double>(), a[i][2].get<double>()}; };
-        s.info.axes = Mat3d::fromColumns(col(0), col(1), col(2));
+    const std::string where = path + "/zarr.json: attributes.brickray.";
+    // Three finite numbers (a column of the axes, the origin), checked before they are read.
+    auto vec3 = [&](const nlohmann::json& v, const std::string& field) -> Result<Vec3d> {
+      if (!v.is_array() || v.size() != 3) return invalidArgument(where + field + ": must be an array of 3 numbers, not " + v.dump());
+      Vec3d out;
+      for (int i = 0; i < 3; ++i) {
+        if (!v[size_t(i)].is_number() || !std::isfinite(v[size_t(i)].get<double>()))
+          return invalidArgument(where + field + "[" + std::to_string(i) + "]: must be a finite number, not " +
+                                 v[size_t(i)].dump());
+        out[i] = v[size_t(i)].get<double>();
       }
-      if (br.contains("origin"))
-        s.info.origin = {br["origin"][0].get<double>(), br["origin"][1].get<double>(), br["origin"][2].get<double>()};
-      if (br.contains("valueRange")) {
-        double lo = std::numeric_limits<double>::infinity(), hi = -lo;
-        for (const auto& r : br["valueRange"])
-          if (r.is_array() && r.size() == 2 && r[0].is_number() && r[1].is_number()) {
-            lo = std::min(lo, r[0].get<double>());
-            hi = std::max(hi, r[1].get<double>());
-          }
-        if (lo <= hi) {
-          s.valueMin = lo;
-          s.valueMax = hi;
+      return out;
+    };
+    s.placed = br.contains("axes") || br.contains("origin");
+    if (br.contains("axes")) {
+      const auto& a = br["axes"];
+      if (!a.is_array() || a.size() != 3)
+        return invalidArgument(where + "axes: must be 3 columns of 3 numbers, not " + a.dump());
+      Vec3d col[3];
+      for (int i = 0; i < 3; ++i) {
+        auto c = vec3(a[size_t(i)], "axes[" + std::to_string(i) + "]");
+        if (!c) return c.error();
+        col[i] = *c;
+      }
+      s.info.axes = Mat3d::fromColumns(col[0], col[1], col[2]);
+    }
+    if (br.contains("origin")) {
+      auto o = vec3(br["origin"], "origin");
+      if (!o) return o.error();
+      s.info.origin = *o;
+    }
+    if (br.contains("valueRange")) {
+      if (!br["valueRange"].is_array())
+        return invalidArgument(where + "valueRange: must be an array of [min, max] pairs, not " + br["valueRange"].dump());
+      double lo = std::numeric_limits<double>::infinity(), hi = -lo;
+      for (const auto& r : br["valueRange"])
+        if (r.is_array() && r.size() == 2 && r[0].is_number() && r[1].is_number()) {
+          lo = std::min(lo, r[0].get<double>());
+          hi = std::max(hi, r[1].get<double>());
         }
-        s.haveRange = true;
+      if (lo <= hi) {
+        s.valueMin = lo;
+        s.valueMax = hi;
       }
-    } catch (const std::exception& e) {
-      return invalidArgument(path + "/zarr.json: attributes.brickray: " + e.what());
+      s.haveRange = true;
     }
   }
   if (s.info.axes.determinant() == 0.0) return invalidArgument(path + "/zarr.json: attributes.brickray.axes are degenerate");

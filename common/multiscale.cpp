@@ -67,8 +67,10 @@ Status parseTransforms(const json& list, size_t rank, const std::string& where, 
 
 }  // namespace
 
-Result<Multiscale> describeMultiscale(const std::string& root, const std::string& groupAttributesJson,
-                                      const std::vector<std::pair<std::string, ArrayMeta>>& datasets) {
+namespace {
+
+Result<Multiscale> describeMultiscaleChecked(const std::string& root, const std::string& groupAttributesJson,
+                                             const std::vector<std::pair<std::string, ArrayMeta>>& datasets) {
   const std::string where = (fs::path(root) / "zarr.json").string();
   const json attrs = json::parse(groupAttributesJson, nullptr, false);
   if (!attrs.is_object()) return invalidArgument(where + ": attributes: not a JSON object");
@@ -162,7 +164,34 @@ Result<Multiscale> describeMultiscale(const std::string& root, const std::string
   return out;
 }
 
+}  // namespace
+
+// Members are type-checked where they are read; the catch keeps a case missed there (a member
+// of an unexpected JSON type) an error naming the file instead of an abort.
+Result<Multiscale> describeMultiscale(const std::string& root, const std::string& groupAttributesJson,
+                                      const std::vector<std::pair<std::string, ArrayMeta>>& datasets) {
+  try {
+    return describeMultiscaleChecked(root, groupAttributesJson, datasets);
+  } catch (const json::exception& e) {
+    return invalidArgument((fs::path(root) / "zarr.json").string() + ": attributes.ome: " + e.what());
+  }
+}
+
+namespace {
+Result<Multiscale> openMultiscaleChecked(const std::string& root);
+}  // namespace
+
 Result<Multiscale> openMultiscale(const std::string& root) {
+  try {
+    return openMultiscaleChecked(root);
+  } catch (const json::exception& e) {
+    return invalidArgument((fs::path(root) / "zarr.json").string() + ": " + e.what());
+  }
+}
+
+namespace {
+
+Result<Multiscale> openMultiscaleChecked(const std::string& root) {
   const std::string metaPath = (fs::path(root) / "zarr.json").string();
   auto text = readText(metaPath);
   if (!text) return notFound("store '" + root + "' has no zarr.json (not a Zarr v3 store, or an unfinished write)");
@@ -198,6 +227,8 @@ Result<Multiscale> openMultiscale(const std::string& root) {
   }
   return describeMultiscale(root, attrs.dump(), datasets);
 }
+
+}  // namespace
 
 std::string omeAttributes(int levels, const Vec3d& spacing, const Vec3d& origin, bool hasTime, const std::string& name) {
   json axes = json::array();

@@ -106,10 +106,28 @@ std::string arrayMetaJson(const ArrayMeta& m) {
   return j.dump(2) + "\n";
 }
 
-Result<ArrayMeta> parseArrayMeta(const std::string& text, const std::string& where) {
+namespace {
+
+Result<ArrayMeta> parseArrayMetaChecked(const std::string& text, const std::string& where) {
   const json j = json::parse(text, nullptr, false);
   if (j.is_discarded() || !j.is_object()) return invalidArgument(where + ": not a JSON object");
   auto bad = [&](const std::string& field, const std::string& why) { return invalidArgument(where + ": " + field + ": " + why); };
+  // Typed members: a member of another type than the field's is an error naming the field.
+  auto object = [&](const json& parent, const char* key, const std::string& field, json& out) -> Status {
+    out = json::object();
+    if (!parent.contains(key)) return okStatus();
+    if (!parent[key].is_object()) return bad(field, "must be an object, not " + parent[key].dump());
+    out = parent[key];
+    return okStatus();
+  };
+  auto string = [&](const json& parent, const char* key, const std::string& dflt, const std::string& field,
+                    std::string& out) -> Status {
+    out = dflt;
+    if (!parent.contains(key)) return okStatus();
+    if (!parent[key].is_string()) return bad(field, "must be a string, not " + parent[key].dump());
+    out = parent[key].get<std::string>();
+    return okStatus();
+  };
   if (!j.contains("zarr_format") || j["zarr_format"] != 3) return bad("zarr_format", "must be 3 (a Zarr v3 array)");
   if (!j.contains("node_type") || j["node_type"] != "array") return bad("node_type", "must be \"array\"");
   ArrayMeta m;
@@ -135,17 +153,31 @@ Result<ArrayMeta> parseArrayMeta(const std::string& text, const std::string& whe
       }
     if (!found) return bad("data_type", "'" + t + "' is not supported (uint8, int8, uint16, int16, uint32, int32, float32, float64)");
   }
-  const json grid = j.value("chunk_grid", json());
-  if (!grid.is_object() || grid.value("name", "") != "regular") return bad("chunk_grid.name", "must be \"regular\"");
-  if (auto st = dims(grid.value("configuration", json::object()).value("chunk_shape", json()), "chunk_grid.configuration.chunk_shape",
-                     m.chunkShape, 1);
-      !st)
-    return st.error();
+  if (!j.contains("chunk_grid") || !j["chunk_grid"].is_object()) return bad("chunk_grid", "must be an object");
+  const json& grid = j["chunk_grid"];
+  {
+    std::string name;
+    if (auto st = string(grid, "name", "", "chunk_grid.name", name); !st) return st.error();
+    if (name != "regular") return bad("chunk_grid.name", "must be \"regular\"");
+    json conf;
+    if (auto st = object(grid, "configuration", "chunk_grid.configuration", conf); !st) return st.error();
+    if (auto st = dims(conf.value("chunk_shape", json()), "chunk_grid.configuration.chunk_shape", m.chunkShape, 1); !st)
+      return st.error();
+  }
   if (m.chunkShape.size() != m.shape.size()) return bad("chunk_grid.configuration.chunk_shape", "rank differs from shape");
-  const json cke = j.value("chunk_key_encoding", json());
-  if (!cke.is_object() || cke.value("name", "") != "default" ||
-      cke.value("configuration", json::object()).value("separator", "/") != "/")
-    return bad("chunk_key_encoding", "only the default encoding with separator \"/\" is supported");
+  {
+    const json cke = j.value("chunk_key_encoding", json());
+    std::string name, separator = "/";
+    json conf;
+    if (cke.is_object()) {
+      if (auto st = string(cke, "name", "", "chunk_key_encoding.name", name); !st) return st.error();
+      if (auto st = object(cke, "configuration", "chunk_key_encoding.configuration", conf); !st) return st.error();
+      if (auto st = string(conf, "separator", "/", "chunk_key_encoding.configuration.separator", separator); !st)
+        return st.error();
+    }
+    if (name != "default" || separator != "/")
+      return bad("chunk_key_encoding", "only the default encoding with separator \"/\" is supported");
+  }
   if (!j.contains("fill_value")) return bad("fill_value", "missing");
   {
     const json& f = j["fill_value"];
@@ -163,16 +195,32 @@ Result<ArrayMeta> parseArrayMeta(const std::string& text, const std::string& whe
   for (size_t i = 0; i < codecs.size(); ++i) {
     const std::string field = "codecs[" + std::to_string(i) + "]";
     const json& c = codecs[i];
-    const std::string name = c.is_object() ? c.value("name", "") : (c.is_string() ? c.get<std::string>() : "");
-    const json conf = c.is_object() ? c.value("configuration", json::object()) : json::object();
+    std::string name;
+    json conf = json::object();
+    if (c.is_object()) {
+      if (auto st = string(c, "name", "", field + ".name", name); !st) return st.error();
+      if (auto st = object(c, "configuration", field + ".configuration", conf); !st) return st.error();
+    } else if (c.is_string()) {
+      name = c.get<std::string>();
+    } else {
+      return bad(field, "must be an object or a name, not " + c.dump());
+    }
     if (i == 0) {
       if (name != "bytes") return bad(field, "codec '" + name + "' is not supported first (brickray reads bytes [+ zstd])");
-      const std::string endian = conf.value("endian", "little");
+      std::string endian;
+      if (auto st = string(conf, "endian", "little", field + ".configuration.endian", endian); !st) return st.error();
       if (endian != "little" && endian != "big") return bad(field + ".configuration.endian", "must be little or big");
       m.bigEndian = endian == "big";
     } else if (i == 1 && name == "zstd") {
       m.zstd = true;
-      m.zstdLevel = conf.value("level", 0);
+      m.zstdLevel = 0;
+      if (conf.contains("level")) {
+        if (!conf["level"].is_number_integer())
+          return bad(field + ".configuration.level", "must be an integer, not " + conf["level"].dump());
+        m.zstdLevel = conf["level"].get<int>();
+      }
+      if (conf.contains("checksum") && !conf["checksum"].is_boolean())
+        return bad(field + ".configuration.checksum", "must be true or false, not " + conf["checksum"].dump());
     } else {
       return bad(field, "codec '" + name + "' is not supported (supported: bytes, then optionally zstd)");
     }
@@ -181,8 +229,21 @@ Result<ArrayMeta> parseArrayMeta(const std::string& text, const std::string& whe
     return bad("storage_transformers", "not supported");
   if (j.contains("dimension_names") && j["dimension_names"].is_array())
     for (const auto& n : j["dimension_names"]) m.dimensionNames.push_back(n.is_string() ? n.get<std::string>() : "");
-  m.attributesJson = j.value("attributes", json::object()).dump();
+  json attributes;
+  if (auto st = object(j, "attributes", "attributes", attributes); !st) return st.error();
+  m.attributesJson = attributes.dump();
   return m;
+}
+
+}  // namespace
+
+Result<ArrayMeta> parseArrayMeta(const std::string& text, const std::string& where) {
+  // Every member is type-checked above; this only keeps a case missed there from aborting.
+  try {
+    return parseArrayMetaChecked(text, where);
+  } catch (const json::exception& e) {
+    return invalidArgument(where + ": " + e.what());
+  }
 }
 
 Result<ArrayWriter> ArrayWriter::create(const std::string& path, ArrayMeta meta) {

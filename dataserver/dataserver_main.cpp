@@ -1,4 +1,5 @@
 // brickray-dataserver: the per-node shared-memory brick cache and peer chunk service.
+#include "common/last_resort.h"
 #include <CLI/CLI.hpp>
 
 #include <unistd.h>
@@ -46,7 +47,7 @@ bool parseBytes(const std::string& text, uint64_t& out) {
 
 }  // namespace
 
-int main(int argc, char** argv) {
+static int run(int argc, char** argv) {
   CLI::App app{
       "brickray-dataserver: the node's shared-memory brick cache. Worker processes of the node attach over the Unix "
       "socket and read bricks from shared memory; a missing brick is loaded once, from the store when this node owns "
@@ -120,4 +121,8 @@ int main(int argc, char** argv) {
   std::printf("%s\n", formatStats(stats).c_str());
   std::fflush(stdout);
   return 0;
+}
+
+int main(int argc, char** argv) {
+  return brickray::guardedMain("brickray-dataserver", [&] { return run(argc, argv); });
 }

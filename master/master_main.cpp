@@ -1,5 +1,6 @@
 // brickray-master: client sessions, the frame scheduler and compositor, and the tile stream
 // the workers pull from (DESIGN.md "Distribution").
+#include "common/last_resort.h"
 #include <CLI/CLI.hpp>
 
 #include <cstdio>
@@ -10,7 +11,7 @@
 #include "common/text.h"
 #include "master/master_service.h"
 
-int main(int argc, char** argv) {
+static int run(int argc, char** argv) {
   using namespace brickray;
   using namespace brickray::master;
   CLI::App app{
@@ -71,4 +72,8 @@ int main(int argc, char** argv) {
   std::fflush(stdout);
   (*server)->shutdown();
   return 0;
+}
+
+int main(int argc, char** argv) {
+  return brickray::guardedMain("brickray-master", [&] { return run(argc, argv); });
 }

@@ -1,5 +1,6 @@
 // brickray-worker: pulls tiles from the master and renders them on all its threads through
 // the node's DataServer (shared-memory bricks), reconnecting when the master goes away.
+#include "common/last_resort.h"
 #include <CLI/CLI.hpp>
 
 #include <unistd.h>
@@ -13,7 +14,7 @@
 #include "worker/node/dataserver_brick_source.h"
 #include "worker/tile_worker.h"
 
-int main(int argc, char** argv) {
+static int run(int argc, char** argv) {
   using namespace brickray;
   CLI::App app{
       "brickray-worker: connects to brickray-master (brickray.v1.Tiles), renders the tiles it is given on its threads "
@@ -78,4 +79,8 @@ int main(int argc, char** argv) {
   waiter.join();
   std::printf("worker %s: %llu tile(s) rendered\n", o.name.c_str(), (unsigned long long)tw.tilesRendered());
   return 0;
+}
+
+int main(int argc, char** argv) {
+  return brickray::guardedMain("brickray-worker", [&] { return run(argc, argv); });
 }

@@ -14,6 +14,7 @@
 #include <fstream>
 #include <iterator>
 #include <memory>
+#include <functional>
 #include <regex>
 #include <string>
 #include <vector>
@@ -356,6 +357,59 @@ TEST(Cli, BadInputExitsWithStatusOneNamingFileAndKey) {
     EXPECT_TRUE(std::regex_search(r.output, std::regex("brickray: error: .*" + c.expect))) << c.file << ": " << r.output;
     EXPECT_FALSE(fs::exists(out)) << c.file << ": an image was written for a bad scene";
   }
+}
+
+// A store whose zarr.json has members of the wrong JSON type, and a frame too large for the
+// memory the process may use: each exits with status 1 and a message naming the field or the
+// size, never an abort (an uncaught nlohmann::json::type_error or std::bad_alloc before).
+TEST(Cli, MalformedStoresAndImagesTooLargeForMemoryAreErrorsNotAborts) {
+  const std::string dir = test::tempDir() + "/malformed";
+  fs::create_directories(dir);
+  const std::string store = dir + "/sphere.zarr";
+  ASSERT_EQ(brickray({"ingest", "procedural:sphere:24", "-o", store, "--levels", "1"}).status, 0);
+  const std::string metaPath = store + "/zarr.json";
+  const std::string good = readBytes(metaPath);
+  json scene = mlScene("iso", 32, 32);
+  scene["volume"]["path"] = store;
+  const std::string scenePath = writeScene("malformed_store.json", scene);
+  struct Case {
+    std::function<void(json&)> edit;
+    std::string expect;
+    bool index;  // index reads the array's metadata, not brickray's placement
+  };
+  const std::vector<Case> cases = {
+      {[](json& j) { j["codecs"][1]["configuration"] = json::array(); }, "codecs\\[1\\]\\.configuration: must be an object", true},
+      {[](json& j) { j["codecs"][1]["configuration"]["level"] = "9"; }, "codecs\\[1\\]\\.configuration\\.level", true},
+      {[](json& j) { j["chunk_grid"]["configuration"] = json::array(); }, "chunk_grid\\.configuration: must be an object", true},
+      {[](json& j) { j["attributes"]["brickray"]["axes"][2] = json::array(); }, "attributes\\.brickray\\.axes\\[2\\]", false},
+  };
+  for (const Case& c : cases) {
+    json j = json::parse(good);
+    c.edit(j);
+    std::ofstream(metaPath) << j.dump(2);
+    std::vector<std::vector<std::string>> runs{{"render", scenePath, "-o", dir + "/out.png"}};
+    if (c.index) runs.push_back({"index", store});
+    for (const std::vector<std::string>& args : runs) {
+      const CliRun r = brickray(args);
+      EXPECT_EQ(r.status, 1) << args[0] << ", " << c.expect << ": " << r.output;
+      EXPECT_TRUE(std::regex_search(r.output, std::regex("brickray: error: .*sphere\\.zarr.*" + c.expect)))
+          << args[0] << ": " << r.output;
+    }
+  }
+  std::ofstream(metaPath) << good;
+  // 16384 x 16384 under a 6 GB address-space limit: refused before anything is allocated.
+  json big = mlScene("iso", 16384, 16384);
+  const std::string bigPath = writeScene("too_big.json", big);
+  static int serial = 0;
+  test::Process p("/bin/sh",
+                  {"-c", "ulimit -v 6000000 && exec " + test::binaryPath("brickray") + " render " + bigPath + " -o " +
+                             dir + "/big.png"},
+                  dir + "/big" + std::to_string(serial++) + ".log");
+  const int status = p.wait(120s);
+  EXPECT_EQ(status, 1) << p.output();
+  EXPECT_TRUE(std::regex_search(p.output(), std::regex("brickray: error: .*image\\.width x image\\.height = 16384x16384 needs [0-9]+ MB")))
+      << p.output();
+  EXPECT_FALSE(fs::exists(dir + "/big.png"));
 }
 
 TEST(Cli, UsageErrorsExitWithStatusTwo) {

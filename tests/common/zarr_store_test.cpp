@@ -10,6 +10,11 @@
 #include <fstream>
 #include <vector>
 
+#include <functional>
+
+#include <nlohmann/json.hpp>
+
+#include "common/brick.h"
 #include "common/zstd_codec.h"
 #include "tests/support/test_support.h"
 
@@ -17,6 +22,7 @@ namespace brickray::zarr {
 namespace {
 
 namespace fs = std::filesystem;
+using json = nlohmann::json;
 
 ArrayMeta meta16() {
   ArrayMeta m;
@@ -76,6 +82,65 @@ TEST(ZarrStoreTest, MetadataErrorsNameFileAndField) {
   expect(with("\"name\": \"zstd\"", "\"name\": \"blosc\""), "codecs[1]: codec 'blosc' is not supported");
   expect(with("\"regular\"", "\"rectilinear\""), "chunk_grid.name");
   expect(with("\"separator\": \"/\"", "\"separator\": \".\""), "chunk_key_encoding");
+  // Members of another JSON type than their field's are errors naming the field, not aborts.
+  json j = json::parse(good);
+  auto expectJson = [&](const std::function<void(json&)>& edit, const char* fragment) {
+    json k = j;
+    edit(k);
+    expect(k.dump(), fragment);
+  };
+  expectJson([](json& k) { k["codecs"][1]["configuration"] = json::array(); }, "codecs[1].configuration: must be an object");
+  expectJson([](json& k) { k["codecs"][1]["configuration"]["level"] = "high"; }, "codecs[1].configuration.level: must be an integer");
+  expectJson([](json& k) { k["codecs"][1]["configuration"]["checksum"] = 1; }, "codecs[1].configuration.checksum");
+  expectJson([](json& k) { k["codecs"][0]["configuration"] = 5; }, "codecs[0].configuration: must be an object");
+  expectJson([](json& k) { k["codecs"][0]["configuration"]["endian"] = 7; }, "codecs[0].configuration.endian: must be a string");
+  expectJson([](json& k) { k["codecs"][1] = 3; }, "codecs[1]: must be an object or a name");
+  expectJson([](json& k) { k["codecs"][1]["name"] = json::array(); }, "codecs[1].name: must be a string");
+  expectJson([](json& k) { k["chunk_grid"]["configuration"] = json::array(); }, "chunk_grid.configuration: must be an object");
+  expectJson([](json& k) { k["chunk_grid"] = "regular"; }, "chunk_grid: must be an object");
+  expectJson([](json& k) { k["chunk_grid"]["name"] = 1; }, "chunk_grid.name: must be a string");
+  expectJson([](json& k) { k["chunk_key_encoding"]["configuration"] = json::array(); }, "chunk_key_encoding.configuration");
+  expectJson([](json& k) { k["chunk_key_encoding"]["configuration"]["separator"] = 0; }, "chunk_key_encoding.configuration.separator");
+  expectJson([](json& k) { k["attributes"] = json::array(); }, "attributes: must be an object");
+}
+
+// brickray's placement attributes are checked before they are read: a malformed axis, origin
+// or value range is an error naming it (an empty axes column used to read past the array).
+TEST(ZarrStoreTest, MalformedBrickrayAttributesNameTheField) {
+  ArrayMeta renderable = meta16();  // chunks a renderer accepts: 16³
+  renderable.shape = {1, 20, 20, 20};
+  renderable.chunkShape = {1, 16, 16, 16};
+  renderable.dataType = VoxelType::kUInt8;
+  const std::string good = arrayMetaJson(renderable);
+  auto describe = [&](const json& brickray) {
+    json j = json::parse(good);
+    j["attributes"]["brickray"] = brickray;
+    auto m = parseArrayMeta(j.dump(), "s.zarr/zarr.json");
+    EXPECT_TRUE(m.ok()) << m.error().toString();
+    return describeStore(*m, "s.zarr");
+  };
+  const json axes = {{1, 0, 0}, {0, 1, 0}, {0, 0, 1}};
+  EXPECT_TRUE(describe({{"axes", axes}, {"origin", {0, 0, 0}}}).ok());
+  struct Case {
+    json brickray;
+    const char* fragment;
+  };
+  const Case cases[] = {
+      {{{"axes", {{1, 0, 0}, {0, 1, 0}, json::array()}}}, "attributes.brickray.axes[2]: must be an array of 3 numbers"},
+      {{{"axes", {{1, 0, 0}, {0, 1, 0}}}}, "attributes.brickray.axes: must be 3 columns"},
+      {{{"axes", {{1, 0, 0}, {0, "y", 0}, {0, 0, 1}}}}, "attributes.brickray.axes[1][1]: must be a finite number"},
+      {{{"axes", "identity"}}, "attributes.brickray.axes"},
+      {{{"origin", {0, 0}}}, "attributes.brickray.origin: must be an array of 3 numbers"},
+      {{{"origin", {0, 0, nullptr}}}, "attributes.brickray.origin[2]"},
+      {{{"valueRange", 5}}, "attributes.brickray.valueRange"},
+      {{{"axes", {{1, 0, 0}, {1, 0, 0}, {0, 0, 1}}}}, "degenerate"},
+  };
+  for (const Case& c : cases) {
+    auto r = describe(c.brickray);
+    ASSERT_FALSE(r.ok()) << c.brickray.dump();
+    EXPECT_NE(r.error().message.find("s.zarr/zarr.json"), std::string::npos) << r.error().message;
+    EXPECT_NE(r.error().message.find(c.fragment), std::string::npos) << r.error().message;
+  }
 }
 
 TEST(ZarrStoreTest, ChunksRoundTripWithAndWithoutZstdInBothByteOrders) {

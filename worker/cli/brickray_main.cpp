@@ -8,6 +8,7 @@
 //   brickray client --master HOST:PORT SCENE.json [--orbit N] [--timesteps A:B] [-o DIR]
 // Bad input ends the command with a message and exit status 1 (2 for usage errors); the
 // libraries below never exit.
+#include "common/last_resort.h"
 #include <tbb/global_control.h>
 #include <tbb/task_arena.h>
 
@@ -479,7 +480,7 @@ int compareImages(const std::string& a, const std::string& b, bool json) {
 
 }  // namespace
 
-int main(int argc, char** argv) {
+static int run(int argc, char** argv) {
   CLI::App app{"brickray: ray-traced iso-surfaces, volume rendering, MIP, X-ray and slices of large volumes"};
   app.require_subcommand(1);
 
@@ -637,4 +638,8 @@ int main(int argc, char** argv) {
     return runInfo(infoPath, options);
   }
   return 2;
+}
+
+int main(int argc, char** argv) {
+  return brickray::guardedMain("brickray", [&] { return run(argc, argv); });
 }

@@ -12,6 +12,8 @@
 
 #include "worker/render/renderer.h"
 
+#include "common/memory.h"
+
 namespace brickray::render {
 
 namespace {
@@ -81,6 +83,15 @@ Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& sou
                            std::to_string(source.info().timesteps) + " time step(s)");
   auto camera = Camera::create(scene.camera, scene.width, scene.height);
   if (!camera) return camera.error();
+  // The frame's float planes (RGBA, Z, and a value for mip/minip/xray) and an encoded copy,
+  // refused up front when they cannot be allocated.
+  const bool valuePlane =
+      scene.mode == RenderMode::kMip || scene.mode == RenderMode::kMinIp || scene.mode == RenderMode::kXray;
+  if (auto st = checkAllocatable(uint64_t(scene.width) * uint64_t(scene.height) * (valuePlane ? 7u : 6u) * sizeof(float),
+                                 "image.width x image.height = " + std::to_string(scene.width) + "x" +
+                                     std::to_string(scene.height));
+      !st)
+    return st.error();
   FrameRenderer fr(std::move(camera).value());
   fr.width_ = scene.width;
   fr.height_ = scene.height;
