@@ -3,6 +3,7 @@
 add_library(brickray_common
   error.cpp
   memory.cpp
+  crc32c.cpp
   volume.cpp
   importer.cpp
   raw_importer.cpp

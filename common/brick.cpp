@@ -145,9 +145,12 @@ Result<MinMaxGrid> storeGrid(const zarr::ArrayReader& reader, const StoreVolume&
   if (std::filesystem::exists(side, ec)) {
     std::ifstream f(side, std::ios::binary);
     std::vector<uint8_t> bytes((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+    // A corrupt sidecar is an error naming it (it would skip the wrong space), not a silent
+    // rebuild; one of another volume's size (a stale file) is rebuilt.
     auto g = MinMaxGrid::deserialize(bytes, side);
+    if (!g) return g.error();
     const Vec3l& d = volume.info.dims;
-    if (g.ok() && g->cellDims() == Vec3l{d.x - 1, d.y - 1, d.z - 1}) return g;
+    if (g->cellDims() == Vec3l{d.x - 1, d.y - 1, d.z - 1}) return g;
   }
   computed = true;
   return zarr::computeGrid(reader, t);

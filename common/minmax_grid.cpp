@@ -1,5 +1,7 @@
 #include "common/minmax_grid.h"
 
+#include "common/crc32c.h"
+
 #include <tbb/parallel_for.h>
 #include <tbb/parallel_reduce.h>
 
@@ -214,7 +216,7 @@ void put(std::vector<uint8_t>& out, T v) {
 }  // namespace
 
 std::vector<uint8_t> MinMaxGrid::serialize() const {
-  const char magic[8] = {'B', 'R', 'G', 'R', 'I', 'D', '0', '1'};
+  const char magic[8] = {'B', 'R', 'G', 'R', 'I', 'D', '0', '2'};
   std::vector<uint8_t> out(magic, magic + 8);
   out.reserve(bytes() + 64 + 24 * levelDims_.size());
   put<uint32_t>(out, uint32_t(levelDims_.size()));
@@ -230,19 +232,31 @@ std::vector<uint8_t> MinMaxGrid::serialize() const {
   out.insert(out.end(), leaf_.begin(), leaf_.end());
   for (const auto& u : upper_)
     for (float f : u) put<float>(out, f);
+  put<uint32_t>(out, crc32c(out.data(), out.size()));
   return out;
 }
 
 Result<MinMaxGrid> MinMaxGrid::deserialize(const std::vector<uint8_t>& b, const std::string& where) {
-  size_t pos = 0;
+  // Version 2 ends with the CRC-32C of everything before it; version 1 (older stores) has none.
+  const bool v1 = b.size() >= 8 && std::memcmp(b.data(), "BRGRID01", 8) == 0;
+  const bool v2 = b.size() >= 8 && std::memcmp(b.data(), "BRGRID02", 8) == 0;
+  if (!v1 && !v2) return dataLoss(where + ": not a brickray grid (bad magic)");
+  size_t end = b.size();
+  if (v2) {
+    if (end < 12) return dataLoss(where + ": truncated");
+    end -= 4;
+    uint32_t stored;
+    std::memcpy(&stored, b.data() + end, 4);
+    if (crc32c(b.data(), end) != stored)
+      return dataLoss(where + ": checksum mismatch (the grid is corrupt; `brickray index` rewrites a store's grids)");
+  }
+  size_t pos = 8;
   auto take = [&](void* dst, size_t n) {
-    if (pos + n > b.size()) return false;
+    if (pos + n > end) return false;
     std::memcpy(dst, b.data() + pos, n);
     pos += n;
     return true;
   };
-  char magic[8];
-  if (!take(magic, 8) || std::memcmp(magic, "BRGRID01", 8) != 0) return dataLoss(where + ": not a brickray grid (bad magic)");
   MinMaxGrid g;
   uint32_t levels = 0;
   uint8_t flags[4];
@@ -270,7 +284,7 @@ Result<MinMaxGrid> MinMaxGrid::deserialize(const std::vector<uint8_t>& b, const 
       g.upper_.push_back(std::move(u));
     }
   }
-  if (pos != b.size()) return dataLoss(where + ": " + std::to_string(b.size() - pos) + " bytes of trailing data");
+  if (pos != end) return dataLoss(where + ": " + std::to_string(end - pos) + " bytes of trailing data");
   return g;
 }
 

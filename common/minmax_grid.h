@@ -79,9 +79,11 @@ class MinMaxGrid {
   };
 
   // A documented little-endian binary form (the store's sidecar):
-  //   "BRGRID01" | u32 levels | i64 cellDims[3] | f32 valueMin, valueMax, qLo, qStep |
+  //   "BRGRID02" | u32 levels | i64 cellDims[3] | f32 valueMin, valueMax, qLo, qStep |
   //   u8 hasNonFinite, 3 zero bytes | per level i64 dims[3] | leaf (qmin, qmax) bytes |
-  //   per upper level (min, max) f32 pairs
+  //   per upper level (min, max) f32 pairs | u32 CRC-32C of everything before it.
+  // deserialize also reads version 1 ("BRGRID01", the same without the checksum) and fails
+  // with DATA_LOSS on a checksum mismatch.
   std::vector<uint8_t> serialize() const;
   static Result<MinMaxGrid> deserialize(const std::vector<uint8_t>& bytes, const std::string& where);
 

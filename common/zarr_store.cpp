@@ -12,6 +12,7 @@
 #include <sstream>
 
 #include "common/byte_order.h"
+#include "common/crc32c.h"
 #include "common/zstd_codec.h"
 
 namespace brickray::zarr {
@@ -99,7 +100,8 @@ std::string arrayMetaJson(const ArrayMeta& m) {
   json bytes = {{"name", "bytes"}};
   if (m.elementSize() > 1) bytes["configuration"] = {{"endian", m.bigEndian ? "big" : "little"}};
   codecs.push_back(bytes);
-  if (m.zstd) codecs.push_back({{"name", "zstd"}, {"configuration", {{"level", m.zstdLevel}, {"checksum", false}}}});
+  if (m.zstd) codecs.push_back({{"name", "zstd"}, {"configuration", {{"level", m.zstdLevel}, {"checksum", m.zstdChecksum}}}});
+  if (m.crc32c) codecs.push_back({{"name", "crc32c"}});
   j["codecs"] = codecs;
   j["attributes"] = json::parse(m.attributesJson.empty() ? "{}" : m.attributesJson);
   if (!m.dimensionNames.empty()) j["dimension_names"] = m.dimensionNames;
@@ -191,6 +193,7 @@ Result<ArrayMeta> parseArrayMetaChecked(const std::string& text, const std::stri
   if (!j.contains("codecs") || !j["codecs"].is_array() || j["codecs"].empty())
     return bad("codecs", "must be a non-empty array");
   m.zstd = false;
+  m.zstdChecksum = false;
   const json& codecs = j["codecs"];
   for (size_t i = 0; i < codecs.size(); ++i) {
     const std::string field = "codecs[" + std::to_string(i) + "]";
@@ -221,8 +224,12 @@ Result<ArrayMeta> parseArrayMetaChecked(const std::string& text, const std::stri
       }
       if (conf.contains("checksum") && !conf["checksum"].is_boolean())
         return bad(field + ".configuration.checksum", "must be true or false, not " + conf["checksum"].dump());
+      m.zstdChecksum = conf.value("checksum", false);
+    } else if (i + 1 == codecs.size() && i >= 1 && name == "crc32c") {
+      m.crc32c = true;
     } else {
-      return bad(field, "codec '" + name + "' is not supported (supported: bytes, then optionally zstd)");
+      return bad(field, "codec '" + name +
+                            "' is not supported (supported: bytes, then optionally zstd, then optionally crc32c)");
     }
   }
   if (j.contains("storage_transformers") && j["storage_transformers"].is_array() && !j["storage_transformers"].empty())
@@ -257,6 +264,9 @@ Result<ArrayWriter> ArrayWriter::create(const std::string& path, ArrayMeta meta)
   ArrayWriter w;
   w.path_ = path;
   w.meta_ = std::move(meta);
+  // Every chunk brickray writes is checksummed: zstd's own, or a crc32c codec on raw bytes.
+  if (w.meta_.zstd) w.meta_.zstdChecksum = true;
+  else w.meta_.crc32c = true;
   return w;
 }
 
@@ -264,8 +274,16 @@ Result<std::vector<uint8_t>> ArrayWriter::encode(const void* data) const {
   const size_t bytes = size_t(meta_.chunkElements()) * meta_.elementSize();
   std::vector<uint8_t> raw(static_cast<const uint8_t*>(data), static_cast<const uint8_t*>(data) + bytes);
   if (meta_.bigEndian != hostIsBigEndian()) swapBytes(raw.data(), size_t(meta_.chunkElements()), meta_.elementSize());
-  if (!meta_.zstd) return raw;
-  return zstdCompress(raw.data(), raw.size(), meta_.zstdLevel);
+  if (meta_.zstd) {
+    auto z = zstdCompress(raw.data(), raw.size(), meta_.zstdLevel);
+    if (!z) return z.error();
+    raw = std::move(z).value();
+  }
+  if (meta_.crc32c) {
+    const uint32_t c = crc32c(raw.data(), raw.size());
+    for (int i = 0; i < 4; ++i) raw.push_back(uint8_t(c >> (8 * i)));
+  }
+  return raw;
 }
 
 Status ArrayWriter::writeEncoded(const std::vector<int64_t>& index, const std::vector<uint8_t>& stored) {
@@ -328,14 +346,23 @@ Result<std::vector<uint8_t>> ArrayReader::decode(const std::vector<uint8_t>& enc
   }
   std::vector<uint8_t> raw;
   const std::string what = path_ + ": chunk " + key;
+  const uint8_t* data = encoded.data();
+  size_t size = encoded.size();
+  if (meta_.crc32c) {
+    if (size < 4) return dataLoss(what + ": holds " + std::to_string(size) + " bytes, too few for its crc32c");
+    size -= 4;
+    uint32_t stored = 0;
+    for (int i = 0; i < 4; ++i) stored |= uint32_t(data[size + size_t(i)]) << (8 * i);
+    if (crc32c(data, size) != stored) return dataLoss(what + ": crc32c mismatch (the chunk is corrupt)");
+  }
   if (meta_.zstd) {
-    auto d = zstdDecompress(encoded.data(), encoded.size(), n * w, what);
+    auto d = zstdDecompress(data, size, n * w, what);
     if (!d) return d.error();
     raw = std::move(d).value();
   } else {
-    if (encoded.size() != n * w)
-      return dataLoss(what + ": holds " + std::to_string(encoded.size()) + " bytes, expected " + std::to_string(n * w));
-    raw = encoded;
+    if (size != n * w)
+      return dataLoss(what + ": holds " + std::to_string(size) + " bytes, expected " + std::to_string(n * w));
+    raw.assign(data, data + size);
   }
   if (meta_.bigEndian != hostIsBigEndian()) swapBytes(raw.data(), n, w);
   return raw;

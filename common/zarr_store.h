@@ -25,7 +25,12 @@ struct ArrayMeta {
   std::vector<int64_t> chunkShape;  // same rank
   VoxelType dataType = VoxelType::kUInt8;
   double fillValue = 0.0;
-  bool zstd = true;      // codecs: bytes [+ zstd]
+  bool zstd = true;      // codecs: bytes [+ zstd] [+ crc32c]
+  // A crc32c codec last (Zarr v3: the CRC-32C of the bytes before it, appended as 4 bytes
+  // little endian), checked on every read. brickray writes it on raw (uncompressed) chunks;
+  // zstd chunks carry zstd's own content checksum (configuration.checksum true).
+  bool crc32c = false;
+  bool zstdChecksum = true;
   int zstdLevel = 3;
   bool bigEndian = false;  // the bytes codec's endian (multi-byte types)
   std::vector<std::string> dimensionNames;  // optional

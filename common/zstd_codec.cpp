@@ -8,8 +8,19 @@ Result<std::vector<uint8_t>> zstdCompress(const void* data, size_t size, int lev
   if (level < ZSTD_minCLevel() || level > ZSTD_maxCLevel())
     return invalidArgument("zstd level " + std::to_string(level) + " is outside [" + std::to_string(ZSTD_minCLevel()) +
                            ", " + std::to_string(ZSTD_maxCLevel()) + "]");
+  // One context per thread, kept: every frame carries zstd's content checksum (XXH64, checked
+  // by every decompression), so a flipped bit is an error, never different voxels.
+  struct Ctx {
+    ZSTD_CCtx* c = ZSTD_createCCtx();
+    ~Ctx() { ZSTD_freeCCtx(c); }
+  };
+  thread_local Ctx ctx;
+  if (!ctx.c) return resourceExhausted("zstd: cannot create a compression context");
+  ZSTD_CCtx_reset(ctx.c, ZSTD_reset_session_and_parameters);
+  ZSTD_CCtx_setParameter(ctx.c, ZSTD_c_compressionLevel, level);
+  ZSTD_CCtx_setParameter(ctx.c, ZSTD_c_checksumFlag, 1);
   std::vector<uint8_t> out(ZSTD_compressBound(size));
-  const size_t n = ZSTD_compress(out.data(), out.size(), data, size, level);
+  const size_t n = ZSTD_compress2(ctx.c, out.data(), out.size(), data, size);
   if (ZSTD_isError(n)) return internalError(std::string("zstd compression failed: ") + ZSTD_getErrorName(n));
   out.resize(n);
   return out;

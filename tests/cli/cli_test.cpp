@@ -15,6 +15,7 @@
 #include <iterator>
 #include <memory>
 #include <functional>
+#include <random>
 #include <regex>
 #include <string>
 #include <vector>
@@ -410,6 +411,59 @@ TEST(Cli, MalformedStoresAndImagesTooLargeForMemoryAreErrorsNotAborts) {
   EXPECT_TRUE(std::regex_search(p.output(), std::regex("brickray: error: .*image\\.width x image\\.height = 16384x16384 needs [0-9]+ MB")))
       << p.output();
   EXPECT_FALSE(fs::exists(dir + "/big.png"));
+}
+
+// Bit flips in a store brickray wrote, through the whole command (ZarrStoreTest tries every
+// bit of a chunk): 12 random single-bit flips in one chunk file each either fail the render
+// naming the chunk (zstd's content checksum) or leave the image as it was; a flip in a grid
+// sidecar fails it naming the file.
+TEST(Cli, BitFlipsInChunksAndGridsAreErrorsNeverAnotherImage) {
+  const std::string dir = test::tempDir() + "/flips";
+  fs::create_directories(dir);
+  const std::string store = dir + "/sphere.zarr";
+  ASSERT_EQ(brickray({"ingest", "procedural:sphere:40", "-o", store, "--levels", "1", "--brick", "16"}).status, 0);
+  json scene = mlScene("dvr", 48, 48);
+  scene["volume"]["path"] = store;
+  scene["transferFunction"] = {{"colormap", "viridis"}, {"opacity", {{0.1, 0.0}, {1.0, 0.8}}}};
+  const std::string scenePath = writeScene("flips.json", scene);
+  ASSERT_EQ(brickray({"render", scenePath, "-o", dir + "/clean.png"}).status, 0);
+  const std::string clean = readBytes(dir + "/clean.png");
+  // The chunk at the sphere's centre (16³ bricks of 40³: chunk (1, 1, 1)).
+  const std::string chunk = store + "/c/0/1/1/1";
+  ASSERT_TRUE(fs::exists(chunk));
+  const std::string original = readBytes(chunk);
+  std::mt19937 rng(5);
+  int errors = 0, same = 0;
+  for (int trial = 0; trial < 12; ++trial) {
+    std::string bytes = original;
+    const size_t bit = rng() % (bytes.size() * 8);
+    bytes[bit / 8] = char(uint8_t(bytes[bit / 8]) ^ uint8_t(1u << (bit % 8)));
+    std::ofstream(chunk, std::ios::binary | std::ios::trunc) << bytes;
+    fs::remove(dir + "/flip.png");
+    const CliRun r = brickray({"render", scenePath, "-o", dir + "/flip.png"});
+    if (r.status == 1) {
+      ++errors;
+      EXPECT_TRUE(std::regex_search(r.output, std::regex("brickray: error: .*chunk c/0/1/1/1.*(checksum|corrupt)")))
+          << "bit " << bit << ": " << r.output;
+    } else {
+      EXPECT_EQ(r.status, 0) << r.output;
+      EXPECT_EQ(readBytes(dir + "/flip.png"), clean) << "bit " << bit << " of the chunk flipped: another image, exit 0";
+      ++same;
+    }
+  }
+  std::ofstream(chunk, std::ios::binary | std::ios::trunc) << original;
+  std::printf("12 single-bit flips in chunk c/0/1/1/1 (%zu bytes): %d failed naming it, %d rendered the same image\n",
+              original.size(), errors, same);
+  EXPECT_GE(errors, 10);
+  // The grid sidecar.
+  const std::string grid = store + "/minmax/t0.grid";
+  ASSERT_TRUE(fs::exists(grid));
+  std::string g = readBytes(grid);
+  g[g.size() / 2] = char(uint8_t(g[g.size() / 2]) ^ 0x10);
+  std::ofstream(grid, std::ios::binary | std::ios::trunc) << g;
+  const CliRun r = brickray({"render", scenePath, "-o", dir + "/grid.png"});
+  EXPECT_EQ(r.status, 1) << r.output;
+  EXPECT_TRUE(std::regex_search(r.output, std::regex("brickray: error: .*minmax/t0\\.grid.*checksum mismatch"))) << r.output;
 }
 
 TEST(Cli, UsageErrorsExitWithStatusTwo) {

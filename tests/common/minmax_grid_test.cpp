@@ -188,3 +188,27 @@ TEST(MinMaxGridTest, StreamingBuilderEqualsBuildAndSerializes) {
     EXPECT_FALSE(MinMaxGrid::deserialize(magic, "g.bin").ok());
   }
 }
+
+// A sidecar carries the CRC-32C of its bytes: every single-bit flip, tried exhaustively, is
+// DATA_LOSS naming the file (a flipped range would have skipped the wrong space). Version 1
+// sidecars (older stores, no checksum) still read.
+TEST(MinMaxGridTest, EverySingleBitFlipInASerializedGridIsDataLoss) {
+  const Vec3l dims{17, 9, 12};
+  std::vector<float> v(size_t(dims.x * dims.y * dims.z));
+  for (size_t i = 0; i < v.size(); ++i) v[i] = float((i * 2654435761u) % 1000) * 0.37f;
+  const auto bytes = MinMaxGrid::build(v.data(), dims).serialize();
+  ASSERT_EQ(std::string(bytes.begin(), bytes.begin() + 8), "BRGRID02");
+  for (size_t bit = 0; bit < bytes.size() * 8; ++bit) {
+    auto flipped = bytes;
+    flipped[bit / 8] ^= uint8_t(1u << (bit % 8));
+    auto g = MinMaxGrid::deserialize(flipped, "minmax/t0.grid");
+    ASSERT_FALSE(g.ok()) << "bit " << bit << " flipped, read without an error";
+    EXPECT_EQ(g.error().code, brickray::ErrorCode::kDataLoss);
+    EXPECT_NE(g.error().message.find("minmax/t0.grid"), std::string::npos) << g.error().message;
+  }
+  std::vector<uint8_t> v1(bytes.begin(), bytes.end() - 4);
+  v1[7] = '1';
+  auto old = MinMaxGrid::deserialize(v1, "old.grid");
+  ASSERT_TRUE(old.ok()) << old.error().toString();
+  EXPECT_EQ(old->serialize(), bytes);
+}

@@ -15,6 +15,7 @@
 #include <nlohmann/json.hpp>
 
 #include "common/brick.h"
+#include "common/crc32c.h"
 #include "common/zstd_codec.h"
 #include "tests/support/test_support.h"
 
@@ -176,10 +177,17 @@ TEST(ZarrStoreTest, ChunksRoundTripWithAndWithoutZstdInBothByteOrders) {
               ASSERT_EQ(got->size(), want.size() * 2);
               EXPECT_EQ(0, std::memcmp(got->data(), want.data(), got->size())) << zstd << big << " " << chunkKey({t, z, y, x});
             }
-      // Stored bytes are what a peer gets: zstd frames when compressed, raw otherwise.
+      // Stored bytes are what a peer gets: zstd frames (with zstd's checksum) when compressed,
+      // raw bytes and their crc32c otherwise.
       auto enc = r->readEncoded({0, 0, 0, 0});
       ASSERT_TRUE(enc.ok());
-      EXPECT_EQ(enc->size() != 128, zstd);
+      EXPECT_EQ(r->meta().crc32c, !zstd);
+      EXPECT_EQ(r->meta().zstdChecksum, zstd);
+      if (!zstd) {
+        ASSERT_EQ(enc->size(), 128u + 4u);
+        const uint32_t c = crc32c(enc->data(), 128);
+        for (int i = 0; i < 4; ++i) EXPECT_EQ((*enc)[128 + size_t(i)], uint8_t(c >> (8 * i)));
+      }
     }
 }
 
@@ -209,6 +217,65 @@ TEST(ZarrStoreTest, CorruptAndTruncatedChunksNameTheirKey) {
   // The others still read.
   EXPECT_TRUE(r->readChunk({0, 1, 0, 0}).ok());
   EXPECT_EQ(r->readChunk({0, 2, 0, 0}).error().code, ErrorCode::kOutOfRange);
+}
+
+// Verified bytes: every single-bit flip anywhere in a stored chunk (zstd with its content
+// checksum, or raw bytes with a crc32c codec), tried exhaustively, is DATA_LOSS naming the
+// chunk or decodes to the same voxels (a flip in a field zstd's decoder ignores, e.g. the
+// frame header's unused bit); never other voxels. A store of another tool without checksums
+// cannot be checked.
+TEST(ZarrStoreTest, EverySingleBitFlipInAChunkIsDataLossOrHarmless) {
+  for (bool zstd : {true, false}) {
+    ArrayMeta m = meta16();
+    m.zstd = zstd;
+    const std::string path = test::tempDir() + (zstd ? "/flip_zstd.zarr" : "/flip_raw.zarr");
+    auto w = ArrayWriter::create(path, m);
+    ASSERT_TRUE(w.ok());
+    const auto c = chunkOf(m, {0, 0, 0, 0});
+    ASSERT_TRUE(w->writeChunk({0, 0, 0, 0}, c.data()).ok());
+    ASSERT_TRUE(w->finish().ok());
+    auto r = ArrayReader::open(path);
+    ASSERT_TRUE(r.ok());
+    auto enc = r->readEncoded({0, 0, 0, 0});
+    ASSERT_TRUE(enc.ok());
+    auto clean = r->decode(*enc, "c/0/0/0/0");
+    ASSERT_TRUE(clean.ok());
+    int detected = 0, harmless = 0;
+    const size_t bits = enc->size() * 8;
+    for (size_t bit = 0; bit < bits; ++bit) {
+      std::vector<uint8_t> flipped = *enc;
+      flipped[bit / 8] ^= uint8_t(1u << (bit % 8));
+      auto got = r->decode(flipped, "c/0/0/0/0");
+      if (got.ok() && *got == *clean) {
+        ++harmless;
+      } else if (!got.ok() && got.error().code == ErrorCode::kDataLoss &&
+                 got.error().message.find("c/0/0/0/0") != std::string::npos) {
+        ++detected;
+      } else {
+        ADD_FAILURE() << (zstd ? "zstd" : "raw") << ": bit " << bit << " of " << bits
+                      << " flipped: " << (got.ok() ? "other voxels, no error" : got.error().toString());
+      }
+    }
+    EXPECT_EQ(size_t(detected + harmless), bits) << (zstd ? "zstd" : "raw");
+    if (!zstd) EXPECT_EQ(harmless, 0) << "crc32c detects every single-bit flip";
+    EXPECT_LE(harmless, 16) << (zstd ? "zstd" : "raw") << ": only ignored header bits";
+    std::printf("%s chunk of %zu bytes: %d of %zu single-bit flips detected, %d harmless (ignored by the decoder)\n",
+                zstd ? "zstd" : "raw", enc->size(), detected, bits, harmless);
+  }
+}
+
+TEST(Crc32c, KnownValues) {
+  EXPECT_EQ(crc32c("123456789", 9), 0xE3069283u);  // the check value of CRC-32C
+  EXPECT_EQ(crc32c("", 0), 0u);
+  std::vector<uint8_t> zeros(32, 0);
+  EXPECT_EQ(crc32c(zeros.data(), zeros.size()), 0x8A9136AAu);  // RFC 3720 B.4: 32 zero bytes
+  std::vector<uint8_t> ones(32, 0xFF);
+  EXPECT_EQ(crc32c(ones.data(), ones.size()), 0x62A8AB43u);  // 32 bytes of 0xFF
+  // Incremental equals whole, for every split (tails of the 8-byte loop included).
+  std::vector<uint8_t> v(37);
+  for (size_t i = 0; i < v.size(); ++i) v[i] = uint8_t(i * 7 + 3);
+  for (size_t k = 0; k <= v.size(); ++k)
+    EXPECT_EQ(crc32c(v.data() + k, v.size() - k, crc32c(v.data(), k)), crc32c(v.data(), v.size())) << k;
 }
 
 TEST(ZarrStoreTest, RefusesToOverwriteAStore) {

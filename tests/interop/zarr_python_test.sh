@@ -99,9 +99,21 @@ cp -r "$work/f32.zarr" "$work/f32_pyramid.zarr"
 "$venv/bin/python" - "$work" <<'PY'
 import sys, struct, numpy as np
 work = sys.argv[1]
+def crc32c(data):
+    c = 0xFFFFFFFF
+    table = [0] * 256
+    for i in range(256):
+        x = i
+        for _ in range(8):
+            x = (x >> 1) ^ 0x82F63B78 if x & 1 else x >> 1
+        table[i] = x
+    for byte in data:
+        c = (c >> 8) ^ table[(c ^ byte) & 0xFF]
+    return c ^ 0xFFFFFFFF
 def value_range(path):
     b = open(path, "rb").read()
-    assert b[:8] == b"BRGRID01", path
+    assert b[:8] == b"BRGRID02", path
+    assert struct.unpack_from("<I", b, len(b) - 4)[0] == crc32c(b[:-4]), path + ": CRC-32C"
     return struct.unpack_from("<ff", b, 8 + 4 + 24)
 lo, hi = value_range(f"{work}/f32.zarr/minmax/t0.grid")
 want = np.load(f"{work}/f32_range.npy")
