@@ -419,7 +419,7 @@ std::string readTextFile(const std::string& path, const std::string& key) {
   return text;
 }
 
-void parseTransferFunction(const json& j, const std::string& baseDir, TransferFunctionDesc& tf) {
+void parseTransferFunction(const json& j, const std::string& baseDir, SceneFiles files, TransferFunctionDesc& tf) {
   const std::string where = "transferFunction";
   const Object o(j, where, {"colormap", "colors", "range", "opacity", "preset", "presetName"});
   tf.given = true;
@@ -428,12 +428,24 @@ void parseTransferFunction(const json& j, const std::string& baseDir, TransferFu
   if (colourSources > 1) fail(where + ": give one of colormap, colors and preset");
   if (o.find("presetName") && !o.find("preset")) fail(o.path("presetName") + ": needs " + o.path("preset"));
   if (const json* v = o.find("preset")) {
-    std::string path = stringValue(*v, o.path("preset"));
-    if (!baseDir.empty() && std::filesystem::path(path).is_relative())
-      path = (std::filesystem::path(baseDir) / path).string();
+    // A ParaView preset file (a path), or its content inline (the JSON array or object).
     std::string name;
     if (const json* n = o.find("presetName")) name = stringValue(*n, o.path("presetName"));
-    auto preset = TransferFunction::fromParaViewPreset(readTextFile(path, o.path("preset")), name, path);
+    std::string text, source = o.path("preset");
+    if (v->is_array() || v->is_object()) {
+      text = v->dump();
+    } else {
+      std::string path = stringValue(*v, o.path("preset"));
+      if (files == SceneFiles::kNone)
+        fail(o.path("preset") + ": this server reads no file a client names; send the preset's content (the "
+             "ParaView JSON array or object) instead of a path (brickray client does so for a scene file's preset)",
+             ErrorCode::kPermissionDenied);
+      if (!baseDir.empty() && std::filesystem::path(path).is_relative())
+        path = (std::filesystem::path(baseDir) / path).string();
+      text = readTextFile(path, o.path("preset"));
+      source = path;
+    }
+    auto preset = TransferFunction::fromParaViewPreset(text, name, source);
     if (!preset.ok()) fail(o.path("preset") + ": " + preset.error().message, preset.error().code);
     tf.colors = preset->colorPoints();
     tf.opacity = preset->opacityPoints();
@@ -526,7 +538,7 @@ class DuplicateKeyFinder {
   std::optional<std::string> duplicate_;
 };
 
-Scene parseSceneOrThrow(const std::string& jsonText, const std::string& baseDir) {
+Scene parseSceneOrThrow(const std::string& jsonText, const std::string& baseDir, SceneFiles files) {
   json root;
   auto finder = std::make_shared<DuplicateKeyFinder>();
   try {
@@ -546,7 +558,7 @@ Scene parseSceneOrThrow(const std::string& jsonText, const std::string& baseDir)
   parseCamera(top.require("camera"), scene.camera);
   if (const json* v = top.find("image")) parseImage(*v, scene);
   parseRender(top.find("render"), scene);
-  if (const json* v = top.find("transferFunction")) parseTransferFunction(*v, baseDir, scene.transferFunction);
+  if (const json* v = top.find("transferFunction")) parseTransferFunction(*v, baseDir, files, scene.transferFunction);
   if (scene.mode == RenderMode::kDvr && scene.transferFunction.opacity.empty())
     fail("missing required key 'transferFunction.opacity' (render.mode 'dvr')");
   if (const json* v = top.find("background")) parseBackground(*v, scene);
@@ -614,9 +626,9 @@ Result<TransferFunction> resolveTransferFunction(const TransferFunctionDesc& des
   return TransferFunction::create(std::move(colors), std::move(opacity), where);
 }
 
-Result<Scene> parseScene(const std::string& jsonText, const std::string& baseDir) {
+Result<Scene> parseScene(const std::string& jsonText, const std::string& baseDir, SceneFiles files) {
   try {
-    return parseSceneOrThrow(jsonText, baseDir);
+    return parseSceneOrThrow(jsonText, baseDir, files);
   } catch (const SceneError& e) {
     return e.error;
   } catch (const std::exception& e) {

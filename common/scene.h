@@ -122,8 +122,14 @@ struct Scene {
   float background[4] = {0.0f, 0.0f, 0.0f, 1.0f};  // linear RGBA
 };
 
-// Parses scene JSON text. baseDir resolves a relative volume.path ("" leaves it as is).
-Result<Scene> parseScene(const std::string& jsonText, const std::string& baseDir);
+// Whether parsing may read files the scene names (transferFunction.preset as a path). A server
+// parses scenes of clients with kNone: it reads no file a client names (a preset comes as its
+// content, the ParaView JSON inline; `brickray client` inlines a path's file).
+enum class SceneFiles { kRead, kNone };
+
+// Parses scene JSON text. baseDir resolves a relative volume.path and preset path ("" leaves
+// them as they are).
+Result<Scene> parseScene(const std::string& jsonText, const std::string& baseDir, SceneFiles files = SceneFiles::kRead);
 // Reads and parses a scene file; errors name the file.
 Result<Scene> loadScene(const std::string& path);
 

@@ -20,7 +20,7 @@ enum class FrameEncoding { kPng = 0, kJpeg = 1, kRawZstd = 2 };
 
 struct DatasetInfo {
   std::string name;
-  std::string store;
+  std::string store;  // empty: masters do not reveal their paths
   Vec3l dims{0, 0, 0};
   int64_t timesteps = 0;
   std::string type;

@@ -93,6 +93,29 @@ Status encodeFrame(const FrameOutput& out, const Quality& q, int zstdLevel, pb::
   return okStatus();
 }
 
+// What a client may read of an error: the master's paths (the datasets' stores, as given and
+// absolute) become the dataset's name, and the DataServers' addresses "node N". Errors name
+// chunks and fields within a dataset, never where it lives.
+Error withoutPaths(Error e, const MasterServeOptions& o) {
+  auto replaceAll = [&](const std::string& from, const std::string& to) {
+    if (from.size() < 2) return;
+    for (size_t p = e.message.find(from); p != std::string::npos; p = e.message.find(from, p + to.size()))
+      e.message.replace(p, from.size(), to);
+  };
+  for (const DatasetDesc& d : o.datasets) {
+    std::vector<std::string> forms{d.store};
+    std::error_code ec;
+    const std::string abs = std::filesystem::absolute(d.store, ec).lexically_normal().string();
+    if (!ec) forms.push_back(abs);
+    for (std::string f : forms) {
+      while (f.size() > 1 && f.back() == '/') f.pop_back();
+      replaceAll(f, "dataset '" + d.name + "'");
+    }
+  }
+  for (size_t n = 0; n < o.dataservers.size(); ++n) replaceAll(o.dataservers[n], "node " + std::to_string(n));
+  return e;
+}
+
 // An error on the session stream; `frameRequest` when it answers a frame request.
 void setError(pb::ServerMessage& m, const Error& e, std::optional<uint64_t> frameRequest) {
   pb::SessionError* err = m.mutable_error();
@@ -228,7 +251,6 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
     for (const DatasetDesc& d : options_.datasets) {
       pb::Dataset* p = reply->add_datasets();
       p->set_name(d.name);
-      p->set_store(d.store);
       p->add_dims(d.dims.x);
       p->add_dims(d.dims.y);
       p->add_dims(d.dims.z);
@@ -257,7 +279,7 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
 
   grpc::Status RenderFrame(grpc::ServerContext* ctx, const pb::RenderFrameRequest* req, pb::Frame* reply) override {
     SessionScene scene(options_.datasets, options_.limits);
-    if (auto st = scene.applyPatch(req->dataset(), req->scene()); !st) return toGrpc(st.error());
+    if (auto st = scene.applyPatch(req->dataset(), req->scene()); !st) return toGrpc(withoutPaths(st.error(), options_));
     if (auto st = checkQuality(req->quality()); !st) return toGrpc(st.error());
     auto promise = std::make_shared<std::promise<Result<FrameOutput>>>();
     auto result = promise->get_future();
@@ -273,7 +295,7 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
     }
     core_.endAffinity(affinity);
     Result<FrameOutput> out = result.get();
-    if (!out) return toGrpc(out.error());
+    if (!out) return toGrpc(withoutPaths(out.error(), options_));
     if (auto st = encodeFrame(*out, fromProto(req->quality()), options_.frameZstdLevel, *reply); !st) return toGrpc(st.error());
     reply->set_sequence(1);
     reply->set_scene_version(scene.version());
@@ -303,7 +325,7 @@ struct Request {
 // returned, until the core has let go of them).
 struct SessionState : std::enable_shared_from_this<SessionState> {
   SessionState(MasterCore& c, const MasterServeOptions& o, int64_t a)
-      : core(c), affinity(a), scene(o.datasets, o.limits) {}
+      : core(c), options(o), affinity(a), scene(o.datasets, o.limits) {}
 
   struct Finished {
     Request request;
@@ -327,6 +349,7 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
   static constexpr size_t kMaxFinished = 2;
 
   MasterCore& core;
+  const MasterServeOptions& options;  // the service's, which outlives every session
   const int64_t affinity;
   std::mutex mutex;
   std::condition_variable cv;
@@ -351,7 +374,7 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
   }
   void replyError(const Error& e, std::optional<uint64_t> frameRequest = std::nullopt) {
     pb::ServerMessage m;
-    setError(m, e, frameRequest);
+    setError(m, withoutPaths(e, options), frameRequest);
     reply(std::move(m));
   }
   void ack(uint64_t version) {
@@ -597,7 +620,7 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
                        : frame->output   ? encodeFrame(*frame->output, q, options_.frameZstdLevel, *out.mutable_frame())
                                          : Status(frame->output.error());
       if (!encoded) {
-        setError(out, encoded.error(), frame->request.id);
+        setError(out, withoutPaths(encoded.error(), options_), frame->request.id);
       } else {
         pb::Frame* f = out.mutable_frame();
         f->set_sequence(++sequence);

@@ -33,8 +33,11 @@ Result<uint64_t> SessionScene::adopt(json j, int d) {
   if (!j.contains("volume") || !j["volume"].is_object()) j["volume"] = json::object();
   j["volume"]["path"] = datasets_[size_t(d)].store;
   const std::string text = j.dump();
-  auto scene = parseScene(text, "");
-  if (!scene) return invalidArgument(scene.error().message);
+  auto scene = parseScene(text, "", SceneFiles::kNone);
+  if (!scene)  // a bad scene, or a file named that a server does not read (PERMISSION_DENIED)
+    return Error{scene.error().code == ErrorCode::kPermissionDenied ? ErrorCode::kPermissionDenied
+                                                                   : ErrorCode::kInvalidArgument,
+                 scene.error().message};
   const DatasetDesc& ds = datasets_[size_t(d)];
   if (scene->timestep >= ds.timesteps)
     return invalidArgument("volume.timestep: " + std::to_string(scene->timestep) + " is outside dataset '" + ds.name +

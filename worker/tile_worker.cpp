@@ -57,7 +57,7 @@ struct TileWorker::Impl {
   std::shared_ptr<FrameState> setUp(const pb::FrameSpec& spec) {
     auto fs = std::make_shared<FrameState>();
     fs->tile = spec.tile();
-    auto scene = parseScene(spec.scene(), "");
+    auto scene = parseScene(spec.scene(), "", SceneFiles::kNone);  // the master's JSON: no file of a client
     if (!scene) {
       fs->error = scene.error().message;
       return fs;

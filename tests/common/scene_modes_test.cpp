@@ -166,5 +166,35 @@ TEST(SceneModesTest, ParaViewPresetRelativeToTheScene) {
   EXPECT_NE(wrongName.error().message.find("no preset named 'X'"), std::string::npos) << wrongName.error().message;
 }
 
+// A server parses client scenes with SceneFiles::kNone: a preset given as a path is refused
+// without opening it (the error does not tell whether the file exists); the same preset as
+// content (the ParaView JSON inline) gives the same transfer function.
+TEST(SceneModesTest, ServersTakePresetsAsContentNeverAsPaths) {
+  const std::string dir = testing::TempDir() + "/brickray_preset_content";
+  std::filesystem::create_directories(dir);
+  const std::string preset = R"([{"Name": "Ramp", "RGBPoints": [0, 0, 0, 0, 100, 1, 1, 1], "Points": [20, 0, 0.5, 0, 80, 0.8, 0.5, 0]}])";
+  std::ofstream(dir + "/preset.json") << preset;
+  auto fromFile = parseScene(sceneWith(R"("mode": "dvr")", R"(, "transferFunction": {"preset": "preset.json"})"), dir);
+  ASSERT_TRUE(fromFile.ok()) << fromFile.error().toString();
+  auto inline_ = parseScene(sceneWith(R"("mode": "dvr")", R"(, "transferFunction": {"preset": )" + preset + "}"), "",
+                            SceneFiles::kNone);
+  ASSERT_TRUE(inline_.ok()) << inline_.error().toString();
+  ASSERT_EQ(inline_->transferFunction.opacity.size(), fromFile->transferFunction.opacity.size());
+  EXPECT_EQ(inline_->transferFunction.opacity[1].value, fromFile->transferFunction.opacity[1].value);
+  ASSERT_EQ(inline_->transferFunction.colors.size(), fromFile->transferFunction.colors.size());
+  for (const std::string& path : {dir + "/preset.json", std::string("/dev/zero"), std::string("/no/such/file")}) {
+    auto refused = parseScene(sceneWith(R"("mode": "dvr")", R"(, "transferFunction": {"preset": ")" + path + "\"}"), "",
+                              SceneFiles::kNone);
+    ASSERT_FALSE(refused.ok()) << path;
+    EXPECT_EQ(refused.error().code, ErrorCode::kPermissionDenied) << refused.error().toString();
+    EXPECT_NE(refused.error().message.find("transferFunction.preset"), std::string::npos) << refused.error().message;
+    EXPECT_EQ(refused.error().message.find(path), std::string::npos) << "the error repeats the path: " << refused.error().message;
+  }
+  auto badContent = parseScene(sceneWith(R"("mode": "dvr")", R"(, "transferFunction": {"preset": {"RGBPoints": [0, 2, 0, 0]}})"),
+                               "", SceneFiles::kNone);
+  ASSERT_FALSE(badContent.ok());
+  EXPECT_NE(badContent.error().message.find("transferFunction.preset"), std::string::npos) << badContent.error().message;
+}
+
 }  // namespace
 }  // namespace brickray

@@ -178,6 +178,22 @@ TEST(ClusterLauncher, BackgroundUpThenDownLeavesNothing) {
   EXPECT_NE(again.output().find("already running in --run-dir " + run), std::string::npos) << again.output();
   EXPECT_TRUE(stillThere(all) == all);
 
+  // `brickray client` streams a frame of a scene whose preset is a file next to it: the client
+  // sends its content (the master reads no file a client names).
+  {
+    std::ofstream(dir + "/ramp.json")
+        << R"([{"Name": "Ramp", "RGBPoints": [0, 0, 0, 0, 255, 1, 1, 1], "Points": [20, 0, 0.5, 0, 255, 0.8, 0.5, 0]}])";
+    std::ofstream(dir + "/preset_scene.json")
+        << R"({"volume": {"path": ")" + store() + R"("}, "camera": {"eye": [3, 2.5, 2], "lookAt": [0, 0, 0], "up": [0, 0, 1]},
+              "image": {"width": 32, "height": 32}, "render": {"mode": "dvr"}, "transferFunction": {"preset": "ramp.json"}})";
+    test::Process client(test::binaryPath("brickray"),
+                         {"client", "--master", std::string(m[1]), dir + "/preset_scene.json", "-o", dir + "/frames",
+                          "--frames", "1"},
+                         dir + "/client.log");
+    EXPECT_EQ(client.wait(60s), 0) << client.output();
+    EXPECT_TRUE(fs::exists(dir + "/frames/frame_000.png")) << client.output();
+  }
+
   test::Process down(test::binaryPath("brickray"), {"cluster", "down", "--run-dir", run}, dir + "/down.log");
   ASSERT_EQ(down.wait(60s), 0) << down.output();
   EXPECT_NE(down.output().find("cluster down: stopped 6 process(es)"), std::string::npos) << down.output();

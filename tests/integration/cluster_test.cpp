@@ -326,6 +326,44 @@ TEST(Cluster, WorkersReconnectWhenTheMasterComesBack) {
   expectSame(decode(renderVia(c, text)), ref, "after the restart");
 }
 
+// The master reads only its datasets and reveals no path: ListDatasets gives names; a preset
+// named by path (/etc/passwd, /dev/zero, a real preset file) is refused without being opened;
+// the same preset as content renders.
+TEST(Cluster, TheMasterReadsNoFileAClientNamesAndRevealsNoPath) {
+  const std::string store = test::tempDir() + "/ball.zarr";
+  auto src = ingest::proceduralSource("sphere", 32, VoxelType::kUInt8);
+  ASSERT_TRUE(src.ok());
+  ingest::Options o;
+  o.brick = 16;
+  ASSERT_TRUE(ingest::ingest({src->get()}, store, o).ok());
+  Cluster c(1, 1, {}, 32, store);
+  auto ds = c.client().listDatasets();
+  ASSERT_TRUE(ds.ok()) << ds.error().toString();
+  ASSERT_EQ(ds->size(), 1u);
+  EXPECT_EQ((*ds)[0].name, "ball");
+  EXPECT_TRUE((*ds)[0].store.empty()) << (*ds)[0].store;
+  const std::string presetFile = test::tempDir() + "/ramp.json";
+  const json preset = json::parse(R"([{"Name": "Ramp", "RGBPoints": [0, 0, 0, 0, 255, 1, 1, 1], "Points": [20, 0, 0.5, 0, 255, 0.8, 0.5, 0]}])");
+  std::ofstream(presetFile) << preset.dump();
+  json scene = {{"volume", {{"path", "ball.zarr"}}},
+                {"camera", {{"eye", {3, 2.5, 2}}, {"lookAt", {0, 0, 0}}, {"up", {0, 0, 1}}}},
+                {"image", {{"width", 32}, {"height", 32}}},
+                {"render", {{"mode", "dvr"}}}};
+  for (const std::string& path : {std::string("/etc/passwd"), std::string("/dev/zero"), presetFile}) {
+    scene["transferFunction"] = {{"preset", path}};
+    auto f = c.client().renderFrame("ball", scene.dump(), master::FrameEncoding::kRawZstd);
+    ASSERT_FALSE(f.ok()) << path;
+    EXPECT_EQ(f.error().code, ErrorCode::kPermissionDenied) << f.error().toString();
+    EXPECT_NE(f.error().message.find("transferFunction.preset"), std::string::npos) << f.error().message;
+    EXPECT_EQ(f.error().message.find(path), std::string::npos) << f.error().message;
+  }
+  scene["transferFunction"] = {{"preset", preset}};
+  auto f = c.client().renderFrame("ball", scene.dump(), master::FrameEncoding::kRawZstd);
+  ASSERT_TRUE(f.ok()) << f.error().toString();
+  test::expectNonTrivial(decode(*f), "the ball with an inline preset", 0.02);
+}
+
+
 TEST(Cluster, ACorruptChunkFailsTheFrameNamingItAndTheClusterGoesOn) {
   // A small store of 16³ chunks; chunk (1, 1, 1) truncated. No real data needed.
   const std::string store = test::tempDir() + "/sphere.zarr";
@@ -344,6 +382,9 @@ TEST(Cluster, ACorruptChunkFailsTheFrameNamingItAndTheClusterGoesOn) {
   auto f = c.client().renderFrame("sphere", scene.dump(), master::FrameEncoding::kRawZstd);
   ASSERT_FALSE(f.ok()) << "a frame through a truncated chunk must fail";
   EXPECT_NE(f.error().message.find("c/0/1/1/1"), std::string::npos) << f.error().message;
+  // … naming it within the dataset, not where the master's store lives.
+  EXPECT_EQ(f.error().message.find(store), std::string::npos) << f.error().message;
+  EXPECT_NE(f.error().message.find("dataset 'sphere'"), std::string::npos) << f.error().message;
   // A view that needs no brick built from the bad chunk (bricks (0|1, 0|1, 0|1) are) still
   // renders: the worker and its DataServer go on.
   scene["camera"] = {{"eye", {0.8, 0.8, -3}}, {"lookAt", {0.8, 0.8, 0}}, {"up", {0, 1, 0}}, {"fovy", 5}};

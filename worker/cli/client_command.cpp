@@ -264,7 +264,26 @@ int runClient(const ClientArgs& a) {
 
   auto session = (*client)->openSession();
   if (!session) return fail(session.error().message);
-  if (auto v = (*session)->updateScene(dataset, text.str()); !v) return fail("scene '" + a.scene + "': " + v.error().message);
+  // A preset named by path is a file here, on the client: it goes to the master as its content
+  // (a server reads no file a client names).
+  std::string sceneText = text.str();
+  {
+    nlohmann::json j = nlohmann::json::parse(sceneText, nullptr, false);
+    if (j.is_object() && j.contains("transferFunction") && j["transferFunction"].is_object() &&
+        j["transferFunction"].contains("preset") && j["transferFunction"]["preset"].is_string()) {
+      std::filesystem::path p = j["transferFunction"]["preset"].get<std::string>();
+      if (p.is_relative()) p = std::filesystem::path(a.scene).parent_path() / p;
+      std::ifstream pf(p);
+      std::stringstream content;
+      content << pf.rdbuf();
+      const nlohmann::json preset = nlohmann::json::parse(content.str(), nullptr, false);
+      if (!pf || preset.is_discarded())
+        return fail("scene '" + a.scene + "': transferFunction.preset: cannot read '" + p.string() + "' as JSON");
+      j["transferFunction"]["preset"] = preset;
+      sceneText = j.dump();
+    }
+  }
+  if (auto v = (*session)->updateScene(dataset, sceneText); !v) return fail("scene '" + a.scene + "': " + v.error().message);
   if (auto st = (*session)->setQuality(encoding, a.jpegQuality); !st) return fail(st.error().message);
   std::printf("client: master %s, dataset %s, %dx%d %s, %s frames to %s\n", a.master.c_str(), dataset.c_str(),
               scene->width, scene->height, renderModeName(scene->mode), a.encoding.c_str(), a.outDir.c_str());
