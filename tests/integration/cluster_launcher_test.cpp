@@ -211,25 +211,93 @@ TEST(ClusterLauncher, BackgroundUpThenDownLeavesNothing) {
   EXPECT_NE(downAgain.output().find("no cluster recorded in " + run), std::string::npos) << downAgain.output();
 }
 
-TEST(ClusterLauncher, ASigkilledDataServerStopsTheClusterWithStatusOne) {
+// The supervisor heals: a SIGKILLed DataServer is restarted with its node's workers (which
+// would not re-attach to the new segment), a SIGKILLed worker is restarted, each after a
+// back-off and logged, and the cluster's frames are the same before and after. A child that
+// keeps dying spends its restart budget (6 ends within 60 s) and then the cluster stops with
+// status 1, leaving no process and no segment.
+TEST(ClusterLauncher, KilledProcessesAreRestartedUntilTheirBudgetIsSpent) {
   const std::string dir = test::tempDir();
   const std::string run = dir + "/run";
   test::Process up(test::binaryPath("brickray"), upArgs(run, 2, 2), dir + "/up.log");
   ASSERT_TRUE(up.waitForOutput("cluster up:", 120s)) << up.output();
   Record r;
   ASSERT_TRUE(readRecord(run, r));
-  const pid_t victim = r.pidOf("dataserver1");
-  ASSERT_GT(victim, 0);
   ASSERT_EQ(segments(r.clusterId).size(), 2u);
+  std::ofstream(dir + "/scene.json")
+      << R"({"volume": {"path": ")" + store() + R"("}, "camera": {"eye": [3, 2.5, 2], "lookAt": [0, 0, 0], "up": [0, 0, 1]},
+            "image": {"width": 48, "height": 48}, "render": {"mode": "xray", "xray": {"muScale": 0.01}}})";
+  int serial = 0;
+  auto frame = [&]() -> std::string {
+    const std::string out = dir + "/frames" + std::to_string(serial++);
+    test::Process client(test::binaryPath("brickray"),
+                         {"client", "--master", r.master, dir + "/scene.json", "-o", out, "--frames", "1"},
+                         out + ".log");
+    EXPECT_EQ(client.wait(60s), 0) << client.output();
+    std::ifstream f(out + "/frame_000.png", std::ios::binary);
+    return std::string(std::istreambuf_iterator<char>(f), std::istreambuf_iterator<char>());
+  };
+  const std::string before = frame();
+  ASSERT_FALSE(before.empty());
 
-  ASSERT_EQ(kill(victim, SIGKILL), 0);
-  EXPECT_EQ(up.wait(15s), 1) << up.output();
-  const std::string out = up.output();
-  EXPECT_NE(out.find("dataserver1 (pid " + std::to_string(victim) + ") was killed by signal 9 (SIGKILL)"),
+  const pid_t ds = r.pidOf("dataserver1");
+  ASSERT_GT(ds, 0);
+  ASSERT_EQ(kill(ds, SIGKILL), 0);
+  ASSERT_TRUE(up.waitForOutput("dataserver1 restarted", 60s)) << up.output();
+  EXPECT_NE(up.output().find("dataserver1 (pid " + std::to_string(ds) + ") was killed by signal 9 (SIGKILL); restarting it"),
             std::string::npos)
-      << out;
+      << up.output();
+  EXPECT_NE(up.output().find("with its node's workers"), std::string::npos) << up.output();
+  EXPECT_EQ(segments(r.clusterId).size(), 2u) << joined(segments(r.clusterId));
+  EXPECT_EQ(frame(), before) << "the frame after the DataServer's restart";
+
+  Record r2;
+  ASSERT_TRUE(readRecord(run, r2));
+  EXPECT_NE(r2.pidOf("dataserver1"), ds) << "cluster.json records the new process";
+  const pid_t w = r2.pidOf("worker0");
+  ASSERT_GT(w, 0);
+  ASSERT_EQ(kill(w, SIGKILL), 0);
+  ASSERT_TRUE(up.waitForOutput("worker0 restarted", 60s)) << up.output();
+  EXPECT_EQ(frame(), before) << "the frame after the worker's restart";
+
+  // worker1 killed again and again: five restarts, then the budget is spent.
+  for (int k = 0; k < 6; ++k) {
+    Record now;
+    ASSERT_TRUE(readRecord(run, now));
+    const pid_t victim = now.pidOf("worker1");
+    ASSERT_GT(victim, 0);
+    ASSERT_EQ(kill(victim, SIGKILL), 0);
+    if (k < 5) {
+      const std::string restarted = "worker1 restarted";
+      const auto deadline = std::chrono::steady_clock::now() + 60s;
+      size_t count = 0;
+      while (std::chrono::steady_clock::now() < deadline) {
+        const std::string out = up.output();
+        count = 0;
+        for (size_t p = out.find(restarted); p != std::string::npos; p = out.find(restarted, p + 1)) ++count;
+        if (count >= size_t(k + 1)) break;
+        std::this_thread::sleep_for(50ms);
+      }
+      ASSERT_EQ(count, size_t(k + 1)) << up.output();
+      // cluster.json may still name the old pid for a moment after the restart line.
+      for (int i = 0; i < 100; ++i) {
+        Record again;
+        if (readRecord(run, again) && again.pidOf("worker1") != victim) break;
+        std::this_thread::sleep_for(20ms);
+      }
+    }
+  }
+  EXPECT_EQ(up.wait(60s), 1) << up.output();
+  EXPECT_NE(up.output().find("worker1 ended 6 times within 60 s: its restart budget is spent"), std::string::npos)
+      << up.output();
   EXPECT_EQ(stillThere(r.pids), std::vector<pid_t>{}) << "left running: " << pidList(stillThere(r.pids));
-  EXPECT_EQ(segments(r.clusterId), std::vector<std::string>{}) << "the killed DataServer's segment is unlinked too";
+  // The restarted processes too: none whose command line names this run dir.
+  for (const auto& e : fs::directory_iterator("/proc")) {
+    std::ifstream f(e.path() / "cmdline", std::ios::binary);
+    const std::string cmd((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+    EXPECT_EQ(cmd.find(run + "/node"), std::string::npos) << "left running: " << e.path().filename().string();
+  }
+  EXPECT_EQ(segments(r.clusterId), std::vector<std::string>{});
   EXPECT_FALSE(fs::exists(run + "/cluster.json"));
 }
 

@@ -52,6 +52,9 @@ using Clock = std::chrono::steady_clock;
 using namespace std::chrono_literals;
 
 constexpr auto kStopGrace = 5s;  // SIGTERM → SIGKILL, per group (workers, master, DataServers)
+// A child that ends is restarted, at most kMaxRestarts times within kRestartWindow.
+constexpr int kMaxRestarts = 5;
+constexpr std::chrono::seconds kRestartWindow{60};
 constexpr size_t kLogTailLines = 20;
 
 const char* const kDataServerExe = "brickray-dataserver";
@@ -176,9 +179,11 @@ bool isRunning(pid_t pid, uint64_t startTime) {
 // checked against a parent that died before prctl; its own process group, so a terminal's
 // Ctrl-C reaches only the supervisor, which stops the children in order; signal mask and
 // dispositions reset (a launcher started with `&` ignores SIGINT); stdin from /dev/null;
-// stdout and stderr to `log` (truncated). Only async-signal-safe calls after fork.
-Result<pid_t> spawnChild(const std::string& exe, const std::vector<std::string>& args, const std::string& log) {
-  const int logFd = open(log.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_CLOEXEC, 0644);
+// stdout and stderr to `log` (truncated, or appended to for a restart). Only async-signal-safe
+// calls after fork.
+Result<pid_t> spawnChild(const std::string& exe, const std::vector<std::string>& args, const std::string& log,
+                         bool append = false) {
+  const int logFd = open(log.c_str(), O_WRONLY | O_CREAT | (append ? O_APPEND : O_TRUNC) | O_CLOEXEC, 0644);
   if (logFd < 0) return internalError("cannot create log " + log + ": " + std::strerror(errno));
   const int nullFd = open("/dev/null", O_RDONLY | O_CLOEXEC);
   if (nullFd < 0) {
@@ -440,6 +445,8 @@ struct Child {
   std::string log;
   std::string readyText;  // what its log shows once it serves
   std::vector<std::string> args;
+  std::string exe;
+  std::vector<std::chrono::steady_clock::time_point> restarts;  // within the restart window
   pid_t pid = -1;
   uint64_t startTime = 0;
   bool running = false;
@@ -483,6 +490,12 @@ class Supervisor {
   Status eventError(Event e, const std::string& while_);
   Event poll(std::chrono::milliseconds wait);
   int supervise();
+  // A child that exited is started again after a back-off (a DataServer with its node's workers,
+  // which would not re-attach to the new segment); an error when its restart budget is spent or
+  // it does not come up.
+  Status restart(size_t i);
+  Status respawn(Child& c);
+  void stopChild(Child& c);
   void readNewOutput(Child& c);
   void stopAll();
   Status record(const std::string& state);
@@ -661,6 +674,7 @@ Status Supervisor::spawn(Role role, const std::string& name, const std::string& 
   c.log = o_.runDir + "/" + name + ".log";
   c.readyText = std::move(readyText);
   c.args = std::move(args);
+  c.exe = exe;
   auto pid = spawnChild(exe, c.args, c.log);
   if (!pid) return pid.error();
   c.pid = *pid;
@@ -738,16 +752,116 @@ int Supervisor::supervise() {
       return 0;
     }
     if (e == Event::kExited) {
-      const Child& c = children_[exited_];
-      std::fprintf(stderr, "cluster: %s (pid %d) %s; stopping the cluster\nlast lines of %s:\n%s", c.name.c_str(),
-                   int(c.pid), describeExit(c.waitStatus).c_str(), c.log.c_str(), logTail(c.log).c_str());
-      std::fflush(stderr);
-      stopAll();
-      std::fprintf(stderr, "cluster stopped after %s ended\n", c.name.c_str());
-      std::fflush(stderr);
-      return 1;
+      const size_t i = exited_;
+      {
+        const Child& c = children_[i];
+        std::fprintf(stderr, "cluster: %s (pid %d) %s; restarting it\nlast lines of %s:\n%s", c.name.c_str(),
+                     int(c.pid), describeExit(c.waitStatus).c_str(), c.log.c_str(), logTail(c.log).c_str());
+        std::fflush(stderr);
+      }
+      if (Status st = restart(i); !st) {
+        if (signal_) {  // SIGINT/SIGTERM while restarting: the usual stop
+          std::printf("cluster: %s received, stopping\n", signalName(signal_).c_str());
+          std::fflush(stdout);
+          stopAll();
+          std::printf("cluster stopped\n");
+          std::fflush(stdout);
+          return 0;
+        }
+        std::fprintf(stderr, "cluster: %s; stopping the cluster\n", st.error().message.c_str());
+        std::fflush(stderr);
+        stopAll();
+        std::fprintf(stderr, "cluster stopped after %s ended\n", children_[i].name.c_str());
+        std::fflush(stderr);
+        return 1;
+      }
     }
   }
+}
+
+Status Supervisor::restart(size_t i) {
+  const auto now = Clock::now();
+  {
+    Child& c = children_[i];
+    c.restarts.erase(std::remove_if(c.restarts.begin(), c.restarts.end(),
+                                    [&](Clock::time_point t) { return now - t > kRestartWindow; }),
+                     c.restarts.end());
+    if (int(c.restarts.size()) >= kMaxRestarts)
+      return Error{ErrorCode::kUnavailable, c.name + " ended " + std::to_string(kMaxRestarts + 1) + " times within " +
+                                                std::to_string(kRestartWindow.count()) + " s: its restart budget is spent"};
+    // Back-off: 0.25 s, doubling with each recent restart, at most 4 s; signals still count.
+    const auto wait = std::chrono::milliseconds(std::min<int64_t>(int64_t(250) << c.restarts.size(), 4000));
+    c.restarts.push_back(now);
+    const auto until = Clock::now() + wait;
+    while (Clock::now() < until) {
+      const Event e = poll(std::chrono::duration_cast<std::chrono::milliseconds>(until - Clock::now()) + 1ms);
+      if (e == Event::kSignal) return Error{ErrorCode::kCancelled, signalName(signal_) + " received"};
+      if (e == Event::kExited && exited_ != i) {
+        // Another child ended meanwhile: restart it first (its own budget applies).
+        if (Status st = restart(exited_); !st) return st;
+      }
+    }
+  }
+  Child& c = children_[i];
+  std::vector<size_t> workers;  // a DataServer's node's workers: stopped, restarted after it
+  if (c.role == Role::kDataServer) {
+    const auto it = std::find(c.args.begin(), c.args.end(), "--socket");
+    const std::string socket = it != c.args.end() && it + 1 != c.args.end() ? *(it + 1) : "";
+    for (size_t w = 0; w < children_.size(); ++w)
+      if (children_[w].role == Role::kWorker &&
+          std::find(children_[w].args.begin(), children_[w].args.end(), socket) != children_[w].args.end()) {
+        workers.push_back(w);
+        stopChild(children_[w]);
+      }
+  }
+  if (c.role == Role::kMaster) {
+    // The same address (an ephemeral port stays the one the workers and clients know).
+    auto it = std::find(c.args.begin(), c.args.end(), "--listen");
+    if (it != c.args.end() && it + 1 != c.args.end()) *(it + 1) = masterAddress_;
+  }
+  if (Status st = respawn(c); !st) return st;
+  deadline_ = Clock::now() + seconds(o_.readyTimeout);
+  if (Status st = waitReady(i, 1); !st) return st;
+  for (size_t w : workers) {
+    if (Status st = respawn(children_[w]); !st) return st;
+    if (Status st = waitReady(w, 1); !st) return st;
+  }
+  std::fprintf(stderr, "cluster: %s restarted (pid %d)%s\n", c.name.c_str(), int(c.pid),
+               workers.empty() ? "" : ", with its node's workers");
+  std::fflush(stderr);
+  return record("up");
+}
+
+Status Supervisor::respawn(Child& c) {
+  // Its log goes on (appended): the ready line is looked for after what is there now.
+  std::error_code ec;
+  const auto size = fs::file_size(c.log, ec);
+  auto pid = spawnChild(c.exe, c.args, c.log, true);
+  if (!pid) return pid.error();
+  c.pid = *pid;
+  c.startTime = startTimeOf(c.pid);
+  c.running = true;
+  c.ready = false;
+  c.output.clear();
+  c.scanned = ec ? 0 : std::streamoff(size);
+  return record("up");
+}
+
+void Supervisor::stopChild(Child& c) {
+  if (!c.running) return;
+  kill(c.pid, SIGTERM);
+  const auto end = Clock::now() + kStopGrace;
+  int status = 0;
+  while (waitpid(c.pid, &status, WNOHANG) != c.pid) {
+    if (Clock::now() >= end) {
+      kill(c.pid, SIGKILL);
+      waitpid(c.pid, &status, 0);
+      break;
+    }
+    std::this_thread::sleep_for(20ms);
+  }
+  c.running = false;
+  c.waitStatus = status;
 }
 
 void Supervisor::readNewOutput(Child& c) {
