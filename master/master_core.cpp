@@ -1,6 +1,7 @@
 #include "master/master_core.h"
 
 #include <algorithm>
+#include <cstdio>
 
 namespace brickray::master {
 
@@ -22,6 +23,7 @@ WorkerId MasterCore::addWorker(const std::string& name, int node, int capacity) 
 void MasterCore::removeWorker(WorkerId w) {
   std::lock_guard<std::mutex> lock(mutex_);
   if (workers_.erase(w) == 0) return;
+  if (workers_.empty()) noWorkersSince_ = Clock::now();
   scheduler_.removeWorker(w);
   changed_.notify_all();
 }
@@ -227,6 +229,25 @@ void MasterCore::endAffinity(int64_t affinity) {
 size_t MasterCore::affinityCount() const {
   std::lock_guard<std::mutex> lock(mutex_);
   return scheduler_.keyCount();
+}
+
+int MasterCore::failFramesWithoutWorkers(Clock::time_point now) {
+  std::vector<std::pair<FrameId, FrameCallback>> failed;
+  {
+    std::lock_guard<std::mutex> lock(mutex_);
+    if (!workers_.empty() || now - noWorkersSince_ < options_.noWorkerGrace) return 0;
+    for (auto& [f, job] : jobs_)
+      if (now - job.start >= options_.noWorkerGrace) failed.emplace_back(f, std::move(job.done));
+    for (const auto& [f, done] : failed) retireLocked(f);
+  }
+  const double s = double(options_.noWorkerGrace.count()) / 1000.0;
+  char buf[64];
+  std::snprintf(buf, sizeof buf, "%g s", s);
+  for (auto& [f, done] : failed)
+    done(f, unavailable(std::string("no worker has been connected to the master for ") + buf +
+                        ", so the frame cannot be rendered: start brickray-worker --master <this master's address> "
+                        "(or see why the workers stopped in their logs)"));
+  return int(failed.size());
 }
 
 std::vector<WorkerInfo> MasterCore::workers() const {

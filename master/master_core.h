@@ -29,6 +29,8 @@ struct CoreOptions {
   int tile = 64;                                  // tile edge in pixels
   std::chrono::milliseconds tileDeadline{10000};  // re-issue a tile not back within this
   int maxTileFailures = 3;                        // a tile failing this often fails its frame
+  // A frame waiting this long while no worker is connected fails (UNAVAILABLE, saying so).
+  std::chrono::milliseconds noWorkerGrace{5000};
 };
 
 // Per level of detail (empty for single-level stores).
@@ -130,6 +132,10 @@ class MasterCore {
   void endAffinity(int64_t affinity);
   size_t affinityCount() const;
 
+  // Fails (UNAVAILABLE, in plain words) every frame that has waited noWorkerGrace while no
+  // worker was connected; returns how many. The service calls it periodically.
+  int failFramesWithoutWorkers(std::chrono::steady_clock::time_point now);
+
   std::vector<WorkerInfo> workers() const;
   uint64_t framesRendered() const;
   // Calls of nextWork now blocked waiting for work (idle workers).
@@ -174,6 +180,7 @@ class MasterCore {
   std::map<FrameId, Job> jobs_;
   std::map<WorkerId, Worker> workers_;
   FrameId nextFrame_ = 1;
+  std::chrono::steady_clock::time_point noWorkersSince_ = std::chrono::steady_clock::now();
   WorkerId nextWorker_ = 1;
   uint64_t framesRendered_ = 0;
   int waiting_ = 0;

@@ -34,6 +34,11 @@ static int run(int argc, char** argv) {
   app.add_option("--tile-deadline-ms", deadlineMs, "Re-issue a tile to another worker when not back within this")
       ->check(CLI::Range(1, 3600000))
       ->capture_default_str();
+  int64_t noWorkerMs = 5000;
+  app.add_option("--no-worker-timeout-ms", noWorkerMs,
+                 "A frame waiting this long while no worker is connected fails, saying so (UNAVAILABLE)")
+      ->check(CLI::Range(1, 3600000))
+      ->capture_default_str();
   app.add_option("--frame-zstd-level", o.frameZstdLevel, "zstd level of raw frames sent to clients (negative: faster)")
       ->check(CLI::Range(-131072, 22))
       ->capture_default_str();
@@ -41,6 +46,7 @@ static int run(int argc, char** argv) {
                  "Comma-separated host:port of the nodes' DataServers: frames then report the brick traffic");
   CLI11_PARSE(app, argc, argv);
   o.core.tileDeadline = std::chrono::milliseconds(deadlineMs);
+  o.core.noWorkerGrace = std::chrono::milliseconds(noWorkerMs);
   o.dataservers = splitList(dataservers);
   for (const std::string& d : data) {
     auto desc = describeDataset(d);

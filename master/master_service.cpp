@@ -157,10 +157,26 @@ void describeSession(SessionState& st, pb::SessionInfo& out);
 
 class Service final : public pb::Master::Service, public pb::Tiles::Service {
  public:
-  explicit Service(const MasterServeOptions& o) : options_(o), core_(o.core) {}
+  explicit Service(const MasterServeOptions& o) : options_(o), core_(o.core) {
+    // Frames do not wait for workers that are not there: see failFramesWithoutWorkers.
+    watchdog_ = std::thread([this] {
+      std::unique_lock<std::mutex> lock(watchdogMutex_);
+      while (!watchdogCv_.wait_for(lock, std::chrono::milliseconds(250), [&] { return stopping_.load(); }))
+        core_.failFramesWithoutWorkers(std::chrono::steady_clock::now());
+    });
+  }
+  ~Service() override { stopWatchdog(); }
   MasterCore& core() { return core_; }
+  void stopWatchdog() {
+    {
+      std::lock_guard<std::mutex> lock(watchdogMutex_);
+      stopping_ = true;
+    }
+    watchdogCv_.notify_all();
+    if (watchdog_.joinable()) watchdog_.join();
+  }
   void stop() {
-    stopping_ = true;
+    stopWatchdog();
     core_.stop();
     std::lock_guard<std::mutex> lock(sessionsMutex_);
     for (auto* c : sessionContexts_) c->TryCancel();
@@ -308,6 +324,9 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
   MasterServeOptions options_;
   MasterCore core_;
   std::atomic<bool> stopping_{false};
+  std::thread watchdog_;
+  std::mutex watchdogMutex_;
+  std::condition_variable watchdogCv_;
   std::atomic<int> sessions_{0};
   std::atomic<int64_t> nextSession_{0};
   std::mutex sessionsMutex_;

@@ -452,6 +452,36 @@ TEST(MasterCore, ProgressiveFramesShowTheFirstPassThenRenderCoarseTilesAgainExac
   EXPECT_EQ(progress.calls(g), 0);
 }
 
+// With no worker connected, a frame that has waited noWorkerGrace fails UNAVAILABLE saying
+// so; younger frames wait, and while a worker is connected nothing fails.
+TEST(MasterCore, FramesFailInPlainWordsWhenNoWorkerIsConnected) {
+  CoreOptions o = withTile(32);
+  o.noWorkerGrace = 1000ms;
+  MasterCore core(o);
+  Frames frames;
+  const FrameParams p{64, 64, 1, false};
+  const FrameId f = core.submitFrame(1, p.width, p.height, sceneFor(p), frames.callback());
+  const auto t0 = Clock::now();
+  EXPECT_EQ(core.failFramesWithoutWorkers(t0), 0) << "not waited long enough";
+  {
+    FakeWorker a(core, "alpha");
+    EXPECT_EQ(core.failFramesWithoutWorkers(t0 + 5s), 0) << "a worker is connected";
+    core.removeWorker(a.id());
+  }
+  // The grace counts from the last worker's leaving, and from the frame's submission.
+  EXPECT_EQ(core.failFramesWithoutWorkers(Clock::now() + 500ms), 0);
+  const FrameId g = core.submitFrame(1, p.width, p.height, sceneFor(p), frames.callback());
+  EXPECT_EQ(core.failFramesWithoutWorkers(Clock::now() + 1100ms), 2);
+  ASSERT_TRUE(frames.has(f));
+  ASSERT_TRUE(frames.has(g));
+  const Result<FrameOutput>& r = frames.result(f);
+  ASSERT_FALSE(r.ok());
+  EXPECT_EQ(r.error().code, ErrorCode::kUnavailable);
+  EXPECT_NE(r.error().message.find("no worker has been connected to the master for 1 s"), std::string::npos)
+      << r.error().message;
+  EXPECT_EQ(frames.calls(f), 1);
+}
+
 TEST(MasterCore, AFrameWithAValueChannelKeepsIt) {
   MasterCore core(withTile(16));
   Frames frames;
