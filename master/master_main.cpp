@@ -34,6 +34,15 @@ static int run(int argc, char** argv) {
   app.add_option("--tile-deadline-ms", deadlineMs, "Re-issue a tile to another worker when not back within this")
       ->check(CLI::Range(1, 3600000))
       ->capture_default_str();
+  app.add_option("--max-sessions", o.maxSessions, "Client sessions open at once; more are refused (RESOURCE_EXHAUSTED)")
+      ->check(CLI::Range(1, 100000))
+      ->capture_default_str();
+  uint64_t frameMemoryMb = 0;
+  app.add_option("--frame-memory-mb", frameMemoryMb,
+                 "Memory frames may hold while rendering or waiting to be read, in MB; a frame beyond it is refused "
+                 "(RESOURCE_EXHAUSTED). 0: 4096 or half the memory available, whichever is less")
+      ->check(CLI::Range(uint64_t(0), uint64_t(1) << 30))
+      ->capture_default_str();
   int64_t noWorkerMs = 5000;
   app.add_option("--no-worker-timeout-ms", noWorkerMs,
                  "A frame waiting this long while no worker is connected fails, saying so (UNAVAILABLE)")
@@ -47,6 +56,7 @@ static int run(int argc, char** argv) {
   CLI11_PARSE(app, argc, argv);
   o.core.tileDeadline = std::chrono::milliseconds(deadlineMs);
   o.core.noWorkerGrace = std::chrono::milliseconds(noWorkerMs);
+  o.frameMemory = frameMemoryMb * 1000000;
   o.dataservers = splitList(dataservers);
   for (const std::string& d : data) {
     auto desc = describeDataset(d);

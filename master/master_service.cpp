@@ -7,6 +7,8 @@
 
 #include "master.grpc.pb.h"
 
+#include "common/memory.h"
+
 #include <algorithm>
 #include <atomic>
 #include <condition_variable>
@@ -155,9 +157,52 @@ Traffic pollTraffic(const std::vector<std::string>& dataservers) {
 struct SessionState;
 void describeSession(SessionState& st, pb::SessionInfo& out);
 
+// The master's frame memory (MasterServeOptions::frameMemory): a frame holds its bytes from
+// its start until it is written, dropped or cancelled (the hold goes with it, and its last
+// copy gives the bytes back).
+class FrameBudget {
+ public:
+  explicit FrameBudget(uint64_t limit) : limit_(limit) {}
+  struct Hold {
+    Hold(FrameBudget* b, uint64_t n) : budget(b), bytes(n) {}
+    Hold(const Hold&) = delete;
+    Hold& operator=(const Hold&) = delete;
+    ~Hold() { budget->used_ -= bytes; }
+    FrameBudget* budget;
+    uint64_t bytes;
+  };
+  using HoldPtr = std::shared_ptr<const Hold>;
+  // A frame of width x height (progressive: copied once more).
+  Result<HoldPtr> reserve(int width, int height, bool progressive) {
+    const uint64_t bytes = uint64_t(width) * uint64_t(height) * 5 * sizeof(float) * (progressive ? 2 : 1);
+    uint64_t used = used_.load();
+    do {
+      if (used + bytes > limit_) {
+        char buf[320];
+        std::snprintf(buf, sizeof buf,
+                      "frame memory: a %dx%d frame needs %.1f MB, and %.1f MB of this master's %.1f MB "
+                      "(brickray-master --frame-memory-mb) are held by frames rendering or not yet read by "
+                      "their clients; ask for a smaller image, or read the frames asked for",
+                      width, height, double(bytes) / 1e6, double(used) / 1e6, double(limit_) / 1e6);
+        return resourceExhausted(buf);
+      }
+    } while (!used_.compare_exchange_weak(used, used + bytes));
+    return std::make_shared<const Hold>(this, bytes);
+  }
+  uint64_t used() const { return used_.load(); }
+  uint64_t limit() const { return limit_; }
+
+ private:
+  std::atomic<uint64_t> used_{0};
+  uint64_t limit_;
+};
+
 class Service final : public pb::Master::Service, public pb::Tiles::Service {
  public:
-  explicit Service(const MasterServeOptions& o) : options_(o), core_(o.core) {
+  explicit Service(const MasterServeOptions& o)
+      : options_(o),
+        core_(o.core),
+        budget_(o.frameMemory > 0 ? o.frameMemory : std::min<uint64_t>(4000000000ull, allocatableBytes() / 2)) {
     // Frames do not wait for workers that are not there: see failFramesWithoutWorkers.
     watchdog_ = std::thread([this] {
       std::unique_lock<std::mutex> lock(watchdogMutex_);
@@ -296,6 +341,8 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
   grpc::Status RenderFrame(grpc::ServerContext* ctx, const pb::RenderFrameRequest* req, pb::Frame* reply) override {
     SessionScene scene(options_.datasets, options_.limits);
     if (auto st = scene.applyPatch(req->dataset(), req->scene()); !st) return toGrpc(withoutPaths(st.error(), options_));
+    auto hold = budget_.reserve(scene.scene().width, scene.scene().height, false);
+    if (!hold) return toGrpc(hold.error());
     if (auto st = checkQuality(req->quality()); !st) return toGrpc(st.error());
     auto promise = std::make_shared<std::promise<Result<FrameOutput>>>();
     auto result = promise->get_future();
@@ -328,6 +375,7 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
   std::mutex watchdogMutex_;
   std::condition_variable watchdogCv_;
   std::atomic<int> sessions_{0};
+  FrameBudget budget_;
   std::atomic<int64_t> nextSession_{0};
   std::mutex sessionsMutex_;
   std::set<grpc::ServerContext*> sessionContexts_;
@@ -343,8 +391,8 @@ struct Request {
 // A session's state, shared with the frame callbacks (which may run after the handler has
 // returned, until the core has let go of them).
 struct SessionState : std::enable_shared_from_this<SessionState> {
-  SessionState(MasterCore& c, const MasterServeOptions& o, int64_t a)
-      : core(c), options(o), affinity(a), scene(o.datasets, o.limits) {}
+  SessionState(MasterCore& c, const MasterServeOptions& o, FrameBudget& b, int64_t a)
+      : core(c), options(o), budget(b), affinity(a), scene(o.datasets, o.limits) {}
 
   struct Finished {
     Request request;
@@ -352,6 +400,7 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
     FrameId frame = 0;
     bool refining = false;    // a progressive frame: more follow for the request
     bool superseded = false;  // its exact pass was given up for a newer request (no image)
+    FrameBudget::HoldPtr hold;  // its frame memory, until it is written or dropped
   };
   static constexpr size_t kMaxReplies = 64;
 
@@ -361,6 +410,7 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
     FrameId id = 0;
     std::optional<Result<FrameOutput>> output;
     bool shown = false;  // a progressive frame of it went to `finished`
+    FrameBudget::HoldPtr hold;  // its frame memory (the core's image, then the finished frame)
   };
   // Two frames in the core let workers start the next frame's tiles while the last tiles of
   // the current one finish (the scheduler serves frames oldest first).
@@ -369,6 +419,7 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
 
   MasterCore& core;
   const MasterServeOptions& options;  // the service's, which outlives every session
+  FrameBudget& budget;                // the service's
   const int64_t affinity;
   std::mutex mutex;
   std::condition_variable cv;
@@ -402,9 +453,15 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
     if (scene.hasScene()) a.mutable_ack()->set_dataset(scene.dataset().name);
     reply(std::move(a));
   }
-  // Submits r to the core (there is room).
+  // Submits r to the core (there is room), or answers it RESOURCE_EXHAUSTED when the master's
+  // frame memory cannot hold it.
   void start(Request r) {
     const Scene& s = scene.scene();
+    auto hold = budget.reserve(s.width, s.height, s.lod.wait == LodWait::kResident);
+    if (!hold) {
+      replyError(hold.error(), r.id);
+      return;
+    }
     std::weak_ptr<SessionState> self = weak_from_this();
     MasterCore::FrameCallback progress;
     if (s.lod.wait == LodWait::kResident)
@@ -418,6 +475,7 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
         },
         r.version, std::move(progress));
     rendering.push_back(Rendering{r, f, std::nullopt});
+    rendering.back().hold = std::move(hold).value();
   }
   void fill() {
     while (!closed && pending && rendering.size() < kMaxRendering) {
@@ -456,7 +514,9 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
   // Frames leave in request order.
   void flush() {
     while (!rendering.empty() && rendering.front().output) {
-      finish(Finished{rendering.front().request, std::move(*rendering.front().output), rendering.front().id});
+      Finished x{rendering.front().request, std::move(*rendering.front().output), rendering.front().id};
+      x.hold = rendering.front().hold;
+      finish(std::move(x));
       rendering.pop_front();
     }
     fill();
@@ -479,6 +539,7 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
     dropProgress(id);
     if (finished.size() >= kMaxFinished) return;
     finished.push_back(Finished{rendering.front().request, std::move(out), id, true});
+    finished.back().hold = rendering.front().hold;
     rendering.front().shown = true;
     // A newer view already waits (a client keeping requests out while the view moves, or a
     // time series playing): it goes first, this request keeps the frame just shown.
@@ -563,12 +624,21 @@ void describeSession(SessionState& st, pb::SessionInfo& out) {
 // a handful of frames of master memory, whatever it sends.
 grpc::Status Service::Connect(grpc::ServerContext* ctx,
                               grpc::ServerReaderWriter<pb::ServerMessage, pb::ClientMessage>* stream) {
+  if (++sessions_ > options_.maxSessions) {
+    --sessions_;
+    // Said on the stream too: the client reads it as the answer to its first message.
+    const Error e = resourceExhausted("this master serves at most " + std::to_string(options_.maxSessions) +
+                                      " sessions at once (brickray-master --max-sessions), and that many are open");
+    pb::ServerMessage m;
+    setError(m, e, std::nullopt);
+    stream->Write(m);
+    return toGrpc(e);
+  }
   {
     std::lock_guard<std::mutex> lock(sessionsMutex_);
     sessionContexts_.insert(ctx);
   }
-  ++sessions_;
-  auto state = std::make_shared<SessionState>(core_, options_, nextSession_.fetch_add(1) + 1);
+  auto state = std::make_shared<SessionState>(core_, options_, budget_, nextSession_.fetch_add(1) + 1);
   SessionState& st = *state;
   {
     std::lock_guard<std::mutex> lock(sessionsMutex_);

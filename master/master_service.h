@@ -22,6 +22,11 @@ struct MasterServeOptions {
   CoreOptions core;
   std::vector<std::string> dataservers;  // host:port of each node's DataServer, for brick traffic stats
   int frameZstdLevel = 1;                // RAW_ZSTD frames' zstd level
+  int maxSessions = 32;                  // open Connect streams; more are RESOURCE_EXHAUSTED
+  // Bytes frames may hold while in the core or waiting to be written (their float planes;
+  // twice for progressive frames); a frame that would exceed it is RESOURCE_EXHAUSTED.
+  // 0: 4 GB or half of what the process can allocate, whichever is less.
+  uint64_t frameMemory = 0;
 };
 
 class MasterServer {

@@ -326,6 +326,59 @@ TEST(Cluster, WorkersReconnectWhenTheMasterComesBack) {
   expectSame(decode(renderVia(c, text)), ref, "after the restart");
 }
 
+// Limits: sessions beyond --max-sessions are refused, saying so; a frame that the master's
+// frame memory (--frame-memory-mb) cannot hold is refused RESOURCE_EXHAUSTED and the session
+// goes on; frames that fit render.
+TEST(Cluster, SessionsAndFrameMemoryAreBoundedWithClearErrors) {
+  const std::string store = test::tempDir() + "/limits.zarr";
+  auto src = ingest::proceduralSource("sphere", 32, VoxelType::kUInt8);
+  ASSERT_TRUE(src.ok());
+  ingest::Options o;
+  o.brick = 16;
+  ASSERT_TRUE(ingest::ingest({src->get()}, store, o).ok());
+  Cluster c(1, 1, {"--max-sessions", "2", "--frame-memory-mb", "3"}, 32, store);
+  auto scene = [](int size) {
+    return json{{"volume", {{"path", "limits.zarr"}}},
+                {"camera", {{"eye", {3, 2.5, 2}}, {"lookAt", {0, 0, 0}}, {"up", {0, 0, 1}}}},
+                {"image", {{"width", size}, {"height", size}}},
+                {"render", {{"mode", "xray"}, {"xray", {{"muScale", 0.01}}}}}}
+        .dump();
+  };
+  auto a = c.client().openSession();
+  auto b = c.client().openSession();
+  ASSERT_TRUE(a.ok() && b.ok());
+  ASSERT_TRUE((*a)->updateScene("limits", scene(256)).ok());  // 1.3 MB per frame
+  ASSERT_TRUE((*b)->updateScene("limits", scene(256)).ok());
+  auto third = c.client().openSession();
+  ASSERT_TRUE(third.ok());
+  auto refused = (*third)->updateScene("limits", scene(64));
+  ASSERT_FALSE(refused.ok());
+  EXPECT_EQ(refused.error().code, ErrorCode::kResourceExhausted) << refused.error().toString();
+  EXPECT_NE(refused.error().message.find("--max-sessions"), std::string::npos) << refused.error().message;
+  (*third)->close();
+  // 512² needs 5.2 MB, over the 3 MB: refused, naming the limit; 256² renders.
+  ASSERT_TRUE((*a)->updateScene("", json{{"image", {{"width", 512}, {"height", 512}}}}.dump()).ok());
+  ASSERT_TRUE((*a)->requestFrame(1).ok());
+  auto big = (*a)->nextFrame(30s);
+  ASSERT_FALSE(big.ok());
+  EXPECT_EQ(big.error().code, ErrorCode::kResourceExhausted) << big.error().toString();
+  EXPECT_NE(big.error().message.find("--frame-memory-mb"), std::string::npos) << big.error().message;
+  ASSERT_TRUE((*a)->updateScene("", json{{"image", {{"width", 256}, {"height", 256}}}}.dump()).ok());
+  ASSERT_TRUE((*a)->requestFrame(2).ok());
+  auto ok = (*a)->nextFrame(30s);
+  ASSERT_TRUE(ok.ok()) << ok.error().toString();
+  EXPECT_EQ(ok->requestId, 2u);
+  // Both sessions' frames fit at once (2 × 1.3 MB); memory comes back as frames are read.
+  for (int round = 0; round < 3; ++round) {
+    ASSERT_TRUE((*a)->requestFrame(10 + round).ok());
+    ASSERT_TRUE((*b)->requestFrame(10 + round).ok());
+    auto fa = (*a)->nextFrame(30s);
+    auto fb = (*b)->nextFrame(30s);
+    ASSERT_TRUE(fa.ok()) << fa.error().toString();
+    ASSERT_TRUE(fb.ok()) << fb.error().toString();
+  }
+}
+
 // The master reads only its datasets and reveals no path: ListDatasets gives names; a preset
 // named by path (/etc/passwd, /dev/zero, a real preset file) is refused without being opened;
 // the same preset as content renders.
