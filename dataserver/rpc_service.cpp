@@ -257,12 +257,12 @@ Result<std::unique_ptr<RpcServer>> startDataServer(const DataServerOptions& opti
   if (std::filesystem::exists(serve.socket, ec)) std::filesystem::remove(serve.socket, ec);  // stale socket
   builder.AddListeningPort("unix:" + serve.socket, grpc::InsecureServerCredentials());
   if (!serve.listen.empty()) builder.AddListeningPort(serve.listen, grpc::InsecureServerCredentials(), &server->port_);
-  builder.SetMaxReceiveMessageSize(kMaxMessageBytes);
-  builder.SetMaxSendMessageSize(kMaxMessageBytes);
+  configureServer(builder);
   builder.RegisterService(server->service_.get());
   server->server_ = builder.BuildAndStart();
-  if (!server->server_)
-    return unavailable("cannot listen on unix:" + serve.socket + (serve.listen.empty() ? "" : " and " + serve.listen));
+  if (!server->server_ || (!serve.listen.empty() && server->port_ == 0))
+    return unavailable(serve.listen.empty() ? "cannot listen on unix:" + serve.socket
+                                            : listenFailure(serve.listen) + " (or on unix:" + serve.socket + ")");
   server->socket_ = serve.socket;
   server->server_->GetHealthCheckService()->SetServingStatus(true);
   return std::unique_ptr<RpcServer>(std::move(server));

@@ -731,9 +731,11 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
       }
     }
     const bool written = stream->Write(out);
+    const bool wasFrame = frame.has_value();
+    frame.reset();  // its frame memory goes back now
     lock.lock();
     st.writing = false;
-    if (frame && written) ++st.framesWritten;
+    if (wasFrame && written) ++st.framesWritten;
     lock.unlock();
     if (!written) break;
   }
@@ -795,12 +797,11 @@ Result<std::unique_ptr<MasterServer>> startMaster(const MasterServeOptions& opti
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
   grpc::ServerBuilder builder;
   builder.AddListeningPort(options.listen, grpc::InsecureServerCredentials(), &server->port_);
-  builder.SetMaxReceiveMessageSize(kMaxMessageBytes);
-  builder.SetMaxSendMessageSize(kMaxMessageBytes);
+  configureServer(builder);
   builder.RegisterService(static_cast<pb::Master::Service*>(server->service_.get()));
   builder.RegisterService(static_cast<pb::Tiles::Service*>(server->service_.get()));
   server->server_ = builder.BuildAndStart();
-  if (!server->server_ || server->port_ == 0) return unavailable("cannot listen on " + options.listen);
+  if (!server->server_ || server->port_ == 0) return unavailable(listenFailure(options.listen));
   server->server_->GetHealthCheckService()->SetServingStatus(true);
   return std::unique_ptr<MasterServer>(std::move(server));
 }

@@ -1,6 +1,41 @@
 #include "proto/grpc_util.h"
 
+#include <arpa/inet.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
+#include <unistd.h>
+
+#include <cerrno>
+#include <cstring>
+
 namespace brickray {
+
+void configureServer(grpc::ServerBuilder& builder) {
+  builder.AddChannelArgument(GRPC_ARG_ALLOW_REUSEPORT, 0);
+  builder.SetMaxReceiveMessageSize(kMaxMessageBytes);
+  builder.SetMaxSendMessageSize(kMaxMessageBytes);
+}
+
+std::string listenFailure(const std::string& address) {
+  const size_t colon = address.rfind(':');
+  if (colon == std::string::npos) return "cannot listen on " + address + " (expected host:port)";
+  const std::string host = address.substr(0, colon), port = address.substr(colon + 1);
+  sockaddr_in a{};
+  a.sin_family = AF_INET;
+  a.sin_port = htons(uint16_t(std::atoi(port.c_str())));
+  if (inet_pton(AF_INET, host == "localhost" ? "127.0.0.1" : host.c_str(), &a.sin_addr) != 1)
+    return "cannot listen on " + address;
+  const int fd = socket(AF_INET, SOCK_STREAM, 0);
+  if (fd < 0) return "cannot listen on " + address;
+  const int r = bind(fd, reinterpret_cast<sockaddr*>(&a), sizeof a);
+  const int err = errno;
+  close(fd);
+  if (r == 0) return "cannot listen on " + address;
+  if (err == EADDRINUSE)
+    return "cannot listen on " + address + ": the port is taken (" + std::strerror(err) +
+           "): is another server listening there?";
+  return "cannot listen on " + address + ": " + std::strerror(err);
+}
 
 std::shared_ptr<grpc::Channel> makeChannel(const std::string& address) {
   grpc::ChannelArguments args;

@@ -17,6 +17,13 @@ constexpr int kMaxMessageBytes = 64 << 20;
 // environment must not reroute loopback traffic), messages up to kMaxMessageBytes.
 std::shared_ptr<grpc::Channel> makeChannel(const std::string& address);
 
+// A server's listening options: no SO_REUSEPORT (gRPC's default would let a second server bind
+// the same port silently and take calls), message sizes up to kMaxMessageBytes.
+void configureServer(grpc::ServerBuilder& builder);
+// Why a server could not listen on `address` ("host:port"): a plain bind's error, e.g.
+// "127.0.0.1:4000 is taken (Address already in use): is another server listening there?".
+std::string listenFailure(const std::string& address);
+
 grpc::Status toGrpc(const Error& e);
 // The status as an Error, its message prefixed with `context` ("DataServer at unix:/…: …").
 Error fromGrpc(const grpc::Status& s, const std::string& context);

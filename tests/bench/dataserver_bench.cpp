@@ -97,6 +97,7 @@ bool setUp() {
     d->port = std::make_unique<test::PortReservation>();
     d->socket = gTemp + "/" + name + ".sock";
     const std::string self = d->port->address();
+    d->port->release();
     d->server = std::make_unique<test::Process>(
         test::binaryPath("brickray-dataserver"),
         std::vector<std::string>{"--store", d->store, "--socket", d->socket, "--cache-bytes", "64M", "--node", "0",

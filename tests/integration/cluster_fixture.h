@@ -120,8 +120,8 @@ inline void expectSame(const Image& frame, const Image& reference, const std::st
 }
 
 // M DataServers (peer fetch), one master and N workers with one thread each. Every port is
-// reserved for the cluster's lifetime (test::PortReservation), so a restarted master gets its
-// port back and parallel tests never collide.
+// reserved (test::PortReservation) until the server that binds it starts (servers bind without
+// SO_REUSEPORT); a restarted master binds its port again.
 class Cluster {
  public:
   Cluster(int nodes, int workers, std::vector<std::string> masterArgs = {}, int tile = 32,
@@ -135,6 +135,7 @@ class Cluster {
       peers += (i ? "," : "") + ports_.back().address();
       dataserverAddresses_.push_back(ports_.back().address());
     }
+    for (auto& p : ports_) p.release();
     for (int i = 0; i < nodes; ++i) {
       sockets_.push_back(prefix_ + "-node" + std::to_string(i) + ".sock");
       dataservers_.push_back(std::make_unique<test::Process>(
@@ -151,6 +152,7 @@ class Cluster {
                                   "--dataservers", peers};
     args.insert(args.end(), masterArgs.begin(), masterArgs.end());
     masterArgs_ = args;
+    ports_.back().release();
     master_ = std::make_unique<test::Process>(test::binaryPath("brickray-master"), args, prefix_ + "-master.log");
     EXPECT_TRUE(master_->waitForOutput("master ready: ", 20s)) << master_->output();
     for (int j = 0; j < workers; ++j) addWorker();

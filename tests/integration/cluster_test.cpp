@@ -326,6 +326,32 @@ TEST(Cluster, WorkersReconnectWhenTheMasterComesBack) {
   expectSame(decode(renderVia(c, text)), ref, "after the restart");
 }
 
+// Servers do not share ports (no SO_REUSEPORT): a second master or DataServer on a port in use
+// exits at once saying the port is taken, and the running cluster is untouched.
+TEST(Cluster, ASecondServerOnATakenPortFailsClearly) {
+  const std::string store = test::tempDir() + "/ports.zarr";
+  auto src = ingest::proceduralSource("sphere", 32, VoxelType::kUInt8);
+  ASSERT_TRUE(src.ok());
+  ingest::Options o;
+  o.brick = 16;
+  ASSERT_TRUE(ingest::ingest({src->get()}, store, o).ok());
+  Cluster c(1, 1, {}, 32, store);
+  test::Process master(test::binaryPath("brickray-master"), {"--data", store, "--listen", c.address()},
+                       test::tempDir() + "/second_master.log");
+  EXPECT_EQ(master.wait(30s), 1) << master.output();
+  EXPECT_NE(master.output().find("cannot listen on " + c.address() + ": the port is taken"), std::string::npos)
+      << master.output();
+  test::Process ds(test::binaryPath("brickray-dataserver"),
+                   {"--store", store, "--socket", test::tempDir() + "/second.sock", "--listen",
+                    c.dataserverAddress(0), "--peers", c.dataserverAddress(0)},
+                   test::tempDir() + "/second_ds.log");
+  EXPECT_NE(ds.wait(30s), 0) << ds.output();
+  EXPECT_NE(ds.output().find("the port is taken"), std::string::npos) << ds.output();
+  auto st = c.client().status();
+  ASSERT_TRUE(st.ok()) << st.error().toString();
+  EXPECT_EQ(st->workers.size(), 1u);
+}
+
 // Limits: sessions beyond --max-sessions are refused, saying so; a frame that the master's
 // frame memory (--frame-memory-mb) cannot hold is refused RESOURCE_EXHAUSTED and the session
 // goes on; frames that fit render.
@@ -336,7 +362,7 @@ TEST(Cluster, SessionsAndFrameMemoryAreBoundedWithClearErrors) {
   ingest::Options o;
   o.brick = 16;
   ASSERT_TRUE(ingest::ingest({src->get()}, store, o).ok());
-  Cluster c(1, 1, {"--max-sessions", "2", "--frame-memory-mb", "3"}, 32, store);
+  Cluster c(1, 1, {"--max-sessions", "2", "--frame-memory-mb", "4"}, 32, store);
   auto scene = [](int size) {
     return json{{"volume", {{"path", "limits.zarr"}}},
                 {"camera", {{"eye", {3, 2.5, 2}}, {"lookAt", {0, 0, 0}}, {"up", {0, 0, 1}}}},
@@ -356,7 +382,7 @@ TEST(Cluster, SessionsAndFrameMemoryAreBoundedWithClearErrors) {
   EXPECT_EQ(refused.error().code, ErrorCode::kResourceExhausted) << refused.error().toString();
   EXPECT_NE(refused.error().message.find("--max-sessions"), std::string::npos) << refused.error().message;
   (*third)->close();
-  // 512² needs 5.2 MB, over the 3 MB: refused, naming the limit; 256² renders.
+  // 512² needs 5.2 MB, over the 4 MB: refused, naming the limit; 256² renders.
   ASSERT_TRUE((*a)->updateScene("", json{{"image", {{"width", 512}, {"height", 512}}}}.dump()).ok());
   ASSERT_TRUE((*a)->requestFrame(1).ok());
   auto big = (*a)->nextFrame(30s);
@@ -368,15 +394,14 @@ TEST(Cluster, SessionsAndFrameMemoryAreBoundedWithClearErrors) {
   auto ok = (*a)->nextFrame(30s);
   ASSERT_TRUE(ok.ok()) << ok.error().toString();
   EXPECT_EQ(ok->requestId, 2u);
-  // Both sessions' frames fit at once (2 × 1.3 MB); memory comes back as frames are read.
-  for (int round = 0; round < 3; ++round) {
-    ASSERT_TRUE((*a)->requestFrame(10 + round).ok());
-    ASSERT_TRUE((*b)->requestFrame(10 + round).ok());
-    auto fa = (*a)->nextFrame(30s);
-    auto fb = (*b)->nextFrame(30s);
-    ASSERT_TRUE(fa.ok()) << fa.error().toString();
-    ASSERT_TRUE(fb.ok()) << fb.error().toString();
-  }
+  // Memory comes back as frames are written: many frames of both sessions in turn fit in 4 MB
+  // (at most the two last written, being released, and the new one: 3 × 1.3 MB).
+  for (int round = 0; round < 4; ++round)
+    for (auto* s : {&*a, &*b}) {
+      ASSERT_TRUE((*s)->requestFrame(10 + round).ok());
+      auto f = (*s)->nextFrame(30s);
+      ASSERT_TRUE(f.ok()) << "round " << round << ": " << f.error().toString();
+    }
 }
 
 // The master reads only its datasets and reveals no path: ListDatasets gives names; a preset

@@ -233,9 +233,10 @@ void runThreeNodes(bool peerMode) {
   const std::string name = peerMode ? "three_peer" : "three_store";
   const std::string store = ingestStore(patternVolume({128, 128, 128}, 1), 16, name);
   const int64_t keys = 512;
-  const test::PortReservation ports[3];  // held until the nodes are gone
+  test::PortReservation ports[3];  // held until the nodes start
   std::string peers;
   for (int i = 0; i < 3; ++i) peers += (i ? "," : "") + ports[i].address();
+  for (auto& p : ports) p.release();
   std::vector<std::unique_ptr<DataServerProc>> nodes;
   for (int i = 0; i < 3; ++i)
     nodes.push_back(std::make_unique<DataServerProc>(

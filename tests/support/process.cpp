@@ -152,8 +152,11 @@ PortReservation::PortReservation() {
 
 PortReservation::PortReservation(PortReservation&& o) noexcept : fd_(o.fd_), port_(o.port_) { o.fd_ = -1; }
 
-PortReservation::~PortReservation() {
+PortReservation::~PortReservation() { release(); }
+
+void PortReservation::release() {
   if (fd_ >= 0) ::close(fd_);
+  fd_ = -1;
 }
 
 }  // namespace brickray::test

@@ -68,6 +68,9 @@ class PortReservation {
   PortReservation(const PortReservation&) = delete;
   int port() const { return port_; }
   std::string address() const { return "127.0.0.1:" + std::to_string(port_); }
+  // Lets the port go, just before the server that is to bind it starts (servers do not share
+  // ports: no SO_REUSEPORT); the number stays.
+  void release();
 
  private:
   int fd_ = -1;

@@ -224,9 +224,9 @@ Result<pid_t> spawnChild(const std::string& exe, const std::vector<std::string>&
 }
 
 // n distinct TCP ports on 127.0.0.1, held: every DataServer needs all its peers' addresses
-// before any of them starts, so the ports are bound here (SO_REUSEPORT, never listening) and
-// the sockets stay open in `held` until the DataServers have bound the same ports (gRPC sets
-// SO_REUSEPORT too); meanwhile no other process is handed them. The caller closes `held`.
+// before any of them starts, so the ports are bound here (never listening) and the sockets
+// stay open in `held` until just before the DataServers start (servers bind without
+// SO_REUSEPORT, so a port cannot be shared). The caller closes `held`.
 Result<std::vector<int>> pickFreePorts(int n, std::vector<int>& held) {
   std::vector<int> ports;
   for (int i = 0; i < n; ++i) {
@@ -569,9 +569,9 @@ Status Supervisor::start() {
     unlink(sockets_.back().c_str());  // a stale socket of an earlier run would make the bind fail
   }
   if (Status s = record("starting"); !s) return s;
-  if (Status s = startDataServers(); !s) return s;
   for (int fd : held) close(fd);
   held.clear();
+  if (Status s = startDataServers(); !s) return s;
   if (Status s = startMaster(); !s) return s;
   if (Status s = startWorkers(); !s) return s;
   if (Status s = waitRegistered(); !s) return s;
