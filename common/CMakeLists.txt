@@ -4,6 +4,7 @@ add_library(brickray_common
   error.cpp
   memory.cpp
   crc32c.cpp
+  secret_file.cpp
   volume.cpp
   importer.cpp
   raw_importer.cpp

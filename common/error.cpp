@@ -20,6 +20,7 @@ const char* errorCodeName(ErrorCode code) {
     case ErrorCode::kInternal: return "INTERNAL";
     case ErrorCode::kUnavailable: return "UNAVAILABLE";
     case ErrorCode::kDataLoss: return "DATA_LOSS";
+    case ErrorCode::kUnauthenticated: return "UNAUTHENTICATED";
   }
   return "UNKNOWN";
 }

@@ -26,6 +26,7 @@ enum class ErrorCode : int {
   kInternal = 13,
   kUnavailable = 14,
   kDataLoss = 15,
+  kUnauthenticated = 16,
 };
 
 const char* errorCodeName(ErrorCode code);

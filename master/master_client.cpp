@@ -58,7 +58,9 @@ pb::Vec3 toProto(const Vec3d& v) {
 // wait on reads and the caller picks acks and frames apart.
 class Session final : public MasterSession {
  public:
-  Session(std::unique_ptr<pb::Master::Stub> stub, std::string address) : stub_(std::move(stub)), address_(std::move(address)) {
+  Session(std::unique_ptr<pb::Master::Stub> stub, std::string address, const std::string& token)
+      : stub_(std::move(stub)), address_(std::move(address)) {
+    addCredentials(ctx_, token);
     stream_ = stub_->Connect(&ctx_);
     reader_ = std::thread([this] {
       pb::ServerMessage m;
@@ -177,6 +179,7 @@ Result<std::unique_ptr<MasterClient>> MasterClient::connect(const std::string& a
 
 Result<std::vector<DatasetInfo>> MasterClient::listDatasets() {
   grpc::ClientContext ctx;
+  addCredentials(ctx, token_);
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
   pb::ListDatasetsReply reply;
   const grpc::Status st = rpc_->stub->ListDatasets(&ctx, pb::ListDatasetsRequest(), &reply);
@@ -196,6 +199,7 @@ Result<std::vector<DatasetInfo>> MasterClient::listDatasets() {
 
 Result<ClusterStatus> MasterClient::status() {
   grpc::ClientContext ctx;
+  addCredentials(ctx, token_);
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
   pb::ClusterStatus reply;
   const grpc::Status st = rpc_->stub->GetStatus(&ctx, pb::StatusRequest(), &reply);
@@ -223,6 +227,7 @@ Result<ClusterStatus> MasterClient::status() {
 Result<ClientFrame> MasterClient::renderFrame(const std::string& dataset, const std::string& sceneJson,
                                               FrameEncoding encoding, int jpegQuality) {
   grpc::ClientContext ctx;
+  addCredentials(ctx, token_);
   pb::RenderFrameRequest req;
   req.set_dataset(dataset);
   req.set_scene(sceneJson);
@@ -235,7 +240,7 @@ Result<ClientFrame> MasterClient::renderFrame(const std::string& dataset, const 
 }
 
 Result<std::unique_ptr<MasterSession>> MasterClient::openSession() {
-  return std::unique_ptr<MasterSession>(new Session(pb::Master::NewStub(rpc_->channel), address_));
+  return std::unique_ptr<MasterSession>(new Session(pb::Master::NewStub(rpc_->channel), address_, token_));
 }
 
 }  // namespace brickray::master

@@ -108,12 +108,15 @@ class MasterClient {
                                   int jpegQuality = 90);
   Result<std::unique_ptr<MasterSession>> openSession();
   const std::string& address() const { return address_; }
+  // The token every later call presents (brickray-master --token-file); empty: none.
+  void setToken(std::string token) { token_ = std::move(token); }
 
  private:
   struct Rpc;
   MasterClient();
   std::unique_ptr<Rpc> rpc_;
   std::string address_;
+  std::string token_;
 };
 
 }  // namespace brickray::master

@@ -5,11 +5,13 @@
 
 #include <cstdio>
 #include <string>
+#include <tuple>
 #include <vector>
 
 #include "common/termination_signals.h"
 #include "common/text.h"
 #include "master/master_service.h"
+#include "proto/grpc_util.h"
 
 static int run(int argc, char** argv) {
   using namespace brickray;
@@ -43,6 +45,12 @@ static int run(int argc, char** argv) {
                  "(RESOURCE_EXHAUSTED). 0: 4096 or half the memory available, whichever is less")
       ->check(CLI::Range(uint64_t(0), uint64_t(1) << 30))
       ->capture_default_str();
+  std::string tokenFile, secretFile;
+  app.add_option("--token-file", tokenFile,
+                 "File (mode 0600) whose first line is the token every client must present; none: clients are "
+                 "not authenticated (loopback tests only)");
+  app.add_option("--secret-file", secretFile,
+                 "File (mode 0600) whose first line is the cluster secret every worker must present");
   int64_t noWorkerMs = 5000;
   app.add_option("--no-worker-timeout-ms", noWorkerMs,
                  "A frame waiting this long while no worker is connected fails, saying so (UNAVAILABLE)")
@@ -57,6 +65,16 @@ static int run(int argc, char** argv) {
   o.core.tileDeadline = std::chrono::milliseconds(deadlineMs);
   o.core.noWorkerGrace = std::chrono::milliseconds(noWorkerMs);
   o.frameMemory = frameMemoryMb * 1000000;
+  for (auto [file, out, option] : {std::tuple{&tokenFile, &o.clientToken, "--token-file"},
+                                   std::tuple{&secretFile, &o.workerSecret, "--secret-file"}}) {
+    if (file->empty()) continue;
+    auto secret = readSecretFile(*file, option);
+    if (!secret) {
+      std::fprintf(stderr, "error: %s\n", secret.error().message.c_str());
+      return 1;
+    }
+    *out = *secret;
+  }
   o.dataservers = splitList(dataservers);
   for (const std::string& d : data) {
     auto desc = describeDataset(d);

@@ -229,6 +229,9 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
 
   // ----- workers -----------------------------------------------------------------------
   grpc::Status Work(grpc::ServerContext* ctx, grpc::ServerReaderWriter<pb::MasterMessage, pb::WorkerMessage>* stream) override {
+    if (!hasCredentials(*ctx, options_.workerSecret))
+      return grpc::Status(grpc::StatusCode::UNAUTHENTICATED,
+                          "a worker must present the cluster secret (brickray-worker --secret-file)");
     pb::WorkerMessage first;
     if (!stream->Read(&first)) return grpc::Status::OK;
     if (!first.has_hello())
@@ -308,7 +311,16 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
   }
 
   // ----- clients -----------------------------------------------------------------------
-  grpc::Status ListDatasets(grpc::ServerContext*, const pb::ListDatasetsRequest*, pb::ListDatasetsReply* reply) override {
+  // Clients present the master's token (brickray client --token-file, or $BRICKRAY_TOKEN).
+  grpc::Status clientRefused(const grpc::ServerContext& ctx) const {
+    if (hasCredentials(ctx, options_.clientToken)) return grpc::Status::OK;
+    return grpc::Status(grpc::StatusCode::UNAUTHENTICATED,
+                        "this master needs a client token (brickray client --token-file FILE, or $BRICKRAY_TOKEN; "
+                        "brickray cluster up writes it to RUN/token)");
+  }
+
+  grpc::Status ListDatasets(grpc::ServerContext* ctx, const pb::ListDatasetsRequest*, pb::ListDatasetsReply* reply) override {
+    if (auto st = clientRefused(*ctx); !st.ok()) return st;
     for (const DatasetDesc& d : options_.datasets) {
       pb::Dataset* p = reply->add_datasets();
       p->set_name(d.name);
@@ -321,7 +333,8 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
     return grpc::Status::OK;
   }
 
-  grpc::Status GetStatus(grpc::ServerContext*, const pb::StatusRequest*, pb::ClusterStatus* reply) override {
+  grpc::Status GetStatus(grpc::ServerContext* ctx, const pb::StatusRequest*, pb::ClusterStatus* reply) override {
+    if (auto st = clientRefused(*ctx); !st.ok()) return st;
     for (const WorkerInfo& w : core_.workers()) {
       pb::WorkerState* s = reply->add_workers();
       s->set_name(w.name);
@@ -339,6 +352,7 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
   }
 
   grpc::Status RenderFrame(grpc::ServerContext* ctx, const pb::RenderFrameRequest* req, pb::Frame* reply) override {
+    if (auto st = clientRefused(*ctx); !st.ok()) return st;
     SessionScene scene(options_.datasets, options_.limits);
     if (auto st = scene.applyPatch(req->dataset(), req->scene()); !st) return toGrpc(withoutPaths(st.error(), options_));
     auto hold = budget_.reserve(scene.scene().width, scene.scene().height, false);
@@ -624,6 +638,12 @@ void describeSession(SessionState& st, pb::SessionInfo& out) {
 // a handful of frames of master memory, whatever it sends.
 grpc::Status Service::Connect(grpc::ServerContext* ctx,
                               grpc::ServerReaderWriter<pb::ServerMessage, pb::ClientMessage>* stream) {
+  if (grpc::Status refused = clientRefused(*ctx); !refused.ok()) {
+    pb::ServerMessage m;  // said on the stream too, as the answer to the client's first message
+    setError(m, Error{ErrorCode::kUnauthenticated, refused.error_message()}, std::nullopt);
+    stream->Write(m);
+    return refused;
+  }
   if (++sessions_ > options_.maxSessions) {
     --sessions_;
     // Said on the stream too: the client reads it as the answer to its first message.

@@ -27,6 +27,9 @@ struct MasterServeOptions {
   // twice for progressive frames); a frame that would exceed it is RESOURCE_EXHAUSTED.
   // 0: 4 GB or half of what the process can allocate, whichever is less.
   uint64_t frameMemory = 0;
+  // Credentials (proto/grpc_util.h): clients must send clientToken on the Master service,
+  // workers workerSecret on Tiles; empty: not required (a master on loopback for tests).
+  std::string clientToken, workerSecret;
 };
 
 class MasterServer {

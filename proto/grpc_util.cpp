@@ -45,6 +45,24 @@ std::shared_ptr<grpc::Channel> makeChannel(const std::string& address) {
   return grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), args);
 }
 
+void addCredentials(grpc::ClientContext& ctx, const std::string& secret) {
+  if (!secret.empty()) ctx.AddMetadata("authorization", "Bearer " + secret);
+}
+
+bool hasCredentials(const grpc::ServerContext& ctx, const std::string& secret) {
+  if (secret.empty()) return true;
+  const auto& md = ctx.client_metadata();
+  const std::string want = "Bearer " + secret;
+  for (auto it = md.find("authorization"); it != md.end() && it->first == "authorization"; ++it) {
+    const grpc::string_ref& got = it->second;
+    if (got.size() != want.size()) continue;
+    unsigned diff = 0;
+    for (size_t i = 0; i < want.size(); ++i) diff |= unsigned(uint8_t(got.data()[i]) ^ uint8_t(want[i]));
+    if (diff == 0) return true;
+  }
+  return false;
+}
+
 grpc::Status toGrpc(const Error& e) { return grpc::Status(grpc::StatusCode(int(e.code)), e.message); }
 
 Error fromGrpc(const grpc::Status& s, const std::string& context) {

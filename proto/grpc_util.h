@@ -8,6 +8,7 @@
 #include <string>
 
 #include "common/error.h"
+#include "common/secret_file.h"
 
 namespace brickray {
 
@@ -23,6 +24,12 @@ void configureServer(grpc::ServerBuilder& builder);
 // Why a server could not listen on `address` ("host:port"): a plain bind's error, e.g.
 // "127.0.0.1:4000 is taken (Address already in use): is another server listening there?".
 std::string listenFailure(const std::string& address);
+
+// Bearer credentials: a cluster secret (workers to the master) or a client token (clients to the
+// master), sent as the call's "authorization" metadata. Empty: none sent / none required.
+void addCredentials(grpc::ClientContext& ctx, const std::string& secret);
+// Whether the call carries `secret` (compared in constant time); true when `secret` is empty.
+bool hasCredentials(const grpc::ServerContext& ctx, const std::string& secret);
 
 grpc::Status toGrpc(const Error& e);
 // The status as an Error, its message prefixed with `context` ("DataServer at unix:/…: …").

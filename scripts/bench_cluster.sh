@@ -61,13 +61,13 @@ cluster() {
   # Warm-up: bricks into the nodes' caches, traversal data into the workers'.
   # Its frame (the orbit's first view) must equal the single-process render.
   local warm="$out/warm_w${n}_t${threads}"
-  "$bin/brickray" client --master "$master" "$scene" --frames 2 --encoding "$encoding" -o "$warm" > "$warm.log"
+  "$bin/brickray" client --master "$master" --token-file "$run/token" "$scene" --frames 2 --encoding "$encoding" -o "$warm" > "$warm.log"
   cmp -s "$warm/frame_000.png" "$out/single/f_000.png" ||
     echo "warning: $n worker(s): frame 0 differs from the single-process render" >&2
   # The timed orbit; the client receives every frame but writes none (its PNG writing would
   # compete with the workers for this machine's cores).
   local res
-  res="$("$bin/brickray" client --master "$master" "$scene" --orbit "$frames" --encoding "$encoding" --discard \
+  res="$("$bin/brickray" client --master "$master" --token-file "$run/token" "$scene" --orbit "$frames" --encoding "$encoding" --discard \
            -o "$out/orbit_w${n}_t${threads}" | grep '^orbit: ')"
   "$bin/brickray" cluster down --run-dir "$run" >/dev/null
   sed -nE 's/.*bricks moved between nodes ([0-9.]+) MB.*/  (warm-up, 2 frames from cold caches: \1 MB of bricks moved between nodes)/p' "$warm.log" >&2

@@ -80,7 +80,7 @@ first=1
 client() {
   local scene="$1" dir="$2"
   shift 2
-  "$bin/brickray" client --master "$master" "$scene" -o "$dir" "$@" > "$dir.log"
+  "$bin/brickray" client --master "$master" --token-file "$run/token" "$scene" -o "$dir" "$@" > "$dir.log"
   grep -E '^(orbit|frames|time): [0-9]+ frame' "$dir.log" | tail -1
 }
 

@@ -42,7 +42,7 @@ trap cleanup EXIT
 up="$("$bin/brickray" cluster up --background --nodes 2 --workers 2 --threads 1 --cache-bytes 256M --data "$store" --run-dir "$run")"
 echo "$up"
 master="$(sed -n 's/^cluster up: master \([^,]*\),.*/\1/p' <<<"$up")"
-args=(--master "$master" "$scene" -o "$out/frames" --orbit 36)
+args=(--master "$master" --token-file "$run/token" "$scene" -o "$out/frames" --orbit 36)
 [ -n "$timesteps" ] && args+=(--timesteps "$timesteps")
 "$bin/brickray" client "${args[@]}"
 "$bin/brickray" cluster down --run-dir "$run"

@@ -81,6 +81,7 @@ struct TileWorker::Impl {
   bool session(tbb::task_arena& arena, const std::function<void(const std::string&)>& onConnected) {
     auto stub = pb::Tiles::NewStub(makeChannel(options.master));
     grpc::ClientContext ctx;
+    addCredentials(ctx, options.secret);
     {
       std::lock_guard<std::mutex> lock(contextMutex);
       if (stopping) return false;

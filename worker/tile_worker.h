@@ -26,6 +26,7 @@ struct TileWorkerOptions {
   // the tile read first in its frame (BrickSource::prefetchStep).
   bool prefetch = true;
   std::chrono::milliseconds minBackoff{100}, maxBackoff{5000};
+  std::string secret;  // the cluster secret the master requires (empty: none)
 };
 
 class TileWorker {

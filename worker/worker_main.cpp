@@ -1,5 +1,6 @@
 // brickray-worker: pulls tiles from the master and renders them on all its threads through
 // the node's DataServer (shared-memory bricks), reconnecting when the master goes away.
+#include "common/secret_file.h"
 #include "common/last_resort.h"
 #include <CLI/CLI.hpp>
 
@@ -39,8 +40,18 @@ static int run(int argc, char** argv) {
                "Do not load the next time step's working set ahead (by default, after each tile of step t, the "
                "DataServer is asked for step t+1's bricks at the places and levels the tile read)");
   app.add_option("--name", o.name, "Name in the master's logs and status (default worker-PID)");
+  std::string secretFile;
+  app.add_option("--secret-file", secretFile, "File (mode 0600) whose first line is the cluster secret the master requires");
   app.add_option("--node", node, "Node index reported to the master (default: the DataServer's)");
   CLI11_PARSE(app, argc, argv);
+  if (!secretFile.empty()) {
+    auto secret = readSecretFile(secretFile, "--secret-file");
+    if (!secret) {
+      std::fprintf(stderr, "error: %s\n", secret.error().message.c_str());
+      return 1;
+    }
+    o.secret = *secret;
+  }
   if (o.master.empty()) {
     std::fprintf(stderr, "error: --master: no master address (give --master HOST:PORT or set BRICKRAY_MASTER)\n");
     return 2;

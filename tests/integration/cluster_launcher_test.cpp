@@ -186,9 +186,19 @@ TEST(ClusterLauncher, BackgroundUpThenDownLeavesNothing) {
     std::ofstream(dir + "/preset_scene.json")
         << R"({"volume": {"path": ")" + store() + R"("}, "camera": {"eye": [3, 2.5, 2], "lookAt": [0, 0, 0], "up": [0, 0, 1]},
               "image": {"width": 32, "height": 32}, "render": {"mode": "dvr"}, "transferFunction": {"preset": "ramp.json"}})";
+    // Without the token the master refuses the client, saying what it needs.
+    test::Process anonymous(test::binaryPath("brickray"),
+                            {"client", "--master", std::string(m[1]), dir + "/preset_scene.json", "-o",
+                             dir + "/anonymous", "--frames", "1"},
+                            dir + "/anonymous.log");
+    EXPECT_EQ(anonymous.wait(60s), 1) << anonymous.output();
+    EXPECT_NE(anonymous.output().find("needs a client token"), std::string::npos) << anonymous.output();
+    ASSERT_TRUE(fs::exists(run + "/token"));
+    EXPECT_EQ(fs::status(run + "/token").permissions() & (fs::perms::group_all | fs::perms::others_all),
+              fs::perms::none);
     test::Process client(test::binaryPath("brickray"),
-                         {"client", "--master", std::string(m[1]), dir + "/preset_scene.json", "-o", dir + "/frames",
-                          "--frames", "1"},
+                         {"client", "--master", std::string(m[1]), "--token-file", run + "/token",
+                          dir + "/preset_scene.json", "-o", dir + "/frames", "--frames", "1"},
                          dir + "/client.log");
     EXPECT_EQ(client.wait(60s), 0) << client.output();
     EXPECT_TRUE(fs::exists(dir + "/frames/frame_000.png")) << client.output();
@@ -231,7 +241,8 @@ TEST(ClusterLauncher, KilledProcessesAreRestartedUntilTheirBudgetIsSpent) {
   auto frame = [&]() -> std::string {
     const std::string out = dir + "/frames" + std::to_string(serial++);
     test::Process client(test::binaryPath("brickray"),
-                         {"client", "--master", r.master, dir + "/scene.json", "-o", out, "--frames", "1"},
+                         {"client", "--master", r.master, "--token-file", run + "/token", dir + "/scene.json", "-o", out,
+                          "--frames", "1"},
                          out + ".log");
     EXPECT_EQ(client.wait(60s), 0) << client.output();
     std::ifstream f(out + "/frame_000.png", std::ios::binary);
@@ -307,7 +318,7 @@ TEST(ClusterLauncher, SigtermStopsTheClusterWithStatusZero) {
   test::Process up(test::binaryPath("brickray"), upArgs(run, 2, 3), dir + "/up.log");
   ASSERT_TRUE(up.waitForOutput("cluster up:", 120s)) << up.output();
   EXPECT_TRUE(std::regex_search(up.output(), std::regex("cluster up: master 127\\.0\\.0\\.1:[0-9]+, 2 node\\(s\\), 3 "
-                                                        "worker\\(s\\), run dir " + run + "\n")))
+                                                        "worker\\(s\\), run dir " + run + ", client token in " + run + "/token")))
       << up.output();
   Record r;
   ASSERT_TRUE(readRecord(run, r));

@@ -572,6 +572,9 @@ static int run(int argc, char** argv) {
       "client", "Stream frames of a scene from a running cluster (brickray-master): an orbit and/or a time series; "
                 "writes DIR/orbit_NNN.png, DIR/time_NNN.png, DIR/summary.json and prints latency, fps and brick traffic");
   clientCmd->add_option("--master", ca.master, "Master host:port (as printed by 'brickray cluster up')")->required();
+  clientCmd->add_option("--token-file", ca.tokenFile,
+                        "File (mode 0600) with the master's client token (brickray cluster up writes RUN/token); "
+                        "default: $BRICKRAY_TOKEN");
   clientCmd->add_option("scene", ca.scene, "Scene JSON file (volume.path names the dataset; see --dataset)")->required();
   clientCmd->add_option("--dataset", ca.dataset,
                         "Dataset name (default: the master's only dataset, or the one named like volume.path)");

@@ -11,6 +11,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "common/secret_file.h"
 #include "common/camera.h"
 #include "common/image_io.h"
 #include "common/scene.h"
@@ -239,6 +240,13 @@ int runClient(const ClientArgs& a) {
 
   auto client = master::MasterClient::connect(a.master, std::chrono::milliseconds(a.connectTimeoutMs));
   if (!client) return fail(client.error().message);
+  if (!a.tokenFile.empty()) {
+    auto token = readSecretFile(a.tokenFile, "--token-file");
+    if (!token) return fail(token.error().message);
+    (*client)->setToken(*token);
+  } else if (const char* t = std::getenv("BRICKRAY_TOKEN"); t && *t) {
+    (*client)->setToken(t);
+  }
   auto datasets = (*client)->listDatasets();
   if (!datasets) return fail(datasets.error().message);
   std::string dataset = a.dataset;

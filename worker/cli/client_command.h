@@ -22,6 +22,7 @@ struct ClientArgs {
   int pipeline = 2;          // requests kept out (1: one frame at a time)
   int connectTimeoutMs = 10000;
   int frameTimeoutMs = 120000;
+  std::string tokenFile;     // the master's client token (else $BRICKRAY_TOKEN)
 };
 
 int runClient(const ClientArgs& args);

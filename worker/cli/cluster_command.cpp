@@ -42,6 +42,7 @@
 #include <vector>
 
 #include "common/error.h"
+#include "common/secret_file.h"
 #include "master/master_client.h"
 
 namespace brickray::cli {
@@ -378,7 +379,26 @@ std::vector<std::string> removeLeftovers(const std::string& runDir, const Cluste
     if (shm_unlink(name.c_str()) == 0) removed.push_back(name);
   for (const auto& s : r.sockets) unlink(s.c_str());
   unlink(recordPath(runDir).c_str());
+  unlink((runDir + "/token").c_str());
+  unlink((runDir + "/secret").c_str());
   return removed;
+}
+
+// A fresh random secret (32 bytes from /dev/urandom, hex) in `path`, mode 0600.
+Status writeSecret(const std::string& path) {
+  uint8_t bytes[32];
+  std::ifstream r("/dev/urandom", std::ios::binary);
+  if (!r.read(reinterpret_cast<char*>(bytes), sizeof bytes)) return internalError("cannot read /dev/urandom");
+  char hex[65];
+  for (int i = 0; i < 32; ++i) std::snprintf(hex + 2 * i, 3, "%02x", bytes[i]);
+  unlink(path.c_str());
+  const int fd = open(path.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0600);
+  if (fd < 0) return internalError("cannot create " + path + ": " + std::strerror(errno));
+  const std::string line = std::string(hex, 64) + "\n";
+  const bool ok = write(fd, line.data(), line.size()) == ssize_t(line.size());
+  close(fd);
+  if (!ok) return internalError("cannot write " + path);
+  return okStatus();
 }
 
 std::string alreadyRunning(const std::string& runDir, pid_t supervisor) {
@@ -512,6 +532,7 @@ class Supervisor {
   std::vector<Child> children_;  // in start order: DataServers, master, workers
   std::vector<std::string> peers_, sockets_, shmNames_;
   std::string masterAddress_;
+  std::string token_;  // the clients' (RUN/token)
   int signal_ = 0;      // the SIGINT/SIGTERM that poll() took
   size_t exited_ = 0;   // the child whose exit poll() reaped
   Clock::time_point deadline_;
@@ -569,6 +590,12 @@ Status Supervisor::start() {
     unlink(sockets_.back().c_str());  // a stale socket of an earlier run would make the bind fail
   }
   if (Status s = record("starting"); !s) return s;
+  // The master takes clients with the token and workers with the secret (files, mode 0600).
+  for (const char* f : {"/token", "/secret"})
+    if (Status s = writeSecret(o_.runDir + f); !s) return s;
+  auto token = readSecretFile(o_.runDir + "/token", "RUN/token");
+  if (!token) return token.error();
+  token_ = *token;
   for (int fd : held) close(fd);
   held.clear();
   if (Status s = startDataServers(); !s) return s;
@@ -599,7 +626,8 @@ Status Supervisor::startMaster() {
   if (Status s = spawn(Role::kMaster, "master", exe(kMasterExe),
                        {"--listen", "127.0.0.1:" + std::to_string(o_.port), "--data", o_.data, "--dataservers",
                         joinList(peers_), "--tile", std::to_string(o_.tile), "--max-pixels",
-                        std::to_string(o_.maxPixels), "--tile-deadline-ms", std::to_string(o_.tileDeadlineMs)},
+                        std::to_string(o_.maxPixels), "--tile-deadline-ms", std::to_string(o_.tileDeadlineMs),
+                        "--token-file", o_.runDir + "/token", "--secret-file", o_.runDir + "/secret"},
                        "master ready: listening on ");
       !s)
     return s;
@@ -623,7 +651,8 @@ Status Supervisor::startWorkers() {
     const std::string name = "worker" + std::to_string(j);
     if (Status s = spawn(Role::kWorker, name, exe(kWorkerExe),
                          {"--master", masterAddress_, "--dataserver", sockets_[size_t(node)], "--node",
-                          std::to_string(node), "--threads", std::to_string(o_.threads), "--name", name},
+                          std::to_string(node), "--threads", std::to_string(o_.threads), "--name", name,
+                          "--secret-file", o_.runDir + "/secret"},
                          "worker " + name + " ready");
         !s)
       return s;
@@ -642,8 +671,10 @@ Status Supervisor::waitRegistered() {
       const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(deadline_ - Clock::now());
       auto c = master::MasterClient::connect(masterAddress_, std::clamp(left, std::chrono::milliseconds(100),
                                                                         std::chrono::milliseconds(2000)));
-      if (c)
+      if (c) {
         client = std::move(c).value();
+        client->setToken(token_);
+      }
       else
         last = c.error().message;
     }
@@ -955,7 +986,8 @@ void Supervisor::report(char kind, const std::string& text) {
 
 std::string Supervisor::upLine() const {
   return "cluster up: master " + masterAddress_ + ", " + std::to_string(o_.nodes) + " node(s), " +
-         std::to_string(o_.workers) + " worker(s), run dir " + o_.runDir;
+         std::to_string(o_.workers) + " worker(s), run dir " + o_.runDir + ", client token in " + o_.runDir +
+         "/token (brickray client --token-file)";
 }
 
 std::string Supervisor::timeoutText() const {
