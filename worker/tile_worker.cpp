@@ -156,9 +156,11 @@ struct TileWorker::Impl {
       std::lock_guard<std::mutex> lock(contextMutex);
       context = nullptr;
     }
-    stream->Finish();
+    const grpc::Status st = stream->Finish();
+    refusal = st.error_code() == grpc::StatusCode::UNAUTHENTICATED ? st.error_message() : "";
     return connected;
   }
+  std::string refusal;  // the master's reason when it refused this worker (UNAUTHENTICATED)
 
   void renderTile(const std::shared_ptr<FrameState>& fs, uint64_t f, int tile, const PixelRect& given, bool exact,
                   pb::TileResult& r) {
@@ -243,8 +245,11 @@ void TileWorker::run(const std::function<void(const std::string&)>& onConnected)
     if (impl_->stopping) break;
     // A stream that lived resets the back-off; repeated failures to connect grow it.
     if (connected && Clock::now() - t0 > std::chrono::seconds(1)) backoff = impl_->options.minBackoff;
+    const std::string why = !impl_->refusal.empty() ? "refused this worker: " + impl_->refusal
+                            : connected                ? "went away"
+                                                       : "unreachable";
     std::fprintf(stderr, "worker %s: master %s %s; retrying in %lld ms\n", impl_->options.name.c_str(),
-                 impl_->options.master.c_str(), connected ? "went away" : "unreachable", (long long)backoff.count());
+                 impl_->options.master.c_str(), why.c_str(), (long long)backoff.count());
     const auto until = Clock::now() + backoff;
     while (!impl_->stopping && Clock::now() < until) std::this_thread::sleep_for(std::chrono::milliseconds(20));
     backoff = std::min(impl_->options.maxBackoff, backoff * 2);

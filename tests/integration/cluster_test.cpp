@@ -326,6 +326,69 @@ TEST(Cluster, WorkersReconnectWhenTheMasterComesBack) {
   expectSame(decode(renderVia(c, text)), ref, "after the restart");
 }
 
+// A master with a cluster secret and a client token: a worker without the secret never
+// registers (so it never receives a scene or delivers a tile), a client without the token is
+// refused UNAUTHENTICATED; with them, the worker registers and the frame renders.
+TEST(Cluster, AMasterWithSecretsServesOnlyWhoPresentsThem) {
+  const std::string dir = test::tempDir() + "/auth";
+  std::filesystem::create_directories(dir);
+  const std::string store = dir + "/auth.zarr";
+  auto src = ingest::proceduralSource("sphere", 32, VoxelType::kUInt8);
+  ASSERT_TRUE(src.ok());
+  ingest::Options o;
+  o.brick = 16;
+  ASSERT_TRUE(ingest::ingest({src->get()}, store, o).ok());
+  for (const char* f : {"/secret", "/token"}) {
+    std::ofstream(dir + f) << (std::string(f) == "/secret" ? "s3cret-of-the-cluster\n" : "t0ken-of-the-client\n");
+    std::filesystem::permissions(dir + f, std::filesystem::perms::owner_read | std::filesystem::perms::owner_write);
+  }
+  test::Process ds(test::binaryPath("brickray-dataserver"),
+                   {"--store", store, "--socket", dir + "/node0.sock", "--cache-bytes", "16M"}, dir + "/ds.log");
+  ASSERT_TRUE(ds.waitForOutput(" ready: ", 20s)) << ds.output();
+  test::PortReservation port;
+  const std::string address = port.address();
+  port.release();
+  test::Process master(test::binaryPath("brickray-master"),
+                       {"--data", store, "--listen", address, "--secret-file", dir + "/secret", "--token-file",
+                        dir + "/token"},
+                       dir + "/master.log");
+  ASSERT_TRUE(master.waitForOutput("master ready: ", 20s)) << master.output();
+  auto anonymous = master::MasterClient::connect(address);
+  ASSERT_TRUE(anonymous.ok());
+  auto refused = (*anonymous)->status();
+  ASSERT_FALSE(refused.ok());
+  EXPECT_EQ(refused.error().code, ErrorCode::kUnauthenticated) << refused.error().toString();
+  EXPECT_NE(refused.error().message.find("client token"), std::string::npos) << refused.error().message;
+  auto client = master::MasterClient::connect(address);
+  ASSERT_TRUE(client.ok());
+  (*client)->setToken("t0ken-of-the-client");
+  test::Process intruder(test::binaryPath("brickray-worker"),
+                         {"--master", address, "--dataserver", dir + "/node0.sock", "--name", "intruder"},
+                         dir + "/intruder.log");
+  std::this_thread::sleep_for(1500ms);
+  auto st = (*client)->status();
+  ASSERT_TRUE(st.ok()) << st.error().toString();
+  EXPECT_TRUE(st->workers.empty()) << "a worker without the secret registered";
+  EXPECT_TRUE(intruder.waitForOutput("refused this worker: a worker must present the cluster secret", 20s))
+      << intruder.output();
+  test::Process worker(test::binaryPath("brickray-worker"),
+                       {"--master", address, "--dataserver", dir + "/node0.sock", "--name", "w0", "--secret-file",
+                        dir + "/secret"},
+                       dir + "/worker.log");
+  ASSERT_TRUE(worker.waitForOutput(" ready: ", 20s)) << worker.output();
+  ASSERT_TRUE(test::waitUntil([&] { auto s = (*client)->status(); return s.ok() && s->workers.size() == 1; }, 20s));
+  EXPECT_EQ((*client)->status()->workers[0].name, "w0");
+  json scene = {{"volume", {{"path", "auth.zarr"}}},
+                {"camera", {{"eye", {3, 2.5, 2}}, {"lookAt", {0, 0, 0}}, {"up", {0, 0, 1}}}},
+                {"image", {{"width", 32}, {"height", 32}}},
+                {"render", {{"mode", "xray"}, {"xray", {{"muScale", 0.01}}}}}};
+  auto f = (*client)->renderFrame("auth", scene.dump(), master::FrameEncoding::kRawZstd);
+  ASSERT_TRUE(f.ok()) << f.error().toString();
+  EXPECT_EQ(f->stats.workers, 1u);
+  auto noToken = (*anonymous)->renderFrame("auth", scene.dump(), master::FrameEncoding::kRawZstd);
+  EXPECT_FALSE(noToken.ok());
+}
+
 // Servers do not share ports (no SO_REUSEPORT): a second master or DataServer on a port in use
 // exits at once saying the port is taken, and the running cluster is untouched.
 TEST(Cluster, ASecondServerOnATakenPortFailsClearly) {
