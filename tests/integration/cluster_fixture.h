@@ -57,6 +57,27 @@ inline std::string ingestEmbryo(const std::string& out, int levels) {
   return out;
 }
 
+// A procedural sphere (uint8, world [-1, 1]³) ingested to `out` in 16³ chunks; no real data
+// needed. Returns false (with a failure recorded) when it could not be written.
+inline bool ingestSphere(const std::string& out, int64_t size) {
+  auto src = ingest::proceduralSource("sphere", size, VoxelType::kUInt8);
+  EXPECT_TRUE(src.ok()) << src.error().toString();
+  if (!src) return false;
+  ingest::Options o;
+  o.brick = 16;
+  auto r = ingest::ingest({src->get()}, out, o);
+  EXPECT_TRUE(r.ok()) << r.error().toString();
+  return r.ok();
+}
+
+// A scene of such a sphere: the whole ball in view, `size`² pixels, `render` as given.
+inline json sphereScene(const std::string& volumePath, int size, const json& render) {
+  return {{"volume", {{"path", volumePath}}},
+          {"camera", {{"eye", {3, 2.5, 2}}, {"lookAt", {0, 0, 0}}, {"up", {0, 0, 1}}}},
+          {"image", {{"width", size}, {"height", size}}},
+          {"render", render}};
+}
+
 // The embryo as a single-level store, ingested once per test process.
 inline const std::string& embryoStore() {
   static const std::string store = ingestEmbryo(test::tempDir() + "/embryo.zarr", 1);

@@ -333,11 +333,7 @@ TEST(Cluster, AMasterWithSecretsServesOnlyWhoPresentsThem) {
   const std::string dir = test::tempDir() + "/auth";
   std::filesystem::create_directories(dir);
   const std::string store = dir + "/auth.zarr";
-  auto src = ingest::proceduralSource("sphere", 32, VoxelType::kUInt8);
-  ASSERT_TRUE(src.ok());
-  ingest::Options o;
-  o.brick = 16;
-  ASSERT_TRUE(ingest::ingest({src->get()}, store, o).ok());
+  ASSERT_TRUE(ingestSphere(store, 32));
   for (const char* f : {"/secret", "/token"}) {
     std::ofstream(dir + f) << (std::string(f) == "/secret" ? "s3cret-of-the-cluster\n" : "t0ken-of-the-client\n");
     std::filesystem::permissions(dir + f, std::filesystem::perms::owner_read | std::filesystem::perms::owner_write);
@@ -378,10 +374,7 @@ TEST(Cluster, AMasterWithSecretsServesOnlyWhoPresentsThem) {
   ASSERT_TRUE(worker.waitForOutput(" ready: ", 20s)) << worker.output();
   ASSERT_TRUE(test::waitUntil([&] { auto s = (*client)->status(); return s.ok() && s->workers.size() == 1; }, 20s));
   EXPECT_EQ((*client)->status()->workers[0].name, "w0");
-  json scene = {{"volume", {{"path", "auth.zarr"}}},
-                {"camera", {{"eye", {3, 2.5, 2}}, {"lookAt", {0, 0, 0}}, {"up", {0, 0, 1}}}},
-                {"image", {{"width", 32}, {"height", 32}}},
-                {"render", {{"mode", "xray"}, {"xray", {{"muScale", 0.01}}}}}};
+  const json scene = sphereScene("auth.zarr", 32, {{"mode", "xray"}, {"xray", {{"muScale", 0.01}}}});
   auto f = (*client)->renderFrame("auth", scene.dump(), master::FrameEncoding::kRawZstd);
   ASSERT_TRUE(f.ok()) << f.error().toString();
   EXPECT_EQ(f->stats.workers, 1u);
@@ -393,11 +386,7 @@ TEST(Cluster, AMasterWithSecretsServesOnlyWhoPresentsThem) {
 // exits at once saying the port is taken, and the running cluster is untouched.
 TEST(Cluster, ASecondServerOnATakenPortFailsClearly) {
   const std::string store = test::tempDir() + "/ports.zarr";
-  auto src = ingest::proceduralSource("sphere", 32, VoxelType::kUInt8);
-  ASSERT_TRUE(src.ok());
-  ingest::Options o;
-  o.brick = 16;
-  ASSERT_TRUE(ingest::ingest({src->get()}, store, o).ok());
+  ASSERT_TRUE(ingestSphere(store, 32));
   Cluster c(1, 1, {}, 32, store);
   test::Process master(test::binaryPath("brickray-master"), {"--data", store, "--listen", c.address()},
                        test::tempDir() + "/second_master.log");
@@ -420,18 +409,10 @@ TEST(Cluster, ASecondServerOnATakenPortFailsClearly) {
 // goes on; frames that fit render.
 TEST(Cluster, SessionsAndFrameMemoryAreBoundedWithClearErrors) {
   const std::string store = test::tempDir() + "/limits.zarr";
-  auto src = ingest::proceduralSource("sphere", 32, VoxelType::kUInt8);
-  ASSERT_TRUE(src.ok());
-  ingest::Options o;
-  o.brick = 16;
-  ASSERT_TRUE(ingest::ingest({src->get()}, store, o).ok());
+  ASSERT_TRUE(ingestSphere(store, 32));
   Cluster c(1, 1, {"--max-sessions", "2", "--frame-memory-mb", "4"}, 32, store);
   auto scene = [](int size) {
-    return json{{"volume", {{"path", "limits.zarr"}}},
-                {"camera", {{"eye", {3, 2.5, 2}}, {"lookAt", {0, 0, 0}}, {"up", {0, 0, 1}}}},
-                {"image", {{"width", size}, {"height", size}}},
-                {"render", {{"mode", "xray"}, {"xray", {{"muScale", 0.01}}}}}}
-        .dump();
+    return sphereScene("limits.zarr", size, {{"mode", "xray"}, {"xray", {{"muScale", 0.01}}}}).dump();
   };
   auto a = c.client().openSession();
   auto b = c.client().openSession();
@@ -472,11 +453,7 @@ TEST(Cluster, SessionsAndFrameMemoryAreBoundedWithClearErrors) {
 // the same preset as content renders.
 TEST(Cluster, TheMasterReadsNoFileAClientNamesAndRevealsNoPath) {
   const std::string store = test::tempDir() + "/ball.zarr";
-  auto src = ingest::proceduralSource("sphere", 32, VoxelType::kUInt8);
-  ASSERT_TRUE(src.ok());
-  ingest::Options o;
-  o.brick = 16;
-  ASSERT_TRUE(ingest::ingest({src->get()}, store, o).ok());
+  ASSERT_TRUE(ingestSphere(store, 32));
   Cluster c(1, 1, {}, 32, store);
   auto ds = c.client().listDatasets();
   ASSERT_TRUE(ds.ok()) << ds.error().toString();
@@ -486,10 +463,7 @@ TEST(Cluster, TheMasterReadsNoFileAClientNamesAndRevealsNoPath) {
   const std::string presetFile = test::tempDir() + "/ramp.json";
   const json preset = json::parse(R"([{"Name": "Ramp", "RGBPoints": [0, 0, 0, 0, 255, 1, 1, 1], "Points": [20, 0, 0.5, 0, 255, 0.8, 0.5, 0]}])");
   std::ofstream(presetFile) << preset.dump();
-  json scene = {{"volume", {{"path", "ball.zarr"}}},
-                {"camera", {{"eye", {3, 2.5, 2}}, {"lookAt", {0, 0, 0}}, {"up", {0, 0, 1}}}},
-                {"image", {{"width", 32}, {"height", 32}}},
-                {"render", {{"mode", "dvr"}}}};
+  json scene = sphereScene("ball.zarr", 32, {{"mode", "dvr"}});
   for (const std::string& path : {std::string("/etc/passwd"), std::string("/dev/zero"), presetFile}) {
     scene["transferFunction"] = {{"preset", path}};
     auto f = c.client().renderFrame("ball", scene.dump(), master::FrameEncoding::kRawZstd);
@@ -508,18 +482,12 @@ TEST(Cluster, TheMasterReadsNoFileAClientNamesAndRevealsNoPath) {
 TEST(Cluster, ACorruptChunkFailsTheFrameNamingItAndTheClusterGoesOn) {
   // A small store of 16³ chunks; chunk (1, 1, 1) truncated. No real data needed.
   const std::string store = test::tempDir() + "/sphere.zarr";
-  auto src = ingest::proceduralSource("sphere", 64, VoxelType::kUInt8);
-  ASSERT_TRUE(src.ok());
-  ingest::Options o;
-  o.brick = 16;
-  ASSERT_TRUE(ingest::ingest({src->get()}, store, o).ok());
+  ASSERT_TRUE(ingestSphere(store, 64));
   const std::string chunk = store + "/c/0/1/1/1";
   std::filesystem::resize_file(chunk, std::filesystem::file_size(chunk) / 2);
   Cluster c(1, 1, {}, 32, store);
-  json scene = {{"volume", {{"path", store}}},
-                {"camera", {{"eye", {3, 2.5, 2}}, {"lookAt", {0, 0, 0}}, {"up", {0, 0, 1}}}},  // world [-1, 1]³
-                {"image", {{"width", 64}, {"height", 64}}},
-                {"render", {{"mode", "xray"}, {"xray", {{"muScale", 0.01}}}}}};  // samples every brick on the ray
+  // X-ray samples every brick on the ray.
+  json scene = sphereScene(store, 64, {{"mode", "xray"}, {"xray", {{"muScale", 0.01}}}});
   auto f = c.client().renderFrame("sphere", scene.dump(), master::FrameEncoding::kRawZstd);
   ASSERT_FALSE(f.ok()) << "a frame through a truncated chunk must fail";
   EXPECT_NE(f.error().message.find("c/0/1/1/1"), std::string::npos) << f.error().message;
