@@ -42,7 +42,6 @@
 #include <vector>
 
 #include "common/error.h"
-#include "common/secret_file.h"
 #include "master/master_client.h"
 
 namespace brickray::cli {
@@ -384,8 +383,8 @@ std::vector<std::string> removeLeftovers(const std::string& runDir, const Cluste
   return removed;
 }
 
-// A fresh random secret (32 bytes from /dev/urandom, hex) in `path`, mode 0600.
-Status writeSecret(const std::string& path) {
+// A fresh random secret (32 bytes from /dev/urandom, hex) in `path`, mode 0600; returns it.
+Result<std::string> writeSecret(const std::string& path) {
   uint8_t bytes[32];
   std::ifstream r("/dev/urandom", std::ios::binary);
   if (!r.read(reinterpret_cast<char*>(bytes), sizeof bytes)) return internalError("cannot read /dev/urandom");
@@ -394,11 +393,11 @@ Status writeSecret(const std::string& path) {
   unlink(path.c_str());
   const int fd = open(path.c_str(), O_WRONLY | O_CREAT | O_EXCL | O_CLOEXEC, 0600);
   if (fd < 0) return internalError("cannot create " + path + ": " + std::strerror(errno));
-  const std::string line = std::string(hex, 64) + "\n";
+  const std::string secret(hex, 64), line = secret + "\n";
   const bool ok = write(fd, line.data(), line.size()) == ssize_t(line.size());
   close(fd);
   if (!ok) return internalError("cannot write " + path);
-  return okStatus();
+  return secret;
 }
 
 std::string alreadyRunning(const std::string& runDir, pid_t supervisor) {
@@ -591,11 +590,10 @@ Status Supervisor::start() {
   }
   if (Status s = record("starting"); !s) return s;
   // The master takes clients with the token and workers with the secret (files, mode 0600).
-  for (const char* f : {"/token", "/secret"})
-    if (Status s = writeSecret(o_.runDir + f); !s) return s;
-  auto token = readSecretFile(o_.runDir + "/token", "RUN/token");
+  auto token = writeSecret(o_.runDir + "/token");
   if (!token) return token.error();
   token_ = *token;
+  if (auto secret = writeSecret(o_.runDir + "/secret"); !secret) return secret.error();
   for (int fd : held) close(fd);
   held.clear();
   if (Status s = startDataServers(); !s) return s;
@@ -772,16 +770,18 @@ Supervisor::Event Supervisor::poll(std::chrono::milliseconds wait) {
 }
 
 int Supervisor::supervise() {
+  // SIGINT/SIGTERM, while supervising or while restarting: the usual stop.
+  auto stopOnSignal = [&] {
+    std::printf("cluster: %s received, stopping\n", signalName(signal_).c_str());
+    std::fflush(stdout);
+    stopAll();
+    std::printf("cluster stopped\n");
+    std::fflush(stdout);
+    return 0;
+  };
   for (;;) {
     const Event e = poll(1000ms);
-    if (e == Event::kSignal) {
-      std::printf("cluster: %s received, stopping\n", signalName(signal_).c_str());
-      std::fflush(stdout);
-      stopAll();
-      std::printf("cluster stopped\n");
-      std::fflush(stdout);
-      return 0;
-    }
+    if (e == Event::kSignal) return stopOnSignal();
     if (e == Event::kExited) {
       const size_t i = exited_;
       {
@@ -791,14 +791,7 @@ int Supervisor::supervise() {
         std::fflush(stderr);
       }
       if (Status st = restart(i); !st) {
-        if (signal_) {  // SIGINT/SIGTERM while restarting: the usual stop
-          std::printf("cluster: %s received, stopping\n", signalName(signal_).c_str());
-          std::fflush(stdout);
-          stopAll();
-          std::printf("cluster stopped\n");
-          std::fflush(stdout);
-          return 0;
-        }
+        if (signal_) return stopOnSignal();
         std::fprintf(stderr, "cluster: %s; stopping the cluster\n", st.error().message.c_str());
         std::fflush(stderr);
         stopAll();

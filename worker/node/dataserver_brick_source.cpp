@@ -73,12 +73,10 @@ Result<std::unique_ptr<DataServerBrickSource>> DataServerBrickSource::openLevel(
 void DataServerBrickSource::prefetchStep(int64_t t) {
   if (t < 0 || t >= volume_.info.timesteps) return;
   std::vector<int64_t> keys;
-  auto add = [&](DataServerBrickSource& l) {
-    l.touches.forEachNew([&](const Vec3l& b) { keys.push_back(l.keyBase_ + l.assembler_->key(t, b)); });
-  };
   // Coarse levels first: they serve most rays and are the fewest bricks.
-  for (size_t k = levels_.size(); k-- > 0;) add(*levels_[k]);
-  add(*this);
+  forLevelsCoarseFirst([&](DataServerBrickSource& l) {
+    l.touches.forEachNew([&](const Vec3l& b) { keys.push_back(l.keyBase_ + l.assembler_->key(t, b)); });
+  });
   if (keys.empty()) return;
   // Loading ahead is a hint: a failed request costs playback speed, never a frame, so it is
   // counted, not reported as the source's error.
@@ -87,15 +85,14 @@ void DataServerBrickSource::prefetchStep(int64_t t) {
 
 void DataServerBrickSource::requestMissing() {
   std::vector<int64_t> keys;
-  for (int k = levelCount(); k-- > 0;) {
-    DataServerBrickSource& l = k == 0 ? *this : *levels_[size_t(k - 1)];
+  // Coarse levels first: they serve the next pass's fallbacks.
+  forLevelsCoarseFirst([&](DataServerBrickSource& l) {
     std::lock_guard<std::mutex> lock(l.missingMutex_);
     keys.insert(keys.end(), l.missing_.begin(), l.missing_.end());
     l.missing_.clear();
-  }
+  });
   if (keys.empty()) return;
-  // Coarse levels first (the loop's order): they serve the next pass's fallbacks. A failed
-  // request costs the exact pass a wait, never a pixel.
+  // A failed request costs the exact pass a wait, never a pixel.
   if (auto st = client_->prefetch(keys, true); !st) ++prefetchFailures_;
 }
 
@@ -139,33 +136,29 @@ render::BrickView DataServerBrickSource::brick(int64_t t, const Vec3l& b) {
   v.strideZ = E * E;
   v.firstVoxel = {b.x * B, b.y * B, b.z * B};
   const int64_t key = keyBase_ + assembler_->key(t, b);
+  v.voxels = failedBrick_.data();  // unless a slot is pinned below
+  int32_t slot;
   if (render::residentOnly.on) {
     // Progressive frames: a brick that is not resident is asked for and read as the failed
     // brick, without an error; the renderer renders these pixels again on a coarser level.
-    const int32_t s = client_->tryAcquire(key);
-    if (s < 0) {
+    slot = client_->tryAcquire(key);
+    if (slot < 0) {
       render::residentOnly.missed = true;
-      {
-        std::lock_guard<std::mutex> lock(missingMutex_);
-        missing_.insert(key);
-      }
-      v.voxels = failedBrick_.data();
+      std::lock_guard<std::mutex> lock(missingMutex_);
+      missing_.insert(key);
       return v;
     }
-    v.voxels = client_->data(s);
-    v.pinOwner = this;
-    v.pin = s;
-    return v;
+  } else {
+    auto acquired = client_->acquire(key);
+    if (!acquired) {
+      fail(acquired.error());
+      return v;
+    }
+    slot = *acquired;
   }
-  auto slot = client_->acquire(key);
-  if (!slot) {
-    fail(slot.error());
-    v.voxels = failedBrick_.data();
-    return v;
-  }
-  v.voxels = client_->data(*slot);
+  v.voxels = client_->data(slot);
   v.pinOwner = this;
-  v.pin = *slot;
+  v.pin = slot;
   return v;
 }
 

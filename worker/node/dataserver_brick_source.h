@@ -58,6 +58,11 @@ class DataServerBrickSource final : public render::BrickSource {
                                                                   const StoreVolume& vol, int64_t keyBase,
                                                                   bool needRange);
   void fail(const Error& e);
+  template <class Fn>
+  void forLevelsCoarseFirst(Fn&& fn) {
+    for (size_t k = levels_.size(); k-- > 0;) fn(*levels_[k]);
+    fn(*this);
+  }
 
   std::shared_ptr<dataserver::CacheClient> client_;
   int level_ = 0;

@@ -7,6 +7,25 @@
 
 namespace brickray::render {
 
+namespace {
+
+// The distances from `eye` of the voxels in the index box [lo, hi] of `info`, from a sphere
+// around the box (conservative).
+void boxDistances(const VolumeInfo& info, const Vec3d& lo, const Vec3d& hi, const Vec3d& eye, double& tNear,
+                  double& tFar) {
+  Vec3d corners[8];
+  info.indexBoxCorners(lo, hi, corners);
+  Vec3d centre{0, 0, 0};
+  for (const Vec3d& c : corners) centre = centre + c * 0.125;
+  double radius = 0.0;
+  for (const Vec3d& c : corners) radius = std::max(radius, length(c - centre));
+  const double d = length(eye - centre);
+  tNear = std::max(0.0, d - radius);
+  tFar = d + radius;
+}
+
+}  // namespace
+
 LodPlan LodPlan::make(const Scene& scene, BrickSource& source, const Camera& camera) {
   LodPlan p;
   const int n = std::min(source.levelCount(), kMaxLevels);
@@ -47,15 +66,9 @@ LodPlan LodPlan::make(const Scene& scene, BrickSource& source, const Camera& cam
   // The levels some ray through the volume's box can use: the box's distances from the eye,
   // from a sphere around it (conservative).
   const VolumeInfo& info = source.info();
-  Vec3d corners[8];
-  info.indexBoxCorners({0, 0, 0}, Vec3d(info.dims - Vec3l(1, 1, 1)), corners);
-  Vec3d centre{0, 0, 0};
-  for (const Vec3d& c : corners) centre = centre + c * 0.125;
-  double radius = 0.0;
-  for (const Vec3d& c : corners) radius = std::max(radius, length(c - centre));
-  const double d = length(camera.desc().eye - centre);
-  const double tNear = std::max(0.0, d - radius), tFar = d + radius;
-  for (int k = 0; k < n; ++k) p.used_[size_t(k)] = p.start_[size_t(k)] <= tFar && p.start_[size_t(k + 1)] > tNear;
+  double tNear, tFar;
+  boxDistances(info, {0, 0, 0}, Vec3d(info.dims - Vec3l(1, 1, 1)), camera.desc().eye, tNear, tFar);
+  for (int k = 0; k < n; ++k) p.used_[size_t(k)] = p.spanMeets(k, tNear, tFar);
   return p;
 }
 
@@ -98,15 +111,10 @@ void LodPlan::dropEmptyLevels(BrickSource& source, int64_t t, const Camera& came
         for (int64_t x = 0; x < d.x && !any; ++x) {
           const Vec3l n{x, y, z};
           if (!contributes(g, h, n)) continue;
-          // The node's voxels (its cells and their far corners), in world space.
-          Vec3d corners[8];
-          info.indexBoxCorners(Vec3d(g.nodeFirstCell(h, n)), Vec3d(g.nodeEndCell(h, n)), corners);
-          Vec3d c{0, 0, 0};
-          for (const Vec3d& p : corners) c = c + p * 0.125;
-          double r = 0.0;
-          for (const Vec3d& p : corners) r = std::max(r, length(p - c));
-          const double dc = length(c - eye);
-          any = dc - r < start_[size_t(k + 1)] && dc + r >= start_[size_t(k)];
+          // The node's voxels (its cells and their far corners).
+          double tNear, tFar;
+          boxDistances(info, Vec3d(g.nodeFirstCell(h, n)), Vec3d(g.nodeEndCell(h, n)), eye, tNear, tFar);
+          any = spanMeets(k, tNear, tFar);
         }
     if (any)
       kept = k;

@@ -60,6 +60,11 @@ class LodPlan {
   std::string describe() const;
 
  private:
+  // Whether level k's span [start(k), start(k + 1)) meets distances [tNear, tFar].
+  bool spanMeets(int k, double tNear, double tFar) const {
+    return start_[size_t(k)] <= tFar && start_[size_t(k + 1)] > tNear;
+  }
+
   std::vector<double> voxel_;  // per level: largest spacing
   std::vector<double> start_;  // per level (levelCount + 1 entries, the last +inf)
   std::vector<bool> used_;
