@@ -6,6 +6,8 @@
 
 #include <unistd.h>
 
+#include <condition_variable>
+#include <mutex>
 #include <thread>
 
 #include "dataserver/rpc_service.h"
@@ -20,18 +22,41 @@ struct CacheClient::Rpc {
   std::unique_ptr<pb::DataServer::Stub> stub;
   grpc::ClientContext attachContext;
   std::unique_ptr<grpc::ClientReaderWriter<pb::AttachRequest, pb::AttachReply>> attach;
+  // Reads the Attach stream after the reply: its end means the DataServer is gone.
+  std::thread watcher;
+  mutable std::mutex mutex;
+  mutable std::condition_variable cv;
+  bool lost = false;
 };
 
 CacheClient::CacheClient() : rpc_(std::make_unique<Rpc>()) {}
 
 CacheClient::~CacheClient() {
   if (rpc_ && rpc_->attach) {
+    // Closing our side ends the server's handler, which ends the stream the watcher reads.
     rpc_->attach->WritesDone();
-    pb::AttachReply ignored;
-    while (rpc_->attach->Read(&ignored)) {
-    }
+    if (rpc_->watcher.joinable()) rpc_->watcher.join();
     rpc_->attach->Finish();
   }
+}
+
+bool CacheClient::lost() const {
+  std::lock_guard<std::mutex> lock(rpc_->mutex);
+  return rpc_->lost;
+}
+
+bool CacheClient::waitLost(std::chrono::milliseconds timeout) const {
+  std::unique_lock<std::mutex> lock(rpc_->mutex);
+  return rpc_->cv.wait_for(lock, timeout, [&] { return rpc_->lost; });
+}
+
+bool CacheClient::alive(std::chrono::milliseconds timeout) {
+  if (lost()) return false;
+  grpc::ClientContext ctx;
+  ctx.set_deadline(std::chrono::system_clock::now() + timeout);
+  pb::Stats reply;
+  if (!rpc_->stub->GetStats(&ctx, pb::StatsRequest(), &reply).ok()) return false;
+  return !lost();
 }
 
 Result<std::unique_ptr<CacheClient>> CacheClient::connect(const std::string& socket, std::chrono::milliseconds wait) {
@@ -64,6 +89,15 @@ Result<std::unique_ptr<CacheClient>> CacheClient::connect(const std::string& soc
   c->groupAttributesJson_ = reply.group_attributes_json();
   for (const auto& l : reply.levels()) c->levels_.push_back({l.name(), l.meta_json(), l.key_base()});
   if (c->levels_.empty()) c->levels_.push_back({"", c->metaJson_, 0});
+  Rpc* rpc = c->rpc_.get();
+  rpc->watcher = std::thread([rpc] {
+    pb::AttachReply ignored;
+    while (rpc->attach->Read(&ignored)) {
+    }
+    std::lock_guard<std::mutex> lock(rpc->mutex);
+    rpc->lost = true;
+    rpc->cv.notify_all();
+  });
   return c;
 }
 

@@ -51,6 +51,15 @@ class CacheClient {
   Status prefetch(const std::vector<int64_t>& keys, bool demand = false);
   Result<DataServerStats> stats();
 
+  // Whether the attachment has ended: the DataServer closed the Attach stream (it stopped, or
+  // its process died and the socket closed). A lost client's pins and segment are stale: make
+  // a new CacheClient (a restarted DataServer has a new segment).
+  bool lost() const;
+  // Waits until the attachment is lost or `timeout` has passed; returns lost().
+  bool waitLost(std::chrono::milliseconds timeout) const;
+  // Not lost, and the DataServer answers on the socket within `timeout`.
+  bool alive(std::chrono::milliseconds timeout = std::chrono::milliseconds(1000));
+
  private:
   struct Rpc;
   CacheClient();

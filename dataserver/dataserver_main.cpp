@@ -9,6 +9,7 @@
 #include <string>
 #include <vector>
 
+#include "common/secret_file.h"
 #include "common/termination_signals.h"
 #include "common/text.h"
 #include "dataserver/rpc_service.h"
@@ -61,7 +62,13 @@ static int run(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--chunk-cache-bytes", chunkCacheText,
                  "Cache of stored (compressed) chunk bytes in process memory (default: a quarter of --cache-bytes)");
-  app.add_option("--listen", listen, "host:port for peer DataServers (port 0: ephemeral, printed)");
+  app.add_option("--listen", listen,
+                 "host:port for peer DataServers and the master (port 0: ephemeral, printed); a non-loopback host "
+                 "needs --secret-file");
+  std::string secretFile;
+  app.add_option("--secret-file", secretFile,
+                 "File (mode 0600) whose first line is the cluster secret: required of every TCP caller, sent to "
+                 "peers");
   app.add_option("--node", node, "This node's index")->capture_default_str();
   app.add_option("--nodes", nodes, "Number of DataServers (nodes) in the cluster")->capture_default_str();
   app.add_option("--peers", peers, "Comma-separated host:port of every node's DataServer, in node order");
@@ -96,6 +103,14 @@ static int run(int argc, char** argv) {
   serve.socket = socket;
   serve.listen = listen;
   serve.peers = splitList(peers);
+  if (!secretFile.empty()) {
+    auto secret = readSecretFile(secretFile, "--secret-file");
+    if (!secret) {
+      std::fprintf(stderr, "error: %s\n", secret.error().message.c_str());
+      return 1;
+    }
+    serve.secret = *secret;
+  }
 
   // Termination signals are taken by sigwait below, in this thread, after the server is up.
   const TerminationSignals signals;

@@ -7,11 +7,17 @@
 
 #include "dataserver.grpc.pb.h"
 
+#include <sys/stat.h>
 #include <unistd.h>
 
+#include <cerrno>
+#include <cstring>
+#include <algorithm>
 #include <filesystem>
 #include <map>
 #include <mutex>
+#include <thread>
+#include <unordered_set>
 
 #include "proto/grpc_util.h"
 
@@ -23,29 +29,48 @@ namespace pb = brickray::v1;
 
 class PeerChannels {
  public:
-  explicit PeerChannels(std::vector<std::string> peers) : peers_(std::move(peers)), stubs_(peers_.size()) {}
+  PeerChannels(std::vector<std::string> peers, std::string secret)
+      : peers_(std::move(peers)), secret_(std::move(secret)), stubs_(peers_.size()) {}
 
+  // An owner that is away (restarting after a crash) is waited for, up to kPeerPatience: a
+  // call waits for the channel to be ready, and the keys not delivered yet are asked again
+  // when the stream breaks. The caller's tile then completes late instead of failing.
   Status fetch(int node, const std::vector<int64_t>& keys, int fromNode,
                const std::function<void(int64_t, Result<std::vector<uint8_t>>)>& deliver) {
     if (node < 0 || size_t(node) >= peers_.size())
       return failedPrecondition("no --peers address for node " + std::to_string(node));
+    constexpr auto kPeerPatience = std::chrono::seconds(20);
+    const auto giveUp = std::chrono::system_clock::now() + kPeerPatience;
     pb::DataServer::Stub* stub = this->stub(node);
-    grpc::ClientContext ctx;
-    ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(60));
-    pb::FetchRequest req;
-    for (int64_t k : keys) req.add_keys(k);
-    req.set_from_node(fromNode);
-    auto reader = stub->FetchChunks(&ctx, req);
-    pb::ChunkData chunk;
-    while (reader->Read(&chunk)) {
-      if (!chunk.error().empty())
-        deliver(chunk.key(), Error{ErrorCode(chunk.error_code()), chunk.error()});
-      else
-        deliver(chunk.key(), std::vector<uint8_t>(chunk.data().begin(), chunk.data().end()));
+    std::vector<int64_t> left = keys;
+    for (int attempt = 0;; ++attempt) {
+      grpc::ClientContext ctx;
+      ctx.set_deadline(std::min(giveUp + std::chrono::seconds(40), std::chrono::system_clock::now() + std::chrono::seconds(60)));
+      ctx.set_wait_for_ready(true);
+      addCredentials(ctx, secret_);
+      pb::FetchRequest req;
+      for (int64_t k : left) req.add_keys(k);
+      req.set_from_node(fromNode);
+      auto reader = stub->FetchChunks(&ctx, req);
+      pb::ChunkData chunk;
+      std::unordered_set<int64_t> delivered;
+      while (reader->Read(&chunk)) {
+        delivered.insert(chunk.key());
+        if (!chunk.error().empty())
+          deliver(chunk.key(), Error{ErrorCode(chunk.error_code()), chunk.error()});
+        else
+          deliver(chunk.key(), std::vector<uint8_t>(chunk.data().begin(), chunk.data().end()));
+      }
+      const grpc::Status st = reader->Finish();
+      if (st.ok()) return okStatus();
+      const bool away = st.error_code() == grpc::StatusCode::UNAVAILABLE;
+      if (!away || std::chrono::system_clock::now() >= giveUp)
+        return fromGrpc(st, "node " + std::to_string(node) + " at " + peers_[size_t(node)]);
+      left.erase(std::remove_if(left.begin(), left.end(), [&](int64_t k) { return delivered.count(k) > 0; }),
+                 left.end());
+      if (left.empty()) return okStatus();
+      std::this_thread::sleep_for(std::chrono::milliseconds(std::min(50 << std::min(attempt, 4), 500)));
     }
-    const grpc::Status st = reader->Finish();
-    if (!st.ok()) return fromGrpc(st, "node " + std::to_string(node) + " at " + peers_[size_t(node)]);
-    return okStatus();
   }
 
  private:
@@ -56,6 +81,7 @@ class PeerChannels {
     return s.get();
   }
   std::vector<std::string> peers_;
+  std::string secret_;
   std::mutex mutex_;
   std::vector<std::unique_ptr<pb::DataServer::Stub>> stubs_;
 };
@@ -112,11 +138,27 @@ DataServerStats fromProto(const pb::Stats& p) {
   return s;
 }
 
+// Who may call what: the node's workers, over the Unix socket (which only this server's user can
+// open), call everything; over TCP, only peers and the master with the cluster secret, and only
+// FetchChunks and GetStats.
+grpc::Status localOnly(const grpc::ServerContext& ctx, const char* method) {
+  if (ctx.peer().rfind("unix:", 0) == 0) return grpc::Status::OK;
+  return grpc::Status(grpc::StatusCode::PERMISSION_DENIED,
+                      std::string(method) + " is served only to the node's own workers, over its Unix socket");
+}
+
 class Service final : public pb::DataServer::Service {
  public:
-  explicit Service(DataServerCore& core) : core_(core) {}
+  Service(DataServerCore& core, std::string secret) : core_(core), secret_(std::move(secret)) {}
 
-  grpc::Status Attach(grpc::ServerContext*, grpc::ServerReaderWriter<pb::AttachReply, pb::AttachRequest>* stream) override {
+  grpc::Status authenticated(const grpc::ServerContext& ctx) const {
+    if (ctx.peer().rfind("unix:", 0) == 0 || hasCredentials(ctx, secret_)) return grpc::Status::OK;
+    return grpc::Status(grpc::StatusCode::UNAUTHENTICATED,
+                        "a peer must present the cluster secret (brickray-dataserver / brickray-master --secret-file)");
+  }
+
+  grpc::Status Attach(grpc::ServerContext* ctx, grpc::ServerReaderWriter<pb::AttachReply, pb::AttachRequest>* stream) override {
+    if (auto st = localOnly(*ctx, "Attach"); !st.ok()) return st;
     pb::AttachRequest req;
     if (!stream->Read(&req)) return grpc::Status(grpc::StatusCode::CANCELLED, "the client closed before attaching");
     auto c = core_.slots().attach(req.pid());
@@ -125,7 +167,7 @@ class Service final : public pb::DataServer::Service {
     reply.set_client(int32_t(*c));
     reply.set_segment(core_.segment().name());
     reply.set_segment_bytes(core_.segment().header().segmentBytes);
-    reply.set_store_path(core_.options().store);
+    reply.set_store_path(core_.options().store);  // the node's own workers read it (--fetch store)
     reply.set_store_meta_json(core_.metaJson());
     reply.set_node(core_.options().node);
     reply.set_nodes(core_.options().nodes);
@@ -147,14 +189,16 @@ class Service final : public pb::DataServer::Service {
     return grpc::Status::OK;
   }
 
-  grpc::Status Acquire(grpc::ServerContext*, const pb::AcquireRequest* req, pb::AcquireReply* reply) override {
+  grpc::Status Acquire(grpc::ServerContext* ctx, const pb::AcquireRequest* req, pb::AcquireReply* reply) override {
+    if (auto st = localOnly(*ctx, "Acquire"); !st.ok()) return st;
     auto s = core_.slots().acquire(req->key(), uint32_t(req->client()));
     if (!s) return toGrpc(s.error());
     reply->set_slot(*s);
     return grpc::Status::OK;
   }
 
-  grpc::Status GetGrid(grpc::ServerContext*, const pb::GridRequest* req, pb::GridReply* reply) override {
+  grpc::Status GetGrid(grpc::ServerContext* ctx, const pb::GridRequest* req, pb::GridReply* reply) override {
+    if (auto st = localOnly(*ctx, "GetGrid"); !st.ok()) return st;
     bool computed = false;
     auto g = core_.grid(req->timestep(), computed, req->level());
     if (!g) return toGrpc(g.error());
@@ -165,6 +209,7 @@ class Service final : public pb::DataServer::Service {
 
   grpc::Status FetchChunks(grpc::ServerContext* ctx, const pb::FetchRequest* req,
                            grpc::ServerWriter<pb::ChunkData>* writer) override {
+    if (auto st = authenticated(*ctx); !st.ok()) return st;
     for (int64_t key : req->keys()) {
       if (ctx->IsCancelled()) return grpc::Status(grpc::StatusCode::CANCELLED, "fetch cancelled");
       pb::ChunkData out;
@@ -187,7 +232,8 @@ class Service final : public pb::DataServer::Service {
     return grpc::Status::OK;
   }
 
-  grpc::Status Prefetch(grpc::ServerContext*, const pb::PrefetchRequest* req, pb::PrefetchReply* reply) override {
+  grpc::Status Prefetch(grpc::ServerContext* ctx, const pb::PrefetchRequest* req, pb::PrefetchReply* reply) override {
+    if (auto st = localOnly(*ctx, "Prefetch"); !st.ok()) return st;
     std::vector<int64_t> keys(req->keys().begin(), req->keys().end());
     for (int64_t k : keys)
       if (k < 0 || k >= core_.keys())
@@ -201,14 +247,22 @@ class Service final : public pb::DataServer::Service {
     return grpc::Status::OK;
   }
 
-  grpc::Status GetStats(grpc::ServerContext*, const pb::StatsRequest*, pb::Stats* reply) override {
+  grpc::Status GetStats(grpc::ServerContext* ctx, const pb::StatsRequest*, pb::Stats* reply) override {
+    if (auto st = authenticated(*ctx); !st.ok()) return st;
     toProto(core_.stats(), reply);
     return grpc::Status::OK;
   }
 
  private:
   DataServerCore& core_;
+  std::string secret_;
 };
+
+// Whether a --listen host is a loopback address (where unauthenticated TCP is allowed).
+bool loopbackHost(const std::string& listen) {
+  const std::string host = listen.substr(0, listen.rfind(':'));
+  return host == "localhost" || host == "[::1]" || host == "::1" || host.rfind("127.", 0) == 0;
+}
 
 class Server final : public RpcServer {
  public:
@@ -239,8 +293,11 @@ Result<std::unique_ptr<RpcServer>> startDataServer(const DataServerOptions& opti
   if (options.nodes > 1 && options.fetch == FetchMode::kPeer && serve.peers.size() != size_t(options.nodes))
     return invalidArgument("--peers: " + std::to_string(options.nodes) + " nodes need " + std::to_string(options.nodes) +
                            " addresses (one per node, in node order), got " + std::to_string(serve.peers.size()));
+  if (!serve.listen.empty() && serve.secret.empty() && !loopbackHost(serve.listen))
+    return invalidArgument("--listen " + serve.listen +
+                           " is not a loopback address: peers there must authenticate, give --secret-file");
   auto server = std::make_unique<Server>();
-  server->peers_ = std::make_unique<PeerChannels>(serve.peers);
+  server->peers_ = std::make_unique<PeerChannels>(serve.peers, serve.secret);
   PeerChannels* peers = server->peers_.get();
   const int self = options.node;
   auto core = DataServerCore::open(options, [peers, self](int node, const std::vector<int64_t>& keys, const auto& deliver) {
@@ -248,7 +305,7 @@ Result<std::unique_ptr<RpcServer>> startDataServer(const DataServerOptions& opti
   });
   if (!core) return core.error();
   server->core_ = std::move(core).value();
-  server->service_ = std::make_unique<Service>(*server->core_);
+  server->service_ = std::make_unique<Service>(*server->core_, serve.secret);
 
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
@@ -264,11 +321,14 @@ Result<std::unique_ptr<RpcServer>> startDataServer(const DataServerOptions& opti
     return unavailable(serve.listen.empty() ? "cannot listen on unix:" + serve.socket
                                             : listenFailure(serve.listen) + " (or on unix:" + serve.socket + ")");
   server->socket_ = serve.socket;
+  // Only this user may connect to the node-local calls (the segment is 0600 too).
+  if (chmod(serve.socket.c_str(), 0600) != 0)
+    return unavailable("cannot restrict the socket " + serve.socket + " to its owner: " + std::strerror(errno));
   server->server_->GetHealthCheckService()->SetServingStatus(true);
   return std::unique_ptr<RpcServer>(std::move(server));
 }
 
-Result<DataServerStats> fetchStats(const std::string& address) {
+Result<DataServerStats> fetchStats(const std::string& address, const std::string& secret) {
   // One channel per address for the process: callers poll every frame.
   static std::mutex mutex;
   static std::map<std::string, std::shared_ptr<grpc::Channel>> channels;
@@ -282,6 +342,7 @@ Result<DataServerStats> fetchStats(const std::string& address) {
   auto stub = pb::DataServer::NewStub(channel);
   grpc::ClientContext ctx;
   ctx.set_deadline(std::chrono::system_clock::now() + std::chrono::seconds(10));
+  addCredentials(ctx, secret);
   pb::Stats reply;
   const grpc::Status st = stub->GetStats(&ctx, pb::StatsRequest(), &reply);
   if (!st.ok()) return fromGrpc(st, "DataServer at " + address);

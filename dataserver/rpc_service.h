@@ -17,6 +17,11 @@ struct ServeOptions {
   std::string socket;               // Unix-domain socket path for the node's workers (required)
   std::string listen;               // host:port for peers ("127.0.0.1:0": an ephemeral port); may be empty
   std::vector<std::string> peers;   // host:port of every node's DataServer, by node index (nodes > 1)
+  // The cluster secret (proto/grpc_util.h): required on every TCP call (FetchChunks, GetStats)
+  // and sent to peers. Empty: TCP calls are not authenticated, which is refused unless --listen
+  // is a loopback address. Node-local calls (Attach, Acquire, GetGrid, Prefetch) are served only
+  // on the Unix socket, which only this server's user may open (mode 0600).
+  std::string secret;
 };
 
 class RpcServer {
@@ -31,7 +36,7 @@ class RpcServer {
 
 Result<std::unique_ptr<RpcServer>> startDataServer(const DataServerOptions& options, const ServeOptions& serve);
 
-// GetStats of any DataServer ("unix:/path" or "host:port").
-Result<DataServerStats> fetchStats(const std::string& address);
+// GetStats of any DataServer ("unix:/path" or "host:port", presenting the cluster secret).
+Result<DataServerStats> fetchStats(const std::string& address, const std::string& secret = {});
 
 }  // namespace brickray::dataserver

@@ -18,14 +18,17 @@ static int run(int argc, char** argv) {
   using namespace brickray::master;
   CLI::App app{
       "brickray-master: serves client sessions (gRPC service brickray.v1.Master: Connect, RenderFrame, ListDatasets, "
-      "GetStatus) and hands frame tiles to workers (brickray.v1.Tiles), composes and encodes the frames. Also serves "
-      "grpc.health.v1 and server reflection."};
+      "GetStatus) on the client port and hands frame tiles to workers (brickray.v1.Tiles) on a separate worker port, "
+      "composes and encodes the frames. Both ports also serve grpc.health.v1 and server reflection."};
   MasterServeOptions o;
   std::vector<std::string> data;
   std::string dataservers;
   int deadlineMs = 10000;
-  app.add_option("--listen", o.listen, "host:port to serve on (port 0: ephemeral; the ready line prints it)")
+  app.add_option("--listen", o.listen, "host:port clients connect to (port 0: ephemeral; the ready line prints it)")
       ->capture_default_str();
+  app.add_option("--worker-listen", o.workerListen,
+                 "host:port workers connect to (default: --listen's host, an ephemeral port; the ready line prints "
+                 "it)");
   app.add_option("--data", data, "Dataset store(s) (Zarr v3 folders); a dataset's name is its folder name without .zarr. "
                                  "Every node's DataServer must serve the same store")
       ->required();
@@ -93,7 +96,10 @@ static int run(int argc, char** argv) {
     return 1;
   }
   const std::string host = o.listen.substr(0, o.listen.rfind(':'));
-  std::printf("master ready: listening on %s:%d, tile %d, dataset(s)", host.c_str(), (*server)->port(), o.core.tile);
+  const std::string workerHost =
+      o.workerListen.empty() ? host : o.workerListen.substr(0, o.workerListen.rfind(':'));
+  std::printf("master ready: listening on %s:%d, workers on %s:%d, tile %d, dataset(s)", host.c_str(),
+              (*server)->port(), workerHost.c_str(), (*server)->workerPort(), o.core.tile);
   for (const DatasetDesc& d : o.datasets)
     std::printf(" %s (%lldx%lldx%lld %s, %lld time step(s))", d.name.c_str(), (long long)d.dims.x, (long long)d.dims.y,
                 (long long)d.dims.z, d.type.c_str(), (long long)d.timesteps);

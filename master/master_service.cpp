@@ -135,12 +135,12 @@ struct Traffic {
   bool ok = false;
 };
 
-Traffic pollTraffic(const std::vector<std::string>& dataservers) {
+Traffic pollTraffic(const std::vector<std::string>& dataservers, const std::string& secret) {
   Traffic t;
   if (dataservers.empty()) return t;
   t.ok = true;
   for (const std::string& a : dataservers) {
-    auto s = dataserver::fetchStats(a);
+    auto s = dataserver::fetchStats(a, secret);
     if (!s) {
       t.ok = false;
       continue;
@@ -667,7 +667,7 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
   });
 
   uint64_t sequence = 0;
-  Traffic last = pollTraffic(options_.dataservers);
+  Traffic last = pollTraffic(options_.dataservers, options_.workerSecret);
   for (;;) {
     std::unique_lock<std::mutex> lock(st.mutex);
     st.cv.wait(lock, [&] { return st.closed || !st.finished.empty() || !st.replies.empty(); });
@@ -699,7 +699,7 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
         f->set_dropped_before(droppedSoFar);
         f->set_refining(frame->refining);
         f->set_superseded(frame->superseded);
-        const Traffic now = pollTraffic(options_.dataservers);
+        const Traffic now = pollTraffic(options_.dataservers, options_.workerSecret);
         if (now.ok && last.ok) {
           f->mutable_stats()->set_brick_hits(now.hits - last.hits);
           f->mutable_stats()->set_brick_misses(now.misses - last.misses);
@@ -737,18 +737,22 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
 class Server final : public MasterServer {
  public:
   int port() const override { return port_; }
+  int workerPort() const override { return workerPort_; }
   MasterCore& core() override { return service_->core(); }
   void shutdown() override {
     if (!server_) return;
     service_->stop();
-    server_->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(2));
+    const auto deadline = std::chrono::system_clock::now() + std::chrono::seconds(2);
+    server_->Shutdown(deadline);
+    if (workerServer_) workerServer_->Shutdown(deadline);
     server_.reset();
+    workerServer_.reset();
   }
   ~Server() override { shutdown(); }
 
   std::unique_ptr<Service> service_;
-  std::unique_ptr<grpc::Server> server_;
-  int port_ = 0;
+  std::unique_ptr<grpc::Server> server_, workerServer_;
+  int port_ = 0, workerPort_ = 0;
 };
 
 }  // namespace
@@ -776,14 +780,29 @@ Result<std::unique_ptr<MasterServer>> startMaster(const MasterServeOptions& opti
   server->service_ = std::make_unique<Service>(options);
   grpc::EnableDefaultHealthCheckService(true);
   grpc::reflection::InitProtoReflectionServerBuilderPlugin();
-  grpc::ServerBuilder builder;
-  builder.AddListeningPort(options.listen, grpc::InsecureServerCredentials(), &server->port_);
-  configureServer(builder);
-  builder.RegisterService(static_cast<pb::Master::Service*>(server->service_.get()));
-  builder.RegisterService(static_cast<pb::Tiles::Service*>(server->service_.get()));
-  server->server_ = builder.BuildAndStart();
-  if (!server->server_ || server->port_ == 0) return unavailable(listenFailure(options.listen));
+  // Clients and workers on separate ports: a client-facing port (which may be exposed) never
+  // takes a worker's hello, and the worker port can stay on the cluster's network.
+  const std::string workerListen =
+      options.workerListen.empty() ? options.listen.substr(0, options.listen.rfind(':')) + ":0" : options.workerListen;
+  grpc::ServerBuilder workers;
+  workers.AddListeningPort(workerListen, grpc::InsecureServerCredentials(), &server->workerPort_);
+  configureServer(workers);
+  workers.RegisterService(static_cast<pb::Tiles::Service*>(server->service_.get()));
+  server->workerServer_ = workers.BuildAndStart();
+  if (!server->workerServer_ || server->workerPort_ == 0)
+    return unavailable(listenFailure(workerListen) + " (--worker-listen)");
+  grpc::ServerBuilder clients;
+  clients.AddListeningPort(options.listen, grpc::InsecureServerCredentials(), &server->port_);
+  configureServer(clients);
+  clients.RegisterService(static_cast<pb::Master::Service*>(server->service_.get()));
+  server->server_ = clients.BuildAndStart();
+  if (!server->server_ || server->port_ == 0) {
+    server->workerServer_->Shutdown();
+    server->workerServer_.reset();
+    return unavailable(listenFailure(options.listen));
+  }
   server->server_->GetHealthCheckService()->SetServingStatus(true);
+  server->workerServer_->GetHealthCheckService()->SetServingStatus(true);
   return std::unique_ptr<MasterServer>(std::move(server));
 }
 

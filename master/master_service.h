@@ -16,7 +16,9 @@
 namespace brickray::master {
 
 struct MasterServeOptions {
-  std::string listen = "127.0.0.1:0";    // host:port (port 0: ephemeral)
+  std::string listen = "127.0.0.1:0";    // clients' host:port (port 0: ephemeral)
+  // Workers' host:port (Tiles). Empty: the client host, an ephemeral port.
+  std::string workerListen;
   std::vector<DatasetDesc> datasets;     // at least one
   SessionLimits limits;
   CoreOptions core;
@@ -35,7 +37,8 @@ struct MasterServeOptions {
 class MasterServer {
  public:
   virtual ~MasterServer() = default;
-  virtual int port() const = 0;
+  virtual int port() const = 0;        // clients' port (Master)
+  virtual int workerPort() const = 0;  // workers' port (Tiles)
   virtual MasterCore& core() = 0;
   // Ends sessions and worker streams and returns when every handler is done.
   virtual void shutdown() = 0;

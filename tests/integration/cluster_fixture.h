@@ -159,20 +159,25 @@ class Cluster {
     for (auto& p : ports_) p.release();
     for (int i = 0; i < nodes; ++i) {
       sockets_.push_back(prefix_ + "-node" + std::to_string(i) + ".sock");
-      dataservers_.push_back(std::make_unique<test::Process>(
-          test::binaryPath("brickray-dataserver"),
-          std::vector<std::string>{"--store", store, "--socket", sockets_.back(), "--cache-bytes", cacheBytes,
-                                   "--node", std::to_string(i), "--nodes", std::to_string(nodes), "--listen",
-                                   dataserverAddresses_[size_t(i)], "--peers", peers},
-          prefix_ + "-ds" + std::to_string(i) + ".log"));
+      dataserverArgs_.push_back({"--store", store, "--socket", sockets_.back(), "--cache-bytes", cacheBytes, "--node",
+                                 std::to_string(i), "--nodes", std::to_string(nodes), "--listen",
+                                 dataserverAddresses_[size_t(i)], "--peers", peers, "--shm-name",
+                                 "/brickray-test-" + std::to_string(getpid()) + "-" + std::to_string(serial) + "-" +
+                                     std::to_string(i)});
+      dataservers_.push_back(std::make_unique<test::Process>(test::binaryPath("brickray-dataserver"),
+                                                             dataserverArgs_.back(),
+                                                             prefix_ + "-ds" + std::to_string(i) + ".log"));
     }
     for (auto& d : dataservers_) EXPECT_TRUE(d->waitForOutput(" ready: ", 20s)) << d->output();
     ports_.emplace_back();
     address_ = ports_.back().address();
-    std::vector<std::string> args{"--data", store, "--listen", address_, "--tile", std::to_string(tile),
-                                  "--dataservers", peers};
+    ports_.emplace_back();
+    workerAddress_ = ports_.back().address();
+    std::vector<std::string> args{"--data",        store, "--listen", address_, "--worker-listen", workerAddress_,
+                                  "--tile",        std::to_string(tile), "--dataservers", peers};
     args.insert(args.end(), masterArgs.begin(), masterArgs.end());
     masterArgs_ = args;
+    ports_[ports_.size() - 2].release();
     ports_.back().release();
     master_ = std::make_unique<test::Process>(test::binaryPath("brickray-master"), args, prefix_ + "-master.log");
     EXPECT_TRUE(master_->waitForOutput("master ready: ", 20s)) << master_->output();
@@ -188,7 +193,7 @@ class Cluster {
     const int j = int(workers_.size());
     workers_.push_back(std::make_unique<test::Process>(
         test::binaryPath("brickray-worker"),
-        std::vector<std::string>{"--master", address_, "--dataserver", sockets_[size_t(j % nodes_)], "--threads", "1",
+        std::vector<std::string>{"--master", workerAddress_, "--dataserver", sockets_[size_t(j % nodes_)], "--threads", "1",
                                  "--name", "w" + std::to_string(j)},
         prefix_ + "-w" + std::to_string(j) + ".log"));
     EXPECT_TRUE(workers_.back()->waitForOutput(" ready: ", 20s)) << workers_.back()->output();
@@ -199,7 +204,7 @@ class Cluster {
   // (tests/tools/stall_worker.cpp); its log says "took N tile(s)".
   test::Process& addStallWorker(const std::string& name, int capacity) {
     stallers_.push_back(std::make_unique<test::Process>(
-        test::binaryPath("brickray_stall_worker"), std::vector<std::string>{address_, std::to_string(capacity), name},
+        test::binaryPath("brickray_stall_worker"), std::vector<std::string>{workerAddress_, std::to_string(capacity), name},
         prefix_ + "-" + name + ".log"));
     EXPECT_TRUE(stallers_.back()->waitForOutput("welcome", 20s)) << stallers_.back()->output();
     return *stallers_.back();
@@ -256,8 +261,22 @@ class Cluster {
     EXPECT_TRUE(master_->waitForOutput("master ready: ", 20s)) << master_->output();
   }
 
+  // SIGKILLs node i's DataServer (its segment stays behind, as after a crash).
+  void killDataServer(int i) {
+    dataservers_[size_t(i)]->signal(SIGKILL);
+    dataservers_[size_t(i)]->wait(5s);
+  }
+  // Starts node i's DataServer again with the same socket, port and segment name.
+  void startDataServer(int i) {
+    dataservers_[size_t(i)] = std::make_unique<test::Process>(
+        test::binaryPath("brickray-dataserver"), dataserverArgs_[size_t(i)],
+        prefix_ + "-ds" + std::to_string(i) + "-again.log");
+    EXPECT_TRUE(dataservers_[size_t(i)]->waitForOutput(" ready: ", 20s)) << dataservers_[size_t(i)]->output();
+  }
+
   master::MasterClient& client() { return *client_; }
-  const std::string& address() const { return address_; }
+  const std::string& address() const { return address_; }              // clients' port
+  const std::string& workerAddress() const { return workerAddress_; }  // workers' port
   test::Process& worker(int j) { return *workers_[size_t(j)]; }
   test::Process& masterProcess() { return *master_; }
   const std::string& socket(int node) const { return sockets_[size_t(node)]; }
@@ -265,9 +284,10 @@ class Cluster {
 
  private:
   int nodes_;
-  std::string prefix_, address_;
+  std::string prefix_, address_, workerAddress_;
   std::vector<test::PortReservation> ports_;
   std::vector<std::string> sockets_, masterArgs_, dataserverAddresses_;
+  std::vector<std::vector<std::string>> dataserverArgs_;
   std::vector<std::unique_ptr<test::Process>> dataservers_, workers_, stallers_;
   std::unique_ptr<test::Process> master_;
   std::unique_ptr<master::MasterClient> client_;

@@ -68,12 +68,17 @@ TEST(Cluster, EveryServerAnswersHealthChecksAndReflection) {
   Cluster c(2, 1);
   const std::string serving = std::string("\x08\x01", 2);  // HealthCheckResponse{status: SERVING}
   EXPECT_EQ(healthCheck(c.address()), serving) << "master";
+  EXPECT_EQ(healthCheck(c.workerAddress()), serving) << "master's worker port";
   EXPECT_EQ(healthCheck("unix:" + c.socket(0)), serving) << "DataServer socket";
   EXPECT_EQ(healthCheck(c.dataserverAddress(1)), serving) << "DataServer TCP";
+  // Clients and workers have separate ports: Master only on one, Tiles only on the other.
   const std::string m = reflectionListing(c.address());
   EXPECT_NE(m.find("brickray.v1.Master"), std::string::npos) << m;
-  EXPECT_NE(m.find("brickray.v1.Tiles"), std::string::npos) << m;
+  EXPECT_EQ(m.find("brickray.v1.Tiles"), std::string::npos) << m;
   EXPECT_NE(m.find("grpc.health.v1.Health"), std::string::npos) << m;
+  const std::string w = reflectionListing(c.workerAddress());
+  EXPECT_NE(w.find("brickray.v1.Tiles"), std::string::npos) << w;
+  EXPECT_EQ(w.find("brickray.v1.Master"), std::string::npos) << w;
   const std::string d = reflectionListing(c.dataserverAddress(0));
   EXPECT_NE(d.find("brickray.v1.DataServer"), std::string::npos) << d;
 }
@@ -326,6 +331,34 @@ TEST(Cluster, WorkersReconnectWhenTheMasterComesBack) {
   expectSame(decode(renderVia(c, text)), ref, "after the restart");
 }
 
+// A DataServer SIGKILLed and started again by hand (same socket, port and segment name): its
+// node's worker leaves the master at once (its tiles go to the other node's worker), attaches
+// to the new DataServer and comes back; a frame in flight through the outage completes (the
+// other node waits for the owner of its chunks) and equals the single-process render.
+TEST(Cluster, WorkersLeaveWhileTheirDataServerIsDownAndReattachWhenItIsBack) {
+  BRICKRAY_REQUIRE_DATA();
+  Cluster c(2, 2);
+  const std::string text = sceneJson("dvr", 128, 96);
+  const Image ref = reference(text);
+  expectSame(decode(renderVia(c, text)), ref, "before the failure");
+  c.killDataServer(1);
+  EXPECT_TRUE(c.worker(1).waitForOutput("went away; left the master", 10s)) << c.worker(1).output();
+  // The master no longer counts w1: the frame below is w0's alone until w1 is back.
+  c.waitForWorkers(1);
+  auto during = std::async(std::launch::async, [&] { return renderVia(c, text); });
+  std::this_thread::sleep_for(1500ms);
+  c.startDataServer(1);
+  const master::ClientFrame f = during.get();
+  expectSame(decode(f), ref, "through the outage");
+  EXPECT_TRUE(c.worker(1).waitForOutput("attached to the DataServer at " + c.socket(1) + " again", 20s))
+      << c.worker(1).output();
+  c.waitForWorkers(2);
+  const uint64_t before = c.tilesDoneBy("w1");
+  for (int i = 0; i < 3; ++i) expectSame(decode(renderVia(c, text)), ref, "after the DataServer is back");
+  EXPECT_GT(c.tilesDoneBy("w1"), before) << "w1 renders again";
+  EXPECT_EQ(c.masterProcess().output().find("failed 3 times"), std::string::npos) << c.masterProcess().output();
+}
+
 // A master with a cluster secret and a client token: a worker without the secret never
 // registers (so it never receives a scene or delivers a tile), a client without the token is
 // refused UNAUTHENTICATED; with them, the worker registers and the frame renders.
@@ -341,12 +374,13 @@ TEST(Cluster, AMasterWithSecretsServesOnlyWhoPresentsThem) {
   test::Process ds(test::binaryPath("brickray-dataserver"),
                    {"--store", store, "--socket", dir + "/node0.sock", "--cache-bytes", "16M"}, dir + "/ds.log");
   ASSERT_TRUE(ds.waitForOutput(" ready: ", 20s)) << ds.output();
-  test::PortReservation port;
-  const std::string address = port.address();
+  test::PortReservation port, workerPort;
+  const std::string address = port.address(), workerAddress = workerPort.address();
   port.release();
+  workerPort.release();
   test::Process master(test::binaryPath("brickray-master"),
-                       {"--data", store, "--listen", address, "--secret-file", dir + "/secret", "--token-file",
-                        dir + "/token"},
+                       {"--data", store, "--listen", address, "--worker-listen", workerAddress, "--secret-file",
+                        dir + "/secret", "--token-file", dir + "/token"},
                        dir + "/master.log");
   ASSERT_TRUE(master.waitForOutput("master ready: ", 20s)) << master.output();
   auto anonymous = master::MasterClient::connect(address);
@@ -359,7 +393,7 @@ TEST(Cluster, AMasterWithSecretsServesOnlyWhoPresentsThem) {
   ASSERT_TRUE(client.ok());
   (*client)->setToken("t0ken-of-the-client");
   test::Process intruder(test::binaryPath("brickray-worker"),
-                         {"--master", address, "--dataserver", dir + "/node0.sock", "--name", "intruder"},
+                         {"--master", workerAddress, "--dataserver", dir + "/node0.sock", "--name", "intruder"},
                          dir + "/intruder.log");
   std::this_thread::sleep_for(1500ms);
   auto st = (*client)->status();
@@ -368,7 +402,7 @@ TEST(Cluster, AMasterWithSecretsServesOnlyWhoPresentsThem) {
   EXPECT_TRUE(intruder.waitForOutput("refused this worker: a worker must present the cluster secret", 20s))
       << intruder.output();
   test::Process worker(test::binaryPath("brickray-worker"),
-                       {"--master", address, "--dataserver", dir + "/node0.sock", "--name", "w0", "--secret-file",
+                       {"--master", workerAddress, "--dataserver", dir + "/node0.sock", "--name", "w0", "--secret-file",
                         dir + "/secret"},
                        dir + "/worker.log");
   ASSERT_TRUE(worker.waitForOutput(" ready: ", 20s)) << worker.output();

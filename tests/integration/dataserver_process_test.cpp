@@ -14,10 +14,15 @@
 #include <regex>
 #include <thread>
 
+#include <grpcpp/grpcpp.h>
+
+#include "dataserver.grpc.pb.h"
+
 #include "common/brick.h"
 #include "dataserver/chunk_source.h"
 #include "dataserver/ingest.h"
 #include "dataserver/rpc_service.h"
+#include "proto/grpc_util.h"
 #include "tests/support/process.h"
 #include "tests/support/test_support.h"
 #include "worker/render/store_brick_source.h"
@@ -229,9 +234,19 @@ TEST(DataServerProcess, ACorruptChunkFailsItsBricksNamingTheKeyAndTheRestIsServe
 // Three nodes on loopback. In peer mode each chunk is read from the store once in the whole
 // cluster, by its owner; every other copy arrives from the owner. In store mode every node
 // reads the store itself.
+// A cluster secret in a file of mode 0600.
+std::string secretFile(const std::string& name, const std::string& secret) {
+  const std::string path = test::tempDir() + "/" + name;
+  std::ofstream(path) << secret << "\n";
+  fs::permissions(path, fs::perms::owner_read | fs::perms::owner_write);
+  return path;
+}
+
 void runThreeNodes(bool peerMode) {
   const std::string name = peerMode ? "three_peer" : "three_store";
   const std::string store = ingestStore(patternVolume({128, 128, 128}, 1), 16, name);
+  // Peers present the cluster secret to each other.
+  const std::string secret = secretFile(name + ".secret", "three-node-secret");
   const int64_t keys = 512;
   test::PortReservation ports[3];  // held until the nodes start
   std::string peers;
@@ -243,7 +258,7 @@ void runThreeNodes(bool peerMode) {
         store, name + std::to_string(i),
         std::vector<std::string>{"--cache-bytes", "8M", "--chunk-cache-bytes", "64M", "--node", std::to_string(i),
                                  "--nodes", "3", "--listen", ports[i].address(), "--peers", peers,
-                                 "--fetch", peerMode ? "peer" : "store"}));
+                                 "--fetch", peerMode ? "peer" : "store", "--secret-file", secret}));
   for (auto& n : nodes) ASSERT_TRUE(n->ready()) << n->process().output();
   std::vector<std::unique_ptr<test::Process>> probes;
   for (int i = 0; i < 3; ++i) probes.push_back(probe("read", nodes[size_t(i)]->socket(), 0, keys, name + "_probe" + std::to_string(i)));
@@ -282,6 +297,81 @@ void runThreeNodes(bool peerMode) {
 
 TEST(DataServerProcess, ThreeNodesReadEachChunkFromTheStoreOnceAndFetchTheRestFromOwners) { runThreeNodes(true); }
 TEST(DataServerProcess, ThreeNodesInStoreModeEachReadTheStore) { runThreeNodes(false); }
+
+// Over TCP a DataServer serves only peers with the cluster secret, and only FetchChunks and
+// GetStats; the node-local calls (Attach and the rest) are refused there, so no stranger can
+// read chunks or take the segment's client slots. The Unix socket is its owner's only.
+TEST(DataServerProcess, TcpCallersNeedTheClusterSecretAndNodeLocalCallsStayOnTheSocket) {
+  const std::string store = ingestStore(patternVolume({32, 32, 32}, 1), 16, "auth_ds");
+  test::PortReservation port;
+  const std::string address = port.address();
+  port.release();
+  DataServerProc ds(store, "auth_ds",
+                    {"--listen", address, "--secret-file", secretFile("auth_ds.secret", "the-cluster-secret")});
+  ASSERT_TRUE(ds.ready()) << ds.process().output();
+  EXPECT_EQ(fs::status(ds.socket()).permissions() & fs::perms::all, fs::perms::owner_read | fs::perms::owner_write);
+  namespace pb = ::brickray::v1;
+  auto stub = pb::DataServer::NewStub(makeChannel(address));
+  auto fetch = [&](const std::string& secret, int& chunks) {
+    grpc::ClientContext ctx;
+    addCredentials(ctx, secret);
+    pb::FetchRequest req;
+    for (int64_t k = 0; k < 8; ++k) req.add_keys(k);
+    auto reader = stub->FetchChunks(&ctx, req);
+    pb::ChunkData chunk;
+    chunks = 0;
+    while (reader->Read(&chunk)) chunks += chunk.error().empty() && !chunk.data().empty();
+    return reader->Finish();
+  };
+  int chunks = 0;
+  grpc::Status st = fetch("", chunks);
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::UNAUTHENTICATED) << st.error_message();
+  EXPECT_NE(st.error_message().find("cluster secret"), std::string::npos) << st.error_message();
+  EXPECT_EQ(chunks, 0);
+  st = fetch("a-guess", chunks);
+  EXPECT_EQ(st.error_code(), grpc::StatusCode::UNAUTHENTICATED);
+  EXPECT_EQ(chunks, 0);
+  st = fetch("the-cluster-secret", chunks);
+  EXPECT_TRUE(st.ok()) << st.error_message();
+  EXPECT_EQ(chunks, 8);
+  auto anonymousStats = dataserver::fetchStats(address);
+  ASSERT_FALSE(anonymousStats.ok());
+  EXPECT_EQ(anonymousStats.error().code, ErrorCode::kUnauthenticated);
+  EXPECT_TRUE(dataserver::fetchStats(address, "the-cluster-secret").ok());
+  // Attach over TCP, even with the secret: refused, and no client slot is taken.
+  for (int i = 0; i < 70; ++i) {
+    grpc::ClientContext ctx;
+    addCredentials(ctx, "the-cluster-secret");
+    auto attach = stub->Attach(&ctx);
+    pb::AttachRequest req;
+    req.set_pid(1);
+    attach->Write(req);
+    pb::AttachReply reply;
+    EXPECT_FALSE(attach->Read(&reply));
+    const grpc::Status a = attach->Finish();
+    ASSERT_EQ(a.error_code(), grpc::StatusCode::PERMISSION_DENIED) << a.error_message();
+  }
+  grpc::ClientContext actx;
+  pb::AcquireRequest areq;
+  areq.set_key(0);
+  pb::AcquireReply arep;
+  EXPECT_EQ(stub->Acquire(&actx, areq, &arep).error_code(), grpc::StatusCode::PERMISSION_DENIED);
+  EXPECT_EQ(ds.stats().clients, 0u);
+  // The node's own workers still attach over the socket and read every brick.
+  auto p = probe("read", ds.socket(), 0, 8, "auth_ds_probe");
+  ASSERT_EQ(p->wait(60s), 0) << p->output();
+  EXPECT_EQ(parseProbe(p->output()).checksum, expectedChecksum(store, 0, 8));
+}
+
+// Listening beyond loopback without a secret would serve chunks to anyone: refused.
+TEST(DataServerProcess, ANonLoopbackListenWithoutASecretIsRefused) {
+  const std::string store = ingestStore(patternVolume({32, 32, 32}, 1), 16, "open_ds");
+  test::Process p(test::binaryPath("brickray-dataserver"),
+                  {"--store", store, "--socket", test::tempDir() + "/open.sock", "--listen", "0.0.0.0:0"},
+                  test::tempDir() + "/open_ds.log");
+  EXPECT_EQ(p.wait(20s), 1) << p.output();
+  EXPECT_NE(p.output().find("--listen 0.0.0.0:0 is not a loopback address"), std::string::npos) << p.output();
+}
 
 TEST(DataServerProcess, BadOptionsAreNamed) {
   const std::string store = ingestStore(patternVolume({32, 32, 32}, 1), 16, "bad_options");
