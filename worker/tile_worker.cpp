@@ -48,6 +48,7 @@ struct TileWorker::Impl {
   render::BrickSource& source;
   render::RenderCache cache;  // selectors and the transfer function, across frames
   std::atomic<bool> stopping{false};
+  std::atomic<bool> leaving{false};  // the brick source is gone: do not report tiles
   std::atomic<uint64_t> tiles{0};
   std::mutex contextMutex;
   grpc::ClientContext* context = nullptr;
@@ -84,7 +85,7 @@ struct TileWorker::Impl {
     addCredentials(ctx, options.secret);
     {
       std::lock_guard<std::mutex> lock(contextMutex);
-      if (stopping) return false;
+      if (stopping || leaving) return false;
       context = &ctx;
     }
     auto stream = stub->Work(&ctx);
@@ -132,7 +133,10 @@ struct TileWorker::Impl {
             arena.enqueue([this, fs, f, tile, given, exact, &stream, &writeMutex, &doneMutex, &doneCv, &inFlight] {
               pb::WorkerMessage out;
               renderTile(fs, f, tile, given, exact, *out.mutable_result());
-              {
+              // A tile that failed because the DataServer went away is not this tile's fault:
+              // the worker leaves, and the master gives the tile to another.
+              if (!out.result().error().empty() && options.sourceAlive && !options.sourceAlive()) leave();
+              if (!leaving) {
                 std::lock_guard<std::mutex> lock(writeMutex);
                 stream->Write(out);
               }
@@ -161,6 +165,12 @@ struct TileWorker::Impl {
     return connected;
   }
   std::string refusal;  // the master's reason when it refused this worker (UNAUTHENTICATED)
+
+  void leave() {
+    std::lock_guard<std::mutex> lock(contextMutex);
+    leaving = true;
+    if (context) context->TryCancel();
+  }
 
   void renderTile(const std::shared_ptr<FrameState>& fs, uint64_t f, int tile, const PixelRect& given, bool exact,
                   pb::TileResult& r) {
@@ -239,10 +249,10 @@ void TileWorker::run(const std::function<void(const std::string&)>& onConnected)
   tbb::global_control parallelism(tbb::global_control::max_allowed_parallelism, size_t(threads) + 1);
   tbb::task_arena arena(threads, 0);
   auto backoff = impl_->options.minBackoff;
-  while (!impl_->stopping) {
+  while (!impl_->stopping && !impl_->leaving) {
     const auto t0 = Clock::now();
     const bool connected = impl_->session(arena, onConnected);
-    if (impl_->stopping) break;
+    if (impl_->stopping || impl_->leaving) break;
     // A stream that lived resets the back-off; repeated failures to connect grow it.
     if (connected && Clock::now() - t0 > std::chrono::seconds(1)) backoff = impl_->options.minBackoff;
     const std::string why = !impl_->refusal.empty() ? "refused this worker: " + impl_->refusal
@@ -257,6 +267,10 @@ void TileWorker::run(const std::function<void(const std::string&)>& onConnected)
 }
 
 uint64_t TileWorker::tilesRendered() const { return impl_->tiles.load(); }
+
+void TileWorker::leave() { impl_->leave(); }
+
+bool TileWorker::left() const { return impl_->leaving.load(); }
 
 void TileWorker::stop() {
   std::lock_guard<std::mutex> lock(impl_->contextMutex);

@@ -27,17 +27,27 @@ struct TileWorkerOptions {
   bool prefetch = true;
   std::chrono::milliseconds minBackoff{100}, maxBackoff{5000};
   std::string secret;  // the cluster secret the master requires (empty: none)
+  // Asked when a tile fails: whether the brick source's DataServer is still there. When it is
+  // not, the tile's error is not reported (it says nothing of the tile) and the worker leaves
+  // (leave()): the master re-issues its tiles to other workers. Empty: always there.
+  std::function<bool()> sourceAlive;
 };
 
 class TileWorker {
  public:
   TileWorker(TileWorkerOptions options, render::BrickSource& source);
   ~TileWorker();
-  // Serves the master until stop(): connects, renders tiles, and reconnects with exponential
-  // back-off whenever the master goes away. `onConnected` is told each time a stream is up.
+  // Serves the master until stop() or leave(): connects, renders tiles, and reconnects with
+  // exponential back-off whenever the master goes away. `onConnected` is told each time a
+  // stream is up.
   void run(const std::function<void(const std::string&)>& onConnected);
   // Thread-safe; run() returns soon after.
   void stop();
+  // Thread-safe: ends the stream with the master (which re-issues this worker's tiles
+  // elsewhere) and returns from run(), after the tiles in flight, without reporting them: the
+  // brick source is gone.
+  void leave();
+  bool left() const;
   uint64_t tilesRendered() const;
 
  private:

@@ -6,8 +6,11 @@
 
 #include <unistd.h>
 
+#include <atomic>
+#include <condition_variable>
 #include <cstdio>
 #include <cstdlib>
+#include <mutex>
 #include <string>
 #include <thread>
 
@@ -65,31 +68,92 @@ static int run(int argc, char** argv) {
 
   const TerminationSignals signals;  // before the DataServer client's threads start
 
-  auto source = worker::DataServerBrickSource::connect(socket);
-  if (!source) {
-    std::fprintf(stderr, "error: --dataserver: %s\n", source.error().message.c_str());
-    return 1;
-  }
-  o.node = node >= 0 ? node : (*source)->client().node();
-  worker::TileWorker tw(o, **source);
+  // The DataServer may go away (killed, restarted): the worker then leaves the master, attaches
+  // again (a restarted DataServer has a new segment) and comes back.
+  std::mutex mutex;
+  std::condition_variable changed;
+  bool stopped = false;
+  worker::TileWorker* current = nullptr;
   std::thread waiter([&] {
     const int sig = signals.wait();
     std::printf("worker %s: %s, stopping\n", o.name.c_str(), TerminationSignals::name(sig));
     std::fflush(stdout);
-    tw.stop();
+    std::lock_guard<std::mutex> lock(mutex);
+    stopped = true;
+    if (current) current->stop();
+    changed.notify_all();
   });
+  auto isStopped = [&] {
+    std::lock_guard<std::mutex> lock(mutex);
+    return stopped;
+  };
+  uint64_t tiles = 0;
   bool first = true;
-  tw.run([&](const std::string& peer) {
-    std::printf("worker %s %s: connected to master %s (%s), node %d, %d thread(s), %d tile(s) in flight\n",
-                o.name.c_str(), first ? "ready" : "reconnected", o.master.c_str(), peer.c_str(), o.node, o.threads,
-                o.capacity);
-    std::fflush(stdout);
-    first = false;
-  });
-  // run() returns only after stop(), which the waiter calls after a signal.
+  int status = 0;
+  for (int attachment = 0; !isStopped(); ++attachment) {
+    auto source = worker::DataServerBrickSource::connect(socket);
+    if (!source) {
+      if (attachment == 0) {
+        std::fprintf(stderr, "error: --dataserver: %s\n", source.error().message.c_str());
+        status = 1;
+        break;
+      }
+      std::unique_lock<std::mutex> lock(mutex);
+      changed.wait_for(lock, std::chrono::milliseconds(500), [&] { return stopped; });
+      continue;  // still away: try again until it is back or the worker is stopped
+    }
+    if (attachment > 0) {
+      std::printf("worker %s: attached to the DataServer at %s again\n", o.name.c_str(), socket.c_str());
+      std::fflush(stdout);
+    }
+    dataserver::CacheClient& client = (*source)->client();
+    worker::TileWorkerOptions to = o;
+    to.node = node >= 0 ? node : client.node();
+    to.sourceAlive = [&client] { return client.alive(); };
+    worker::TileWorker tw(to, **source);
+    {
+      std::lock_guard<std::mutex> lock(mutex);
+      if (stopped) break;
+      current = &tw;
+    }
+    // Leaves the master as soon as the attachment ends, even with no tile in flight.
+    std::atomic<bool> done{false};
+    std::thread monitor([&] {
+      while (!done && !client.waitLost(std::chrono::milliseconds(200))) {
+      }
+      if (!done) tw.leave();
+    });
+    tw.run([&](const std::string& peer) {
+      std::printf("worker %s %s: connected to master %s (%s), node %d, %d thread(s), %d tile(s) in flight\n",
+                  o.name.c_str(), first ? "ready" : "reconnected", o.master.c_str(), peer.c_str(), to.node, o.threads,
+                  o.capacity);
+      std::fflush(stdout);
+      first = false;
+    });
+    done = true;
+    monitor.join();
+    {
+      std::lock_guard<std::mutex> lock(mutex);
+      current = nullptr;
+    }
+    tiles += tw.tilesRendered();
+    if (tw.left() && !isStopped()) {
+      std::fprintf(stderr, "worker %s: the DataServer at %s went away; left the master, attaching again\n",
+                   o.name.c_str(), socket.c_str());
+      std::fflush(stderr);
+    }
+  }
+  // The waiter returns after a signal only.
+  if (status != 0) {
+    std::lock_guard<std::mutex> lock(mutex);
+    if (!stopped) {
+      waiter.detach();
+      return status;
+    }
+  }
   waiter.join();
-  std::printf("worker %s: %llu tile(s) rendered\n", o.name.c_str(), (unsigned long long)tw.tilesRendered());
-  return 0;
+  std::printf("worker %s: %llu tile(s) rendered\n", o.name.c_str(), (unsigned long long)tiles);
+  return status;
 }
 
 int main(int argc, char** argv) {

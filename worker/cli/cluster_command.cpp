@@ -530,10 +530,14 @@ class Supervisor {
   std::string clusterId_;
   std::vector<Child> children_;  // in start order: DataServers, master, workers
   std::vector<std::string> peers_, sockets_, shmNames_;
-  std::string masterAddress_;
+  std::string masterAddress_, workerAddress_;  // the master's client and worker ports
   std::string token_;  // the clients' (RUN/token)
   int signal_ = 0;      // the SIGINT/SIGTERM that poll() took
   size_t exited_ = 0;   // the child whose exit poll() reaped
+  // While restarting (healing_), children that end are queued here, to be restarted in turn,
+  // instead of failing the restart under way.
+  bool healing_ = false;
+  std::vector<size_t> pending_;
   Clock::time_point deadline_;
   sigset_t watched_{};
 };
@@ -611,7 +615,8 @@ Status Supervisor::startDataServers() {
                          {"--store", o_.data, "--socket", sockets_[size_t(i)], "--cache-bytes", o_.cacheBytes,
                           "--node", std::to_string(i), "--nodes", std::to_string(o_.nodes), "--listen",
                           "127.0.0.1:" + port, "--peers", peers, "--fetch", o_.fetch, "--prefetch-share",
-                          o_.prefetchShare, "--shm-name", shmNames_[size_t(i)]},
+                          o_.prefetchShare, "--shm-name", shmNames_[size_t(i)], "--secret-file",
+                          o_.runDir + "/secret"},
                          " ready: ");
         !s)
       return s;
@@ -622,7 +627,8 @@ Status Supervisor::startDataServers() {
 
 Status Supervisor::startMaster() {
   if (Status s = spawn(Role::kMaster, "master", exe(kMasterExe),
-                       {"--listen", "127.0.0.1:" + std::to_string(o_.port), "--data", o_.data, "--dataservers",
+                       {"--listen", "127.0.0.1:" + std::to_string(o_.port), "--worker-listen", "127.0.0.1:0",
+                        "--data", o_.data, "--dataservers",
                         joinList(peers_), "--tile", std::to_string(o_.tile), "--max-pixels",
                         std::to_string(o_.maxPixels), "--tile-deadline-ms", std::to_string(o_.tileDeadlineMs),
                         "--token-file", o_.runDir + "/token", "--secret-file", o_.runDir + "/secret"},
@@ -632,13 +638,15 @@ Status Supervisor::startMaster() {
   const size_t index = children_.size() - 1;
   deadline_ = Clock::now() + seconds(o_.readyTimeout);
   if (Status s = waitReady(index, 1); !s) return s;
-  // The line names the port it bound (--port 0 asks for an ephemeral one).
+  // The line names the ports it bound (--port 0 asks for an ephemeral one; workers get one).
   const Child& m = children_[index];
   std::smatch match;
-  if (!std::regex_search(m.output, match, std::regex("master ready: listening on ([^\\s:]+):([0-9]+)")))
+  if (!std::regex_search(m.output, match,
+                         std::regex("master ready: listening on ([^\\s:]+):([0-9]+), workers on ([^\\s:]+):([0-9]+)")))
     return internalError("the master's ready line names no host:port; last lines of " + m.log + ":\n" +
                          logTail(m.log));
   masterAddress_ = std::string(match[1]) + ":" + std::string(match[2]);
+  workerAddress_ = std::string(match[3]) + ":" + std::string(match[4]);
   return record("starting");
 }
 
@@ -648,7 +656,7 @@ Status Supervisor::startWorkers() {
     const int node = j % o_.nodes;
     const std::string name = "worker" + std::to_string(j);
     if (Status s = spawn(Role::kWorker, name, exe(kWorkerExe),
-                         {"--master", masterAddress_, "--dataserver", sockets_[size_t(node)], "--node",
+                         {"--master", workerAddress_, "--dataserver", sockets_[size_t(node)], "--node",
                           std::to_string(node), "--threads", std::to_string(o_.threads), "--name", name,
                           "--secret-file", o_.runDir + "/secret"},
                          "worker " + name + " ready");
@@ -719,7 +727,7 @@ Status Supervisor::waitReady(size_t first, size_t count) {
     std::vector<size_t> pending;
     for (size_t i = first; i < first + count; ++i) {
       Child& c = children_[i];
-      if (c.ready) continue;
+      if (c.ready || (healing_ && !c.running)) continue;  // ready, or ended and queued for a restart
       readNewOutput(c);
       if (c.output.find(c.readyText) != std::string::npos)
         c.ready = true;
@@ -735,7 +743,13 @@ Status Supervisor::waitReady(size_t first, size_t count) {
                    "timed out after " + timeoutText() + " (--ready-timeout) waiting for " + names + " to print '" +
                        c.readyText + "'; last lines of " + c.log + ":\n" + logTail(c.log)};
     }
-    if (Event e = poll(50ms); e != Event::kNone) return eventError(e, "before it was ready");
+    if (Event e = poll(50ms); e != Event::kNone) {
+      if (e == Event::kExited && healing_) {
+        pending_.push_back(exited_);
+        continue;
+      }
+      return eventError(e, "before it was ready");
+    }
   }
 }
 
@@ -782,15 +796,23 @@ int Supervisor::supervise() {
   for (;;) {
     const Event e = poll(1000ms);
     if (e == Event::kSignal) return stopOnSignal();
-    if (e == Event::kExited) {
-      const size_t i = exited_;
+    if (e != Event::kExited) continue;
+    pending_.push_back(exited_);
+    // Restarts in turn whatever ends meanwhile too (each child within its own budget).
+    while (!pending_.empty()) {
+      const size_t i = pending_.front();
+      pending_.erase(pending_.begin());
+      if (children_[i].running) continue;  // restarted already (a worker with its DataServer)
       {
         const Child& c = children_[i];
         std::fprintf(stderr, "cluster: %s (pid %d) %s; restarting it\nlast lines of %s:\n%s", c.name.c_str(),
                      int(c.pid), describeExit(c.waitStatus).c_str(), c.log.c_str(), logTail(c.log).c_str());
         std::fflush(stderr);
       }
-      if (Status st = restart(i); !st) {
+      healing_ = true;
+      const Status st = restart(i);
+      healing_ = false;
+      if (!st) {
         if (signal_) return stopOnSignal();
         std::fprintf(stderr, "cluster: %s; stopping the cluster\n", st.error().message.c_str());
         std::fflush(stderr);
@@ -820,10 +842,7 @@ Status Supervisor::restart(size_t i) {
     while (Clock::now() < until) {
       const Event e = poll(std::chrono::duration_cast<std::chrono::milliseconds>(until - Clock::now()) + 1ms);
       if (e == Event::kSignal) return Error{ErrorCode::kCancelled, signalName(signal_) + " received"};
-      if (e == Event::kExited && exited_ != i) {
-        // Another child ended meanwhile: restart it first (its own budget applies).
-        if (Status st = restart(exited_); !st) return st;
-      }
+      if (e == Event::kExited) pending_.push_back(exited_);  // restarted after this one
     }
   }
   Child& c = children_[i];
@@ -839,14 +858,17 @@ Status Supervisor::restart(size_t i) {
       }
   }
   if (c.role == Role::kMaster) {
-    // The same address (an ephemeral port stays the one the workers and clients know).
-    auto it = std::find(c.args.begin(), c.args.end(), "--listen");
-    if (it != c.args.end() && it + 1 != c.args.end()) *(it + 1) = masterAddress_;
+    // The same addresses (ephemeral ports stay the ones the workers and clients know).
+    for (auto [option, address] : {std::pair{"--listen", &masterAddress_}, std::pair{"--worker-listen", &workerAddress_}}) {
+      auto it = std::find(c.args.begin(), c.args.end(), option);
+      if (it != c.args.end() && it + 1 != c.args.end()) *(it + 1) = *address;
+    }
   }
   if (Status st = respawn(c); !st) return st;
   deadline_ = Clock::now() + seconds(o_.readyTimeout);
   if (Status st = waitReady(i, 1); !st) return st;
   for (size_t w : workers) {
+    if (children_[w].running) continue;  // restarted meanwhile
     if (Status st = respawn(children_[w]); !st) return st;
     if (Status st = waitReady(w, 1); !st) return st;
   }
@@ -959,7 +981,8 @@ Status Supervisor::record(const std::string& state) {
   r.shm = shmNames_;
   for (const auto& c : children_) r.children.push_back({c.name, roleName(c.role), c.pid, c.startTime});
   const nlohmann::json extra = {{"nodes", o_.nodes}, {"workers", o_.workers}, {"threads", o_.threads},
-                                {"tile", o_.tile}, {"fetch", o_.fetch}};
+                                {"tile", o_.tile}, {"fetch", o_.fetch},
+                                {"workerPort", workerAddress_}};
   return writeRecord(o_.runDir, r, extra);
 }
 
@@ -1257,8 +1280,9 @@ ClusterCommand addClusterCommand(CLI::App& app) {
   CLI::App* upCmd = cluster->add_subcommand(
       "up",
       "Start M DataServers, one master and N workers (brickray-dataserver, brickray-master, brickray-worker next to "
-      "this executable) and supervise them until SIGINT/SIGTERM (exit 0) or until one of them ends (exit 1; the "
-      "others are stopped). Every process's stdout and stderr go to RUN/<name>.log (dataserver0.log, master.log, "
+      "this executable) and supervise them until SIGINT/SIGTERM (exit 0): one that ends is restarted (after 0.25 s, "
+      "doubling up to 4 s; a DataServer with its node's workers), and when one ends a 6th time within 60 s the "
+      "others are stopped (exit 1). Every process's stdout and stderr go to RUN/<name>.log (dataserver0.log, master.log, "
       "worker0.log, ...; the supervisor's to RUN/supervisor.log with --background); RUN/cluster.json records the "
       "processes. Prints 'cluster up: master HOST:PORT, ...' once every worker is registered with the master.");
   upCmd->add_option("--nodes", up->nodes, "DataServers (nodes), each with its own shared-memory brick cache")
