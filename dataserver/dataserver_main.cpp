@@ -13,6 +13,7 @@
 #include "common/termination_signals.h"
 #include "common/text.h"
 #include "dataserver/rpc_service.h"
+#include "proto/tls_options.h"
 
 namespace {
 
@@ -82,7 +83,13 @@ static int run(int argc, char** argv) {
                  "a client uses them; 0 turns loading ahead off")
       ->check(CLI::Range(0.0, 0.9))
       ->capture_default_str();
+  TlsFiles tlsFiles;
+  addTlsOptions(app, tlsFiles, true);
   CLI11_PARSE(app, argc, argv);
+  if (Status st = applyTls(tlsFiles); !st) {
+    std::fprintf(stderr, "error: %s\n", st.error().message.c_str());
+    return 1;
+  }
 
   DataServerOptions options;
   options.store = store;

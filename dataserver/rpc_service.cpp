@@ -258,11 +258,6 @@ class Service final : public pb::DataServer::Service {
   std::string secret_;
 };
 
-// Whether a --listen host is a loopback address (where unauthenticated TCP is allowed).
-bool loopbackHost(const std::string& listen) {
-  const std::string host = listen.substr(0, listen.rfind(':'));
-  return host == "localhost" || host == "[::1]" || host == "::1" || host.rfind("127.", 0) == 0;
-}
 
 class Server final : public RpcServer {
  public:
@@ -293,9 +288,12 @@ Result<std::unique_ptr<RpcServer>> startDataServer(const DataServerOptions& opti
   if (options.nodes > 1 && options.fetch == FetchMode::kPeer && serve.peers.size() != size_t(options.nodes))
     return invalidArgument("--peers: " + std::to_string(options.nodes) + " nodes need " + std::to_string(options.nodes) +
                            " addresses (one per node, in node order), got " + std::to_string(serve.peers.size()));
-  if (!serve.listen.empty() && serve.secret.empty() && !loopbackHost(serve.listen))
-    return invalidArgument("--listen " + serve.listen +
-                           " is not a loopback address: peers there must authenticate, give --secret-file");
+  if (!serve.listen.empty()) {
+    if (Status st = requireTlsBeyondLoopback(serve.listen, "--listen"); !st) return st.error();
+    if (serve.secret.empty() && !isLoopback(serve.listen))
+      return invalidArgument("--listen " + serve.listen +
+                             " is not a loopback address: peers there must authenticate, give --secret-file");
+  }
   auto server = std::make_unique<Server>();
   server->peers_ = std::make_unique<PeerChannels>(serve.peers, serve.secret);
   PeerChannels* peers = server->peers_.get();
@@ -313,7 +311,7 @@ Result<std::unique_ptr<RpcServer>> startDataServer(const DataServerOptions& opti
   std::error_code ec;
   if (std::filesystem::exists(serve.socket, ec)) std::filesystem::remove(serve.socket, ec);  // stale socket
   builder.AddListeningPort("unix:" + serve.socket, grpc::InsecureServerCredentials());
-  if (!serve.listen.empty()) builder.AddListeningPort(serve.listen, grpc::InsecureServerCredentials(), &server->port_);
+  if (!serve.listen.empty()) builder.AddListeningPort(serve.listen, listenCredentials(), &server->port_);
   configureServer(builder);
   builder.RegisterService(server->service_.get());
   server->server_ = builder.BuildAndStart();

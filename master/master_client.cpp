@@ -172,7 +172,9 @@ Result<std::unique_ptr<MasterClient>> MasterClient::connect(const std::string& a
   c->address_ = address;
   c->rpc_->channel = makeChannel(address);
   if (!c->rpc_->channel->WaitForConnected(std::chrono::system_clock::now() + wait))
-    return unavailable("cannot reach the master at " + address + " within " + std::to_string(wait.count()) + " ms");
+    return unavailable("cannot reach the master at " + address + " within " + std::to_string(wait.count()) + " ms" +
+                       (tlsCalling() ? " (is it running, with a certificate signed by --tls-ca's CA?)"
+                                     : " (is it running? a master that uses TLS needs --tls-ca)"));
   c->rpc_->stub = pb::Master::NewStub(c->rpc_->channel);
   return c;
 }

@@ -12,6 +12,7 @@
 #include "common/text.h"
 #include "master/master_service.h"
 #include "proto/grpc_util.h"
+#include "proto/tls_options.h"
 
 static int run(int argc, char** argv) {
   using namespace brickray;
@@ -64,7 +65,13 @@ static int run(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--dataservers", dataservers,
                  "Comma-separated host:port of the nodes' DataServers: frames then report the brick traffic");
+  TlsFiles tlsFiles;
+  addTlsOptions(app, tlsFiles, true);
   CLI11_PARSE(app, argc, argv);
+  if (Status st = applyTls(tlsFiles); !st) {
+    std::fprintf(stderr, "error: %s\n", st.error().message.c_str());
+    return 1;
+  }
   o.core.tileDeadline = std::chrono::milliseconds(deadlineMs);
   o.core.noWorkerGrace = std::chrono::milliseconds(noWorkerMs);
   o.frameMemory = frameMemoryMb * 1000000;

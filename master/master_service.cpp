@@ -784,15 +784,23 @@ Result<std::unique_ptr<MasterServer>> startMaster(const MasterServeOptions& opti
   // takes a worker's hello, and the worker port can stay on the cluster's network.
   const std::string workerListen =
       options.workerListen.empty() ? options.listen.substr(0, options.listen.rfind(':')) + ":0" : options.workerListen;
+  if (Status st = requireTlsBeyondLoopback(options.listen, "--listen"); !st) return st.error();
+  if (Status st = requireTlsBeyondLoopback(workerListen, "--worker-listen"); !st) return st.error();
+  if (!isLoopback(options.listen) && options.clientToken.empty())
+    return invalidArgument("--listen " + options.listen + " is not a loopback address: clients there must "
+                           "authenticate, give --token-file");
+  if (!isLoopback(workerListen) && options.workerSecret.empty())
+    return invalidArgument("--worker-listen " + workerListen + " is not a loopback address: workers there must "
+                           "authenticate, give --secret-file");
   grpc::ServerBuilder workers;
-  workers.AddListeningPort(workerListen, grpc::InsecureServerCredentials(), &server->workerPort_);
+  workers.AddListeningPort(workerListen, listenCredentials(), &server->workerPort_);
   configureServer(workers);
   workers.RegisterService(static_cast<pb::Tiles::Service*>(server->service_.get()));
   server->workerServer_ = workers.BuildAndStart();
   if (!server->workerServer_ || server->workerPort_ == 0)
     return unavailable(listenFailure(workerListen) + " (--worker-listen)");
   grpc::ServerBuilder clients;
-  clients.AddListeningPort(options.listen, grpc::InsecureServerCredentials(), &server->port_);
+  clients.AddListeningPort(options.listen, listenCredentials(), &server->port_);
   configureServer(clients);
   clients.RegisterService(static_cast<pb::Master::Service*>(server->service_.get()));
   server->server_ = clients.BuildAndStart();

@@ -7,6 +7,9 @@
 
 #include <cerrno>
 #include <cstring>
+#include <fstream>
+#include <iterator>
+#include <mutex>
 
 namespace brickray {
 
@@ -37,12 +40,98 @@ std::string listenFailure(const std::string& address) {
   return "cannot listen on " + address + ": " + std::strerror(err);
 }
 
+namespace {
+
+struct TlsConfig {
+  std::mutex mutex;
+  std::string caPem, certPem, keyPem;
+};
+
+TlsConfig& tls() {
+  static TlsConfig t;
+  return t;
+}
+
+Result<std::string> readPem(const std::string& path, const std::string& option) {
+  std::ifstream f(path, std::ios::binary);
+  if (!f) return notFound(option + ": cannot read '" + path + "'");
+  std::string text((std::istreambuf_iterator<char>(f)), std::istreambuf_iterator<char>());
+  if (text.find("-----BEGIN ") == std::string::npos)
+    return invalidArgument(option + ": '" + path + "' is not a PEM file (no -----BEGIN line)");
+  return text;
+}
+
+}  // namespace
+
+Status useTlsCa(const std::string& caFile, const std::string& option) {
+  auto pem = readPem(caFile, option);
+  if (!pem) return pem.error();
+  if (pem->find("-----BEGIN CERTIFICATE-----") == std::string::npos)
+    return invalidArgument(option + ": '" + caFile + "' holds no certificate");
+  std::lock_guard<std::mutex> lock(tls().mutex);
+  tls().caPem = *pem;
+  return okStatus();
+}
+
+Status useTlsServerCertificate(const std::string& certFile, const std::string& keyFile) {
+  auto cert = readPem(certFile, "--tls-cert");
+  if (!cert) return cert.error();
+  auto key = readPem(keyFile, "--tls-key");
+  if (!key) return key.error();
+  if (key->find("PRIVATE KEY-----") == std::string::npos)
+    return invalidArgument("--tls-key: '" + keyFile + "' holds no private key");
+  std::lock_guard<std::mutex> lock(tls().mutex);
+  tls().certPem = *cert;
+  tls().keyPem = *key;
+  return okStatus();
+}
+
+bool tlsServing() {
+  std::lock_guard<std::mutex> lock(tls().mutex);
+  return !tls().certPem.empty();
+}
+
+bool tlsCalling() {
+  std::lock_guard<std::mutex> lock(tls().mutex);
+  return !tls().caPem.empty();
+}
+
+std::shared_ptr<grpc::ServerCredentials> listenCredentials() {
+  std::lock_guard<std::mutex> lock(tls().mutex);
+  if (tls().certPem.empty()) return grpc::InsecureServerCredentials();
+  grpc::SslServerCredentialsOptions o;
+  o.pem_key_cert_pairs.push_back({tls().keyPem, tls().certPem});
+  return grpc::SslServerCredentials(o);
+}
+
+bool isLoopback(const std::string& hostPort) {
+  std::string host = hostPort.substr(0, hostPort.rfind(':'));
+  if (host.size() >= 2 && host.front() == '[' && host.back() == ']') host = host.substr(1, host.size() - 2);
+  return host == "localhost" || host == "::1" || host.rfind("127.", 0) == 0;
+}
+
+Status requireTlsBeyondLoopback(const std::string& hostPort, const std::string& option) {
+  if (isLoopback(hostPort) || tlsServing()) return okStatus();
+  return invalidArgument(option + " " + hostPort +
+                         " is not a loopback address: serving beyond this machine needs TLS (--tls-cert and "
+                         "--tls-key; brickray cluster up --tls makes a CA and certificates)");
+}
+
 std::shared_ptr<grpc::Channel> makeChannel(const std::string& address) {
   grpc::ChannelArguments args;
   args.SetInt(GRPC_ARG_ENABLE_HTTP_PROXY, 0);
   args.SetMaxReceiveMessageSize(kMaxMessageBytes);
   args.SetMaxSendMessageSize(kMaxMessageBytes);
-  return grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), args);
+  std::string ca;
+  {
+    std::lock_guard<std::mutex> lock(tls().mutex);
+    ca = tls().caPem;
+  }
+  if (ca.empty() || address.rfind("unix:", 0) == 0)
+    return grpc::CreateCustomChannel(address, grpc::InsecureChannelCredentials(), args);
+  grpc::SslCredentialsOptions o;
+  o.pem_root_certs = ca;
+  return grpc::CreateCustomChannel(address, grpc::SslCredentials(o), args);
 }
 
 void addCredentials(grpc::ClientContext& ctx, const std::string& secret) {

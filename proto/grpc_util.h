@@ -15,8 +15,26 @@ namespace brickray {
 constexpr int kMaxMessageBytes = 64 << 20;
 
 // A channel to "unix:/path" or "host:port": HTTP proxies disabled (a proxy variable in the
-// environment must not reroute loopback traffic), messages up to kMaxMessageBytes.
+// environment must not reroute loopback traffic), messages up to kMaxMessageBytes; TCP
+// channels use TLS once useTlsCa() has been called.
 std::shared_ptr<grpc::Channel> makeChannel(const std::string& address);
+
+// Transport security, one configuration per process (its options name the files once, at
+// start-up, before any channel or server is made).
+// Clients (TCP channels) verify servers against this CA certificate (PEM file); errors name
+// `option` and the file.
+Status useTlsCa(const std::string& caFile, const std::string& option = "--tls-ca");
+// Servers present this certificate chain and private key (PEM files) on their TCP ports.
+Status useTlsServerCertificate(const std::string& certFile, const std::string& keyFile);
+bool tlsServing();
+bool tlsCalling();  // a CA is set: TCP channels use TLS
+// The credentials of a TCP listening port: TLS when a server certificate is set, else plain.
+std::shared_ptr<grpc::ServerCredentials> listenCredentials();
+// Whether a listening host:port is on loopback (127.0.0.0/8, ::1, localhost), where plain TCP is
+// allowed; other addresses need TLS (and authentication).
+bool isLoopback(const std::string& hostPort);
+// The error of a server asked to listen beyond loopback without TLS, or OK.
+Status requireTlsBeyondLoopback(const std::string& hostPort, const std::string& option);
 
 // A server's listening options: no SO_REUSEPORT (gRPC's default would let a second server bind
 // the same port silently and take calls), message sizes up to kMaxMessageBytes.

@@ -9,9 +9,9 @@ target_link_libraries(brickray_worker_node PUBLIC brickray_render brickray_datas
 add_library(brickray_worker_tiles tile_worker.cpp)
 target_link_libraries(brickray_worker_tiles PUBLIC brickray_render PRIVATE brickray_proto TBB::tbb)
 add_executable(brickray-worker worker_main.cpp)
-target_link_libraries(brickray-worker PRIVATE brickray_worker_tiles brickray_worker_node CLI11::CLI11)
+target_link_libraries(brickray-worker PRIVATE brickray_worker_tiles brickray_worker_node brickray_proto CLI11::CLI11)
 
 # The user-facing CLI: brickray render | info | tf | ingest.
 add_executable(brickray cli/brickray_main.cpp cli/client_command.cpp cli/cluster_command.cpp)
 target_link_libraries(brickray PRIVATE brickray_worker_node brickray_render brickray_dataserver brickray_master_rpc
-  brickray_common TBB::tbb CLI11::CLI11 nlohmann_json::nlohmann_json)
+  brickray_proto brickray_common TBB::tbb CLI11::CLI11 nlohmann_json::nlohmann_json)

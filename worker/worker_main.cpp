@@ -17,6 +17,7 @@
 #include "common/termination_signals.h"
 #include "worker/node/dataserver_brick_source.h"
 #include "worker/tile_worker.h"
+#include "proto/tls_options.h"
 
 static int run(int argc, char** argv) {
   using namespace brickray;
@@ -46,7 +47,13 @@ static int run(int argc, char** argv) {
   std::string secretFile;
   app.add_option("--secret-file", secretFile, "File (mode 0600) whose first line is the cluster secret the master requires");
   app.add_option("--node", node, "Node index reported to the master (default: the DataServer's)");
+  TlsFiles tlsFiles;
+  addTlsOptions(app, tlsFiles, false);
   CLI11_PARSE(app, argc, argv);
+  if (Status st = applyTls(tlsFiles); !st) {
+    std::fprintf(stderr, "error: %s\n", st.error().message.c_str());
+    return 1;
+  }
   if (!secretFile.empty()) {
     auto secret = readSecretFile(secretFile, "--secret-file");
     if (!secret) {

@@ -20,6 +20,7 @@
 #include <thread>
 #include <vector>
 
+#include "common/image_io.h"
 #include "tests/integration/launcher_fixture.h"
 #include "tests/support/process.h"
 #include "tests/support/test_support.h"
@@ -243,6 +244,46 @@ TEST(ClusterLauncher, ASigkilledLauncherLeavesNoOrphans) {
   EXPECT_EQ(down.wait(60s), 0) << down.output();
   EXPECT_NE(down.output().find("cluster down: stopped 0 process(es)"), std::string::npos) << down.output();
   EXPECT_FALSE(fs::exists(run + "/cluster.json"));
+}
+
+// cluster up --tls: every TCP port speaks TLS with certificates made for the run (the key
+// mode 0600, the CA's own key deleted). A client with --tls-ca streams a frame equal to the
+// plain cluster's; one without it cannot connect and is told why it may be.
+TEST(ClusterLauncher, WithTlsEveryTcpPortNeedsTheRunsCa) {
+  const std::string dir = test::tempDir();
+  const std::string run = dir + "/run";
+  DownOnExit cleanup(run);
+  std::vector<std::string> args = upArgs(run, 2, 2);
+  args.push_back("--tls");
+  test::Process up(test::binaryPath("brickray"), args, dir + "/up.log");
+  ASSERT_TRUE(up.waitForOutput("cluster up:", 120s)) << up.output();
+  EXPECT_NE(up.output().find("TLS CA in " + run + "/tls/ca.pem"), std::string::npos) << up.output();
+  EXPECT_EQ(fs::status(run + "/tls/key.pem").permissions() & fs::perms::all,
+            fs::perms::owner_read | fs::perms::owner_write);
+  EXPECT_FALSE(fs::exists(run + "/tls/ca.key")) << "the CA's key is not kept";
+  Record r;
+  ASSERT_TRUE(readRecord(run, r));
+  std::ofstream(dir + "/scene.json")
+      << R"({"volume": {"path": ")" + store() + R"("}, "camera": {"eye": [3, 2.5, 2], "lookAt": [0, 0, 0], "up": [0, 0, 1]},
+            "image": {"width": 48, "height": 48}, "render": {"mode": "xray", "xray": {"muScale": 0.01}}})";
+  test::Process withCa(test::binaryPath("brickray"),
+                       {"client", "--master", r.master, "--token-file", run + "/token", "--tls-ca", run + "/tls/ca.pem",
+                        dir + "/scene.json", "-o", dir + "/tls_frames"},
+                       dir + "/with_ca.log");
+  ASSERT_EQ(withCa.wait(60s), 0) << withCa.output() << up.output();
+  test::Process plainRender(test::binaryPath("brickray"),
+                            {"render", dir + "/scene.json", "-o", dir + "/plain.png"}, dir + "/plain.log");
+  ASSERT_EQ(plainRender.wait(60s), 0) << plainRender.output();
+  auto a = readImage(dir + "/tls_frames/frame_000.png");
+  auto b = readImage(dir + "/plain.png");
+  ASSERT_TRUE(a.ok() && b.ok());
+  test::expectSameImage(*a, *b, "the frame over TLS");
+  test::Process withoutCa(test::binaryPath("brickray"),
+                          {"client", "--master", r.master, "--token-file", run + "/token", dir + "/scene.json", "-o",
+                           dir + "/plain_frames", "--connect-timeout-ms", "2000"},
+                          dir + "/without_ca.log");
+  EXPECT_EQ(withoutCa.wait(60s), 1) << withoutCa.output();
+  EXPECT_NE(withoutCa.output().find("a master that uses TLS needs --tls-ca"), std::string::npos) << withoutCa.output();
 }
 
 TEST(ClusterLauncher, BadOptionsAreNamed) {

@@ -416,6 +416,55 @@ TEST(Cluster, AMasterWithSecretsServesOnlyWhoPresentsThem) {
   EXPECT_FALSE(noToken.ok());
 }
 
+// Beyond loopback a server needs TLS, and then authentication too: a master or DataServer on
+// 0.0.0.0 without a certificate, or with one and without the token / secret, exits at once
+// saying what is missing.
+TEST(Cluster, ServersBeyondLoopbackNeedTlsAndSecrets) {
+  const std::string dir = test::tempDir() + "/beyond";
+  std::filesystem::create_directories(dir);
+  const std::string store = dir + "/beyond.zarr";
+  ASSERT_TRUE(ingestSphere(store, 32));
+  // A self-signed certificate (openssl, as cluster up --tls makes them).
+  test::Process cert("/usr/bin/openssl",
+                     {"req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-keyout",
+                      dir + "/key.pem", "-out", dir + "/cert.pem", "-days", "1", "-subj", "/CN=localhost"},
+                     dir + "/openssl.log");
+  ASSERT_EQ(cert.wait(60s), 0) << cert.output();
+  std::ofstream(dir + "/token") << "t0ken\n";
+  std::filesystem::permissions(dir + "/token", std::filesystem::perms::owner_read | std::filesystem::perms::owner_write);
+  const std::vector<std::string> tls{"--tls-cert", dir + "/cert.pem", "--tls-key", dir + "/key.pem"};
+  struct Case {
+    std::string exe;
+    std::vector<std::string> args;
+    std::string says;
+  };
+  const std::vector<Case> cases{
+      {"brickray-master", {"--data", store, "--listen", "0.0.0.0:0"},
+       "--listen 0.0.0.0:0 is not a loopback address: serving beyond this machine needs TLS"},
+      {"brickray-master", {"--data", store, "--worker-listen", "0.0.0.0:0"},
+       "--worker-listen 0.0.0.0:0 is not a loopback address: serving beyond this machine needs TLS"},
+      {"brickray-master", {"--data", store, "--listen", "0.0.0.0:0", tls[0], tls[1], tls[2], tls[3]},
+       "clients there must authenticate, give --token-file"},
+      {"brickray-master",
+       {"--data", store, "--worker-listen", "0.0.0.0:0", "--token-file", dir + "/token", tls[0], tls[1], tls[2], tls[3]},
+       "workers there must authenticate, give --secret-file"},
+      {"brickray-dataserver", {"--store", store, "--socket", dir + "/n.sock", "--listen", "0.0.0.0:0"},
+       "--listen 0.0.0.0:0 is not a loopback address: serving beyond this machine needs TLS"},
+      {"brickray-dataserver",
+       {"--store", store, "--socket", dir + "/n.sock", "--listen", "0.0.0.0:0", tls[0], tls[1], tls[2], tls[3]},
+       "peers there must authenticate, give --secret-file"},
+      {"brickray-master", {"--data", store, "--tls-cert", dir + "/cert.pem"}, "--tls-cert needs --tls-key"},
+      {"brickray-master", {"--data", store, "--tls-cert", dir + "/token", "--tls-key", dir + "/key.pem"},
+       "--tls-cert: '" + dir + "/token' is not a PEM file"},
+  };
+  int i = 0;
+  for (const auto& c : cases) {
+    test::Process p(test::binaryPath(c.exe), c.args, dir + "/case" + std::to_string(i++) + ".log");
+    EXPECT_EQ(p.wait(30s), 1) << c.says << ": " << p.output();
+    EXPECT_NE(p.output().find(c.says), std::string::npos) << p.output();
+  }
+}
+
 // Servers do not share ports (no SO_REUSEPORT): a second master or DataServer on a port in use
 // exits at once saying the port is taken, and the running cluster is untouched.
 TEST(Cluster, ASecondServerOnATakenPortFailsClearly) {

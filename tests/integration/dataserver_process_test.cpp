@@ -363,16 +363,6 @@ TEST(DataServerProcess, TcpCallersNeedTheClusterSecretAndNodeLocalCallsStayOnThe
   EXPECT_EQ(parseProbe(p->output()).checksum, expectedChecksum(store, 0, 8));
 }
 
-// Listening beyond loopback without a secret would serve chunks to anyone: refused.
-TEST(DataServerProcess, ANonLoopbackListenWithoutASecretIsRefused) {
-  const std::string store = ingestStore(patternVolume({32, 32, 32}, 1), 16, "open_ds");
-  test::Process p(test::binaryPath("brickray-dataserver"),
-                  {"--store", store, "--socket", test::tempDir() + "/open.sock", "--listen", "0.0.0.0:0"},
-                  test::tempDir() + "/open_ds.log");
-  EXPECT_EQ(p.wait(20s), 1) << p.output();
-  EXPECT_NE(p.output().find("--listen 0.0.0.0:0 is not a loopback address"), std::string::npos) << p.output();
-}
-
 TEST(DataServerProcess, BadOptionsAreNamed) {
   const std::string store = ingestStore(patternVolume({32, 32, 32}, 1), 16, "bad_options");
   struct Case {

@@ -575,6 +575,9 @@ static int run(int argc, char** argv) {
   clientCmd->add_option("--token-file", ca.tokenFile,
                         "File (mode 0600) with the master's client token (brickray cluster up writes RUN/token); "
                         "default: $BRICKRAY_TOKEN");
+  clientCmd->add_option("--tls-ca", ca.tlsCa,
+                        "PEM CA certificate the master's certificate must be signed by (TLS; brickray cluster up "
+                        "--tls writes RUN/tls/ca.pem); without it the connection is plain");
   clientCmd->add_option("scene", ca.scene, "Scene JSON file (volume.path names the dataset; see --dataset)")->required();
   clientCmd->add_option("--dataset", ca.dataset,
                         "Dataset name (default: the master's only dataset, or the one named like volume.path)");
@@ -593,6 +596,9 @@ static int run(int argc, char** argv) {
   clientCmd->add_flag("--discard", ca.discard, "Receive the frames but write none of them (benchmarks); summary.json still");
   clientCmd->add_option("--pipeline", ca.pipeline, "Frame requests kept in flight (1: one at a time)")
       ->check(CLI::Range(1, 2))
+      ->capture_default_str();
+  clientCmd->add_option("--connect-timeout-ms", ca.connectTimeoutMs, "Give up when the master cannot be reached within this")
+      ->check(CLI::Range(1, 86400000))
       ->capture_default_str();
   clientCmd->add_option("--frame-timeout-ms", ca.frameTimeoutMs, "Give up when a frame takes longer than this")
       ->check(CLI::Range(1, 86400000))

@@ -17,6 +17,7 @@
 #include "common/scene.h"
 #include "common/tile_planes.h"
 #include "master/master_client.h"
+#include "proto/grpc_util.h"
 
 namespace brickray::cli {
 namespace {
@@ -238,6 +239,8 @@ int runClient(const ClientArgs& a) {
   if (a.encoding == "raw") encoding = FrameEncoding::kRawZstd;
   if (a.exr && encoding != FrameEncoding::kRawZstd) return fail("--exr needs --encoding raw (float pixels)");
 
+  if (!a.tlsCa.empty())
+    if (Status st = useTlsCa(a.tlsCa); !st) return fail(st.error().message);
   auto client = master::MasterClient::connect(a.master, std::chrono::milliseconds(a.connectTimeoutMs));
   if (!client) return fail(client.error().message);
   if (!a.tokenFile.empty()) {

@@ -23,6 +23,7 @@ struct ClientArgs {
   int connectTimeoutMs = 10000;
   int frameTimeoutMs = 120000;
   std::string tokenFile;     // the master's client token (else $BRICKRAY_TOKEN)
+  std::string tlsCa;         // the master's CA certificate (TLS); empty: plain TCP
 };
 
 int runClient(const ClientArgs& args);

@@ -43,6 +43,7 @@
 
 #include "common/error.h"
 #include "master/master_client.h"
+#include "proto/grpc_util.h"
 
 namespace brickray::cli {
 namespace {
@@ -78,6 +79,7 @@ struct UpOptions {
   // Hidden: "LOCKFD,REPORTFD" in the supervisor that `--background` execs (inherited fds).
   std::string supervise;
   double readyTimeout = 60;  // seconds, per start phase
+  bool tls = false;          // a CA and a certificate for 127.0.0.1 in RUN/tls; every TCP port uses TLS
 };
 
 struct DownOptions {
@@ -400,6 +402,43 @@ Result<std::string> writeSecret(const std::string& path) {
   return secret;
 }
 
+// A CA and a server certificate it signs, for 127.0.0.1 and localhost, in `dir` (ca.pem,
+// cert.pem, key.pem mode 0600; the CA's key is deleted once it has signed), made with the
+// openssl command (Debian's openssl package). Valid 30 days: for a local cluster's run.
+Status makeLocalCertificates(const std::string& dir) {
+  std::error_code ec;
+  fs::create_directories(dir, ec);
+  if (ec) return internalError("cannot create " + dir + ": " + ec.message());
+  fs::permissions(dir, fs::perms::owner_all, ec);
+  {
+    std::ofstream ext(dir + "/san.ext");
+    ext << "subjectAltName=IP:127.0.0.1,DNS:localhost\n";
+  }
+  const std::vector<std::vector<std::string>> steps{
+      {"req", "-x509", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-keyout",
+       dir + "/ca.key", "-out", dir + "/ca.pem", "-days", "30", "-subj", "/CN=brickray local cluster CA"},
+      {"req", "-newkey", "ec", "-pkeyopt", "ec_paramgen_curve:prime256v1", "-nodes", "-keyout", dir + "/key.pem",
+       "-out", dir + "/cert.csr", "-subj", "/CN=localhost"},
+      {"x509", "-req", "-in", dir + "/cert.csr", "-CA", dir + "/ca.pem", "-CAkey", dir + "/ca.key",
+       "-CAcreateserial", "-out", dir + "/cert.pem", "-days", "30", "-extfile", dir + "/san.ext"}};
+  std::string openssl;
+  for (const char* candidate : {"/usr/bin/openssl", "/usr/local/bin/openssl"})
+    if (access(candidate, X_OK) == 0) openssl = candidate;
+  if (openssl.empty()) return failedPrecondition("--tls needs the openssl command (apt-get install openssl)");
+  for (const auto& args : steps) {
+    auto pid = spawnChild(openssl, args, dir + "/openssl.log", true);
+    if (!pid) return pid.error();
+    int status = 0;
+    waitpid(*pid, &status, 0);
+    if (!WIFEXITED(status) || WEXITSTATUS(status) != 0)
+      return internalError("openssl " + args[0] + " failed making the cluster's certificates; see " + dir +
+                           "/openssl.log");
+  }
+  for (const char* f : {"/ca.key", "/cert.csr", "/ca.srl", "/san.ext"}) fs::remove(dir + f, ec);
+  fs::permissions(dir + "/key.pem", fs::perms::owner_read | fs::perms::owner_write, ec);
+  return okStatus();
+}
+
 std::string alreadyRunning(const std::string& runDir, pid_t supervisor) {
   return "a cluster is already running in --run-dir " + runDir +
          (supervisor > 0 ? " (supervisor pid " + std::to_string(supervisor) + ")" : std::string()) +
@@ -504,7 +543,14 @@ class Supervisor {
   Status startWorkers();
   Status waitRegistered();
   Status spawn(Role role, const std::string& name, const std::string& exe, std::vector<std::string> args,
-               std::string readyText);
+               const std::vector<std::string>& more, std::string readyText);
+  // With --tls: the certificate and key (servers) and the CA (everyone) in RUN/tls.
+  std::vector<std::string> tlsArgs(bool server) const {
+    if (!o_.tls) return {};
+    std::vector<std::string> a{"--tls-ca", o_.runDir + "/tls/ca.pem"};
+    if (server) a.insert(a.end(), {"--tls-cert", o_.runDir + "/tls/cert.pem", "--tls-key", o_.runDir + "/tls/key.pem"});
+    return a;
+  }
   Status waitReady(size_t first, size_t count);
   Status eventError(Event e, const std::string& while_);
   Event poll(std::chrono::milliseconds wait);
@@ -598,6 +644,11 @@ Status Supervisor::start() {
   if (!token) return token.error();
   token_ = *token;
   if (auto secret = writeSecret(o_.runDir + "/secret"); !secret) return secret.error();
+  if (o_.tls) {
+    if (Status s = makeLocalCertificates(o_.runDir + "/tls"); !s) return s;
+    // This process too calls the master over TLS (waiting for the workers to register).
+    if (Status s = useTlsCa(o_.runDir + "/tls/ca.pem"); !s) return s;
+  }
   for (int fd : held) close(fd);
   held.clear();
   if (Status s = startDataServers(); !s) return s;
@@ -617,6 +668,7 @@ Status Supervisor::startDataServers() {
                           "127.0.0.1:" + port, "--peers", peers, "--fetch", o_.fetch, "--prefetch-share",
                           o_.prefetchShare, "--shm-name", shmNames_[size_t(i)], "--secret-file",
                           o_.runDir + "/secret"},
+                         tlsArgs(true),
                          " ready: ");
         !s)
       return s;
@@ -632,7 +684,7 @@ Status Supervisor::startMaster() {
                         joinList(peers_), "--tile", std::to_string(o_.tile), "--max-pixels",
                         std::to_string(o_.maxPixels), "--tile-deadline-ms", std::to_string(o_.tileDeadlineMs),
                         "--token-file", o_.runDir + "/token", "--secret-file", o_.runDir + "/secret"},
-                       "master ready: listening on ");
+                       tlsArgs(true), "master ready: listening on ");
       !s)
     return s;
   const size_t index = children_.size() - 1;
@@ -659,7 +711,7 @@ Status Supervisor::startWorkers() {
                          {"--master", workerAddress_, "--dataserver", sockets_[size_t(node)], "--node",
                           std::to_string(node), "--threads", std::to_string(o_.threads), "--name", name,
                           "--secret-file", o_.runDir + "/secret"},
-                         "worker " + name + " ready");
+                         tlsArgs(false), "worker " + name + " ready");
         !s)
       return s;
   }
@@ -704,7 +756,8 @@ Status Supervisor::waitRegistered() {
 }
 
 Status Supervisor::spawn(Role role, const std::string& name, const std::string& exe, std::vector<std::string> args,
-                         std::string readyText) {
+                         const std::vector<std::string>& more, std::string readyText) {
+  args.insert(args.end(), more.begin(), more.end());
   Child c;
   c.name = name;
   c.role = role;
@@ -1003,7 +1056,8 @@ void Supervisor::report(char kind, const std::string& text) {
 std::string Supervisor::upLine() const {
   return "cluster up: master " + masterAddress_ + ", " + std::to_string(o_.nodes) + " node(s), " +
          std::to_string(o_.workers) + " worker(s), run dir " + o_.runDir + ", client token in " + o_.runDir +
-         "/token (brickray client --token-file)";
+         "/token (brickray client --token-file)" +
+         (o_.tls ? ", TLS CA in " + o_.runDir + "/tls/ca.pem (brickray client --tls-ca)" : "");
 }
 
 std::string Supervisor::timeoutText() const {
@@ -1307,6 +1361,9 @@ ClusterCommand addClusterCommand(CLI::App& app) {
                     "Re-issue a tile to another worker when not back within this (the master's)")
       ->check(CLI::Range(1, 3600000))
       ->capture_default_str();
+  upCmd->add_flag("--tls", up->tls,
+                  "Every TCP port uses TLS: makes a CA and a certificate for 127.0.0.1 in RUN/tls (openssl; "
+                  "valid 30 days); clients verify with --tls-ca RUN/tls/ca.pem");
   upCmd->add_option("--fetch", up->fetch, "Where a DataServer gets chunks it does not own: peer (the owner) or store")
       ->check(CLI::IsMember({"peer", "store"}))
       ->capture_default_str();
