@@ -43,6 +43,24 @@ static int run(int argc, char** argv) {
   app.add_option("--max-sessions", o.maxSessions, "Client sessions open at once; more are refused (RESOURCE_EXHAUSTED)")
       ->check(CLI::Range(1, 100000))
       ->capture_default_str();
+  app.add_option("--max-sessions-per-client", o.maxSessionsPerClient,
+                 "Client sessions open at once from one client host; more are refused (RESOURCE_EXHAUSTED)")
+      ->check(CLI::Range(1, 100000))
+      ->capture_default_str();
+  app.add_option("--frames-in-flight", o.framesInFlight,
+                 "A session's frames rendering at once (more requests wait; the newest replaces a waiting one)")
+      ->check(CLI::Range(1, 8))
+      ->capture_default_str();
+  app.add_option("--max-pixels-per-second", o.maxPixelsPerSecond,
+                 "A session's frame pixels per second (a second's worth, or one largest frame, may come at once); a "
+                 "frame beyond it is refused (RESOURCE_EXHAUSTED). 0: unlimited")
+      ->capture_default_str();
+  uint64_t sessionMemoryMb = 0;
+  app.add_option("--session-memory-mb", sessionMemoryMb,
+                 "Memory one session's frames may hold, in MB (within --frame-memory-mb); a frame beyond it is "
+                 "refused (RESOURCE_EXHAUSTED). 0: no share of its own")
+      ->check(CLI::Range(uint64_t(0), uint64_t(1) << 30))
+      ->capture_default_str();
   uint64_t frameMemoryMb = 0;
   app.add_option("--frame-memory-mb", frameMemoryMb,
                  "Memory frames may hold while rendering or waiting to be read, in MB; a frame beyond it is refused "
@@ -75,6 +93,7 @@ static int run(int argc, char** argv) {
   o.core.tileDeadline = std::chrono::milliseconds(deadlineMs);
   o.core.noWorkerGrace = std::chrono::milliseconds(noWorkerMs);
   o.frameMemory = frameMemoryMb * 1000000;
+  o.sessionMemory = sessionMemoryMb * 1000000;
   for (auto [file, out, option] : {std::tuple{&tokenFile, &o.clientToken, "--token-file"},
                                    std::tuple{&secretFile, &o.workerSecret, "--secret-file"}}) {
     if (file->empty()) continue;

@@ -350,6 +350,7 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
   std::mutex watchdogMutex_;
   std::condition_variable watchdogCv_;
   std::atomic<int> sessions_{0};
+  std::map<std::string, int> clientSessions_;  // open sessions by client host (sessionsMutex_)
   FrameBudget budget_;
   std::atomic<int64_t> nextSession_{0};
   std::mutex sessionsMutex_;
@@ -367,7 +368,15 @@ struct Request {
 // returned, until the core has let go of them).
 struct SessionState : std::enable_shared_from_this<SessionState> {
   SessionState(MasterCore& c, const MasterServeOptions& o, FrameBudget& b, int64_t a)
-      : core(c), options(o), budget(b), affinity(a), scene(o.datasets, o.limits) {}
+      : core(c),
+        options(o),
+        budget(b),
+        sessionBudget(o.sessionMemory > 0 ? o.sessionMemory : UINT64_MAX,
+                      "this session's frame memory (brickray-master --session-memory-mb)"),
+        rate(o.maxPixelsPerSecond),
+        kMaxRendering(size_t(std::clamp(o.framesInFlight, 1, 8))),
+        affinity(a),
+        scene(o.datasets, o.limits) {}
 
   struct Finished {
     Request request;
@@ -387,14 +396,17 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
     bool shown = false;  // a progressive frame of it went to `finished`
     FrameBudget::HoldPtr hold;  // its frame memory (the core's image, then the finished frame)
   };
-  // Two frames in the core let workers start the next frame's tiles while the last tiles of
-  // the current one finish (the scheduler serves frames oldest first).
-  static constexpr size_t kMaxRendering = 2;
   static constexpr size_t kMaxFinished = 2;
 
   MasterCore& core;
   const MasterServeOptions& options;  // the service's, which outlives every session
   FrameBudget& budget;                // the service's
+  FrameBudget sessionBudget;          // this session's share (--session-memory-mb)
+  PixelRate rate;                     // this session's pixels per second
+  // Frames in the core at once (--frames-in-flight, default 2: workers start the next frame's
+  // tiles while the last tiles of the current one finish; the scheduler serves frames oldest
+  // first).
+  const size_t kMaxRendering;
   const int64_t affinity;
   std::mutex mutex;
   std::condition_variable cv;
@@ -432,11 +444,27 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
   // frame memory cannot hold it.
   void start(Request r) {
     const Scene& s = scene.scene();
+    if (!rate.take(uint64_t(s.width) * uint64_t(s.height), PixelRate::Clock::now())) {
+      replyError(resourceExhausted("frame request " + std::to_string(r.id) + ": this session asked for more than " +
+                                   std::to_string(rate.rate()) +
+                                   " pixels per second (brickray-master --max-pixels-per-second); ask for fewer or "
+                                   "smaller frames"),
+                 r.id);
+      return;
+    }
+    auto sessionHold = sessionBudget.reserve(s.width, s.height, s.lod.wait == LodWait::kResident);
+    if (!sessionHold) {
+      replyError(sessionHold.error(), r.id);
+      return;
+    }
     auto hold = budget.reserve(s.width, s.height, s.lod.wait == LodWait::kResident);
     if (!hold) {
       replyError(hold.error(), r.id);
       return;
     }
+    // One hold for both budgets: the frame's bytes go back to each when its last copy goes.
+    auto both = std::make_shared<std::pair<FrameBudget::HoldPtr, FrameBudget::HoldPtr>>(*hold, *sessionHold);
+    const FrameBudget::HoldPtr joint(both, both->first.get());
     std::weak_ptr<SessionState> self = weak_from_this();
     MasterCore::FrameCallback progress;
     if (s.lod.wait == LodWait::kResident)
@@ -450,7 +478,7 @@ struct SessionState : std::enable_shared_from_this<SessionState> {
         },
         r.version, std::move(progress));
     rendering.push_back(Rendering{r, f, std::nullopt});
-    rendering.back().hold = std::move(hold).value();
+    rendering.back().hold = joint;
   }
   void fill() {
     while (!closed && pending && rendering.size() < kMaxRendering) {
@@ -605,6 +633,30 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
     stream->Write(m);
     return refused;
   }
+  // A client is its host (every connection from it counts; loopback clients are one).
+  const std::string peer = ctx->peer();
+  const std::string host = peer.substr(0, peer.rfind(':'));
+  {
+    std::lock_guard<std::mutex> lock(sessionsMutex_);
+    if (clientSessions_[host] >= options_.maxSessionsPerClient) {
+      const Error e = resourceExhausted("this master serves at most " + std::to_string(options_.maxSessionsPerClient) +
+                                        " sessions at once to one client host (brickray-master "
+                                        "--max-sessions-per-client), and that many are open from this one");
+      pb::ServerMessage m;
+      setError(m, e, std::nullopt);
+      stream->Write(m);
+      return toGrpc(e);
+    }
+    ++clientSessions_[host];
+  }
+  struct Leave {
+    Service& s;
+    const std::string& host;
+    ~Leave() {
+      std::lock_guard<std::mutex> lock(s.sessionsMutex_);
+      if (--s.clientSessions_[host] <= 0) s.clientSessions_.erase(host);
+    }
+  } leave{*this, host};
   if (++sessions_ > options_.maxSessions) {
     --sessions_;
     // Said on the stream too: the client reads it as the answer to its first message.

@@ -25,6 +25,10 @@ struct MasterServeOptions {
   std::vector<std::string> dataservers;  // host:port of each node's DataServer, for brick traffic stats
   int frameZstdLevel = 1;                // RAW_ZSTD frames' zstd level
   int maxSessions = 32;                  // open Connect streams; more are RESOURCE_EXHAUSTED
+  int maxSessionsPerClient = 8;          // open Connect streams from one client host
+  int framesInFlight = 2;                // a session's frames in the core at once (1 … 8)
+  uint64_t maxPixelsPerSecond = 0;       // a session's frame pixels per second; 0: unlimited
+  uint64_t sessionMemory = 0;            // a session's frame memory in bytes; 0: the master's
   // Bytes frames may hold while in the core or waiting to be written (their float planes;
   // twice for progressive frames); a frame that would exceed it is RESOURCE_EXHAUSTED.
   // 0: 4 GB or half of what the process can allocate, whichever is less.

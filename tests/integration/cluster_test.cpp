@@ -531,6 +531,57 @@ TEST(Cluster, SessionsAndFrameMemoryAreBoundedWithClearErrors) {
     }
 }
 
+// Per-client and per-session limits: a client host past --max-sessions-per-client is refused;
+// a session past --max-pixels-per-second or --session-memory-mb has that frame refused
+// RESOURCE_EXHAUSTED, naming the option, and goes on rendering within them.
+TEST(Cluster, ClientsAndSessionsAreBoundedByTheirOwnLimits) {
+  const std::string store = test::tempDir() + "/per_client.zarr";
+  ASSERT_TRUE(ingestSphere(store, 32));
+  Cluster c(1, 1,
+            {"--max-sessions-per-client", "2", "--max-pixels-per-second", "200000", "--session-memory-mb", "3"}, 32,
+            store);
+  auto scene = [](int size) {
+    return sphereScene("per_client.zarr", size, {{"mode", "xray"}, {"xray", {{"muScale", 0.01}}}}).dump();
+  };
+  auto a = c.client().openSession();
+  auto b = c.client().openSession();
+  ASSERT_TRUE(a.ok() && b.ok());
+  ASSERT_TRUE((*a)->updateScene("per_client", scene(256)).ok());  // 65 536 pixels, 1.3 MB a frame
+  ASSERT_TRUE((*b)->updateScene("per_client", scene(256)).ok());
+  auto third = c.client().openSession();
+  ASSERT_TRUE(third.ok());
+  auto refused = (*third)->updateScene("per_client", scene(64));
+  ASSERT_FALSE(refused.ok());
+  EXPECT_EQ(refused.error().code, ErrorCode::kResourceExhausted) << refused.error().toString();
+  EXPECT_NE(refused.error().message.find("--max-sessions-per-client"), std::string::npos) << refused.error().message;
+  (*third)->close();
+  // 200 000 pixels a second: three 256² frames at once fit, the fourth is refused; a second
+  // later there is room again. Session b has its own rate.
+  int refusedFrames = 0;
+  for (uint64_t id = 1; id <= 4; ++id) {
+    ASSERT_TRUE((*a)->requestFrame(id).ok());
+    auto f = (*a)->nextFrame(30s);
+    if (!f.ok()) {
+      ++refusedFrames;
+      EXPECT_EQ(f.error().code, ErrorCode::kResourceExhausted) << f.error().toString();
+      EXPECT_NE(f.error().message.find("--max-pixels-per-second"), std::string::npos) << f.error().message;
+    }
+  }
+  EXPECT_EQ(refusedFrames, 1);
+  ASSERT_TRUE((*b)->requestFrame(1).ok());
+  EXPECT_TRUE((*b)->nextFrame(30s).ok()) << "b's rate is its own";
+  std::this_thread::sleep_for(1100ms);
+  ASSERT_TRUE((*a)->requestFrame(5).ok());
+  EXPECT_TRUE((*a)->nextFrame(30s).ok()) << "a's pixels came back";
+  // 3 MB a session: a 400² frame (3.2 MB) is refused naming --session-memory-mb.
+  ASSERT_TRUE((*b)->updateScene("", json{{"image", {{"width", 400}, {"height", 400}}}}.dump()).ok());
+  ASSERT_TRUE((*b)->requestFrame(2).ok());
+  auto big = (*b)->nextFrame(30s);
+  ASSERT_FALSE(big.ok());
+  EXPECT_EQ(big.error().code, ErrorCode::kResourceExhausted) << big.error().toString();
+  EXPECT_NE(big.error().message.find("--session-memory-mb"), std::string::npos) << big.error().message;
+}
+
 // The master reads only its datasets and reveals no path: ListDatasets gives names; a preset
 // named by path (/etc/passwd, /dev/zero, a real preset file) is refused without being opened;
 // the same preset as content renders.
