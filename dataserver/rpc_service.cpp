@@ -45,6 +45,8 @@ class PeerChannels {
     std::vector<int64_t> left = keys;
     for (int attempt = 0;; ++attempt) {
       grpc::ClientContext ctx;
+      Active active(*this, ctx);
+      if (active.stopping) return unavailable("node " + std::to_string(node) + ": this DataServer is stopping");
       ctx.set_deadline(std::min(giveUp + std::chrono::seconds(40), std::chrono::system_clock::now() + std::chrono::seconds(60)));
       ctx.set_wait_for_ready(true);
       addCredentials(ctx, secret_);
@@ -63,7 +65,7 @@ class PeerChannels {
       }
       const grpc::Status st = reader->Finish();
       if (st.ok()) return okStatus();
-      const bool away = st.error_code() == grpc::StatusCode::UNAVAILABLE;
+      const bool away = st.error_code() == grpc::StatusCode::UNAVAILABLE && !stopping();
       if (!away || std::chrono::system_clock::now() >= giveUp)
         return fromGrpc(st, "node " + std::to_string(node) + " at " + peers_[size_t(node)]);
       left.erase(std::remove_if(left.begin(), left.end(), [&](int64_t k) { return delivered.count(k) > 0; }),
@@ -73,7 +75,34 @@ class PeerChannels {
     }
   }
 
+  // Cancels every fetch under way and refuses new ones (the server is stopping: nothing may
+  // wait for a peer that is away).
+  void stop() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    stopping_ = true;
+    for (grpc::ClientContext* c : active_) c->TryCancel();
+  }
+
  private:
+  bool stopping() {
+    std::lock_guard<std::mutex> lock(mutex_);
+    return stopping_;
+  }
+  // A fetch's context, registered while it is under way.
+  struct Active {
+    Active(PeerChannels& p, grpc::ClientContext& c) : peers(p), ctx(&c) {
+      std::lock_guard<std::mutex> lock(peers.mutex_);
+      stopping = peers.stopping_;
+      peers.active_.insert(ctx);
+    }
+    ~Active() {
+      std::lock_guard<std::mutex> lock(peers.mutex_);
+      peers.active_.erase(ctx);
+    }
+    PeerChannels& peers;
+    grpc::ClientContext* ctx;
+    bool stopping = false;
+  };
   pb::DataServer::Stub* stub(int node) {
     std::lock_guard<std::mutex> lock(mutex_);
     auto& s = stubs_[size_t(node)];
@@ -83,6 +112,8 @@ class PeerChannels {
   std::vector<std::string> peers_;
   std::string secret_;
   std::mutex mutex_;
+  bool stopping_ = false;
+  std::unordered_set<grpc::ClientContext*> active_;
   std::vector<std::unique_ptr<pb::DataServer::Stub>> stubs_;
 };
 
@@ -265,6 +296,7 @@ class Server final : public RpcServer {
   DataServerCore& core() override { return *core_; }
   void shutdown() override {
     if (!server_) return;
+    peers_->stop();  // a load waiting for a peer that is away must not hold the handlers
     server_->Shutdown(std::chrono::system_clock::now() + std::chrono::seconds(1));
     server_->Wait();
     server_.reset();

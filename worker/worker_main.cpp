@@ -81,14 +81,24 @@ static int run(int argc, char** argv) {
   std::condition_variable changed;
   bool stopped = false;
   worker::TileWorker* current = nullptr;
+  bool finished = false;  // the loop below is done
   std::thread waiter([&] {
     const int sig = signals.wait();
     std::printf("worker %s: %s, stopping\n", o.name.c_str(), TerminationSignals::name(sig));
     std::fflush(stdout);
-    std::lock_guard<std::mutex> lock(mutex);
+    std::unique_lock<std::mutex> lock(mutex);
     stopped = true;
     if (current) current->stop();
     changed.notify_all();
+    // A tile still waiting for a brick (its DataServer waiting for a peer that is away) must
+    // not keep the worker: it holds nothing that outlives the process (the DataServer frees
+    // its pins when the process's attachment closes).
+    if (!changed.wait_for(lock, std::chrono::seconds(2), [&] { return finished; })) {
+      std::printf("worker %s: tiles still rendering 2 s after %s; exiting without them\n", o.name.c_str(),
+                  TerminationSignals::name(sig));
+      std::fflush(stdout);
+      _exit(0);
+    }
   });
   auto isStopped = [&] {
     std::lock_guard<std::mutex> lock(mutex);
@@ -149,6 +159,11 @@ static int run(int argc, char** argv) {
                    o.name.c_str(), socket.c_str());
       std::fflush(stderr);
     }
+  }
+  {
+    std::lock_guard<std::mutex> lock(mutex);
+    finished = true;
+    changed.notify_all();
   }
   // The waiter returns after a signal only.
   if (status != 0) {

@@ -13,6 +13,7 @@
 
 #include <nlohmann/json.hpp>
 #include <signal.h>
+#include <sys/mman.h>
 
 #include <algorithm>
 #include <cmath>
@@ -261,11 +262,13 @@ class Cluster {
     EXPECT_TRUE(master_->waitForOutput("master ready: ", 20s)) << master_->output();
   }
 
-  // SIGKILLs node i's DataServer (its segment stays behind, as after a crash).
+  // SIGKILLs node i's DataServer (its segment stays behind, as after a crash, until
+  // startDataServer(i) or the test removes it: removeSegment(i)).
   void killDataServer(int i) {
     dataservers_[size_t(i)]->signal(SIGKILL);
     dataservers_[size_t(i)]->wait(5s);
   }
+  void removeSegment(int i) { shm_unlink(dataserverArgs_[size_t(i)].back().c_str()); }
   // Starts node i's DataServer again with the same socket, port and segment name.
   void startDataServer(int i) {
     dataservers_[size_t(i)] = std::make_unique<test::Process>(
@@ -279,6 +282,7 @@ class Cluster {
   const std::string& workerAddress() const { return workerAddress_; }  // workers' port
   test::Process& worker(int j) { return *workers_[size_t(j)]; }
   test::Process& masterProcess() { return *master_; }
+  test::Process& dataserverProcess(int i) { return *dataservers_[size_t(i)]; }
   const std::string& socket(int node) const { return sockets_[size_t(node)]; }
   const std::string& dataserverAddress(int node) const { return dataserverAddresses_[size_t(node)]; }
 

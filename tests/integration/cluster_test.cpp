@@ -359,6 +359,31 @@ TEST(Cluster, WorkersLeaveWhileTheirDataServerIsDownAndReattachWhenItIsBack) {
   EXPECT_EQ(c.masterProcess().output().find("failed 3 times"), std::string::npos) << c.masterProcess().output();
 }
 
+// Every service exits promptly on SIGTERM, also in the state where it used to hang: a frame in
+// flight whose bricks node 0's DataServer is waiting to fetch from node 1, which is dead. The
+// DataServer, its worker and the master each exit within 3 s (the worker gives its tiles 2 s).
+TEST(Cluster, ServicesStopPromptlyOnSigtermWhileWaitingForADeadPeer) {
+  BRICKRAY_REQUIRE_DATA();
+  Cluster c(2, 1);
+  const std::string text = sceneJson("dvr", 128, 96);
+  c.killDataServer(1);
+  auto waiting = std::async(std::launch::async, [&] {
+    return c.client().renderFrame("embryo", text, master::FrameEncoding::kRawZstd);
+  });
+  ASSERT_EQ(waiting.wait_for(1500ms), std::future_status::timeout) << "the frame should wait for node 1";
+  for (test::Process* p : {&c.dataserverProcess(0), &c.worker(0), &c.masterProcess()}) {
+    const auto t0 = std::chrono::steady_clock::now();
+    p->signal(SIGTERM);
+    const int rc = p->wait(3s);
+    const double s = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+    EXPECT_EQ(rc, 0) << p->output();
+    std::printf("SIGTERM: exited with %d after %.2f s\n", rc, s);
+    EXPECT_LT(s, 3.0);
+  }
+  EXPECT_FALSE(waiting.get().ok()) << "the master stopped: the frame cannot complete";
+  c.removeSegment(1);  // what a restart of node 1 would have replaced
+}
+
 // A master with a cluster secret and a client token: a worker without the secret never
 // registers (so it never receives a scene or delivers a tile), a client without the token is
 // refused UNAUTHENTICATED; with them, the worker registers and the frame renders.
