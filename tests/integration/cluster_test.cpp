@@ -702,6 +702,68 @@ int64_t rssKiB(pid_t pid) {
   return -1;
 }
 
+// The process's peak resident memory so far (VmHWM), in KiB.
+int64_t peakRssKiB(pid_t pid) {
+  std::ifstream in("/proc/" + std::to_string(pid) + "/status");
+  std::string line;
+  while (std::getline(in, line))
+    if (line.rfind("VmHWM:", 0) == 0) return std::stoll(line.substr(6));
+  return -1;
+}
+
+// The hostile client of the issue, eight times over: 8 sessions (the most one host may open)
+// each ask for 2048² raw frames, 30 requests each, and never read a reply. The master's peak
+// memory stays within its frame memory (--frame-memory-mb 500) plus what the sessions' streams
+// hold; frames beyond the budget are refused, and another client is still served.
+TEST(Cluster, HostileSessionsKeepTheMasterWithinItsFrameMemory) {
+  const std::string store = test::tempDir() + "/hostile.zarr";
+  ASSERT_TRUE(ingestSphere(store, 32));
+  Cluster c(1, 2, {"--frame-memory-mb", "500"}, 64, store);
+  namespace pb = ::brickray::v1;
+  const int64_t before = rssKiB(c.masterProcess().pid());
+  struct Hostile {
+    grpc::ClientContext ctx;
+    std::unique_ptr<grpc::ClientReaderWriter<pb::ClientMessage, pb::ServerMessage>> stream;
+  };
+  auto stub = pb::Master::NewStub(makeChannel(c.address()));
+  std::vector<std::unique_ptr<Hostile>> hostile;
+  for (int i = 0; i < 8; ++i) {
+    hostile.push_back(std::make_unique<Hostile>());
+    Hostile& h = *hostile.back();
+    h.stream = stub->Connect(&h.ctx);
+    pb::ClientMessage m;
+    m.mutable_scene()->set_dataset("hostile");
+    m.mutable_scene()->set_patch(sphereScene("hostile.zarr", 2048, {{"mode", "xray"}, {"xray", {{"muScale", 0.01}}}}).dump());
+    ASSERT_TRUE(h.stream->Write(m));
+    m.Clear();
+    m.mutable_quality()->set_encoding(pb::RAW_ZSTD);  // 84 MB of float planes a frame
+    ASSERT_TRUE(h.stream->Write(m));
+    for (uint64_t r = 0; r < 30; ++r) {
+      m.Clear();
+      m.mutable_frame()->set_request_id(r);
+      ASSERT_TRUE(h.stream->Write(m));
+    }
+  }
+  // Let them render what the budget admits, then look at the peak.
+  std::this_thread::sleep_for(20s);
+  auto st = c.client().status();
+  ASSERT_TRUE(st.ok());
+  uint64_t rendered = 0;
+  for (const auto& s : st->sessionInfo) rendered += s.framesRendered;
+  const int64_t peak = peakRssKiB(c.masterProcess().pid());
+  std::printf("master RSS %lld MB at the start, peak %lld MB under 8 hostile sessions of 2048² raw frames "
+              "(%llu frames rendered, --frame-memory-mb 500)\n",
+              (long long)before / 1024, (long long)peak / 1024, (unsigned long long)rendered);
+  EXPECT_EQ(st->sessions, 8);
+  // The budget (500 MB) plus at most one encoded frame in each session's stream (a 2048² raw
+  // frame of this sphere compresses below 40 MB) and the process's own.
+  EXPECT_LT(peak - before, (500 + 8 * 40 + 100) * 1024) << "the master's memory is not bounded";
+  const json scene = sphereScene("hostile.zarr", 64, {{"mode", "xray"}, {"xray", {{"muScale", 0.01}}}});
+  auto f = c.client().renderFrame("hostile", scene.dump(), master::FrameEncoding::kRawZstd);
+  EXPECT_TRUE(f.ok()) << f.error().toString();
+  for (auto& h : hostile) h->ctx.TryCancel();
+}
+
 TEST(Cluster, AClientThatNeverReadsDoesNotGrowMasterMemory) {
   BRICKRAY_REQUIRE_DATA();
   Cluster c(1, 2);
