@@ -83,6 +83,10 @@ static int run(int argc, char** argv) {
                  "a client uses them; 0 turns loading ahead off")
       ->check(CLI::Range(0.0, 0.9))
       ->capture_default_str();
+  std::string healthListen;
+  app.add_option("--health-listen", healthListen,
+                 "host:port of a plain-TCP port with only the gRPC health service (for probes that cannot speak "
+                 "TLS, e.g. Kubernetes'); none by default");
   TlsFiles tlsFiles;
   addTlsOptions(app, tlsFiles, true);
   CLI11_PARSE(app, argc, argv);
@@ -127,6 +131,16 @@ static int run(int argc, char** argv) {
     std::fprintf(stderr, "error: %s\n", server.error().message.c_str());
     return 1;
   }
+  std::unique_ptr<grpc::Server> health;
+  int healthPort = 0;
+  if (!healthListen.empty()) {
+    auto h = startHealthServer(healthListen, healthPort);
+    if (!h) {
+      std::fprintf(stderr, "error: %s\n", h.error().message.c_str());
+      return 1;
+    }
+    health = std::move(h).value();
+  }
   DataServerCore& core = (*server)->core();
   const auto& h = core.segment().header();
   std::printf("dataserver node %d/%d ready: store %s, %llu slots of %llu bytes (shm %s), socket %s", node, nodes,
@@ -139,6 +153,7 @@ static int run(int argc, char** argv) {
   const int sig = signals.wait();
   std::printf("dataserver node %d: %s, stopping\n", node, TerminationSignals::name(sig));
   (*server)->shutdown();
+  if (health) health->Shutdown(std::chrono::system_clock::now());
   const DataServerStats stats = core.stats();
   std::printf("%s\n", formatStats(stats).c_str());
   std::fflush(stdout);

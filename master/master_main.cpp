@@ -83,6 +83,10 @@ static int run(int argc, char** argv) {
       ->capture_default_str();
   app.add_option("--dataservers", dataservers,
                  "Comma-separated host:port of the nodes' DataServers: frames then report the brick traffic");
+  std::string healthListen;
+  app.add_option("--health-listen", healthListen,
+                 "host:port of a plain-TCP port with only the gRPC health service (for probes that cannot speak "
+                 "TLS, e.g. Kubernetes'); none by default");
   TlsFiles tlsFiles;
   addTlsOptions(app, tlsFiles, true);
   CLI11_PARSE(app, argc, argv);
@@ -121,6 +125,16 @@ static int run(int argc, char** argv) {
     std::fprintf(stderr, "error: %s\n", server.error().message.c_str());
     return 1;
   }
+  std::unique_ptr<grpc::Server> health;
+  int healthPort = 0;
+  if (!healthListen.empty()) {
+    auto h = startHealthServer(healthListen, healthPort);
+    if (!h) {
+      std::fprintf(stderr, "error: %s\n", h.error().message.c_str());
+      return 1;
+    }
+    health = std::move(h).value();
+  }
   const std::string host = o.listen.substr(0, o.listen.rfind(':'));
   const std::string workerHost =
       o.workerListen.empty() ? host : o.workerListen.substr(0, o.workerListen.rfind(':'));
@@ -137,6 +151,7 @@ static int run(int argc, char** argv) {
               (unsigned long long)(*server)->core().framesRendered());
   std::fflush(stdout);
   (*server)->shutdown();
+  if (health) health->Shutdown(std::chrono::system_clock::now());
   return 0;
 }
 

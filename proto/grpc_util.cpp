@@ -152,6 +152,17 @@ bool hasCredentials(const grpc::ServerContext& ctx, const std::string& secret) {
   return false;
 }
 
+Result<std::unique_ptr<grpc::Server>> startHealthServer(const std::string& listen, int& port) {
+  grpc::EnableDefaultHealthCheckService(true);
+  grpc::ServerBuilder builder;
+  builder.AddListeningPort(listen, grpc::InsecureServerCredentials(), &port);
+  configureServer(builder);
+  std::unique_ptr<grpc::Server> server = builder.BuildAndStart();
+  if (!server || port == 0) return unavailable(listenFailure(listen) + " (--health-listen)");
+  server->GetHealthCheckService()->SetServingStatus(true);
+  return server;
+}
+
 grpc::Status toGrpc(const Error& e) { return grpc::Status(grpc::StatusCode(int(e.code)), e.message); }
 
 Error fromGrpc(const grpc::Status& s, const std::string& context) {

@@ -49,6 +49,11 @@ void addCredentials(grpc::ClientContext& ctx, const std::string& secret);
 // Whether the call carries `secret` (compared in constant time); true when `secret` is empty.
 bool hasCredentials(const grpc::ServerContext& ctx, const std::string& secret);
 
+// A plain-TCP server with only the standard health service (grpc.health.v1), for probes that
+// cannot speak TLS (Kubernetes' grpc probes): it reveals nothing but SERVING. `port` gets the
+// bound port.
+Result<std::unique_ptr<grpc::Server>> startHealthServer(const std::string& listen, int& port);
+
 grpc::Status toGrpc(const Error& e);
 // The status as an Error, its message prefixed with `context` ("DataServer at unix:/…: …").
 Error fromGrpc(const grpc::Status& s, const std::string& context);

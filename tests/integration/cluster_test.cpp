@@ -83,6 +83,27 @@ TEST(Cluster, EveryServerAnswersHealthChecksAndReflection) {
   EXPECT_NE(d.find("brickray.v1.DataServer"), std::string::npos) << d;
 }
 
+// --health-listen: a plain port for probes that cannot speak TLS, with the health service and
+// nothing else (no Master, no Tiles, not even reflection).
+TEST(Cluster, AHealthPortServesOnlyTheHealthService) {
+  const std::string store = test::tempDir() + "/health.zarr";
+  ASSERT_TRUE(ingestSphere(store, 32));
+  test::PortReservation port;
+  const std::string address = port.address();
+  port.release();
+  test::Process master(test::binaryPath("brickray-master"), {"--data", store, "--health-listen", address},
+                       test::tempDir() + "/health_master.log");
+  ASSERT_TRUE(master.waitForOutput("master ready: ", 20s)) << master.output();
+  EXPECT_EQ(healthCheck(address), std::string("\x08\x01", 2));
+  const std::string listing = reflectionListing(address);
+  EXPECT_EQ(listing.find("brickray.v1"), std::string::npos) << listing;
+  auto client = master::MasterClient::connect(address);
+  ASSERT_TRUE(client.ok());
+  auto st = (*client)->status();
+  ASSERT_FALSE(st.ok());
+  EXPECT_EQ(st.error().code, ErrorCode::kUnimplemented) << st.error().toString();
+}
+
 TEST(Cluster, FramesEqualTheSingleProcessRenderForAnyWorkersAndNodes) {
   BRICKRAY_REQUIRE_DATA();
   const std::vector<std::string> modes{"iso", "dvr", "mip"};
@@ -563,7 +584,7 @@ TEST(Cluster, ClientsAndSessionsAreBoundedByTheirOwnLimits) {
   const std::string store = test::tempDir() + "/per_client.zarr";
   ASSERT_TRUE(ingestSphere(store, 32));
   Cluster c(1, 1,
-            {"--max-sessions-per-client", "2", "--max-pixels-per-second", "200000", "--session-memory-mb", "3"}, 32,
+            {"--max-sessions-per-client", "2", "--max-pixels-per-second", "70000", "--session-memory-mb", "3"}, 32,
             store);
   auto scene = [](int size) {
     return sphereScene("per_client.zarr", size, {{"mode", "xray"}, {"xray", {{"muScale", 0.01}}}}).dump();
@@ -580,19 +601,24 @@ TEST(Cluster, ClientsAndSessionsAreBoundedByTheirOwnLimits) {
   EXPECT_EQ(refused.error().code, ErrorCode::kResourceExhausted) << refused.error().toString();
   EXPECT_NE(refused.error().message.find("--max-sessions-per-client"), std::string::npos) << refused.error().message;
   (*third)->close();
-  // 200 000 pixels a second: three 256² frames at once fit, the fourth is refused; a second
-  // later there is room again. Session b has its own rate.
-  int refusedFrames = 0;
-  for (uint64_t id = 1; id <= 4; ++id) {
-    ASSERT_TRUE((*a)->requestFrame(id).ok());
+  // 70 000 pixels a second: of two 256² frames asked for at once (both start at once: two
+  // frames in flight) one renders and the other is refused, the second's pixels coming back
+  // only after 0.87 s. Session b has its own rate; a second later a has room again.
+  ASSERT_TRUE((*a)->requestFrame(1).ok());
+  ASSERT_TRUE((*a)->requestFrame(2).ok());
+  int refusedFrames = 0, rendered = 0;
+  for (int i = 0; i < 2; ++i) {
     auto f = (*a)->nextFrame(30s);
-    if (!f.ok()) {
-      ++refusedFrames;
-      EXPECT_EQ(f.error().code, ErrorCode::kResourceExhausted) << f.error().toString();
-      EXPECT_NE(f.error().message.find("--max-pixels-per-second"), std::string::npos) << f.error().message;
+    if (f.ok()) {
+      ++rendered;
+      continue;
     }
+    ++refusedFrames;
+    EXPECT_EQ(f.error().code, ErrorCode::kResourceExhausted) << f.error().toString();
+    EXPECT_NE(f.error().message.find("--max-pixels-per-second"), std::string::npos) << f.error().message;
   }
   EXPECT_EQ(refusedFrames, 1);
+  EXPECT_EQ(rendered, 1);
   ASSERT_TRUE((*b)->requestFrame(1).ok());
   EXPECT_TRUE((*b)->nextFrame(30s).ok()) << "b's rate is its own";
   std::this_thread::sleep_for(1100ms);

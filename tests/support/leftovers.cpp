@@ -29,9 +29,15 @@ using namespace std::chrono_literals;
 // sequence.
 constexpr auto kGrace = 5s;
 
+// A /proc file of a process that may exit while it is read (the read then fails with ESRCH,
+// which libstdc++ throws from the stream buffer): what was read, or "".
 std::string readFile(const fs::path& p) {
-  std::ifstream in(p, std::ios::binary);
-  return std::string(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+  try {
+    std::ifstream in(p, std::ios::binary);
+    return std::string(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
+  } catch (const std::exception&) {
+    return "";
+  }
 }
 
 std::vector<pid_t> pids() {
