@@ -79,3 +79,12 @@ add_executable(brickray_tsan_free_tests ${BRICKRAY_TSAN_SOURCES})
 target_include_directories(brickray_tsan_free_tests PRIVATE ${PROJECT_SOURCE_DIR})
 target_link_libraries(brickray_tsan_free_tests PRIVATE GTest::gtest GTest::gtest_main Threads::Threads rt)
 gtest_discover_tests(brickray_tsan_free_tests WORKING_DIRECTORY ${CMAKE_BINARY_DIR} PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
+# Deployment (label integration): the Slurm batch script under a real slurmctld and two slurmd
+# on this host (skipped, exit 77, without root), and the Kubernetes manifests validated offline.
+add_test(NAME Deploy.SlurmJobServesFramesAndLeavesNothing
+  COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/test_slurm.sh ${CMAKE_BINARY_DIR})
+set_tests_properties(Deploy.SlurmJobServesFramesAndLeavesNothing PROPERTIES LABELS integration SKIP_RETURN_CODE 77
+  TIMEOUT 600 RUN_SERIAL TRUE)
+add_test(NAME Deploy.KubernetesManifestsValidateStrictly COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/validate_k8s.sh)
+set_tests_properties(Deploy.KubernetesManifestsValidateStrictly PROPERTIES LABELS integration SKIP_RETURN_CODE 77
+  TIMEOUT 300)

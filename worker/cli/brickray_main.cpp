@@ -604,6 +604,18 @@ static int run(int argc, char** argv) {
       ->check(CLI::Range(1, 86400000))
       ->capture_default_str();
 
+  cli::StatusArgs sa;
+  CLI::App* statusCmd = app.add_subcommand(
+      "status", "Print a running master's workers and sessions as JSON (with --wait-workers N, once N are registered)");
+  statusCmd->add_option("--master", sa.master, "Master host:port (its client port)")->required();
+  statusCmd->add_option("--token-file", sa.tokenFile, "File (mode 0600) with the master's client token; default: $BRICKRAY_TOKEN");
+  statusCmd->add_option("--tls-ca", sa.tlsCa, "PEM CA certificate the master's certificate must be signed by (TLS)");
+  statusCmd->add_option("--wait-workers", sa.waitWorkers, "Wait until this many workers are registered")
+      ->check(CLI::Range(0, 100000));
+  statusCmd->add_option("--timeout-ms", sa.timeoutMs, "Give up after this long (exit 1)")
+      ->check(CLI::Range(1, 86400000))
+      ->capture_default_str();
+
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {
@@ -613,6 +625,7 @@ static int run(int argc, char** argv) {
   if (*render) return runRender(ra);
   if (*compareCmd) return compareImages(cmpA, cmpB, cmpJson);
   if (*clientCmd) return cli::runClient(ca);
+  if (*statusCmd) return cli::runStatus(sa);
   if (cluster.command && *cluster.command) return cluster.run();
   if (*tfCmd) return runTf(tfScene);
   if (*ingestCmd) return runIngest(ingestInputs, ingestOut, ingestBrick, ingestLevel, ingestGrid, ingestLevels);

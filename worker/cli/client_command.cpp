@@ -8,6 +8,7 @@
 #include <fstream>
 #include <map>
 #include <sstream>
+#include <thread>
 
 #include <nlohmann/json.hpp>
 
@@ -223,6 +224,46 @@ void printTotals(const std::string& label, const Totals& t) {
 
 }  // namespace
 
+// The token of --token-file, else $BRICKRAY_TOKEN, else none; and the TLS CA.
+Result<std::unique_ptr<master::MasterClient>> connectMaster(const std::string& address, const std::string& tokenFile,
+                                                            const std::string& tlsCa, int connectTimeoutMs) {
+  if (!tlsCa.empty())
+    if (Status st = useTlsCa(tlsCa); !st) return st.error();
+  auto client = master::MasterClient::connect(address, std::chrono::milliseconds(connectTimeoutMs));
+  if (!client) return client.error();
+  if (!tokenFile.empty()) {
+    auto token = readSecretFile(tokenFile, "--token-file");
+    if (!token) return token.error();
+    (*client)->setToken(*token);
+  } else if (const char* t = std::getenv("BRICKRAY_TOKEN"); t && *t) {
+    (*client)->setToken(t);
+  }
+  return client;
+}
+
+int runStatus(const StatusArgs& a) {
+  const auto end = std::chrono::steady_clock::now() + std::chrono::milliseconds(a.timeoutMs);
+  auto client = connectMaster(a.master, a.tokenFile, a.tlsCa, a.timeoutMs);
+  if (!client) return fail(client.error().message);
+  for (;;) {
+    auto st = (*client)->status();
+    if (!st) return fail(st.error().message);
+    if (int(st->workers.size()) >= a.waitWorkers) {
+      nlohmann::json j = {{"master", a.master}, {"sessions", st->sessions}, {"framesRendered", st->framesRendered}};
+      j["workers"] = nlohmann::json::array();
+      for (const auto& w : st->workers)
+        j["workers"].push_back({{"name", w.name}, {"node", w.node}, {"capacity", w.capacity}, {"tilesDone", w.tilesDone}});
+      std::printf("%s\n", j.dump().c_str());
+      return 0;
+    }
+    if (std::chrono::steady_clock::now() >= end)
+      return fail("--wait-workers " + std::to_string(a.waitWorkers) + ": " + std::to_string(st->workers.size()) +
+                  " worker(s) registered with the master at " + a.master + " after " + std::to_string(a.timeoutMs) +
+                  " ms");
+    std::this_thread::sleep_for(std::chrono::milliseconds(200));
+  }
+}
+
 int runClient(const ClientArgs& a) {
   std::ifstream in(a.scene);
   if (!in) return fail("cannot read scene '" + a.scene + "'");
@@ -239,17 +280,8 @@ int runClient(const ClientArgs& a) {
   if (a.encoding == "raw") encoding = FrameEncoding::kRawZstd;
   if (a.exr && encoding != FrameEncoding::kRawZstd) return fail("--exr needs --encoding raw (float pixels)");
 
-  if (!a.tlsCa.empty())
-    if (Status st = useTlsCa(a.tlsCa); !st) return fail(st.error().message);
-  auto client = master::MasterClient::connect(a.master, std::chrono::milliseconds(a.connectTimeoutMs));
+  auto client = connectMaster(a.master, a.tokenFile, a.tlsCa, a.connectTimeoutMs);
   if (!client) return fail(client.error().message);
-  if (!a.tokenFile.empty()) {
-    auto token = readSecretFile(a.tokenFile, "--token-file");
-    if (!token) return fail(token.error().message);
-    (*client)->setToken(*token);
-  } else if (const char* t = std::getenv("BRICKRAY_TOKEN"); t && *t) {
-    (*client)->setToken(t);
-  }
   auto datasets = (*client)->listDatasets();
   if (!datasets) return fail(datasets.error().message);
   std::string dataset = a.dataset;

@@ -28,4 +28,13 @@ struct ClientArgs {
 
 int runClient(const ClientArgs& args);
 
+// brickray status: the master's workers and sessions as one JSON object; with `waitWorkers`,
+// first waits (up to `timeoutMs`) until that many workers are registered (exit 1 if not).
+struct StatusArgs {
+  std::string master, tokenFile, tlsCa;
+  int waitWorkers = 0;
+  int timeoutMs = 60000;
+};
+int runStatus(const StatusArgs& args);
+
 }  // namespace brickray::cli
