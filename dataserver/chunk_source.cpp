@@ -1,5 +1,7 @@
 #include "dataserver/chunk_source.h"
 
+#include <chrono>
+
 #include <map>
 
 namespace brickray::dataserver {
@@ -119,6 +121,7 @@ Result<StoredChunk> ChunkSource::getFrom(int64_t key, bool own) {
   } else {
     const int owner = ownerOf(key, nodes_);
     bool delivered = false;
+    const auto t0 = std::chrono::steady_clock::now();
     Status st = peerFetch_(owner, {key}, [&](int64_t k, Result<std::vector<uint8_t>> bytes) {
       if (k != key) return;
       delivered = true;
@@ -131,6 +134,11 @@ Result<StoredChunk> ChunkSource::getFrom(int64_t key, bool own) {
       stats_.bytesIn += bytes->size();
       r = StoredChunk(std::make_shared<const std::vector<uint8_t>>(std::move(bytes).value()));
     });
+    {
+      std::lock_guard<std::mutex> g(mutex_);
+      stats_.peerWaitMicros += uint64_t(
+          std::chrono::duration_cast<std::chrono::microseconds>(std::chrono::steady_clock::now() - t0).count());
+    }
     if (!delivered)
       r = st ? internalError("node " + std::to_string(owner) + " did not send chunk " + chunkName(key))
              : Error{st.error().code, "fetching chunk " + chunkName(key) + " from node " + std::to_string(owner) + ": " +

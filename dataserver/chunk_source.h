@@ -43,6 +43,7 @@ using PeerFetch = std::function<Status(int node, const std::vector<int64_t>& key
 struct ChunkStats {
   uint64_t storeReads = 0, storeBytes = 0;
   uint64_t peerFetches = 0, bytesIn = 0;
+  uint64_t peerWaitMicros = 0;  // time loads waited for an owner's chunk (not loads ahead)
   uint64_t peerServed = 0, bytesOut = 0;
 };
 

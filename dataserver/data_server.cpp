@@ -166,6 +166,7 @@ DataServerStats DataServerCore::stats() const {
   s.storeBytes = cs.storeBytes;
   s.peerFetches = cs.peerFetches;
   s.bytesIn = cs.bytesIn;
+  s.peerWaitMicros = cs.peerWaitMicros;
   s.peerServed = cs.peerServed;
   s.bytesOut = cs.bytesOut;
   s.node = options_.node;
@@ -177,7 +178,8 @@ std::string formatStats(const DataServerStats& s) {
   auto n = [](uint64_t v) { return std::to_string(v); };
   return "node " + std::to_string(s.node) + "/" + std::to_string(s.nodes) + ": hits " + n(s.hits) + ", misses " +
          n(s.misses) + ", loads " + n(s.loads) + ", store reads " + n(s.storeReads) + " (" + n(s.storeBytes) +
-         " B), peer fetches " + n(s.peerFetches) + " (" + n(s.bytesIn) + " B in), served to peers " + n(s.peerServed) +
+ " B), peer fetches " + n(s.peerFetches) + " (" + n(s.bytesIn) + " B in, waited " +
+         std::to_string(s.peerWaitMicros / 1000) + " ms), served to peers " + n(s.peerServed) +
          " (" + n(s.bytesOut) + " B out), evictions " + n(s.evictions) + ", failed loads " + n(s.failedLoads) +
          ", reclaimed pins " + n(s.reclaimedPins) + ", slots " + n(s.slotsUsed) + "/" + n(s.slots) + " (" +
          n(s.cacheBytes) + " B), clients " + n(s.clients) + ", waiting for a slot " + n(s.waitingForSlot) +

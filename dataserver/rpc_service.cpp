@@ -137,6 +137,7 @@ void toProto(const DataServerStats& s, pb::Stats* p) {
   p->set_prefetch_loads(s.prefetchLoads);
   p->set_prefetch_used(s.prefetchUsed);
   p->set_prefetch_skipped(s.prefetchSkipped);
+  p->set_peer_wait_micros(s.peerWaitMicros);
   p->set_cache_bytes(s.cacheBytes);
   p->set_node(s.node);
   p->set_nodes(s.nodes);
@@ -163,6 +164,7 @@ DataServerStats fromProto(const pb::Stats& p) {
   s.prefetchLoads = p.prefetch_loads();
   s.prefetchUsed = p.prefetch_used();
   s.prefetchSkipped = p.prefetch_skipped();
+  s.peerWaitMicros = p.peer_wait_micros();
   s.cacheBytes = p.cache_bytes();
   s.node = p.node();
   s.nodes = p.nodes();

@@ -14,6 +14,7 @@ struct DataServerStats {
   uint32_t waitingForSlot = 0;  // Acquire calls waiting now for a slot (every slot pinned or loading)
   uint64_t cacheBytes = 0;
   uint64_t prefetchLoads = 0, prefetchUsed = 0, prefetchSkipped = 0;  // bricks loaded ahead, later pinned, left out
+  uint64_t peerWaitMicros = 0;  // time loads waited for chunks from their owners
   int32_t node = 0, nodes = 1;
 };
 

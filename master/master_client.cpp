@@ -39,6 +39,7 @@ ClientFrame fromProto(const pb::Frame& f) {
   c.stats.prefetchLoads = s.prefetch_loads();
   c.stats.prefetchUsed = s.prefetch_used();
   c.stats.completeness = s.completeness();
+  c.stats.peerWaitMs = s.peer_wait_ms();
   return c;
 }
 

@@ -59,6 +59,7 @@ struct ClientFrameStats {
   std::vector<uint64_t> levelSamples, levelHits, levelBricks;
   uint64_t prefetchLoads = 0, prefetchUsed = 0;  // bricks loaded ahead, prefetched bricks used
   double completeness = 1.0;  // share of rays at their level of detail (progressive frames)
+  double peerWaitMs = 0;      // DataServers' loads waiting for owners' chunks since the last frame
 };
 
 struct ClientFrame {

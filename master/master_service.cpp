@@ -131,7 +131,7 @@ void setError(pb::ServerMessage& m, const Error& e, std::optional<uint64_t> fram
 // Brick traffic of the cluster's DataServers, summed; deltas between two polls are the
 // traffic of the frames in between.
 struct Traffic {
-  uint64_t hits = 0, misses = 0, peerBytes = 0, storeBytes = 0, prefetchLoads = 0, prefetchUsed = 0;
+  uint64_t hits = 0, misses = 0, peerBytes = 0, storeBytes = 0, prefetchLoads = 0, prefetchUsed = 0, peerWaitMicros = 0;
   bool ok = false;
 };
 
@@ -148,6 +148,7 @@ Traffic pollTraffic(const std::vector<std::string>& dataservers, const std::stri
     t.hits += s->hits;
     t.misses += s->misses;
     t.peerBytes += s->bytesIn;
+    t.peerWaitMicros += s->peerWaitMicros;
     t.storeBytes += s->storeBytes;
     t.prefetchLoads += s->prefetchLoads;
     t.prefetchUsed += s->prefetchUsed;
@@ -759,6 +760,7 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
           f->mutable_stats()->set_store_bytes(now.storeBytes - last.storeBytes);
           f->mutable_stats()->set_prefetch_loads(now.prefetchLoads - last.prefetchLoads);
           f->mutable_stats()->set_prefetch_used(now.prefetchUsed - last.prefetchUsed);
+          f->mutable_stats()->set_peer_wait_ms(double(now.peerWaitMicros - last.peerWaitMicros) / 1000.0);
         }
         last = now;
       }

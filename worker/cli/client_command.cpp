@@ -57,6 +57,7 @@ struct Totals {
   uint64_t progressive = 0, superseded = 0;
   double renderMs = 0, encodeMs = 0, workerMs = 0;
   uint64_t tiles = 0, reissued = 0, hits = 0, misses = 0, peerBytes = 0, storeBytes = 0, bytes = 0, prefetchLoads = 0, prefetchUsed = 0;
+  double peerWaitMs = 0;
   double wallSeconds = 0;
 };
 
@@ -158,6 +159,7 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
     t.hits += s.brickHits;
     t.misses += s.brickMisses;
     t.peerBytes += s.peerBytes;
+    t.peerWaitMs += s.peerWaitMs;
     t.storeBytes += s.storeBytes;
     t.prefetchLoads += s.prefetchLoads;
     t.prefetchUsed += s.prefetchUsed;
@@ -172,10 +174,10 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
       lod += buf;
     }
     std::printf("%s frame %3llu: %7.1f ms latency (render %.1f, encode %.1f), %u tiles on %u worker(s)%s, "
-                "bricks %.3f%% hits, %.2f MB peer, %.2f MB store%s%s%s\n",
+                "bricks %.3f%% hits, %.2f MB peer (waited %.1f ms), %.2f MB store%s%s%s\n",
                 label.c_str(), (unsigned long long)f->requestId, ms, s.renderMs, s.encodeMs, s.tiles, s.workers,
                 s.tilesReissued ? (", " + std::to_string(s.tilesReissued) + " re-issued").c_str() : "", hitPct,
-                double(s.peerBytes) / 1e6, double(s.storeBytes) / 1e6, lod.c_str(), a.discard ? "" : " -> ",
+                double(s.peerBytes) / 1e6, s.peerWaitMs, double(s.storeBytes) / 1e6, lod.c_str(), a.discard ? "" : " -> ",
                 a.discard ? "" : jobs[f->requestId].file.c_str());
     std::fflush(stdout);
     summary["frames"].push_back({{"sequence", label},         {"frame", f->requestId},
@@ -184,7 +186,8 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
                                  {"workerMs", s.workerMs},     {"tiles", s.tiles},
                                  {"tilesReissued", s.tilesReissued}, {"workers", s.workers},
                                  {"brickHits", s.brickHits},   {"brickMisses", s.brickMisses},
-                                 {"peerBytes", s.peerBytes},   {"storeBytes", s.storeBytes},
+                                 {"peerBytes", s.peerBytes},   {"peerWaitMs", s.peerWaitMs},
+                                 {"storeBytes", s.storeBytes},
                                  {"bytes", f->image.size()},
                                  {"levelSamples", s.levelSamples}, {"levelHits", s.levelHits},
                                  {"levelBricks", s.levelBricks}, {"prefetchLoads", s.prefetchLoads},
@@ -201,10 +204,10 @@ void printTotals(const std::string& label, const Totals& t) {
   std::sort(l.begin(), l.end());
   const double n = double(l.size());
   std::printf("%s: %zu frame(s) in %.2f s, %.2f fps, latency median %.1f ms (min %.1f, max %.1f), render %.1f ms, "
-              "encode %.1f ms per frame; bricks moved between nodes %.2f MB (%.2f MB per frame), read from the store "
-              "%.2f MB, %.3f%% shared-memory hits; %llu tile(s) re-issued\n",
+              "encode %.1f ms per frame; bricks moved between nodes %.2f MB (%.2f MB per frame, loads waited %.1f ms "
+              "per frame for them), read from the store %.2f MB, %.3f%% shared-memory hits; %llu tile(s) re-issued\n",
               label.c_str(), l.size(), t.wallSeconds, n / t.wallSeconds, l[l.size() / 2], l.front(), l.back(),
-              t.renderMs / n, t.encodeMs / n, double(t.peerBytes) / 1e6, double(t.peerBytes) / 1e6 / n,
+              t.renderMs / n, t.encodeMs / n, double(t.peerBytes) / 1e6, double(t.peerBytes) / 1e6 / n, t.peerWaitMs / n,
               double(t.storeBytes) / 1e6,
               t.hits + t.misses > 0 ? 100.0 * double(t.hits) / double(t.hits + t.misses) : 100.0,
               (unsigned long long)t.reissued);
