@@ -40,6 +40,9 @@ ClientFrame fromProto(const pb::Frame& f) {
   c.stats.prefetchUsed = s.prefetch_used();
   c.stats.completeness = s.completeness();
   c.stats.peerWaitMs = s.peer_wait_ms();
+  c.stats.slowestTileMs = s.slowest_tile_ms();
+  c.stats.slowestTile = s.slowest_tile();
+  c.stats.slowestTileWorker = s.slowest_tile_worker();
   return c;
 }
 

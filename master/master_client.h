@@ -60,6 +60,9 @@ struct ClientFrameStats {
   uint64_t prefetchLoads = 0, prefetchUsed = 0;  // bricks loaded ahead, prefetched bricks used
   double completeness = 1.0;  // share of rays at their level of detail (progressive frames)
   double peerWaitMs = 0;      // DataServers' loads waiting for owners' chunks since the last frame
+  double slowestTileMs = 0;   // the tile that took longest, issue to result …
+  int slowestTile = -1;
+  std::string slowestTileWorker;  // … and its worker
 };
 
 struct ClientFrame {

@@ -45,6 +45,7 @@ std::optional<WorkItem> MasterCore::nextWork(WorkerId w, std::chrono::millisecon
       // A tile's first issue in the exact pass is not a re-issue.
       if (task->attempt > 0 && !(job.refining && job.refineIssued.insert(task->tile).second)) ++job.stats.tilesReissued;
       item.exact = !job.progress || job.refining;
+      job.issuedAt[{task->tile, w}] = now;
       item.task = task;
       item.rect = tileRect(job.width, job.height, options_.tile, task->tile);
       item.sceneVersion = job.sceneVersion;
@@ -93,6 +94,15 @@ void MasterCore::tileDone(WorkerId w, FrameId f, int tile, const std::string& pi
     return;
   }
   placePlanes(*planes, rect.x, rect.y, job.image);
+  if (auto it = job.issuedAt.find({tile, w}); it != job.issuedAt.end()) {
+    const double ms = std::chrono::duration<double, std::milli>(Clock::now() - it->second).count();
+    if (ms > job.stats.slowestTileMs) {
+      job.stats.slowestTileMs = ms;
+      job.stats.slowestTile = tile;
+      auto wt = workers_.find(w);
+      job.stats.slowestTileWorker = wt != workers_.end() ? wt->second.info.name : std::to_string(w);
+    }
+  }
   job.hasValue = job.hasValue || hasValue;
   job.stats.workerMs += stats.renderMs;
   job.stats.samples += stats.samples;

@@ -63,6 +63,11 @@ struct FrameRunStats {
   // Share of the frame's rays at their level of detail (1: exact; progressive frames below 1
   // until their exact pass).
   double completeness = 1.0;
+  // The accepted tile that took longest from its issue to its result, and its worker: what a
+  // frame that was late waited for (a worker cut off, a slow node).
+  double slowestTileMs = 0.0;
+  int slowestTile = -1;
+  std::string slowestTileWorker;
 };
 
 struct FrameOutput {
@@ -162,6 +167,7 @@ class MasterCore {
     std::vector<uint64_t> tileRays, tileCoarsened;  // by tile: the result placed in the image
     std::set<int> refineIssued;               // tiles issued in the exact pass (re-issues count after)
     std::chrono::steady_clock::time_point lastProgress;
+    std::map<std::pair<int, WorkerId>, std::chrono::steady_clock::time_point> issuedAt;  // by (tile, worker)
   };
   // The frame as composed so far, for `progress` or `done`; lock held.
   FrameOutput outputLocked(Job& job, bool copy) const;

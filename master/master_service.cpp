@@ -93,6 +93,9 @@ Status encodeFrame(const FrameOutput& out, const Quality& q, int zstdLevel, pb::
   for (uint64_t v : out.stats.levels.hits) s->add_level_hits(v);
   for (uint64_t v : out.stats.levels.bricks) s->add_level_bricks(v);
   s->set_completeness(out.stats.completeness);
+  s->set_slowest_tile_ms(out.stats.slowestTileMs);
+  s->set_slowest_tile(out.stats.slowestTile);
+  s->set_slowest_tile_worker(out.stats.slowestTileWorker);
   return okStatus();
 }
 

@@ -180,6 +180,8 @@ print(f"{profile}\t{fetch}\t{len(fr)}\t{fps:.2f}\t{statistics.median(lat):.1f}\t
 PY
 }
 
+# The store's files in the page cache first: the first profile must not pay for the disk.
+find "$store" -type f -exec cat {} + > /dev/null
 printf 'profile\tdelay_emulated\tfetch\tframes\tfps\tlatency_median_ms\tlatency_max_ms\tpeer_MB_per_frame\tpeer_wait_ms_per_frame\tstore_MB_per_frame\n' > "$out/netns.tsv"
 for p in $profiles; do
   read -r rate delay burst <<< "$(profile "$p")"
@@ -191,7 +193,27 @@ for p in $profiles; do
     # Every host reaches the others only over its shaped link (a ping shows the latency).
     ip netns exec "$tag-c" ping -c 3 -q "$(addr n0)" > "$dir/ping.log" 2>&1
     if startCluster "$fetch" "$dir"; then
+      cp "$scene" "$dir/scene.json"
       if client "$dir" -o "$dir/frames" --discard; then
+        # CPU seconds over the orbit (and start-up) of the master and of the workers together.
+        python3 - "$dir/cpu.txt" "${pids[@]}" << 'PY'
+import os, sys
+out, pids = sys.argv[1], sys.argv[2:]
+tick = os.sysconf("SC_CLK_TCK")
+def cpu(pid):
+    f = open(f"/proc/{pid}/stat").read().rsplit(")", 1)[1].split()
+    return (int(f[11]) + int(f[12])) / tick
+def name(pid):
+    return open(f"/proc/{pid}/cmdline").read().split("\0")[0].rsplit("/", 1)[-1]
+tot = {}
+for p in pids:
+    try:
+        n = {"brickray-master": "master", "brickray-worker": "workers", "brickray-dataserver": "dataservers"}[name(p)]
+        tot[n] = tot.get(n, 0.0) + cpu(p)
+    except (OSError, KeyError):
+        pass
+open(out, "w").write("".join(f"{k} {v:.3f}\n" for k, v in tot.items()))
+PY
         summarize "$p" "$fetch" "$dir" | sed "s/^\([^\t]*\)\t/\1\t$([[ $netem -eq 1 ]] && echo yes || echo no)\t/" |
           tee -a "$out/netns.tsv"
       else

@@ -381,6 +381,28 @@ TEST(MasterCore, OneWorkerComposesTheFrameExactly) {
 // completeness the share of rays at their level), those tiles are issued again waiting
 // (exact, not counted as re-issues; a result that is still coarse reopens its tile), and `done`
 // gets the frame of exact tiles. Without `progress`, every task waits.
+// A frame names the tile that kept it waiting longest (issue to result) and its worker: what a
+// late frame waited for.
+TEST(MasterCore, AFrameNamesItsSlowestTileAndItsWorker) {
+  MasterCore core(withTile(32));
+  Frames frames;
+  FakeWorker a(core, "alpha"), b(core, "beta");
+  const FrameParams p{64, 32, 3, false};  // 2 tiles
+  const FrameId f = core.submitFrame(1, p.width, p.height, sceneFor(p), frames.callback());
+  std::optional<TileTask> ta = a.take(), tb = b.take();
+  ASSERT_TRUE(ta && tb);
+  a.deliver(*ta);
+  std::this_thread::sleep_for(120ms);
+  b.deliver(*tb);
+  ASSERT_TRUE(frames.waitAll({f}));
+  const Result<FrameOutput>& r = frames.result(f);
+  ASSERT_TRUE(r.ok());
+  EXPECT_EQ(r->stats.slowestTile, tb->tile);
+  EXPECT_EQ(r->stats.slowestTileWorker, "beta");
+  EXPECT_GE(r->stats.slowestTileMs, 120.0);
+  EXPECT_LT(r->stats.slowestTileMs, 60000.0);
+}
+
 TEST(MasterCore, ProgressiveFramesShowTheFirstPassThenRenderCoarseTilesAgainExactly) {
   MasterCore core(withTile(32));
   Frames frames, progress;

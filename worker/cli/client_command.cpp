@@ -168,6 +168,13 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
     std::string lod = levelSummary(s);
     if (s.prefetchLoads || s.prefetchUsed)
       lod += ", prefetch " + std::to_string(s.prefetchLoads) + " loaded ahead, " + std::to_string(s.prefetchUsed) + " used";
+    // A tile that kept the frame waiting (a worker cut off or slow): say which.
+    if (s.slowestTileMs > 1000.0) {
+      char buf[160];
+      std::snprintf(buf, sizeof buf, "; waited %.1f s for tile %d from worker %s", s.slowestTileMs / 1000.0,
+                    s.slowestTile, s.slowestTileWorker.c_str());
+      lod += buf;
+    }
     if (f->superseded) {
       char buf[96];
       std::snprintf(buf, sizeof buf, ", superseded: the progressive frame at %.1f%% stands", 100.0 * s.completeness);
@@ -187,6 +194,7 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
                                  {"tilesReissued", s.tilesReissued}, {"workers", s.workers},
                                  {"brickHits", s.brickHits},   {"brickMisses", s.brickMisses},
                                  {"peerBytes", s.peerBytes},   {"peerWaitMs", s.peerWaitMs},
+                                 {"slowestTileMs", s.slowestTileMs}, {"slowestTileWorker", s.slowestTileWorker},
                                  {"storeBytes", s.storeBytes},
                                  {"bytes", f->image.size()},
                                  {"levelSamples", s.levelSamples}, {"levelHits", s.levelHits},
