@@ -137,7 +137,19 @@ class Session final : public MasterSession {
  private:
   // Writes m; with `waitAck`, waits for the master's ack (the new scene version) or error.
   Result<uint64_t> send(const pb::ClientMessage& m, bool waitAck) {
-    if (closed_ || !stream_->Write(m)) return unavailable("the session with the master at " + address_ + " has ended");
+    if (closed_) return unavailable("the session with the master at " + address_ + " has ended");
+    if (!stream_->Write(m)) {
+      // The master may have refused the session before reading it (a limit, authentication):
+      // its reason is on the stream, which the reader drains before it ends.
+      std::unique_lock<std::mutex> lock(mutex_);
+      cv_.wait_for(lock, std::chrono::seconds(5), [&] { return ended_; });
+      if (!acks_.empty() && acks_.front().has_error()) {
+        pb::ServerMessage a = std::move(acks_.front());
+        acks_.pop_front();
+        return sessionError(a.error());
+      }
+      return unavailable("the session with the master at " + address_ + " has ended");
+    }
     if (!waitAck) return uint64_t(0);
     std::unique_lock<std::mutex> lock(mutex_);
     if (!cv_.wait_for(lock, std::chrono::seconds(30), [&] { return !acks_.empty() || ended_; }))

@@ -85,6 +85,9 @@ add_test(NAME Deploy.SlurmJobServesFramesAndLeavesNothing
   COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/test_slurm.sh ${CMAKE_BINARY_DIR})
 set_tests_properties(Deploy.SlurmJobServesFramesAndLeavesNothing PROPERTIES LABELS integration SKIP_RETURN_CODE 77
   TIMEOUT 600 RUN_SERIAL TRUE)
+add_test(NAME Deploy.EmulatedHostsSurviveALinkCut COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/test_netns.sh ${CMAKE_BINARY_DIR})
+set_tests_properties(Deploy.EmulatedHostsSurviveALinkCut PROPERTIES LABELS integration SKIP_RETURN_CODE 77 TIMEOUT 600
+  RUN_SERIAL TRUE)
 add_test(NAME Deploy.KubernetesManifestsValidateStrictly COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/validate_k8s.sh)
 set_tests_properties(Deploy.KubernetesManifestsValidateStrictly PROPERTIES LABELS integration SKIP_RETURN_CODE 77
   TIMEOUT 300)
