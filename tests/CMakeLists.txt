@@ -91,3 +91,9 @@ set_tests_properties(Deploy.EmulatedHostsSurviveALinkCut PROPERTIES LABELS integ
 add_test(NAME Deploy.KubernetesManifestsValidateStrictly COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/validate_k8s.sh)
 set_tests_properties(Deploy.KubernetesManifestsValidateStrictly PROPERTIES LABELS integration SKIP_RETURN_CODE 77
   TIMEOUT 300)
+
+
+# The Python package (proto/python) in a virtual environment, with pytest against a real local
+# cluster (label integration; skipped, exit 77, where no virtual environment can be made).
+add_test(NAME Python.ClientAgainstALocalCluster COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/test_python.sh ${CMAKE_BINARY_DIR})
+set_tests_properties(Python.ClientAgainstALocalCluster PROPERTIES LABELS integration SKIP_RETURN_CODE 77 TIMEOUT 900)
