@@ -17,4 +17,4 @@ add_library(brickray_dataserver_rpc rpc_service.cpp cache_client.cpp)
 target_link_libraries(brickray_dataserver_rpc PUBLIC brickray_dataserver PRIVATE brickray_proto)
 
 add_executable(brickray-dataserver dataserver_main.cpp)
-target_link_libraries(brickray-dataserver PRIVATE brickray_dataserver_rpc CLI11::CLI11)
+target_link_libraries(brickray-dataserver PRIVATE brickray_dataserver_rpc brickray_proto CLI11::CLI11)

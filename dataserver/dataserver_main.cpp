@@ -10,6 +10,8 @@
 #include <vector>
 
 #include "common/secret_file.h"
+#include "proto/grpc_util.h"
+#include "proto/http_server.h"
 #include "common/termination_signals.h"
 #include "common/text.h"
 #include "dataserver/rpc_service.h"
@@ -49,6 +51,41 @@ bool parseBytes(const std::string& text, uint64_t& out) {
 
 }  // namespace
 
+// The DataServer's /metrics: its counters under Prometheus names, labelled with the node.
+static std::string metricsText(const brickray::dataserver::DataServerStats& s, int node) {
+  using brickray::promMetric;
+  using brickray::promSample;
+  const std::string label = "node=\"" + std::to_string(node) + "\"";
+  std::string out;
+  auto one = [&](const char* name, const char* type, const char* help, double v) {
+    out += promMetric(name, type, help, promSample(name, v, label));
+  };
+  one("brickray_dataserver_cache_hits_total", "counter", "Brick pins served from the shared-memory cache", double(s.hits));
+  one("brickray_dataserver_cache_misses_total", "counter", "Brick requests that were not in the cache", double(s.misses));
+  one("brickray_dataserver_cache_loads_total", "counter", "Bricks decoded into the cache", double(s.loads));
+  one("brickray_dataserver_cache_failed_loads_total", "counter", "Brick loads that failed", double(s.failedLoads));
+  one("brickray_dataserver_cache_evictions_total", "counter", "Bricks evicted from the cache", double(s.evictions));
+  one("brickray_dataserver_cache_size_bytes", "gauge", "The shared-memory cache's size", double(s.cacheBytes));
+  one("brickray_dataserver_cache_slots", "gauge", "Brick slots in the cache", double(s.slots));
+  one("brickray_dataserver_cache_slots_used", "gauge", "Brick slots holding a brick", double(s.slotsUsed));
+  one("brickray_dataserver_cache_waiting_for_slot", "gauge", "Requests waiting now for a free slot", double(s.waitingForSlot));
+  one("brickray_dataserver_clients", "gauge", "Worker processes attached now", double(s.clients));
+  one("brickray_dataserver_store_reads_total", "counter", "Chunks read from the store", double(s.storeReads));
+  one("brickray_dataserver_store_read_bytes_total", "counter", "Bytes read from the store", double(s.storeBytes));
+  one("brickray_dataserver_peer_fetches_total", "counter", "Chunks fetched from their owner nodes", double(s.peerFetches));
+  one("brickray_dataserver_peer_received_bytes_total", "counter", "Bytes fetched from peers", double(s.bytesIn));
+  one("brickray_dataserver_peer_served_total", "counter", "Chunks served to peers", double(s.peerServed));
+  one("brickray_dataserver_peer_sent_bytes_total", "counter", "Bytes served to peers", double(s.bytesOut));
+  one("brickray_dataserver_peer_wait_seconds_total", "counter", "Time loads waited for chunks from their owners",
+      double(s.peerWaitMicros) / 1e6);
+  one("brickray_dataserver_prefetch_loads_total", "counter", "Bricks loaded ahead of a request", double(s.prefetchLoads));
+  one("brickray_dataserver_prefetch_hits_total", "counter", "Prefetched bricks a worker pinned later", double(s.prefetchUsed));
+  one("brickray_dataserver_prefetch_skipped_total", "counter", "Prefetches left out (their cache share was full)",
+      double(s.prefetchSkipped));
+  one("brickray_dataserver_reclaimed_pins_total", "counter", "Pins of dead workers reclaimed", double(s.reclaimedPins));
+  return out;
+}
+
 static int run(int argc, char** argv) {
   CLI::App app{
       "brickray-dataserver: the node's shared-memory brick cache. Worker processes of the node attach over the Unix "
@@ -83,6 +120,10 @@ static int run(int argc, char** argv) {
                  "a client uses them; 0 turns loading ahead off")
       ->check(CLI::Range(0.0, 0.9))
       ->capture_default_str();
+  std::string metricsListen;
+  app.add_option("--metrics-listen", metricsListen,
+                 "host:port of /metrics (Prometheus text format, plain HTTP; with --secret-file it needs "
+                 "Authorization: Bearer SECRET); none by default");
   std::string healthListen;
   app.add_option("--health-listen", healthListen,
                  "host:port of a plain-TCP port with only the gRPC health service (for probes that cannot speak "
@@ -143,15 +184,36 @@ static int run(int argc, char** argv) {
   }
   DataServerCore& core = (*server)->core();
   const auto& h = core.segment().header();
+  std::unique_ptr<HttpServer> metricsServer;
+  if (!metricsListen.empty()) {
+    if (!isLoopback(metricsListen) && serve.secret.empty()) {
+      std::fprintf(stderr, "error: --metrics-listen %s is not a loopback address: scrapers there must "
+                   "authenticate, give --secret-file\n", metricsListen.c_str());
+      return 1;
+    }
+    const int nodeIndex = node;
+    auto m = HttpServer::start(metricsListen,
+                               metricsHandler([&core, nodeIndex] { return metricsText(core.stats(), nodeIndex); },
+                                              serve.secret));
+    if (!m) {
+      std::fprintf(stderr, "error: --metrics-listen: %s\n", m.error().message.c_str());
+      return 1;
+    }
+    metricsServer = std::move(*m);
+  }
   std::printf("dataserver node %d/%d ready: store %s, %llu slots of %llu bytes (shm %s), socket %s", node, nodes,
               store.c_str(), (unsigned long long)h.slots, (unsigned long long)h.slotBytes, core.segment().name().c_str(),
               socket.c_str());
   if (!listen.empty()) std::printf(", tcp port %d", (*server)->tcpPort());
-  std::printf(", fetch %s\n", fetch.c_str());
+  std::printf(", fetch %s", fetch.c_str());
+  if (metricsServer)
+    std::printf(", metrics on %s:%d", metricsListen.substr(0, metricsListen.rfind(':')).c_str(), metricsServer->port());
+  std::printf("\n");
   std::fflush(stdout);
 
   const int sig = signals.wait();
   std::printf("dataserver node %d: %s, stopping\n", node, TerminationSignals::name(sig));
+  if (metricsServer) metricsServer->stop();
   (*server)->shutdown();
   if (health) health->Shutdown(std::chrono::system_clock::now());
   const DataServerStats stats = core.stats();

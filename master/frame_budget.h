@@ -48,6 +48,8 @@ class FrameBudget {
     } while (!used_.compare_exchange_weak(used, used + bytes));
     return std::make_shared<const Hold>(this, bytes);
   }
+  uint64_t used() const { return used_.load(); }
+  uint64_t limit() const { return limit_; }
 
  private:
   std::atomic<uint64_t> used_{0};

@@ -10,13 +10,13 @@
 #include <string>
 #include <vector>
 
+#include "master/frame_encoding.h"
 #include "common/error.h"
 #include "common/vec.h"
 #include "master/session.h"  // ViewChange
 
 namespace brickray::master {
 
-enum class FrameEncoding { kPng = 0, kJpeg = 1, kRawZstd = 2 };
 
 struct DatasetInfo {
   std::string name;

@@ -43,7 +43,10 @@ std::optional<WorkItem> MasterCore::nextWork(WorkerId w, std::chrono::millisecon
       if (it->second.specSent.insert(task->frame).second)
         item.spec = WorkItem::Spec{task->frame, job.sceneJson, options_.tile, job.sceneVersion};
       // A tile's first issue in the exact pass is not a re-issue.
-      if (task->attempt > 0 && !(job.refining && job.refineIssued.insert(task->tile).second)) ++job.stats.tilesReissued;
+      if (task->attempt > 0 && !(job.refining && job.refineIssued.insert(task->tile).second)) {
+        ++job.stats.tilesReissued;
+        ++metrics_.tilesReissued;
+      }
       item.exact = !job.progress || job.refining;
       job.issuedAt[{task->tile, w}] = now;
       item.task = task;
@@ -75,6 +78,7 @@ void MasterCore::tileDone(WorkerId w, FrameId f, int tile, const std::string& pi
   std::unique_lock<std::mutex> lock(mutex_);
   auto jt = jobs_.find(f);
   if (jt == jobs_.end() || tile < 0 || tile >= jt->second.tilesX * jt->second.tilesY) {
+    ++metrics_.tilesDuplicate;        // of a frame that is gone
     scheduler_.complete(w, f, tile);  // frees the worker's slot
     changed_.notify_all();
     return;
@@ -90,12 +94,15 @@ void MasterCore::tileDone(WorkerId w, FrameId f, int tile, const std::string& pi
     return;
   }
   if (!scheduler_.complete(w, f, tile)) {  // a duplicate, or a tile not issued
+    ++metrics_.tilesDuplicate;
     changed_.notify_all();
     return;
   }
   placePlanes(*planes, rect.x, rect.y, job.image);
+  ++metrics_.tilesDone;
   if (auto it = job.issuedAt.find({tile, w}); it != job.issuedAt.end()) {
     const double ms = std::chrono::duration<double, std::milli>(Clock::now() - it->second).count();
+    metrics_.tileSeconds.observe(ms / 1000.0);
     if (ms > job.stats.slowestTileMs) {
       job.stats.slowestTileMs = ms;
       job.stats.slowestTile = tile;
@@ -121,6 +128,7 @@ void MasterCore::tileDone(WorkerId w, FrameId f, int tile, const std::string& pi
     job.lastProgress = Clock::now();
     FrameOutput out = outputLocked(job, true);
     FrameCallback progress = job.progress;
+    ++metrics_.progressFrames;
     lock.unlock();
     progress(f, std::move(out));
     return;
@@ -137,6 +145,7 @@ void MasterCore::tileDone(WorkerId w, FrameId f, int tile, const std::string& pi
         if (job.tileCoarsened[size_t(t)] > 0) scheduler_.reopen(f, t);
       changed_.notify_all();
       FrameCallback progress = job.progress;
+      ++metrics_.progressFrames;
       lock.unlock();
       progress(f, std::move(out));
       return;
@@ -146,6 +155,8 @@ void MasterCore::tileDone(WorkerId w, FrameId f, int tile, const std::string& pi
   FrameOutput out = outputLocked(job, false);
   FrameCallback done = std::move(job.done);
   ++framesRendered_;
+  ++metrics_.framesRendered;
+  metrics_.frameSeconds.observe(std::chrono::duration<double>(Clock::now() - job.start).count());
   retireLocked(f);
   lock.unlock();
   done(f, std::move(out));
@@ -186,11 +197,13 @@ void MasterCore::tileFailed(WorkerId w, FrameId f, int tile, const std::string& 
     changed_.notify_all();
     return;
   }
+  ++metrics_.tilesFailed;
   if (++job.failures[tile] < options_.maxTileFailures) {
     changed_.notify_all();
     return;
   }
   FrameCallback done = std::move(job.done);
+  ++metrics_.framesFailed;
   const std::string name = workers_.count(w) ? workers_[w].info.name : std::to_string(w);
   retireLocked(f);
   lock.unlock();
@@ -224,7 +237,10 @@ FrameId MasterCore::submitFrame(int64_t affinity, int width, int height, const s
 
 void MasterCore::cancelFrame(FrameId f) {
   std::lock_guard<std::mutex> lock(mutex_);
-  if (jobs_.count(f)) retireLocked(f);
+  if (jobs_.count(f)) {
+    ++metrics_.framesCancelled;
+    retireLocked(f);
+  }
 }
 
 void MasterCore::endAffinity(int64_t affinity) {
@@ -233,6 +249,7 @@ void MasterCore::endAffinity(int64_t affinity) {
   for (const auto& [f, job] : jobs_)
     if (job.affinity == affinity) mine.push_back(f);
   for (FrameId f : mine) retireLocked(f);
+  metrics_.framesCancelled += mine.size();
   scheduler_.forgetKey(affinity);
 }
 
@@ -249,6 +266,7 @@ int MasterCore::failFramesWithoutWorkers(Clock::time_point now) {
     for (auto& [f, job] : jobs_)
       if (now - job.start >= options_.noWorkerGrace) failed.emplace_back(f, std::move(job.done));
     for (const auto& [f, done] : failed) retireLocked(f);
+    metrics_.framesUnavailable += failed.size();
   }
   const double s = double(options_.noWorkerGrace.count()) / 1000.0;
   char buf[64];
@@ -265,6 +283,13 @@ std::vector<WorkerInfo> MasterCore::workers() const {
   std::vector<WorkerInfo> out;
   for (const auto& [id, wk] : workers_) out.push_back(wk.info);
   return out;
+}
+
+CoreMetrics MasterCore::metrics() const {
+  std::lock_guard<std::mutex> lock(mutex_);
+  CoreMetrics m = metrics_;
+  m.framesInCore = jobs_.size();
+  return m;
 }
 
 uint64_t MasterCore::framesRendered() const {

@@ -100,6 +100,34 @@ struct WorkerInfo {
   uint64_t tilesDone = 0;
 };
 
+// A latency histogram with fixed bounds (seconds), for /metrics.
+struct LatencyHistogram {
+  static constexpr double kBounds[] = {0.001, 0.0025, 0.005, 0.01, 0.025, 0.05, 0.1, 0.25, 0.5, 1, 2.5, 5, 10, 30};
+  static constexpr size_t kBuckets = sizeof(kBounds) / sizeof(kBounds[0]) + 1;  // the last is +Inf
+  uint64_t counts[kBuckets] = {};
+  double sum = 0;
+  void observe(double seconds) {
+    size_t i = 0;
+    while (i + 1 < kBuckets && seconds > kBounds[i]) ++i;
+    ++counts[i];
+    sum += seconds;
+  }
+};
+
+// What the core counts since it started (brickray-master /metrics).
+struct CoreMetrics {
+  // Frames by outcome: rendered, failed (a tile failed too often), unavailable (no worker),
+  // cancelled (dropped by its session or superseded).
+  uint64_t framesRendered = 0, framesFailed = 0, framesUnavailable = 0, framesCancelled = 0;
+  uint64_t progressFrames = 0;  // first-pass frames shown before the exact one
+  // Tiles by outcome: done (placed), failed (a worker reported an error or bad bytes),
+  // duplicate (a late or second copy, dropped), reissued (sent to another worker).
+  uint64_t tilesDone = 0, tilesFailed = 0, tilesDuplicate = 0, tilesReissued = 0;
+  LatencyHistogram frameSeconds;  // submit to the last tile
+  LatencyHistogram tileSeconds;   // issue to result, placed tiles
+  size_t framesInCore = 0;
+};
+
 class MasterCore {
  public:
   using FrameCallback = std::function<void(FrameId, Result<FrameOutput>)>;
@@ -143,6 +171,7 @@ class MasterCore {
 
   std::vector<WorkerInfo> workers() const;
   uint64_t framesRendered() const;
+  CoreMetrics metrics() const;
   // Calls of nextWork now blocked waiting for work (idle workers).
   int waitingWorkers() const;
   // Wakes every waiter; nextWork returns nullopt from now on.
@@ -189,6 +218,7 @@ class MasterCore {
   std::chrono::steady_clock::time_point noWorkersSince_ = std::chrono::steady_clock::now();
   WorkerId nextWorker_ = 1;
   uint64_t framesRendered_ = 0;
+  CoreMetrics metrics_;
   int waiting_ = 0;
   bool stopped_ = false;
 };

@@ -87,9 +87,29 @@ static int run(int argc, char** argv) {
   app.add_option("--health-listen", healthListen,
                  "host:port of a plain-TCP port with only the gRPC health service (for probes that cannot speak "
                  "TLS, e.g. Kubernetes'); none by default");
+  app.add_option("--http", o.httpListen,
+                 "host:port of the browser viewer (GET / with ?token=…, a WebSocket per session) and /metrics "
+                 "(Prometheus text; Authorization: Bearer TOKEN). Plain HTTP: loopback only unless --http-insecure "
+                 "(reach it through an SSH tunnel or a TLS-terminating proxy); none by default");
+  bool httpInsecure = false;
+  app.add_flag("--http-insecure", httpInsecure,
+               "Allow --http on a non-loopback address (plain HTTP: the token and frames cross the network "
+               "unencrypted; a client token is still required)");
   TlsFiles tlsFiles;
   addTlsOptions(app, tlsFiles, true);
   CLI11_PARSE(app, argc, argv);
+  if (!o.httpListen.empty() && !isLoopback(o.httpListen)) {
+    if (!httpInsecure) {
+      std::fprintf(stderr, "error: --http %s is not a loopback address and the viewer speaks plain HTTP: reach it "
+                   "through an SSH tunnel or a TLS-terminating proxy, or pass --http-insecure\n", o.httpListen.c_str());
+      return 1;
+    }
+    if (tokenFile.empty()) {
+      std::fprintf(stderr, "error: --http %s is not a loopback address: browsers there must authenticate, give "
+                   "--token-file\n", o.httpListen.c_str());
+      return 1;
+    }
+  }
   if (Status st = applyTls(tlsFiles); !st) {
     std::fprintf(stderr, "error: %s\n", st.error().message.c_str());
     return 1;
@@ -143,6 +163,9 @@ static int run(int argc, char** argv) {
   for (const DatasetDesc& d : o.datasets)
     std::printf(" %s (%lldx%lldx%lld %s, %lld time step(s))", d.name.c_str(), (long long)d.dims.x, (long long)d.dims.y,
                 (long long)d.dims.z, d.type.c_str(), (long long)d.timesteps);
+  if ((*server)->httpPort() != 0)
+    std::printf(", viewer on http://%s:%d/", o.httpListen.substr(0, o.httpListen.rfind(':')).c_str(),
+                (*server)->httpPort());
   std::printf("\n");
   std::fflush(stdout);
 

@@ -9,6 +9,9 @@
 
 #include "common/memory.h"
 #include "master/frame_budget.h"
+#include "master/session_core.h"
+#include "master/web_gateway.h"
+#include "proto/http_server.h"
 
 #include <algorithm>
 #include <atomic>
@@ -35,22 +38,7 @@ namespace {
 namespace pb = ::brickray::v1;
 using Clock = std::chrono::steady_clock;
 
-struct Quality {
-  pb::Encoding encoding = pb::PNG;
-  int jpegQuality = 90;
-};
-
-Status checkQuality(const pb::Quality& q) {
-  if (!pb::Encoding_IsValid(q.encoding()))
-    return invalidArgument("quality.encoding: unknown encoding " + std::to_string(int(q.encoding())));
-  if (q.jpeg_quality() != 0 && (q.jpeg_quality() < 1 || q.jpeg_quality() > 100))
-    return invalidArgument("quality.jpeg_quality: " + std::to_string(q.jpeg_quality()) + " is outside [1, 100]");
-  return okStatus();
-}
-
-Quality fromProto(const pb::Quality& q) {
-  return Quality{q.encoding(), q.jpeg_quality() == 0 ? 90 : q.jpeg_quality()};
-}
+Result<FrameQuality> fromProto(const pb::Quality& q) { return checkQuality(int(q.encoding()), q.jpeg_quality()); }
 
 ViewChange fromProto(const pb::ViewUpdate& v) {
   ViewChange c;
@@ -65,24 +53,17 @@ ViewChange fromProto(const pb::ViewUpdate& v) {
 }
 
 // The frame's image in the client's encoding, and the per-frame stats.
-Status encodeFrame(const FrameOutput& out, const Quality& q, int zstdLevel, pb::Frame& frame) {
-  const auto t0 = Clock::now();
+Status encodeFrame(const FrameOutput& out, const FrameQuality& q, int zstdLevel, pb::Frame& frame) {
+  auto image = encodeImage(out, q, zstdLevel);
+  if (!image) return image.error();
   frame.set_width(out.image.width);
   frame.set_height(out.image.height);
-  frame.set_encoding(q.encoding);
-  frame.set_has_value(out.hasValue && q.encoding == pb::RAW_ZSTD);
-  if (q.encoding == pb::RAW_ZSTD) {
-    auto bytes = encodePlanes(out.image, PixelRect{0, 0, out.image.width, out.image.height}, zstdLevel);
-    if (!bytes) return bytes.error();
-    frame.set_image(bytes->data(), bytes->size());
-  } else {
-    auto bytes = q.encoding == pb::JPEG ? encodeJpeg(out.image, q.jpegQuality) : encodePng(out.image);
-    if (!bytes) return bytes.error();
-    frame.set_image(bytes->data(), bytes->size());
-  }
+  frame.set_encoding(pb::Encoding(int(q.encoding)));
+  frame.set_has_value(image->hasValue);
+  frame.set_image(image->bytes.data(), image->bytes.size());
   pb::FrameStats* s = frame.mutable_stats();
   s->set_render_ms(out.stats.renderMs);
-  s->set_encode_ms(std::chrono::duration<double, std::milli>(Clock::now() - t0).count());
+  s->set_encode_ms(image->encodeMs);
   s->set_worker_ms(out.stats.workerMs);
   s->set_tiles(out.stats.tiles);
   s->set_tiles_reissued(out.stats.tilesReissued);
@@ -99,28 +80,7 @@ Status encodeFrame(const FrameOutput& out, const Quality& q, int zstdLevel, pb::
   return okStatus();
 }
 
-// What a client may read of an error: the master's paths (the datasets' stores, as given and
-// absolute) become the dataset's name, and the DataServers' addresses "node N". Errors name
-// chunks and fields within a dataset, never where it lives.
-Error withoutPaths(Error e, const MasterServeOptions& o) {
-  auto replaceAll = [&](const std::string& from, const std::string& to) {
-    if (from.size() < 2) return;
-    for (size_t p = e.message.find(from); p != std::string::npos; p = e.message.find(from, p + to.size()))
-      e.message.replace(p, from.size(), to);
-  };
-  for (const DatasetDesc& d : o.datasets) {
-    std::vector<std::string> forms{d.store};
-    std::error_code ec;
-    const std::string abs = std::filesystem::absolute(d.store, ec).lexically_normal().string();
-    if (!ec) forms.push_back(abs);
-    for (std::string f : forms) {
-      while (f.size() > 1 && f.back() == '/') f.pop_back();
-      replaceAll(f, "dataset '" + d.name + "'");
-    }
-  }
-  for (size_t n = 0; n < o.dataservers.size(); ++n) replaceAll(o.dataservers[n], "node " + std::to_string(n));
-  return e;
-}
+Error withoutPaths(Error e, const MasterServeOptions& o) { return master::withoutPaths(std::move(e), o.datasets, o.dataservers); }
 
 // An error on the session stream; `frameRequest` when it answers a frame request.
 void setError(pb::ServerMessage& m, const Error& e, std::optional<uint64_t> frameRequest) {
@@ -159,15 +119,25 @@ Traffic pollTraffic(const std::vector<std::string>& dataservers, const std::stri
   return t;
 }
 
-struct SessionState;
-void describeSession(SessionState& st, pb::SessionInfo& out);
+void describeSession(const SessionCounters& c, pb::SessionInfo& out) {
+  out.set_id(uint64_t(c.id));
+  out.set_requests(c.requests);
+  out.set_frames_rendered(c.framesRendered);
+  out.set_frames_written(c.framesWritten);
+  out.set_dropped(c.dropped);
+  out.set_rendering(c.rendering);
+  out.set_pending(c.pending);
+  out.set_unwritten(c.unwritten);
+}
 
 class Service final : public pb::Master::Service, public pb::Tiles::Service {
  public:
   explicit Service(const MasterServeOptions& o)
       : options_(o),
         core_(o.core),
-        budget_(o.frameMemory > 0 ? o.frameMemory : std::min<uint64_t>(4000000000ull, allocatableBytes() / 2)) {
+        budget_(o.frameMemory > 0 ? o.frameMemory : std::min<uint64_t>(4000000000ull, allocatableBytes() / 2)),
+        sessionOptions_{o.datasets, o.dataservers, o.limits, o.framesInFlight, o.maxPixelsPerSecond, o.sessionMemory},
+        registry_(o.maxSessions, o.maxSessionsPerClient) {
     // Frames do not wait for workers that are not there: see failFramesWithoutWorkers.
     watchdog_ = std::thread([this] {
       std::unique_lock<std::mutex> lock(watchdogMutex_);
@@ -177,6 +147,57 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
   }
   ~Service() override { stopWatchdog(); }
   MasterCore& core() { return core_; }
+  FrameBudget& budget() { return budget_; }
+  const SessionOptions& sessionOptions() const { return sessionOptions_; }
+  SessionRegistry& registry() { return registry_; }
+
+  // The master's /metrics (Prometheus text format).
+  std::string metricsText() {
+    const CoreMetrics m = core_.metrics();
+    auto outcome = [](const char* name, const char* o, uint64_t v) {
+      return promSample(name, double(v), std::string("outcome=\"") + o + "\"");
+    };
+    std::vector<double> bounds(std::begin(LatencyHistogram::kBounds), std::end(LatencyHistogram::kBounds));
+    auto histogram = [&](const char* name, const LatencyHistogram& h) {
+      return promHistogram(name, bounds, std::vector<uint64_t>(std::begin(h.counts), std::end(h.counts)), h.sum);
+    };
+    std::string out;
+    out += promMetric("brickray_master_frames_total", "counter",
+                      "Frames the core finished, by outcome (rendered, failed: a tile failed too often, unavailable: "
+                      "no worker, cancelled: dropped by back-pressure or a closed session)",
+                      outcome("brickray_master_frames_total", "rendered", m.framesRendered) +
+                          outcome("brickray_master_frames_total", "failed", m.framesFailed) +
+                          outcome("brickray_master_frames_total", "unavailable", m.framesUnavailable) +
+                          outcome("brickray_master_frames_total", "cancelled", m.framesCancelled));
+    out += promMetric("brickray_master_progressive_frames_total", "counter",
+                      "First-pass (progressive) frames shown before their exact frame",
+                      promSample("brickray_master_progressive_frames_total", double(m.progressFrames)));
+    out += promMetric("brickray_master_tiles_total", "counter",
+                      "Tile results by outcome (done: placed in a frame, failed, duplicate: a late or second copy "
+                      "dropped) and tiles reissued to another worker",
+                      outcome("brickray_master_tiles_total", "done", m.tilesDone) +
+                          outcome("brickray_master_tiles_total", "failed", m.tilesFailed) +
+                          outcome("brickray_master_tiles_total", "duplicate", m.tilesDuplicate) +
+                          outcome("brickray_master_tiles_total", "reissued", m.tilesReissued));
+    out += promMetric("brickray_master_frame_latency_seconds", "histogram",
+                      "Time from a frame's submission to its last tile",
+                      histogram("brickray_master_frame_latency_seconds", m.frameSeconds));
+    out += promMetric("brickray_master_tile_latency_seconds", "histogram",
+                      "Time from a tile's issue to a worker to its result, for placed tiles",
+                      histogram("brickray_master_tile_latency_seconds", m.tileSeconds));
+    out += promMetric("brickray_master_frames_in_core", "gauge", "Frames being rendered now",
+                      promSample("brickray_master_frames_in_core", double(m.framesInCore)));
+    out += promMetric("brickray_master_sessions", "gauge", "Client sessions open now (gRPC and browser)",
+                      promSample("brickray_master_sessions", double(registry_.open())));
+    out += promMetric("brickray_master_workers", "gauge", "Workers connected now",
+                      promSample("brickray_master_workers", double(core_.workers().size())));
+    out += promMetric("brickray_master_frame_memory_bytes", "gauge",
+                      "Bytes held by frames rendering or not yet read (of --frame-memory-mb)",
+                      promSample("brickray_master_frame_memory_bytes", double(budget_.used())));
+    out += promMetric("brickray_master_frame_memory_limit_bytes", "gauge", "The frame memory limit",
+                      promSample("brickray_master_frame_memory_limit_bytes", double(budget_.limit())));
+    return out;
+  }
   void stopWatchdog() {
     {
       std::lock_guard<std::mutex> lock(watchdogMutex_);
@@ -307,12 +328,9 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
       s->set_capacity(w.capacity);
       s->set_tiles_done(w.tilesDone);
     }
-    reply->set_sessions(sessions_.load());
+    reply->set_sessions(registry_.open());
     reply->set_frames_rendered(core_.framesRendered());
-    std::lock_guard<std::mutex> lock(sessionsMutex_);
-    for (const auto& [ctx, st] : sessionStates_) describeSession(*st, *reply->add_session_info());
-    std::sort(reply->mutable_session_info()->begin(), reply->mutable_session_info()->end(),
-              [](const pb::SessionInfo& a, const pb::SessionInfo& b) { return a.id() < b.id(); });
+    for (const SessionCounters& c : registry_.counters()) describeSession(c, *reply->add_session_info());
     return grpc::Status::OK;
   }
 
@@ -322,10 +340,11 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
     if (auto st = scene.applyPatch(req->dataset(), req->scene()); !st) return toGrpc(withoutPaths(st.error(), options_));
     auto hold = budget_.reserve(scene.scene().width, scene.scene().height, false);
     if (!hold) return toGrpc(hold.error());
-    if (auto st = checkQuality(req->quality()); !st) return toGrpc(st.error());
+    const Result<FrameQuality> quality = fromProto(req->quality());
+    if (!quality) return toGrpc(quality.error());
     auto promise = std::make_shared<std::promise<Result<FrameOutput>>>();
     auto result = promise->get_future();
-    const int64_t affinity = -int64_t(nextSession_.fetch_add(1)) - 1;
+    const int64_t affinity = -registry_.nextId();
     const FrameId f = core_.submitFrame(affinity, scene.scene().width, scene.scene().height, scene.sceneJson(),
                                         [promise](FrameId, Result<FrameOutput> out) { promise->set_value(std::move(out)); });
     while (result.wait_for(std::chrono::milliseconds(100)) != std::future_status::ready) {
@@ -338,7 +357,7 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
     core_.endAffinity(affinity);
     Result<FrameOutput> out = result.get();
     if (!out) return toGrpc(withoutPaths(out.error(), options_));
-    if (auto st = encodeFrame(*out, fromProto(req->quality()), options_.frameZstdLevel, *reply); !st) return toGrpc(st.error());
+    if (auto st = encodeFrame(*out, *quality, options_.frameZstdLevel, *reply); !st) return toGrpc(st.error());
     reply->set_sequence(1);
     reply->set_scene_version(scene.version());
     return grpc::Status::OK;
@@ -353,282 +372,16 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
   std::thread watchdog_;
   std::mutex watchdogMutex_;
   std::condition_variable watchdogCv_;
-  std::atomic<int> sessions_{0};
-  std::map<std::string, int> clientSessions_;  // open sessions by client host (sessionsMutex_)
   FrameBudget budget_;
-  std::atomic<int64_t> nextSession_{0};
+  SessionOptions sessionOptions_;
+  SessionRegistry registry_;
   std::mutex sessionsMutex_;
   std::set<grpc::ServerContext*> sessionContexts_;
-  std::map<grpc::ServerContext*, std::shared_ptr<SessionState>> sessionStates_;
 };
 
-// A client's frame request and the scene version it was made at.
-struct Request {
-  uint64_t id = 0;
-  uint64_t version = 0;
-};
-
-// A session's state, shared with the frame callbacks (which may run after the handler has
-// returned, until the core has let go of them).
-struct SessionState : std::enable_shared_from_this<SessionState> {
-  SessionState(MasterCore& c, const MasterServeOptions& o, FrameBudget& b, int64_t a)
-      : core(c),
-        options(o),
-        budget(b),
-        sessionBudget(o.sessionMemory > 0 ? o.sessionMemory : UINT64_MAX,
-                      "this session's frame memory (brickray-master --session-memory-mb)"),
-        rate(o.maxPixelsPerSecond),
-        kMaxRendering(size_t(std::clamp(o.framesInFlight, 1, 8))),
-        affinity(a),
-        scene(o.datasets, o.limits) {}
-
-  struct Finished {
-    Request request;
-    Result<FrameOutput> output = Error{};
-    FrameId frame = 0;
-    bool refining = false;    // a progressive frame: more follow for the request
-    bool superseded = false;  // its exact pass was given up for a newer request (no image)
-    FrameBudget::HoldPtr hold;  // its frame memory, until it is written or dropped
-  };
-  static constexpr size_t kMaxReplies = 64;
-
-  // A frame in the core; `output` is set when it finished before an older one.
-  struct Rendering {
-    Request request;
-    FrameId id = 0;
-    std::optional<Result<FrameOutput>> output;
-    bool shown = false;  // a progressive frame of it went to `finished`
-    FrameBudget::HoldPtr hold;  // its frame memory (the core's image, then the finished frame)
-  };
-  static constexpr size_t kMaxFinished = 2;
-
-  MasterCore& core;
-  const MasterServeOptions& options;  // the service's, which outlives every session
-  FrameBudget& budget;                // the service's
-  FrameBudget sessionBudget;          // this session's share (--session-memory-mb)
-  PixelRate rate;                     // this session's pixels per second
-  // Frames in the core at once (--frames-in-flight, default 2: workers start the next frame's
-  // tiles while the last tiles of the current one finish; the scheduler serves frames oldest
-  // first).
-  const size_t kMaxRendering;
-  const int64_t affinity;
-  std::mutex mutex;
-  std::condition_variable cv;
-  SessionScene scene;
-  Quality quality;
-  std::deque<Rendering> rendering;                       // in request order
-  std::optional<Request> pending;                        // waiting for room in the core
-  std::deque<Finished> finished;                         // in request order, waiting to be written
-  std::deque<pb::ServerMessage> replies;                 // acks and errors, bounded
-  bool closed = false;
-  uint64_t dropped = 0;
-  // For GetStatus (SessionInfo): requests received, frames finished by the core, frames
-  // written; `writing` while the handler writes a frame outside the lock.
-  uint64_t requests = 0, framesRendered = 0, framesWritten = 0;
-  bool writing = false;
-
-  // Mutex held for all of these.
-  void reply(pb::ServerMessage m) {
-    if (replies.size() >= kMaxReplies) replies.pop_front();
-    replies.push_back(std::move(m));
-    cv.notify_all();
-  }
-  void replyError(const Error& e, std::optional<uint64_t> frameRequest = std::nullopt) {
-    pb::ServerMessage m;
-    setError(m, withoutPaths(e, options), frameRequest);
-    reply(std::move(m));
-  }
-  void ack(uint64_t version) {
-    pb::ServerMessage a;
-    a.mutable_ack()->set_scene_version(version);
-    if (scene.hasScene()) a.mutable_ack()->set_dataset(scene.dataset().name);
-    reply(std::move(a));
-  }
-  // Submits r to the core (there is room), or answers it RESOURCE_EXHAUSTED when the master's
-  // frame memory cannot hold it.
-  void start(Request r) {
-    const Scene& s = scene.scene();
-    if (!rate.take(uint64_t(s.width) * uint64_t(s.height), PixelRate::Clock::now())) {
-      replyError(resourceExhausted("frame request " + std::to_string(r.id) + ": this session asked for more than " +
-                                   std::to_string(rate.rate()) +
-                                   " pixels per second (brickray-master --max-pixels-per-second); ask for fewer or "
-                                   "smaller frames"),
-                 r.id);
-      return;
-    }
-    auto sessionHold = sessionBudget.reserve(s.width, s.height, s.lod.wait == LodWait::kResident);
-    if (!sessionHold) {
-      replyError(sessionHold.error(), r.id);
-      return;
-    }
-    auto hold = budget.reserve(s.width, s.height, s.lod.wait == LodWait::kResident);
-    if (!hold) {
-      replyError(hold.error(), r.id);
-      return;
-    }
-    // One hold for both budgets: the frame's bytes go back to each when its last copy goes.
-    auto both = std::make_shared<std::pair<FrameBudget::HoldPtr, FrameBudget::HoldPtr>>(*hold, *sessionHold);
-    const FrameBudget::HoldPtr joint(both, both->first.get());
-    std::weak_ptr<SessionState> self = weak_from_this();
-    MasterCore::FrameCallback progress;
-    if (s.lod.wait == LodWait::kResident)
-      progress = [self](FrameId id, Result<FrameOutput> out) {
-        if (auto st = self.lock()) st->frameProgress(id, std::move(out));
-      };
-    const FrameId f = core.submitFrame(
-        affinity, s.width, s.height, scene.sceneJson(),
-        [self](FrameId id, Result<FrameOutput> out) {
-          if (auto st = self.lock()) st->frameDone(id, std::move(out));
-        },
-        r.version, std::move(progress));
-    rendering.push_back(Rendering{r, f, std::nullopt});
-    rendering.back().hold = joint;
-  }
-  void fill() {
-    while (!closed && pending && rendering.size() < kMaxRendering) {
-      const Request next = *pending;
-      pending.reset();
-      start(next);
-    }
-  }
-  // Progressive frames not written yet of core frame f (a later frame of it replaces them).
-  void dropProgress(FrameId f) {
-    finished.erase(std::remove_if(finished.begin(), finished.end(),
-                                  [&](const Finished& x) { return x.refining && x.frame == f; }),
-                   finished.end());
-  }
-  // The last frame for a request: an unwritten one gives way when two more are waiting.
-  // A superseded answer goes behind the progressive frame that stands for its request, and
-  // takes no room (it has no image).
-  void finish(Finished x) {
-    if (!x.superseded) {
-      dropProgress(x.frame);
-      if (finished.size() >= kMaxFinished) {
-        const Finished& old = finished.front();
-        const FrameId f = old.frame;
-        const bool shown = old.refining;
-        finished.pop_front();
-        ++dropped;
-        // The superseded answer of a dropped progressive frame would answer with nothing.
-        if (shown)
-          finished.erase(std::remove_if(finished.begin(), finished.end(),
-                                        [&](const Finished& y) { return y.superseded && y.frame == f; }),
-                         finished.end());
-      }
-    }
-    finished.push_back(std::move(x));
-  }
-  // Frames leave in request order.
-  void flush() {
-    while (!rendering.empty() && rendering.front().output) {
-      Finished x{rendering.front().request, std::move(*rendering.front().output), rendering.front().id};
-      x.hold = rendering.front().hold;
-      finish(std::move(x));
-      rendering.pop_front();
-    }
-    fill();
-    cv.notify_all();
-  }
-  void frameDone(FrameId id, Result<FrameOutput> out) {
-    std::lock_guard<std::mutex> lock(mutex);
-    auto it = std::find_if(rendering.begin(), rendering.end(), [&](const Rendering& x) { return x.id == id; });
-    if (it == rendering.end()) return;
-    it->output = std::move(out);
-    ++framesRendered;
-    flush();
-  }
-  // A progressive frame (render.lod.wait resident): only the oldest frame in the core shows
-  // one (frames leave in request order), replacing its unwritten one, and only into room
-  // that no last frame needs.
-  void frameProgress(FrameId id, Result<FrameOutput> out) {
-    std::lock_guard<std::mutex> lock(mutex);
-    if (rendering.empty() || rendering.front().id != id || rendering.front().output) return;
-    dropProgress(id);
-    if (finished.size() >= kMaxFinished) return;
-    finished.push_back(Finished{rendering.front().request, std::move(out), id, true});
-    finished.back().hold = rendering.front().hold;
-    rendering.front().shown = true;
-    // A newer view already waits (a client keeping requests out while the view moves, or a
-    // time series playing): it goes first, this request keeps the frame just shown.
-    const uint64_t v = rendering.front().request.version;
-    if ((rendering.size() > 1 && rendering[1].request.version > v) || (pending && pending->version > v))
-      supersedeFront();
-    cv.notify_all();
-  }
-  // Gives up the oldest frame's exact pass (it has been shown): its request is answered by a
-  // superseded frame, and the frames behind it may go on.
-  void supersedeFront() {
-    core.cancelFrame(rendering.front().id);
-    Finished x{rendering.front().request, FrameOutput{}, rendering.front().id};
-    x.superseded = true;
-    finish(std::move(x));
-    rendering.pop_front();
-    flush();
-  }
-  void request(uint64_t id) {
-    ++requests;
-    if (!scene.hasScene()) {
-      replyError(invalidArgument("frame: no scene yet (send a scene update first)"), id);
-      return;
-    }
-    const Request r{id, scene.version()};
-    // A newer view gives up the exact pass of the oldest frame once it has been shown: the
-    // client keeps that progressive frame for its request.
-    if (!rendering.empty() && rendering.front().shown && !rendering.front().output &&
-        rendering.front().request.version < r.version)
-      supersedeFront();
-    if (rendering.size() < kMaxRendering) {
-      start(r);
-      return;
-    }
-    if (!pending) {
-      pending = r;
-      return;
-    }
-    // Over-subscribed: the newest request replaces the waiting one, and the newest frame in
-    // the core gives way to it when it shows an outdated scene version.
-    ++dropped;
-    pending = r;
-    Rendering& newest = rendering.back();
-    if (!newest.output && newest.request.version < r.version) {
-      core.cancelFrame(newest.id);
-      ++dropped;
-      rendering.pop_back();
-      pending.reset();
-      start(r);
-    }
-  }
-  void close() {
-    closed = true;
-    for (const Rendering& x : rendering) core.cancelFrame(x.id);
-    rendering.clear();
-    pending.reset();
-    cv.notify_all();
-  }
-};
-
-void describeSession(SessionState& st, pb::SessionInfo& out) {
-  std::lock_guard<std::mutex> lock(st.mutex);
-  out.set_id(uint64_t(st.affinity));
-  out.set_requests(st.requests);
-  out.set_frames_rendered(st.framesRendered);
-  out.set_frames_written(st.framesWritten);
-  out.set_dropped(st.dropped);
-  out.set_rendering(uint32_t(st.rendering.size()));
-  out.set_pending(st.pending.has_value());
-  out.set_unwritten(uint32_t(st.finished.size()) + (st.writing ? 1u : 0u));
-}
-
-// One client session. The reader (a thread of its own) applies scene changes and frame
-// requests; this handler's thread encodes finished frames and writes them.
-//
-// Back-pressure: per session at most two frames are in the core, one request waits and two
-// finished frames wait to be written. A request arriving while another already waits replaces
-// it (the replaced one is dropped), and the newest frame in the core is cancelled for it when
-// it shows an older scene version; a third finished frame replaces the oldest unwritten one.
-// Frames are written in request order. So a client keeping up to three requests out gets
-// every frame, a client that reads slowly gets the latest ones, and one that never reads holds
-// a handful of frames of master memory, whatever it sends.
+// One client session over gRPC: a thin adapter over SessionCore (master/session_core.h, where
+// the back-pressure rules are). The reader (a thread of its own) turns client messages into
+// session calls; this handler's thread encodes what the session hands out and writes it.
 grpc::Status Service::Connect(grpc::ServerContext* ctx,
                               grpc::ServerReaderWriter<pb::ServerMessage, pb::ClientMessage>* stream) {
   if (grpc::Status refused = clientRefused(*ctx); !refused.ok()) {
@@ -640,121 +393,73 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
   // A client is its host (every connection from it counts; loopback clients are one).
   const std::string peer = ctx->peer();
   const std::string host = peer.substr(0, peer.rfind(':'));
-  {
-    std::lock_guard<std::mutex> lock(sessionsMutex_);
-    if (clientSessions_[host] >= options_.maxSessionsPerClient) {
-      const Error e = resourceExhausted("this master serves at most " + std::to_string(options_.maxSessionsPerClient) +
-                                        " sessions at once to one client host (brickray-master "
-                                        "--max-sessions-per-client), and that many are open from this one");
-      pb::ServerMessage m;
-      setError(m, e, std::nullopt);
-      stream->Write(m);
-      return toGrpc(e);
-    }
-    ++clientSessions_[host];
-  }
-  struct Leave {
-    Service& s;
-    const std::string& host;
-    ~Leave() {
-      std::lock_guard<std::mutex> lock(s.sessionsMutex_);
-      if (--s.clientSessions_[host] <= 0) s.clientSessions_.erase(host);
-    }
-  } leave{*this, host};
-  if (++sessions_ > options_.maxSessions) {
-    --sessions_;
+  if (Status admitted = registry_.admit(host); !admitted) {
     // Said on the stream too: the client reads it as the answer to its first message.
-    const Error e = resourceExhausted("this master serves at most " + std::to_string(options_.maxSessions) +
-                                      " sessions at once (brickray-master --max-sessions), and that many are open");
     pb::ServerMessage m;
-    setError(m, e, std::nullopt);
+    setError(m, admitted.error(), std::nullopt);
     stream->Write(m);
-    return toGrpc(e);
+    return toGrpc(admitted.error());
   }
   {
     std::lock_guard<std::mutex> lock(sessionsMutex_);
     sessionContexts_.insert(ctx);
   }
-  auto state = std::make_shared<SessionState>(core_, options_, budget_, nextSession_.fetch_add(1) + 1);
-  SessionState& st = *state;
-  {
-    std::lock_guard<std::mutex> lock(sessionsMutex_);
-    sessionStates_[ctx] = state;
-  }
+  const std::shared_ptr<SessionCore> st =
+      SessionCore::create(core_, sessionOptions_, budget_, registry_.nextId());
+  registry_.add(st);
 
   std::thread reader([&] {
     pb::ClientMessage m;
     while (stream->Read(&m)) {
-      std::lock_guard<std::mutex> lock(st.mutex);
       switch (m.kind_case()) {
-        case pb::ClientMessage::kScene: {
-          auto v = st.scene.applyPatch(m.scene().dataset(), m.scene().patch());
-          if (v)
-            st.ack(*v);
-          else
-            st.replyError(v.error());
+        case pb::ClientMessage::kScene:
+          st->applyPatch(m.scene().dataset(), m.scene().patch());
           break;
-        }
-        case pb::ClientMessage::kView: {
-          auto v = st.scene.applyView(fromProto(m.view()));
-          if (v)
-            st.ack(*v);
-          else
-            st.replyError(v.error());
+        case pb::ClientMessage::kView:
+          st->applyView(fromProto(m.view()));
           break;
-        }
         case pb::ClientMessage::kQuality:
-          if (auto q = checkQuality(m.quality()); !q)
-            st.replyError(q.error());
-          else {
-            st.quality = fromProto(m.quality());
-            st.ack(st.scene.version());
-          }
+          if (auto q = fromProto(m.quality()); !q)
+            st->reportError(q.error());
+          else
+            st->setQuality(*q);
           break;
         case pb::ClientMessage::kFrame:
-          st.request(m.frame().request_id());
+          st->request(m.frame().request_id());
           break;
         default:
-          st.replyError(invalidArgument("message: empty ClientMessage (set scene, view, quality or frame)"));
+          st->reportError(invalidArgument("message: empty ClientMessage (set scene, view, quality or frame)"));
       }
     }
-    std::lock_guard<std::mutex> lock(st.mutex);
-    st.close();
+    st->close();
   });
 
-  uint64_t sequence = 0;
   Traffic last = pollTraffic(options_.dataservers, options_.workerSecret);
-  for (;;) {
-    std::unique_lock<std::mutex> lock(st.mutex);
-    st.cv.wait(lock, [&] { return st.closed || !st.finished.empty() || !st.replies.empty(); });
-    if (st.closed) break;
+  while (std::optional<SessionEvent> e = st->next()) {
     pb::ServerMessage out;
-    std::optional<SessionState::Finished> frame;
-    if (!st.replies.empty()) {
-      out = std::move(st.replies.front());
-      st.replies.pop_front();
-    } else {
-      frame = std::move(st.finished.front());
-      st.finished.pop_front();
-    }
-    const Quality q = st.quality;
-    const uint64_t droppedSoFar = st.dropped;
-    st.writing = frame.has_value();
-    lock.unlock();
-    if (frame) {
-      Status encoded = frame->superseded ? okStatus()
-                       : frame->output   ? encodeFrame(*frame->output, q, options_.frameZstdLevel, *out.mutable_frame())
-                                         : Status(frame->output.error());
-      if (!encoded) {
-        setError(out, withoutPaths(encoded.error(), options_), frame->request.id);
-      } else {
+    switch (e->kind) {
+      case SessionEvent::Kind::kAck:
+        out.mutable_ack()->set_scene_version(e->sceneVersion);
+        if (!e->dataset.empty()) out.mutable_ack()->set_dataset(e->dataset);
+        break;
+      case SessionEvent::Kind::kError:
+        setError(out, e->error, e->frameRequest);
+        break;
+      case SessionEvent::Kind::kFrame: {
+        Status encoded = e->superseded ? okStatus()
+                         : e->output   ? encodeFrame(*e->output, e->quality, options_.frameZstdLevel, *out.mutable_frame())
+                                       : Status(e->output.error());
+        if (!encoded) {
+          setError(out, withoutPaths(encoded.error(), options_), e->requestId);
+          break;
+        }
         pb::Frame* f = out.mutable_frame();
-        f->set_sequence(++sequence);
-        f->set_request_id(frame->request.id);
-        f->set_scene_version(frame->request.version);
-        f->set_dropped_before(droppedSoFar);
-        f->set_refining(frame->refining);
-        f->set_superseded(frame->superseded);
+        f->set_sequence(e->sequence);
+        f->set_request_id(e->requestId);
+        f->set_scene_version(e->requestVersion);
+        f->set_dropped_before(e->droppedBefore);
+        f->set_refining(e->refining);
+        f->set_superseded(e->superseded);
         const Traffic now = pollTraffic(options_.dataservers, options_.workerSecret);
         if (now.ok && last.ok) {
           f->mutable_stats()->set_brick_hits(now.hits - last.hits);
@@ -766,28 +471,22 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
           f->mutable_stats()->set_peer_wait_ms(double(now.peerWaitMicros - last.peerWaitMicros) / 1000.0);
         }
         last = now;
+        break;
       }
     }
+    const bool wasFrame = e->kind == SessionEvent::Kind::kFrame;
     const bool written = stream->Write(out);
-    const bool wasFrame = frame.has_value();
-    frame.reset();  // its frame memory goes back now
-    lock.lock();
-    st.writing = false;
-    if (wasFrame && written) ++st.framesWritten;
-    lock.unlock();
+    e.reset();  // its frame memory goes back now
+    if (wasFrame) st->written(written);
     if (!written) break;
   }
   ctx->TryCancel();
   reader.join();
-  {
-    std::lock_guard<std::mutex> lock(st.mutex);
-    st.close();
-  }
-  core_.endAffinity(st.affinity);
-  --sessions_;
+  st->end();
+  registry_.remove(st);
+  registry_.leave(host);
   std::lock_guard<std::mutex> lock(sessionsMutex_);
   sessionContexts_.erase(ctx);
-  sessionStates_.erase(ctx);
   return grpc::Status::OK;
 }
 
@@ -795,9 +494,11 @@ class Server final : public MasterServer {
  public:
   int port() const override { return port_; }
   int workerPort() const override { return workerPort_; }
+  int httpPort() const override { return gateway_ ? gateway_->port() : 0; }
   MasterCore& core() override { return service_->core(); }
   void shutdown() override {
     if (!server_) return;
+    if (gateway_) gateway_->stop();
     service_->stop();
     const auto deadline = std::chrono::system_clock::now() + std::chrono::seconds(2);
     server_->Shutdown(deadline);
@@ -809,6 +510,7 @@ class Server final : public MasterServer {
 
   std::unique_ptr<Service> service_;
   std::unique_ptr<grpc::Server> server_, workerServer_;
+  std::unique_ptr<WebGateway> gateway_;
   int port_ = 0, workerPort_ = 0;
 };
 
@@ -826,6 +528,13 @@ Result<DatasetDesc> describeDataset(const std::string& storePath) {
   d.dims = vol->info.dims;
   d.timesteps = vol->info.timesteps;
   d.type = voxelTypeName(vol->info.sourceType);
+  Vec3d corners[8];
+  vol->info.indexBoxCorners({0, 0, 0}, Vec3d{double(d.dims.x - 1), double(d.dims.y - 1), double(d.dims.z - 1)}, corners);
+  d.worldLo = d.worldHi = corners[0];
+  for (const Vec3d& c : corners) {
+    d.worldLo = {std::min(d.worldLo.x, c.x), std::min(d.worldLo.y, c.y), std::min(d.worldLo.z, c.z)};
+    d.worldHi = {std::max(d.worldHi.x, c.x), std::max(d.worldHi.y, c.y), std::max(d.worldHi.z, c.z)};
+  }
   return d;
 }
 
@@ -865,6 +574,19 @@ Result<std::unique_ptr<MasterServer>> startMaster(const MasterServeOptions& opti
     server->workerServer_->Shutdown();
     server->workerServer_.reset();
     return unavailable(listenFailure(options.listen));
+  }
+  if (!options.httpListen.empty()) {
+    WebGatewayOptions w;
+    w.listen = options.httpListen;
+    w.token = options.clientToken;
+    Service* service = server->service_.get();
+    w.metrics = [service] { return service->metricsText(); };
+    auto gateway = startWebGateway(w, service->core(), service->budget(), service->sessionOptions(), service->registry());
+    if (!gateway) {
+      server->shutdown();
+      return Error{gateway.error().code, "--http: " + gateway.error().message};
+    }
+    server->gateway_ = std::move(*gateway);
   }
   server->server_->GetHealthCheckService()->SetServingStatus(true);
   server->workerServer_->GetHealthCheckService()->SetServingStatus(true);

@@ -36,6 +36,8 @@ struct MasterServeOptions {
   // Credentials (proto/grpc_util.h): clients must send clientToken on the Master service,
   // workers workerSecret on Tiles; empty: not required (a master on loopback for tests).
   std::string clientToken, workerSecret;
+  // host:port of the browser viewer and /metrics (master/web_gateway.h); empty: none.
+  std::string httpListen;
 };
 
 class MasterServer {
@@ -43,6 +45,7 @@ class MasterServer {
   virtual ~MasterServer() = default;
   virtual int port() const = 0;        // clients' port (Master)
   virtual int workerPort() const = 0;  // workers' port (Tiles)
+  virtual int httpPort() const = 0;    // the viewer's port (0: none)
   virtual MasterCore& core() = 0;
   // Ends sessions and worker streams and returns when every handler is done.
   virtual void shutdown() = 0;

@@ -26,6 +26,8 @@ struct DatasetDesc {
   Vec3l dims{0, 0, 0};
   int64_t timesteps = 1;
   std::string type;
+  // The world-space box of its voxel centres (for a viewer's first camera).
+  Vec3d worldLo{0, 0, 0}, worldHi{0, 0, 0};
 };
 
 struct SessionLimits {

@@ -92,6 +92,10 @@ add_test(NAME Deploy.KubernetesManifestsValidateStrictly COMMAND bash ${PROJECT_
 set_tests_properties(Deploy.KubernetesManifestsValidateStrictly PROPERTIES LABELS integration SKIP_RETURN_CODE 77
   TIMEOUT 300)
 
+# The browser viewer (master/web) in Debian's chromium driven by Playwright, against a real local
+# cluster (label integration; skipped, exit 77, without chromium or PyPI).
+add_test(NAME Viewer.BrowserAgainstALocalCluster COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/test_viewer.sh ${CMAKE_BINARY_DIR})
+set_tests_properties(Viewer.BrowserAgainstALocalCluster PROPERTIES LABELS integration SKIP_RETURN_CODE 77 TIMEOUT 600)
 
 # The Python package (proto/python) in a virtual environment, with pytest against a real local
 # cluster (label integration; skipped, exit 77, where no virtual environment can be made).

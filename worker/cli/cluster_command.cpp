@@ -80,6 +80,8 @@ struct UpOptions {
   std::string supervise;
   double readyTimeout = 60;  // seconds, per start phase
   bool tls = false;          // a CA and a certificate for 127.0.0.1 in RUN/tls; every TCP port uses TLS
+  int http = -1;             // the master's viewer port on 127.0.0.1 (0: ephemeral); -1: none
+  bool metrics = false;      // each DataServer serves /metrics on an ephemeral 127.0.0.1 port
 };
 
 struct DownOptions {
@@ -126,6 +128,11 @@ std::string logTail(const std::string& path, size_t lines = kLogTailLines) {
   std::string out;
   for (const auto& l : last) out += "  | " + l + "\n";
   return out;
+}
+
+std::vector<std::string> concat(std::vector<std::string> a, const std::vector<std::string>& b) {
+  a.insert(a.end(), b.begin(), b.end());
+  return a;
 }
 
 std::string joinList(const std::vector<std::string>& items) {
@@ -567,6 +574,7 @@ class Supervisor {
   void report(char kind, const std::string& text);
   std::string exe(const char* name) const { return binDir_ + "/" + name; }
   std::string upLine() const;
+  std::string metricsLine() const;
   std::string timeoutText() const;
 
   UpOptions o_;
@@ -577,6 +585,8 @@ class Supervisor {
   std::vector<Child> children_;  // in start order: DataServers, master, workers
   std::vector<std::string> peers_, sockets_, shmNames_;
   std::string masterAddress_, workerAddress_;  // the master's client and worker ports
+  std::string httpAddress_;                    // the master's viewer (--http), if any
+  std::vector<std::string> metricsAddresses_;  // the DataServers' /metrics (--metrics), by node
   std::string token_;  // the clients' (RUN/token)
   int signal_ = 0;      // the SIGINT/SIGTERM that poll() took
   size_t exited_ = 0;   // the child whose exit poll() reaped
@@ -668,13 +678,28 @@ Status Supervisor::startDataServers() {
                           "127.0.0.1:" + port, "--peers", peers, "--fetch", o_.fetch, "--prefetch-share",
                           o_.prefetchShare, "--shm-name", shmNames_[size_t(i)], "--secret-file",
                           o_.runDir + "/secret"},
-                         tlsArgs(true),
+                         concat(tlsArgs(true), o_.metrics ? std::vector<std::string>{"--metrics-listen", "127.0.0.1:0"}
+                                                          : std::vector<std::string>{}),
                          " ready: ");
         !s)
       return s;
   }
   deadline_ = Clock::now() + seconds(o_.readyTimeout);
-  return waitReady(0, size_t(o_.nodes));
+  if (Status s = waitReady(0, size_t(o_.nodes)); !s) return s;
+  if (o_.metrics) {
+    // Each node keeps the port it bound first (a restarted DataServer binds it again).
+    for (int i = 0; i < o_.nodes; ++i) {
+      Child& c = children_[size_t(i)];
+      std::smatch match;
+      if (!std::regex_search(c.output, match, std::regex("metrics on ([^\\s:,]+):([0-9]+)")))
+        return internalError("DataServer " + std::to_string(i) + "'s ready line names no metrics port; last lines of " +
+                             c.log + ":\n" + logTail(c.log));
+      metricsAddresses_.push_back(std::string(match[1]) + ":" + std::string(match[2]));
+      auto it = std::find(c.args.begin(), c.args.end(), "--metrics-listen");
+      if (it != c.args.end() && it + 1 != c.args.end()) *(it + 1) = metricsAddresses_.back();
+    }
+  }
+  return okStatus();
 }
 
 Status Supervisor::startMaster() {
@@ -684,7 +709,10 @@ Status Supervisor::startMaster() {
                         joinList(peers_), "--tile", std::to_string(o_.tile), "--max-pixels",
                         std::to_string(o_.maxPixels), "--tile-deadline-ms", std::to_string(o_.tileDeadlineMs),
                         "--token-file", o_.runDir + "/token", "--secret-file", o_.runDir + "/secret"},
-                       tlsArgs(true), "master ready: listening on ");
+                       concat(tlsArgs(true), o_.http >= 0 ? std::vector<std::string>{"--http", "127.0.0.1:" +
+                                                                                        std::to_string(o_.http)}
+                                                          : std::vector<std::string>{}),
+                       "master ready: listening on ");
       !s)
     return s;
   const size_t index = children_.size() - 1;
@@ -699,6 +727,12 @@ Status Supervisor::startMaster() {
                          logTail(m.log));
   masterAddress_ = std::string(match[1]) + ":" + std::string(match[2]);
   workerAddress_ = std::string(match[3]) + ":" + std::string(match[4]);
+  if (o_.http >= 0) {
+    if (!std::regex_search(m.output, match, std::regex("viewer on http://([^\\s:/]+):([0-9]+)/")))
+      return internalError("the master's ready line names no viewer port; last lines of " + m.log + ":\n" +
+                           logTail(m.log));
+    httpAddress_ = std::string(match[1]) + ":" + std::string(match[2]);
+  }
   return record("starting");
 }
 
@@ -912,7 +946,8 @@ Status Supervisor::restart(size_t i) {
   }
   if (c.role == Role::kMaster) {
     // The same addresses (ephemeral ports stay the ones the workers and clients know).
-    for (auto [option, address] : {std::pair{"--listen", &masterAddress_}, std::pair{"--worker-listen", &workerAddress_}}) {
+    for (auto [option, address] : {std::pair{"--listen", &masterAddress_}, std::pair{"--worker-listen", &workerAddress_},
+                                   std::pair{"--http", &httpAddress_}}) {
       auto it = std::find(c.args.begin(), c.args.end(), option);
       if (it != c.args.end() && it + 1 != c.args.end()) *(it + 1) = *address;
     }
@@ -1035,7 +1070,8 @@ Status Supervisor::record(const std::string& state) {
   for (const auto& c : children_) r.children.push_back({c.name, roleName(c.role), c.pid, c.startTime});
   const nlohmann::json extra = {{"nodes", o_.nodes}, {"workers", o_.workers}, {"threads", o_.threads},
                                 {"tile", o_.tile}, {"fetch", o_.fetch},
-                                {"workerPort", workerAddress_}};
+                                {"workerPort", workerAddress_}, {"http", httpAddress_},
+                                {"metrics", metricsAddresses_}};
   return writeRecord(o_.runDir, r, extra);
 }
 
@@ -1053,11 +1089,19 @@ void Supervisor::report(char kind, const std::string& text) {
   reportFd_ = -1;
 }
 
+std::string Supervisor::metricsLine() const {
+  std::string out;
+  for (const std::string& a : metricsAddresses_) out += (out.empty() ? ", node metrics: " : " ") + ("http://" + a + "/metrics");
+  return out;
+}
+
 std::string Supervisor::upLine() const {
   return "cluster up: master " + masterAddress_ + ", " + std::to_string(o_.nodes) + " node(s), " +
          std::to_string(o_.workers) + " worker(s), run dir " + o_.runDir + ", client token in " + o_.runDir +
          "/token (brickray client --token-file)" +
-         (o_.tls ? ", TLS CA in " + o_.runDir + "/tls/ca.pem (brickray client --tls-ca)" : "");
+         (o_.tls ? ", TLS CA in " + o_.runDir + "/tls/ca.pem (brickray client --tls-ca)" : "") +
+         (httpAddress_.empty() ? "" : ", viewer: http://" + httpAddress_ + "/?token=" + token_) +
+         metricsLine();
 }
 
 std::string Supervisor::timeoutText() const {
@@ -1361,6 +1405,13 @@ ClusterCommand addClusterCommand(CLI::App& app) {
                     "Re-issue a tile to another worker when not back within this (the master's)")
       ->check(CLI::Range(1, 3600000))
       ->capture_default_str();
+  upCmd->add_option("--http", up->http,
+                    "Serve the browser viewer and the master's /metrics on this port of 127.0.0.1 (0: ephemeral); "
+                    "the up line prints the viewer's URL with the token")
+      ->check(CLI::Range(0, 65535));
+  upCmd->add_flag("--metrics", up->metrics,
+                  "Each DataServer serves /metrics (Prometheus) on an ephemeral 127.0.0.1 port (bearer: RUN/secret); "
+                  "the up line and cluster.json list them");
   upCmd->add_flag("--tls", up->tls,
                   "Every TCP port uses TLS: makes a CA and a certificate for 127.0.0.1 in RUN/tls (openssl; "
                   "valid 30 days); clients verify with --tls-ca RUN/tls/ca.pem");
