@@ -16,6 +16,7 @@ option(BRICKRAY_BUILD_TESTS "Build the brickray test suite" ON)
 option(BRICKRAY_BUILD_BENCHMARKS "Build the brickray Google Benchmark binaries" ON)
 option(BRICKRAY_NATIVE "Compile for the host CPU (-march=native)" OFF)
 option(BRICKRAY_SIMD "Render-core SIMD kernels for AVX-512/AVX2/SSE4, picked at run time (OFF: Highway's scalar target only)" ON)
+option(BRICKRAY_FUZZ "Build the libFuzzer targets of tests/fuzz (target brickray_fuzzers); everything under ASan+UBSan, needs clang" OFF)
 
 add_compile_options(-Wall -Wextra)
 # No fused multiply-add contraction anywhere: a pixel is a pure function of scene and volume,
@@ -25,6 +26,20 @@ add_compile_options(-Wall -Wextra)
 add_compile_options(-ffp-contract=off)
 if(BRICKRAY_NATIVE)
   add_compile_options(-march=native)
+endif()
+
+# Fuzzing (scripts/fuzz.sh): every library is instrumented for libFuzzer's coverage and
+# sanitized; only the fuzz executables link libFuzzer's main (tests/fuzz).
+if(BRICKRAY_FUZZ)
+  if(NOT CMAKE_CXX_COMPILER_ID STREQUAL "Clang")
+    message(FATAL_ERROR "BRICKRAY_FUZZ needs clang (CC=clang-14 CXX=clang++-14), not ${CMAKE_CXX_COMPILER_ID}")
+  endif()
+  add_compile_options(-fsanitize=address,undefined -fno-sanitize-recover=undefined -fsanitize=fuzzer-no-link
+                      -fno-omit-frame-pointer -g -O1)
+  # Narrowing in braces is a warning in g++ and an error in clang; some tests have it, and the
+  # tests build here too (under the sanitizers).
+  add_compile_options(-Wno-c++11-narrowing)
+  add_link_options(-fsanitize=address,undefined)
 endif()
 
 include(cmake/BrickrayDependencies.cmake)
@@ -38,4 +53,7 @@ add_subdirectory(worker)
 if(BRICKRAY_BUILD_TESTS)
   enable_testing()
   add_subdirectory(tests)
+endif()
+if(BRICKRAY_FUZZ)
+  add_subdirectory(tests/fuzz)
 endif()

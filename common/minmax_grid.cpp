@@ -273,13 +273,26 @@ Result<MinMaxGrid> MinMaxGrid::deserialize(const std::vector<uint8_t>& b, const 
       if (!take(&d[a], 8) || d[a] < 1 || d[a] > (int64_t(1) << 40)) return dataLoss(where + ": corrupt level dimensions");
     g.levelDims_.push_back(d);
   }
+  // A level's (min, max) pairs, if the bytes left hold them: sizes are checked before anything
+  // is allocated (each dimension may be up to 2^40, so the product may overflow).
+  auto pairsLeft = [&](const Vec3l& d, size_t pairBytes) -> size_t {
+    const uint64_t limit = (end - pos) / pairBytes;
+    uint64_t n = 1;
+    for (int a = 0; a < 3; ++a) {
+      if (uint64_t(d[a]) > limit / n) return 0;
+      n *= uint64_t(d[a]);
+    }
+    return size_t(n);
+  };
   if (levels > 0) {
-    const Vec3l& d0 = g.levelDims_[0];
-    g.leaf_.resize(size_t(2 * d0.x * d0.y * d0.z));
+    const size_t leaves = pairsLeft(g.levelDims_[0], 2);
+    if (leaves == 0) return dataLoss(where + ": truncated leaf level");
+    g.leaf_.resize(2 * leaves);
     if (!take(g.leaf_.data(), g.leaf_.size())) return dataLoss(where + ": truncated leaf level");
     for (uint32_t l = 1; l < levels; ++l) {
-      const Vec3l& d = g.levelDims_[l];
-      std::vector<float> u(size_t(2 * d.x * d.y * d.z));
+      const size_t nodes = pairsLeft(g.levelDims_[l], 8);
+      if (nodes == 0) return dataLoss(where + ": truncated level " + std::to_string(l));
+      std::vector<float> u(2 * nodes);
       if (!take(u.data(), u.size() * 4)) return dataLoss(where + ": truncated level " + std::to_string(l));
       g.upper_.push_back(std::move(u));
     }

@@ -9,6 +9,8 @@
 #include <sstream>
 #include <type_traits>
 
+#include "common/json_depth.h"
+
 namespace brickray::zarr {
 
 namespace fs = std::filesystem;
@@ -72,7 +74,9 @@ namespace {
 Result<Multiscale> describeMultiscaleChecked(const std::string& root, const std::string& groupAttributesJson,
                                              const std::vector<std::pair<std::string, ArrayMeta>>& datasets) {
   const std::string where = (fs::path(root) / "zarr.json").string();
-  const json attrs = json::parse(groupAttributesJson, nullptr, false);
+  bool tooDeep = false;
+  const json attrs = parseJsonWithin(groupAttributesJson, tooDeep);
+  if (tooDeep) return invalidArgument(where + ": attributes: nested deeper than " + std::to_string(kMaxJsonDepth) + " levels");
   if (!attrs.is_object()) return invalidArgument(where + ": attributes: not a JSON object");
   // OME-Zarr 0.5 keeps its metadata under attributes.ome; 0.4-style groups at the top.
   const json* ome = nullptr;
@@ -195,7 +199,9 @@ Result<Multiscale> openMultiscaleChecked(const std::string& root) {
   const std::string metaPath = (fs::path(root) / "zarr.json").string();
   auto text = readText(metaPath);
   if (!text) return notFound("store '" + root + "' has no zarr.json (not a Zarr v3 store, or an unfinished write)");
-  const json j = json::parse(*text, nullptr, false);
+  bool tooDeep = false;
+  const json j = parseJsonWithin(*text, tooDeep);
+  if (tooDeep) return invalidArgument(metaPath + ": nested deeper than " + std::to_string(kMaxJsonDepth) + " levels");
   if (!j.is_object()) return invalidArgument(metaPath + ": not a JSON object");
   if (j.value("node_type", "") != "group") {
     auto r = ArrayReader::open(root);

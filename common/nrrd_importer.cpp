@@ -60,6 +60,23 @@ std::string oneLine(std::string s) {
   return s;
 }
 
+// teem's nrrdLoad also reads PNG, PNM, VTK and plain text by content; a file named .nrrd that is
+// none of NRRD should say so rather than turn into a 2D text image. The first line must be
+// exactly a magic teem knows (NRRD0001 to NRRD0005): teem takes anything else for plain text,
+// and teem 1.12's text reader leaks memory on malformed input.
+Status checkNrrdMagic(const std::string& path) {
+  std::FILE* f = std::fopen(path.c_str(), "rb");
+  if (!f) return notFound("NRRD file '" + path + "': cannot open: " + std::strerror(errno));
+  char line[11] = {};
+  const size_t got = std::fread(line, 1, 10, f);
+  std::fclose(f);
+  const bool magic = got >= 9 && std::strncmp(line, "NRRD000", 7) == 0 && line[7] >= '1' && line[7] <= '5' &&
+                     (line[8] == '\n' || (line[8] == '\r' && got == 10 && line[9] == '\n'));
+  if (!magic)
+    return invalidArgument("NRRD file '" + path + "' does not start with a line 'NRRD000x' (x 1 to 5), the NRRD magic");
+  return okStatus();
+}
+
 std::string typeName(int type) { return airEnumStr(nrrdType, type); }
 std::string kindName(int kind) { return airEnumStr(nrrdKind, kind); }
 
@@ -200,17 +217,7 @@ class NrrdImporter final : public Importer {
     std::error_code ec;
     if (!fs::is_regular_file(path, ec)) return notFound("NRRD file '" + path + "' not found (or not a regular file)");
 
-    // teem's nrrdLoad also reads PNG, PNM, VTK and plain text by content; a file named .nrrd
-    // that is none of NRRD should say so rather than turn into a 2D text image.
-    {
-      std::FILE* f = std::fopen(path.c_str(), "rb");
-      if (!f) return notFound("NRRD file '" + path + "': cannot open: " + std::strerror(errno));
-      char magic[8] = {};
-      const size_t got = std::fread(magic, 1, 7, f);
-      std::fclose(f);
-      if (got != 7 || std::strncmp(magic, "NRRD000", 7) != 0)
-        return invalidArgument("NRRD file '" + path + "' does not start with the NRRD magic 'NRRD000x'");
-    }
+    if (Status st = checkNrrdMagic(path); !st) return st.error();
 
     NrrdPtr nrrd;
     {
@@ -313,6 +320,7 @@ Result<NrrdLayout> nrrdLayout(const std::string& path) {
   const std::string where = "NRRD file '" + path + "': ";
   std::error_code ec;
   if (!fs::is_regular_file(path, ec)) return notFound("NRRD file '" + path + "' not found (or not a regular file)");
+  if (Status st = checkNrrdMagic(path); !st) return st.error();
   NrrdPtr nrrd;
   NrrdLayout l;
   std::vector<std::string> names;

@@ -489,13 +489,19 @@ void parseBackground(const json& j, Scene& scene) {
 }
 
 // nlohmann keeps the last of duplicate keys silently; a strict scene format reports them.
-// The parser callback sees every key with its nesting, so it can name the full path.
+// The parser callback sees every key with its nesting, so it can name the full path. It also
+// refuses nesting deeper than any scene has: each open container keeps its path, so memory
+// and time grow with the square of the depth (a 200 KB scene of nested arrays took 3 GB).
 class DuplicateKeyFinder {
  public:
-  bool operator()(int /*depth*/, json::parse_event_t event, json& parsed) {
+  static constexpr int kMaxDepth = 64;
+
+  bool operator()(int depth, json::parse_event_t event, json& parsed) {
     switch (event) {
       case json::parse_event_t::object_start:
       case json::parse_event_t::array_start:
+        if (depth >= kMaxDepth)
+          fail("invalid JSON: nested deeper than " + std::to_string(kMaxDepth) + " levels at '" + currentPath() + "'");
         stack_.push_back({event == json::parse_event_t::array_start, 0, {}, {}, currentPath()});
         break;
       case json::parse_event_t::key:

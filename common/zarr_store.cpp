@@ -9,10 +9,12 @@
 #include <cstring>
 #include <filesystem>
 #include <fstream>
+#include <limits>
 #include <sstream>
 
 #include "common/byte_order.h"
 #include "common/crc32c.h"
+#include "common/json_depth.h"
 #include "common/zstd_codec.h"
 
 namespace brickray::zarr {
@@ -24,6 +26,21 @@ namespace {
 
 // brickray's voxel type names (voxelTypeName) are Zarr v3's data type names.
 bool isFloat(VoxelType t) { return t == VoxelType::kFloat32 || t == VoxelType::kFloat64; }
+
+// Chunks are decoded whole, their element count computed in int64: a bound that keeps that
+// product and its byte count far from overflowing (2^31 float64 elements are 16 GiB).
+constexpr int64_t kMaxChunkElements = int64_t(1) << 31;
+
+// Whether v is a value of the integer type t (Zarr v3: the fill value must be one); converting
+// anything else to t is undefined behaviour. Float types take any number.
+bool representable(VoxelType t, double v) {
+  if (isFloat(t)) return true;
+  return dispatchVoxelType(t, [&](auto zero) {
+    using T = decltype(zero);
+    return std::floor(v) == v && v >= double(std::numeric_limits<T>::lowest()) &&
+           v <= double(std::numeric_limits<T>::max());
+  });
+}
 
 // The fill value as one element's native bytes.
 std::vector<uint8_t> fillBytes(const ArrayMeta& m) {
@@ -111,7 +128,9 @@ std::string arrayMetaJson(const ArrayMeta& m) {
 namespace {
 
 Result<ArrayMeta> parseArrayMetaChecked(const std::string& text, const std::string& where) {
-  const json j = json::parse(text, nullptr, false);
+  bool tooDeep = false;
+  const json j = parseJsonWithin(text, tooDeep);
+  if (tooDeep) return invalidArgument(where + ": nested deeper than " + std::to_string(kMaxJsonDepth) + " levels");
   if (j.is_discarded() || !j.is_object()) return invalidArgument(where + ": not a JSON object");
   auto bad = [&](const std::string& field, const std::string& why) { return invalidArgument(where + ": " + field + ": " + why); };
   // Typed members: a member of another type than the field's is an error naming the field.
@@ -168,6 +187,17 @@ Result<ArrayMeta> parseArrayMetaChecked(const std::string& text, const std::stri
   }
   if (m.chunkShape.size() != m.shape.size()) return bad("chunk_grid.configuration.chunk_shape", "rank differs from shape");
   {
+    int64_t elements = 1;  // chunk_shape entries are ≥ 1
+    for (size_t i = 0; i < m.shape.size(); ++i) {
+      if (m.chunkShape[i] > kMaxChunkElements / elements)
+        return bad("chunk_grid.configuration.chunk_shape", "a chunk of more than 2^31 elements is not supported");
+      elements *= m.chunkShape[i];
+      // chunkCounts() computes shape + chunk − 1.
+      if (m.shape[i] > std::numeric_limits<int64_t>::max() - (m.chunkShape[i] - 1))
+        return bad("shape[" + std::to_string(i) + "]", "too large");
+    }
+  }
+  {
     const json cke = j.value("chunk_key_encoding", json());
     std::string name, separator = "/";
     json conf;
@@ -189,6 +219,8 @@ Result<ArrayMeta> parseArrayMetaChecked(const std::string& text, const std::stri
     else if (f.is_string() && f == "-Infinity" && isFloat(m.dataType)) m.fillValue = -INFINITY;
     else if (f.is_boolean()) m.fillValue = f.get<bool>() ? 1 : 0;
     else return bad("fill_value", "unsupported value " + f.dump());
+    if (!representable(m.dataType, m.fillValue))
+      return bad("fill_value", f.dump() + " is not a " + voxelTypeName(m.dataType) + " value");
   }
   if (!j.contains("codecs") || !j["codecs"].is_array() || j["codecs"].empty())
     return bad("codecs", "must be a non-empty array");

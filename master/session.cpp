@@ -6,6 +6,7 @@
 #include <filesystem>
 
 #include "common/camera.h"
+#include "common/json_depth.h"
 
 namespace brickray::master {
 namespace {
@@ -72,11 +73,18 @@ Result<uint64_t> SessionScene::applyPatch(const std::string& dataset, const std:
                              std::to_string(datasets_.size()) + ")");
     d = 0;
   }
-  json p;
-  try {
-    p = json::parse(patch);
-  } catch (const json::exception& e) {
-    return invalidArgument(std::string("patch: not JSON: ") + e.what());
+  // Depth-limited: merging and copying a value recurse once per level (a client's deeply
+  // nested patch would overflow the master's stack).
+  bool tooDeep = false;
+  json p = parseJsonWithin(patch, tooDeep);
+  if (tooDeep) return invalidArgument("patch: nested deeper than " + std::to_string(kMaxJsonDepth) + " levels");
+  if (p.is_discarded()) {
+    try {
+      (void)json::parse(patch);  // for the parser's own words on where the text is not JSON
+    } catch (const json::exception& e) {
+      return invalidArgument(std::string("patch: not JSON: ") + e.what());
+    }
+    return invalidArgument("patch: not JSON");
   }
   if (!p.is_object()) return invalidArgument("patch: must be a JSON object (a merge patch of the scene)");
   json current = json::parse(json_);

@@ -12,6 +12,7 @@
 #include <set>
 #include <thread>
 
+#include "common/json_depth.h"
 #include "common/multiscale.h"
 #include "common/volume.h"
 #include "common/zarr_store.h"
@@ -245,7 +246,12 @@ class Gateway final : public WebGateway {
       s.reportError(invalidArgument("message: the viewer's messages are JSON text"));
       return;
     }
-    const json m = json::parse(text, nullptr, false);
+    bool tooDeep = false;
+    const json m = parseJsonWithin(text, tooDeep);
+    if (tooDeep) {
+      s.reportError(invalidArgument("message: nested deeper than " + std::to_string(kMaxJsonDepth) + " levels"));
+      return;
+    }
     if (!m.is_object()) {
       s.reportError(invalidArgument("message: not a JSON object"));
       return;

@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The README's test command: installs missing packages, configures and builds into build/,
-# then runs the whole CTest suite (labels unit, golden, stability). Extra arguments go to ctest.
+# then runs the whole CTest suite (labels unit, golden, stability, integration, fuzz). Extra
+# arguments go to ctest.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 build="${BRICKRAY_BUILD_DIR:-$root/build}"

@@ -63,6 +63,8 @@ if(TARGET brickray_integration_tests)
   add_dependencies(brickray_integration_tests brickray_cache_probe brickray_stall_worker brickray-dataserver brickray-master brickray-worker brickray)
 endif()
 
+# Not in a BRICKRAY_FUZZ build: ThreadSanitizer does not combine with its AddressSanitizer.
+if(NOT BRICKRAY_FUZZ)
 # The slot table's pin protocol under ThreadSanitizer (label tsan): the segment and slot table
 # sources compiled into one instrumented test binary (gtest itself is not instrumented, which
 # TSan tolerates). The same test also runs uninstrumented in brickray_tsan_free_tests (unit).
@@ -79,6 +81,8 @@ add_executable(brickray_tsan_free_tests ${BRICKRAY_TSAN_SOURCES})
 target_include_directories(brickray_tsan_free_tests PRIVATE ${PROJECT_SOURCE_DIR})
 target_link_libraries(brickray_tsan_free_tests PRIVATE GTest::gtest GTest::gtest_main Threads::Threads rt)
 gtest_discover_tests(brickray_tsan_free_tests WORKING_DIRECTORY ${CMAKE_BINARY_DIR} PROPERTIES LABELS unit DISCOVERY_TIMEOUT 60)
+endif()
+
 # Deployment (label integration): the Slurm batch script under a real slurmctld and two slurmd
 # on this host (skipped, exit 77, without root), and the Kubernetes manifests validated offline.
 add_test(NAME Deploy.SlurmJobServesFramesAndLeavesNothing
@@ -91,6 +95,14 @@ set_tests_properties(Deploy.EmulatedHostsSurviveALinkCut PROPERTIES LABELS integ
 add_test(NAME Deploy.KubernetesManifestsValidateStrictly COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/validate_k8s.sh)
 set_tests_properties(Deploy.KubernetesManifestsValidateStrictly PROPERTIES LABELS integration SKIP_RETURN_CODE 77
   TIMEOUT 300)
+
+# libFuzzer targets (tests/fuzz) under ASan+UBSan, 10 s each, built by clang into BUILD-fuzz
+# (label fuzz; run alone, since it builds; skipped, exit 77, where clang cannot be installed).
+if(NOT BRICKRAY_FUZZ)
+  add_test(NAME Fuzz.EveryTargetBriefly COMMAND bash ${PROJECT_SOURCE_DIR}/scripts/fuzz.sh 10)
+  set_tests_properties(Fuzz.EveryTargetBriefly PROPERTIES LABELS fuzz SKIP_RETURN_CODE 77 TIMEOUT 2400 RUN_SERIAL TRUE
+    ENVIRONMENT "BRICKRAY_FUZZ_BUILD_DIR=${CMAKE_BINARY_DIR}-fuzz")
+endif()
 
 # The browser viewer (master/web) in Debian's chromium driven by Playwright, against a real local
 # cluster (label integration; skipped, exit 77, without chromium or PyPI).

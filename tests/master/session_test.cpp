@@ -589,3 +589,29 @@ TEST(SessionView, FovyJustInsideTheRangeIsAccepted) {
 
 }  // namespace
 }  // namespace brickray::master
+
+namespace brickray::master {
+namespace {
+
+// A client's patch nested 100 000 levels deep (200 KB, inside gRPC's 4 MB message limit):
+// merging and copying it recursed once per level and overflowed the master's stack. It is
+// refused, naming the patch, and the scene stays as it was.
+TEST(SessionScene, ADeeplyNestedPatchIsRefusedAndChangesNothing) {
+  SessionScene s = twoDatasets();
+  ASSERT_TRUE(s.applyPatch("embryo", kScene).ok());
+  const Snapshot before(s);
+  const std::string deep = std::string(100000, '[') + std::string(100000, ']');
+  auto v = s.applyPatch("", R"({"background": )" + deep + "}");
+  ASSERT_FALSE(v.ok());
+  EXPECT_EQ(v.error().code, ErrorCode::kInvalidArgument);
+  EXPECT_NE(v.error().message.find("patch: nested deeper than 64 levels"), std::string::npos) << v.error().message;
+  EXPECT_EQ(s.version(), before.version);
+  EXPECT_EQ(s.sceneJson(), before.json);
+  // Not JSON at all still says where.
+  auto bad = s.applyPatch("", "{\"image\": ");
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.error().message.find("patch: not JSON"), std::string::npos) << bad.error().message;
+}
+
+}  // namespace
+}  // namespace brickray::master
