@@ -315,6 +315,8 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
       p->add_dims(d.dims.z);
       p->set_timesteps(d.timesteps);
       p->set_type(d.type);
+      for (double v : {d.worldLo.x, d.worldLo.y, d.worldLo.z}) p->add_world_min(v);
+      for (double v : {d.worldHi.x, d.worldHi.y, d.worldHi.z}) p->add_world_max(v);
     }
     return grpc::Status::OK;
   }

@@ -5,7 +5,7 @@
 #   scripts/test_python.sh [BUILD_DIR]
 set -uo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-build="${1:-${BRICKRAY_BUILD_DIR:-$root/build}}"
+build="$(realpath -m "${1:-${BRICKRAY_BUILD_DIR:-$root/build}}")"
 venv=$build/python-venv
 if [[ ! -x $venv/bin/python ]]; then
   python3 -m venv "$venv" > /tmp/test_python_venv.log 2>&1 || {

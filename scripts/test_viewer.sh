@@ -6,7 +6,7 @@
 #   scripts/test_viewer.sh [BUILD_DIR]
 set -uo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
-build="${1:-${BRICKRAY_BUILD_DIR:-$root/build}}"
+build="$(realpath -m "${1:-${BRICKRAY_BUILD_DIR:-$root/build}}")"
 log=$build/viewer-install.log
 : > "$log"
 if ! command -v chromium > /dev/null; then

@@ -287,12 +287,14 @@ class Client:
         self._metadata = [("authorization", f"Bearer {token}")] if token else []
 
     def datasets(self) -> list:
-        """The master's datasets: dicts with name, dims, timesteps and type."""
+        """The master's datasets: dicts with name, dims, timesteps, type and bounds (the world box
+        of the voxel centres, [[x0, y0, z0], [x1, y1, z1]])."""
         try:
             r = self._stub.ListDatasets(pb.ListDatasetsRequest(), metadata=self._metadata, timeout=_TIMEOUT)
         except grpc.RpcError as e:
             raise _from_rpc(e) from None
-        return [{"name": d.name, "dims": list(d.dims), "timesteps": d.timesteps, "type": d.type} for d in r.datasets]
+        return [{"name": d.name, "dims": list(d.dims), "timesteps": d.timesteps, "type": d.type,
+                 "bounds": [list(d.world_min), list(d.world_max)]} for d in r.datasets]
 
     def session(self, scene: Union[dict, str, os.PathLike], dataset: Optional[str] = None, encoding: str = "png",
                 jpeg_quality: int = 90) -> Session:
