@@ -48,6 +48,7 @@ add_subdirectory(common)
 add_subdirectory(proto)
 add_subdirectory(dataserver)
 add_subdirectory(master)
+add_subdirectory(deploy)
 add_subdirectory(worker)
 
 if(BRICKRAY_BUILD_TESTS)

@@ -18,3 +18,7 @@ target_link_libraries(brickray_dataserver_rpc PUBLIC brickray_dataserver PRIVATE
 
 add_executable(brickray-dataserver dataserver_main.cpp)
 target_link_libraries(brickray-dataserver PRIVATE brickray_dataserver_rpc brickray_proto CLI11::CLI11)
+
+# `brickray ingest | index | info` (dataserver/cli).
+add_library(brickray_store_cli cli/store_commands.cpp)
+target_link_libraries(brickray_store_cli PUBLIC brickray_common CLI11::CLI11 PRIVATE brickray_dataserver)

@@ -23,3 +23,8 @@ target_link_libraries(brickray_master_rpc PUBLIC brickray_master PRIVATE brickra
 
 add_executable(brickray-master master_main.cpp)
 target_link_libraries(brickray-master PRIVATE brickray_master_rpc CLI11::CLI11)
+
+# `brickray client | status` (master/cli): a client of a running master.
+add_library(brickray_client_cli cli/client_command.cpp)
+target_link_libraries(brickray_client_cli PUBLIC brickray_common CLI11::CLI11 PRIVATE brickray_master_rpc brickray_proto
+  nlohmann_json::nlohmann_json)

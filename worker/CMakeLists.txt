@@ -11,7 +11,11 @@ target_link_libraries(brickray_worker_tiles PUBLIC brickray_render PRIVATE brick
 add_executable(brickray-worker worker_main.cpp)
 target_link_libraries(brickray-worker PRIVATE brickray_worker_tiles brickray_worker_node brickray_proto CLI11::CLI11)
 
-# The user-facing CLI: brickray render | info | tf | ingest.
-add_executable(brickray cli/brickray_main.cpp cli/client_command.cpp cli/cluster_command.cpp)
-target_link_libraries(brickray PRIVATE brickray_worker_node brickray_render brickray_dataserver brickray_master_rpc
-  brickray_proto brickray_common TBB::tbb CLI11::CLI11 nlohmann_json::nlohmann_json)
+# `brickray render | tf | compare` (the render core from the command line), and the `brickray`
+# executable: its main only dispatches to each module's commands (worker/cli/brickray_main.cpp).
+add_library(brickray_render_cli cli/render_commands.cpp)
+target_link_libraries(brickray_render_cli PUBLIC brickray_common CLI11::CLI11 PRIVATE brickray_worker_node
+  brickray_render TBB::tbb nlohmann_json::nlohmann_json)
+add_executable(brickray cli/brickray_main.cpp)
+target_link_libraries(brickray PRIVATE brickray_render_cli brickray_store_cli brickray_client_cli brickray_launcher
+  brickray_common CLI11::CLI11)

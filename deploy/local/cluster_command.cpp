@@ -4,7 +4,7 @@
 // child: it forks them from its main thread, so PR_SET_PDEATHSIG fires when it dies, and it
 // alone reaps them. It waits for signals and child exits with sigtimedwait on a blocked mask
 // (no handlers, so nothing runs asynchronously); children get the mask and dispositions reset.
-#include "worker/cli/cluster_command.h"
+#include "deploy/local/cluster_command.h"
 
 #include <arpa/inet.h>
 #include <fcntl.h>
@@ -1364,7 +1364,7 @@ int runDown(const DownOptions& o) {
 
 }  // namespace
 
-ClusterCommand addClusterCommand(CLI::App& app) {
+Command addClusterCommand(CLI::App& app) {
   auto up = std::make_shared<UpOptions>();
   auto down = std::make_shared<DownOptions>();
   up->runDir = defaultRunDir();
@@ -1443,7 +1443,7 @@ ClusterCommand addClusterCommand(CLI::App& app) {
       ->check(CLI::PositiveNumber)
       ->capture_default_str();
 
-  ClusterCommand command;
+  Command command;
   command.command = cluster;
   command.run = [upCmd, downCmd, up, down]() -> int {
     if (upCmd->parsed()) return runUp(*up);

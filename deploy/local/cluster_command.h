@@ -12,20 +12,13 @@
 //   5 s per group), reaps them all and unlinks every segment and socket of the cluster.
 #pragma once
 
-#include <CLI/CLI.hpp>
-
-#include <functional>
+#include "common/cli_command.h"
 
 namespace brickray::cli {
-
-struct ClusterCommand {
-  CLI::App* command = nullptr;
-  std::function<int()> run;
-};
 
 // Adds `cluster` with subcommands `up` and `down` to app. run() executes the parsed one and
 // returns the exit status (0 ok; 1 a failed start, a crashed child or no recorded cluster). It
 // never exits the process itself.
-ClusterCommand addClusterCommand(CLI::App& app);
+Command addClusterCommand(CLI::App& app);
 
 }  // namespace brickray::cli

@@ -1,4 +1,4 @@
-#include "worker/cli/client_command.h"
+#include "master/cli/client_command.h"
 
 #include <algorithm>
 #include <chrono>
@@ -399,6 +399,62 @@ int runClient(const ClientArgs& a) {
   (*session)->close();
   std::printf("client: wrote %s\n", summaryPath.c_str());
   return 0;
+}
+
+std::vector<Command> addClientCommands(CLI::App& app) {
+  auto args = std::make_shared<ClientArgs>();
+  ClientArgs& ca = *args;
+  CLI::App* clientCmd = app.add_subcommand(
+      "client", "Stream frames of a scene from a running cluster (brickray-master): an orbit and/or a time series; "
+                "writes DIR/orbit_NNN.png, DIR/time_NNN.png, DIR/summary.json and prints latency, fps and brick traffic");
+  clientCmd->add_option("--master", ca.master, "Master host:port (as printed by 'brickray cluster up')")->required();
+  clientCmd->add_option("--token-file", ca.tokenFile,
+                        "File (mode 0600) with the master's client token (brickray cluster up writes RUN/token); "
+                        "default: $BRICKRAY_TOKEN");
+  clientCmd->add_option("--tls-ca", ca.tlsCa,
+                        "PEM CA certificate the master's certificate must be signed by (TLS; brickray cluster up "
+                        "--tls writes RUN/tls/ca.pem); without it the connection is plain");
+  clientCmd->add_option("scene", ca.scene, "Scene JSON file (volume.path names the dataset; see --dataset)")->required();
+  clientCmd->add_option("--dataset", ca.dataset,
+                        "Dataset name (default: the master's only dataset, or the one named like volume.path)");
+  clientCmd->add_option("--orbit", ca.orbit, "Stream N frames orbiting lookAt about up (the views of render --orbit)")
+      ->check(CLI::Range(1, 100000));
+  clientCmd->add_option("--timesteps", ca.timesteps, "Stream time steps A, A+S, ... below B (A:B or A:B:S)");
+  clientCmd->add_option("--frames", ca.frames, "Without --orbit/--timesteps: stream the scene's view N times")
+      ->check(CLI::Range(1, 100000))
+      ->capture_default_str();
+  clientCmd->add_option("-o,--output", ca.outDir, "Folder for the frames and summary.json")->capture_default_str();
+  clientCmd->add_option("--encoding", ca.encoding, "Frame encoding: png (8-bit sRGB), jpeg, or raw (float RGBA+Z, zstd)")
+      ->check(CLI::IsMember({"png", "jpeg", "raw"}))
+      ->capture_default_str();
+  clientCmd->add_option("--jpeg-quality", ca.jpegQuality, "JPEG quality")->check(CLI::Range(1, 100))->capture_default_str();
+  clientCmd->add_flag("--exr", ca.exr, "With --encoding raw: also write linear float EXRs");
+  clientCmd->add_flag("--discard", ca.discard, "Receive the frames but write none of them (benchmarks); summary.json still");
+  clientCmd->add_option("--pipeline", ca.pipeline, "Frame requests kept in flight (1: one at a time)")
+      ->check(CLI::Range(1, 2))
+      ->capture_default_str();
+  clientCmd->add_option("--connect-timeout-ms", ca.connectTimeoutMs, "Give up when the master cannot be reached within this")
+      ->check(CLI::Range(1, 86400000))
+      ->capture_default_str();
+  clientCmd->add_option("--frame-timeout-ms", ca.frameTimeoutMs, "Give up when a frame takes longer than this")
+      ->check(CLI::Range(1, 86400000))
+      ->capture_default_str();
+
+  auto status = std::make_shared<StatusArgs>();
+  StatusArgs& sa = *status;
+  CLI::App* statusCmd = app.add_subcommand(
+      "status", "Print a running master's workers and sessions as JSON (with --wait-workers N, once N are registered)");
+  statusCmd->add_option("--master", sa.master, "Master host:port (its client port)")->required();
+  statusCmd->add_option("--token-file", sa.tokenFile, "File (mode 0600) with the master's client token; default: $BRICKRAY_TOKEN");
+  statusCmd->add_option("--tls-ca", sa.tlsCa, "PEM CA certificate the master's certificate must be signed by (TLS)");
+  statusCmd->add_option("--wait-workers", sa.waitWorkers, "Wait until this many workers are registered")
+      ->check(CLI::Range(0, 100000));
+  statusCmd->add_option("--timeout-ms", sa.timeoutMs, "Give up after this long (exit 1)")
+      ->check(CLI::Range(1, 86400000))
+      ->capture_default_str();
+
+  return {Command{clientCmd, [args] { return runClient(*args); }},
+          Command{statusCmd, [status] { return runStatus(*status); }}};
 }
 
 }  // namespace brickray::cli

@@ -4,6 +4,9 @@
 #pragma once
 
 #include <string>
+#include <vector>
+
+#include "common/cli_command.h"
 
 namespace brickray::cli {
 
@@ -36,5 +39,8 @@ struct StatusArgs {
   int timeoutMs = 60000;
 };
 int runStatus(const StatusArgs& args);
+
+// `brickray client` and `brickray status`.
+std::vector<Command> addClientCommands(CLI::App& app);
 
 }  // namespace brickray::cli
