@@ -104,7 +104,14 @@ Result<std::unique_ptr<CacheClient>> CacheClient::connect(const std::string& soc
 int32_t CacheClient::tryAcquire(int64_t key) {
   if (key < 0 || key >= segment_.keys()) return -1;
   const int32_t s = segment_.pinIfReady(key, client_);
-  if (s >= 0) segment_.client(client_).hits.fetch_add(1, std::memory_order_relaxed);
+  if (s >= 0) {
+    ClientEntry& e = segment_.client(client_);
+    e.hits.fetch_add(1, std::memory_order_relaxed);
+    // The level whose keys hold `key` (levels_ are in key order, finest first).
+    size_t level = 0;
+    while (level + 1 < levels_.size() && levels_[level + 1].keyBase <= key) ++level;
+    e.levelHits[std::min<size_t>(level, kStatLevels - 1)].fetch_add(1, std::memory_order_relaxed);
+  }
   return s;
 }
 

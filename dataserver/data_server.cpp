@@ -171,6 +171,10 @@ DataServerStats DataServerCore::stats() const {
   s.bytesOut = cs.bytesOut;
   s.node = options_.node;
   s.nodes = options_.nodes;
+  for (int l = 0; l < std::min(levelCount(), kStatLevels); ++l) {
+    const LevelCacheStats& x = ss.levels[l];
+    s.levels.push_back({x.hits, x.misses, x.loads, x.evictions, uint64_t(x.slotsUsed) * segment_.header().slotBytes});
+  }
   return s;
 }
 

@@ -91,6 +91,7 @@ class DataServerCore final : public ChunkLoader {
   void copyFace(int64_t key, uint8_t* brick, int64_t neighbour, const uint8_t* neighbourBrick) override;
   void prefetch(const int64_t* keys, int n) override { chunks_->prefetch(keys, n); }
   int retention(int64_t key) override;
+  int level(int64_t key) override { return retention(key); }  // retention is the level
 
  private:
   DataServerCore() = default;

@@ -83,6 +83,24 @@ static std::string metricsText(const brickray::dataserver::DataServerStats& s, i
   one("brickray_dataserver_prefetch_skipped_total", "counter", "Prefetches left out (their cache share was full)",
       double(s.prefetchSkipped));
   one("brickray_dataserver_reclaimed_pins_total", "counter", "Pins of dead workers reclaimed", double(s.reclaimedPins));
+  // The cache by level of detail (level="0" is full resolution).
+  auto byLevel = [&](const char* name, const char* type, const char* help, auto field) {
+    std::string samples;
+    for (size_t l = 0; l < s.levels.size(); ++l)
+      samples += promSample(name, double(field(s.levels[l])), label + ",level=\"" + std::to_string(l) + "\"");
+    out += promMetric(name, type, help, samples);
+  };
+  using L = brickray::dataserver::DataServerStats::Level;
+  byLevel("brickray_dataserver_level_cache_hits_total", "counter", "Cache hits by level of detail",
+          [](const L& x) { return x.hits; });
+  byLevel("brickray_dataserver_level_cache_misses_total", "counter", "Cache misses by level of detail",
+          [](const L& x) { return x.misses; });
+  byLevel("brickray_dataserver_level_cache_loads_total", "counter", "Bricks decoded by level of detail",
+          [](const L& x) { return x.loads; });
+  byLevel("brickray_dataserver_level_cache_evictions_total", "counter", "Bricks evicted by level of detail",
+          [](const L& x) { return x.evictions; });
+  byLevel("brickray_dataserver_level_cache_bytes", "gauge", "Cache bytes holding bricks of each level now",
+          [](const L& x) { return x.bytes; });
   return out;
 }
 

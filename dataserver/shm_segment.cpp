@@ -17,7 +17,7 @@ namespace brickray::dataserver {
 namespace {
 
 constexpr char kMagic[8] = {'B', 'R', 'C', 'A', 'C', 'H', 'E', '1'};
-constexpr uint32_t kVersion = 1;
+constexpr uint32_t kVersion = 2;
 constexpr uint32_t kMinSlots = 16;
 
 uint64_t roundUp(uint64_t v, uint64_t a) { return (v + a - 1) / a * a; }

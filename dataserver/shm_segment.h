@@ -33,6 +33,7 @@
 namespace brickray::dataserver {
 
 constexpr uint32_t kMaxClients = 64;  // client 0 is the DataServer
+constexpr int kStatLevels = 16;        // levels of detail counted apart (deeper ones count in the last)
 
 enum SlotState : uint32_t { kFree = 0, kLoading = 1, kDecoded = 2, kFinishing = 3, kReady = 4, kEvicting = 5 };
 
@@ -52,6 +53,7 @@ struct alignas(64) SegmentHeader {
 struct alignas(64) ClientEntry {
   std::atomic<int32_t> pid;    // 0 when the entry is free
   std::atomic<uint64_t> hits;  // bricks this client found ready (counted by the client)
+  std::atomic<uint64_t> levelHits[kStatLevels];  // … by level of detail
 };
 
 struct alignas(64) SlotHeader {

@@ -28,6 +28,7 @@ Result<uint32_t> SlotTable::attach(int32_t pid) {
     ClientEntry& e = segment_.client(c);
     if (e.pid.load() == 0) {
       e.hits.store(0);
+      for (auto& h : e.levelHits) h.store(0);
       e.pid.store(pid == 0 ? -1 : pid);
       ++stats_.clients;
       return c;
@@ -44,16 +45,28 @@ void SlotTable::detach(uint32_t client) {
   if (e.pid.load() == 0) return;
   for (uint32_t s = 0; s < segment_.slots(); ++s) stats_.reclaimedPins += segment_.slot(s).pins[client].exchange(0);
   stats_.hits += e.hits.exchange(0);
+  for (int l = 0; l < kStatLevels; ++l) stats_.levels[l].hits += e.levelHits[l].exchange(0);
   e.pid.store(0);
   --stats_.clients;
   changed_.notify_all();
 }
 
+int SlotTable::statLevel(int64_t key) const { return std::clamp(loader_.level(key), 0, kStatLevels - 1); }
+
 SlotStats SlotTable::stats() const {
   std::lock_guard<std::mutex> lock(mutex_);
   SlotStats s = stats_;
   for (uint32_t c = 1; c < kMaxClients; ++c)
-    if (segment_.client(c).pid.load() != 0) s.hits += segment_.client(c).hits.load(std::memory_order_relaxed);
+    if (segment_.client(c).pid.load() != 0) {
+      s.hits += segment_.client(c).hits.load(std::memory_order_relaxed);
+      for (int l = 0; l < kStatLevels; ++l) s.levels[l].hits += segment_.client(c).levelHits[l].load(std::memory_order_relaxed);
+    }
+  for (uint32_t i = 0; i < segment_.slots(); ++i) {
+    const SlotHeader& h = segment_.slot(i);
+    const uint32_t st = h.state.load();
+    const int64_t key = h.key.load();
+    if (key >= 0 && (st == kReady || st == kDecoded || st == kFinishing)) ++s.levels[statLevel(key)].slotsUsed;
+  }
   for (uint32_t i = 0; i < segment_.slots(); ++i) notePrefetchUse(i);
   s.prefetchUsed = stats_.prefetchUsed;
   s.slotsUsed = used_;
@@ -77,9 +90,11 @@ bool SlotTable::tryEvict(uint32_t s) {
     h.state.store(st, std::memory_order_seq_cst);
     return false;
   }
-  segment_.directory(h.key.load()).store(-1, std::memory_order_release);
+  const int64_t key = h.key.load();
+  segment_.directory(key).store(-1, std::memory_order_release);
   h.key.store(-1);
   ++stats_.evictions;
+  ++stats_.levels[statLevel(key)].evictions;
   return true;
 }
 
@@ -175,6 +190,7 @@ Result<int32_t> SlotTable::ensureDecoded(int64_t key, std::unique_lock<std::mute
     }
     h.state.store(kDecoded);
     ++stats_.loads;
+    ++stats_.levels[statLevel(key)].loads;
     changed_.notify_all();
     return *slot;
   }
@@ -188,6 +204,7 @@ Result<int32_t> SlotTable::acquire(int64_t key, uint32_t client) {
     return notFound("client " + std::to_string(client) + " is not attached");
   std::unique_lock<std::mutex> lock(mutex_);
   ++stats_.misses;
+  ++stats_.levels[statLevel(key)].misses;
   return acquireFor(key, client, lock);
 }
 
@@ -199,6 +216,7 @@ Status SlotTable::load(int64_t key) {
   const int32_t there = segment_.directory(key).load();
   if (there >= 0 && segment_.slot(uint32_t(there)).state.load() == kReady) return okStatus();
   ++stats_.misses;
+  ++stats_.levels[statLevel(key)].misses;
   auto s = acquireFor(key, 0, lock);  // pinned for the server (client 0) …
   if (!s) return s.error();
   serverUnpin(*s);  // … and released: it stays ready, unpinned, referenced

@@ -40,6 +40,14 @@ class ChunkLoader {
   // How many extra CLOCK sweeps an unreferenced brick `key` survives (0 … 7): the DataServer
   // keeps coarse levels of detail longer than fine ones of the same recency.
   virtual int retention(int64_t /*key*/) { return 0; }
+  // The level of detail of chunk `key` (0: full resolution), for the per-level counts.
+  virtual int level(int64_t /*key*/) { return 0; }
+};
+
+// One level of detail's share of the cache's counts.
+struct LevelCacheStats {
+  uint64_t hits = 0, misses = 0, loads = 0, evictions = 0;
+  uint32_t slotsUsed = 0;  // slots holding a brick of the level now
 };
 
 struct SlotStats {
@@ -55,6 +63,7 @@ struct SlotStats {
   uint64_t prefetchLoads = 0;   // slots prefetch() filled (bricks, and neighbours decoded for their far layers)
   uint64_t prefetchUsed = 0;    // … of which a client pinned later (the prefetch hits)
   uint64_t prefetchSkipped = 0; // prefetch() calls that found its share of the cache full
+  LevelCacheStats levels[kStatLevels];  // the counts above by level of detail
 };
 
 class SlotTable {
@@ -101,6 +110,7 @@ class SlotTable {
   // A prefetched slot a client has pinned since (its reference bit set) counts as used.
   void notePrefetchUse(uint32_t s) const;
   std::vector<uint8_t> retention_, chances_;  // by slot
+  int statLevel(int64_t key) const;           // loader_.level(key), within kStatLevels
   mutable std::vector<uint8_t> prefetched_;   // by slot: loaded by prefetch(), not pinned by a client yet
   mutable uint32_t prefetchedUnused_ = 0;
   int maxRetention_ = 0;

@@ -4,6 +4,7 @@
 
 #include <cstdint>
 #include <string>
+#include <vector>
 
 namespace brickray::dataserver {
 
@@ -16,6 +17,11 @@ struct DataServerStats {
   uint64_t prefetchLoads = 0, prefetchUsed = 0, prefetchSkipped = 0;  // bricks loaded ahead, later pinned, left out
   uint64_t peerWaitMicros = 0;  // time loads waited for chunks from their owners
   int32_t node = 0, nodes = 1;
+  // By level of detail (the store's levels, finest first); in-process only (not in GetStats).
+  struct Level {
+    uint64_t hits = 0, misses = 0, loads = 0, evictions = 0, bytes = 0;  // bytes: resident now
+  };
+  std::vector<Level> levels;
 };
 
 // "node 0/3: hits 123, misses 45, … " on one line.

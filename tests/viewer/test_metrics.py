@@ -75,6 +75,15 @@ def test_every_dataserver_counts_its_cache_and_traffic(cluster):
         value(m, "brickray_dataserver_store_read_bytes", "brickray_dataserver_store_read_bytes_total")
         value(m, "brickray_dataserver_prefetch_hits", "brickray_dataserver_prefetch_hits_total")
         assert value(m, "brickray_dataserver_clients") == 1  # one worker per node
+        # By level of detail: every level of the store (48³ in 16³ bricks: 3), summing to the totals.
+        for family, total in [("hits", "cache_hits"), ("misses", "cache_misses"), ("loads", "cache_loads"),
+                              ("evictions", "cache_evictions")]:
+            per = {s.labels["level"]: s.value for s in m[f"brickray_dataserver_level_cache_{family}"].samples
+                   if s.name.endswith("_total")}
+            assert sorted(per) == ["0", "1", "2"], (family, per)
+            assert sum(per.values()) == value(m, f"brickray_dataserver_{total}", f"brickray_dataserver_{total}_total")
+        resident = sum(s.value for s in m["brickray_dataserver_level_cache_bytes"].samples)
+        assert 0 < resident <= 32 * 1024 * 1024
     assert total_loads > 0, "the frames loaded bricks"
 
 
