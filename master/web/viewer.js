@@ -17,7 +17,7 @@
     camera: null, home: null,
     mode: 'dvr', iso: 0, isoMethod: 'marmitt', muLog: -3, slice: { axis: 'z', index: 0 },
     tf: { colormap: 'viridis', range: [0, 1], opacity: [] },
-    timestep: 0, width: 640, height: 480,
+    timestep: 0, width: 640, height: 480, progressive: false,
     ws: null, open: false, hasScene: false,
     nextRequest: 1, outstanding: new Map(), dirty: false,
     encoding: 'png', moving: false, settleTimer: 0, playing: 0,
@@ -57,7 +57,7 @@
 
   // ----- the scene ----------------------------------------------------------------------------
   function renderObject() {
-    const r = { mode: S.mode, iso: null, xray: null, slices: null };
+    const r = { mode: S.mode, iso: null, xray: null, slices: null, lod: S.progressive ? { wait: 'resident' } : null };
     if (S.mode === 'iso') r.iso = { values: [S.iso], method: S.isoMethod };
     if (S.mode === 'xray') r.xray = { muScale: Math.pow(10, S.muLog) };
     if (S.mode === 'slice') r.slices = [{ axis: S.slice.axis, index: S.slice.index }];
@@ -407,6 +407,7 @@
     $('sliceIndex').value = S.slice.index;
     showMode();
   }
+  $('progressive').onchange = (e) => { S.progressive = e.target.checked; changed(); };
   $('size').onchange = (e) => {
     [S.width, S.height] = e.target.value.split('x').map(Number);
     changed();

@@ -158,6 +158,18 @@ def test_modes_switch_and_each_frame_is_exact(browser, cluster):
     assert page.errors == []
 
 
+def test_progressive_frames_refine_to_the_exact_frame(browser, cluster):
+    page = open_viewer(browser, cluster)
+    settled(page)
+    page.locator("#progressive").check()
+    drag(page, "#frame", 60, 20)
+    png, scene, header = settled(page)
+    shot(page, "5_progressive")
+    assert scene["render"]["lod"] == {"wait": "resident"}
+    assert not header["refining"]
+    assert png == reference(cluster, scene, "progressive")
+
+
 def test_two_browsers_each_see_their_own_session(browser, cluster):
     a = open_viewer(browser, cluster)
     b = open_viewer(browser, cluster)
