@@ -2,6 +2,8 @@
 // before any importer runs, so every caller gets the same two messages.
 #include "common/importer.h"
 
+#include "common/memory.h"
+
 #include <algorithm>
 #include <cctype>
 #include <cstdlib>
@@ -59,6 +61,17 @@ Result<Volume> guardedRead(const char* format, const std::string& path, const st
   } catch (const std::exception& e) {
     return internalError(std::string("reading ") + format + " file '" + path + "': " + e.what());
   }
+}
+
+Status checkVolumeMemory(const VolumeInfo& info, const std::string& what) {
+  // In long double: dimensions up to 2^31 each would overflow 64-bit products.
+  const long double bytes = (long double)info.dims.x * (long double)info.dims.y * (long double)info.dims.z *
+                            (long double)info.timesteps * (long double)sizeof(float);
+  if (bytes > (long double)UINT64_MAX / 2)
+    return resourceExhausted(what + ": its " + std::to_string(info.dims.x) + "x" + std::to_string(info.dims.y) + "x" +
+                             std::to_string(info.dims.z) + " voxels of " + std::to_string(info.timesteps) +
+                             " time step(s) are more than any process can hold; ingest it to a store instead");
+  return checkAllocatable(uint64_t(bytes), what);
 }
 
 Result<Volume> loadVolume(const std::string& path, const ImportOptions& options) {

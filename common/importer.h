@@ -40,6 +40,10 @@ bool endsWithIgnoringCase(const std::string& s, const std::string& suffix);
 // Runs an importer's read, turning an escaping exception (bad_alloc, or one from a library)
 // into an Error naming the format and the file: importers never throw.
 Result<Volume> guardedRead(const char* format, const std::string& path, const std::function<Result<Volume>()>& read);
+// RESOURCE_EXHAUSTED naming `what` when the volume's float voxels (every time step) cannot be
+// allocated by this process: checked from the header, before anything is allocated (a header
+// may declare far more voxels than its file holds, e.g. a gzip-compressed one).
+Status checkVolumeMemory(const VolumeInfo& info, const std::string& what);
 
 // A raw file's layout, checked (dims, type, time steps, spacing from the name or the options;
 // the file size must match exactly) without reading the voxels: for streaming readers.

@@ -194,6 +194,7 @@ class NiftiImporter final : public Importer {
     const std::string where = "NIfTI file '" + path + "': ";
     auto layout = niftiLayout(path);
     if (!layout) return layout.error();
+    if (Status st = checkVolumeMemory(layout->info, "NIfTI file '" + path + "'"); !st) return st.error();
     NiftiSlabReader reader(*layout);
     const int64_t perStep = layout->info.voxelsPerStep();
     std::vector<std::vector<float>> steps(size_t(layout->info.timesteps));

@@ -218,6 +218,10 @@ class NrrdImporter final : public Importer {
     if (!fs::is_regular_file(path, ec)) return notFound("NRRD file '" + path + "' not found (or not a regular file)");
 
     if (Status st = checkNrrdMagic(path); !st) return st.error();
+    // The header first: teem would allocate whatever its sizes declare.
+    if (auto layout = nrrdLayout(path); layout) {
+      if (Status st = checkVolumeMemory(layout->info, "NRRD file '" + path + "'"); !st) return st.error();
+    }
 
     NrrdPtr nrrd;
     {

@@ -187,6 +187,7 @@ class RawImporter final : public Importer {
   static Result<Volume> readImpl(const std::string& path, const ImportOptions& options) {
     auto layout = rawLayout(path, options);
     if (!layout) return layout.error();
+    if (Status st = checkVolumeMemory(layout->info, "raw file '" + path + "'"); !st) return st.error();
     const VoxelType type = layout->info.sourceType;
     const int64_t timesteps = layout->info.timesteps;
     const int64_t voxels = layout->info.voxelsPerStep();

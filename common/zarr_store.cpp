@@ -30,6 +30,7 @@ bool isFloat(VoxelType t) { return t == VoxelType::kFloat32 || t == VoxelType::k
 // Chunks are decoded whole, their element count computed in int64: a bound that keeps that
 // product and its byte count far from overflowing (2^31 float64 elements are 16 GiB).
 constexpr int64_t kMaxChunkElements = int64_t(1) << 31;
+constexpr int64_t kMaxChunks = int64_t(1) << 40;
 
 // Whether v is a value of the integer type t (Zarr v3: the fill value must be one); converting
 // anything else to t is undefined behaviour. Float types take any number.
@@ -89,7 +90,8 @@ int64_t ArrayMeta::chunkElements() const {
 
 std::vector<int64_t> ArrayMeta::chunkCounts() const {
   std::vector<int64_t> out;
-  for (size_t i = 0; i < shape.size(); ++i) out.push_back((shape[i] + chunkShape[i] - 1) / chunkShape[i]);
+  // Division first: shape + chunk − 1 overflows for shapes near 2^63.
+  for (size_t i = 0; i < shape.size(); ++i) out.push_back(shape[i] / chunkShape[i] + (shape[i] % chunkShape[i] != 0));
   return out;
 }
 
@@ -192,9 +194,15 @@ Result<ArrayMeta> parseArrayMetaChecked(const std::string& text, const std::stri
       if (m.chunkShape[i] > kMaxChunkElements / elements)
         return bad("chunk_grid.configuration.chunk_shape", "a chunk of more than 2^31 elements is not supported");
       elements *= m.chunkShape[i];
-      // chunkCounts() computes shape + chunk − 1.
-      if (m.shape[i] > std::numeric_limits<int64_t>::max() - (m.chunkShape[i] - 1))
-        return bad("shape[" + std::to_string(i) + "]", "too large");
+    }
+    // The chunk grid: its chunk count (and each product over it) stays far from overflowing.
+    int64_t chunks = 1;
+    for (size_t i = 0; i < m.shape.size(); ++i) {
+      const int64_t n = std::max<int64_t>(1, m.shape[i] / m.chunkShape[i] + (m.shape[i] % m.chunkShape[i] != 0));
+      if (n > kMaxChunks / chunks)
+        return bad("shape[" + std::to_string(i) + "]", "too large: with this chunk_shape the array has more than 2^40 "
+                                                        "chunks, which is not supported");
+      chunks *= n;
     }
   }
   {
