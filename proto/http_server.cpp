@@ -5,6 +5,7 @@
 
 #include <boost/asio/ip/tcp.hpp>
 #include <boost/asio/post.hpp>
+#include <boost/asio/steady_timer.hpp>
 #include <boost/beast/core.hpp>
 #include <boost/beast/http.hpp>
 #include <boost/beast/websocket.hpp>
@@ -59,7 +60,8 @@ int statusOf(const Error& e) {
 // thread; send() from any thread posts the write there and waits for it.
 class Socket final : public WebSocketConnection, public std::enable_shared_from_this<Socket> {
  public:
-  Socket(asio::io_context& io, tcp::socket s) : io_(io), ws_(std::move(s)), guard_(asio::make_work_guard(io)) {}
+  Socket(asio::io_context& io, tcp::socket s)
+      : io_(io), ws_(std::move(s)), guard_(asio::make_work_guard(io)), closeTimer_(io) {}
 
   websocket::stream<beast::tcp_stream>& ws() { return ws_; }
 
@@ -84,6 +86,11 @@ class Socket final : public WebSocketConnection, public std::enable_shared_from_
       if (self->closing_) return;
       self->closing_ = true;
       self->ws_.async_close(websocket::close_code::normal, [self](beast::error_code) { self->finish(); });
+      // A peer that does not answer the close frame (a frozen page) is cut off after a second.
+      self->closeTimer_.expires_after(std::chrono::seconds(1));
+      self->closeTimer_.async_wait([self](beast::error_code ec) {
+        if (!ec) self->finish();
+      });
     });
   }
 
@@ -101,10 +108,14 @@ class Socket final : public WebSocketConnection, public std::enable_shared_from_
     }
     for (Out& o : queue_) o.done->set_value(false);
     queue_.clear();
+    closeTimer_.cancel();
     beast::error_code ec;
     beast::get_lowest_layer(ws_).socket().shutdown(tcp::socket::shutdown_both, ec);
     beast::get_lowest_layer(ws_).socket().close(ec);
     guard_.reset();
+    // The stream's own timers (the timeout option's idle and close timers) would keep run()
+    // going for up to 30 s: the socket is closed, so the connection thread goes now.
+    io_.stop();
   }
 
  private:
@@ -153,6 +164,7 @@ class Socket final : public WebSocketConnection, public std::enable_shared_from_
   asio::io_context& io_;
   websocket::stream<beast::tcp_stream> ws_;
   asio::executor_work_guard<asio::io_context::executor_type> guard_;
+  asio::steady_timer closeTimer_;
   std::mutex mutex_;
   bool closed_ = false;   // mutex_
   bool closing_ = false;  // io thread
@@ -330,6 +342,9 @@ class Server final : public HttpServer {
       sockets_.erase(sock);
     }
     sock->finish();
+    // Sends posted before the socket closed run now, and fail.
+    io.restart();
+    io.poll();
     if (handlers->onClose) handlers->onClose();
   }
 

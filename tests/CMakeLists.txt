@@ -31,6 +31,7 @@ brickray_add_test_binary(brickray_render_tests render unit brickray_render brick
 brickray_add_test_binary(brickray_stability_tests stability stability brickray_render)
 brickray_add_test_binary(brickray_golden_tests golden golden brickray_render)
 brickray_add_test_binary(brickray_master_tests master unit brickray_master)
+brickray_add_test_binary(brickray_proto_tests proto unit brickray_proto)
 brickray_add_test_binary(brickray_dataserver_tests dataserver unit brickray_dataserver PkgConfig::OIIO OpenVDB::openvdb)
 
 if(BRICKRAY_BUILD_BENCHMARKS)
