@@ -190,16 +190,13 @@ static int run(int argc, char** argv) {
     std::fprintf(stderr, "error: %s\n", server.error().message.c_str());
     return 1;
   }
-  std::unique_ptr<grpc::Server> health;
   int healthPort = 0;
-  if (!healthListen.empty()) {
-    auto h = startHealthServer(healthListen, healthPort);
-    if (!h) {
-      std::fprintf(stderr, "error: %s\n", h.error().message.c_str());
-      return 1;
-    }
-    health = std::move(h).value();
+  auto healthServer = startHealthServer(healthListen, healthPort);
+  if (!healthServer) {
+    std::fprintf(stderr, "error: %s\n", healthServer.error().message.c_str());
+    return 1;
   }
+  const std::unique_ptr<grpc::Server> health = std::move(healthServer).value();
   DataServerCore& core = (*server)->core();
   const auto& h = core.segment().header();
   std::unique_ptr<HttpServer> metricsServer;

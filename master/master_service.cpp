@@ -10,6 +10,7 @@
 #include "common/memory.h"
 #include "master/frame_budget.h"
 #include "master/session_core.h"
+#include "master/view_proto.h"
 #include "master/web_gateway.h"
 #include "proto/http_server.h"
 
@@ -39,18 +40,6 @@ namespace pb = ::brickray::v1;
 using Clock = std::chrono::steady_clock;
 
 Result<FrameQuality> fromProto(const pb::Quality& q) { return checkQuality(int(q.encoding()), q.jpeg_quality()); }
-
-ViewChange fromProto(const pb::ViewUpdate& v) {
-  ViewChange c;
-  auto vec = [](const pb::Vec3& p) { return Vec3d{p.x(), p.y(), p.z()}; };
-  if (v.has_eye()) c.eye = vec(v.eye());
-  if (v.has_look_at()) c.lookAt = vec(v.look_at());
-  if (v.has_up()) c.up = vec(v.up());
-  if (v.has_fovy()) c.fovy = v.fovy();
-  if (v.has_height()) c.height = v.height();
-  if (v.has_timestep()) c.timestep = v.timestep();
-  return c;
-}
 
 // The frame's image in the client's encoding, and the per-frame stats.
 Status encodeFrame(const FrameOutput& out, const FrameQuality& q, int zstdLevel, pb::Frame& frame) {
@@ -154,8 +143,11 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
   // The master's /metrics (Prometheus text format).
   std::string metricsText() {
     const CoreMetrics m = core_.metrics();
-    auto outcome = [](const char* name, const char* o, uint64_t v) {
-      return promSample(name, double(v), std::string("outcome=\"") + o + "\"");
+    // One counter family labelled by outcome.
+    auto byOutcome = [](const char* name, std::initializer_list<std::pair<const char*, uint64_t>> counts) {
+      std::string samples;
+      for (const auto& [o, v] : counts) samples += promSample(name, double(v), std::string("outcome=\"") + o + "\"");
+      return samples;
     };
     std::vector<double> bounds(std::begin(LatencyHistogram::kBounds), std::end(LatencyHistogram::kBounds));
     auto histogram = [&](const char* name, const LatencyHistogram& h) {
@@ -165,20 +157,20 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
     out += promMetric("brickray_master_frames_total", "counter",
                       "Frames the core finished, by outcome (rendered, failed: a tile failed too often, unavailable: "
                       "no worker, cancelled: dropped by back-pressure or a closed session)",
-                      outcome("brickray_master_frames_total", "rendered", m.framesRendered) +
-                          outcome("brickray_master_frames_total", "failed", m.framesFailed) +
-                          outcome("brickray_master_frames_total", "unavailable", m.framesUnavailable) +
-                          outcome("brickray_master_frames_total", "cancelled", m.framesCancelled));
+                      byOutcome("brickray_master_frames_total", {{"rendered", m.framesRendered},
+                                                                 {"failed", m.framesFailed},
+                                                                 {"unavailable", m.framesUnavailable},
+                                                                 {"cancelled", m.framesCancelled}}));
     out += promMetric("brickray_master_progressive_frames_total", "counter",
                       "First-pass (progressive) frames shown before their exact frame",
                       promSample("brickray_master_progressive_frames_total", double(m.progressFrames)));
     out += promMetric("brickray_master_tiles_total", "counter",
                       "Tile results by outcome (done: placed in a frame, failed, duplicate: a late or second copy "
                       "dropped) and tiles reissued to another worker",
-                      outcome("brickray_master_tiles_total", "done", m.tilesDone) +
-                          outcome("brickray_master_tiles_total", "failed", m.tilesFailed) +
-                          outcome("brickray_master_tiles_total", "duplicate", m.tilesDuplicate) +
-                          outcome("brickray_master_tiles_total", "reissued", m.tilesReissued));
+                      byOutcome("brickray_master_tiles_total", {{"done", m.tilesDone},
+                                                                {"failed", m.tilesFailed},
+                                                                {"duplicate", m.tilesDuplicate},
+                                                                {"reissued", m.tilesReissued}}));
     out += promMetric("brickray_master_frame_latency_seconds", "histogram",
                       "Time from a frame's submission to its last tile",
                       histogram("brickray_master_frame_latency_seconds", m.frameSeconds));
@@ -418,7 +410,7 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
           st->applyPatch(m.scene().dataset(), m.scene().patch());
           break;
         case pb::ClientMessage::kView:
-          st->applyView(fromProto(m.view()));
+          st->applyView(viewChangeFromProto(m.view()));
           break;
         case pb::ClientMessage::kQuality:
           if (auto q = fromProto(m.quality()); !q)

@@ -153,6 +153,7 @@ bool hasCredentials(const grpc::ServerContext& ctx, const std::string& secret) {
 }
 
 Result<std::unique_ptr<grpc::Server>> startHealthServer(const std::string& listen, int& port) {
+  if (listen.empty()) return std::unique_ptr<grpc::Server>();
   grpc::EnableDefaultHealthCheckService(true);
   grpc::ServerBuilder builder;
   builder.AddListeningPort(listen, grpc::InsecureServerCredentials(), &port);

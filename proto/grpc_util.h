@@ -51,7 +51,7 @@ bool hasCredentials(const grpc::ServerContext& ctx, const std::string& secret);
 
 // A plain-TCP server with only the standard health service (grpc.health.v1), for probes that
 // cannot speak TLS (Kubernetes' grpc probes): it reveals nothing but SERVING. `port` gets the
-// bound port.
+// bound port. An empty `listen` (the option not given) starts nothing: a null server.
 Result<std::unique_ptr<grpc::Server>> startHealthServer(const std::string& listen, int& port);
 
 grpc::Status toGrpc(const Error& e);

@@ -25,6 +25,7 @@
 #include "common/tile_planes.h"
 #include "common/zarr_store.h"
 #include "master/session.h"
+#include "master/view_proto.h"
 #include "tests/fuzz/fuzz_support.h"
 
 using namespace brickray;
@@ -59,17 +60,7 @@ void clientMessage(const pb::ClientMessage& m) {
   if (m.has_scene()) {
     (void)s.applyPatch(m.scene().dataset(), m.scene().patch());
   } else if (m.has_view()) {
-    // As master_service.cpp converts it.
-    const pb::ViewUpdate& v = m.view();
-    auto vec = [](const pb::Vec3& p) { return Vec3d{p.x(), p.y(), p.z()}; };
-    master::ViewChange c;
-    if (v.has_eye()) c.eye = vec(v.eye());
-    if (v.has_look_at()) c.lookAt = vec(v.look_at());
-    if (v.has_up()) c.up = vec(v.up());
-    if (v.has_fovy()) c.fovy = v.fovy();
-    if (v.has_height()) c.height = v.height();
-    if (v.has_timestep()) c.timestep = v.timestep();
-    (void)s.applyView(c);
+    (void)s.applyView(master::viewChangeFromProto(m.view()));  // as master_service.cpp converts it
   }
 }
 
