@@ -17,6 +17,7 @@
 # (column delay_emulated). Needs root (ip netns, tc); exits 77 without it. Writes OUT/netns.tsv and OUT/<profile>-<fetch>/ (logs, summary.json).
 set -uo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+source "$root/deploy/secrets.sh"
 bin=${BRICKRAY_BIN:-$root/build/bin}
 [[ $(id -u) -eq 0 ]] || { echo "netns_cluster: SKIPPED: needs root (ip netns, tc)"; exit 77; }
 [[ $# -ge 2 ]] || { sed -n '2,17p' "$0" | sed 's/^# \{0,1\}//'; exit 2; }
@@ -113,16 +114,10 @@ run=$out/run
 mkdir -p "$run"
 chmod 700 "$run"
 umask 077
-for f in token secret; do head -c 32 /dev/urandom | od -An -tx1 | tr -d ' \n' > "$run/$f"; echo >> "$run/$f"; done
+for f in token secret; do brickray_random_hex > "$run/$f"; echo >> "$run/$f"; done
 san="IP:127.0.0.1"
 for h in "${hosts[@]}"; do san+=",IP:$(addr "$h")"; done
-openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -keyout "$run/ca.key" -out "$run/ca.pem" \
-  -days 2 -subj "/CN=brickray netns CA" 2> /dev/null
-openssl req -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -keyout "$run/key.pem" -out "$run/cert.csr" \
-  -subj "/CN=brickray netns" 2> /dev/null
-printf 'subjectAltName=%s\n' "$san" > "$run/san.ext"
-openssl x509 -req -in "$run/cert.csr" -CA "$run/ca.pem" -CAkey "$run/ca.key" -CAcreateserial -out "$run/cert.pem" \
-  -days 2 -extfile "$run/san.ext" 2> /dev/null
+brickray_make_tls "$run" 2 "brickray netns" "$san" /dev/null
 umask 022
 tlsServe=(--tls-cert "$run/cert.pem" --tls-key "$run/key.pem" --tls-ca "$run/ca.pem")
 

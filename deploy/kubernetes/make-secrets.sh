@@ -6,21 +6,16 @@
 set -euo pipefail
 nodes=${1:-2} ns=${2:-brickray}
 here=$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)
+source "$here/../secrets.sh"
 out=$here/secrets.local.yaml
 work=$(mktemp -d)
 trap 'rm -rf "$work"' EXIT
 umask 077
-token=$(head -c 32 /dev/urandom | od -An -tx1 | tr -d ' \n')
-secret=$(head -c 32 /dev/urandom | od -An -tx1 | tr -d ' \n')
+token=$(brickray_random_hex)
+secret=$(brickray_random_hex)
 san="DNS:brickray-master,DNS:brickray-master.$ns.svc,DNS:brickray-master.$ns.svc.cluster.local,DNS:localhost,IP:127.0.0.1"
 for i in $(seq 0 $((nodes - 1))); do san+=",DNS:brickray-node-$i.brickray-nodes.$ns.svc.cluster.local"; done
-openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -keyout "$work/ca.key" -out "$work/ca.pem" \
-  -days 365 -subj "/CN=brickray $ns CA" 2> /dev/null
-openssl req -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -keyout "$work/key.pem" -out "$work/cert.csr" \
-  -subj "/CN=brickray $ns" 2> /dev/null
-printf 'subjectAltName=%s\n' "$san" > "$work/san.ext"
-openssl x509 -req -in "$work/cert.csr" -CA "$work/ca.pem" -CAkey "$work/ca.key" -CAcreateserial -out "$work/cert.pem" \
-  -days 365 -extfile "$work/san.ext" 2> /dev/null
+brickray_make_tls "$work" 365 "brickray $ns" "$san" /dev/null
 indent() { sed 's/^/    /'; }
 {
   echo "# Made by make-secrets.sh for $nodes node(s) in namespace $ns. Private: do not commit."

@@ -53,6 +53,7 @@ for d in "$home" "$here/../.." "$submit"; do
   if [[ -n $d && -x $d/deploy/slurm/node.sh ]]; then home=$(cd "$d" && pwd); break; fi
 done
 [[ -x $home/deploy/slurm/node.sh ]] || { echo "brickray.sbatch: set BRICKRAY_HOME to the brickray checkout" >&2; exit 2; }
+source "$home/deploy/secrets.sh"
 bin=${BRICKRAY_BIN:-$home/build/bin}
 [[ -d $store ]] || { echo "brickray.sbatch: STORE '$store' is not a folder every node can read" >&2; exit 2; }
 store=$(cd "$store" && pwd)
@@ -76,21 +77,15 @@ run=$submit/brickray-$job
 mkdir -p "$run"
 chmod 700 "$run"
 umask 077
-head -c 32 /dev/urandom | od -An -tx1 | tr -d ' \n' > "$run/token"; echo >> "$run/token"
-head -c 32 /dev/urandom | od -An -tx1 | tr -d ' \n' > "$run/secret"; echo >> "$run/secret"
+brickray_random_hex > "$run/token"; echo >> "$run/token"
+brickray_random_hex > "$run/secret"; echo >> "$run/secret"
 # TLS: a CA for this job and one certificate for every node's address.
 mkdir -p "$run/tls"
 san="DNS:localhost,IP:127.0.0.1"
 for a in "${addrs[@]}" "${names[@]}"; do
   if [[ $a =~ ^[0-9.]+$ ]]; then san+=",IP:$a"; else san+=",DNS:$a"; fi
 done
-openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -keyout "$run/tls/ca.key" \
-  -out "$run/tls/ca.pem" -days 30 -subj "/CN=brickray job $job CA" 2> "$run/tls/openssl.log"
-openssl req -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes -keyout "$run/tls/key.pem" \
-  -out "$run/tls/cert.csr" -subj "/CN=brickray job $job" 2>> "$run/tls/openssl.log"
-printf 'subjectAltName=%s\n' "$san" > "$run/tls/san.ext"
-openssl x509 -req -in "$run/tls/cert.csr" -CA "$run/tls/ca.pem" -CAkey "$run/tls/ca.key" -CAcreateserial \
-  -out "$run/tls/cert.pem" -days 30 -extfile "$run/tls/san.ext" 2>> "$run/tls/openssl.log"
+brickray_make_tls "$run/tls" 30 "brickray job $job" "$san" "$run/tls/openssl.log"
 rm -f "$run/tls/ca.key" "$run/tls/cert.csr" "$run/tls/ca.srl" "$run/tls/san.ext"
 chmod 644 "$run/tls/ca.pem" "$run/tls/cert.pem"
 
