@@ -43,7 +43,9 @@ if kubernetes-validate --strict --quiet "$out/typo.yaml" > "$out/typo.log" 2>&1;
 fi
 kubernetes-validate --strict "$out/rendered.yaml"
 # The secrets as make-secrets.sh writes them (a copy of the folder: nothing is left in the tree).
+# (with deploy/secrets.sh beside it, as in the tree: make-secrets.sh sources ../secrets.sh).
 cp -r "$k8s" "$out/k8s"
+cp "$root/deploy/secrets.sh" "$out/secrets.sh"
 bash "$out/k8s/make-secrets.sh" 2 brickray > /dev/null
 kubernetes-validate --strict "$out/k8s/secrets.local.yaml" "$k8s/secrets.example.yaml"
 echo "validate_k8s: PASSED (kubernetes-validate --strict, Kubernetes $(kubernetes-validate --version 2>&1 | tail -1))"
