@@ -19,6 +19,10 @@ struct Image {
   // Optional (empty unless the render mode has one): the raw scalar result per pixel, the
   // maximum (mip), the minimum (minip) or ∫μ (xray); NaN where the ray took no sample.
   std::vector<float> value;
+  // Optional (empty unless asked for: FrameOptions::normals, iso only): the world-space unit
+  // normal of the first surface hit, 3 floats per pixel, NaN on a miss (`brickray study`
+  // measures normal error with it).
+  std::vector<float> normal;
 
   Image() = default;
   Image(int w, int h)

@@ -34,6 +34,30 @@ const char* isoMethodName(IsoMethod m) {
   return "unknown";
 }
 
+const char* filterModeName(FilterMode f) {
+  switch (f) {
+    case FilterMode::kTrilinear:
+      return "trilinear";
+    case FilterMode::kTricubic:
+      return "tricubic";
+    case FilterMode::kTricubicPrefiltered:
+      return "tricubic-prefiltered";
+  }
+  return "unknown";
+}
+
+const char* gradientModeName(GradientMode g) {
+  switch (g) {
+    case GradientMode::kCell:
+      return "cell";
+    case GradientMode::kCentral:
+      return "central";
+    case GradientMode::kFilter:
+      return "filter";
+  }
+  return "unknown";
+}
+
 Result<IsoMethod> parseIsoMethod(const std::string& name) {
   for (IsoMethod m : {IsoMethod::kMarmitt, IsoMethod::kNeubauer, IsoMethod::kCardano})
     if (name == isoMethodName(m)) return m;
@@ -247,7 +271,7 @@ void parseImage(const json& j, Scene& scene) {
 
 void parseIso(const json* j, Scene& scene) {
   if (!j) fail("missing required key 'render.iso.values' (render.mode 'iso')");
-  const Object o(*j, "render.iso", {"values", "method", "colors", "opacities"});
+  const Object o(*j, "render.iso", {"values", "method", "tolerance", "colors", "opacities"});
   const std::string valuesPath = o.path("values");
   const json& values =
       arrayOf(o.require("values"), valuesPath, 1, std::numeric_limits<size_t>::max(), "a non-empty array of numbers");
@@ -259,6 +283,7 @@ void parseIso(const json* j, Scene& scene) {
     if (!method.ok()) fail(o.path("method") + ": " + method.error().message);
     scene.isoMethod = *method;
   }
+  if (const json* v = o.find("tolerance")) scene.isoTolerance = numberIn(*v, o.path("tolerance"), 1e-9, 0.5);
   // One entry per iso-value: colours [r, g, b], opacities in [0, 1].
   auto perValue = [&](const char* key, const char* what, const char* noun, auto&& each) {
     const json* v = o.find(key);
@@ -369,9 +394,27 @@ void parseSlices(const json& j, std::vector<SliceDesc>& slices) {
   }
 }
 
+void parseQuality(const json& j, QualityTarget& q) {
+  const Object o(j, "render.quality", {"target"});
+  const Object t(o.require("target"), "render.quality.target", {"psnr", "depthError"});
+  const json* psnr = t.find("psnr");
+  const json* depth = t.find("depthError");
+  if (psnr && depth) fail("render.quality.target: give one of psnr and depthError, not both");
+  if (psnr) {
+    q.metric = QualityTarget::Metric::kPsnr;
+    q.value = numberIn(*psnr, t.path("psnr"), 1.0, 200.0);
+  } else if (depth) {
+    q.metric = QualityTarget::Metric::kDepthError;
+    q.value = numberIn(*depth, t.path("depthError"), 1e-9, 1e3);
+  } else {
+    fail("render.quality.target: needs psnr (dB) or depthError (cells)");
+  }
+}
+
 void parseRender(const json* j, Scene& scene) {
   const json empty = json::object();
-  const Object o(j ? *j : empty, "render", {"mode", "iso", "shading", "dvr", "mip", "xray", "slices", "lod"});
+  const Object o(j ? *j : empty, "render",
+                 {"mode", "iso", "shading", "dvr", "mip", "xray", "slices", "lod", "filter", "gradient", "quality"});
   if (const json* v = o.find("mode")) {
     auto mode = parseRenderMode(stringValue(*v, o.path("mode")));
     if (!mode) fail(o.path("mode") + ": " + mode.error().message);
@@ -387,6 +430,27 @@ void parseRender(const json* j, Scene& scene) {
   parseXray(o.find("xray"), scene.xray, scene.mode == RenderMode::kXray);
   if (const json* v = o.find("slices")) parseSlices(*v, scene.slices);
   if (const json* v = o.find("lod")) parseLod(*v, scene.lod);
+  if (const json* v = o.find("filter")) {
+    const std::string f = stringValue(*v, o.path("filter"));
+    if (f == "trilinear") scene.filter = FilterMode::kTrilinear;
+    else if (f == "tricubic") scene.filter = FilterMode::kTricubic;
+    else if (f == "tricubic-prefiltered") scene.filter = FilterMode::kTricubicPrefiltered;
+    else fail(o.path("filter") + ": unknown filter '" + f + "' (accepted: trilinear, tricubic, tricubic-prefiltered)");
+  }
+  if (const json* v = o.find("gradient")) {
+    const std::string g = stringValue(*v, o.path("gradient"));
+    if (g == "cell") scene.gradient = GradientMode::kCell;
+    else if (g == "central") scene.gradient = GradientMode::kCentral;
+    else if (g == "filter") scene.gradient = GradientMode::kFilter;
+    else fail(o.path("gradient") + ": unknown gradient '" + g + "' (accepted: cell, central, filter)");
+  }
+  if (const json* v = o.find("quality")) parseQuality(*v, scene.quality);
+  if (scene.quality.metric == QualityTarget::Metric::kDepthError && scene.mode != RenderMode::kIso)
+    fail("render.quality.target.depthError applies to render.mode 'iso' only; use psnr");
+  if (isTricubic(scene.filter) && scene.mip.exact &&
+      (scene.mode == RenderMode::kMip || scene.mode == RenderMode::kMinIp))
+    fail("render.mip.exact: the exact extremum is that of the trilinear cells; it needs render.filter 'trilinear' "
+         "(tricubic samples at render.mip.step)");
   if (scene.mode == RenderMode::kSlice && scene.slices.empty())
     fail("missing required key 'render.slices' (render.mode 'slice')");
 }

@@ -89,6 +89,33 @@ struct LodOptions {
   LodWait wait = LodWait::kExact;
 };
 
+// render.filter: how the renderer reconstructs the field between voxels.
+enum class FilterMode : uint8_t {
+  kTrilinear,  // the cell's trilinear interpolant (default; every fast path)
+  kTricubic,   // a cubic B-spline over the 4³ voxels around the cell, NOT prefiltered: C², it
+               // approximates (smooths) rather than interpolates (worker/render/filters.h)
+  kTricubicPrefiltered,  // the cubic B-spline over prefiltered coefficients: interpolates the
+                         // voxels (C²); the time step is prefiltered in memory on first use
+};
+inline bool isTricubic(FilterMode f) { return f != FilterMode::kTrilinear; }
+const char* filterModeName(FilterMode f);
+// render.gradient: the gradient used for normals (iso shading, dvr shading).
+enum class GradientMode : uint8_t {
+  kCell,     // the trilinear cell's own gradient (default): faceted at close range
+  kCentral,  // central differences at the cell's corners, interpolated trilinearly
+  kFilter,   // the gradient of render.filter (tricubic: the B-spline's; trilinear: as cell)
+};
+const char* gradientModeName(GradientMode g);
+
+// render.quality: an error budget; the renderer picks the fastest settings predicted to meet
+// it (worker/study/quality.h) and reports them.
+struct QualityTarget {
+  enum class Metric : uint8_t { kNone, kPsnr, kDepthError };
+  Metric metric = Metric::kNone;  // kNone: no target (render the scene's settings)
+  double value = 0.0;             // psnr: dB (linear RGB); depthError: cells (p99 over hit pixels)
+  bool given() const { return metric != Metric::kNone; }
+};
+
 struct XrayOptions {
   double step = 0.5;         // render.xray.step, in voxels
   double muScale = 0.0;      // render.xray.muScale: μ = muScale·(v − valueOffset), clamped at 0, per world unit
@@ -109,6 +136,7 @@ struct Scene {
   RenderMode mode = RenderMode::kIso;
   std::vector<IsoSurfaceDesc> iso;
   IsoMethod isoMethod = IsoMethod::kMarmitt;
+  double isoTolerance = 1e-5;  // render.iso.tolerance: marmitt's refinement tolerance, in cells
   // render.shading: Blinn–Phong with a headlight (iso: default on; dvr: gradient shading,
   // default off).
   bool shading = true;
@@ -117,6 +145,9 @@ struct Scene {
   XrayOptions xray;
   std::vector<SliceDesc> slices;  // render.slices: alone (mode slice) or with any mode
   LodOptions lod;
+  FilterMode filter = FilterMode::kTrilinear;
+  GradientMode gradient = GradientMode::kCell;
+  QualityTarget quality;
   TransferFunctionDesc transferFunction;
 
   float background[4] = {0.0f, 0.0f, 0.0f, 1.0f};  // linear RGBA

@@ -35,6 +35,8 @@ add_library(brickray_render
   iso_intersect.cpp
   iso_tracer.cpp
   lod.cpp
+  open_source.cpp
+  prefiltered.cpp
   frame_renderer.cpp
   sample_kernels.cpp
   start_bounds.cpp

@@ -130,6 +130,7 @@ Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& sou
   auto mode = factory(setup, writer);
   if (!mode) return mode.error();
   fr.mode_ = std::move(mode).value();
+  fr.normals_ = options.normals && scene.mode == RenderMode::kIso;
   fr.lod_ = setup.lod;  // as the mode left it (without the levels no ray can find anything on)
   if (scene.lod.wait == LodWait::kResident && fr.lod_.levelCount() > 1) {
     fr.progressive_ = true;
@@ -177,6 +178,7 @@ void FrameRenderer::renderResident(const PixelRay* px, int n, Image& img, Render
 Image FrameRenderer::makeImage() const {
   Image img(width_, height_);
   if (mode_->valueChannel()) img.value.assign(img.pixelCount(), kNaN);
+  if (normals_) img.normal.assign(img.pixelCount() * 3, kNaN);
   return img;
 }
 

@@ -8,6 +8,7 @@
 
 #include "worker/render/cell_access.h"
 #include "worker/render/dda.h"
+#include "worker/render/filters.h"
 #include "worker/render/iso_intersect.h"
 #include "worker/render/start_bounds.h"
 
@@ -31,6 +32,13 @@ bool cornersMayHit(const CellCorners& cc, const float* iso, int n, bool checkFin
   return any;
 }
 
+// The trilinear cell at the centre of a 4³ stencil.
+CellCorners cornersOf(const Stencil4& s) {
+  CellCorners c;
+  for (int i = 0; i < 8; ++i) c.v[i] = s.at(1 + (i & 1), 1 + ((i >> 1) & 1), 1 + (i >> 2));
+  return c;
+}
+
 }  // namespace
 
 // Per-ray state, on the stack of the calling thread.
@@ -45,8 +53,12 @@ struct IsoTracer::Ray3 {
   int surface = -1;
   CellCorners corners;
   Vec3f local;
+  Vec3l cell{0, 0, 0};
+  bool haveStencil = false;  // stencil holds the 4³ voxels around `cell` (tricubic)
+  Stencil4 stencil;
+  VoxelReader voxels;
 
-  Ray3(BrickSource& source, int64_t t) : cursor(source, t) {}
+  Ray3(BrickSource& source, int64_t t) : cursor(source, t), voxels(source, t) {}
 };
 
 Result<IsoTracer> IsoTracer::create(BrickSource& source, int64_t timestep, const std::vector<double>& isoValues,
@@ -144,12 +156,111 @@ IsoHit IsoTracer::trace(const Ray& ray, RenderStats& stats, double tMin, double 
   out.hit = true;
   out.t = rs.r.tEntry + rs.sHit;
   out.surface = rs.surface;
-  if (options_.computeNormals) {
-    const Vec3f p{std::clamp(rs.local.x, 0.0f, 1.0f), std::clamp(rs.local.y, 0.0f, 1.0f),
-                  std::clamp(rs.local.z, 0.0f, 1.0f)};
-    out.normal = cellNormal(rs.corners, p, space_.normalMatrix, ray.dir);
-  }
+  if (options_.computeNormals) out.normal = hitNormal(rs, ray.dir);
   return out;
+}
+
+Vec3d IsoTracer::hitNormal(Ray3& rs, const Vec3d& dir) const {
+  const Vec3f p{std::clamp(rs.local.x, 0.0f, 1.0f), std::clamp(rs.local.y, 0.0f, 1.0f),
+                std::clamp(rs.local.z, 0.0f, 1.0f)};
+  const GradientMode g = options_.gradient == GradientMode::kFilter && options_.filter == FilterMode::kTrilinear
+                             ? GradientMode::kCell
+                             : options_.gradient;
+  if (g == GradientMode::kCell) return cellNormal(rs.corners, p, space_.normalMatrix, dir);
+  // Central differences of the voxels; the filter's gradient from its own stencil (the
+  // coefficients, when prefiltered).
+  if (g == GradientMode::kCentral && (!rs.haveStencil || options_.coefficients)) {
+    rs.voxels.stencil(rs.cell, rs.stencil);
+    rs.haveStencil = true;
+  }
+  const Vec3d grad = g == GradientMode::kCentral ? Vec3d(centralGradient<float>(rs.stencil, p))
+                                                 : bsplineGradient<double>(rs.stencil, Vec3d(rs.local));
+  return normalFromGradient(grad, space_.normalMatrix, dir);
+}
+
+bool IsoTracer::visitCubic(Ray3& rs, const Vec3l& c, double s0, double s1) const {
+  ++rs.stats->cellsVisited;
+  Stencil4 st;
+  if (options_.coefficients)
+    st = gatherStencil(c, options_.coefficients->dims, *options_.coefficients, StencilBoundary::kMirror);
+  else
+    rs.voxels.stencil(c, st);
+  // The B-spline is a convex combination of the 64 voxels: outside their range no crossing.
+  float mn = st.v[0], mx = st.v[0];
+  bool finite = true;
+  for (float v : st.v) {
+    mn = std::min(mn, v);
+    mx = std::max(mx, v);
+    finite = finite && std::isfinite(v);
+  }
+  bool any = false;
+  for (int i = 0; i < isoCount_; ++i) any |= (mn <= iso_[i] && iso_[i] <= mx);
+  if (!any || !finite) {
+    ++rs.stats->cellsSkipped;
+    return false;
+  }
+  ++rs.stats->cellsIntersected;
+  const Vec3d e = rs.r.o + rs.r.d * s0 - Vec3d(c);
+  const Vec3d& d = rs.r.d;
+  const double len = s1 - s0;
+  auto f = [&](double s) { return bsplineValue<double>(st, e + d * s); };
+  // Sub-samples at most a quarter cell apart bracket the crossings.
+  const int n = std::clamp(int(std::ceil(len * length(d) / 0.25)), 1, 16);
+  const double tol = options_.tolerance * space_.minSpacing;
+  double best = kInf;
+  int bestSurface = -1;
+  double sPrev = 0.0, fPrev = f(0.0);
+  for (int k = 1; k <= n && bestSurface < 0; ++k) {
+    const double sk = len * double(k) / double(n);
+    const double fk = f(sk);
+    for (int i = 0; i < isoCount_; ++i) {
+      const double iso = double(iso_[i]);
+      double a = sPrev, fa = fPrev - iso, b = sk, fb = fk - iso;
+      if (!((fa <= 0.0 && fb >= 0.0) || (fa >= 0.0 && fb <= 0.0))) continue;
+      double s = fa == 0.0 ? a : (fb == 0.0 ? b : a + (b - a) * fa / (fa - fb));
+      // Safeguarded Newton: the derivative along the ray is the gradient's projection; a step
+      // leaving the bracket falls back to bisection.
+      for (int it = 0; it < 32 && fa != 0.0 && fb != 0.0; ++it) {
+        const ValueGradient<double> vg = bsplineValueGradient<double>(st, e + d * s);
+        const Vec3d& grad = vg.gradient;
+        const double fs = vg.value - iso;
+        if (fs == 0.0) break;
+        if ((fs < 0.0) == (fa < 0.0)) {
+          a = s;
+          fa = fs;
+        } else {
+          b = s;
+          fb = fs;
+        }
+        const double df = dot(grad, d);
+        double next = df != 0.0 ? s - fs / df : 0.5 * (a + b);
+        if (!(next > a && next < b)) next = 0.5 * (a + b);
+        const double step = std::abs(next - s);
+        s = next;
+        if (step <= tol || b - a <= tol) break;
+      }
+      if (s < best) {
+        best = s;
+        bestSurface = i;
+      }
+    }
+    sPrev = sk;
+    fPrev = fk;
+  }
+  if (bestSurface < 0) return false;
+  rs.sHit = s0 + best;
+  rs.surface = bestSurface;
+  rs.cell = c;
+  rs.stencil = st;
+  rs.haveStencil = true;
+  rs.local = Vec3f(e + d * best);
+  // The cell's trilinear corners (gradient "cell"): the voxels, not the coefficients.
+  if (options_.coefficients) {
+    for (int i = 0; i < 8; ++i) rs.corners.v[i] = rs.voxels(c.x + (i & 1), c.y + ((i >> 1) & 1), c.z + (i >> 2));
+  } else {
+    rs.corners = cornersOf(st);
+  }
+  return true;
 }
 
 template <class T>
@@ -212,6 +323,7 @@ bool IsoTracer::walkCells(Ray3& rs, const Vec3l& lo, const Vec3l& hi, double s0,
 
 template <class T>
 bool IsoTracer::visitCell(Ray3& rs, const Vec3l& c, double s0, double s1, bool bitSet) const {
+  if (isTricubic(options_.filter)) return visitCubic(rs, c, s0, s1);
   if (!bitSet) ++rs.stats->cellsVisited;  // else walkCells counted it with its bit test
   const CellCorners cc = rs.cursor.template corners<T>(c);
 
@@ -244,7 +356,7 @@ bool IsoTracer::visitCell(Ray3& rs, const Vec3l& c, double s0, double s1, bool b
     float base4[4];
     cellCubic<float>(cc, Vec3f(e), Vec3f(rs.r.d), base4);
     const float lenf = float(len);
-    const float tol = float(1e-5 * space_.minSpacing);
+    const float tol = float(options_.tolerance * space_.minSpacing);
     for (int i = 0; i < isoCount_; ++i) {
       if (!(mn <= iso_[i] && iso_[i] <= mx)) continue;
       const float coef[4] = {base4[0], base4[1], base4[2], base4[3] - iso_[i]};
@@ -261,6 +373,7 @@ bool IsoTracer::visitCell(Ray3& rs, const Vec3l& c, double s0, double s1, bool b
   rs.sHit = s0 + best;
   rs.surface = bestSurface;
   rs.corners = cc;
+  rs.cell = c;
   rs.local = Vec3f(e + rs.r.d * best);
   return true;
 }

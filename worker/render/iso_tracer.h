@@ -20,6 +20,7 @@
 #include "common/scene.h"
 #include "worker/render/brick_source.h"
 #include "worker/render/index_ray.h"
+#include "worker/render/prefiltered.h"
 #include "worker/render/render_stats.h"
 #include "worker/render/segment_iterator.h"
 #include "worker/render/value_selector.h"
@@ -39,6 +40,10 @@ struct TracerOptions {
   bool useHierarchy = true;  // false: walk every cell along the ray (the brute-force reference)
   bool computeNormals = true;
   RenderCache* cache = nullptr;  // optional: reuse the value selector across frames
+  double tolerance = 1e-5;       // marmitt's (and the tricubic search's) refinement tolerance, in cells
+  FilterMode filter = FilterMode::kTrilinear;  // tricubic: bracketing + Newton on the B-spline
+  GradientMode gradient = GradientMode::kCell;  // the normals at hits
+  std::shared_ptr<const CoefficientVolume> coefficients;  // tricubic-prefiltered: the B-spline's
 };
 
 // Traces rays against the iso-surfaces of one time step. Immutable after construction (the
@@ -77,6 +82,11 @@ class IsoTracer {
   bool walkCells(Ray3& rs, const Vec3l& lo, const Vec3l& hi, double s0, double s1) const;
   template <class T>
   bool visitCell(Ray3& rs, const Vec3l& c, double s0, double s1, bool bitSet) const;
+  // The tricubic B-spline's first crossing in a cell segment: sub-samples bracket a sign
+  // change, safeguarded Newton refines it.
+  bool visitCubic(Ray3& rs, const Vec3l& c, double s0, double s1) const;
+  // The hit's world normal by options_.gradient (and the filter), facing the ray.
+  Vec3d hitNormal(Ray3& rs, const Vec3d& dir) const;
 
   // The selector, derived once (on the first ray or start bounds that need it).
   struct Lazy {

@@ -31,6 +31,10 @@ struct FrameOptions {
   bool earlyTermination = true;  // false: dvr ignores render.dvr.ertThreshold (tests)
   bool packets = true;           // false: every pixel's ray on its own (the packet path's reference)
   bool kernels = true;           // false: volume-mode samples one at a time (the SIMD kernels' reference)
+  bool normals = false;          // iso: also write the first hit's normal per pixel (Image::normal)
+  // dvr: the world length the transfer function's opacity is for (0: the source's smallest
+  // spacing). A study's reference on a finer sampling of a volume keeps the coarse one's.
+  double opacityUnit = 0.0;
 };
 
 struct FrameResult {
@@ -93,6 +97,7 @@ class FrameRenderer {
     std::unique_ptr<ModeRenderer> mode;
   };
   bool progressive_ = false;
+  bool normals_ = false;  // FrameOptions::normals on an iso scene
   std::shared_ptr<const Scene> scene_;
   BrickSource* source_ = nullptr;
   FrameOptions options_;

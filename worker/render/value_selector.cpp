@@ -3,6 +3,7 @@
 #include <algorithm>
 
 #include "worker/render/cell_access.h"
+#include "worker/render/prefiltered.h"
 #include "worker/render/dda.h"
 
 namespace brickray::render {
@@ -208,6 +209,19 @@ std::shared_ptr<const ValueSelector> RenderCache::selector(
   entries_.push_back(Entry{source, source->info().dims, t, key, std::move(owner), build()});
   ++selectorsBuilt_;
   return entries_.back().selector;
+}
+
+Result<std::shared_ptr<const CoefficientVolume>> RenderCache::coefficients(
+    const BrickSource* source, int64_t t,
+    const std::function<Result<std::shared_ptr<const CoefficientVolume>>()>& build) {
+  std::lock_guard<std::mutex> lock(coefMutex_);
+  if (coef_ && coefSource_ == source && coefStep_ == t) return coef_;
+  auto c = build();
+  if (!c) return c.error();
+  coef_ = *c;
+  coefSource_ = source;
+  coefStep_ = t;
+  return coef_;
 }
 
 int RenderCache::transferFunctionsBuilt() const {

@@ -114,6 +114,8 @@ class ValueSelector {
 // (source, time step, key) combinations, so a camera move rebuilds nothing and switching
 // between two modes does not either. Thread-safe. Sources are recognised by address and
 // dimensions: keep the cache no longer than its source.
+struct CoefficientVolume;  // prefiltered.h
+
 class RenderCache {
  public:
   static constexpr size_t kSelectors = 8;
@@ -128,6 +130,11 @@ class RenderCache {
                                                 const std::function<std::shared_ptr<ValueSelector>()>& build);
   int transferFunctionsBuilt() const;
   int selectorsBuilt() const;
+  // The B-spline coefficients of (source, t) (prefiltered.h), built by `build` when absent;
+  // one time step is kept (the most recent).
+  Result<std::shared_ptr<const CoefficientVolume>> coefficients(
+      const BrickSource* source, int64_t t,
+      const std::function<Result<std::shared_ptr<const CoefficientVolume>>()>& build);
   // The transfer function last handed out (null before the first).
   std::shared_ptr<const TransferFunction> currentTransferFunction() const;
 
@@ -145,6 +152,10 @@ class RenderCache {
   double lo_ = 0, hi_ = 0;
   std::shared_ptr<const TransferFunction> tf_;
   std::vector<Entry> entries_;  // most recent last
+  const BrickSource* coefSource_ = nullptr;
+  int64_t coefStep_ = -1;
+  std::shared_ptr<const CoefficientVolume> coef_;
+  std::mutex coefMutex_;  // held while coefficients are built (one build per time step)
   int tfBuilt_ = 0, selectorsBuilt_ = 0;
 };
 

@@ -9,6 +9,7 @@
 #include <vector>
 
 #include "worker/render/lod.h"
+#include "worker/render/prefiltered.h"
 #include "worker/render/render_mode.h"
 #include "worker/render/renderer.h"
 #include "worker/render/start_bounds.h"
@@ -27,13 +28,17 @@ class VolumeModeBase : public ModeRenderer {
   Status setUp(FrameSetup& setup, const PixelWriter& writer, VolumeTracerOptions options,
                std::shared_ptr<const TransferFunction> tf) {
     writer_ = writer;
-    if (setup.options.useHierarchy)
+    // The grid's ranges are those of trilinear cells: the tricubic filter takes every sample.
+    const bool hierarchy = setup.options.useHierarchy && setup.scene.filter == FilterMode::kTrilinear;
+    options.filter = setup.scene.filter;
+    options.gradient = setup.scene.gradient;
+    if (hierarchy)
       setup.lod.dropEmptyLevels(setup.source, setup.scene.timestep, setup.camera,
                                 [&](const MinMaxGrid& g) -> LodPlan::NodeTest {
                                   return VolumeTracer::nodeTest(options, tf, g);
                                 });
     lod_ = setup.lod;
-    options.skipping = setup.options.useHierarchy;
+    options.skipping = hierarchy;
     options.cache = setup.options.cache;
     options.kernels = setup.options.kernels;
     const Vec3d sp0 = setup.source.info().spacing();
@@ -42,7 +47,13 @@ class VolumeModeBase : public ModeRenderer {
     for (int k = 0; k < lod_.levelCount(); ++k) {
       if (!lod_.used(k)) continue;
       VolumeTracerOptions o = options;
-      if (k > 0) o.opacityUnit = std::min({sp0.x, sp0.y, sp0.z});
+      if (setup.options.opacityUnit > 0.0) o.opacityUnit = setup.options.opacityUnit;
+      else if (k > 0) o.opacityUnit = std::min({sp0.x, sp0.y, sp0.z});
+      if (setup.scene.filter == FilterMode::kTricubicPrefiltered) {
+        auto coef = prefilteredVolume(setup.source.level(k), setup.scene.timestep, setup.options.cache);
+        if (!coef) return coef.error();
+        o.coefficients = *coef;
+      }
       auto tracer = VolumeTracer::create(setup.source.level(k), setup.scene.timestep, o, tf);
       if (!tracer) return tracer.error();
       tracers_[size_t(k)].emplace(std::move(tracer).value());

@@ -11,6 +11,7 @@
 #include "worker/render/dda.h"
 #include "worker/render/iso_intersect.h"
 #include "worker/render/start_bounds.h"
+#include "worker/render/filters.h"
 #include "worker/render/sample_kernels.h"
 
 namespace brickray::render {
@@ -365,7 +366,8 @@ bool VolumeTracer::kernelLeaf(const BrickCursor& cursor, const LeafSegment& seg)
   return (seg.cellLo.x >> shift) == ((seg.cellHi.x - 1) >> shift) &&
          (seg.cellLo.y >> shift) == ((seg.cellHi.y - 1) >> shift) &&
          (seg.cellLo.z >> shift) == ((seg.cellHi.z - 1) >> shift) &&
-         !(options_.mode == VolumeMode::kDvr && options_.shading) && options_.kernels;
+         !(options_.mode == VolumeMode::kDvr && options_.shading) && options_.kernels &&
+         options_.filter == FilterMode::kTrilinear;
 }
 
 template <class T, VolumeMode M>
@@ -456,6 +458,17 @@ void VolumeTracer::leafSamples(const RayContext& rc, const LeafSegment& seg, dou
   };
   Vec3l cell{-1, -1, -1};
   CellCorners cc{};
+  // The tricubic filter and the wider gradients read the 4³ voxels around the cell.
+  const bool cubic = isTricubic(options_.filter);
+  const GradientMode gradient = options_.gradient == GradientMode::kFilter && !cubic ? GradientMode::kCell
+                                                                                     : options_.gradient;
+  const bool central = M == VolumeMode::kDvr && options_.shading && gradient == GradientMode::kCentral;
+  const CoefficientVolume* coef = options_.coefficients.get();
+  const bool wide = cubic || central;
+  std::optional<VoxelReader> voxels;
+  if (wide) voxels.emplace(*source_, timestep_);
+  Stencil4 st4, data4;  // the filter's stencil (the coefficients when prefiltered), the voxels'
+  const Stencil4& central4 = coef ? data4 : st4;
   for (; k < kEnd; ++k) {
     const double s = sOf(k);
     const Vec3d p = rc.o + rc.d * s;
@@ -463,15 +476,25 @@ void VolumeTracer::leafSamples(const RayContext& rc, const LeafSegment& seg, dou
     if (c != cell) {
       cell = c;
       cc = cursor.template corners<T>(c);
+      if (coef) st4 = gatherStencil(c, coef->dims, *coef, StencilBoundary::kMirror);
+      else if (wide) voxels->stencil(c, st4);
+      if (coef && central) voxels->stencil(c, data4);
     }
     const Vec3f f = localOf(p, c);
-    const float val = trilinear(cc, f);
+    const float val = cubic ? bsplineValue<float>(st4, f) : trilinear(cc, f);
     float alpha = 0.0f;
     Vec3f col{0, 0, 0};
     if constexpr (M == VolumeMode::kDvr) {
       classifier_->classifyOne(val, alpha, col);
-      if (options_.shading && alpha > 0.0f && std::isfinite(val))
-        col = shade(col, cellNormal(cc, f, space_.normalMatrix, rc.worldDir), rc.worldDir);
+      if (options_.shading && alpha > 0.0f && std::isfinite(val)) {
+        const Vec3d n = gradient == GradientMode::kCell
+                            ? cellNormal(cc, f, space_.normalMatrix, rc.worldDir)
+                            : normalFromGradient(gradient == GradientMode::kCentral
+                                                     ? Vec3d(centralGradient<float>(central4, f))
+                                                     : Vec3d(bsplineGradient<float>(st4, f)),
+                                                 space_.normalMatrix, rc.worldDir);
+        col = shade(col, n, rc.worldDir);
+      }
     }
     if (take(val, s, alpha, col)) break;
   }
@@ -492,7 +515,8 @@ void VolumeTracer::fillRun(const BrickView& view, const LeafSegment& seg, const 
 }
 
 bool VolumeTracer::packetsApply() const {
-  return options_.mode == VolumeMode::kDvr && !options_.shading && options_.kernels;
+  return options_.mode == VolumeMode::kDvr && !options_.shading && options_.kernels &&
+         options_.filter == FilterMode::kTrilinear;
 }
 
 // A stream of rays through the lanes of the stream kernel (sample_kernels.h): each lane walks one

@@ -24,6 +24,7 @@
 #include "common/transfer_function.h"
 #include "worker/render/brick_source.h"
 #include "worker/render/index_ray.h"
+#include "worker/render/prefiltered.h"
 #include "worker/render/render_stats.h"
 #include "worker/render/sample_kernels.h"
 #include "worker/render/segment_iterator.h"
@@ -44,6 +45,11 @@ struct VolumeTracerOptions {
   double valueOffset = 0.0;
   bool skipping = true;        // false: take every sample (the reference for the skipping tests)
   bool kernels = true;         // false: no SIMD kernels, samples one at a time (their reference)
+  // tricubic: every sample from the B-spline over its cell's 4³ voxels (one at a time, no
+  // skipping: the grid's ranges are the trilinear cells'); mip/minip exact needs trilinear.
+  FilterMode filter = FilterMode::kTrilinear;
+  GradientMode gradient = GradientMode::kCell;  // dvr shading's gradient
+  std::shared_ptr<const CoefficientVolume> coefficients;  // tricubic-prefiltered: the B-spline's
   RenderCache* cache = nullptr;  // optional: reuse the value selector across frames
   // dvr: the world length the transfer function's opacity is for (0: this source's smallest
   // spacing, the step unit); a coarser level of detail gets level 0's, so a sample Δt long

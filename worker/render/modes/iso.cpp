@@ -6,6 +6,7 @@
 #include "worker/render/cell_access.h"
 #include "worker/render/iso_tracer.h"
 #include "worker/render/lod.h"
+#include "worker/render/prefiltered.h"
 #include "worker/render/render_mode.h"
 #include "worker/render/renderer.h"
 #include "worker/render/start_bounds.h"
@@ -25,6 +26,11 @@ class IsoMode final : public ModeRenderer {
     m->writer_ = writer;
     m->shading_ = scene.shading;
     m->method_ = scene.isoMethod;
+    m->filter_ = scene.filter;
+    m->gradient_ = scene.gradient;
+    char tol[48];
+    std::snprintf(tol, sizeof tol, " (tolerance %.3g cells)", scene.isoTolerance);
+    m->tolerance_ = tol;
     std::vector<double> values;
     for (const auto& s : scene.iso) {
       values.push_back(s.value);
@@ -32,12 +38,19 @@ class IsoMode final : public ModeRenderer {
       m->opacity_.push_back(s.opacity);
       m->opaque_ = m->opaque_ && s.opacity >= 1.0f;
     }
+    // The hierarchy's ranges are those of trilinear cells: the tricubic filter's value at a
+    // point depends on the 4³ voxels around its cell, so it walks every cell (its own test
+    // culls them by their stencil's range).
+    const bool hierarchy = setup.options.useHierarchy && scene.filter == FilterMode::kTrilinear;
     TracerOptions topt;
     topt.method = scene.isoMethod;
-    topt.useHierarchy = setup.options.useHierarchy;
-    topt.computeNormals = scene.shading;  // no gradients without shading
+    topt.useHierarchy = hierarchy;
+    topt.computeNormals = scene.shading || setup.options.normals;  // no gradients without shading
+    topt.tolerance = scene.isoTolerance;
+    topt.filter = scene.filter;
+    topt.gradient = scene.gradient;
     topt.cache = setup.options.cache;
-    if (setup.options.useHierarchy) {
+    if (hierarchy) {
       std::vector<float> iso;
       for (double v : values) iso.push_back(float(v));  // as the tracer tests them
       setup.lod.dropEmptyLevels(setup.source, scene.timestep, setup.camera, [&iso](const MinMaxGrid&) {
@@ -46,6 +59,7 @@ class IsoMode final : public ModeRenderer {
         });
       });
     }
+    m->normals_ = setup.options.normals;
     m->lod_ = setup.lod;
     const LodPlan& lod = m->lod_;
     // A tracer per level the plan uses, and (auto) the level below each, which refines hits.
@@ -63,6 +77,11 @@ class IsoMode final : public ModeRenderer {
       // Coarse levels of an auto plan need the gradient at their hits (the grazing test).
       TracerOptions lopt = topt;
       lopt.computeNormals = topt.computeNormals || (k > 0 && !lod.uniform());
+      if (scene.filter == FilterMode::kTricubicPrefiltered) {
+        auto coef = prefilteredVolume(setup.source.level(k), scene.timestep, setup.options.cache);
+        if (!coef) return coef.error();
+        lopt.coefficients = *coef;
+      }
       auto tracer = IsoTracer::create(setup.source.level(k), scene.timestep, values, lopt);
       if (!tracer) return tracer.error();
       m->tracers_[size_t(k)].emplace(std::move(tracer).value());
@@ -72,7 +91,7 @@ class IsoMode final : public ModeRenderer {
       if (m->primary_ < 0) m->primary_ = k;
       // Start bounds per pixel (the least over the levels), only when some ray can enter the
       // volume (else the grid would be built for nothing).
-      if (setup.options.useHierarchy && m->tracers_[size_t(k)]->volumeInView(setup.camera))
+      if (hierarchy && m->tracers_[size_t(k)]->volumeInView(setup.camera))
         keepLeastBounds(m->startBounds_, m->tracers_[size_t(k)]->startBounds(setup.camera));
     }
     const Vec3d sp = setup.source.info().spacing();
@@ -126,7 +145,7 @@ class IsoMode final : public ModeRenderer {
     if (h.hit) {
       ++st.raysHit;
       ++st.levelHits[size_t(level)];
-      if (!shading_) h.normal = Vec3d{0, 0, 0};
+      if (!shading_ && !normals_) h.normal = Vec3d{0, 0, 0};
     }
     return h;
   }
@@ -152,9 +171,11 @@ class IsoMode final : public ModeRenderer {
       p[2] = c.z;
       p[3] = 1.0f;
       img.depthAt(px.x, px.y) = float(h.t);
+      writeNormal(img, px, h);
       return;
     }
     // Layers front to back: iso hits (each trace finds the next one past the last) and slices.
+    if (h.hit) writeNormal(img, px, h);
     RayAccumulator acc;
     int si = 0, layers = 0;
     while (acc.transmittance > kIsoOpaqueTransmittance) {
@@ -177,10 +198,23 @@ class IsoMode final : public ModeRenderer {
     writer_.write(img, px.x, px.y, acc.color, acc.transmittance, acc.depth, false);
   }
 
+  // The first hit's normal, where the image has the channel (FrameOptions::normals).
+  static void writeNormal(Image& img, const PixelRay& px, const IsoHit& h) {
+    if (img.normal.empty()) return;
+    float* n = &img.normal[(size_t(px.y) * size_t(img.width) + size_t(px.x)) * 3];
+    n[0] = float(h.normal.x);
+    n[1] = float(h.normal.y);
+    n[2] = float(h.normal.z);
+  }
+
   std::string describe() const override {
-    char buf[160];
-    std::snprintf(buf, sizeof buf, "iso %zu value(s), method %s, shading %s", colors_.size(), isoMethodName(method_),
-                  shading_ ? "blinn-phong (gradients at hits)" : "off (no gradients)");
+    char buf[240];
+    std::snprintf(buf, sizeof buf, "iso %zu value(s), method %s%s, filter %s, shading %s", colors_.size(),
+                  isTricubic(filter_) ? "bracket+newton" : isoMethodName(method_),
+                  method_ == IsoMethod::kMarmitt || isTricubic(filter_) ? tolerance_.c_str() : "",
+                  filterModeName(filter_),
+                  shading_ ? (std::string("blinn-phong (") + gradientModeName(gradient_) + " gradients at hits)").c_str()
+                           : "off (no gradients)");
     return buf;
   }
   const ValueSelector* selector() const override {
@@ -196,6 +230,10 @@ class IsoMode final : public ModeRenderer {
   int primary_ = -1;
   std::vector<Vec3f> colors_;
   std::vector<float> opacity_;
+  FilterMode filter_ = FilterMode::kTrilinear;
+  GradientMode gradient_ = GradientMode::kCell;
+  std::string tolerance_;
+  bool normals_ = false;    // FrameOptions::normals: hits keep their normals without shading
   bool opaque_ = true;      // every iso-surface opaque: the first hit is the pixel
   double epsilon_ = 1e-4;   // the next layer starts this far (world) past a hit
   bool shading_ = true;
