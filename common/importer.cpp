@@ -19,30 +19,36 @@ namespace {
 
 constexpr const char* kSupported = ".raw, .nrrd, .nhdr, .nii, .nii.gz";
 
-// "procedural:NAME[:N]": a built-in volume of N³ voxels (default 128) on [−1, 1]³.
 Result<Volume> loadProcedural(const std::string& spec) {
-  const std::string rest = spec.substr(std::string("procedural:").size());
-  const size_t colon = rest.find(':');
-  const std::string name = rest.substr(0, colon);
-  int64_t n = 128;
-  if (colon != std::string::npos) {
-    const std::string num = rest.substr(colon + 1);
-    char* end = nullptr;
-    n = std::strtoll(num.c_str(), &end, 10);
-    if (num.empty() || *end != '\0' || n < 2 || n > 2048)
-      return invalidArgument("volume '" + spec + "': the size after the name must be an integer in [2, 2048]");
-  }
-  ProceduralField field;
-  if (name == "marschner-lobb") field = marschnerLobbField();
-  else if (name == "sphere") field = sphereDistanceField({0, 0, 0});
-  else if (name == "ramp") field = linearRampField({0.5, 0.3, 0.2}, 0.0);
-  else
-    return invalidArgument("volume '" + spec + "': unknown procedural volume '" + name +
-                           "' (known: marschner-lobb, sphere, ramp)");
-  return sampleOnUnitCube(field, n);
+  auto p = parseProceduralSpec(spec);
+  if (!p) return p.error();
+  return sampleOnUnitCube(p->field, p->n);
 }
 
 }  // namespace
+
+// "procedural:NAME[:N]": a built-in volume of N³ voxels (default 128) on [−1, 1]³.
+Result<ProceduralSpec> parseProceduralSpec(const std::string& spec) {
+  const std::string rest = spec.substr(std::min(spec.size(), std::string("procedural:").size()));
+  const size_t colon = rest.find(':');
+  const std::string name = rest.substr(0, colon);
+  ProceduralSpec out;
+  if (colon != std::string::npos) {
+    const std::string num = rest.substr(colon + 1);
+    char* end = nullptr;
+    out.n = std::strtoll(num.c_str(), &end, 10);
+    if (num.empty() || *end != '\0' || out.n < 2 || out.n > 2048)
+      return invalidArgument("volume '" + spec + "': the size after the name must be an integer in [2, 2048]");
+  }
+  if (name == "marschner-lobb") out.field = marschnerLobbField();
+  else if (name == "sphere") out.field = sphereDistanceField({0, 0, 0});
+  else if (name == "ramp") out.field = linearRampField({0.5, 0.3, 0.2}, 0.0);
+  else
+    return invalidArgument("volume '" + spec + "': unknown procedural volume '" + name +
+                           "' (known: marschner-lobb, sphere, ramp)");
+  out.name = name;
+  return out;
+}
 
 std::string toLowerAscii(std::string s) {
   std::transform(s.begin(), s.end(), s.begin(), [](unsigned char c) { return char(std::tolower(c)); });

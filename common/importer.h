@@ -11,6 +11,7 @@
 #include <vector>
 
 #include "common/error.h"
+#include "common/procedural.h"
 #include "common/volume.h"
 
 namespace brickray {
@@ -131,5 +132,13 @@ class NiftiSlabReader {
 // Picks the importer by file name: .raw, .nrrd/.nhdr, .nii/.nii.gz. "procedural:NAME[:N]"
 // (NAME: marschner-lobb, sphere, ramp; N³ voxels on [−1, 1]³, default 128) needs no file.
 Result<Volume> loadVolume(const std::string& path, const ImportOptions& options = {});
+
+// A built-in volume's spec, "procedural:NAME[:N]": its analytic field (on [−1, 1]³) and N.
+struct ProceduralSpec {
+  std::string name;
+  ProceduralField field;
+  int64_t n = 128;
+};
+Result<ProceduralSpec> parseProceduralSpec(const std::string& spec);
 
 }  // namespace brickray

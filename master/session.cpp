@@ -39,6 +39,9 @@ Result<uint64_t> SessionScene::adopt(json j, int d) {
     return Error{scene.error().code == ErrorCode::kPermissionDenied ? ErrorCode::kPermissionDenied
                                                                    : ErrorCode::kInvalidArgument,
                  scene.error().message};
+  if (scene->quality.given())
+    return invalidArgument("render.quality.target: the cluster does not choose settings for an error budget yet; "
+                           "give the settings (`brickray study` on the volume shows which meet the target)");
   const DatasetDesc& ds = datasets_[size_t(d)];
   if (scene->timestep >= ds.timesteps)
     return invalidArgument("volume.timestep: " + std::to_string(scene->timestep) + " is outside dataset '" + ds.name +

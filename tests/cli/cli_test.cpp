@@ -25,6 +25,7 @@
 #include "common/importer.h"
 #include "common/scene.h"
 #include "common/zarr_store.h"
+#include "tests/cli/cli_support.h"
 #include "tests/support/leftovers.h"
 #include "tests/support/process.h"
 #include "tests/support/test_support.h"
@@ -38,35 +39,12 @@ using namespace brickray;
 using namespace std::chrono_literals;
 using json = nlohmann::json;
 namespace fs = std::filesystem;
+using test::brickray;
+using test::CliRun;
+using test::readBytes;
+using test::writeScene;
 
 const bool kLeftoverCheck = (test::installLeftoverCheck(), true);
-
-struct CliRun {
-  int status = -1;
-  std::string output;  // stdout and stderr
-};
-
-// Runs `brickray ARGS...` to completion.
-CliRun brickray(const std::vector<std::string>& args) {
-  static int serial = 0;
-  const std::string log = test::tempDir() + "/run" + std::to_string(serial++) + ".log";
-  test::Process p(test::binaryPath("brickray"), args, log);
-  CliRun r;
-  r.status = p.wait(300s);
-  r.output = p.output();
-  return r;
-}
-
-std::string writeScene(const std::string& name, const json& scene) {
-  const std::string path = test::tempDir() + "/" + name;
-  std::ofstream(path) << scene.dump(2);
-  return path;
-}
-
-std::string readBytes(const std::string& path) {
-  std::ifstream in(path, std::ios::binary);
-  return std::string(std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>());
-}
 
 json mlScene(const std::string& mode, int width, int height) {
   json s = {{"volume", {{"path", "procedural:marschner-lobb:41"}}},

@@ -203,7 +203,7 @@ TEST(SceneErrorTest, UnknownTopLevelKey) {
 
 TEST(SceneErrorTest, UnknownNestedKey) {
   expectError(minimalScene("", "", R"(, "colour": [[1, 1, 1]])"),
-              {"unknown key 'render.iso.colour' (known: values, method, colors, opacities)"});
+              {"unknown key 'render.iso.colour' (known: values, method, tolerance, colors, opacities)"});
   expectError(minimalScene("", R"(, "fov": 30)"), {"unknown key 'camera.fov'"});
 }
 
@@ -356,4 +356,49 @@ TEST(SceneTest, LevelOfDetailOptions) {
   expectError(lod(R"({"speed": 1})"), {"render.lod", "speed"});
 }
 
+}  // namespace brickray
+
+namespace brickray {
+namespace {
+
+// render.filter, render.gradient, render.iso.tolerance, render.quality: the knobs of the
+// accurate end and the error budget.
+TEST(SceneTest, FilterGradientToleranceAndQualityTarget) {
+  auto d = parseScene(minimalScene(), "");
+  ASSERT_TRUE(d.ok());
+  EXPECT_EQ(d->filter, FilterMode::kTrilinear);
+  EXPECT_EQ(d->gradient, GradientMode::kCell);
+  EXPECT_EQ(d->isoTolerance, 1e-5);
+  EXPECT_FALSE(d->quality.given());
+  const std::string s = replaced(minimalScene("", "", R"(, "tolerance": 0.01)"), R"("render": {)",
+                                 R"("render": {"filter": "tricubic-prefiltered", "gradient": "central",
+                                    "quality": {"target": {"depthError": 0.05}}, )");
+  auto r = parseScene(s, "");
+  ASSERT_TRUE(r.ok()) << r.error().toString();
+  EXPECT_EQ(r->filter, FilterMode::kTricubicPrefiltered);
+  EXPECT_EQ(r->gradient, GradientMode::kCentral);
+  EXPECT_EQ(r->isoTolerance, 0.01);
+  EXPECT_EQ(r->quality.metric, QualityTarget::Metric::kDepthError);
+  EXPECT_EQ(r->quality.value, 0.05);
+  EXPECT_STREQ(filterModeName(FilterMode::kTricubic), "tricubic");
+  EXPECT_STREQ(gradientModeName(GradientMode::kFilter), "filter");
+}
+
+TEST(SceneErrorTest, FilterGradientToleranceAndQualityTargetErrors) {
+  auto inRender = [](const std::string& keys) { return replaced(minimalScene(), R"("render": {)", "\"render\": {" + keys + ", "); };
+  expectError(inRender(R"("filter": "cubic")"), {"render.filter: unknown filter 'cubic'", "tricubic-prefiltered"});
+  expectError(inRender(R"("gradient": "sobel")"), {"render.gradient: unknown gradient 'sobel'", "central"});
+  expectError(minimalScene("", "", R"(, "tolerance": 0)"), {"render.iso.tolerance"});
+  expectError(minimalScene("", "", R"(, "tolerance": 0.6)"), {"render.iso.tolerance"});
+  expectError(inRender(R"("quality": {})"), {"render.quality", "target"});
+  expectError(inRender(R"("quality": {"target": {}})"), {"render.quality.target: needs psnr (dB) or depthError"});
+  expectError(inRender(R"("quality": {"target": {"psnr": 40, "depthError": 0.1}})"), {"not both"});
+  expectError(inRender(R"("quality": {"target": {"ssim": 0.9}})"), {"unknown key 'render.quality.target.ssim'"});
+  expectError(inRender(R"("quality": {"target": {"psnr": 0}})"), {"render.quality.target.psnr"});
+  expectError(replaced(inRender(R"("quality": {"target": {"depthError": 0.1}})"), R"("iso": {)",
+                       R"("mode": "dvr", "iso": {)"),
+              {"depthError applies to render.mode 'iso' only"});
+}
+
+}  // namespace
 }  // namespace brickray

@@ -196,6 +196,16 @@ TEST(SessionScene, ARejectedSwitchKeepsTheDataset) {
   expectRejected(s.applyPatch("", R"({"volume": {"timestep": 3}})"), "volume.timestep", before, s, {"'embryo'"});
 }
 
+// An error budget is chosen by `brickray render` only: the cluster refuses it in plain words
+// rather than render the scene's settings as if they met it.
+TEST(SessionScene, AQualityTargetIsRefusedNotIgnored) {
+  SessionScene s = twoDatasets();
+  start(s, "embryo");
+  const Snapshot before(s);
+  expectRejected(s.applyPatch("", R"({"render": {"quality": {"target": {"psnr": 40}}}})"), "render.quality.target",
+                 before, s, {"does not choose settings", "brickray study"});
+}
+
 TEST(SessionScene, SwitchingToADatasetWithFewerTimeStepsChecksTheTimeStep) {
   SessionScene s = twoDatasets();
   start(s, "cells");

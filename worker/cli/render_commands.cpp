@@ -18,28 +18,16 @@
 #include "common/minmax_grid.h"
 #include "common/scene.h"
 #include "worker/node/dataserver_brick_source.h"
-#include "worker/render/in_memory_brick_source.h"
+#include "worker/render/open_source.h"
 #include "worker/render/renderer.h"
 #include "worker/render/store_brick_source.h"
+#include "worker/study/metrics.h"
+#include "worker/study/quality.h"
 
 namespace brickray::cli {
 namespace {
 
 using Clock = std::chrono::steady_clock;
-
-Result<std::unique_ptr<render::BrickSource>> openSource(const Scene& scene) {
-  std::error_code ec;
-  if (std::filesystem::is_directory(scene.volumePath, ec) &&
-      std::filesystem::exists(std::filesystem::path(scene.volumePath) / "zarr.json", ec)) {
-    auto s = render::StoreBrickSource::open(scene.volumePath);
-    if (!s) return s.error();
-    return std::unique_ptr<render::BrickSource>(std::move(s).value());
-  }
-  auto volume = loadVolume(scene.volumePath, scene.import);
-  if (!volume) return volume.error();
-  return std::unique_ptr<render::BrickSource>(
-      new render::InMemoryBrickSource(std::make_shared<const Volume>(std::move(volume).value())));
-}
 
 struct RenderArgs {
   std::string scene;
@@ -70,6 +58,16 @@ int runRender(const RenderArgs& a) {
   const auto tStart = Clock::now();
   auto scene = loadScene(a.scene);
   if (!scene) return fail(scene.error());
+  // render.quality.target: the fastest settings the volume's quality model predicts to meet it.
+  std::string qualityLine;
+  if (scene->quality.given()) {
+    auto choice = study::resolveQuality(a.scene, *scene, [](const std::string& line) {
+      std::fprintf(stderr, "quality: %s\n", line.c_str());
+    });
+    if (!choice) return fail(choice.error());
+    qualityLine = choice->summary(scene->quality);
+    std::printf("quality     %s\n", qualityLine.c_str());
+  }
   const double tScene = secondsSince(tStart);
 
   const auto tLoad0 = Clock::now();
@@ -81,7 +79,7 @@ int runRender(const RenderArgs& a) {
     node = ds->get();
     opened = std::unique_ptr<render::BrickSource>(std::move(ds).value());
   } else {
-    opened = openSource(*scene);
+    opened = render::openBrickSource(*scene);
   }
   if (!opened) return fail(opened.error());
   render::BrickSource& source = **opened;
@@ -233,7 +231,7 @@ int runRender(const RenderArgs& a) {
 int runTf(const std::string& scenePath) {
   auto scene = loadScene(scenePath);
   if (!scene) return fail(scene.error());
-  auto opened = openSource(*scene);
+  auto opened = render::openBrickSource(*scene);
   if (!opened) return fail(opened.error());
   double lo, hi;
   (*opened)->valueRange(lo, hi);
@@ -267,31 +265,17 @@ int compareImages(const std::string& a, const std::string& b, bool json) {
     return fail(invalidArgument(b + " is " + std::to_string(ib->width) + "x" + std::to_string(ib->height) + ", " + a +
                                 " is " + std::to_string(ia->width) + "x" + std::to_string(ia->height)));
   const size_t n = ia->pixelCount();
-  double se = 0.0, maxErr = 0.0;
-  for (size_t i = 0; i < n; ++i)
-    for (int c = 0; c < 3; ++c) {
-      const double d = double(ia->rgba[i * 4 + size_t(c)]) - double(ib->rgba[i * 4 + size_t(c)]);
-      se += d * d;
-      maxErr = std::max(maxErr, std::abs(d));
-    }
-  const double mse = se / double(3 * n);
-  const double psnr = mse > 0.0 ? 10.0 * std::log10(1.0 / mse) : std::numeric_limits<double>::infinity();
-  size_t agree = 0, bothHit = 0, hitsA = 0;
-  std::vector<double> depthErr;
-  for (size_t i = 0; i < n; ++i) {
-    const bool ha = std::isfinite(ia->depth[i]), hb = std::isfinite(ib->depth[i]);
-    agree += ha == hb ? 1 : 0;
-    hitsA += ha ? 1 : 0;
-    if (ha && hb) {
-      ++bothHit;
-      depthErr.push_back(std::abs(double(ia->depth[i]) - double(ib->depth[i])));
-    }
-  }
-  std::sort(depthErr.begin(), depthErr.end());
+  const study::RgbError rgb = study::rgbError(*ia, *ib);
+  const double psnr = rgb.psnr(), maxErr = rgb.maxError;
+  study::SurfaceError surf;
+  surf.add(*ia, *ib, 1.0);  // world units
+  const size_t agree = size_t(surf.pixels - surf.missed - surf.spurious), bothHit = surf.depth.size();
+  const size_t hitsA = size_t(surf.refHits);
   const double agreePct = 100.0 * double(agree) / double(n);
-  const double dMed = depthErr.empty() ? 0.0 : depthErr[depthErr.size() / 2];
-  const double dP99 = depthErr.empty() ? 0.0 : depthErr[std::min(depthErr.size() - 1, depthErr.size() * 99 / 100)];
-  const double dMax = depthErr.empty() ? 0.0 : depthErr.back();
+  std::vector<double>& depthErr = surf.depth;
+  const double dMed = study::quantile(depthErr, 0.5);
+  const double dP99 = study::quantile(depthErr, 0.99);
+  const double dMax = study::quantile(depthErr, 1.0);
   if (json) {
     nlohmann::json j{{"psnr", std::isfinite(psnr) ? nlohmann::json(psnr) : nlohmann::json("inf")},
                      {"maxError", maxErr},
