@@ -12,6 +12,7 @@ add_library(brickray_common
   nifti_importer.cpp
   camera.cpp
   scene.cpp
+  quality_model.cpp
   image.cpp
   image_io.cpp
   minmax_grid.cpp

@@ -43,6 +43,7 @@ ClientFrame fromProto(const pb::Frame& f) {
   c.stats.slowestTileMs = s.slowest_tile_ms();
   c.stats.slowestTile = s.slowest_tile();
   c.stats.slowestTileWorker = s.slowest_tile_worker();
+  c.stats.quality = s.quality();
   return c;
 }
 

@@ -63,6 +63,7 @@ struct ClientFrameStats {
   double slowestTileMs = 0;   // the tile that took longest, issue to result …
   int slowestTile = -1;
   std::string slowestTileWorker;  // … and its worker
+  std::string quality;            // render.quality.target: the settings chosen ("" without a target)
 };
 
 struct ClientFrame {

@@ -354,6 +354,7 @@ class Service final : public pb::Master::Service, public pb::Tiles::Service {
     if (auto st = encodeFrame(*out, *quality, options_.frameZstdLevel, *reply); !st) return toGrpc(st.error());
     reply->set_sequence(1);
     reply->set_scene_version(scene.version());
+    reply->mutable_stats()->set_quality(scene.qualityChoice());
     return grpc::Status::OK;
   }
 
@@ -454,6 +455,7 @@ grpc::Status Service::Connect(grpc::ServerContext* ctx,
         f->set_dropped_before(e->droppedBefore);
         f->set_refining(e->refining);
         f->set_superseded(e->superseded);
+        f->mutable_stats()->set_quality(e->qualityChoice);
         const Traffic now = pollTraffic(options_.dataservers, options_.workerSecret);
         if (now.ok && last.ok) {
           f->mutable_stats()->set_brick_hits(now.hits - last.hits);

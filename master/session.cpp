@@ -7,6 +7,7 @@
 
 #include "common/camera.h"
 #include "common/json_depth.h"
+#include "common/quality_model.h"
 
 namespace brickray::master {
 namespace {
@@ -39,9 +40,16 @@ Result<uint64_t> SessionScene::adopt(json j, int d) {
     return Error{scene.error().code == ErrorCode::kPermissionDenied ? ErrorCode::kPermissionDenied
                                                                    : ErrorCode::kInvalidArgument,
                  scene.error().message};
-  if (scene->quality.given())
-    return invalidArgument("render.quality.target: the cluster does not choose settings for an error budget yet; "
-                           "give the settings (`brickray study` on the volume shows which meet the target)");
+  std::string renderJson = text, choice;
+  if (scene->quality.given()) {
+    auto chosen = chooseForTarget(j, *scene, d);
+    if (!chosen) return chosen.error();
+    auto withSettings = parseScene(chosen->first, "", SceneFiles::kNone);
+    if (!withSettings) return invalidArgument("render.quality.target: the chosen settings: " + withSettings.error().message);
+    scene = std::move(withSettings);
+    renderJson = chosen->first;
+    choice = chosen->second;
+  }
   const DatasetDesc& ds = datasets_[size_t(d)];
   if (scene->timestep >= ds.timesteps)
     return invalidArgument("volume.timestep: " + std::to_string(scene->timestep) + " is outside dataset '" + ds.name +
@@ -56,8 +64,30 @@ Result<uint64_t> SessionScene::adopt(json j, int d) {
     return invalidArgument("camera: " + cam.error().message);
   scene_ = std::move(scene).value();
   json_ = text;
+  renderJson_ = renderJson;
+  qualityChoice_ = choice;
   dataset_ = d;
   return ++version_;
+}
+
+Result<std::pair<std::string, std::string>> SessionScene::chooseForTarget(const json& j, const Scene& scene, int d) {
+  const DatasetDesc& ds = datasets_[size_t(d)];
+  // Errors name the dataset, never the store's path.
+  auto model = loadModel(modelPathFor(ds.store), sceneFingerprint(j), scene.mode);
+  if (!model) {
+    if (model.error().code == ErrorCode::kNotFound)
+      return invalidArgument("render.quality.target: dataset '" + ds.name + "' has no quality model for this scene (mode " +
+                             renderModeName(scene.mode) + ", this transfer function and settings); its operator makes one "
+                             "with `brickray study SCENE --save-model` on the store");
+    return invalidArgument("render.quality.target: dataset '" + ds.name + "': its quality model cannot be read");
+  }
+  model->origin = "dataset '" + ds.name + "'";
+  auto c = choose(*model, scene.quality);
+  if (!c) return invalidArgument("render.quality.target: " + c.error().message);
+  json chosen = j;
+  applySetting(c->setting, chosen);
+  chosen["render"].erase("quality");
+  return std::make_pair(chosen.dump(), c->summary(scene.quality));
 }
 
 Result<uint64_t> SessionScene::applyPatch(const std::string& dataset, const std::string& patch) {

@@ -58,20 +58,28 @@ class SessionScene {
   bool hasScene() const { return version_ > 0; }
   uint64_t version() const { return version_; }
   const Scene& scene() const { return scene_; }
-  // The scene as JSON, volume.path set to the dataset's store (what workers receive).
-  const std::string& sceneJson() const { return json_; }
+  // The scene as JSON, volume.path set to the dataset's store, as workers receive it: with
+  // render.quality.target, the settings chosen for it instead (common/quality_model.h).
+  const std::string& sceneJson() const { return renderJson_; }
+  // With render.quality.target: the settings chosen and their estimated error ("" without).
+  const std::string& qualityChoice() const { return qualityChoice_; }
   const DatasetDesc& dataset() const { return datasets_[size_t(dataset_)]; }
 
  private:
   // Checks `candidate` (the scene as a JSON object) for dataset d; on success it becomes the
   // scene.
   Result<uint64_t> adopt(nlohmann::json candidate, int d);
+  // render.quality.target: the scene JSON with the settings the dataset's quality model
+  // (STORE.quality.json) chooses, and the choice's summary.
+  Result<std::pair<std::string, std::string>> chooseForTarget(const nlohmann::json& j, const Scene& scene, int d);
 
   std::vector<DatasetDesc> datasets_;
   SessionLimits limits_;
   int dataset_ = -1;
   uint64_t version_ = 0;
-  std::string json_ = "{}";
+  std::string json_ = "{}";        // the client's scene (patches apply to it)
+  std::string renderJson_ = "{}";  // what workers render (json_, or the choice for its target)
+  std::string qualityChoice_;
   Scene scene_;
 };
 

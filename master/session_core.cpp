@@ -134,6 +134,7 @@ void SessionCore::reportError(const Error& e) {
 // session's pixel rate cannot take it.
 void SessionCore::start(Request r) {
   const Scene& s = scene_.scene();
+  r.quality = scene_.qualityChoice();
   if (!rate_.take(uint64_t(s.width) * uint64_t(s.height), PixelRate::Clock::now())) {
     replyError(resourceExhausted("frame request " + std::to_string(r.id) + ": this session asked for more than " +
                                  std::to_string(rate_.rate()) +
@@ -330,6 +331,7 @@ std::optional<SessionEvent> SessionCore::next() {
   e.output = x.output ? std::move(x.output) : Result<FrameOutput>(withoutPaths(x.output.error(), options_.datasets,
                                                                                 options_.dataservers));
   e.quality = quality_;
+  e.qualityChoice = x.request.quality;
   e.hold = std::move(x.hold);
   writing_ = true;
   return e;

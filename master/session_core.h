@@ -81,6 +81,7 @@ struct SessionEvent {
   bool superseded = false;      // its exact pass was given up for a newer request (no image)
   Result<FrameOutput> output = Error{};  // the frame, or why it failed (already without paths)
   FrameQuality quality;         // the session's encoding when it was taken
+  std::string qualityChoice;    // render.quality.target: the settings chosen for this frame's scene
   FrameBudget::HoldPtr hold;    // its frame memory, until the event is dropped
 };
 
@@ -127,6 +128,7 @@ class SessionCore : public std::enable_shared_from_this<SessionCore> {
   struct Request {
     uint64_t id = 0;
     uint64_t version = 0;
+    std::string quality;  // the scene's render.quality choice when the frame was started ("" none)
   };
   struct Finished {
     Request request;

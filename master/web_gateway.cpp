@@ -305,14 +305,15 @@ class Gateway final : public WebGateway {
     }
   }
 
-  static json statsJson(const FrameOutput& out, double encodeMs) {
+  static json statsJson(const FrameOutput& out, double encodeMs, const std::string& quality) {
     const FrameRunStats& st = out.stats;
     return json{{"renderMs", st.renderMs},       {"encodeMs", encodeMs},
                 {"workerMs", st.workerMs},       {"tiles", st.tiles},
                 {"tilesReissued", st.tilesReissued}, {"workers", st.workers},
                 {"rays", st.rays},               {"samples", st.samples},
                 {"levelBricks", st.levels.bricks}, {"levelSamples", st.levels.samples},
-                {"completeness", st.completeness}, {"slowestTileMs", st.slowestTileMs}};
+                {"completeness", st.completeness}, {"slowestTileMs", st.slowestTileMs},
+                {"quality", quality}};
   }
 
   static void writeLoop(Live& l) {
@@ -348,7 +349,7 @@ class Gateway final : public WebGateway {
             h["encoding"] = e->quality.encoding == FrameEncoding::kJpeg ? "jpeg" : "png";
             h["width"] = e->output->image.width;
             h["height"] = e->output->image.height;
-            h["stats"] = statsJson(*e->output, img->encodeMs);
+            h["stats"] = statsJson(*e->output, img->encodeMs, e->qualityChoice);
           }
           const std::string header = h.dump();
           std::string msg(4, '\0');

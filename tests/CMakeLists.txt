@@ -59,7 +59,7 @@ add_executable(brickray_cache_probe tools/cache_probe.cpp)
 target_link_libraries(brickray_cache_probe PRIVATE brickray_dataserver_rpc)
 add_executable(brickray_stall_worker tools/stall_worker.cpp)
 target_link_libraries(brickray_stall_worker PRIVATE brickray_proto)
-brickray_add_test_binary(brickray_integration_tests integration integration brickray_worker_node brickray_dataserver
+brickray_add_test_binary(brickray_integration_tests integration integration brickray_worker_node brickray_dataserver brickray_study
   brickray_master_rpc brickray_proto nlohmann_json::nlohmann_json)
 if(TARGET brickray_integration_tests)
   add_dependencies(brickray_integration_tests brickray_cache_probe brickray_stall_worker brickray-dataserver brickray-master brickray-worker brickray)

@@ -58,6 +58,7 @@ struct Totals {
   double renderMs = 0, encodeMs = 0, workerMs = 0;
   uint64_t tiles = 0, reissued = 0, hits = 0, misses = 0, peerBytes = 0, storeBytes = 0, bytes = 0, prefetchLoads = 0, prefetchUsed = 0;
   double peerWaitMs = 0;
+  std::string quality;  // the last render.quality choice printed
   double wallSeconds = 0;
 };
 
@@ -150,6 +151,11 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
       if (auto st = writeFrame(*f, (std::filesystem::path(a.outDir) / jobs[f->requestId].file).string(), a.exr); !st)
         return st;
     const auto& s = f->stats;
+    // render.quality.target: what the master chose, when it changes.
+    if (s.quality != t.quality) {
+      if (!s.quality.empty()) std::printf("%s quality: %s\n", label.c_str(), s.quality.c_str());
+      t.quality = s.quality;
+    }
     t.latencyMs.push_back(ms);
     t.renderMs += s.renderMs;
     t.encodeMs += s.encodeMs;
@@ -200,7 +206,7 @@ Status runSequence(master::MasterSession& session, const std::vector<FrameJob>& 
                                  {"levelSamples", s.levelSamples}, {"levelHits", s.levelHits},
                                  {"levelBricks", s.levelBricks}, {"prefetchLoads", s.prefetchLoads},
                                  {"prefetchUsed", s.prefetchUsed}, {"completeness", s.completeness},
-                                 {"superseded", f->superseded}});
+                                 {"superseded", f->superseded}, {"quality", s.quality}});
   }
   t.wallSeconds += std::chrono::duration<double>(Clock::now() - start).count();
   return okStatus();

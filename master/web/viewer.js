@@ -163,7 +163,8 @@
       `render ${(s.renderMs || 0).toFixed(1)} ms · encode ${(s.encodeMs || 0).toFixed(1)} ms\n` +
       `tiles ${s.tiles} (re-issued ${s.tilesReissued}) · workers ${s.workers}\n` +
       `bricks by level ${bricks || '-'} · complete ${((s.completeness ?? 1) * 100).toFixed(0)}%\n` +
-      `time step ${S.timestep} · scene v${h.version} · dropped ${h.dropped}`;
+      `time step ${S.timestep} · scene v${h.version} · dropped ${h.dropped}` +
+      (s.quality ? `\nquality ${s.quality}` : '');
   }
   // Resolves with the first lossless frame showing every change sent so far.
   function settledFrame() {

@@ -196,14 +196,15 @@ TEST(SessionScene, ARejectedSwitchKeepsTheDataset) {
   expectRejected(s.applyPatch("", R"({"volume": {"timestep": 3}})"), "volume.timestep", before, s, {"'embryo'"});
 }
 
-// An error budget is chosen by `brickray render` only: the cluster refuses it in plain words
-// rather than render the scene's settings as if they met it.
-TEST(SessionScene, AQualityTargetIsRefusedNotIgnored) {
+// An error budget needs the dataset's quality model (tests/integration/quality_cluster_test.cpp
+// renders with one): without it the session is refused in plain words, naming the dataset and
+// not the store, rather than render the scene's settings as if they met the target.
+TEST(SessionScene, AQualityTargetWithoutAModelIsRefusedNotIgnored) {
   SessionScene s = twoDatasets();
   start(s, "embryo");
   const Snapshot before(s);
   expectRejected(s.applyPatch("", R"({"render": {"quality": {"target": {"psnr": 40}}}})"), "render.quality.target",
-                 before, s, {"does not choose settings", "brickray study"});
+                 before, s, {"dataset 'embryo' has no quality model for this scene", "brickray study"});
 }
 
 TEST(SessionScene, SwitchingToADatasetWithFewerTimeStepsChecksTheTimeStep) {

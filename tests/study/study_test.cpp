@@ -108,6 +108,21 @@ TEST(StudyKnobs, AnUnknownKnobIsAnErrorNamingItAndTheKnownOnes) {
   EXPECT_EQ(names(*two), (std::vector<std::string>{"iso.method", "iso.tolerance"}));
 }
 
+TEST(StudyKnobs, ValuesCanBeChosenPerKnob) {
+  auto k = knobsFor(parsed(dvrScene("procedural:sphere:17")), 1, {"dvr.step", "filter", "dvr.jitter"});
+  ASSERT_TRUE(k.ok());
+  ASSERT_TRUE(setKnobValues(*k, {"dvr.step=1,0.3", "filter=tricubic", "dvr.jitter=true"}).ok());
+  EXPECT_EQ(k->at(0).values, (std::vector<json>{1, 0.3}));
+  EXPECT_EQ(k->at(2).values, (std::vector<json>{"tricubic"}));
+  EXPECT_EQ(k->at(1).values, (std::vector<json>{true}));
+  EXPECT_EQ(enumerateSettings(*k).size(), 2u);
+  auto bad = setKnobValues(*k, {"iso.method=cardano"});
+  ASSERT_FALSE(bad.ok());
+  EXPECT_NE(bad.error().message.find("'iso.method' is not a knob this study sweeps"), std::string::npos);
+  EXPECT_FALSE(setKnobValues(*k, {"dvr.step"}).ok());
+  EXPECT_FALSE(setKnobValues(*k, {"dvr.step="}).ok());
+}
+
 TEST(StudyKnobs, SettingsHoldOnlyTheKnobsThatApply) {
   const Scene iso = parsed(isoScene("procedural:sphere:17", 0.5));
   auto k = knobsFor(iso, 1, {});

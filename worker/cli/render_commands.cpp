@@ -61,11 +61,12 @@ int runRender(const RenderArgs& a) {
   // render.quality.target: the fastest settings the volume's quality model predicts to meet it.
   std::string qualityLine;
   if (scene->quality.given()) {
+    const QualityTarget target = scene->quality;  // the chosen scene has settings instead
     auto choice = study::resolveQuality(a.scene, *scene, [](const std::string& line) {
       std::fprintf(stderr, "quality: %s\n", line.c_str());
     });
     if (!choice) return fail(choice.error());
-    qualityLine = choice->summary(scene->quality);
+    qualityLine = choice->summary(target);
     std::printf("quality     %s\n", qualityLine.c_str());
   }
   const double tScene = secondsSince(tStart);

@@ -18,6 +18,7 @@ struct StudyArgs {
   std::string scene;
   std::string out;
   std::vector<std::string> knobs;
+  std::vector<std::string> values;
   int views = 4;
   int orbit = 0;
   int firstView = 0;
@@ -58,6 +59,7 @@ int runStudyCommand(const StudyArgs& a) {
   study::StudyOptions o;
   o.scenePath = a.scene;
   o.knobs = a.knobs;
+  o.values = a.values;
   o.views = a.views;
   o.orbitFrames = a.orbit;
   o.viewOffset = a.firstView;
@@ -79,12 +81,12 @@ int runStudyCommand(const StudyArgs& a) {
   if (a.saveModel) {
     auto scene = loadScene(a.scene);
     if (!scene) return fail(scene.error());
-    const std::string path = study::modelPathFor(scene->volumePath);
+    const std::string path = modelPathFor(scene->volumePath);
     if (path.empty())
       return fail(invalidArgument("--save-model: a built-in volume (" + scene->volumePath +
                                   ") has no folder to keep a model in; render.quality computes one on first use"));
-    study::QualityModel m = study::modelOf(*r);
-    if (Status st = study::saveModel(m, path); !st) return fail(st.error());
+    QualityModel m = study::modelOf(*r);
+    if (Status st = saveModel(m, path); !st) return fail(st.error());
     std::printf("quality model saved beside the volume: %s\n", path.c_str());
   }
   return 0;
@@ -104,6 +106,9 @@ Command addStudyCommand(CLI::App& app) {
   c->add_option("--knobs", a->knobs,
                 "Only these knobs (comma separated; --list-knobs shows the scene's); the others keep the scene's values")
       ->delimiter(',');
+  c->add_option("--values", a->values,
+                "KNOB=V1,V2,...: sweep these values of a knob instead of its defaults (repeatable; e.g. "
+                "--values dvr.step=1,0.5,0.25 --values filter=trilinear)");
   c->add_option("--views", a->views,
                 "Views about lookAt, each turned a golden angle (137.5 deg) about the up axis from the last (timed: "
                 "median; errors per view)")

@@ -78,13 +78,13 @@ Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& sou
   const ModeFactory factory = ModeRegistry::instance().find(scene.mode);
   if (!factory) return invalidArgument(std::string("render.mode '") + renderModeName(scene.mode) + "' has no renderer");
   if (options.tileSize < 1) return invalidArgument("tile size must be at least 1, got " + std::to_string(options.tileSize));
-  // A target is turned into settings before a frame is made (worker/study/quality.h: `brickray
-  // render` does it); a renderer given one would otherwise render the scene's settings as if
-  // they met it.
+  // A target is turned into settings before a frame is made (common/quality_model.h: `brickray
+  // render` and the master do it); a renderer given one would otherwise render the scene's
+  // settings as if they met it.
   if (scene.quality.given())
-    return invalidArgument("render.quality.target: settings for an error budget are chosen by `brickray render` "
-                           "(from the volume's quality model); this renderer does not choose them: give the settings "
-                           "instead (`brickray study` shows which meet the target)");
+    return invalidArgument("render.quality.target: the settings for an error budget are chosen before a frame is "
+                           "made (by `brickray render` or the master, from the volume's quality model); give the "
+                           "settings instead (`brickray study` shows which meet the target)");
   if (scene.timestep < 0 || scene.timestep >= source.info().timesteps)
     return invalidArgument("volume.timestep " + std::to_string(scene.timestep) + " is out of range: the volume has " +
                            std::to_string(source.info().timesteps) + " time step(s)");

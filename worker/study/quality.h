@@ -1,13 +1,6 @@
-// Error-budgeted rendering (render.quality.target): the fastest settings predicted to meet a
-// target, from a quality model of the scene's volume and mode.
-//
-// The model is a study's measurements (study.h): per setting its median time and its error in
-// each study view. Its prediction for a setting is what a new view will see in 95% of cases:
-// the one-sided 95% prediction bound of the views' errors (mean ± t·sd·√(1 + 1/n), Student's t
-// with n − 1 degrees of freedom), and never better than the worst view seen. The choice is the
-// fastest setting whose prediction meets the target. The model is fitted by `brickray study --save-model` and stored beside the dataset
-// (VOLUME.quality.json, one model per scene fingerprint and mode), or computed on first use
-// from a few small views when there is none.
+// Error-budgeted rendering for `brickray render`: a quality model (common/quality_model.h)
+// fitted by a study, read from beside the dataset (`brickray study --save-model`) or computed
+// on first use from a few small views when there is none.
 #pragma once
 
 #include <nlohmann/json.hpp>
@@ -17,57 +10,13 @@
 
 #include "common/error.h"
 #include "common/scene.h"
+#include "common/quality_model.h"
 #include "worker/study/study.h"
 
 namespace brickray::study {
 
-struct QualityModel {
-  std::string fingerprint;  // sceneFingerprint() of the scene it was fitted on
-  RenderMode mode = RenderMode::kIso;
-  std::string origin;       // "VOLUME.quality.json" or "computed on first use (...)", for --stats
-  int views = 0, width = 0, height = 0;
-  struct Entry {
-    nlohmann::json knobs;    // {"dvr.step": 0.5, ...}
-    double ms = 0.0;               // median per view at the model's size
-    std::vector<double> psnr;      // per view (dB; +inf: the reference itself)
-    std::vector<double> depthP99;  // iso: per view, the p99 depth error (cells)
-    std::vector<double> missed;    // iso: per view, the missed fraction
-  };
-  std::vector<Entry> entries;
-};
-
 // The model of a finished study.
 QualityModel modelOf(const StudyResult& r);
-nlohmann::json modelJson(const QualityModel& m);
-Result<QualityModel> modelFromJson(const nlohmann::json& j, const std::string& where);
-
-// Where a volume's models live: VOLUME.quality.json beside it (a store folder's name + the
-// suffix, beside the folder); empty for built-in (procedural:) volumes.
-std::string modelPathFor(const std::string& volumePath);
-// Adds (or replaces: same fingerprint and mode) the model in the file at path.
-Status saveModel(const QualityModel& m, const std::string& path);
-// The model in the file at path for this fingerprint and mode; kNotFound when the file or the
-// model is not there.
-Result<QualityModel> loadModel(const std::string& path, const std::string& fingerprint, RenderMode mode);
-
-// The choice for a target: the setting, what the model predicts for it, and whether the
-// target is met (when no setting meets it, the most accurate one is chosen and met is false).
-struct QualityChoice {
-  Setting setting;
-  double ms = 0.0;
-  double estimate = 0.0;  // psnr (dB) or depth p99 (cells): predictedBound of the study views
-  bool met = false;
-  std::string origin;
-  int views = 0, width = 0, height = 0;  // of the model's study
-  // "target psnr >= 40 dB: dvr.step=1 ...; estimated 41.2 dB in 95% of views (from 4 study views at
-  // 256x256), model VOLUME.quality.json"
-  std::string summary(const QualityTarget& t) const;
-};
-Result<QualityChoice> choose(const QualityModel& m, const QualityTarget& t);
-// The 95% prediction bound of a new view's value from these views' (higherIsBetter: the lower
-// bound), and never better than the worst of them; NaN for none.
-double predictedBound(const std::vector<double>& views, bool higherIsBetter);
-
 // For `brickray render`: a scene file with render.quality.target becomes the scene with the
 // chosen settings (parsed into `scene`); the model comes from beside the volume, else it is
 // computed now (a study of 3 views at 128x128, `progress` told).

@@ -78,22 +78,6 @@ std::string tsvKnob(const json& v) {
 
 }  // namespace
 
-json metricJson(double v) {
-  if (std::isnan(v)) return nullptr;
-  if (std::isinf(v)) return v > 0 ? "inf" : "-inf";
-  return v;
-}
-
-double metricFromJson(const json& j) {
-  if (j.is_number()) return j.get<double>();
-  if (j.is_string()) {
-    const std::string s = j.get<std::string>();
-    if (s == "inf") return std::numeric_limits<double>::infinity();
-    if (s == "-inf") return -std::numeric_limits<double>::infinity();
-  }
-  return std::numeric_limits<double>::quiet_NaN();
-}
-
 std::vector<size_t> paretoFront(const StudyResult& r, const MetricInfo& m) {
   std::vector<size_t> order;
   for (size_t i = 0; i < r.settings.size(); ++i)

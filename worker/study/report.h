@@ -31,8 +31,4 @@ nlohmann::json studyJson(const StudyResult& r);
 // (creating DIR). Returns the paths written.
 Result<std::vector<std::string>> writeStudy(const StudyResult& r, const std::string& dir);
 
-// A number of a metric for JSON: finite as it is, ±inf as "inf"/"-inf", NaN as null; and back.
-nlohmann::json metricJson(double v);
-double metricFromJson(const nlohmann::json& j);
-
 }  // namespace brickray::study

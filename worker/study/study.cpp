@@ -25,24 +25,6 @@ using KnobMap = std::map<std::string, json>;
 
 namespace {
 
-// The JSON path of a knob below the scene's "render" object: "dvr.step" → [dvr, step].
-std::vector<std::string> knobPath(const std::string& name) {
-  std::vector<std::string> parts;
-  std::stringstream ss(name);
-  for (std::string p; std::getline(ss, p, '.');) parts.push_back(p);
-  return parts;
-}
-
-std::string valueText(const json& v) {
-  if (v.is_string()) return v.get<std::string>();
-  if (v.is_number_float()) {
-    char buf[32];
-    std::snprintf(buf, sizeof buf, "%.6g", v.get<double>());
-    return buf;
-  }
-  return v.dump();
-}
-
 auto knobIs(const std::string& name, json value) {
   return [name, value](const KnobMap& m) {
     auto it = m.find(name);
@@ -215,40 +197,6 @@ CameraDesc studyView(const CameraDesc& camera, const StudyOptions& o, int i) {
   return orbitCamera(camera, int(std::lround(turn * kSteps)) % kSteps, kSteps);
 }
 
-std::string Setting::label() const {
-  std::string s;
-  for (const auto& [k, v] : values) {
-    if (!s.empty()) s += ' ';
-    if (v.is_object()) {
-      std::string o;
-      for (auto it = v.begin(); it != v.end(); ++it) o += (o.empty() ? "" : ",") + it.key() + ":" + valueText(*it);
-      s += k + "=" + o;
-    } else {
-      s += k + "=" + valueText(v);
-    }
-  }
-  return s.empty() ? "(scene)" : s;
-}
-
-json Setting::knobsJson() const {
-  json j = json::object();
-  for (const auto& [k, v] : values) j[k] = v;
-  return j;
-}
-
-void applySetting(const Setting& s, json& scene) {
-  if (!scene.contains("render") || !scene["render"].is_object()) scene["render"] = json::object();
-  for (const auto& [name, v] : s.values) {
-    json* at = &scene["render"];
-    const std::vector<std::string> path = knobPath(name);
-    for (size_t i = 0; i + 1 < path.size(); ++i) {
-      if (!at->contains(path[i]) || !(*at)[path[i]].is_object()) (*at)[path[i]] = json::object();
-      at = &(*at)[path[i]];
-    }
-    (*at)[path.back()] = v;
-  }
-}
-
 Result<std::vector<Knob>> knobsFor(const Scene& scene, int levels, const std::vector<std::string>& only) {
   std::vector<Knob> all = allKnobs(scene, levels);
   if (only.empty()) return all;
@@ -265,6 +213,31 @@ Result<std::vector<Knob>> knobsFor(const Scene& scene, int levels, const std::ve
   for (const Knob& k : all)  // in the mode's order, so dependencies come first
     if (std::find(only.begin(), only.end(), k.name) != only.end()) out.push_back(k);
   return out;
+}
+
+Status setKnobValues(std::vector<Knob>& knobs, const std::vector<std::string>& entries) {
+  for (const std::string& e : entries) {
+    const size_t eq = e.find('=');
+    if (eq == std::string::npos || eq == 0)
+      return invalidArgument("--values '" + e + "': expected KNOB=V1,V2,... (e.g. dvr.step=1,0.5)");
+    const std::string name = e.substr(0, eq);
+    auto k = std::find_if(knobs.begin(), knobs.end(), [&](const Knob& x) { return x.name == name; });
+    if (k == knobs.end())
+      return invalidArgument("--values '" + e + "': '" + name + "' is not a knob this study sweeps");
+    std::vector<json> vals;
+    std::stringstream ss(e.substr(eq + 1));
+    for (std::string v; std::getline(ss, v, ',');) {
+      if (v.empty()) continue;
+      try {
+        vals.push_back(json::parse(v));
+      } catch (const std::exception&) {
+        vals.push_back(v);  // a bare word: a string value (trilinear, marmitt)
+      }
+    }
+    if (vals.empty()) return invalidArgument("--values '" + e + "': no values");
+    k->values = std::move(vals);
+  }
+  return okStatus();
 }
 
 std::vector<Setting> enumerateSettings(const std::vector<Knob>& knobs) {
@@ -368,25 +341,6 @@ std::vector<MetricInfo> metricsFor(RenderMode mode) {
 
 double SettingResult::medianMs() const { return median(ms); }
 
-std::string sceneFingerprint(const json& sceneJson) {
-  json j = sceneJson;
-  j.erase("camera");
-  j.erase("image");
-  if (j.contains("render") && j["render"].is_object()) {
-    json& r = j["render"];
-    r.erase("quality");
-    r.erase("filter");
-    r.erase("gradient");
-    r.erase("lod");
-    for (const char* block : {"dvr", "mip", "xray", "iso"})
-      if (r.contains(block) && r[block].is_object())
-        for (const char* key : {"step", "ertThreshold", "jitter", "exact", "method", "tolerance"}) r[block].erase(key);
-    for (const char* block : {"dvr", "mip", "xray", "iso"})
-      if (r.contains(block) && r[block].is_object() && r[block].empty()) r.erase(block);
-  }
-  return j.dump();
-}
-
 Result<StudyResult> runStudy(const StudyOptions& opt) {
   auto sceneJson = readJsonFile(opt.scenePath);
   if (!sceneJson) return sceneJson.error();
@@ -409,6 +363,7 @@ Result<StudyResult> runStudy(const StudyOptions& opt) {
 
   auto knobs = knobsFor(*base, levels, opt.knobs);
   if (!knobs) return knobs.error();
+  if (Status st = setKnobValues(*knobs, opt.values); !st) return st.error();
   std::vector<Setting> settings = enumerateSettings(*knobs);
   const Setting def = sceneSetting(*base, *knobs);
   const bool defSwept = std::any_of(settings.begin(), settings.end(),

@@ -18,6 +18,7 @@
 #include <vector>
 
 #include "common/error.h"
+#include "common/quality_model.h"
 #include "common/scene.h"
 #include "worker/render/brick_source.h"
 
@@ -31,21 +32,14 @@ struct Knob {
   std::function<bool(const std::map<std::string, nlohmann::json>&)> applies;  // null: always
 };
 
-// A setting: a value for each knob that applies (knobs that do not apply are absent).
-struct Setting {
-  std::vector<std::pair<std::string, nlohmann::json>> values;  // in knob order
-  // "dvr.step=0.5 dvr.ertThreshold=0.99" (the table's setting column).
-  std::string label() const;
-  nlohmann::json knobsJson() const;  // {"dvr.step": 0.5, ...}
-};
-
-// Writes the setting's values into a scene's JSON (render.<knob path>).
-void applySetting(const Setting& s, nlohmann::json& sceneJson);
-
 // The knobs of a scene's mode; `levels` is the source's levels of detail (the lod knob only
 // with more than one). `only`: the knob names to sweep (empty: all); unknown names are an
 // error naming the knob and the known ones.
 Result<std::vector<Knob>> knobsFor(const Scene& scene, int levels, const std::vector<std::string>& only);
+// Replaces the swept values of knobs: each entry "KNOB=V1,V2,..." (values as JSON: numbers,
+// true/false, or bare words as strings; any value the scene parser takes). Errors name the
+// entry: no '=', a knob not among `knobs`, no values.
+Status setKnobValues(std::vector<Knob>& knobs, const std::vector<std::string>& entries);
 // Every combination of the knobs' values, each knob only where it applies.
 std::vector<Setting> enumerateSettings(const std::vector<Knob>& knobs);
 // The setting the scene itself has (its values of the knobs): "today's defaults" when the
@@ -75,6 +69,7 @@ std::vector<MetricInfo> metricsFor(RenderMode mode);
 struct StudyOptions {
   std::string scenePath;             // the scene file (its folder resolves relative paths)
   std::vector<std::string> knobs;    // --knobs (empty: every knob of the mode)
+  std::vector<std::string> values;   // --values KNOB=V1,V2 (setKnobValues)
   int views = 4;                     // views about the scene's lookAt, timed and compared
   // View i: with orbitFrames > 0, frame viewOffset + i of an orbit of orbitFrames (the CLI's
   // --orbit frames); 0: turned (viewOffset + i) golden angles (137.5°) about the up axis.
@@ -114,10 +109,5 @@ CameraDesc studyView(const CameraDesc& camera, const StudyOptions& options, int 
 
 // Runs the study. The scene's JSON is read from options.scenePath.
 Result<StudyResult> runStudy(const StudyOptions& options);
-
-// The scene's render block without the knobs' keys and the quality target, the volume and
-// the time step, as one string: two scenes with the same fingerprint differ only in knobs
-// (a quality model applies to a scene when the fingerprints match).
-std::string sceneFingerprint(const nlohmann::json& sceneJson);
 
 }  // namespace brickray::study
