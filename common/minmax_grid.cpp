@@ -188,6 +188,42 @@ float MinMaxGrid::nodeMax(int level, const Vec3l& n) const {
   return level == 0 ? dequant(leaf_[size_t(2 * idx + 1)]) : upper_[size_t(level - 1)][size_t(2 * idx + 1)];
 }
 
+MinMaxGrid MinMaxGrid::dilated() const {
+  MinMaxGrid g = *this;
+  for (int l = 0; l < levelCount(); ++l) {
+    const Vec3l& d = levelDims_[size_t(l)];
+    for (int64_t z = 0; z < d.z; ++z)
+      for (int64_t y = 0; y < d.y; ++y)
+        for (int64_t x = 0; x < d.x; ++x) {
+          // Leaf codes are monotone in their values: the union of ranges is the min of the
+          // minimum codes and the max of the maximum codes (empty nodes never win either).
+          float lo = std::numeric_limits<float>::infinity(), hi = -lo;
+          uint8_t qlo = 255, qhi = 0;
+          for (int64_t dz = std::max<int64_t>(z - 1, 0); dz <= std::min(z + 1, d.z - 1); ++dz)
+            for (int64_t dy = std::max<int64_t>(y - 1, 0); dy <= std::min(y + 1, d.y - 1); ++dy)
+              for (int64_t dx = std::max<int64_t>(x - 1, 0); dx <= std::min(x + 1, d.x - 1); ++dx) {
+                const int64_t m = index(l, {dx, dy, dz});
+                if (l == 0) {
+                  qlo = std::min(qlo, leaf_[size_t(2 * m)]);
+                  qhi = std::max(qhi, leaf_[size_t(2 * m + 1)]);
+                } else {
+                  lo = std::min(lo, upper_[size_t(l - 1)][size_t(2 * m)]);
+                  hi = std::max(hi, upper_[size_t(l - 1)][size_t(2 * m + 1)]);
+                }
+              }
+          const int64_t i = index(l, {x, y, z});
+          if (l == 0) {
+            g.leaf_[size_t(2 * i)] = qlo;
+            g.leaf_[size_t(2 * i + 1)] = qhi;
+          } else {
+            g.upper_[size_t(l - 1)][size_t(2 * i)] = lo;
+            g.upper_[size_t(l - 1)][size_t(2 * i + 1)] = hi;
+          }
+        }
+  }
+  return g;
+}
+
 size_t MinMaxGrid::bytes() const {
   size_t b = leaf_.size() * sizeof(uint8_t) + sizeof(qLo_) + sizeof(qStep_);
   for (const auto& u : upper_) b += u.size() * sizeof(float);

@@ -137,6 +137,12 @@ class MinMaxGrid {
   // True when some voxel is NaN or ±Inf (the render core then checks cell corners for it).
   bool hasNonFinite() const { return hasNonFinite_; }
 
+  // The grid with every node's range widened to the union of its own and its 26 neighbours'
+  // at the same level: a range of every value a filter wider than a cell can reconstruct in the
+  // node (the tricubic filters read the voxels one beyond the cell, and one node is at least
+  // 8 cells wide).
+  MinMaxGrid dilated() const;
+
   // Global finite value range; min > max when the volume holds no finite value.
   float valueMin() const { return valueMin_; }
   float valueMax() const { return valueMax_; }

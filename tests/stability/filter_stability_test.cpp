@@ -247,6 +247,44 @@ TEST(FilterStability, AnisotropicSpacingKeepsNormalsExact) {
   expectPlaneHit(v, makeRay({0.1, 0.2, -12}, {0.01, 0.005, 1}), -0.7, 1e-4, "anisotropic, along z");
 }
 
+// Empty-space skipping with the tricubic filters tests leaves on the grid dilated by one node
+// (the 4³ stencils reach a voxel beyond a cell): it changes which samples and cells are
+// visited, never a pixel. A blob in 81³ voxels (10³ leaves) with empty space around it.
+TEST(FilterStability, SkippingChangesNoPixelOfTheTricubicFilters) {
+  Vol v = makeVolume({81, 81, 81}, {-1, -1, -1}, {0.025, 0.025, 0.025}, [](int64_t i, int64_t j, int64_t k) {
+    const double r2 = (i - 45.5) * (i - 45.5) + (j - 35.5) * (j - 35.5) + (k - 40.0) * (k - 40.0);
+    return float(std::exp(-r2 / 300.0));
+  });
+  for (const char* mode : {"iso", "dvr", "mip", "xray"})
+    for (FilterMode f : kCubic)
+      for (GradientMode g : {GradientMode::kCell, GradientMode::kCentral, GradientMode::kFilter}) {
+        Scene s;
+        s.mode = test::modeNamed(mode);
+        s.camera.eye = {2.6, 1.9, 1.4};
+        s.camera.lookAt = {0, 0, 0};
+        s.camera.up = {0, 0, 1};
+        s.width = s.height = 40;
+        s.iso = {{0.35}};
+        s.shading = true;
+        s.filter = f;
+        s.gradient = g;
+        s.transferFunction.given = true;
+        s.transferFunction.colormap = "viridis";
+        s.transferFunction.opacity = {{0.0, 0.0f}, {0.2, 0.0f}, {0.5, 0.3f}, {1.0, 0.8f}};
+        s.xray.muScale = 2.0;
+        s.xray.valueOffset = 0.2;
+        render::FrameOptions on, off;
+        off.useHierarchy = false;
+        auto a = render::renderFrame(s, *v.source, on), b = render::renderFrame(s, *v.source, off);
+        ASSERT_TRUE(a.ok() && b.ok());
+        test::expectNonTrivial(a->image, std::string(mode) + " " + what(f, g), 0.02, 4);
+        test::expectSameImage(a->image, b->image, std::string(mode) + " " + what(f, g) + ": skipping on against off");
+        if (std::string(mode) != "mip") EXPECT_LT(a->stats.samplesTaken + a->stats.cellsVisited,
+                                                  b->stats.samplesTaken + b->stats.cellsVisited)
+            << mode << " " << what(f, g) << ": skipping skipped nothing";
+      }
+}
+
 TEST(FilterStability, MipExactNeedsTheTrilinearFilter) {
   auto s = parseScene(R"({"volume": {"path": "procedural:sphere:9"}, "camera": {"eye": [3, 0, 0], "lookAt": [0, 0, 0]},
                           "render": {"mode": "mip", "filter": "tricubic", "mip": {"exact": true}}})",

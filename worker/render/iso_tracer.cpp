@@ -88,8 +88,9 @@ Result<IsoTracer> IsoTracer::create(BrickSource& source, int64_t timestep, const
 const ValueSelector* IsoTracer::selector() const {
   if (!options_.useHierarchy) return nullptr;
   std::call_once(lazy_->once, [&] {
-    // The key: the iso-values, exactly (their float bits decide every test).
-    std::string key = "iso";
+    // The key: the filter and the iso-values, exactly (their float bits decide every test).
+    const bool cubic = isTricubic(options_.filter);
+    std::string key = std::string("iso ") + filterModeName(options_.filter);
     char buf[32];
     for (int i = 0; i < isoCount_; ++i) {
       std::snprintf(buf, sizeof buf, " %a", double(iso_[i]));
@@ -98,16 +99,25 @@ const ValueSelector* IsoTracer::selector() const {
     // The predicates own their data: a cached selector outlives this tracer.
     const std::vector<float> iso(iso_, iso_ + isoCount_);
     auto build = [&] {
-      const bool checkFinite = source_->grid(timestep_).hasNonFinite();
+      // The tricubic filters reconstruct a cell from the voxels (or coefficients) one beyond
+      // it: their leaves are tested on the grid dilated by a node, and every cell of an active
+      // leaf is a candidate (visitCubic culls it by its own 4³ stencil).
+      std::shared_ptr<const MinMaxGrid> grid;
+      if (cubic)
+        grid = std::make_shared<const MinMaxGrid>(
+            (options_.coefficients ? options_.coefficients->grid : source_->grid(timestep_)).dilated());
+      const bool checkFinite = (grid ? *grid : source_->grid(timestep_)).hasNonFinite();
+      ValueSelector::CellPredicate cell = [iso, checkFinite](const CellCorners& cc) {
+        float mn, mx;
+        return cornersMayHit(cc, iso.data(), int(iso.size()), checkFinite, mn, mx);
+      };
+      if (cubic) cell = [](const CellCorners&) { return true; };
       return ValueSelector::build(
           *source_, timestep_,
           [iso](const MinMaxGrid& g, int level, const Vec3l& n) {
             return g.mayContainAny(level, n, iso.data(), int(iso.size()));
           },
-          [iso, checkFinite](const CellCorners& cc) {
-            float mn, mx;
-            return cornersMayHit(cc, iso.data(), int(iso.size()), checkFinite, mn, mx);
-          });
+          std::move(cell), grid);
     };
     lazy_->selector = options_.cache ? options_.cache->selector(source_, timestep_, key, nullptr, build)
                                      : std::shared_ptr<const ValueSelector>(build());
@@ -179,7 +189,7 @@ Vec3d IsoTracer::hitNormal(Ray3& rs, const Vec3d& dir) const {
 }
 
 bool IsoTracer::visitCubic(Ray3& rs, const Vec3l& c, double s0, double s1) const {
-  ++rs.stats->cellsVisited;
+  if (!rs.sel) ++rs.stats->cellsVisited;  // else walkCells counted it with its bit test
   Stencil4 st;
   if (options_.coefficients)
     st = gatherStencil(c, options_.coefficients->dims, *options_.coefficients, StencilBoundary::kMirror);

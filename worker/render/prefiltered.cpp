@@ -1,5 +1,7 @@
 #include "worker/render/prefiltered.h"
 
+#include <cmath>
+
 #include "common/memory.h"
 #include "worker/render/cell_access.h"
 #include "worker/render/filters.h"
@@ -26,8 +28,12 @@ Result<std::shared_ptr<const CoefficientVolume>> prefilteredVolume(BrickSource& 
     size_t at = 0;
     for (int64_t k = 0; k < d.z; ++k)
       for (int64_t j = 0; j < d.y; ++j)
-        for (int64_t i = 0; i < d.x; ++i) v->c[at++] = voxels(i, j, k);
+        for (int64_t i = 0; i < d.x; ++i) {
+          const float x = voxels(i, j, k);
+          v->c[at++] = std::isfinite(x) ? x : 0.0f;
+        }
     bsplinePrefilterVolume(v->c.data(), d);
+    v->grid = MinMaxGrid::build(v->c.data(), d);
     return std::shared_ptr<const CoefficientVolume>(std::move(v));
   };
   if (!cache) return build();

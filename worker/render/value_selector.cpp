@@ -63,11 +63,12 @@ std::vector<uint8_t> chessboardDistance(const std::vector<uint8_t>& flags, const
 }
 
 std::shared_ptr<ValueSelector> ValueSelector::build(BrickSource& source, int64_t t, const NodePredicate& node,
-                                                     CellPredicate cell) {
+                                                     CellPredicate cell, std::shared_ptr<const MinMaxGrid> grid) {
   std::shared_ptr<ValueSelector> s(new ValueSelector);
   s->source_ = &source;
   s->timestep_ = t;
-  s->grid_ = &source.grid(t);
+  s->ownGrid_ = std::move(grid);
+  s->grid_ = s->ownGrid_ ? s->ownGrid_.get() : &source.grid(t);
   s->brickShift_ = BrickCursor::shiftOf(source.brickCells());
   s->cell_ = std::move(cell);
   const MinMaxGrid& g = *s->grid_;

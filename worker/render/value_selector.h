@@ -45,9 +45,10 @@ class ValueSelector {
   // Cell predicate: may a cell with these corners hold it? (Called once per cell of a block.)
   using CellPredicate = std::function<bool(const CellCorners& corners)>;
 
-  // A selector over the grid of time step t of `source`; block bits are read from its bricks.
+  // A selector over the grid of time step t of `source` (or over `grid`, which it keeps: a
+  // dilated grid for the tricubic filters); block bits are read from its bricks.
   static std::shared_ptr<ValueSelector> build(BrickSource& source, int64_t t, const NodePredicate& node,
-                                              CellPredicate cell);
+                                              CellPredicate cell, std::shared_ptr<const MinMaxGrid> grid = nullptr);
 
   const MinMaxGrid& grid() const { return *grid_; }
   int levelCount() const { return int(levels_.size()); }
@@ -96,6 +97,7 @@ class ValueSelector {
   BrickSource* source_ = nullptr;
   int64_t timestep_ = 0;
   const MinMaxGrid* grid_ = nullptr;
+  std::shared_ptr<const MinMaxGrid> ownGrid_;  // a grid of its own (build's `grid`), else null
   int brickShift_ = 5;
   CellPredicate cell_;
   std::vector<std::vector<uint8_t>> levels_;

@@ -28,11 +28,12 @@ class VolumeModeBase : public ModeRenderer {
   Status setUp(FrameSetup& setup, const PixelWriter& writer, VolumeTracerOptions options,
                std::shared_ptr<const TransferFunction> tf) {
     writer_ = writer;
-    // The grid's ranges are those of trilinear cells: the tricubic filter takes every sample.
-    const bool hierarchy = setup.options.useHierarchy && setup.scene.filter == FilterMode::kTrilinear;
+    const bool hierarchy = setup.options.useHierarchy;
     options.filter = setup.scene.filter;
     options.gradient = setup.scene.gradient;
-    if (hierarchy)
+    // Levels that cannot contribute are dropped by their trilinear ranges (the tricubic
+    // filters keep every level: their ranges are the dilated ones).
+    if (hierarchy && setup.scene.filter == FilterMode::kTrilinear)
       setup.lod.dropEmptyLevels(setup.source, setup.scene.timestep, setup.camera,
                                 [&](const MinMaxGrid& g) -> LodPlan::NodeTest {
                                   return VolumeTracer::nodeTest(options, tf, g);

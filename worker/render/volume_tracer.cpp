@@ -120,17 +120,28 @@ Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep,
     vt.checkFinite_ = true;
     return vt;
   }
-  vt.grid_ = &source.grid(timestep);
-  vt.checkFinite_ = vt.grid_->hasNonFinite();
-  const MinMaxGrid& g = *vt.grid_;
+  // The tricubic filters reconstruct a cell from the voxels (or coefficients) one beyond it:
+  // their leaves are tested on the grid dilated by a node, and every cell of an active leaf
+  // takes its samples (no corner test). The selector keeps that grid.
+  const bool cubic = isTricubic(options.filter);
+  const MinMaxGrid& base = options.coefficients ? options.coefficients->grid : source.grid(timestep);
+  std::shared_ptr<const MinMaxGrid> dilated;
+  if (cubic) dilated = std::make_shared<const MinMaxGrid>(base.dilated());
+  const MinMaxGrid& g = cubic ? *dilated : base;
   std::string key;
   std::shared_ptr<const void> owner;
   ValueSelector::NodePredicate node = nodeTest(options, vt.tf_, g, &key, &owner);
+  key = std::string(filterModeName(options.filter)) + " " + key;
   // The cell predicate owns a copy of what it needs: a cached selector outlives this tracer.
-  auto cell = [test = ct](const CellCorners& cc) { return !test.cannotContribute(cc, RayAccumulator{}); };
-  auto build = [&] { return ValueSelector::build(source, timestep, node, cell); };
+  ValueSelector::CellPredicate cell = [test = ct](const CellCorners& cc) {
+    return !test.cannotContribute(cc, RayAccumulator{});
+  };
+  if (cubic) cell = [](const CellCorners&) { return true; };
+  auto build = [&] { return ValueSelector::build(source, timestep, node, cell, dilated); };
   vt.selector_ = options.cache ? options.cache->selector(&source, timestep, key, owner, build)
                                : std::shared_ptr<const ValueSelector>(build());
+  vt.grid_ = &vt.selector_->grid();  // the selector's (a cached one keeps the grid it was built on)
+  vt.checkFinite_ = vt.grid_->hasNonFinite() || base.hasNonFinite();
   return vt;
 }
 

@@ -38,10 +38,7 @@ class IsoMode final : public ModeRenderer {
       m->opacity_.push_back(s.opacity);
       m->opaque_ = m->opaque_ && s.opacity >= 1.0f;
     }
-    // The hierarchy's ranges are those of trilinear cells: the tricubic filter's value at a
-    // point depends on the 4³ voxels around its cell, so it walks every cell (its own test
-    // culls them by their stencil's range).
-    const bool hierarchy = setup.options.useHierarchy && scene.filter == FilterMode::kTrilinear;
+    const bool hierarchy = setup.options.useHierarchy;
     TracerOptions topt;
     topt.method = scene.isoMethod;
     topt.useHierarchy = hierarchy;
@@ -50,7 +47,9 @@ class IsoMode final : public ModeRenderer {
     topt.filter = scene.filter;
     topt.gradient = scene.gradient;
     topt.cache = setup.options.cache;
-    if (hierarchy) {
+    // Levels without a crossing are dropped by their trilinear ranges (the tricubic filters
+    // keep every level: their ranges are the dilated ones).
+    if (hierarchy && scene.filter == FilterMode::kTrilinear) {
       std::vector<float> iso;
       for (double v : values) iso.push_back(float(v));  // as the tracer tests them
       setup.lod.dropEmptyLevels(setup.source, scene.timestep, setup.camera, [&iso](const MinMaxGrid&) {
