@@ -4,13 +4,13 @@
 #
 #   bash scripts/bench_study.sh [OUT]           (default OUT: out/study)
 #
-# For each case it runs `brickray study` (4 views of an orbit at 256x256 unless said otherwise)
+# For each case it runs `brickray study` (4 views a golden angle apart, at the case's size)
 # into OUT/NAME/ (study.tsv, study.json, pareto_*.png, verdict.txt) and prints the verdict.
 # Then, for the quality targets, it studies 20 held-out views of the same orbit (frames 1..20 of
-# 21, none at the fitted views) and reports, per target, the setting the 4-view model chooses,
-# the share of held-out frames meeting the target with it, and its time against the fastest
-# setting that meets the target in at least 95% of the held-out frames (the issue asks for
-# >= 95% and <= 1.5x). Real data from ../shared/data (cases are skipped without it); the
+# 21, none at the fitted views) and reports, per target, the setting the 4-view model chooses
+# (scripts/quality_check.py: the rule of common/quality_model.cpp), the share of held-out frames
+# meeting the target with it, and its time against the fastest setting that meets the target in
+# at least 95% of the held-out frames (the issue asks for >= 95% and <= 1.5x). Real data from ../shared/data (cases are skipped without it); the
 # multiresolution case ingests embryo resampled 2x (512^3, ../shared/tools/make_large_volume.py)
 # with levels, once, into OUT/.
 # Knobs swept per case are listed below; `brickray study SCENE --list-knobs` shows all.
@@ -30,11 +30,11 @@ cases=()
 scene ml_iso '{"volume": {"path": "procedural:marschner-lobb:41"}, "camera": {"eye": [2.2, 1.6, 2.6], "lookAt": [0,0,0], "up": [0,0,1], "fovy": 40}, "render": {"mode": "iso", "iso": {"values": [0.5]}}}'
 cases+=("ml_iso|filter,iso.method,iso.tolerance,gradient|256x256|depth:1")
 scene ml_dvr '{"volume": {"path": "procedural:marschner-lobb:41"}, "camera": {"eye": [2.2, 1.6, 2.6], "lookAt": [0,0,0], "up": [0,0,1], "fovy": 40}, "transferFunction": {"colormap": "viridis", "opacity": [[0.0, 0.0], [0.45, 0.0], [0.55, 0.08], [1.0, 0.15]]}, "render": {"mode": "dvr"}}'
-cases+=("ml_dvr|dvr.step,dvr.ertThreshold,dvr.jitter,filter|256x256|psnr:30,psnr:35")
+cases+=("ml_dvr|dvr.step,dvr.ertThreshold,filter|128x128|psnr:30,psnr:35,psnr:40")
 scene sphere_iso '{"volume": {"path": "procedural:sphere:33"}, "camera": {"eye": [2.2, 1.6, 2.6], "lookAt": [0,0,0], "up": [0,0,1], "fovy": 40}, "render": {"mode": "iso", "iso": {"values": [0.6]}}}'
 cases+=("sphere_iso|filter,iso.method,iso.tolerance,gradient|256x256|depth:0.2,depth:0.02")
 scene ml_mip '{"volume": {"path": "procedural:marschner-lobb:41"}, "camera": {"eye": [2.2, 1.6, 2.6], "lookAt": [0,0,0], "up": [0,0,1], "fovy": 40}, "transferFunction": {"colormap": "grayscale", "range": [0.5, 1.0]}, "render": {"mode": "mip"}}'
-cases+=("ml_mip|filter,mip.exact,mip.step|256x256|psnr:40")
+cases+=("ml_mip|filter,mip.exact,mip.step|128x128|psnr:40")
 scene ramp_xray '{"volume": {"path": "procedural:ramp:33"}, "camera": {"eye": [2.2, 1.6, 2.6], "lookAt": [0,0,0], "up": [0,0,1], "fovy": 40}, "render": {"mode": "xray", "xray": {"muScale": 0.6, "valueOffset": -0.5}}}'
 cases+=("ramp_xray|xray.step,filter|256x256|psnr:50")
 
@@ -50,15 +50,27 @@ EOF
   cases+=("$name|$3|256x256|$4")
 }
 if [ -d "$data/embryo" ]; then
-  real embryo_dvr embryo_dvr "dvr.step,dvr.ertThreshold,dvr.jitter,filter" "psnr:30,psnr:40"
-  real headsq_iso headsq_bone_marmitt "filter,iso.method,iso.tolerance,gradient" "depth:0.1,depth:0.01"
-  real hydrogen_dvr hydrogen_dvr "dvr.step,filter,gradient" "psnr:30,psnr:40"
-  real asl_dvr asl_dvr_t0 "dvr.step,dvr.ertThreshold,dvr.jitter" "psnr:30,psnr:40"
+  # Real data has no closed form: the reference is its own trilinear field at the accurate
+  # settings, so the filter and gradient knobs (which change the field, not how well it is
+  # sampled) are measured on the analytic fields above, not here.
+  real embryo_dvr embryo_dvr "dvr.step,dvr.ertThreshold,dvr.jitter" "psnr:30,psnr:40,psnr:50"
+  real headsq_iso headsq_bone_marmitt "iso.method,iso.tolerance" "depth:0.1,depth:0.01"
+  real hydrogen_dvr hydrogen_dvr "dvr.step,dvr.ertThreshold" "psnr:30,psnr:40,psnr:50"
+  real asl_dvr asl_dvr_t0 "dvr.step,dvr.ertThreshold,dvr.jitter" "psnr:30,psnr:40,psnr:50"
   # The multiresolution case: embryo x2 (512^3 uint8) ingested with levels, DVR over the lod knob.
   big="$out/embryo_x2_512x512x512_uint8.raw"
   store="$out/embryo_x2.zarr"
   if [ ! -d "$store" ]; then
-    [ -f "$big" ] || python3 "$root/../shared/tools/make_large_volume.py" 2 "$out"
+    if [ ! -f "$big" ]; then
+      # make_large_volume.py needs numpy: the first python3 that has it (Debian's python3-numpy).
+      py=""
+      for p in python3 /usr/bin/python3; do "$p" -c 'import numpy' 2>/dev/null && { py="$p"; break; }; done
+      if [ -z "$py" ]; then
+        ${SUDO:-$( [ "$(id -u)" = 0 ] || echo sudo )} apt-get install -y python3-numpy >/dev/null
+        py=/usr/bin/python3
+      fi
+      "$py" "$root/../shared/tools/make_large_volume.py" 2 "$out"
+    fi
     "$br" ingest "$big" -o "$store" --levels auto
   fi
   scene embryo_x2_lod "{\"volume\": {\"path\": \"$store\"}, \"camera\": {\"eye\": [1080.0, -520.0, 840.0], \"lookAt\": [242.0, 224.0, 242.0], \"up\": [0,0,1], \"fovy\": 22}, \"transferFunction\": {\"colormap\": \"viridis\", \"range\": [20, 160], \"opacity\": [[30, 0.0], [60, 0.05], [100, 0.2], [160, 0.6]]}, \"render\": {\"mode\": \"dvr\"}}"
@@ -75,30 +87,6 @@ for c in "${cases[@]}"; do
   # Held-out views for the quality check.
   "$br" study "$out/scenes/$name.json" --knobs "$knobs" --views 20 --orbit 21 --first-view 1 --size "$size" \
     -o "$out/$name/heldout" 2>>"$out/$name.log" > /dev/null
-  python3 - "$out/$name/study.json" "$out/$name/heldout/study.json" "$targets" <<'EOF'
-import json, math, sys
-fit, held, targets = json.load(open(sys.argv[1])), json.load(open(sys.argv[2])), sys.argv[3]
-num = lambda v: math.inf if v == "inf" else (math.nan if v is None else float(v))
-key = lambda s: json.dumps(s["knobs"], sort_keys=True)
-h = {key(s): s for s in held["settings"]}
-for t in targets.split(","):
-    metric, value = t.split(":"); value = float(value)
-    if metric == "psnr":
-        ok = lambda v: v >= value; fitv = lambda s: min(num(x) for x in s["perView"]["psnr"]); per = "psnr"
-    else:
-        ok = lambda v: v <= value; fitv = lambda s: max(num(x) for x in s["perView"]["depthP99"]); per = "depthP99"
-    meeting = [s for s in fit["settings"] if ok(fitv(s))]
-    if not meeting:
-        print(f"   target {metric} {value:g}: no setting meets it on the 4 fitted views"); continue
-    chosen = min(meeting, key=lambda s: s["ms"])
-    hc = h[key(chosen)]
-    share = sum(ok(num(v)) for v in hc["perView"][per]) / len(hc["perView"][per])
-    good = [s for s in held["settings"] if sum(ok(num(v)) for v in s["perView"][per]) >= 0.95 * len(s["perView"][per])]
-    best = min(good, key=lambda s: s["ms"]) if good else None
-    ratio = hc["ms"] / best["ms"] if best else float("nan")
-    print(f"   target {metric} {value:g}: chose {chosen['label']} ({hc['ms']:.1f} ms on held-out views); "
-          f"{100 * share:.0f}% of 20 held-out frames meet it; fastest meeting it in >=95%: "
-          f"{best['label'] if best else '-'} ({best['ms'] if best else math.nan:.1f} ms); ratio {ratio:.2f}x")
-EOF
+  python3 "$root/scripts/quality_check.py" "$out/$name/study.json" "$out/$name/heldout/study.json" "$targets"
 done
 echo "results in $out/<case>/ (study.tsv, study.json, pareto_*.png, verdict.txt; heldout/)"

@@ -449,10 +449,11 @@ TEST(Quality, ModelsAreKeptPerSceneFingerprintBesideTheVolume) {
   EXPECT_NE(sceneFingerprint(s), sceneFingerprint(k));
 }
 
-// The check: a model fitted on 4 views of an orbit chooses settings that meet the
-// target on held-out views (20 others, none of the fitted ones) in at least 95% of frames.
+// The check: a model fitted on 4 views (golden angles apart) chooses settings that meet
+// the target on held-out views (20 others) in at least 95% of frames; on `heldData` (null: the
+// fitted scene) the held-out views are of other data.
 void expectHeldOutViewsMeetTheTarget(const json& scene, const std::string& name, const std::vector<std::string>& knobs,
-                                     QualityTarget target) {
+                                     QualityTarget target, const json& heldData = nullptr) {
   StudyOptions fit;
   fit.scenePath = writeScene(scene, name + "_fit.json");
   fit.views = 4;
@@ -465,18 +466,19 @@ void expectHeldOutViewsMeetTheTarget(const json& scene, const std::string& name,
   ASSERT_TRUE(choice.ok()) << choice.error().message;
   ASSERT_TRUE(choice->met) << name << ": the target must be reachable for this test";
 
-  // The chosen setting and the reference on 20 held-out views (frames 1..20 of an orbit of 21:
-  // none is at the fitted views' 0, 90, 180 or 270 degrees).
+  // The chosen setting and the reference on 20 held-out views: frames 1..20 of an orbit of 21
+  // (17.1° apart; the fitted views are at 0°, 137.5°, 275° and 52.5°, none of them a frame).
   StudyOptions held = fit;
   held.views = 20;
   held.viewOffset = 1;
   held.orbitFrames = 21;
-  json chosen = scene;
-  applySetting(choice->setting, chosen);
-  held.scenePath = writeScene(chosen, name + "_held.json");
+  held.scenePath = writeScene(heldData.is_null() ? scene : heldData, name + "_held.json");
   held.knobs.clear();
-  for (const auto& [k, v] : choice->setting.values) held.knobs.push_back(k);
-  // The chosen knobs are swept again on the held-out views; the chosen setting is among them.
+  held.values.clear();
+  for (const auto& [k, v] : choice->setting.values) {  // only the chosen values
+    held.knobs.push_back(k);
+    held.values.push_back(k + "=" + (v.is_string() ? v.get<std::string>() : v.dump()));
+  }
   auto r = runStudy(held);
   ASSERT_TRUE(r.ok()) << r.error().message;
   const SettingResult* s = find(*r, choice->setting.knobsJson());
@@ -494,6 +496,16 @@ TEST(Quality, HeldOutViewsMeetAPsnrTargetOnMarschnerLobbDvr) {
   t.value = 36;
   expectHeldOutViewsMeetTheTarget(dvrScene("procedural:marschner-lobb:41"), "quality_ml_dvr",
                                   {"dvr.step", "dvr.ertThreshold"}, t);
+}
+
+TEST(Quality, HeldOutViewsOfOtherDataMeetThePsnrTarget) {
+  // Fitted on Marschner–Lobb sampled on 41³ voxels, checked on 47³ (other voxels, the same field
+  // and transfer function: what a model of one scan tells about the next of its kind).
+  QualityTarget t;
+  t.metric = QualityTarget::Metric::kPsnr;
+  t.value = 36;
+  expectHeldOutViewsMeetTheTarget(dvrScene("procedural:marschner-lobb:41"), "quality_ml_other",
+                                  {"dvr.step", "dvr.ertThreshold"}, t, dvrScene("procedural:marschner-lobb:47"));
 }
 
 TEST(Quality, HeldOutViewsMeetADepthTargetOnTheSphere) {
