@@ -10,9 +10,11 @@
 # 21, none at the fitted views) and reports, per target, the setting the 4-view model chooses
 # (scripts/quality_check.py: the rule of common/quality_model.cpp), the share of held-out frames
 # meeting the target with it, and its time against the fastest setting that meets the target in
-# at least 95% of the held-out frames (the issue asks for >= 95% and <= 1.5x). Real data from ../shared/data (cases are skipped without it); the
-# multiresolution case ingests embryo resampled 2x (512^3, ../shared/tools/make_large_volume.py)
-# with levels, once, into OUT/.
+# at least 95% of the held-out frames (the issue asks for >= 95% and <= 1.5x).
+# Real data from ../shared/data (those cases are skipped without it); the multiresolution case
+# ingests embryo resampled 2x (512^3, ../shared/tools/make_large_volume.py; BRICKRAY_STUDY_LARGE=4
+# or 8 for 1024^3 or 2048^3) with levels, once, into OUT/. BRICKRAY_STUDY_CASES="name ..." runs
+# only those cases.
 # Knobs swept per case are listed below; `brickray study SCENE --list-knobs` shows all.
 set -euo pipefail
 root="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
@@ -57,9 +59,12 @@ if [ -d "$data/embryo" ]; then
   real headsq_iso headsq_bone_marmitt "iso.method,iso.tolerance" "depth:0.1,depth:0.01"
   real hydrogen_dvr hydrogen_dvr "dvr.step,dvr.ertThreshold" "psnr:30,psnr:40,psnr:50"
   real asl_dvr asl_dvr_t0 "dvr.step,dvr.ertThreshold,dvr.jitter" "psnr:30,psnr:40,psnr:50"
-  # The multiresolution case: embryo x2 (512^3 uint8) ingested with levels, DVR over the lod knob.
-  big="$out/embryo_x2_512x512x512_uint8.raw"
-  store="$out/embryo_x2.zarr"
+  # The multiresolution case: embryo xF (F = $BRICKRAY_STUDY_LARGE, default 2: 512^3 uint8; 4:
+  # 1024^3, 1 GiB; 8: 2048^3, 8 GiB) ingested with levels, DVR over the lod knob.
+  f="${BRICKRAY_STUDY_LARGE:-2}"
+  n=$((256 * f))
+  big="$out/embryo_x${f}_${n}x${n}x${n}_uint8.raw"
+  store="$out/embryo_x${f}.zarr"
   if [ ! -d "$store" ]; then
     if [ ! -f "$big" ]; then
       # make_large_volume.py needs numpy: the first python3 that has it (Debian's python3-numpy).
@@ -69,18 +74,19 @@ if [ -d "$data/embryo" ]; then
         ${SUDO:-$( [ "$(id -u)" = 0 ] || echo sudo )} apt-get install -y python3-numpy >/dev/null
         py=/usr/bin/python3
       fi
-      "$py" "$root/../shared/tools/make_large_volume.py" 2 "$out"
+      "$py" "$root/../shared/tools/make_large_volume.py" "$f" "$out"
     fi
     "$br" ingest "$big" -o "$store" --levels auto
   fi
-  scene embryo_x2_lod "{\"volume\": {\"path\": \"$store\"}, \"camera\": {\"eye\": [1080.0, -520.0, 840.0], \"lookAt\": [242.0, 224.0, 242.0], \"up\": [0,0,1], \"fovy\": 22}, \"transferFunction\": {\"colormap\": \"viridis\", \"range\": [20, 160], \"opacity\": [[30, 0.0], [60, 0.05], [100, 0.2], [160, 0.6]]}, \"render\": {\"mode\": \"dvr\"}}"
-  cases+=("embryo_x2_lod|lod,dvr.step|256x256|psnr:30")
+  scene "embryo_x${f}_lod" "{\"volume\": {\"path\": \"$store\"}, \"camera\": {\"eye\": [$((540 * f)).0, -$((260 * f)).0, $((420 * f)).0], \"lookAt\": [$((121 * f)).0, $((112 * f)).0, $((121 * f)).0], \"up\": [0,0,1], \"fovy\": 22}, \"transferFunction\": {\"colormap\": \"viridis\", \"range\": [20, 160], \"opacity\": [[30, 0.0], [60, 0.05], [100, 0.2], [160, 0.6]]}, \"render\": {\"mode\": \"dvr\"}}"
+  cases+=("embryo_x${f}_lod|lod,dvr.step|256x256|psnr:30,psnr:40,psnr:50")
 else
   echo "bench_study: $data not found: real-data cases skipped (analytic fields only)"
 fi
 
 for c in "${cases[@]}"; do
   IFS='|' read -r name knobs size targets <<< "$c"
+  if [ -n "${BRICKRAY_STUDY_CASES:-}" ] && [[ " $BRICKRAY_STUDY_CASES " != *" $name "* ]]; then continue; fi
   echo "== $name (knobs $knobs, $size)"
   "$br" study "$out/scenes/$name.json" --knobs "$knobs" --views 4 --size "$size" -o "$out/$name" 2>"$out/$name.log" \
     | grep -v '^wrote '

@@ -285,6 +285,49 @@ TEST(FilterStability, SkippingChangesNoPixelOfTheTricubicFilters) {
       }
 }
 
+// Slices sample by the scene's filter too: on a linear field the three filters agree away from
+// the border (the B-splines reproduce it), and the tricubic slice is not the trilinear one on a
+// curved field.
+TEST(FilterStability, SlicesSampleByTheFilter) {
+  auto sliceOf = [](Vol& v, FilterMode f) {
+    Scene s;
+    s.mode = RenderMode::kSlice;
+    s.camera.eye = {0, 0, 6};
+    s.camera.lookAt = {0, 0, 0};
+    s.camera.up = {0, 1, 0};
+    s.camera.fovy = 12;  // the middle of the slice, away from the border
+    s.width = s.height = 24;
+    s.filter = f;
+    SliceDesc d;
+    d.point = {0, 0, 0.1};
+    d.normal = {0.1, 0.2, 1.0};
+    s.slices = {d};
+    s.transferFunction.given = true;
+    s.transferFunction.colormap = "viridis";
+    s.transferFunction.hasRange = true;
+    s.transferFunction.rangeLo = -3;
+    s.transferFunction.rangeHi = 3;
+    auto r = render::renderFrame(s, *v.source, {});
+    EXPECT_TRUE(r.ok()) << r.error().message;
+    return r.ok() ? r->image : Image();
+  };
+  Vol lin = ramp();
+  const Image tri = sliceOf(lin, FilterMode::kTrilinear);
+  test::expectNonTrivial(tri, "the ramp's slice", 0.5, 8);
+  for (FilterMode f : kCubic) {
+    const Image cub = sliceOf(lin, f);
+    ASSERT_EQ(cub.rgba.size(), tri.rgba.size());
+    for (size_t i = 0; i < tri.rgba.size(); ++i) ASSERT_NEAR(cub.rgba[i], tri.rgba[i], 2e-3) << filterModeName(f) << " " << i;
+  }
+  Vol curved = makeVolume({17, 17, 17}, {-2, -2, -2}, {0.25, 0.25, 0.25}, [](int64_t i, int64_t j, int64_t k) {
+    return float(std::sin(0.9 * double(i)) * std::cos(0.7 * double(j)) + 0.1 * double(k));
+  });
+  const Image a = sliceOf(curved, FilterMode::kTrilinear), b = sliceOf(curved, FilterMode::kTricubic);
+  double diff = 0;
+  for (size_t i = 0; i < a.rgba.size(); ++i) diff = std::max(diff, double(std::abs(a.rgba[i] - b.rgba[i])));
+  EXPECT_GT(diff, 0.01) << "the tricubic slice should differ from the trilinear one on a curved field";
+}
+
 TEST(FilterStability, MipExactNeedsTheTrilinearFilter) {
   auto s = parseScene(R"({"volume": {"path": "procedural:sphere:9"}, "camera": {"eye": [3, 0, 0], "lookAt": [0, 0, 0]},
                           "render": {"mode": "mip", "filter": "tricubic", "mip": {"exact": true}}})",

@@ -13,6 +13,7 @@
 #include "worker/render/renderer.h"
 
 #include "common/memory.h"
+#include "worker/render/prefiltered.h"
 
 namespace brickray::render {
 
@@ -111,7 +112,13 @@ Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& sou
     auto tf = setup.transferFunction();
     if (!tf) return tf.error();
     fr.tf_ = std::move(tf).value();
-    fr.sampler_ = std::make_shared<VolumeSampler>(source, scene.timestep);
+    std::shared_ptr<const CoefficientVolume> coef;
+    if (scene.filter == FilterMode::kTricubicPrefiltered) {
+      auto c = prefilteredVolume(source, scene.timestep, options.cache);
+      if (!c) return c.error();
+      coef = *c;
+    }
+    fr.sampler_ = std::make_shared<VolumeSampler>(source, scene.timestep, scene.filter, std::move(coef));
     const VolumeInfo& info = source.info();
     for (const SliceDesc& s : scene.slices) {
       Plane p;

@@ -44,10 +44,11 @@ inline Vec3l cellInLeaf(const Vec3d& p, const Vec3l& lo, const Vec3l& hi) {
 
 }  // namespace
 
-VolumeSampler::VolumeSampler(BrickSource& source, int64_t timestep)
+VolumeSampler::VolumeSampler(BrickSource& source, int64_t timestep, FilterMode filter,
+                             std::shared_ptr<const CoefficientVolume> coefficients)
     : source_(&source), timestep_(timestep), origin_(source.info().origin),
       worldToIndex_(source.info().axes.inverse()), brickShift_(BrickCursor::shiftOf(source.brickCells())),
-      type_(source.brickType()) {
+      type_(source.brickType()), filter_(filter), coefficients_(std::move(coefficients)) {
   const Vec3l& d = source.info().dims;
   cellDims_ = {std::max<int64_t>(d.x - 1, 0), std::max<int64_t>(d.y - 1, 0), std::max<int64_t>(d.z - 1, 0)};
 }
@@ -58,6 +59,17 @@ bool VolumeSampler::valueAt(const Vec3d& world, float& value) const {
   for (int a = 0; a < 3; ++a)
     if (!(p[a] >= 0.0 && p[a] <= double(cellDims_[a]))) return false;
   const Vec3l c = cellOf(p, cellDims_);
+  if (isTricubic(filter_)) {  // a non-finite voxel (coefficient) in the stencil makes the value NaN
+    Stencil4 st;
+    if (coefficients_) {
+      st = gatherStencil(c, coefficients_->dims, *coefficients_, StencilBoundary::kMirror);
+    } else {
+      VoxelReader voxels(*source_, timestep_);
+      voxels.stencil(c, st);
+    }
+    value = bsplineValue<float>(st, localOf(p, c));
+    return std::isfinite(value);
+  }
   const Vec3l b{c.x >> brickShift_, c.y >> brickShift_, c.z >> brickShift_};
   const BrickView v = source_->brick(timestep_, b);
   source_->touches.touch(b);

@@ -75,10 +75,12 @@ struct RayAccumulator {
   }
 };
 
-// Trilinear point sampling of one time step (for slices).
+// Point sampling of one time step (for slices), by the scene's filter: trilinear, or the
+// tricubic B-spline over the voxels (coefficients: the prefiltered filter's).
 class VolumeSampler {
  public:
-  VolumeSampler(BrickSource& source, int64_t timestep);
+  VolumeSampler(BrickSource& source, int64_t timestep, FilterMode filter = FilterMode::kTrilinear,
+                std::shared_ptr<const CoefficientVolume> coefficients = nullptr);
   // The interpolated value at a world position; false when it lies outside the volume's box
   // (or a corner is not finite).
   bool valueAt(const Vec3d& world, float& value) const;
@@ -91,6 +93,8 @@ class VolumeSampler {
   Vec3l cellDims_;
   int brickShift_;
   BrickType type_;
+  FilterMode filter_;
+  std::shared_ptr<const CoefficientVolume> coefficients_;
 };
 
 class BrickCursor;

@@ -69,6 +69,7 @@ std::vector<Knob> allKnobs(const Scene& scene, int levels) {
       k.push_back({"filter", {"trilinear", "tricubic", "tricubic-prefiltered"}, nullptr});
       break;
     case RenderMode::kSlice:
+      k.push_back({"filter", {"trilinear", "tricubic", "tricubic-prefiltered"}, nullptr});
       break;
   }
   // Gradients shade iso-surfaces and (with shading) dvr samples; "filter" is "cell" unless
@@ -288,7 +289,7 @@ Reference referenceFor(const Scene& scene, int levels) {
       what = "xray step 1/32 voxel";
       break;
     case RenderMode::kSlice:
-      what = "slices (point samples of the trilinear interpolant: exact)";
+      what = "slices (point samples of the trilinear interpolant)";
       break;
   }
   if (scene.shading && (scene.mode == RenderMode::kIso || scene.mode == RenderMode::kDvr)) {
