@@ -337,6 +337,24 @@ TEST(Study, DvrErrorFallsWithTheStepAndTheFilesSayWhatWasMeasured) {
       << verdictText;
 }
 
+// A slice by voxel index lies at the same world place on the 4x finer reference (index x 4): the
+// trilinear slice of the sphere is then close to the reference's (it was 9 dB off, a different
+// plane, before the index was scaled).
+TEST(Study, SlicesByIndexAreComparedAtTheSamePlace) {
+  json j = dvrScene("procedural:sphere:25");
+  j["render"] = {{"mode", "slice"}, {"slices", {{{"axis", "z"}, {"index", 13}}}}};
+  j["camera"] = {{"eye", {0, 0, 4}}, {"lookAt", {0, 0, 0}}, {"up", {0, 1, 0}}, {"fovy", 30}};
+  StudyOptions o;
+  o.scenePath = writeScene(j, "study_slice.json");
+  o.views = 1;
+  o.width = o.height = 48;
+  auto r = runStudy(o);
+  ASSERT_TRUE(r.ok()) << r.error().message;
+  const SettingResult* tri = find(*r, {{"filter", "trilinear"}});
+  ASSERT_NE(tri, nullptr);
+  EXPECT_GT(tri->metrics.at("psnr"), 30.0);
+}
+
 TEST(Study, BadInputIsAnErrorNamingIt) {
   StudyOptions o;
   o.scenePath = (fs::path(test::tempDir()) / "no_such_scene.json").string();

@@ -314,6 +314,7 @@ Reference referenceFor(const Scene& scene, int levels) {
         if (scene.mode == RenderMode::kDvr) p["dvr"]["step"] = double(f) / 32.0;  // 1/32 of a study voxel
         if (scene.mode == RenderMode::kXray) p["xray"]["step"] = double(f) / 32.0;
         r.opacityUnit = 2.0 / double(cells);  // the study volume's voxel on [−1, 1]
+        r.indexScale = f;
         what += "; the field sampled " + std::to_string(f) + "x finer (" + r.volumePath + ")";
       }
     }
@@ -421,6 +422,11 @@ Result<StudyResult> runStudy(const StudyOptions& opt) {
         refJson["render"][it.key()] = *it;
     }
     refJson["volume"]["path"] = ref.volumePath;
+    // Slices by voxel index lie at the same world place on the finer volume at f times the index.
+    if (ref.indexScale > 1 && refJson["render"].contains("slices") && refJson["render"]["slices"].is_array())
+      for (json& sl : refJson["render"]["slices"])
+        if (sl.is_object() && sl.contains("index") && sl["index"].is_number())
+          sl["index"] = sl["index"].get<double>() * double(ref.indexScale);
   }
   std::unique_ptr<render::BrickSource> refOwned;
   render::BrickSource* refSrc = &src;

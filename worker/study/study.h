@@ -53,6 +53,7 @@ struct Reference {
   nlohmann::json patch;       // applied over the scene JSON (render.*)
   std::string volumePath;     // a procedural volume's reference is sampled 4x finer
   double opacityUnit = 0.0;   // dvr on the finer volume: the study volume's voxel length
+  int indexScale = 1;         // the finer volume's voxels per study voxel (slices by index scale)
   std::string description;
 };
 Reference referenceFor(const Scene& scene, int levels);
