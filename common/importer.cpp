@@ -43,9 +43,10 @@ Result<ProceduralSpec> parseProceduralSpec(const std::string& spec) {
   if (name == "marschner-lobb") out.field = marschnerLobbField();
   else if (name == "sphere") out.field = sphereDistanceField({0, 0, 0});
   else if (name == "ramp") out.field = linearRampField({0.5, 0.3, 0.2}, 0.0);
+  else if (name == "slab") out.field = slabField();
   else
     return invalidArgument("volume '" + spec + "': unknown procedural volume '" + name +
-                           "' (known: marschner-lobb, sphere, ramp)");
+                           "' (known: marschner-lobb, sphere, ramp, slab)");
   out.name = name;
   return out;
 }

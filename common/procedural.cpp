@@ -22,6 +22,10 @@ ProceduralField sphereDistanceField(const Vec3d& centre) {
   return {"sphere-distance", [centre](const Vec3d& p) { return length(p - centre); }};
 }
 
+ProceduralField slabField() {
+  return {"slab", [](const Vec3d& p) { return 1.0 - std::abs(p.z); }};
+}
+
 Volume sampleField(const ProceduralField& field, const Vec3l& dims, const Vec3d& origin, const Vec3d& spacing) {
   VolumeInfo info;
   info.dims = dims;

@@ -22,6 +22,9 @@ ProceduralField marschnerLobbField(double alpha = 0.25, double fM = 6.0);
 ProceduralField linearRampField(const Vec3d& a, double b);
 // |p − centre|: the iso-surface r is the sphere of radius r.
 ProceduralField sphereDistanceField(const Vec3d& centre);
+// 1 − |z|: a slab, constant across x and y, peaking at z = 0; the iso-surface v is the two planes
+// z = ±(1 − v), and the trilinear interpolant is exact in every cell off the ridge z = 0.
+ProceduralField slabField();
 
 // Samples a field on dims voxels placed at origin + spacing·(i, j, k).
 Volume sampleField(const ProceduralField& field, const Vec3l& dims, const Vec3d& origin, const Vec3d& spacing);

@@ -223,7 +223,9 @@ Result<std::unique_ptr<SlabSource>> proceduralSource(const std::string& name, in
     return std::unique_ptr<SlabSource>(new ProceduralSlabs(sphereDistanceField({0, 0, 0}), 0.0, std::sqrt(3.0), n, type, label));
   if (name == "ramp")
     return std::unique_ptr<SlabSource>(new ProceduralSlabs(linearRampField({1.0 / 3, 1.0 / 3, 1.0 / 3}, 0.0), -1.0, 1.0, n, type, label));
-  return invalidArgument("unknown procedural volume '" + name + "' (known: marschner-lobb, sphere, ramp)");
+  if (name == "slab")
+    return std::unique_ptr<SlabSource>(new ProceduralSlabs(slabField(), 0.0, 1.0, n, type, label));
+  return invalidArgument("unknown procedural volume '" + name + "' (known: marschner-lobb, sphere, ramp, slab)");
 }
 
 namespace {

@@ -37,6 +37,10 @@ scene sphere_iso '{"volume": {"path": "procedural:sphere:33"}, "camera": {"eye":
 cases+=("sphere_iso|filter,iso.method,iso.tolerance,gradient|256x256|depth:0.2,depth:0.02")
 scene ml_mip '{"volume": {"path": "procedural:marschner-lobb:41"}, "camera": {"eye": [2.2, 1.6, 2.6], "lookAt": [0,0,0], "up": [0,0,1], "fovy": 40}, "transferFunction": {"colormap": "grayscale", "range": [0.5, 1.0]}, "render": {"mode": "mip"}}'
 cases+=("ml_mip|filter,mip.exact,mip.step|128x128|psnr:40")
+scene slab_iso '{"volume": {"path": "procedural:slab:33"}, "camera": {"eye": [2.5, 1.2, 1.4], "lookAt": [0,0,0], "up": [0,0,1], "fovy": 40}, "render": {"mode": "iso", "iso": {"values": [0.55]}}}'
+cases+=("slab_iso|iso.method,iso.tolerance,gradient|256x256|depth:0.01")
+scene slab_dvr '{"volume": {"path": "procedural:slab:33"}, "camera": {"eye": [2.5, 1.2, 1.4], "lookAt": [0,0,0], "up": [0,0,1], "fovy": 40}, "transferFunction": {"colormap": "viridis", "opacity": [[0.3, 0.0], [0.6, 0.05], [1.0, 0.2]]}, "render": {"mode": "dvr"}}'
+cases+=("slab_dvr|dvr.step,dvr.ertThreshold,filter|128x128|psnr:40,psnr:50")
 scene ramp_xray '{"volume": {"path": "procedural:ramp:33"}, "camera": {"eye": [2.2, 1.6, 2.6], "lookAt": [0,0,0], "up": [0,0,1], "fovy": 40}, "render": {"mode": "xray", "xray": {"muScale": 0.6, "valueOffset": -0.5}}}'
 cases+=("ramp_xray|xray.step,filter|256x256|psnr:50")
 

@@ -183,6 +183,43 @@ TEST(StudyReference, IsTheMostAccurateSettingAndSaysSo) {
   EXPECT_EQ(referenceFor(parsed(isoScene("procedural:sphere:129", 0.5)), 1).volumePath, "procedural:sphere:385");
 }
 
+TEST(StudyReference, ATricubicReferenceSaysSoAndSamplesWhereTheCellsAreExact) {
+  const Reference iso = referenceFor(parsed(isoScene("procedural:sphere:33", 0.5)), 1, FilterMode::kTricubicPrefiltered);
+  EXPECT_EQ(iso.patch["filter"], "tricubic-prefiltered");
+  EXPECT_EQ(iso.patch["iso"]["tolerance"], 1e-9);
+  EXPECT_EQ(iso.patch["gradient"], "filter");
+  EXPECT_NE(iso.description.find("tricubic-prefiltered filter"), std::string::npos) << iso.description;
+  json mj = dvrScene("procedural:sphere:33");
+  mj["render"]["mode"] = "mip";
+  const Reference mip = referenceFor(parsed(mj), 1, FilterMode::kTricubic);
+  EXPECT_EQ(mip.patch["mip"]["exact"], false);  // exact is the trilinear cells'
+  EXPECT_EQ(mip.patch["mip"]["step"], 4.0 / 32.0);
+  json withRef = mj;
+  for (auto it = mip.patch.begin(); it != mip.patch.end(); ++it) withRef["render"][it.key()] = *it;
+  EXPECT_TRUE(parseScene(withRef.dump(), "").ok()) << "the reference is a valid scene";
+}
+
+// The slab's iso-surfaces are planes, which the trilinear interpolant reproduces exactly off
+// its ridge: every method's depth error against the 4x finer slab is rounding, and the cell
+// gradient is the exact normal.
+TEST(Study, SlabIsoPlanesAreExactForEveryMethod) {
+  json j = isoScene("procedural:slab:21", 0.55);
+  j["camera"]["eye"] = {2.5, 1.2, 1.4};
+  StudyOptions o;
+  o.scenePath = writeScene(j, "study_slab.json");
+  o.views = 2;
+  o.width = o.height = 48;
+  o.knobs = {"iso.method"};
+  auto r = runStudy(o);
+  ASSERT_TRUE(r.ok()) << r.error().message;
+  ASSERT_EQ(r->settings.size(), 3u);
+  for (const SettingResult& s : r->settings) {
+    EXPECT_LT(s.metrics.at("depthMax"), 1e-3) << s.setting.label();
+    EXPECT_LT(s.metrics.at("normalP99"), 0.01) << s.setting.label();
+    EXPECT_LT(s.metrics.at("missed"), 0.002) << s.setting.label();
+  }
+}
+
 TEST(StudyMetrics, PsnrQuantilesAndSurfaceAgreement) {
   Image a(2, 1), b(2, 1);
   for (float& v : a.rgba) v = 0.5f;

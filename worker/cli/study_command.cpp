@@ -25,6 +25,7 @@ struct StudyArgs {
   std::string size = "256x256";
   int threads = 0;
   int repeat = 1;
+  std::string referenceFilter = "trilinear";
   bool saveModel = false;
   bool listKnobs = false;
 };
@@ -60,6 +61,12 @@ int runStudyCommand(const StudyArgs& a) {
   o.scenePath = a.scene;
   o.knobs = a.knobs;
   o.values = a.values;
+  if (a.referenceFilter == "trilinear") o.referenceFilter = FilterMode::kTrilinear;
+  else if (a.referenceFilter == "tricubic") o.referenceFilter = FilterMode::kTricubic;
+  else if (a.referenceFilter == "tricubic-prefiltered") o.referenceFilter = FilterMode::kTricubicPrefiltered;
+  else
+    return fail(invalidArgument("--reference-filter '" + a.referenceFilter +
+                                "': expected trilinear, tricubic or tricubic-prefiltered"));
   o.views = a.views;
   o.orbitFrames = a.orbit;
   o.viewOffset = a.firstView;
@@ -112,7 +119,8 @@ Command addStudyCommand(CLI::App& app) {
   c->add_option("--views", a->views,
                 "Views about lookAt, each turned a golden angle (137.5 deg) about the up axis from the last (timed: "
                 "median; errors per view)")
-      ->check(CLI::Range(1, 1000));
+      ->check(CLI::Range(1, 1000))
+      ->capture_default_str();
   c->add_option("--orbit", a->orbit,
                 "Instead of golden angles, the views are frames of a regular orbit of N frames (with --first-view: "
                 "held-out views of a fitted study)")
@@ -122,7 +130,14 @@ Command addStudyCommand(CLI::App& app) {
   c->add_option("--size", a->size, "Image size of the study, WxH, or 'scene' for the scene's image size")
       ->capture_default_str();
   c->add_option("--threads", a->threads, "Render threads (default: all cores)")->check(CLI::Range(1, 1024));
-  c->add_option("--repeat", a->repeat, "Timed renders per view (its time is their median)")->check(CLI::Range(1, 1000));
+  c->add_option("--repeat", a->repeat, "Timed renders per view (its time is their median)")
+      ->check(CLI::Range(1, 1000))
+      ->capture_default_str();
+  c->add_option("--reference-filter", a->referenceFilter,
+                 "The reference's filter: trilinear (the field the fast paths approximate), tricubic or "
+                 "tricubic-prefiltered (the interpolating B-spline: slow, and every trilinear setting's error "
+                 "then includes the difference of the fields)")
+      ->capture_default_str();
   c->add_flag("--save-model", a->saveModel,
               "Save the measurements as the quality model beside the volume (VOLUME.quality.json), used by "
               "render.quality targets");

@@ -264,16 +264,22 @@ Setting sceneSetting(const Scene& scene, const std::vector<Knob>& knobs) {
   return s;
 }
 
-Reference referenceFor(const Scene& scene, int levels) {
+Reference referenceFor(const Scene& scene, int levels, FilterMode filter) {
   Reference r;
   r.volumePath = scene.volumePath;
   json& p = r.patch;
-  p["filter"] = "trilinear";
+  p["filter"] = filterModeName(filter);
+  const bool cubic = isTricubic(filter);
   std::string what;
   switch (scene.mode) {
     case RenderMode::kIso:
-      p["iso"]["method"] = "cardano";
-      what = "iso method cardano (closed-form roots in double precision)";
+      if (cubic) {
+        p["iso"]["tolerance"] = 1e-9;
+        what = "iso crossings of the B-spline refined to 1e-9 cell";
+      } else {
+        p["iso"]["method"] = "cardano";
+        what = "iso method cardano (closed-form roots in double precision)";
+      }
       break;
     case RenderMode::kDvr:
       p["dvr"] = {{"step", 1.0 / 32.0}, {"ertThreshold", 1.0}, {"jitter", false}};
@@ -281,26 +287,31 @@ Reference referenceFor(const Scene& scene, int levels) {
       break;
     case RenderMode::kMip:
     case RenderMode::kMinIp:
-      p["mip"]["exact"] = true;
-      what = "exact extremum of the trilinear interpolant per cell";
+      if (cubic) {  // the exact extremum is the trilinear cells'
+        p["mip"] = {{"exact", false}, {"step", 1.0 / 32.0}};
+        what = "mip step 1/32 voxel";
+      } else {
+        p["mip"]["exact"] = true;
+        what = "exact extremum of the trilinear interpolant per cell";
+      }
       break;
     case RenderMode::kXray:
       p["xray"]["step"] = 1.0 / 32.0;
       what = "xray step 1/32 voxel";
       break;
     case RenderMode::kSlice:
-      what = "slices (point samples of the trilinear interpolant)";
+      what = "slices (point samples)";
       break;
   }
   if (scene.shading && (scene.mode == RenderMode::kIso || scene.mode == RenderMode::kDvr)) {
-    p["gradient"] = "cell";
-    what += ", the interpolant's own gradient";
+    p["gradient"] = cubic ? "filter" : "cell";
+    what += cubic ? ", the B-spline's own gradient" : ", the interpolant's own gradient";
   }
   if (levels > 1) {
     p["lod"] = {{"mode", "full"}};
     what += ", full resolution";
   }
-  what += ", trilinear filter";
+  what += std::string(", ") + filterModeName(filter) + " filter";
   // A procedural volume has a closed form: its reference samples the field 4x (or 3x, 2x)
   // finer, so every setting's error includes the reconstruction error of the study volume.
   if (scene.volumePath.rfind("procedural:", 0) == 0) {
@@ -313,6 +324,7 @@ Reference referenceFor(const Scene& scene, int levels) {
         r.volumePath = "procedural:" + spec->name + ":" + std::to_string(f * cells + 1);
         if (scene.mode == RenderMode::kDvr) p["dvr"]["step"] = double(f) / 32.0;  // 1/32 of a study voxel
         if (scene.mode == RenderMode::kXray) p["xray"]["step"] = double(f) / 32.0;
+        if (p.contains("mip") && p["mip"].contains("step")) p["mip"]["step"] = double(f) / 32.0;
         r.opacityUnit = 2.0 / double(cells);  // the study volume's voxel on [−1, 1]
         r.indexScale = f;
         what += "; the field sampled " + std::to_string(f) + "x finer (" + r.volumePath + ")";
@@ -409,7 +421,7 @@ Result<StudyResult> runStudy(const StudyOptions& opt) {
   };
 
   // The reference views (on a finer volume for procedural ones).
-  const Reference ref = referenceFor(*base, levels);
+  const Reference ref = referenceFor(*base, levels, opt.referenceFilter);
   res.reference = ref.description;
   json refJson = *sceneJson;
   {

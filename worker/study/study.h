@@ -47,8 +47,10 @@ std::vector<Setting> enumerateSettings(const std::vector<Knob>& knobs);
 Setting sceneSetting(const Scene& scene, const std::vector<Knob>& knobs);
 
 // The reference: the most accurate setting of the mode, as a patch (cardano in double; dvr
-// and xray at step 1/32 without early termination; exact mip; full resolution), and the sentence
-// saying what it is.
+// and xray at step 1/32 without early termination; exact mip; full resolution) with `filter`
+// (trilinear: the field the fast paths approximate; a tricubic filter: the B-spline's field,
+// its iso crossings refined to 1e-9 cell, mip sampled at 1/32), and the sentence saying what it
+// is.
 struct Reference {
   nlohmann::json patch;       // applied over the scene JSON (render.*)
   std::string volumePath;     // a procedural volume's reference is sampled 4x finer
@@ -56,7 +58,7 @@ struct Reference {
   int indexScale = 1;         // the finer volume's voxels per study voxel (slices by index scale)
   std::string description;
 };
-Reference referenceFor(const Scene& scene, int levels);
+Reference referenceFor(const Scene& scene, int levels, FilterMode filter = FilterMode::kTrilinear);
 
 // The metrics of one mode, in table order.
 struct MetricInfo {
@@ -71,6 +73,7 @@ struct StudyOptions {
   std::string scenePath;             // the scene file (its folder resolves relative paths)
   std::vector<std::string> knobs;    // --knobs (empty: every knob of the mode)
   std::vector<std::string> values;   // --values KNOB=V1,V2 (setKnobValues)
+  FilterMode referenceFilter = FilterMode::kTrilinear;  // --reference-filter
   int views = 4;                     // views about the scene's lookAt, timed and compared
   // View i: with orbitFrames > 0, frame viewOffset + i of an orbit of orbitFrames (the CLI's
   // --orbit frames); 0: turned (viewOffset + i) golden angles (137.5°) about the up axis.
