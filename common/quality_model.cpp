@@ -56,18 +56,6 @@ const char* metricName(QualityTarget::Metric m) {
   return m == QualityTarget::Metric::kPsnr ? "psnr" : "depthError";
 }
 
-Result<json> readJson(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) return notFound("cannot read '" + path + "'");
-  std::stringstream ss;
-  ss << in.rdbuf();
-  try {
-    return json::parse(ss.str());
-  } catch (const std::exception& e) {
-    return invalidArgument("'" + path + "' is not JSON: " + e.what());
-  }
-}
-
 }  // namespace
 
 json metricJson(double v) {
@@ -213,6 +201,24 @@ Result<QualityModel> modelFromJson(const json& j, const std::string& where) {
   }
 }
 
+Result<json> readJsonFile(const std::string& path, const std::string& what) {
+  std::ifstream in(path);
+  if (!in) return notFound("cannot read " + what + " '" + path + "'");
+  std::stringstream ss;
+  ss << in.rdbuf();
+  try {
+    return json::parse(ss.str());
+  } catch (const std::exception& e) {
+    return invalidArgument(what + " '" + path + "' is not JSON: " + e.what());
+  }
+}
+
+json withChoice(json sceneJson, const QualityChoice& c) {
+  applySetting(c.setting, sceneJson);
+  sceneJson["render"].erase("quality");
+  return sceneJson;
+}
+
 std::string modelPathFor(const std::string& volumePath) {
   if (volumePath.empty() || volumePath.rfind("procedural:", 0) == 0) return "";
   std::string p = volumePath;
@@ -223,7 +229,7 @@ std::string modelPathFor(const std::string& volumePath) {
 Status saveModel(const QualityModel& m, const std::string& path) {
   json file{{"format", "brickray-quality/1"}, {"models", json::array()}};
   if (std::filesystem::exists(path)) {
-    auto old = readJson(path);
+    auto old = readJsonFile(path, "quality file");
     if (!old) return old.error();
     if (!old->is_object() || old->value("format", "") != "brickray-quality/1" || !(*old)["models"].is_array())
       return invalidArgument("'" + path + "' exists and is not a brickray quality file; not overwritten");
@@ -247,7 +253,7 @@ Status saveModel(const QualityModel& m, const std::string& path) {
 
 Result<QualityModel> loadModel(const std::string& path, const std::string& fingerprint, RenderMode mode) {
   if (path.empty() || !std::filesystem::exists(path)) return notFound("no quality model at '" + path + "'");
-  auto file = readJson(path);
+  auto file = readJsonFile(path, "quality file");
   if (!file) return file.error();
   if (!file->is_object() || !(*file)["models"].is_array())
     return invalidArgument("'" + path + "' is not a brickray quality file");

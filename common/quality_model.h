@@ -59,6 +59,8 @@ struct QualityModel {
 };
 
 nlohmann::json modelJson(const QualityModel& m);
+// The JSON of a file (a scene, a quality file); errors name it as `what` 'path'.
+Result<nlohmann::json> readJsonFile(const std::string& path, const std::string& what);
 Result<QualityModel> modelFromJson(const nlohmann::json& j, const std::string& where);
 
 // Where a volume's models live: VOLUME.quality.json beside it (a store folder's name + the
@@ -84,6 +86,8 @@ struct QualityChoice {
   std::string summary(const QualityTarget& t) const;
 };
 Result<QualityChoice> choose(const QualityModel& m, const QualityTarget& t);
+// The scene JSON rendered for a choice: its settings applied, the target removed.
+nlohmann::json withChoice(nlohmann::json sceneJson, const QualityChoice& c);
 // The 95% prediction bound of a new view's value from these views' (higherIsBetter: the lower
 // bound), and never better than the worst of them; NaN for none.
 double predictedBound(const std::vector<double>& views, bool higherIsBetter);

@@ -56,4 +56,14 @@ void SurfaceError::add(const Image& ref, const Image& img, double unit, const st
   }
 }
 
+void SurfaceError::merge(const SurfaceError& o) {
+  depth.insert(depth.end(), o.depth.begin(), o.depth.end());
+  normalDeg.insert(normalDeg.end(), o.normalDeg.begin(), o.normalDeg.end());
+  pixels += o.pixels;
+  refHits += o.refHits;
+  refMisses += o.refMisses;
+  missed += o.missed;
+  spurious += o.spurious;
+}
+
 }  // namespace brickray::study

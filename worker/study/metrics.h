@@ -37,6 +37,8 @@ struct SurfaceError {
 
   // truthNormal: unit normals, 3 floats per pixel (NaN where unknown); null: ref.normal.
   void add(const Image& ref, const Image& img, double unit, const std::vector<float>* truthNormal = nullptr);
+  // Pools another frame's (or study's) agreement into this one.
+  void merge(const SurfaceError& o);
   double missedFraction() const { return refHits > 0 ? double(missed) / double(refHits) : 0.0; }
   double spuriousFraction() const { return refMisses > 0 ? double(spurious) / double(refMisses) : 0.0; }
 };

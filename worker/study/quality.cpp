@@ -1,27 +1,12 @@
 #include "worker/study/quality.h"
 
-#include <algorithm>
 #include <chrono>
-#include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
-#include <limits>
-#include <sstream>
-
-#include <unistd.h>
-
-#include "worker/render/open_source.h"
-#include "worker/study/report.h"
 
 namespace brickray::study {
 
 using json = nlohmann::json;
-
-namespace {
-
-// Student's t, one-sided 95%, by degrees of freedom (1..30; 1.645 beyond).
-}  // namespace
 
 QualityModel modelOf(const StudyResult& r) {
   QualityModel m;
@@ -48,16 +33,9 @@ QualityModel modelOf(const StudyResult& r) {
 
 Result<QualityChoice> resolveQuality(const std::string& scenePath, Scene& scene,
                                      const std::function<void(const std::string&)>& progress) {
-  std::ifstream in(scenePath);
-  if (!in) return notFound("cannot read scene file '" + scenePath + "'");
-  std::stringstream ss;
-  ss << in.rdbuf();
-  json sj;
-  try {
-    sj = json::parse(ss.str());
-  } catch (const std::exception& e) {
-    return invalidArgument("scene file '" + scenePath + "': " + e.what());
-  }
+  auto read = readJsonFile(scenePath, "scene file");
+  if (!read) return read.error();
+  json sj = std::move(read).value();
   const QualityTarget target = scene.quality;
   const std::string fp = sceneFingerprint(sj);
   const std::string path = modelPathFor(scene.volumePath);
@@ -68,35 +46,16 @@ Result<QualityChoice> resolveQuality(const std::string& scenePath, Scene& scene,
     // have (the tricubic filter is the accurate end, never the fastest way to a target).
     json bare = sj;
     bare["render"].erase("quality");
-    // The volume as the scene resolved it: the temporary scene lives in another folder.
-    if (bare.contains("volume") && bare["volume"].is_object()) bare["volume"]["path"] = scene.volumePath;
-    const std::string tmp = (std::filesystem::temp_directory_path() /
-                             ("brickray-quality-" + std::to_string(::getpid()) + ".json")).string();
-    {
-      std::ofstream o(tmp, std::ios::trunc);
-      o << bare.dump();
-    }
     StudyOptions so;
-    so.scenePath = tmp;
+    so.scenePath = scenePath;  // its folder resolves the scene's relative paths
+    so.sceneJson = std::move(bare);
     so.views = 3;
     so.width = so.height = 128;
+    so.skipKnobs = {"filter"};
     so.progress = progress;
-    auto parsed = parseScene(bare.dump(), "");
-    if (!parsed) {
-      std::filesystem::remove(tmp);
-      return parsed.error();
-    }
-    auto src = render::openBrickSource(*parsed);
-    const int levels = src ? (*src)->levelCount() : 1;
-    src = Error{};
-    auto all = knobsFor(*parsed, levels, {});
-    if (all)
-      for (const Knob& k : *all)
-        if (k.name != "filter") so.knobs.push_back(k.name);
     const auto t0 = std::chrono::steady_clock::now();
     if (progress) progress("no model beside the volume; computing one (3 views at 128x128)");
     auto r = runStudy(so);
-    std::filesystem::remove(tmp);
     if (!r) return r.error();
     QualityModel m = modelOf(*r);
     char buf[96];
@@ -107,9 +66,7 @@ Result<QualityChoice> resolveQuality(const std::string& scenePath, Scene& scene,
   }
   auto c = choose(*model, target);
   if (!c) return c.error();
-  applySetting(c->setting, sj);
-  sj["render"].erase("quality");
-  auto chosen = parseScene(sj.dump(), std::filesystem::path(scenePath).parent_path().string());
+  auto chosen = parseScene(withChoice(std::move(sj), *c).dump(), std::filesystem::path(scenePath).parent_path().string());
   if (!chosen) return chosen.error();
   scene = std::move(chosen).value();  // without the target: the chosen settings are the scene
   return c;

@@ -136,12 +136,7 @@ std::vector<std::string> verdict(const StudyResult& r) {
   const std::vector<size_t> front = paretoFront(r, *m);
   const bool on = std::find(front.begin(), front.end(), di) != front.end();
   const double dv = metricOf(*d, key);
-  size_t faster = std::string::npos;  // fastest at least as accurate as the defaults
-  for (size_t i = 0; i < r.settings.size(); ++i) {
-    const double v = metricOf(r.settings[i], key);
-    if (std::isnan(v) || !atLeastAsGood(v, dv, *m)) continue;
-    if (faster == std::string::npos || r.settings[i].medianMs() < r.settings[faster].medianMs()) faster = i;
-  }
+  const size_t faster = fastestMeeting(r, *m, dv);  // fastest at least as accurate as the defaults
   std::snprintf(buf, sizeof buf, "the scene's settings (%s): %s, %s %s; %s the Pareto front of %s",
                 d->setting.label().c_str(), fmtMs(d->medianMs()).c_str(), key.c_str(), fmtMetric(dv, *m).c_str(),
                 on ? "on" : "off", key.c_str());

@@ -7,7 +7,6 @@
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
-#include <fstream>
 #include <limits>
 #include <memory>
 #include <sstream>
@@ -134,23 +133,6 @@ json currentValue(const Scene& s, const std::string& name, int levels) {
   if (name == "xray.step") return s.xray.step;
   if (name == "lod") return lodJson(s, levels);
   return nullptr;
-}
-
-// The image of each view: the scene's camera on an orbit, at the study's size.
-struct View {
-  CameraDesc camera;
-};
-
-Result<json> readJsonFile(const std::string& path) {
-  std::ifstream in(path);
-  if (!in) return notFound("cannot read scene file '" + path + "'");
-  std::stringstream ss;
-  ss << in.rdbuf();
-  try {
-    return json::parse(ss.str());
-  } catch (const std::exception& e) {
-    return invalidArgument("scene file '" + path + "': " + e.what());
-  }
 }
 
 double median(std::vector<double> v) {
@@ -356,7 +338,7 @@ std::vector<MetricInfo> metricsFor(RenderMode mode) {
 double SettingResult::medianMs() const { return median(ms); }
 
 Result<StudyResult> runStudy(const StudyOptions& opt) {
-  auto sceneJson = readJsonFile(opt.scenePath);
+  auto sceneJson = opt.sceneJson.is_null() ? readJsonFile(opt.scenePath, "scene file") : Result<json>(opt.sceneJson);
   if (!sceneJson) return sceneJson.error();
   const std::string baseDir = std::filesystem::path(opt.scenePath).parent_path().string();
   auto parse = [&](const json& j) -> Result<Scene> {
@@ -377,6 +359,12 @@ Result<StudyResult> runStudy(const StudyOptions& opt) {
 
   auto knobs = knobsFor(*base, levels, opt.knobs);
   if (!knobs) return knobs.error();
+  knobs->erase(std::remove_if(knobs->begin(), knobs->end(),
+                              [&](const Knob& k) {
+                                return std::find(opt.skipKnobs.begin(), opt.skipKnobs.end(), k.name) !=
+                                       opt.skipKnobs.end();
+                              }),
+               knobs->end());
   if (Status st = setKnobValues(*knobs, opt.values); !st) return st.error();
   std::vector<Setting> settings = enumerateSettings(*knobs);
   const Setting def = sceneSetting(*base, *knobs);
@@ -401,19 +389,17 @@ Result<StudyResult> runStudy(const StudyOptions& opt) {
   std::vector<CameraDesc> views;
   for (int i = 0; i < opt.views; ++i) views.push_back(studyView(base->camera, opt, i));
 
-  // Renders a scene JSON at view v: the image and its time.
-  auto renderView = [&](render::BrickSource& s, render::RenderCache& cache, const json& sj, int v,
+  // Renders a scene at view v, at the study's size: the image and its time.
+  auto renderView = [&](render::BrickSource& s, render::RenderCache& cache, Scene sc, int v,
                         const render::FrameOptions& fo0, std::string* describe) -> Result<render::FrameResult> {
-    auto sc = parse(sj);
-    if (!sc) return sc.error();
-    sc->camera = views[size_t(v)];
-    sc->width = res.width;
-    sc->height = res.height;
+    sc.camera = views[size_t(v)];
+    sc.width = res.width;
+    sc.height = res.height;
     render::FrameOptions fo = fo0;
     fo.cache = &cache;
-    fo.normals = sc->mode == RenderMode::kIso;
+    fo.normals = sc.mode == RenderMode::kIso;
     Result<render::FrameResult> fr = Error{};
-    arena.execute([&] { fr = render::renderFrame(*sc, s, fo); });
+    arena.execute([&] { fr = render::renderFrame(sc, s, fo); });
     if (!fr) return fr.error();
     if (auto st = s.error(); !st) return st.error();
     if (describe) *describe = fr->mode;
@@ -425,14 +411,7 @@ Result<StudyResult> runStudy(const StudyOptions& opt) {
   res.reference = ref.description;
   json refJson = *sceneJson;
   {
-    Setting none;
-    applySetting(none, refJson);
-    for (auto it = ref.patch.begin(); it != ref.patch.end(); ++it) {
-      if (it->is_object() && refJson["render"].contains(it.key()) && refJson["render"][it.key()].is_object())
-        refJson["render"][it.key()].update(*it);
-      else
-        refJson["render"][it.key()] = *it;
-    }
+    refJson["render"].merge_patch(ref.patch);
     refJson["volume"]["path"] = ref.volumePath;
     // Slices by voxel index lie at the same world place on the finer volume at f times the index.
     if (ref.indexScale > 1 && refJson["render"].contains("slices") && refJson["render"]["slices"].is_array())
@@ -440,12 +419,12 @@ Result<StudyResult> runStudy(const StudyOptions& opt) {
         if (sl.is_object() && sl.contains("index") && sl["index"].is_number())
           sl["index"] = sl["index"].get<double>() * double(ref.indexScale);
   }
+  auto refScene = parse(refJson);
+  if (!refScene) return refScene.error();
   std::unique_ptr<render::BrickSource> refOwned;
   render::BrickSource* refSrc = &src;
   if (ref.volumePath != base->volumePath) {
-    auto rs = parse(refJson);
-    if (!rs) return rs.error();
-    auto o = render::openBrickSource(*rs);
+    auto o = render::openBrickSource(*refScene);
     if (!o) return o.error();
     refOwned = std::move(o).value();
     refSrc = refOwned.get();
@@ -464,7 +443,7 @@ Result<StudyResult> runStudy(const StudyOptions& opt) {
     render::FrameOptions fo;
     fo.opacityUnit = ref.opacityUnit;
     for (int v = 0; v < opt.views; ++v) {
-      auto fr = renderView(*refSrc, cache, refJson, v, fo, nullptr);
+      auto fr = renderView(*refSrc, cache, *refScene, v, fo, nullptr);
       if (!fr) return fr.error();
       refMs.push_back(fr->renderSeconds * 1e3);
       refImages.push_back(std::move(fr->image));
@@ -474,7 +453,7 @@ Result<StudyResult> runStudy(const StudyOptions& opt) {
 
   render::RenderCache cache;
   {  // An untimed frame builds the grids and the selectors the settings share.
-    auto warm = renderView(src, cache, *sceneJson, 0, {}, nullptr);
+    auto warm = renderView(src, cache, *base, 0, {}, nullptr);
     if (!warm) return warm.error();
   }
   int index = 0;
@@ -482,6 +461,8 @@ Result<StudyResult> runStudy(const StudyOptions& opt) {
     ++index;
     json sj = *sceneJson;
     applySetting(s, sj);
+    auto scene = parse(sj);
+    if (!scene) return Error{scene.error().code, "setting " + s.label() + ": " + scene.error().message};
     SettingResult r;
     r.setting = s;
     r.isDefault = s.knobsJson() == def.knobsJson();
@@ -490,7 +471,7 @@ Result<StudyResult> runStudy(const StudyOptions& opt) {
       std::vector<double> times;
       Image img;
       for (int rep = 0; rep < std::max(1, opt.repeat); ++rep) {
-        auto fr = renderView(src, cache, sj, v, {}, &r.describe);
+        auto fr = renderView(src, cache, *scene, v, {}, &r.describe);
         if (!fr) return Error{fr.error().code, "setting " + s.label() + ": " + fr.error().message};
         times.push_back(fr->renderSeconds * 1e3);
         img = std::move(fr->image);
@@ -509,7 +490,7 @@ Result<StudyResult> runStudy(const StudyOptions& opt) {
         one.add(refImages[size_t(v)], img, cell, field ? &truth : nullptr);
         r.perView["depthP99"].push_back(quantile(one.depth, 0.99));
         r.perView["missed"].push_back(one.missedFraction());
-        surf.add(refImages[size_t(v)], img, cell, field ? &truth : nullptr);
+        surf.merge(one);
       }
     }
     const std::vector<double>& ps = r.perView["psnr"];

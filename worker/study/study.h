@@ -71,8 +71,10 @@ std::vector<MetricInfo> metricsFor(RenderMode mode);
 
 struct StudyOptions {
   std::string scenePath;             // the scene file (its folder resolves relative paths)
+  nlohmann::json sceneJson;          // the scene itself when given (null: read from scenePath)
   std::vector<std::string> knobs;    // --knobs (empty: every knob of the mode)
   std::vector<std::string> values;   // --values KNOB=V1,V2 (setKnobValues)
+  std::vector<std::string> skipKnobs;  // knobs of the mode left out (the scene's values kept)
   FilterMode referenceFilter = FilterMode::kTrilinear;  // --reference-filter
   int views = 4;                     // views about the scene's lookAt, timed and compared
   // View i: with orbitFrames > 0, frame viewOffset + i of an orbit of orbitFrames (the CLI's
@@ -111,7 +113,7 @@ struct StudyResult {
 // The camera of view i of a study (StudyOptions::viewOffset, orbitFrames).
 CameraDesc studyView(const CameraDesc& camera, const StudyOptions& options, int i);
 
-// Runs the study. The scene's JSON is read from options.scenePath.
+// Runs the study of options.sceneJson, or of the scene file at options.scenePath.
 Result<StudyResult> runStudy(const StudyOptions& options);
 
 }  // namespace brickray::study
