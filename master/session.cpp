@@ -3,6 +3,7 @@
 #include <nlohmann/json.hpp>
 
 #include <cmath>
+#include <cstdio>
 #include <filesystem>
 
 #include "common/camera.h"
@@ -72,8 +73,16 @@ Result<uint64_t> SessionScene::adopt(json j, int d) {
 
 Result<std::pair<std::string, std::string>> SessionScene::chooseForTarget(const json& j, const Scene& scene, int d) {
   const DatasetDesc& ds = datasets_[size_t(d)];
+  // The choice depends on the dataset, the scene's fingerprint, its mode and the target: a
+  // camera move keeps them, and reuses the last choice instead of reading the model again.
+  const std::string fingerprint = sceneFingerprint(j);
+  char target[64];
+  std::snprintf(target, sizeof target, " %d %d %a", int(scene.mode), int(scene.quality.metric), scene.quality.value);
+  const std::string key = std::to_string(d) + target + " " + fingerprint;
+  if (choice_ && choiceKey_ == key)
+    return std::make_pair(withChoice(j, *choice_).dump(), choice_->summary(scene.quality));
   // Errors name the dataset, never the store's path.
-  auto model = loadModel(modelPathFor(ds.store), sceneFingerprint(j), scene.mode);
+  auto model = loadModel(modelPathFor(ds.store), fingerprint, scene.mode);
   if (!model) {
     if (model.error().code == ErrorCode::kNotFound)
       return invalidArgument("render.quality.target: dataset '" + ds.name + "' has no quality model for this scene (mode " +
@@ -84,10 +93,9 @@ Result<std::pair<std::string, std::string>> SessionScene::chooseForTarget(const 
   model->origin = "dataset '" + ds.name + "'";
   auto c = choose(*model, scene.quality);
   if (!c) return invalidArgument("render.quality.target: " + c.error().message);
-  json chosen = j;
-  applySetting(c->setting, chosen);
-  chosen["render"].erase("quality");
-  return std::make_pair(chosen.dump(), c->summary(scene.quality));
+  choice_ = *c;
+  choiceKey_ = key;
+  return std::make_pair(withChoice(j, *c).dump(), c->summary(scene.quality));
 }
 
 Result<uint64_t> SessionScene::applyPatch(const std::string& dataset, const std::string& patch) {

@@ -14,6 +14,7 @@
 #include <vector>
 
 #include "common/error.h"
+#include "common/quality_model.h"
 #include "common/scene.h"
 #include "common/vec.h"
 
@@ -80,6 +81,9 @@ class SessionScene {
   std::string json_ = "{}";        // the client's scene (patches apply to it)
   std::string renderJson_ = "{}";  // what workers render (json_, or the choice for its target)
   std::string qualityChoice_;
+  // The last render.quality choice and what it was for (chooseForTarget).
+  std::optional<QualityChoice> choice_;
+  std::string choiceKey_;
   Scene scene_;
 };
 
