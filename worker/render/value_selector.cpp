@@ -216,13 +216,15 @@ Result<std::shared_ptr<const CoefficientVolume>> RenderCache::coefficients(
     const BrickSource* source, int64_t t,
     const std::function<Result<std::shared_ptr<const CoefficientVolume>>()>& build) {
   std::lock_guard<std::mutex> lock(coefMutex_);
-  if (coef_ && coefSource_ == source && coefStep_ == t) return coef_;
+  for (const Coefficients& e : coefficients_)
+    if (e.source == source && e.timestep == t) return e.volume;
   auto c = build();
   if (!c) return c.error();
-  coef_ = *c;
-  coefSource_ = source;
-  coefStep_ = t;
-  return coef_;
+  coefficients_.erase(std::remove_if(coefficients_.begin(), coefficients_.end(),
+                                     [t](const Coefficients& e) { return e.timestep != t; }),
+                      coefficients_.end());
+  coefficients_.push_back({source, t, *c});
+  return *c;
 }
 
 int RenderCache::transferFunctionsBuilt() const {

@@ -133,7 +133,8 @@ class RenderCache {
   int transferFunctionsBuilt() const;
   int selectorsBuilt() const;
   // The B-spline coefficients of (source, t) (prefiltered.h), built by `build` when absent;
-  // one time step is kept (the most recent).
+  // those of one time step are kept, for every source (a frame over levels of detail uses one
+  // per level; another time step replaces them all).
   Result<std::shared_ptr<const CoefficientVolume>> coefficients(
       const BrickSource* source, int64_t t,
       const std::function<Result<std::shared_ptr<const CoefficientVolume>>()>& build);
@@ -154,9 +155,12 @@ class RenderCache {
   double lo_ = 0, hi_ = 0;
   std::shared_ptr<const TransferFunction> tf_;
   std::vector<Entry> entries_;  // most recent last
-  const BrickSource* coefSource_ = nullptr;
-  int64_t coefStep_ = -1;
-  std::shared_ptr<const CoefficientVolume> coef_;
+  struct Coefficients {
+    const BrickSource* source = nullptr;
+    int64_t timestep = -1;
+    std::shared_ptr<const CoefficientVolume> volume;
+  };
+  std::vector<Coefficients> coefficients_;  // of one time step
   std::mutex coefMutex_;  // held while coefficients are built (one build per time step)
   int tfBuilt_ = 0, selectorsBuilt_ = 0;
 };
