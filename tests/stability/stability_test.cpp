@@ -27,6 +27,7 @@
 #include "common/scene.h"
 #include "common/volume.h"
 #include "worker/render/in_memory_brick_source.h"
+#include "tests/support/test_support.h"
 #include "worker/render/renderer.h"
 
 namespace {
@@ -80,18 +81,8 @@ struct TestVolume {
 
 TestVolume makeVolume(const Vec3l& dims, const Vec3d& origin, const Vec3d& spacing,
                       const std::function<float(int64_t, int64_t, int64_t)>& value) {
-  VolumeInfo info;
-  info.dims = dims;
-  info.origin = origin;
-  info.axes = brickray::Mat3d::diagonal(spacing);
-  std::vector<float> v(size_t(dims.x * dims.y * dims.z));
-  for (int64_t k = 0; k < dims.z; ++k)
-    for (int64_t j = 0; j < dims.y; ++j)
-      for (int64_t i = 0; i < dims.x; ++i) v[size_t(i + dims.x * (j + dims.y * k))] = value(i, j, k);
-  std::vector<std::vector<float>> steps;
-  steps.push_back(std::move(v));
   TestVolume t;
-  t.volume = std::make_shared<Volume>(std::move(info), std::move(steps));
+  t.volume = brickray::test::volumeOf(dims, origin, spacing, value);
   t.source = std::make_unique<InMemoryBrickSource>(t.volume);
   return t;
 }

@@ -25,14 +25,7 @@ using namespace brickray;
 const char* kModes[] = {"dvr", "mip", "minip", "xray"};
 
 std::shared_ptr<const Volume> volumeOf(const Vec3l& dims, const Vec3d& spacing, const std::function<float(int64_t, int64_t, int64_t)>& f) {
-  VolumeInfo info;
-  info.dims = dims;
-  info.axes = Mat3d::diagonal(spacing);
-  std::vector<float> v(size_t(dims.x * dims.y * dims.z));
-  for (int64_t z = 0; z < dims.z; ++z)
-    for (int64_t y = 0; y < dims.y; ++y)
-      for (int64_t x = 0; x < dims.x; ++x) v[size_t(x + dims.x * (y + dims.y * z))] = f(x, y, z);
-  return std::make_shared<const Volume>(info, std::vector<std::vector<float>>{std::move(v)});
+  return test::volumeOf(dims, {0, 0, 0}, spacing, f);
 }
 
 Scene sceneFor(const std::string& mode, const Vec3d& eye, const Vec3d& lookAt, int size = 24) {

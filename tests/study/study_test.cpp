@@ -55,6 +55,17 @@ std::string writeScene(const json& j, const std::string& name) {
   return path;
 }
 
+// A study of `scene` (written to NAME.json): views, size² pixels, the knobs (empty: all).
+StudyOptions studyOf(const json& scene, const std::string& name, int views, int size,
+                     std::vector<std::string> knobs = {}) {
+  StudyOptions o;
+  o.scenePath = writeScene(scene, name + ".json");
+  o.views = views;
+  o.width = o.height = size;
+  o.knobs = std::move(knobs);
+  return o;
+}
+
 std::vector<std::string> names(const std::vector<Knob>& k) {
   std::vector<std::string> n;
   for (const Knob& x : k) n.push_back(x.name);
@@ -205,12 +216,7 @@ TEST(StudyReference, ATricubicReferenceSaysSoAndSamplesWhereTheCellsAreExact) {
 TEST(Study, SlabIsoPlanesAreExactForEveryMethod) {
   json j = isoScene("procedural:slab:21", 0.55);
   j["camera"]["eye"] = {2.5, 1.2, 1.4};
-  StudyOptions o;
-  o.scenePath = writeScene(j, "study_slab.json");
-  o.views = 2;
-  o.width = o.height = 48;
-  o.knobs = {"iso.method"};
-  auto r = runStudy(o);
+  auto r = runStudy(studyOf(j, "study_slab", 2, 48, {"iso.method"}));
   ASSERT_TRUE(r.ok()) << r.error().message;
   ASSERT_EQ(r->settings.size(), 3u);
   for (const SettingResult& s : r->settings) {
@@ -274,11 +280,7 @@ TEST(StudyReport, TheParetoFrontIsFastestFirstAndStrictlyMoreAccurate) {
 // A real study of the sphere's iso-surface against its analytic normal and a 4x finer field:
 // the accurate ends are more accurate, measured.
 TEST(Study, SphereIsoAccurateEndsAreMoreAccurate) {
-  StudyOptions o;
-  o.scenePath = writeScene(isoScene("procedural:sphere:33", 0.6), "study_sphere_iso.json");
-  o.views = 2;
-  o.width = o.height = 64;
-  auto r = runStudy(o);
+  auto r = runStudy(studyOf(isoScene("procedural:sphere:33", 0.6), "study_sphere_iso", 2, 64));
   ASSERT_TRUE(r.ok()) << r.error().message;
   EXPECT_EQ(r->settings.size(), (3u + 1u + 1u) * 2u + 2u * 3u * 3u);
   int defaults = 0;
@@ -317,12 +319,7 @@ TEST(Study, DvrErrorFallsWithTheStepAndTheFilesSayWhatWasMeasured) {
   json raw = dvrScene(mlRawFile());
   raw["volume"]["spacing"] = {0.05, 0.05, 0.05};
   raw["camera"] = {{"eye", {3.2, 2.6, 3.6}}, {"lookAt", {1, 1, 1}}, {"up", {0, 0, 1}}, {"fovy", 40}};
-  StudyOptions o;
-  o.scenePath = writeScene(raw, "study_raw_dvr.json");
-  o.views = 2;
-  o.width = o.height = 48;
-  o.knobs = {"dvr.step"};
-  auto steps = runStudy(o);
+  auto steps = runStudy(studyOf(raw, "study_raw_dvr", 2, 48, {"dvr.step"}));
   ASSERT_TRUE(steps.ok()) << steps.error().message;
   ASSERT_EQ(steps->settings.size(), 5u);
   EXPECT_EQ(steps->reference.find("finer"), std::string::npos) << "a file has no finer sampling";
@@ -331,9 +328,7 @@ TEST(Study, DvrErrorFallsWithTheStepAndTheFilesSayWhatWasMeasured) {
     EXPECT_GT(steps->settings[i].metrics.at("psnr"), steps->settings[i - 1].metrics.at("psnr") + 2.0)
         << steps->settings[i].setting.label();
 
-  o.scenePath = writeScene(dvrScene("procedural:marschner-lobb:41"), "study_ml_dvr.json");
-  o.knobs = {"dvr.step", "filter"};
-  auto r = runStudy(o);
+  auto r = runStudy(studyOf(dvrScene("procedural:marschner-lobb:41"), "study_ml_dvr", 2, 48, {"dvr.step", "filter"}));
   ASSERT_TRUE(r.ok()) << r.error().message;
   ASSERT_EQ(r->settings.size(), 15u);
   const double fine = find(*r, {{"dvr.step", 0.125}, {"filter", "trilinear"}})->metrics.at("psnr");
@@ -381,11 +376,7 @@ TEST(Study, SlicesByIndexAreComparedAtTheSamePlace) {
   json j = dvrScene("procedural:sphere:25");
   j["render"] = {{"mode", "slice"}, {"slices", {{{"axis", "z"}, {"index", 13}}}}};
   j["camera"] = {{"eye", {0, 0, 4}}, {"lookAt", {0, 0, 0}}, {"up", {0, 1, 0}}, {"fovy", 30}};
-  StudyOptions o;
-  o.scenePath = writeScene(j, "study_slice.json");
-  o.views = 1;
-  o.width = o.height = 48;
-  auto r = runStudy(o);
+  auto r = runStudy(studyOf(j, "study_slice", 1, 48));
   ASSERT_TRUE(r.ok()) << r.error().message;
   const SettingResult* tri = find(*r, {{"filter", "trilinear"}});
   ASSERT_NE(tri, nullptr);
@@ -509,11 +500,7 @@ TEST(Quality, ModelsAreKeptPerSceneFingerprintBesideTheVolume) {
 // fitted scene) the held-out views are of other data.
 void expectHeldOutViewsMeetTheTarget(const json& scene, const std::string& name, const std::vector<std::string>& knobs,
                                      QualityTarget target, const json& heldData = nullptr) {
-  StudyOptions fit;
-  fit.scenePath = writeScene(scene, name + "_fit.json");
-  fit.views = 4;
-  fit.width = fit.height = 64;
-  fit.knobs = knobs;
+  const StudyOptions fit = studyOf(scene, name + "_fit", 4, 64, knobs);
   auto fitted = runStudy(fit);
   ASSERT_TRUE(fitted.ok()) << fitted.error().message;
   const QualityModel model = modelOf(*fitted);

@@ -117,6 +117,19 @@ void expectNonTrivial(const Image& image, const std::string& what, double minSha
   EXPECT_GE(colours.size(), size_t(minColours)) << what << ": only " << colours.size() << " distinct colours";
 }
 
+std::shared_ptr<Volume> volumeOf(const Vec3l& dims, const Vec3d& origin, const Vec3d& spacing,
+                                 const std::function<float(int64_t, int64_t, int64_t)>& value) {
+  VolumeInfo info;
+  info.dims = dims;
+  info.origin = origin;
+  info.axes = Mat3d::diagonal(spacing);
+  std::vector<float> v(size_t(dims.x * dims.y * dims.z));
+  for (int64_t k = 0; k < dims.z; ++k)
+    for (int64_t j = 0; j < dims.y; ++j)
+      for (int64_t i = 0; i < dims.x; ++i) v[size_t(i + dims.x * (j + dims.y * k))] = value(i, j, k);
+  return std::make_shared<Volume>(std::move(info), std::vector<std::vector<float>>{std::move(v)});
+}
+
 Scene perspectiveView(const VolumeInfo& info, RenderMode mode, int size) {
   Scene s;
   s.mode = mode;

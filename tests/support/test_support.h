@@ -4,6 +4,7 @@
 
 #include <chrono>
 #include <functional>
+#include <memory>
 #include <string>
 
 #include "common/image.h"
@@ -23,6 +24,11 @@ std::string dataPath(const std::string& relative);
 std::string tempDir();
 // The source tree root (for golden baselines).
 std::string sourceDir();
+
+// A one-time-step volume of dims voxels placed at origin + spacing·(i, j, k), voxel (i, j, k)
+// = value(i, j, k).
+std::shared_ptr<Volume> volumeOf(const Vec3l& dims, const Vec3d& origin, const Vec3d& spacing,
+                                 const std::function<float(int64_t, int64_t, int64_t)>& value);
 
 // A scene of `mode` looking at the whole volume from a 3/4 view above it (perspective, fovy
 // 40, up +z), size x size pixels; the other keys at their defaults.
