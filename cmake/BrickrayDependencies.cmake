@@ -11,6 +11,8 @@ find_package(CLI11 CONFIG REQUIRED)
 find_package(zstd CONFIG REQUIRED)
 find_package(Protobuf REQUIRED)  # CMake's FindProtobuf
 find_package(gRPC CONFIG REQUIRED)
+find_package(embree 3 CONFIG REQUIRED)  # surfaces (worker/render/surfaces.h), built only for scenes with them
+find_package(assimp CONFIG REQUIRED)    # PLY and OBJ meshes (common/mesh.h)
 find_package(hwy CONFIG REQUIRED)  # Highway: the render core's SIMD kernels (dispatched at run time)
 # OpenVDB's module path only after TBB is found (it carries its own FindTBB). Its FindOpenVDB
 # sets BUILD_SHARED_LIBS ON as a side effect, which would turn brickray's libraries into

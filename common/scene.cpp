@@ -18,6 +18,7 @@
 #include <vector>
 
 #include "common/image.h"
+#include "common/mesh.h"
 #include "common/volume.h"
 
 namespace brickray {
@@ -546,6 +547,61 @@ void parseTransferFunction(const json& j, const std::string& baseDir, SceneFiles
   if (!check.ok()) fail(check.error().message);
 }
 
+// The most vertices and triangles a scene may give inline (larger meshes come as files).
+constexpr size_t kMaxInlineElements = 1u << 20;
+
+void parseSurfaces(const json& j, const std::string& baseDir, std::vector<SurfaceDesc>& surfaces) {
+  const std::string path = "surfaces";
+  arrayOf(j, path, 0, 256, "an array of at most 256 surface objects");
+  for (size_t i = 0; i < j.size(); ++i) {
+    const std::string p = elementPath(path, i);
+    const Object o(j[i], p, {"path", "vertices", "triangles", "color", "opacity", "transform"});
+    SurfaceDesc s;
+    if (const json* v = o.find("path")) {
+      if (o.find("vertices") || o.find("triangles")) fail(p + ": give either path or vertices and triangles, not both");
+      std::string f = stringValue(*v, o.path("path"));
+      if (f.empty()) fail(o.path("path") + ": must not be empty");
+      if (!isMeshFileName(f)) fail(o.path("path") + ": '" + std::filesystem::path(f).filename().string() +
+                                   "' is not a PLY or OBJ file (the name must end in .ply or .obj)");
+      if (!baseDir.empty() && std::filesystem::path(f).is_relative()) f = (std::filesystem::path(baseDir) / f).string();
+      s.path = f;
+    } else {
+      const json& vs = arrayOf(o.require("vertices", "an inline surface"), o.path("vertices"), 3, kMaxInlineElements,
+                               "an array of at least 3 [x, y, z] vertices");
+      for (size_t k = 0; k < vs.size(); ++k) {
+        const Vec3d v = finiteVec3(vs[k], elementPath(o.path("vertices"), k));
+        for (int c = 0; c < 3; ++c) {
+          if (std::abs(v[c]) > 3.0e38) fail(elementPath(o.path("vertices"), k) + ": outside float's range");
+          s.vertices.push_back(float(v[c]));
+        }
+      }
+      const json& ts = arrayOf(o.require("triangles", "an inline surface"), o.path("triangles"), 1, kMaxInlineElements,
+                               "an array of at least one [a, b, c] triangle");
+      for (size_t k = 0; k < ts.size(); ++k) {
+        const std::string tp = elementPath(o.path("triangles"), k);
+        arrayOf(ts[k], tp, 3, 3, "an array of 3 vertex indices");
+        for (size_t c = 0; c < 3; ++c)
+          s.triangles.push_back(uint32_t(integerIn(ts[k][c], elementPath(tp, c), 0, int64_t(vs.size()) - 1)));
+      }
+    }
+    if (const json* v = o.find("color")) s.color = colour(*v, o.path("color"));
+    if (const json* v = o.find("opacity")) s.opacity = float(numberIn(*v, o.path("opacity"), 0.0, 1.0));
+    if (const json* v = o.find("transform")) {
+      const std::string tp = o.path("transform");
+      arrayOf(*v, tp, 16, 16, "an array of 16 numbers (a row-major 4x4 matrix)");
+      for (size_t k = 0; k < 16; ++k) s.transform[k] = finiteNumber((*v)[k], elementPath(tp, k));
+      if (s.transform[12] != 0.0 || s.transform[13] != 0.0 || s.transform[14] != 0.0 || s.transform[15] != 1.0)
+        fail(tp + ": must be affine (its last row 0, 0, 0, 1)");
+      const double* m = s.transform;
+      const double det = m[0] * (m[5] * m[10] - m[6] * m[9]) - m[1] * (m[4] * m[10] - m[6] * m[8]) +
+                         m[2] * (m[4] * m[9] - m[5] * m[8]);
+      if (!(std::abs(det) > 1e-300) || !std::isfinite(det)) fail(tp + ": must be invertible (its 3x3 part is singular)");
+      s.hasTransform = true;
+    }
+    surfaces.push_back(std::move(s));
+  }
+}
+
 void parseBackground(const json& j, Scene& scene) {
   arrayOf(j, "background", 3, 4, "an array of 3 or 4 numbers");
   for (size_t i = 0; i < 4; ++i)
@@ -623,7 +679,7 @@ Scene parseSceneOrThrow(const std::string& jsonText, const std::string& baseDir,
   if (finder->duplicate()) fail("duplicate key '" + *finder->duplicate() + "'");
 
   Scene scene;
-  const Object top(root, "", {"volume", "camera", "image", "render", "transferFunction", "background"});
+  const Object top(root, "", {"volume", "camera", "image", "render", "transferFunction", "surfaces", "background"});
   parseVolume(top.require("volume"), baseDir, scene);
   parseCamera(top.require("camera"), scene.camera);
   if (const json* v = top.find("image")) parseImage(*v, scene);
@@ -631,6 +687,7 @@ Scene parseSceneOrThrow(const std::string& jsonText, const std::string& baseDir,
   if (const json* v = top.find("transferFunction")) parseTransferFunction(*v, baseDir, files, scene.transferFunction);
   if (scene.mode == RenderMode::kDvr && scene.transferFunction.opacity.empty())
     fail("missing required key 'transferFunction.opacity' (render.mode 'dvr')");
+  if (const json* v = top.find("surfaces")) parseSurfaces(*v, baseDir, scene.surfaces);
   if (const json* v = top.find("background")) parseBackground(*v, scene);
 
   // The frame checks (eye == lookAt, up parallel to the view) need the whole camera.

@@ -122,6 +122,18 @@ struct XrayOptions {
   double valueOffset = 0.0;  // render.xray.valueOffset
 };
 
+// surfaces[i]: a triangle mesh drawn with the volume (worker/render/surfaces.h), from a PLY or
+// OBJ file or inline, in world coordinates after `transform`.
+struct SurfaceDesc {
+  std::string path;                 // the mesh file (relative: from the scene's folder); empty: inline
+  std::vector<float> vertices;      // inline: x y z per vertex
+  std::vector<uint32_t> triangles;  // inline: 3 vertex indices per triangle
+  Vec3f color{0.8f, 0.8f, 0.8f};    // linear RGB
+  float opacity = 1.0f;             // < 1: a transparent layer
+  bool hasTransform = false;
+  double transform[16] = {1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1};  // row-major, p' = M·(p, 1)
+};
+
 struct Scene {
   // volume
   std::string volumePath;  // resolved against the scene file's folder when relative
@@ -149,6 +161,7 @@ struct Scene {
   GradientMode gradient = GradientMode::kCell;
   QualityTarget quality;
   TransferFunctionDesc transferFunction;
+  std::vector<SurfaceDesc> surfaces;  // surfaces: meshes with the volume (none: no Embree)
 
   float background[4] = {0.0f, 0.0f, 0.0f, 1.0f};  // linear RGBA
 };

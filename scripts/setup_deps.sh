@@ -11,6 +11,7 @@ PACKAGES=(
   libopenvdb-dev libboost-iostreams-dev libtbb-dev
   libgtest-dev googletest libbenchmark-dev nlohmann-json3-dev
   libcli11-dev libspdlog-dev libfmt-dev libhwy-dev libnifti2-dev libteem-dev
+  libassimp-dev
   "$@"
 )
 

@@ -12,9 +12,9 @@ target_link_libraries(brickray_worker_tiles PUBLIC brickray_render PRIVATE brick
 add_executable(brickray-worker worker_main.cpp)
 target_link_libraries(brickray-worker PRIVATE brickray_worker_tiles brickray_worker_node brickray_proto CLI11::CLI11)
 
-# `brickray render | tf | compare | study` (the render core from the command line), and the `brickray`
+# `brickray render | tf | compare | study | extract` (the render core from the command line), and the `brickray`
 # executable: its main only dispatches to each module's commands (worker/cli/brickray_main.cpp).
-add_library(brickray_render_cli cli/render_commands.cpp cli/study_command.cpp)
+add_library(brickray_render_cli cli/render_commands.cpp cli/study_command.cpp cli/extract_command.cpp)
 target_link_libraries(brickray_render_cli PUBLIC brickray_common CLI11::CLI11 PRIVATE brickray_worker_node
   brickray_render brickray_study TBB::tbb nlohmann_json::nlohmann_json)
 add_executable(brickray cli/brickray_main.cpp)

@@ -2,6 +2,7 @@
 // runs the one given:
 //   brickray render | tf | compare        worker/cli/render_commands.h (the render core, one process)
 //   brickray study                        worker/cli/study_command.h (the speed/accuracy trade)
+//   brickray extract                      worker/cli/extract_command.h (an iso-surface as a PLY mesh)
 //   brickray ingest | index | info        dataserver/cli/store_commands.h (stores and volume files)
 //   brickray client | status              master/cli/client_command.h (a running master)
 //   brickray cluster up | down            deploy/local/cluster_command.h (the local launcher)
@@ -17,6 +18,7 @@
 #include "dataserver/cli/store_commands.h"
 #include "deploy/local/cluster_command.h"
 #include "master/cli/client_command.h"
+#include "worker/cli/extract_command.h"
 #include "worker/cli/render_commands.h"
 #include "worker/cli/study_command.h"
 
@@ -28,6 +30,7 @@ static int run(int argc, char** argv) {
   for (auto add : {addRenderCommands, addStoreCommands, addClientCommands})
     for (Command& c : add(app)) commands.push_back(std::move(c));
   commands.push_back(addStudyCommand(app));
+  commands.push_back(addExtractCommand(app));
   commands.push_back(addClusterCommand(app));
   try {
     app.parse(argc, argv);

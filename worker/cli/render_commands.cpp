@@ -189,7 +189,10 @@ int runRender(const RenderArgs& a) {
                (tf->hasRangeMaxTable() ? "its max-opacity table" : "no max-opacity table (colours only)");
     if (frame->selectorBytes > 0)
       tfLine += "; a value selector of " + std::to_string(frame->selectorBytes) + " bytes (active nodes, leaf distances, cell bits)";
-    std::printf("            no Embree device (the scene has no surfaces); %s\n", tfLine.c_str());
+    if (frame->surfaces.empty())
+      std::printf("            no Embree device (the scene has no surfaces); %s\n", tfLine.c_str());
+    else
+      std::printf("surfaces    %s; %s\n", frame->surfaces.c_str(), tfLine.c_str());
     if (s.samplesTaken > 0)
       std::printf("samples     %lld taken (%.1f per ray entering the volume)\n", (long long)s.samplesTaken,
                   s.raysEnteringVolume > 0 ? double(s.samplesTaken) / double(s.raysEnteringVolume) : 0.0);

@@ -31,6 +31,7 @@ const ModeRegistry& ModeRegistry::instance() {
 " @ONLY)
 
 add_library(brickray_render
+  extract.cpp
   in_memory_brick_source.cpp
   iso_intersect.cpp
   iso_tracer.cpp
@@ -41,13 +42,14 @@ add_library(brickray_render
   sample_kernels.cpp
   start_bounds.cpp
   store_brick_source.cpp
+  surfaces.cpp
   value_selector.cpp
   volume_tracer.cpp
   ${BRICKRAY_MODE_SOURCES}
   ${mode_index}
 )
 target_include_directories(brickray_render PUBLIC ${PROJECT_SOURCE_DIR})
-target_link_libraries(brickray_render PUBLIC brickray_common TBB::tbb PRIVATE nlohmann_json::nlohmann_json hwy::hwy)
+target_link_libraries(brickray_render PUBLIC brickray_common TBB::tbb PRIVATE nlohmann_json::nlohmann_json hwy::hwy embree)
 if(NOT BRICKRAY_SIMD)
   # One target, the scalar one: the same kernels, one lane at a time (the same pixels).
   set_source_files_properties(sample_kernels.cpp PROPERTIES COMPILE_DEFINITIONS HWY_COMPILE_ONLY_SCALAR)

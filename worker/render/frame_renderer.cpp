@@ -13,13 +13,14 @@
 #include "worker/render/renderer.h"
 
 #include "common/memory.h"
+#include "worker/render/cell_access.h"
 #include "worker/render/prefiltered.h"
 
 namespace brickray::render {
 
 namespace {
 
-constexpr int kMaxSlices = 64;
+constexpr int kMaxLayers = 64 + SurfaceGeometry::kMaxHits;  // slices (render.slices: at most 64) and surface hits
 constexpr float kNaN = std::numeric_limits<float>::quiet_NaN();
 
 }  // namespace
@@ -139,6 +140,17 @@ Result<FrameRenderer> FrameRenderer::create(const Scene& scene, BrickSource& sou
       fr.slices_.push_back(p);
     }
   }
+  if (!scene.surfaces.empty()) {
+    auto g = SurfaceLibrary::instance().geometryFor(scene.surfaces);
+    if (!g) return g.error();
+    fr.surfaces_ = std::move(g).value();
+    for (const SurfaceDesc& s : scene.surfaces) {
+      fr.surfaceOpaque_.push_back(s.opacity >= 1.0f);
+      fr.surfaceColor_.push_back(s.color);
+      fr.surfaceOpacity_.push_back(s.opacity);
+      fr.anyTransparent_ = fr.anyTransparent_ || s.opacity < 1.0f;
+    }
+  }
   PixelWriter writer;
   for (int i = 0; i < 4; ++i) writer.background[i] = scene.background[i];
   auto mode = factory(setup, writer);
@@ -196,8 +208,9 @@ Image FrameRenderer::makeImage() const {
   return img;
 }
 
-// The slices a ray meets inside the volume, as layers sorted front to back.
-int FrameRenderer::sliceLayers(const Ray& ray, SliceLayer* layers) const {
+// The slices a ray meets inside the volume and its surface hits, as layers sorted front to
+// back (a slice before a surface hit at the same t).
+int FrameRenderer::layers(const Ray& ray, SliceLayer* layers) const {
   int n = 0;
   for (const Plane& p : slices_) {
     const double den = dot(ray.dir, p.normal);
@@ -214,6 +227,21 @@ int FrameRenderer::sliceLayers(const Ray& ray, SliceLayer* layers) const {
     }
     layers[i] = l;
   }
+  if (surfaces_) {
+    SurfaceHit hits[SurfaceGeometry::kMaxHits];
+    const int h = surfaces_->hits(ray, surfaceOpaque_.data(), anyTransparent_, hits);
+    for (int k = 0; k < h; ++k) {
+      const SurfaceHit& s = hits[k];
+      const bool opaque = surfaceOpaque_[s.surface] != 0;
+      SliceLayer l{s.t, shade(surfaceColor_[s.surface], s.normal, ray.dir), surfaceOpacity_[s.surface], opaque, opaque};
+      int i = n++;
+      while (i > 0 && layers[i - 1].t > l.t) {
+        layers[i] = layers[i - 1];
+        --i;
+      }
+      layers[i] = l;
+    }
+  }
   return n;
 }
 
@@ -229,8 +257,9 @@ void FrameRenderer::renderTile(int tile, Image& img, RenderStats& st, bool exact
   // Blocks of 4x2 neighbouring pixels, row by row, handed to the mode a batch at a time: a
   // block when pixels have slice layers (each its own), else up to kMaxPixelBatch pixels.
   constexpr int kPw = 4, kPh = 2;
-  const int batch = slices_.empty() ? kMaxPixelBatch : kPw * kPh;
-  SliceLayer layers[kPw * kPh][kMaxSlices];
+  const bool layered = !slices_.empty() || surfaces_;
+  const int batch = layered ? kPw * kPh : kMaxPixelBatch;
+  SliceLayer layerStore[kPw * kPh][kMaxLayers];
   PixelRay px[kMaxPixelBatch];
   int n = 0;
   for (int y0 = r.y; y0 < r.y + r.height; y0 += kPh)
@@ -241,8 +270,8 @@ void FrameRenderer::renderTile(int tile, Image& img, RenderStats& st, bool exact
           p.x = x;
           p.y = y;
           p.ray = camera_.generateRay(x, y);
-          p.slices = slices_.empty() ? nullptr : layers[n];
-          p.sliceCount = slices_.empty() ? 0 : sliceLayers(p.ray, layers[n]);
+          p.slices = layered ? layerStore[n] : nullptr;
+          p.sliceCount = layered ? layers(p.ray, layerStore[n]) : 0;
           ++n;
         }
       if (n + kPw * kPh > batch) {
@@ -296,6 +325,7 @@ Result<FrameResult> renderFrame(const Scene& scene, BrickSource& source, const F
   result.lod = fr->lod().describe();
   result.levels = fr->lod().levelCount();
   if (const ValueSelector* sel = fr->mode().selector()) result.selectorBytes = sel->bytes();
+  if (fr->surfaces()) result.surfaces = fr->surfaces()->describe();
   return result;
 }
 

@@ -32,14 +32,18 @@ namespace brickray::render {
 
 struct FrameOptions;
 
-// A slice plane a ray meets inside the volume, as a layer at its depth.
+// A layer of a ray at its depth: a slice plane it meets inside the volume, or a surface hit
+// (surfaces.h). An opaque surface hit ends the ray: nothing behind it is integrated. Slices and
+// opaque hits are the pixel's depth when nothing came before; transparent surfaces are not.
 struct SliceLayer {
   double t;
   Vec3f color;
   float alpha;
+  bool opaque = false;     // an opaque surface: the ray ends here
+  bool setsDepth = true;   // false: a transparent surface (Z is the nearest opaque hit)
 };
 
-// One pixel's primary ray and the slice layers along it, front to back.
+// One pixel's primary ray and its layers (slices, surface hits) along it, front to back.
 // The most pixels FrameRenderer hands a mode at once.
 constexpr int kMaxPixelBatch = 64;
 
@@ -112,11 +116,11 @@ class ModeRegistry {
   std::vector<std::pair<RenderMode, ModeFactory>> modes_;
 };
 
-// The volume modes between slices: the segment [previous layer, next layer) of the ray goes
+// The volume modes between layers: the segment [previous layer, next layer) of the ray goes
 // to `integrate(ta, tb)` (world t), which integrates it into acc and records the depth of the
-// first contribution in `depth`; then the slice is composited at its depth (recorded as the
-// depth when nothing came before). With stopWhenOpaque a slice that leaves no light ends the
-// ray (acc.done).
+// first contribution in `depth`; then the layer is composited at its depth (recorded as the
+// depth when nothing came before and the layer sets depth). An opaque surface ends the ray
+// there in every mode; with stopWhenOpaque a slice that leaves no light does too (acc.done).
 template <class Integrate>
 inline void betweenSlices(const PixelRay& px, RayAccumulator& acc, double& depth, bool stopWhenOpaque,
                           Integrate&& integrate) {
@@ -125,8 +129,13 @@ inline void betweenSlices(const PixelRay& px, RayAccumulator& acc, double& depth
     const double tb = i < px.sliceCount ? px.slices[i].t : std::numeric_limits<double>::infinity();
     integrate(tPrev, tb);
     if (i < px.sliceCount) {
-      if (depth == RayAccumulator::kInfDepth()) depth = px.slices[i].t;
-      acc.composite(px.slices[i].color, px.slices[i].alpha);
+      const SliceLayer& l = px.slices[i];
+      if (depth == RayAccumulator::kInfDepth() && l.setsDepth) depth = l.t;
+      acc.composite(l.color, l.alpha);
+      if (l.opaque) {  // an opaque surface: nothing behind it
+        acc.done = true;
+        return;
+      }
       acc.done = acc.done || (stopWhenOpaque && acc.transmittance <= 0.0f);
       tPrev = tb;
     }

@@ -19,6 +19,7 @@
 #include "worker/render/iso_tracer.h"
 #include "worker/render/render_mode.h"
 #include "worker/render/render_stats.h"
+#include "worker/render/surfaces.h"
 #include "worker/render/value_selector.h"
 #include "worker/render/volume_tracer.h"
 
@@ -51,6 +52,7 @@ struct FrameResult {
   bool progressive = false;
   double firstPassSeconds = 0.0, firstPassCompleteness = 1.0;
   int64_t exactPassRays = 0;
+  std::string surfaces;  // SurfaceGeometry::describe(), empty without surfaces
 };
 
 // One frame's immutable render context: camera, the mode, slices. renderTile() may be called
@@ -79,11 +81,14 @@ class FrameRenderer {
   // Resident mode on a source with levels of detail (the frame may come out coarser first).
   bool progressive() const { return progressive_; }
   const ModeRenderer& mode() const { return *mode_; }
+  // The scene's surfaces (null without any).
+  const SurfaceGeometry* surfaces() const { return surfaces_.get(); }
   const LodPlan& lod() const { return lod_; }
 
  private:
   explicit FrameRenderer(Camera camera) : camera_(std::move(camera)) {}
-  int sliceLayers(const Ray& ray, SliceLayer* layers) const;
+  // The ray's slices and surface hits as layers, front to back; returns their count.
+  int layers(const Ray& ray, SliceLayer* layers) const;
   // The batch without waiting for bricks: each level coarser until nothing is missed.
   void renderResident(const PixelRay* px, int n, Image& img, RenderStats& st) const;
   // The mode with every span s levels coarser (s ≥ 1), made on first use; null when it could
@@ -113,6 +118,11 @@ class FrameRenderer {
     float opacity;
   };
   std::vector<Plane> slices_;
+  std::shared_ptr<const SurfaceGeometry> surfaces_;  // SurfaceLibrary's, shared with other frames
+  std::vector<uint8_t> surfaceOpaque_;
+  std::vector<Vec3f> surfaceColor_;
+  std::vector<float> surfaceOpacity_;
+  bool anyTransparent_ = false;
   int width_ = 0, height_ = 0, tileSize_ = 16, tilesX_ = 0, tilesY_ = 0;
 };
 

@@ -173,7 +173,8 @@ class IsoMode final : public ModeRenderer {
       writeNormal(img, px, h);
       return;
     }
-    // Layers front to back: iso hits (each trace finds the next one past the last) and slices.
+    // Layers front to back: iso hits (each trace finds the next one past the last), slices and
+    // surface hits (an opaque one leaves no light: the loop ends there).
     if (h.hit) writeNormal(img, px, h);
     RayAccumulator acc;
     int si = 0, layers = 0;
@@ -187,7 +188,7 @@ class IsoMode final : public ModeRenderer {
         else
           h = firstHit(px.ray, std::max(tMin, h.t + epsilon_), st);
       } else if (si < px.sliceCount) {
-        if (acc.depth == kInf) acc.depth = px.slices[si].t;
+        if (acc.depth == kInf && px.slices[si].setsDepth) acc.depth = px.slices[si].t;
         acc.composite(px.slices[si].color, px.slices[si].alpha);
         ++si;
       } else {

@@ -1,5 +1,5 @@
-// render.mode "slice": the slices alone, composited front to back through the transfer
-// function over the background.
+// render.mode "slice": the slices (and surfaces) alone, composited front to back through the
+// transfer function over the background.
 #include "worker/render/render_mode.h"
 
 namespace brickray::render {
@@ -17,7 +17,7 @@ class SliceMode final : public ModeRenderer {
     ++st.raysCast;
     RayAccumulator acc;
     for (int i = 0; i < px.sliceCount && acc.transmittance > 0.0f; ++i) {
-      if (acc.depth == RayAccumulator::kInfDepth()) acc.depth = px.slices[i].t;
+      if (acc.depth == RayAccumulator::kInfDepth() && px.slices[i].setsDepth) acc.depth = px.slices[i].t;
       acc.composite(px.slices[i].color, px.slices[i].alpha);
     }
     writer_.write(img, px.x, px.y, acc.color, acc.transmittance, acc.depth, false);
