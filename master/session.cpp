@@ -2,12 +2,14 @@
 
 #include <nlohmann/json.hpp>
 
+#include <algorithm>
 #include <cmath>
 #include <cstdio>
 #include <filesystem>
 
 #include "common/camera.h"
 #include "common/json_depth.h"
+#include "common/mesh.h"
 #include "common/quality_model.h"
 
 namespace brickray::master {
@@ -21,7 +23,49 @@ std::string vecText(const Vec3d& v) {
 
 bool finite(const Vec3d& v) { return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z); }
 
+// The mesh files of a dataset: STORE/surfaces/*.ply|*.obj, by name.
+std::vector<std::string> surfaceNames(const std::string& store) {
+  std::vector<std::string> names;
+  std::error_code ec;
+  for (const auto& e : std::filesystem::directory_iterator(std::filesystem::path(store) / "surfaces", ec)) {
+    const std::string n = e.path().filename().string();
+    if (isMeshFileName(n) && e.is_regular_file(ec)) names.push_back(n);
+  }
+  std::sort(names.begin(), names.end());
+  return names;
+}
+
 }  // namespace
+
+// A client's scene names a surface by the file name of one of the dataset's meshes (in
+// STORE/surfaces/); workers are sent its path there. A path, or a name the dataset does not
+// have, is refused naming the dataset and its surfaces, never a server path.
+Status SessionScene::resolveSurfaces(json& j, const DatasetDesc& ds) const {
+  auto it = j.find("surfaces");
+  if (it == j.end() || !it->is_array()) return okStatus();  // the parser reports a wrong type
+  for (size_t i = 0; i < it->size(); ++i) {
+    json& s = (*it)[i];
+    if (!s.is_object() || !s.contains("path") || !s["path"].is_string()) continue;
+    const std::string name = s["path"].get<std::string>();
+    const std::string key = "surfaces[" + std::to_string(i) + "].path";
+    auto listing = [&] {
+      std::string list;
+      for (const std::string& n : surfaceNames(ds.store)) list += (list.empty() ? "" : ", ") + n;
+      return list.empty() ? std::string("it has none") : "its surfaces: " + list;
+    };
+    const bool plain = !name.empty() && name.find('/') == std::string::npos && name.find('\\') == std::string::npos &&
+                       name[0] != '.' && name.find('\0') == std::string::npos;
+    if (!plain)
+      return Error{ErrorCode::kPermissionDenied, key + ": a master reads only its datasets' files: name one of dataset '" +
+                                                     ds.name + "' surfaces by its file name (" + listing() + ")"};
+    const std::filesystem::path file = std::filesystem::path(ds.store) / "surfaces" / name;
+    std::error_code ec;
+    if (!isMeshFileName(name) || !std::filesystem::is_regular_file(file, ec))
+      return invalidArgument(key + ": dataset '" + ds.name + "' has no surface '" + name + "' (" + listing() + ")");
+    s["path"] = file.string();
+  }
+  return okStatus();
+}
 
 std::string datasetName(const std::string& storePath) {
   std::filesystem::path p = std::filesystem::absolute(storePath).lexically_normal();  // "." and "a/b/" too
@@ -35,20 +79,24 @@ Result<uint64_t> SessionScene::adopt(json j, int d) {
   // The store is the dataset's, whatever path the client's scene file had.
   if (!j.contains("volume") || !j["volume"].is_object()) j["volume"] = json::object();
   j["volume"]["path"] = datasets_[size_t(d)].store;
-  const std::string text = j.dump();
-  auto scene = parseScene(text, "", SceneFiles::kNone);
+  const std::string text = j.dump();  // the client's scene (surfaces by name), which patches apply to
+  json resolved = j;
+  if (auto st = resolveSurfaces(resolved, datasets_[size_t(d)]); !st) return st.error();
+  auto scene = parseScene(resolved.dump(), "", SceneFiles::kNone);
   if (!scene)  // a bad scene, or a file named that a server does not read (PERMISSION_DENIED)
     return Error{scene.error().code == ErrorCode::kPermissionDenied ? ErrorCode::kPermissionDenied
                                                                    : ErrorCode::kInvalidArgument,
                  scene.error().message};
-  std::string renderJson = text, choice;
+  std::string renderJson = resolved.dump(), choice;
   if (scene->quality.given()) {
     auto chosen = chooseForTarget(j, *scene, d);
     if (!chosen) return chosen.error();
-    auto withSettings = parseScene(chosen->first, "", SceneFiles::kNone);
+    json chosenJson = json::parse(chosen->first);
+    if (auto st = resolveSurfaces(chosenJson, datasets_[size_t(d)]); !st) return st.error();
+    renderJson = chosenJson.dump();
+    auto withSettings = parseScene(renderJson, "", SceneFiles::kNone);
     if (!withSettings) return invalidArgument("render.quality.target: the chosen settings: " + withSettings.error().message);
     scene = std::move(withSettings);
-    renderJson = chosen->first;
     choice = chosen->second;
   }
   const DatasetDesc& ds = datasets_[size_t(d)];

@@ -73,6 +73,8 @@ class SessionScene {
   // render.quality.target: the scene JSON with the settings the dataset's quality model
   // (STORE.quality.json) chooses, and the choice's summary.
   Result<std::pair<std::string, std::string>> chooseForTarget(const nlohmann::json& j, const Scene& scene, int d);
+  // surfaces[i].path: a file name of the dataset's STORE/surfaces/, replaced by its path there.
+  Status resolveSurfaces(nlohmann::json& j, const DatasetDesc& ds) const;
 
   std::vector<DatasetDesc> datasets_;
   SessionLimits limits_;

@@ -124,6 +124,41 @@ TEST(Cli, RenderWritesThePngAndExrOfTheSceneAndItsStats) {
   EXPECT_NE(r.output.find("no Embree device"), std::string::npos) << r.output;
 }
 
+// `brickray extract` writes the iso-surface as PLY; a scene with that mesh beside it (a
+// relative path) renders it with Embree, and --stats says what was built.
+TEST(Cli, ExtractWritesAMeshThatRendersAsASurface) {
+  const std::string dir = test::tempDir();
+  const std::string iso = writeScene("ml_iso.json", mlScene("iso", 48, 40));
+  const CliRun x = brickray({"extract", iso, "-o", dir + "/ml.ply"});
+  ASSERT_EQ(x.status, 0) << x.output;
+  EXPECT_NE(x.output.find("extract     value 0.5, time step 0: "), std::string::npos) << x.output;
+  ASSERT_TRUE(fs::exists(dir + "/ml.ply"));
+  EXPECT_EQ(readBytes(dir + "/ml.ply").rfind("ply\nformat binary_little_endian 1.0\n", 0), 0u);
+  json withMesh = mlScene("iso", 48, 40);
+  withMesh["render"]["iso"] = {{"values", {0.5}}, {"opacities", {0.5}}};
+  withMesh["surfaces"] = {{{"path", "ml.ply"}, {"color", {0.9, 0.4, 0.2}}}};
+  const std::string scene = dir + "/ml_mesh.json";  // beside the mesh
+  std::ofstream(scene) << withMesh.dump(2);
+  const CliRun r = brickray({"render", scene, "-o", dir + "/mesh.png", "--stats"});
+  ASSERT_EQ(r.status, 0) << r.output;
+  EXPECT_NE(r.output.find("surfaces    embree: 1 mesh(es), "), std::string::npos) << r.output;
+  EXPECT_EQ(r.output.find("no Embree device"), std::string::npos) << r.output;
+  const Image want = inProcess(scene);
+  test::expectNonTrivial(want, "the mesh render");
+  expectPngOf(dir + "/mesh.png", want);
+  // Bad input: no value for a volume, a mesh name that is not PLY, a missing mesh file.
+  const CliRun noValue = brickray({"extract", "procedural:sphere", "-o", dir + "/s.ply"});
+  EXPECT_EQ(noValue.status, 1);
+  EXPECT_NE(noValue.output.find("--value is required"), std::string::npos) << noValue.output;
+  const CliRun notPly = brickray({"extract", iso, "-o", dir + "/s.obj"});
+  EXPECT_EQ(notPly.status, 1);
+  EXPECT_NE(notPly.output.find("must end in .ply"), std::string::npos) << notPly.output;
+  withMesh["surfaces"][0]["path"] = "gone.ply";
+  const CliRun missing = brickray({"render", writeScene("ml_gone.json", withMesh), "-o", dir + "/gone.png"});
+  EXPECT_EQ(missing.status, 1);
+  EXPECT_NE(missing.output.find("surfaces[0] 'gone.ply': no such mesh file"), std::string::npos) << missing.output;
+}
+
 TEST(Cli, MipWritesTheValueChannel) {
   const std::string scene = writeScene("ml_mip.json", mlScene("mip", 32, 24));
   const std::string dir = test::tempDir();
