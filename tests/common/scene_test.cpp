@@ -198,7 +198,7 @@ TEST(SceneTest, LoadSceneParseErrorNamesFileAndKey) {
 
 TEST(SceneErrorTest, UnknownTopLevelKey) {
   expectError(minimalScene(R"(, "lights": [])"),
-              {"unknown key 'lights'", "known: volume, camera, image, render, transferFunction, background"});
+              {"unknown key 'lights'", "known: volume, camera, image, render, transferFunction, surfaces, background"});
 }
 
 TEST(SceneErrorTest, UnknownNestedKey) {
