@@ -24,10 +24,11 @@ add_library(brickray_common
   brick.cpp
   tile_planes.cpp
   mesh.cpp
+  vdb_volume.cpp
 )
 target_include_directories(brickray_common PUBLIC ${PROJECT_SOURCE_DIR})
 target_include_directories(brickray_common PRIVATE ${BRICKRAY_NIFTI_INCLUDE} ${BRICKRAY_TEEM_INCLUDE})
 target_link_libraries(brickray_common
   PUBLIC TBB::tbb
-  PRIVATE nlohmann_json::nlohmann_json assimp::assimp PkgConfig::OIIO Imath::Imath zstd::libzstd_shared
+  PRIVATE nlohmann_json::nlohmann_json assimp::assimp OpenVDB::openvdb PkgConfig::OIIO Imath::Imath zstd::libzstd_shared
           ${BRICKRAY_NIFTIIO_LIB} ${BRICKRAY_ZNZ_LIB} ${BRICKRAY_TEEM_LIB} ZLIB::ZLIB m)

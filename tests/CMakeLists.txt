@@ -27,7 +27,7 @@ function(brickray_add_test_binary name folder label)
 endfunction()
 
 brickray_add_test_binary(brickray_common_tests common unit)
-brickray_add_test_binary(brickray_render_tests render unit brickray_render brickray_dataserver hwy::hwy)
+brickray_add_test_binary(brickray_render_tests render unit brickray_render brickray_dataserver hwy::hwy OpenVDB::openvdb)
 brickray_add_test_binary(brickray_stability_tests stability stability brickray_render)
 brickray_add_test_binary(brickray_golden_tests golden golden brickray_render)
 brickray_add_test_binary(brickray_study_tests study unit brickray_study nlohmann_json::nlohmann_json)

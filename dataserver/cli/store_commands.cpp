@@ -12,6 +12,7 @@
 
 #include "common/importer.h"
 #include "common/minmax_grid.h"
+#include "common/vdb_volume.h"
 #include "dataserver/ingest.h"
 #include "dataserver/tiff_source.h"
 #include "dataserver/vdb_source.h"
@@ -128,18 +129,11 @@ int runIngest(const std::vector<std::string>& inputs, const std::string& out, in
   return 0;
 }
 
-int runInfo(const std::string& path, const ImportOptions& options) {
-  auto volume = loadVolume(path, options);
-  if (!volume) return fail(volume.error());
-  const VolumeInfo& info = volume->info();
-  std::printf("file        %s\n", info.sourcePath.c_str());
-  std::printf("dims        %lld x %lld x %lld, %lld time step(s)\n", (long long)info.dims.x, (long long)info.dims.y,
-              (long long)info.dims.z, (long long)info.timesteps);
-  std::printf("type        %s (held as float32)\n", voxelTypeName(info.sourceType));
+// Spacing, origin and the world box of the voxel centres.
+void printPlacement(const VolumeInfo& info) {
   const Vec3d sp = info.spacing();
   std::printf("spacing     %g %g %g%s\n", sp.x, sp.y, sp.z, info.axisAligned() ? "" : " (oblique axes)");
   std::printf("origin      %g %g %g\n", info.origin.x, info.origin.y, info.origin.z);
-  // World-space box of the voxel centres (the corners of the index box mapped by the axes).
   Vec3d corners[8];
   info.indexBoxCorners({0, 0, 0}, Vec3d(info.dims - Vec3l(1, 1, 1)), corners);
   Vec3d lo = corners[0], hi = corners[0];
@@ -150,6 +144,34 @@ int runInfo(const std::string& path, const ImportOptions& options) {
   const Vec3d centre = (lo + hi) * 0.5;
   std::printf("bounds      %g %g %g .. %g %g %g (world), centre %g %g %g\n", lo.x, lo.y, lo.z, hi.x, hi.y, hi.z,
               centre.x, centre.y, centre.z);
+}
+
+// An OpenVDB file: its grid as brickray reads it (in place, or at ingest), without densifying.
+int runVdbInfo(const std::string& path) {
+  auto v = VdbVolume::open(path);
+  if (!v) return fail(v.error());
+  const VolumeInfo& info = (*v)->info();
+  std::printf("file        %s (OpenVDB, read in place)\n", (*v)->label().c_str());
+  std::printf("dims        %lld x %lld x %lld (the active voxels' box), 1 time step(s)\n", (long long)info.dims.x,
+              (long long)info.dims.y, (long long)info.dims.z);
+  std::printf("type        %s (read as float32)\n", voxelTypeName(info.sourceType));
+  printPlacement(info);
+  std::printf("sparse      %lld active voxels (%.3g%% of the box), %lld leaf nodes, tree %.2f MiB, background %g\n",
+              (long long)(*v)->activeVoxels(), 100.0 * double((*v)->activeVoxels()) / double(info.voxelsPerStep()),
+              (long long)(*v)->leafNodes(), double((*v)->treeBytes()) / 1048576.0, (*v)->background());
+  return 0;
+}
+
+int runInfo(const std::string& path, const ImportOptions& options) {
+  if (isVdbFileName(path)) return runVdbInfo(path);
+  auto volume = loadVolume(path, options);
+  if (!volume) return fail(volume.error());
+  const VolumeInfo& info = volume->info();
+  std::printf("file        %s\n", info.sourcePath.c_str());
+  std::printf("dims        %lld x %lld x %lld, %lld time step(s)\n", (long long)info.dims.x, (long long)info.dims.y,
+              (long long)info.dims.z, (long long)info.timesteps);
+  std::printf("type        %s (held as float32)\n", voxelTypeName(info.sourceType));
+  printPlacement(info);
   for (int64_t t = 0; t < info.timesteps; ++t) {
     const MinMaxGrid g = MinMaxGrid::build(volume->step(t).data(), info.dims);
     std::printf("range[%lld]   %g .. %g (finite values)\n", (long long)t, g.valueMin(), g.valueMax());

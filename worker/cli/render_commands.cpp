@@ -19,6 +19,7 @@
 #include "common/scene.h"
 #include "worker/node/dataserver_brick_source.h"
 #include "worker/render/open_source.h"
+#include "worker/render/vdb_brick_source.h"
 #include "worker/render/renderer.h"
 #include "worker/render/store_brick_source.h"
 #include "worker/study/metrics.h"
@@ -163,6 +164,12 @@ int runRender(const RenderArgs& a) {
     std::printf("volume      %s: %lldx%lldx%lld %s, %lld time step(s), showing %lld\n", info.sourcePath.c_str(),
                 (long long)info.dims.x, (long long)info.dims.y, (long long)info.dims.z, voxelTypeName(info.sourceType),
                 (long long)info.timesteps, (long long)scene->timestep);
+    if (const auto* vdb = dynamic_cast<const render::VdbBrickSource*>(&source))
+      std::printf("            OpenVDB in place: %lld active voxels, tree %.2f MiB; bricks made %lld (%lld uniform), "
+                  "%.2f MiB of voxels held (dense float: %.2f MiB)\n",
+                  (long long)vdb->volume().activeVoxels(), double(vdb->volume().treeBytes()) / 1048576.0,
+                  (long long)vdb->bricksMade(), (long long)vdb->uniformBricks(), double(vdb->bytesHeld()) / 1048576.0,
+                  double(info.voxelsPerStep()) * 4.0 / 1048576.0);
     const RenderMode m = scene->mode;
     std::printf("scene       %s", frame->mode.c_str());
     std::printf(", %zu slice(s), %d thread(s), tile %d\n", scene->slices.size(), threads, a.tile);

@@ -44,6 +44,7 @@ add_library(brickray_render
   store_brick_source.cpp
   surfaces.cpp
   value_selector.cpp
+  vdb_brick_source.cpp
   volume_tracer.cpp
   ${BRICKRAY_MODE_SOURCES}
   ${mode_index}

@@ -5,6 +5,8 @@
 #include "common/importer.h"
 #include "worker/render/in_memory_brick_source.h"
 #include "worker/render/store_brick_source.h"
+#include "worker/render/vdb_brick_source.h"
+#include "common/vdb_volume.h"
 
 namespace brickray::render {
 
@@ -13,6 +15,12 @@ Result<std::unique_ptr<BrickSource>> openBrickSource(const Scene& scene) {
   if (std::filesystem::is_directory(scene.volumePath, ec) &&
       std::filesystem::exists(std::filesystem::path(scene.volumePath) / "zarr.json", ec)) {
     auto s = StoreBrickSource::open(scene.volumePath);
+    if (!s) return s.error();
+    return std::unique_ptr<BrickSource>(std::move(s).value());
+  }
+  // An OpenVDB grid is read in place: sparse, bricks made from its tree as rays need them.
+  if (isVdbFileName(scene.volumePath)) {
+    auto s = VdbBrickSource::open(scene.volumePath);
     if (!s) return s.error();
     return std::unique_ptr<BrickSource>(std::move(s).value());
   }

@@ -1,0 +1,147 @@
+#include "common/vdb_volume.h"
+
+#include <openvdb/openvdb.h>
+
+#include <algorithm>
+#include <mutex>
+
+namespace brickray {
+
+bool isVdbFileName(const std::string& path) {
+  return path.size() > 4 && (path.compare(path.size() - 4, 4, ".vdb") == 0 || path.compare(path.size() - 4, 4, ".VDB") == 0);
+}
+
+struct VdbVolume::Impl {
+  openvdb::FloatGrid::Ptr f;
+  openvdb::DoubleGrid::Ptr d;
+  openvdb::Coord lo;  // the box's first voxel in VDB index space
+  template <class Grid, class Fn>
+  void with(Fn&& fn) const {
+    if (f) fn(*f);
+    else fn(*d);
+  }
+};
+
+VdbVolume::~VdbVolume() = default;
+
+namespace {
+
+template <class GridT>
+void placement(const GridT& grid, const openvdb::CoordBBox& box, VolumeInfo& info) {
+  const openvdb::math::Transform& xf = grid.transform();
+  const openvdb::Coord ext = box.dim();
+  info.dims = {ext.x(), ext.y(), ext.z()};
+  const openvdb::Vec3d o = xf.indexToWorld(box.min());
+  info.origin = {o.x(), o.y(), o.z()};
+  const openvdb::Vec3d ex = xf.indexToWorld(box.min().offsetBy(1, 0, 0)) - o;
+  const openvdb::Vec3d ey = xf.indexToWorld(box.min().offsetBy(0, 1, 0)) - o;
+  const openvdb::Vec3d ez = xf.indexToWorld(box.min().offsetBy(0, 0, 1)) - o;
+  info.axes = Mat3d::fromColumns({ex.x(), ex.y(), ex.z()}, {ey.x(), ey.y(), ey.z()}, {ez.x(), ez.y(), ez.z()});
+}
+
+}  // namespace
+
+Result<std::shared_ptr<const VdbVolume>> VdbVolume::open(const std::string& path, const std::string& gridName) {
+  static std::once_flag init;
+  std::call_once(init, [] { openvdb::initialize(); });
+  try {
+    openvdb::io::File file(path);
+    file.open();
+    // The grids (their metadata only), in the file's name order.
+    openvdb::GridPtrVec metas;
+    for (auto it = file.beginName(); it != file.endName(); ++it) metas.push_back(file.readGridMetadata(it.gridName()));
+    std::string names, pick;
+    bool picked = false;  // grid names may be empty
+    for (const auto& m : metas) {
+      names += (names.empty() ? "" : ", ") + (m->getName().empty() ? std::string("(unnamed)") : m->getName());
+      const bool isFloat = m->isType<openvdb::FloatGrid>(), isDouble = m->isType<openvdb::DoubleGrid>();
+      if (!gridName.empty()) {
+        if (m->getName() != gridName) continue;
+        if (!isFloat && !isDouble)
+          return invalidArgument("'" + path + "': grid '" + gridName + "' is of type " + m->valueType() +
+                                 ", not float or double");
+        pick = gridName;
+        picked = true;
+        break;
+      }
+      if (isFloat && !picked) {
+        pick = m->getName();
+        picked = true;
+      }
+    }
+    if (!picked && gridName.empty())
+      for (const auto& m : metas)
+        if (m->isType<openvdb::DoubleGrid>()) {
+          pick = m->getName();
+          picked = true;
+          break;
+        }
+    openvdb::GridBase::Ptr base = picked ? file.readGrid(pick) : nullptr;
+    file.close();
+    if (!base)
+      return invalidArgument("'" + path + "': " + (gridName.empty() ? std::string("no float or double grid")
+                                                                    : "no grid named '" + gridName + "'") +
+                             " (grids: " + (names.empty() ? "none" : names) + ")");
+    auto v = std::shared_ptr<VdbVolume>(new VdbVolume);
+    v->impl_ = std::make_unique<Impl>();
+    v->label_ = path + (base->getName().empty() ? std::string() : ":" + base->getName());
+    if (!base->transform().isLinear()) return invalidArgument(v->label_ + ": only linear transforms are supported");
+    openvdb::CoordBBox box;
+    if (auto f = openvdb::gridPtrCast<openvdb::FloatGrid>(base)) {
+      v->impl_->f = f;
+      box = f->evalActiveVoxelBoundingBox();
+      v->background_ = f->background();
+      v->activeVoxels_ = int64_t(f->activeVoxelCount());
+      v->leafNodes_ = int64_t(f->tree().leafCount());
+      v->treeBytes_ = uint64_t(f->memUsage());
+      v->info_.sourceType = VoxelType::kFloat32;
+      if (!box.empty()) placement(*f, box, v->info_);
+    } else {
+      auto d = openvdb::gridPtrCast<openvdb::DoubleGrid>(base);
+      v->impl_->d = d;
+      box = d->evalActiveVoxelBoundingBox();
+      v->background_ = float(d->background());
+      v->activeVoxels_ = int64_t(d->activeVoxelCount());
+      v->leafNodes_ = int64_t(d->tree().leafCount());
+      v->treeBytes_ = uint64_t(d->memUsage());
+      v->info_.sourceType = VoxelType::kFloat64;
+      if (!box.empty()) placement(*d, box, v->info_);
+    }
+    if (box.empty()) return invalidArgument(v->label_ + ": the grid has no active voxels");
+    v->impl_->lo = box.min();
+    v->info_.sourcePath = path;
+    return std::shared_ptr<const VdbVolume>(std::move(v));
+  } catch (const std::exception& e) {
+    return invalidArgument("cannot read OpenVDB file '" + path + "': " + e.what());
+  }
+}
+
+void VdbVolume::readFloat(const Vec3l& lo, const Vec3l& n, float* out) const {
+  const openvdb::Coord o = impl_->lo;
+  auto read = [&](const auto& grid) {
+    auto acc = grid.getConstAccessor();
+    size_t i = 0;
+    for (int64_t z = 0; z < n.z; ++z)
+      for (int64_t y = 0; y < n.y; ++y)
+        for (int64_t x = 0; x < n.x; ++x)
+          out[i++] = float(acc.getValue(openvdb::Coord(o.x() + int(lo.x + x), o.y() + int(lo.y + y), o.z() + int(lo.z + z))));
+  };
+  if (impl_->f) read(*impl_->f);
+  else read(*impl_->d);
+}
+
+void VdbVolume::readSlices(int64_t z0, int64_t n, void* out) const {
+  const openvdb::Coord o = impl_->lo;
+  const Vec3l& d = info_.dims;
+  auto read = [&](const auto& grid, auto* dst) {
+    auto acc = grid.getConstAccessor();
+    for (int64_t z = 0; z < n; ++z)
+      for (int64_t y = 0; y < d.y; ++y)
+        for (int64_t x = 0; x < d.x; ++x)
+          dst[size_t(x + d.x * (y + d.y * z))] = acc.getValue(openvdb::Coord(o.x() + int(x), o.y() + int(y), o.z() + int(z0 + z)));
+  };
+  if (impl_->f) read(*impl_->f, static_cast<float*>(out));
+  else read(*impl_->d, static_cast<double*>(out));
+}
+
+}  // namespace brickray

@@ -1,0 +1,138 @@
+// OpenVDB grids read in place (worker/render/vdb_brick_source.h): the same volume, grid and
+// frames as the store ingest densifies from the same file, bit for bit, on the real VDB files
+// (a fog volume and two level sets), and voxel memory that follows the bricks rays read, not
+// the grid's box.
+#include <gtest/gtest.h>
+#include <openvdb/openvdb.h>
+#include <tbb/task_arena.h>
+
+#include <cstdio>
+#include <string>
+
+#include "common/vdb_volume.h"
+#include "dataserver/ingest.h"
+#include "dataserver/vdb_source.h"
+#include "tests/support/test_support.h"
+#include "worker/render/open_source.h"
+#include "worker/render/renderer.h"
+#include "worker/render/store_brick_source.h"
+#include "worker/render/vdb_brick_source.h"
+
+namespace {
+
+using namespace brickray;
+
+render::FrameResult renderOn(const Scene& s, render::BrickSource& src) {
+  tbb::task_arena arena(2);
+  Result<render::FrameResult> r = Error{};
+  arena.execute([&] { r = render::renderFrame(s, src, {}); });
+  EXPECT_TRUE(r.ok()) << (r.ok() ? "" : r.error().message);
+  return r.ok() ? std::move(r).value() : render::FrameResult{};
+}
+
+// Scenes over a volume's value range: an iso-surface at `iso`, DVR with a ramp over the
+// range, MIP through a colour map.
+std::vector<std::pair<std::string, Scene>> scenesOf(const VolumeInfo& info, double lo, double hi, double iso) {
+  std::vector<std::pair<std::string, Scene>> out;
+  Scene s = test::perspectiveView(info, RenderMode::kIso, 64);
+  s.iso = {IsoSurfaceDesc{iso}};
+  out.emplace_back("iso", s);
+  s.isoMethod = IsoMethod::kCardano;
+  out.emplace_back("iso cardano", s);
+  Scene d = test::perspectiveView(info, RenderMode::kDvr, 64);
+  d.transferFunction.given = true;
+  d.transferFunction.colormap = "viridis";
+  d.transferFunction.opacity = {{lo, 0.0f}, {lo + 0.25 * (hi - lo), 0.05f}, {hi, 0.5f}};
+  out.emplace_back("dvr", d);
+  Scene m = test::perspectiveView(info, RenderMode::kMip, 64);
+  m.transferFunction.given = true;
+  m.transferFunction.colormap = "viridis";
+  out.emplace_back("mip", m);
+  return out;
+}
+
+class VdbInPlace : public ::testing::TestWithParam<const char*> {};
+
+TEST_P(VdbInPlace, RendersAsItsDensifiedStoreBitForBit) {
+  BRICKRAY_REQUIRE_DATA();
+  const std::string path = test::dataPath(GetParam());
+  auto slabs = ingest::vdbSource(path);
+  ASSERT_TRUE(slabs.ok()) << slabs.error().toString();
+  const std::string store = test::tempDir() + "/vdb.zarr";
+  ingest::Options o;
+  o.brick = 32;
+  o.levels = 1;
+  auto sum = ingest::ingest({slabs->get()}, store, o);
+  ASSERT_TRUE(sum.ok()) << sum.error().toString();
+  auto dense = render::StoreBrickSource::open(store);
+  ASSERT_TRUE(dense.ok()) << dense.error().toString();
+  auto sparse = render::VdbBrickSource::open(path);
+  ASSERT_TRUE(sparse.ok()) << sparse.error().toString();
+  const VolumeInfo& a = (*sparse)->info();
+  const VolumeInfo& b = (*dense)->info();
+  EXPECT_EQ(a.dims, b.dims);
+  EXPECT_EQ(a.origin, b.origin);
+  for (int c = 0; c < 3; ++c) EXPECT_EQ(a.axes.column(c), b.axes.column(c));
+  double lo, hi, dlo, dhi;
+  (*sparse)->valueRange(lo, hi);
+  (*dense)->valueRange(dlo, dhi);
+  EXPECT_EQ(lo, dlo);
+  EXPECT_EQ(hi, dhi);
+  EXPECT_EQ((*sparse)->grid(0).serialize(), (*dense)->grid(0).serialize()) << "the min/max grids differ";
+  // Level sets: the zero crossing; the fog: a tenth of its range.
+  const bool levelSet = std::string(GetParam()).find("levelset") != std::string::npos;
+  const double iso = levelSet ? 0.0 : lo + 0.5 * (hi - lo);
+  for (auto& [name, scene] : scenesOf(a, lo, hi, iso)) {
+    const auto want = renderOn(scene, **dense);
+    const auto got = renderOn(scene, **sparse);
+    // The smoke's density is a few hundred voxels in a 128x64x64 box: a small image.
+    if (levelSet) test::expectNonTrivial(want.image, name + " of the store", 0.02, 4);
+    else test::expectNonTrivial(want.image, name + " of the store", 0.001, 2);
+    test::expectSameImage(got.image, want.image, std::string(GetParam()) + " " + name + ": in place against the store");
+  }
+  const double denseBytes = double(a.voxelsPerStep()) * 4.0;
+  std::printf("%s: %lldx%lldx%lld box, %lld active voxels, tree %.2f MiB; in place held %.2f MiB of voxels "
+              "(%lld bricks, %lld of them uniform rows) against %.2f MiB dense float\n",
+              GetParam(), (long long)a.dims.x, (long long)a.dims.y, (long long)a.dims.z,
+              (long long)(*sparse)->volume().activeVoxels(), double((*sparse)->volume().treeBytes()) / 1048576.0,
+              double((*sparse)->bytesHeld()) / 1048576.0, (long long)(*sparse)->bricksMade(),
+              (long long)(*sparse)->uniformBricks(), denseBytes / 1048576.0);
+}
+
+INSTANTIATE_TEST_SUITE_P(RealFiles, VdbInPlace,
+                         ::testing::Values("vdb_smoke/smoke.vdb", "vdb_levelset/sphere.vdb", "vdb_levelset/res.vdb"));
+
+// A sparse grid in a large box: two balls of radius 24 voxels, 384 voxels apart. Rendering it in place holds
+// the bricks the rays read, a small share of the dense box.
+TEST(VdbInPlace, SparseGridHoldsTheBricksRaysReadNotTheBox) {
+  openvdb::initialize();
+  auto grid = openvdb::FloatGrid::create(0.0f);
+  grid->setName("density");
+  auto acc = grid->getAccessor();
+  for (int c = 0; c < 2; ++c)
+    for (int z = -24; z <= 24; ++z)
+      for (int y = -24; y <= 24; ++y)
+        for (int x = -24; x <= 24; ++x)
+          if (x * x + y * y + z * z <= 24 * 24) acc.setValue(openvdb::Coord(x + 384 * c, y + 384 * c, z + 384 * c), 1.0f);
+  const std::string path = test::tempDir() + "/balls.vdb";
+  openvdb::io::File(path).write({grid});
+  auto src = render::VdbBrickSource::open(path);
+  ASSERT_TRUE(src.ok()) << src.error().toString();
+  const VolumeInfo& info = (*src)->info();
+  EXPECT_EQ(info.dims, Vec3l(433, 433, 433));
+  Scene s = test::perspectiveView(info, RenderMode::kDvr, 96);
+  s.transferFunction.given = true;
+  s.transferFunction.colormap = "viridis";
+  s.transferFunction.opacity = {{0.0, 0.0f}, {1.0, 0.8f}};
+  const auto f = renderOn(s, **src);
+  test::expectNonTrivial(f.image, "the balls", 0.005, 4);  // two balls far off: a small image
+  const double denseBytes = double(info.voxelsPerStep()) * 4.0;
+  std::printf("sparse balls: %lld active voxels in a %lld^3 box (%.1f MiB dense float); in place held %.3f MiB "
+              "(%lld bricks, %lld uniform), tree %.3f MiB, grid %.3f MiB\n",
+              (long long)(*src)->volume().activeVoxels(), (long long)info.dims.x, denseBytes / 1048576.0,
+              double((*src)->bytesHeld()) / 1048576.0, (long long)(*src)->bricksMade(), (long long)(*src)->uniformBricks(),
+              double((*src)->volume().treeBytes()) / 1048576.0, double((*src)->grid(0).bytes()) / 1048576.0);
+  EXPECT_LT(double((*src)->bytesHeld()), 0.01 * denseBytes);
+}
+
+}  // namespace
