@@ -91,6 +91,7 @@ Result<std::shared_ptr<const VdbVolume>> VdbVolume::open(const std::string& path
       v->impl_->f = f;
       box = f->evalActiveVoxelBoundingBox();
       v->background_ = f->background();
+      v->backgroundExact_ = double(f->background());
       v->activeVoxels_ = int64_t(f->activeVoxelCount());
       v->leafNodes_ = int64_t(f->tree().leafCount());
       v->treeBytes_ = uint64_t(f->memUsage());
@@ -101,6 +102,7 @@ Result<std::shared_ptr<const VdbVolume>> VdbVolume::open(const std::string& path
       v->impl_->d = d;
       box = d->evalActiveVoxelBoundingBox();
       v->background_ = float(d->background());
+      v->backgroundExact_ = d->background();
       v->activeVoxels_ = int64_t(d->activeVoxelCount());
       v->leafNodes_ = int64_t(d->tree().leafCount());
       v->treeBytes_ = uint64_t(d->memUsage());

@@ -27,6 +27,7 @@ class VdbVolume {
   const VolumeInfo& info() const { return info_; }  // sourceType float32 or float64
   const std::string& label() const { return label_; }  // "path:grid"
   float background() const { return background_; }
+  double backgroundExact() const { return backgroundExact_; }  // in the grid's own type
   int64_t activeVoxels() const { return activeVoxels_; }
   int64_t leafNodes() const { return leafNodes_; }
   // The tree's memory (OpenVDB's memUsage): what the sparse grid costs in memory.
@@ -45,6 +46,7 @@ class VdbVolume {
   VolumeInfo info_;
   std::string label_;
   float background_ = 0.0f;
+  double backgroundExact_ = 0.0;
   int64_t activeVoxels_ = 0, leafNodes_ = 0;
   uint64_t treeBytes_ = 0;
 };

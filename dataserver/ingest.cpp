@@ -250,6 +250,17 @@ class LevelChain {
   };
 
   LevelChain(VoxelType type, int64_t brick) : type_(type), es_(voxelTypeSize(type)), B_(brick) {}
+  // A sparse source: chunks are padded with `fill` (the arrays' fill value) and a chunk that
+  // holds nothing else is left out.
+  void setSparseFill(double fill) {
+    fillChunk_.assign(size_t(B_ * B_ * B_) * es_, 0);
+    dispatchVoxelType(type_, [&](auto zero) {
+      using T = decltype(zero);
+      const T v = T(fill);
+      for (size_t i = 0; i < size_t(B_ * B_ * B_); ++i) std::memcpy(&fillChunk_[i * es_], &v, es_);
+      return 0;
+    });
+  }
   std::vector<Level> levels;
 
   void beginStep() {
@@ -297,6 +308,8 @@ class LevelChain {
   }
 
  private:
+  std::vector<uint8_t> fillChunk_;  // setSparseFill: one chunk of the fill value (empty: dense)
+
   Status pushSlice(size_t k, int64_t tOut, const uint8_t* slice, Summary& sum) {
     Level& l = levels[k];
     const size_t plane = size_t(l.info.dims.x * l.info.dims.y) * es_;
@@ -320,20 +333,32 @@ class LevelChain {
       // The slab's chunks, cut and compressed in parallel, then written in order.
       const int64_t cy = (d.y + B_ - 1) / B_, cx = (d.x + B_ - 1) / B_;
       std::vector<Result<std::vector<uint8_t>>> encoded(size_t(cy * cx), Error{});
+      std::vector<uint8_t> leftOut(size_t(cy * cx), 0);
       const size_t es = es_;
       const int64_t B = B_;
+      const bool sparse = !fillChunk_.empty();
       tbb::parallel_for(int64_t(0), cy * cx, [&](int64_t c) {
         const int64_t j = c / cx, i = c % cx;
-        std::vector<uint8_t> chunk(size_t(B * B * B) * es, 0);  // fill value 0 beyond the edges
+        // The fill value beyond the edges (0, or a sparse source's background).
+        std::vector<uint8_t> chunk = sparse ? fillChunk_ : std::vector<uint8_t>(size_t(B * B * B) * es, 0);
         const int64_t y0 = j * B, x0 = i * B, ny = std::min(B, d.y - y0), nx = std::min(B, d.x - x0);
         for (int64_t z = 0; z < nz; ++z)
           for (int64_t y = 0; y < ny; ++y)
             std::memcpy(&chunk[size_t((z * B + y) * B) * es], &l.slab[size_t(z * plane + (y0 + y) * d.x + x0) * es],
                         size_t(nx) * es);
+        if (sparse && chunk == fillChunk_) {
+          leftOut[size_t(c)] = 1;
+          encoded[size_t(c)] = std::vector<uint8_t>{};
+          return;
+        }
         encoded[size_t(c)] = l.writer->encode(chunk.data());
       });
       for (int64_t c = 0; c < cy * cx; ++c) {
         if (!encoded[size_t(c)]) return encoded[size_t(c)].error();
+        if (leftOut[size_t(c)]) {
+          ++sum.chunksLeftOut;
+          continue;
+        }
         // tOut < 0: an array without a time axis (levels added to another tool's 3D array).
         const std::vector<int64_t> index = tOut < 0 ? std::vector<int64_t>{z0 / B_, c / cx, c % cx}
                                                     : std::vector<int64_t>{tOut, z0 / B_, c / cx, c % cx};
@@ -379,8 +404,9 @@ nlohmann::json placementJson(const VolumeInfo& v) {
 // One level's array: shape (T, Z, Y, X), chunk (1, B, B, B); without a time axis (levels added
 // to another tool's 3D array) (Z, Y, X), chunk (B, B, B).
 Result<zarr::ArrayWriter> levelWriter(const std::string& path, const Vec3l& d, int64_t T, int64_t B, VoxelType type,
-                                      int zstdLevel, bool hasTime = true) {
+                                      int zstdLevel, bool hasTime = true, double fillValue = 0.0) {
   zarr::ArrayMeta meta;
+  meta.fillValue = fillValue;
   meta.shape = hasTime ? std::vector<int64_t>{T, d.z, d.y, d.x} : std::vector<int64_t>{d.z, d.y, d.x};
   meta.chunkShape = hasTime ? std::vector<int64_t>{1, B, B, B} : std::vector<int64_t>{B, B, B};
   meta.dataType = type;
@@ -460,11 +486,17 @@ Result<Summary> ingest(const std::vector<SlabSource*>& inputs, const std::string
       return invalidArgument("store '" + path + "' exists and is not empty (remove it first)");
   }
   LevelChain chain(first.sourceType, B);
+  // Sparse inputs (every one with the same background): chunks of background only are left
+  // out of every level (a level's mean of background is the background).
+  std::optional<double> background = inputs[0]->background();
+  for (SlabSource* in : inputs)
+    if (in->background() != background) background.reset();
+  if (background) chain.setSparseFill(*background);
   for (int k = 0; k < L; ++k) {
     LevelChain::Level l;
     l.info = zarr::levelInfo(first, k);
     l.path = group ? (std::filesystem::path(path) / std::to_string(k)).string() : path;
-    auto w = levelWriter(l.path, l.info.dims, T, B, first.sourceType, options.zstdLevel);
+    auto w = levelWriter(l.path, l.info.dims, T, B, first.sourceType, options.zstdLevel, true, background.value_or(0.0));
     if (!w) return w.error();
     l.writer.emplace(std::move(w).value());
     chain.levels.push_back(std::move(l));

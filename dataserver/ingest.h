@@ -19,6 +19,7 @@
 
 #include <functional>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -36,6 +37,10 @@ class SlabSource {
   virtual std::string name() const = 0;
   // Slices [z0, z0 + n) of time step t, x fastest, n·X·Y elements of info().sourceType.
   virtual Status readSlices(int64_t t, int64_t z0, int64_t n, void* out) = 0;
+  // A sparse source's background (an OpenVDB grid's): the stores' fill value, and chunks that
+  // hold only it are not written (Zarr v3: a missing chunk is all fill value). None: every
+  // chunk is written, fill value 0.
+  virtual std::optional<double> background() const { return std::nullopt; }
 };
 
 // A volume already in memory (any importer's result). Values are delivered in the file's
@@ -75,6 +80,7 @@ struct Options {
 struct Summary {
   int64_t timesteps = 0;
   int64_t chunks = 0;   // over every level
+  int64_t chunksLeftOut = 0;  // all background (sparse sources): not written, read as the fill value
   int levels = 1;
   int64_t bytesIn = 0;   // voxel bytes read
   int64_t bytesOut = 0;  // chunk bytes written (compressed), every level

@@ -16,6 +16,7 @@ class VdbSlabs final : public SlabSource {
     v_->readSlices(z0, n, out);
     return okStatus();
   }
+  std::optional<double> background() const override { return v_->backgroundExact(); }
 
  private:
   std::shared_ptr<const VdbVolume> v_;

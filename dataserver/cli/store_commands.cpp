@@ -126,6 +126,9 @@ int runIngest(const std::vector<std::string>& inputs, const std::string& out, in
               std::filesystem::absolute(out).string().c_str(), (long long)sum->timesteps, sum->levels,
               (long long)sum->chunks, (long long)brick, mbIn, mbOut, mbOut > 0 ? mbIn / mbOut : 0.0, sum->seconds,
               sum->seconds > 0 ? mbIn / sum->seconds : 0.0);
+  if (sum->chunksLeftOut > 0)
+    std::printf("            %lld chunk(s) of background only left out (a sparse input: they read as the fill value)\n",
+                (long long)sum->chunksLeftOut);
   return 0;
 }
 

@@ -53,6 +53,8 @@ std::vector<std::pair<std::string, Scene>> scenesOf(const VolumeInfo& info, doub
 
 class VdbInPlace : public ::testing::TestWithParam<const char*> {};
 
+bool levelSetFile(const std::string& name) { return name.find("levelset") != std::string::npos; }
+
 TEST_P(VdbInPlace, RendersAsItsDensifiedStoreBitForBit) {
   BRICKRAY_REQUIRE_DATA();
   const std::string path = test::dataPath(GetParam());
@@ -64,6 +66,11 @@ TEST_P(VdbInPlace, RendersAsItsDensifiedStoreBitForBit) {
   o.levels = 1;
   auto sum = ingest::ingest({slabs->get()}, store, o);
   ASSERT_TRUE(sum.ok()) << sum.error().toString();
+  // Ingest keeps the sparsity: chunks of background only are left out (the smoke's box is
+  // mostly empty; a level set's narrow band crosses each of its chunks).
+  std::printf("%s: %lld chunks written, %lld of background left out\n", GetParam(), (long long)sum->chunks,
+              (long long)sum->chunksLeftOut);
+  if (!levelSetFile(GetParam())) EXPECT_GT(sum->chunksLeftOut, 0);
   auto dense = render::StoreBrickSource::open(store);
   ASSERT_TRUE(dense.ok()) << dense.error().toString();
   auto sparse = render::VdbBrickSource::open(path);
@@ -80,7 +87,7 @@ TEST_P(VdbInPlace, RendersAsItsDensifiedStoreBitForBit) {
   EXPECT_EQ(hi, dhi);
   EXPECT_EQ((*sparse)->grid(0).serialize(), (*dense)->grid(0).serialize()) << "the min/max grids differ";
   // Level sets: the zero crossing; the fog: a tenth of its range.
-  const bool levelSet = std::string(GetParam()).find("levelset") != std::string::npos;
+  const bool levelSet = levelSetFile(GetParam());
   const double iso = levelSet ? 0.0 : lo + 0.5 * (hi - lo);
   for (auto& [name, scene] : scenesOf(a, lo, hi, iso)) {
     const auto want = renderOn(scene, **dense);
@@ -133,6 +140,23 @@ TEST(VdbInPlace, SparseGridHoldsTheBricksRaysReadNotTheBox) {
               double((*src)->bytesHeld()) / 1048576.0, (long long)(*src)->bricksMade(), (long long)(*src)->uniformBricks(),
               double((*src)->volume().treeBytes()) / 1048576.0, double((*src)->grid(0).bytes()) / 1048576.0);
   EXPECT_LT(double((*src)->bytesHeld()), 0.01 * denseBytes);
+
+  // Its store: only the chunks the balls touch are written; the frame is the same.
+  auto slabs = ingest::vdbSource(path);
+  ASSERT_TRUE(slabs.ok()) << slabs.error().toString();
+  const std::string store = test::tempDir() + "/balls.zarr";
+  ingest::Options o;
+  o.brick = 32;
+  auto sum = ingest::ingest({slabs->get()}, store, o);
+  ASSERT_TRUE(sum.ok()) << sum.error().toString();
+  const int64_t all = 14 * 14 * 14;  // 433 voxels: 14 chunks of 32 per axis
+  std::printf("balls store: %lld of %lld chunks written, %.3f MB\n", (long long)sum->chunks, (long long)all,
+              double(sum->bytesOut) / 1e6);
+  EXPECT_EQ(sum->chunks + sum->chunksLeftOut, all);
+  EXPECT_LE(sum->chunks, 32);
+  auto dense = render::StoreBrickSource::open(store);
+  ASSERT_TRUE(dense.ok()) << dense.error().toString();
+  test::expectSameImage(f.image, renderOn(s, **dense).image, "the balls in place against their sparse store");
 }
 
 }  // namespace
