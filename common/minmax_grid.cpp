@@ -100,6 +100,27 @@ void MinMaxGrid::Builder::addSlices(int64_t z0, int64_t n, const float* voxels) 
   }
 }
 
+void MinMaxGrid::Builder::leafVoxels(const Vec3l& l, Vec3l& first, Vec3l& last) const {
+  for (int a = 0; a < 3; ++a) {
+    first[a] = l[a] * kLeafCells;
+    last[a] = l[a] + 1 == leafDims_[a] ? dims_[a] - 1 : first[a] + kLeafCells;
+  }
+}
+
+void MinMaxGrid::Builder::leavesMeeting(int axis, int64_t v0, int64_t v1, int64_t& l0, int64_t& l1) const {
+  // Leaf l holds voxels [8l, 8l + 8] (the last one to the end): it meets [v0, v1] from
+  // l = ceil((v0 − 8) / 8) to l = v1 / 8.
+  const int64_t L = leafDims_[axis];
+  l0 = v0 <= 0 ? 0 : std::min((v0 - 1) / kLeafCells, L - 1);
+  l1 = std::min(std::max<int64_t>(v1, 0) / kLeafCells, L - 1);
+}
+
+void MinMaxGrid::Builder::setAll(const LeafRange& r) { std::fill(ranges_.begin(), ranges_.end(), r); }
+
+void MinMaxGrid::Builder::setLeaf(const Vec3l& l, const LeafRange& r) {
+  if (!ranges_.empty()) ranges_[size_t(l.x + leafDims_.x * (l.y + leafDims_.y * l.z))] = r;
+}
+
 MinMaxGrid MinMaxGrid::Builder::finish() {
   MinMaxGrid g;
   g.cellDims_ = cellDims_;

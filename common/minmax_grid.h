@@ -73,6 +73,18 @@ class MinMaxGrid {
     void addSlices(int64_t z0, int64_t n, const float* voxels);
     MinMaxGrid finish();
 
+    // Leaf by leaf instead (a sparse source, whose leaves mostly hold one value): every leaf
+    // set to `r`, then the leaves that may hold more set one by one with their exact range.
+    // Same grid as addSlices over the same voxels when the ranges are theirs.
+    const Vec3l& leafDims() const { return leafDims_; }
+    // The voxels of leaf l along each axis: [first, last] (boundaries shared with neighbours;
+    // the last leaf takes the remainder).
+    void leafVoxels(const Vec3l& l, Vec3l& first, Vec3l& last) const;
+    // The leaves along one axis whose voxels meet [v0, v1].
+    void leavesMeeting(int axis, int64_t v0, int64_t v1, int64_t& l0, int64_t& l1) const;
+    void setAll(const LeafRange& r);
+    void setLeaf(const Vec3l& l, const LeafRange& r);
+
    private:
     Vec3l dims_, cellDims_, leafDims_;
     std::vector<LeafRange> ranges_;

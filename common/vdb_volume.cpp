@@ -3,6 +3,7 @@
 #include <openvdb/openvdb.h>
 
 #include <algorithm>
+#include <cstring>
 #include <mutex>
 
 namespace brickray {
@@ -130,6 +131,35 @@ void VdbVolume::readFloat(const Vec3l& lo, const Vec3l& n, float* out) const {
   };
   if (impl_->f) read(*impl_->f);
   else read(*impl_->d);
+}
+
+void VdbVolume::forEachNonBackground(const std::function<void(const Vec3l&, const Vec3l&)>& fn) const {
+  const openvdb::Coord o = impl_->lo;
+  const Vec3l& d = info_.dims;
+  auto clipped = [&](const openvdb::CoordBBox& b) {
+    Vec3l first{int64_t(b.min().x()) - o.x(), int64_t(b.min().y()) - o.y(), int64_t(b.min().z()) - o.z()};
+    Vec3l last{int64_t(b.max().x()) - o.x(), int64_t(b.max().y()) - o.y(), int64_t(b.max().z()) - o.z()};
+    for (int a = 0; a < 3; ++a) {
+      first[a] = std::max<int64_t>(first[a], 0);
+      last[a] = std::min<int64_t>(last[a], d[a] - 1);
+      if (first[a] > last[a]) return;
+    }
+    fn(first, last);
+  };
+  auto walk = [&](const auto& grid) {
+    const auto bg = grid.background();
+    for (auto it = grid.tree().cbeginLeaf(); it; ++it) clipped(it->getNodeBoundingBox());
+    for (auto it = grid.tree().cbeginValueAll(); it; ++it) {
+      if (it.isVoxelValue()) continue;  // inside a leaf: covered above
+      const auto v = *it;
+      if (std::memcmp(&v, &bg, sizeof v) == 0) continue;
+      openvdb::CoordBBox b;
+      it.getBoundingBox(b);
+      clipped(b);
+    }
+  };
+  if (impl_->f) walk(*impl_->f);
+  else walk(*impl_->d);
 }
 
 void VdbVolume::readSlices(int64_t z0, int64_t n, void* out) const {

@@ -7,6 +7,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 
@@ -36,6 +37,9 @@ class VdbVolume {
   // The values of box voxels [lo, lo + n) (x fastest), as float (double grids rounded to
   // float, as a float32 render of their store reads them). Thread-safe.
   void readFloat(const Vec3l& lo, const Vec3l& n, float* out) const;
+  // Calls fn(first, last) (box voxels, inclusive, clipped to the box) for every leaf node and
+  // every tile whose value is not the background: outside them every voxel is the background.
+  void forEachNonBackground(const std::function<void(const Vec3l&, const Vec3l&)>& fn) const;
   // Slices [z0, z0 + n) of the box in the grid's own type (float or double), x fastest.
   void readSlices(int64_t z0, int64_t n, void* out) const;
 

@@ -6,6 +6,7 @@
 #include <openvdb/openvdb.h>
 #include <tbb/task_arena.h>
 
+#include <cmath>
 #include <cstdio>
 #include <string>
 
@@ -109,9 +110,8 @@ TEST_P(VdbInPlace, RendersAsItsDensifiedStoreBitForBit) {
 INSTANTIATE_TEST_SUITE_P(RealFiles, VdbInPlace,
                          ::testing::Values("vdb_smoke/smoke.vdb", "vdb_levelset/sphere.vdb", "vdb_levelset/res.vdb"));
 
-// A sparse grid in a large box: two balls of radius 24 voxels, 384 voxels apart. Rendering it in place holds
-// the bricks the rays read, a small share of the dense box.
-TEST(VdbInPlace, SparseGridHoldsTheBricksRaysReadNotTheBox) {
+// Two balls of radius 24 voxels, `apart` voxels apart along the diagonal, in a .vdb file.
+std::string writeBalls(int apart, const std::string& name) {
   openvdb::initialize();
   auto grid = openvdb::FloatGrid::create(0.0f);
   grid->setName("density");
@@ -120,9 +120,50 @@ TEST(VdbInPlace, SparseGridHoldsTheBricksRaysReadNotTheBox) {
     for (int z = -24; z <= 24; ++z)
       for (int y = -24; y <= 24; ++y)
         for (int x = -24; x <= 24; ++x)
-          if (x * x + y * y + z * z <= 24 * 24) acc.setValue(openvdb::Coord(x + 384 * c, y + 384 * c, z + 384 * c), 1.0f);
-  const std::string path = test::tempDir() + "/balls.vdb";
+          if (x * x + y * y + z * z <= 24 * 24) acc.setValue(openvdb::Coord(x + apart * c, y + apart * c, z + apart * c), 1.0f);
+  const std::string path = test::tempDir() + "/" + name;
   openvdb::io::File(path).write({grid});
+  return path;
+}
+
+// A box no dense copy could hold here: 2097³ voxels (34 GiB as float) around two balls.
+// In place it opens without reading the box (the grid's leaves away from the balls are the
+// background) and a frame holds a few MiB of voxels.
+TEST(VdbInPlace, AHugeSparseBoxOpensAndRendersWithoutItsDenseCopy) {
+  const std::string path = writeBalls(2048, "far_balls.vdb");
+  auto src = render::VdbBrickSource::open(path);
+  ASSERT_TRUE(src.ok()) << src.error().toString();
+  const VolumeInfo& info = (*src)->info();
+  EXPECT_EQ(info.dims, Vec3l(2097, 2097, 2097));
+  Scene s = test::perspectiveView(info, RenderMode::kDvr, 96);
+  s.transferFunction.given = true;
+  s.transferFunction.colormap = "viridis";
+  // Transparent up to 0.05: the background's empty space is skipped (a ramp starting at the
+  // background value would make every leaf's quantised range visible).
+  s.transferFunction.opacity = {{0.0, 0.0f}, {0.05, 0.0f}, {1.0, 0.8f}};
+  const auto f = renderOn(s, **src);
+  int shown = 0;
+  for (int i = 0; i < 96 * 96; ++i) shown += std::isfinite(f.image.depth[size_t(i)]);
+  EXPECT_LT(f.stats.samplesTaken, 200000) << "rays sampled the empty box";
+  EXPECT_GT(shown, 0) << "the balls are not in the frame";
+  const double denseBytes = double(info.voxelsPerStep()) * 4.0;
+  std::printf("far balls: %lld active voxels in a %lld^3 box (%.1f GiB dense float); opened in %.0f ms "
+              "(%lld of %lld grid leaves read), held %.3f MiB of voxels (%lld bricks, %lld uniform), "
+              "grid %.1f MiB, tree %.2f MiB, frame %.0f ms\n",
+              (long long)(*src)->volume().activeVoxels(), (long long)info.dims.x, denseBytes / 1073741824.0,
+              (*src)->gridBuildSeconds() * 1e3, (long long)(*src)->exactLeaves(),
+              (long long)(*src)->grid(0).levelDims(0).x * (*src)->grid(0).levelDims(0).y * (*src)->grid(0).levelDims(0).z,
+              double((*src)->bytesHeld()) / 1048576.0, (long long)(*src)->bricksMade(),
+              (long long)(*src)->uniformBricks(), double((*src)->grid(0).bytes()) / 1048576.0,
+              double((*src)->volume().treeBytes()) / 1048576.0, f.renderSeconds * 1e3);
+  EXPECT_LT(double((*src)->bytesHeld()), 1e-3 * denseBytes);
+  EXPECT_LT((*src)->exactLeaves(), 1200);  // the leaves around two balls of 49³ voxels (529 here)
+}
+
+// A sparse grid in a large box: two balls of radius 24 voxels, 384 voxels apart. Rendering it in place holds
+// the bricks the rays read, a small share of the dense box.
+TEST(VdbInPlace, SparseGridHoldsTheBricksRaysReadNotTheBox) {
+  const std::string path = writeBalls(384, "balls.vdb");
   auto src = render::VdbBrickSource::open(path);
   ASSERT_TRUE(src.ok()) << src.error().toString();
   const VolumeInfo& info = (*src)->info();
@@ -130,7 +171,7 @@ TEST(VdbInPlace, SparseGridHoldsTheBricksRaysReadNotTheBox) {
   Scene s = test::perspectiveView(info, RenderMode::kDvr, 96);
   s.transferFunction.given = true;
   s.transferFunction.colormap = "viridis";
-  s.transferFunction.opacity = {{0.0, 0.0f}, {1.0, 0.8f}};
+  s.transferFunction.opacity = {{0.0, 0.0f}, {0.05, 0.0f}, {1.0, 0.8f}};
   const auto f = renderOn(s, **src);
   test::expectNonTrivial(f.image, "the balls", 0.005, 4);  // two balls far off: a small image
   const double denseBytes = double(info.voxelsPerStep()) * 4.0;

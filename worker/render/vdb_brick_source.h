@@ -2,8 +2,10 @@
 // grid's active voxels (common/vdb_volume.h) without a dense copy. A brick is made from the
 // tree the first time a ray reads it and kept; a brick that holds one value (background, or
 // inside a tile) is a single shared row of that value read with zero strides. The min/max grid
-// is built from the tree once, slab by slab (its memory is the grid's), so the frame equals
-// the render of the densified store of the same grid bit for bit (tested).
+// is built from the tree on first use: leaves away from every VDB leaf node and tile hold the
+// background, the others are read (time follows the active region; the grid itself is dense
+// over the box, 2 bytes per 8³ cells). The frame equals the render of the densified store of
+// the same grid bit for bit (tested).
 #pragma once
 
 #include <atomic>
@@ -26,26 +28,32 @@ class VdbBrickSource final : public BrickSource {
   BrickType brickType() const override { return BrickType::kFloat32; }
   BrickView brick(int64_t t, const Vec3l& b) override;
   const MinMaxGrid& grid(int64_t t) override;
-  void valueRange(double& lo, double& hi) const override {
-    lo = valueMin_;
-    hi = valueMax_;
-  }
+  void valueRange(double& lo, double& hi) const override;
+  // A grid that could not be built (too large to allocate) is an empty grid and this error.
+  Status error() const override { return gridStatus_; }
   double gridBuildSeconds() const override { return gridSeconds_; }
-  int gridsBuilt() const override { return 1; }
+  int gridsBuilt() const override { return gridSeconds_ > 0.0 ? 1 : 0; }
 
   const VdbVolume& volume() const { return *volume_; }
   // Voxel bytes this source holds now: the bricks made so far (uniform ones as one row each).
   uint64_t bytesHeld() const { return bytes_.load(); }
   int64_t bricksMade() const { return made_.load(); }
   int64_t uniformBricks() const { return uniform_.load(); }
+  // Min/max-grid leaves read from the tree (the others hold only the background).
+  int64_t exactLeaves() const { return exactLeaves_; }
 
  private:
   VdbBrickSource() = default;
+  Status buildGrid();
+  void ensureGrid() const;
+  std::once_flag gridOnce_;
+  Status gridStatus_ = okStatus();
   std::shared_ptr<const VdbVolume> volume_;
   int64_t brickCells_ = 32;
   Vec3l brickDims_{0, 0, 0};
   MinMaxGrid grid_;
   double gridSeconds_ = 0.0;
+  int64_t exactLeaves_ = 0;
   double valueMin_ = 0.0, valueMax_ = -1.0;
   struct Slot {
     std::once_flag once;
