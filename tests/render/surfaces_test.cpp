@@ -59,9 +59,10 @@ std::shared_ptr<Volume> sphereField(double radius) {
   });
 }
 
-render::FrameResult render(const Scene& s, render::BrickSource& src, int tile = 16, int threads = 2) {
+render::FrameResult render(const Scene& s, render::BrickSource& src, int tile = 16, int threads = 2, bool packets = true) {
   render::FrameOptions o;
   o.tileSize = tile;
+  o.packets = packets;
   tbb::task_arena arena(threads);
   Result<render::FrameResult> r = Error{};
   arena.execute([&] { r = render::renderFrame(s, src, o); });
@@ -333,6 +334,31 @@ TEST(Surfaces, BitIdenticalAcrossTilesThreadsAndRebuilds) {
     EXPECT_EQ(render::SurfaceLibrary::instance().builds(), builds + 2);
     test::expectSameImage(c.image, a.image, std::string(mode) + ": BVH built again");
   }
+}
+
+// Opaque surfaces alone keep DVR's SIMD stream (each ray up to its hit, then the surface):
+// the same pixels as one ray at a time, for any tile size.
+TEST(Surfaces, OpaqueSurfacesKeepTheDvrPacketsWithTheSamePixels) {
+  auto vol = sphereField(14.0);
+  render::InMemoryBrickSource src(vol);
+  auto mesh = render::extractIsoSurface(src, 0, 6.0);
+  ASSERT_TRUE(mesh.ok()) << mesh.error().message;
+  Scene s = test::perspectiveView(vol->info(), RenderMode::kDvr, 64);
+  s.shading = false;
+  s.transferFunction.given = true;
+  s.transferFunction.colormap = "viridis";
+  s.transferFunction.opacity = {{-20.0, 0.0f}, {0.0, 0.05f}, {14.0, 0.2f}};
+  SurfaceDesc core;
+  core.vertices = mesh->positions;
+  core.triangles = mesh->indices;
+  core.color = {0.9f, 0.4f, 0.2f};
+  s.surfaces = {core, quadAt(10.0, {0.3f, 0.3f, 0.8f}, 1.0f)};
+  const auto stream = render(s, src, 16, 2, true);
+  test::expectNonTrivial(stream.image, "dvr with opaque surfaces");
+  const auto single = render(s, src, 16, 2, false);
+  test::expectSameImage(stream.image, single.image, "packets against one ray at a time");
+  const auto tiled = render(s, src, 7, 1, true);
+  test::expectSameImage(tiled.image, single.image, "tile 7, one thread");
 }
 
 // The extracted mesh: vertices on the trilinear surface, closed and consistently wound, its

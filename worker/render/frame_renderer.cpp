@@ -258,8 +258,12 @@ void FrameRenderer::renderTile(int tile, Image& img, RenderStats& st, bool exact
   // block when pixels have slice layers (each its own), else up to kMaxPixelBatch pixels.
   constexpr int kPw = 4, kPh = 2;
   const bool layered = !slices_.empty() || surfaces_;
-  const int batch = layered ? kPw * kPh : kMaxPixelBatch;
+  // Opaque surfaces without slices: at most one layer per pixel, so the mode's packets keep
+  // their full batches (a volume mode streams the pixels whose one layer is an opaque hit).
+  const bool single = slices_.empty() && surfaces_ && !anyTransparent_;
+  const int batch = layered && !single ? kPw * kPh : kMaxPixelBatch;
   SliceLayer layerStore[kPw * kPh][kMaxLayers];
+  SliceLayer singleStore[kMaxPixelBatch][1];
   PixelRay px[kMaxPixelBatch];
   int n = 0;
   for (int y0 = r.y; y0 < r.y + r.height; y0 += kPh)
@@ -270,8 +274,8 @@ void FrameRenderer::renderTile(int tile, Image& img, RenderStats& st, bool exact
           p.x = x;
           p.y = y;
           p.ray = camera_.generateRay(x, y);
-          p.slices = layered ? layerStore[n] : nullptr;
-          p.sliceCount = layered ? layers(p.ray, layerStore[n]) : 0;
+          p.slices = !layered ? nullptr : single ? singleStore[n] : layerStore[n];
+          p.sliceCount = layered ? layers(p.ray, const_cast<SliceLayer*>(p.slices)) : 0;
           ++n;
         }
       if (n + kPw * kPh > batch) {

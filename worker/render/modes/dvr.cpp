@@ -53,8 +53,11 @@ class DvrMode final : public VolumeModeBase {
   // Neighbouring pixels without slices stream through the SIMD lanes: the same pixels as one
   // at a time.
   void renderPixels(const PixelRay* px, int n, Image& img, RenderStats& st) const override {
+    // Pixels whose only layer is an opaque surface stream too, up to it (uniform level of
+    // detail), and get the surface composited after.
     bool stream = packets_ && n > 1;
-    for (int i = 0; i < n && stream; ++i) stream = px[i].sliceCount == 0;
+    for (int i = 0; i < n && stream; ++i)
+      stream = px[i].sliceCount == 0 || (lod_.uniform() && px[i].sliceCount == 1 && px[i].slices[0].opaque);
     if (!stream) {
       for (int i = 0; i < n; ++i) renderPixel(px[i], img, st);
       return;
@@ -68,8 +71,27 @@ class DvrMode final : public VolumeModeBase {
       rc[i] = start[i].rc;
       ta[i] = start[i].tMin;
     }
+    bool ends = false;  // some pixel ends at an opaque surface
+    for (int i = 0; i < n; ++i) {
+      tb[i] = px[i].sliceCount == 1 ? px[i].slices[0].t : kInf;
+      ends = ends || px[i].sliceCount == 1;
+    }
     if (lod_.uniform()) {
-      onLevel(primary_, st, [&] { primary().integrateStream(rc, ta, nullptr, acc, n, st); });
+      onLevel(primary_, st, [&] { primary().integrateStream(rc, ta, ends ? tb : nullptr, acc, n, st); });
+      if (ends) {
+        // As renderPixel's betweenSlices: the span in front, then the surface at its depth.
+        for (int i = 0; i < n; ++i) {
+          if (px[i].sliceCount != 1) continue;
+          const SliceLayer& l = px[i].slices[0];
+          const double depth = acc[i].depth != kInf ? acc[i].depth : l.t;
+          acc[i].composite(l.color, l.alpha);
+          writer_.write(img, px[i].x, px[i].y, acc[i].color, acc[i].transmittance, depth, false);
+        }
+        for (int i = 0; i < n; ++i)
+          if (px[i].sliceCount == 0)
+            writer_.write(img, px[i].x, px[i].y, acc[i].color, acc[i].transmittance, acc[i].depth, false);
+        return;
+      }
     } else {
       // Level by level, front to back: each ray's span of the level (at most one: levels
       // grow along the ray; spans found once per ray), rays without one skipped.
