@@ -23,6 +23,7 @@ struct ImportOptions {
   std::optional<Vec3d> spacing;           // raw: voxel spacing (default 1,1,1)
   std::optional<int64_t> timesteps;       // raw: number of time steps stored back to back (default 1)
   bool bigEndian = false;                 // raw: byte order of multi-byte types
+  std::string grid;                       // OpenVDB: the grid's name (default the first float grid)
 };
 
 class Importer {

@@ -214,7 +214,7 @@ Vec3f paletteColour(size_t i) {
 }
 
 void parseVolume(const json& j, const std::string& baseDir, Scene& scene) {
-  const Object o(j, "volume", {"path", "timestep", "dims", "type", "spacing"});
+  const Object o(j, "volume", {"path", "timestep", "dims", "type", "spacing", "grid"});
   std::string path = stringValue(o.require("path"), o.path("path"));
   if (path.empty()) fail(o.path("path") + ": must not be empty");
   // Joined without normalising: "a/link/../b" must mean what the kernel makes of it.
@@ -234,6 +234,10 @@ void parseVolume(const json& j, const std::string& baseDir, Scene& scene) {
     scene.import.type = *type;
   }
   if (const json* v = o.find("spacing")) scene.import.spacing = vec3<double>(*v, o.path("spacing"), positiveNumber);
+  if (const json* v = o.find("grid")) {
+    scene.import.grid = stringValue(*v, o.path("grid"));
+    if (scene.import.grid.empty()) fail(o.path("grid") + ": must not be empty");
+  }
 }
 
 void parseCamera(const json& j, CameraDesc& cam) {

@@ -107,6 +107,23 @@ TEST_P(VdbInPlace, RendersAsItsDensifiedStoreBitForBit) {
               (long long)(*sparse)->uniformBricks(), denseBytes / 1048576.0);
 }
 
+// volume.grid names the grid of a file; an unknown one is an error listing the grids.
+TEST(VdbInPlaceScene, VolumeGridPicksTheGridByName) {
+  BRICKRAY_REQUIRE_DATA();
+  const std::string path = test::dataPath("vdb_smoke/smoke.vdb");
+  auto scene = parseScene(R"({"volume": {"path": ")" + path + R"(", "grid": "density"}, "camera": {"eye": [300, 0, 0], "lookAt": [0, 0, 32]}, "render": {"mode": "mip"}})", "");
+  ASSERT_TRUE(scene.ok()) << scene.error().toString();
+  EXPECT_EQ(scene->import.grid, "density");
+  auto src = render::openBrickSource(*scene);
+  ASSERT_TRUE(src.ok()) << src.error().toString();
+  EXPECT_EQ((*src)->info().dims, Vec3l(128, 64, 64));
+  scene->import.grid = "temperature";
+  auto missing = render::openBrickSource(*scene);
+  ASSERT_FALSE(missing.ok());
+  EXPECT_NE(missing.error().message.find("no grid named 'temperature' (grids: density"), std::string::npos)
+      << missing.error().message;
+}
+
 INSTANTIATE_TEST_SUITE_P(RealFiles, VdbInPlace,
                          ::testing::Values("vdb_smoke/smoke.vdb", "vdb_levelset/sphere.vdb", "vdb_levelset/res.vdb"));
 

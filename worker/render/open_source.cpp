@@ -20,7 +20,7 @@ Result<std::unique_ptr<BrickSource>> openBrickSource(const Scene& scene) {
   }
   // An OpenVDB grid is read in place: sparse, bricks made from its tree as rays need them.
   if (isVdbFileName(scene.volumePath)) {
-    auto s = VdbBrickSource::open(scene.volumePath);
+    auto s = VdbBrickSource::open(scene.volumePath, scene.import.grid);
     if (!s) return s.error();
     return std::unique_ptr<BrickSource>(std::move(s).value());
   }

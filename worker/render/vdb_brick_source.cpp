@@ -10,8 +10,9 @@
 
 namespace brickray::render {
 
-Result<std::unique_ptr<VdbBrickSource>> VdbBrickSource::open(const std::string& path, int64_t brickCells) {
-  auto v = VdbVolume::open(path);
+Result<std::unique_ptr<VdbBrickSource>> VdbBrickSource::open(const std::string& path, const std::string& grid,
+                                                             int64_t brickCells) {
+  auto v = VdbVolume::open(path, grid);
   if (!v) return v.error();
   auto s = std::unique_ptr<VdbBrickSource>(new VdbBrickSource);
   s->volume_ = std::move(v).value();

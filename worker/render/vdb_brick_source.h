@@ -21,7 +21,9 @@ namespace brickray::render {
 
 class VdbBrickSource final : public BrickSource {
  public:
-  static Result<std::unique_ptr<VdbBrickSource>> open(const std::string& path, int64_t brickCells = 32);
+  // The grid by name (empty: the first float grid, else the first double grid).
+  static Result<std::unique_ptr<VdbBrickSource>> open(const std::string& path, const std::string& grid = "",
+                                                      int64_t brickCells = 32);
 
   const VolumeInfo& info() const override { return volume_->info(); }
   int64_t brickCells() const override { return brickCells_; }
