@@ -559,9 +559,49 @@ void parseSurfaces(const json& j, const std::string& baseDir, std::vector<Surfac
   arrayOf(j, path, 0, 256, "an array of at most 256 surface objects");
   for (size_t i = 0; i < j.size(); ++i) {
     const std::string p = elementPath(path, i);
-    const Object o(j[i], p, {"path", "vertices", "triangles", "color", "opacity", "transform"});
+    const Object o(j[i], p, {"path", "vertices", "triangles", "points", "curves", "radius", "color", "opacity", "transform"});
     SurfaceDesc s;
-    if (const json* v = o.find("path")) {
+    const int kinds = int(o.find("path") != nullptr) + int(o.find("vertices") || o.find("triangles")) +
+                      int(o.find("points") != nullptr) + int(o.find("curves") != nullptr);
+    if (kinds > 1) fail(p + ": give one of path, vertices and triangles, points, or curves");
+    double radius = -1.0;
+    if (const json* v = o.find("radius")) {
+      if (!o.find("points") && !o.find("curves")) fail(o.path("radius") + ": only for points or curves");
+      radius = positiveNumber(*v, o.path("radius"));
+    }
+    // A point [x, y, z] (the surface's radius) or [x, y, z, r].
+    auto point = [&](const json& e, const std::string& ep) {
+      arrayOf(e, ep, 3, 4, "an array of 3 or 4 numbers ([x, y, z] or [x, y, z, radius])");
+      for (size_t c = 0; c < 3; ++c) {
+        const double x = finiteNumber(e[c], elementPath(ep, c));
+        if (std::abs(x) > 3.0e38) fail(elementPath(ep, c) + ": outside float's range");
+        s.points.push_back(float(x));
+      }
+      if (e.size() == 4) s.points.push_back(float(positiveNumber(e[3], elementPath(ep, 3))));
+      else if (radius > 0.0) s.points.push_back(float(radius));
+      else fail(ep + ": no radius (give [x, y, z, r] or " + o.path("radius") + ")");
+    };
+    if (const json* v = o.find("points")) {
+      s.kind = SurfaceDesc::Kind::kSpheres;
+      const json& ps = arrayOf(*v, o.path("points"), 1, kMaxInlineElements, "an array of at least one point");
+      for (size_t k = 0; k < ps.size(); ++k) point(ps[k], elementPath(o.path("points"), k));
+    } else if (const json* v = o.find("curves")) {
+      s.kind = SurfaceDesc::Kind::kCurves;
+      const json& cs = arrayOf(*v, o.path("curves"), 1, kMaxInlineElements, "an array of at least one polyline");
+      size_t total = 0;
+      for (size_t k = 0; k < cs.size(); ++k) {
+        const std::string cp = elementPath(o.path("curves"), k);
+        const json& c = arrayOf(cs[k], cp, 2, kMaxInlineElements, "a polyline of at least 2 points");
+        if ((total += c.size()) > kMaxInlineElements) fail(o.path("curves") + ": more than 2^20 points");
+        const uint32_t first = uint32_t(s.points.size() / 4);
+        for (size_t q = 0; q < c.size(); ++q) point(c[q], elementPath(cp, q));
+        for (size_t q = 0; q + 1 < c.size(); ++q) {
+          s.segments.push_back(first + uint32_t(q));
+          // Neighbour flags: joints between segments get no second cap.
+          s.segmentFlags.push_back(uint8_t((q > 0 ? 1 : 0) | (q + 2 < c.size() ? 2 : 0)));
+        }
+      }
+    } else if (const json* v = o.find("path")) {
       if (o.find("vertices") || o.find("triangles")) fail(p + ": give either path or vertices and triangles, not both");
       std::string f = stringValue(*v, o.path("path"));
       if (f.empty()) fail(o.path("path") + ": must not be empty");

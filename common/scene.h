@@ -122,12 +122,19 @@ struct XrayOptions {
   double valueOffset = 0.0;  // render.xray.valueOffset
 };
 
-// surfaces[i]: a triangle mesh drawn with the volume (worker/render/surfaces.h), from a PLY or
-// OBJ file or inline, in world coordinates after `transform`.
+// surfaces[i]: a surface drawn with the volume (worker/render/surfaces.h), in world
+// coordinates after `transform`: a triangle mesh from a PLY or OBJ file or inline, spheres
+// (points with a radius) or round curves (polylines with a radius: streamlines), Embree's own
+// primitives.
 struct SurfaceDesc {
+  enum class Kind : uint8_t { kTriangles, kSpheres, kCurves };
+  Kind kind = Kind::kTriangles;
   std::string path;                 // the mesh file (relative: from the scene's folder); empty: inline
   std::vector<float> vertices;      // inline: x y z per vertex
   std::vector<uint32_t> triangles;  // inline: 3 vertex indices per triangle
+  std::vector<float> points;        // spheres and curves: x y z radius per point
+  std::vector<uint32_t> segments;   // curves: the first point of each segment (it joins p, p + 1)
+  std::vector<uint8_t> segmentFlags;  // curves: Embree's neighbour flags (1 left, 2 right) per segment
   Vec3f color{0.8f, 0.8f, 0.8f};    // linear RGB
   float opacity = 1.0f;             // < 1: a transparent layer
   bool hasTransform = false;

@@ -141,7 +141,7 @@ TEST(Cli, ExtractWritesAMeshThatRendersAsASurface) {
   std::ofstream(scene) << withMesh.dump(2);
   const CliRun r = brickray({"render", scene, "-o", dir + "/mesh.png", "--stats"});
   ASSERT_EQ(r.status, 0) << r.output;
-  EXPECT_NE(r.output.find("surfaces    embree: 1 mesh(es), "), std::string::npos) << r.output;
+  EXPECT_NE(r.output.find("surfaces    embree: 1 surface(s), "), std::string::npos) << r.output;
   EXPECT_EQ(r.output.find("no Embree device"), std::string::npos) << r.output;
   const Image want = inProcess(scene);
   test::expectNonTrivial(want, "the mesh render");

@@ -158,7 +158,7 @@ TEST(SceneSurfaces, KeysAndErrorsNameTheirPath) {
     const char* message;
   } bad[] = {
       {R"([{"path": "m.stl"}])", "surfaces[0].path: 'm.stl' is not a PLY or OBJ file"},
-      {R"([{"path": "m.ply", "vertices": [[0,0,0]]}])", "surfaces[0]: give either path or vertices"},
+      {R"([{"path": "m.ply", "vertices": [[0,0,0]]}])", "surfaces[0]: give one of path, vertices and triangles, points, or curves"},
       {R"([{"vertices": [[0,0,0],[1,0,0],[0,1,0]], "triangles": [[0,1,3]]}])", "surfaces[0].triangles[0][2]: must be in [0, 2]"},
       {R"([{"vertices": [[0,0,0],[1,0,0],[0,1,0]]}])", "missing required key 'surfaces[0].triangles'"},
       {R"([{"path": "m.ply", "transform": [1,0,0,0, 0,1,0,0, 0,0,1,0, 0,0,1,1]}])", "surfaces[0].transform: must be affine"},
@@ -188,7 +188,7 @@ TEST(Surfaces, TheDeviceIsBuiltOnlyForSurfacesAndOncePerMeshSet) {
   const auto first = render(s, src);
   EXPECT_TRUE(lib.deviceCreated());
   EXPECT_EQ(lib.builds(), 1);
-  EXPECT_NE(first.surfaces.find("embree: 1 mesh(es), 2 triangles"), std::string::npos) << first.surfaces;
+  EXPECT_NE(first.surfaces.find("embree: 1 surface(s), 2 triangles"), std::string::npos) << first.surfaces;
   s.camera.eye.x += 3.0;
   s.surfaces[0].color = {0, 1, 0};
   s.surfaces[0].opacity = 0.5f;
@@ -334,6 +334,53 @@ TEST(Surfaces, BitIdenticalAcrossTilesThreadsAndRebuilds) {
     EXPECT_EQ(render::SurfaceLibrary::instance().builds(), builds + 2);
     test::expectSameImage(c.image, a.image, std::string(mode) + ": BVH built again");
   }
+}
+
+// Spheres (points with radii) and round curves (polylines): Embree's own primitives, at their
+// analytic depths; a transparent sphere is two layers (its near and far side).
+TEST(Surfaces, SpheresAndRoundCurvesAreSurfacesToo) {
+  auto parsed = parseScene(R"({"volume": {"path": "procedural:sphere"}, "camera": {"eye": [0,0,5], "lookAt": [0,0,0]},
+      "render": {"mode": "iso", "iso": {"values": [0.5]}},
+      "surfaces": [{"points": [[0,0,0], [1,0,0,0.25]], "radius": 0.5}, {"curves": [[[0,0,0],[1,0,0],[1,1,0]]], "radius": 0.1}]})",
+                           "");
+  ASSERT_TRUE(parsed.ok()) << parsed.error().message;
+  EXPECT_EQ(parsed->surfaces[0].kind, SurfaceDesc::Kind::kSpheres);
+  EXPECT_EQ(parsed->surfaces[0].points, (std::vector<float>{0, 0, 0, 0.5f, 1, 0, 0, 0.25f}));
+  EXPECT_EQ(parsed->surfaces[1].segments, (std::vector<uint32_t>{0, 1}));
+  EXPECT_EQ(parsed->surfaces[1].segmentFlags, (std::vector<uint8_t>{2, 1}));  // the joint has one cap
+  auto noRadius = parseScene(R"({"volume": {"path": "procedural:sphere"}, "camera": {"eye": [0,0,5], "lookAt": [0,0,0]},
+      "render": {"mode": "iso", "iso": {"values": [0.5]}}, "surfaces": [{"points": [[0,0,0]]}]})", "");
+  ASSERT_FALSE(noRadius.ok());
+  EXPECT_NE(noRadius.error().message.find("surfaces[0].points[0]: no radius"), std::string::npos) << noRadius.error().message;
+
+  auto vol = rampZ();
+  render::InMemoryBrickSource src(vol);
+  Scene sc = topView(RenderMode::kIso, 33);  // pixel 16 looks down the middle, x = y = 24
+  sc.iso = {IsoSurfaceDesc{1000.0}};
+  SurfaceDesc ball;
+  ball.kind = SurfaceDesc::Kind::kSpheres;
+  ball.points = {24, 24, 30, 5};
+  ball.color = {0.8f, 0.3f, 0.2f};
+  SurfaceDesc line;
+  line.kind = SurfaceDesc::Kind::kCurves;
+  line.points = {-10, 20, 40, 1.5f, 70, 20, 40, 1.5f};
+  line.segments = {0};
+  line.segmentFlags = {0};
+  sc.surfaces = {ball, line};
+  const auto r = render(sc, src);
+  EXPECT_NEAR(r.image.depthAt(16, 16), 100.0 - 35.0, 1e-3) << "the sphere's top";
+  const Vec3f top = render::shade(ball.color, {0, 0, 1}, {0, 0, -1});
+  EXPECT_NEAR(r.image.pixel(16, 16)[0], top.x, 1e-4);
+  // The curve along x at y = 20 (pixel row 16 + 4·33/30 ≈ 20.4), z = 40, radius 1.5: its top at 41.5.
+  const int row = 16 + int(std::lround(4.0 * 33.0 / 30.0));
+  EXPECT_NEAR(r.image.depthAt(3, row), 100.0 - 40.0 - std::sqrt(1.5 * 1.5 - std::pow((16.0 - row + 0.0) * 30.0 / 33.0 + 4.0, 2)),
+              0.05);
+  // Transparent: the near and the far side of the sphere, both facing the ray.
+  sc.surfaces = {ball};
+  sc.surfaces[0].opacity = 0.5f;
+  const auto t = render(sc, src);
+  EXPECT_NEAR(t.image.pixel(16, 16)[0], 0.5f * top.x + 0.25f * top.x, 1e-4);
+  EXPECT_TRUE(std::isinf(t.image.depthAt(16, 16))) << "transparent layers set no depth";
 }
 
 // Opaque surfaces alone keep DVR's SIMD stream (each ray up to its hit, then the surface):

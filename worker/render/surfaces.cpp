@@ -79,7 +79,9 @@ uint64_t fnv1a(const void* p, size_t n, uint64_t h = 1469598103934665603ull) {
 
 std::string labelOf(const SurfaceDesc& s, size_t i) {
   return "surfaces[" + std::to_string(i) + "]" +
-         (s.path.empty() ? std::string(" (inline)")
+         (s.kind == SurfaceDesc::Kind::kSpheres ? std::string(" (points)")
+          : s.kind == SurfaceDesc::Kind::kCurves ? std::string(" (curves)")
+          : s.path.empty() ? std::string(" (inline)")
                          : " '" + std::filesystem::path(s.path).filename().string() + "'");
 }
 
@@ -99,7 +101,10 @@ std::string geometryKey(const std::vector<SurfaceDesc>& surfaces) {
     } else {
       uint64_t h = fnv1a(s.vertices.data(), s.vertices.size() * sizeof(float));
       h = fnv1a(s.triangles.data(), s.triangles.size() * sizeof(uint32_t), h);
-      std::snprintf(buf, sizeof buf, "i%zu %zu %016llx ", s.vertices.size(), s.triangles.size(), (unsigned long long)h);
+      h = fnv1a(s.points.data(), s.points.size() * sizeof(float), h);
+      h = fnv1a(s.segments.data(), s.segments.size() * sizeof(uint32_t), h);
+      std::snprintf(buf, sizeof buf, "i%d %zu %zu %zu %016llx ", int(s.kind), s.vertices.size(), s.triangles.size(),
+                    s.points.size(), (unsigned long long)h);
       key += buf;
     }
     if (s.hasTransform) key += std::to_string(fnv1a(s.transform, sizeof s.transform));
@@ -161,6 +166,31 @@ Result<std::shared_ptr<const SurfaceGeometry>> SurfaceLibrary::geometryFor(const
     const SurfaceDesc& d = surfaces[i];
     const std::string label = labelOf(d, i);
     TriangleMesh& m = meshes[i];
+    if (d.kind != SurfaceDesc::Kind::kTriangles) {
+      // Points and curves: x y z r per point, moved by the transform, radii scaled by its mean
+      // scale (the cube root of its determinant).
+      m.positions = d.points;
+      const bool spheres = d.kind == SurfaceDesc::Kind::kSpheres;
+      info[i].name = spheres ? "points" : "curves";
+      info[i].triangles = 0;
+      if (d.hasTransform) {
+        const double* a = d.transform;
+        const double det = a[0] * (a[5] * a[10] - a[6] * a[9]) - a[1] * (a[4] * a[10] - a[6] * a[8]) +
+                           a[2] * (a[4] * a[9] - a[5] * a[8]);
+        const double scale = std::cbrt(std::abs(det));
+        for (size_t v = 0; v + 3 < m.positions.size() + 0; v += 4) {
+          float* p = &m.positions[v];
+          const double x = p[0], y = p[1], z = p[2];
+          for (int r = 0; r < 3; ++r) {
+            const double w = a[r * 4] * x + a[r * 4 + 1] * y + a[r * 4 + 2] * z + a[r * 4 + 3];
+            if (!(std::abs(w) < 3.0e38)) return invalidArgument(label + ": point " + std::to_string(v / 4) + " leaves float's range under the transform");
+            p[r] = float(w);
+          }
+          p[3] = float(p[3] * scale);
+        }
+      }
+      continue;
+    }
     if (!d.path.empty()) {
       auto r = readMesh(d.path, label);
       if (!r) return r.error();
@@ -228,6 +258,39 @@ Result<std::shared_ptr<const SurfaceGeometry>> SurfaceLibrary::geometryFor(const
   g->meshes_.resize(meshes.size());
   for (size_t i = 0; i < meshes.size(); ++i) {
     TriangleMesh& m = meshes[i];
+    const SurfaceDesc& d = surfaces[i];
+    if (d.kind != SurfaceDesc::Kind::kTriangles) {
+      const bool spheres = d.kind == SurfaceDesc::Kind::kSpheres;
+      RTCGeometry geom = rtcNewGeometry(s.device, spheres ? RTC_GEOMETRY_TYPE_SPHERE_POINT : RTC_GEOMETRY_TYPE_ROUND_LINEAR_CURVE);
+      const size_t points = m.positions.size() / 4;
+      auto* v = static_cast<float*>(
+          rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT4, 4 * sizeof(float), points));
+      bool ok = v != nullptr;
+      if (ok) std::memcpy(v, m.positions.data(), m.positions.size() * sizeof(float));
+      if (ok && !spheres) {
+        auto* idx = static_cast<uint32_t*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_INDEX, 0, RTC_FORMAT_UINT,
+                                                                   sizeof(uint32_t), d.segments.size()));
+        auto* flags = static_cast<uint8_t*>(rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_FLAGS, 0, RTC_FORMAT_UCHAR,
+                                                                    sizeof(uint8_t), d.segments.size()));
+        ok = idx && flags;
+        if (ok) {
+          std::memcpy(idx, d.segments.data(), d.segments.size() * sizeof(uint32_t));
+          for (size_t k = 0; k < d.segments.size(); ++k)
+            flags[k] = uint8_t(((d.segmentFlags[k] & 1) ? RTC_CURVE_FLAG_NEIGHBOR_LEFT : 0) |
+                               ((d.segmentFlags[k] & 2) ? RTC_CURVE_FLAG_NEIGHBOR_RIGHT : 0));
+        }
+      }
+      if (!ok) {
+        rtcReleaseGeometry(geom);
+        return resourceExhausted(labelOf(d, i) + ": Embree could not allocate it: " + s.deviceError);
+      }
+      rtcCommitGeometry(geom);
+      rtcAttachGeometryByID(scene, geom, unsigned(i));
+      rtcReleaseGeometry(geom);
+      g->primitives_ += spheres ? points : d.segments.size();
+      g->meshBytes_ += m.positions.size() * sizeof(float);
+      continue;
+    }
     RTCGeometry geom = rtcNewGeometry(s.device, RTC_GEOMETRY_TYPE_TRIANGLE);
     auto* v = static_cast<float*>(
         rtcSetNewGeometryBuffer(geom, RTC_BUFFER_TYPE_VERTEX, 0, RTC_FORMAT_FLOAT3, 3 * sizeof(float), m.vertexCount()));
@@ -334,9 +397,11 @@ int SurfaceGeometry::hits(const Ray& ray, const uint8_t* opaque, bool anyTranspa
 }
 
 std::string SurfaceGeometry::describe() const {
-  char buf[200];
-  std::snprintf(buf, sizeof buf, "embree: %zu mesh(es), %zu triangles, %.2f MiB in Embree, read in %.1f ms, BVH built in %.1f ms",
-                meshes_.size(), triangles_, double(bvhBytes_) / (1024.0 * 1024.0), loadSeconds_ * 1e3,
+  char buf[260];
+  char other[64] = "";
+  if (primitives_ > 0) std::snprintf(other, sizeof other, ", %zu spheres/curve segments", primitives_);
+  std::snprintf(buf, sizeof buf, "embree: %zu surface(s), %zu triangles%s, %.2f MiB in Embree, read in %.1f ms, BVH built in %.1f ms",
+                meshes_.size(), triangles_, other, double(bvhBytes_) / (1024.0 * 1024.0), loadSeconds_ * 1e3,
                 buildSeconds_ * 1e3);
   return buf;
 }

@@ -1,5 +1,5 @@
-// Surfaces with volumes (scene key `surfaces`) on Embree 3: the triangle meshes of a scene in
-// one Embree scene, built once per mesh set and shared by every render thread of the process.
+// Surfaces with volumes (scene key `surfaces`) on Embree 3: the triangle meshes, spheres and
+// round curves of a scene in one Embree scene, built once per mesh set and shared by every render thread of the process.
 //
 // A ray's surface hits become layers in depth order with its slices (render_mode.h): opaque
 // hits end the ray (its volume integration stops there), transparent ones are composited front
@@ -58,7 +58,7 @@ class SurfaceGeometry {
     size_t triangles = 0;
   };
   const std::vector<MeshInfo>& meshInfo() const { return info_; }
-  // "embree: 2 mesh(es), 1234 triangles, BVH 1.2 MiB built in 3.4 ms"
+  // "embree: 2 surface(s), 1234 triangles, BVH 1.2 MiB built in 3.4 ms"
   std::string describe() const;
 
  private:
@@ -71,7 +71,7 @@ class SurfaceGeometry {
   void* scene_ = nullptr;  // RTCScene
   std::vector<Mesh> meshes_;
   std::vector<MeshInfo> info_;
-  size_t triangles_ = 0, bvhBytes_ = 0, meshBytes_ = 0;
+  size_t triangles_ = 0, primitives_ = 0, bvhBytes_ = 0, meshBytes_ = 0;  // primitives_: spheres, curve segments
   double loadSeconds_ = 0.0, buildSeconds_ = 0.0;
 };
 
