@@ -253,7 +253,7 @@ Result<ArrayMeta> parseArrayMetaChecked(const std::string& text, const std::stri
       std::string endian;
       if (auto st = string(conf, "endian", "little", field + ".configuration.endian", endian); !st) return st.error();
       if (endian != "little" && endian != "big") return bad(field + ".configuration.endian", "must be little or big");
-      m.bigEndian = endian == "big";
+      m.bigEndian = endian == "big" && m.elementSize() > 1;  // one-byte types have no byte order (none is written)
     } else if (i == 1 && name == "zstd") {
       m.zstd = true;
       m.zstdLevel = 0;

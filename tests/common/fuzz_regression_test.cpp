@@ -221,3 +221,29 @@ TEST(FuzzRegressionTest, AnArrayOfTooManyChunksIsRefusedNamingItsShape) {
 
 }  // namespace
 }  // namespace brickray
+
+namespace {
+
+// fuzz target zarr_meta: a uint8 array whose bytes codec says "endian": "big" parsed as
+// big-endian, but brickray writes no endian for one-byte types, so the metadata written back
+// read as little-endian: the round trip changed it. One-byte types now have no byte order.
+TEST(FuzzRegressionTest, AnEndianOnOneByteTypesSurvivesTheRoundTrip) {
+  const std::string text =
+      R"({"zarr_format":3,"node_type":"array","shape":[40,30,20],"data_type":"uint8","chunk_grid":{"name":"regular",)"
+      R"("configuration":{"chunk_shape":[16,16,16]}},"chunk_key_encoding":{"name":"default"},"fill_value":0,)"
+      R"("codecs":[{"name":"bytes","configuration":{"endian":"big"}}]})";
+  auto meta = brickray::zarr::parseArrayMeta(text, "test");
+  ASSERT_TRUE(meta.ok()) << meta.error().toString();
+  EXPECT_FALSE(meta->bigEndian);
+  auto back = brickray::zarr::parseArrayMeta(brickray::zarr::arrayMetaJson(*meta), "test (written back)");
+  ASSERT_TRUE(back.ok()) << back.error().toString();
+  EXPECT_EQ(back->bigEndian, meta->bigEndian);
+  // A two-byte type keeps its byte order.
+  std::string u16 = text;
+  u16.replace(u16.find("uint8"), 5, "uint16");
+  auto m16 = brickray::zarr::parseArrayMeta(u16, "test");
+  ASSERT_TRUE(m16.ok()) << m16.error().toString();
+  EXPECT_TRUE(m16->bigEndian);
+}
+
+}  // namespace
