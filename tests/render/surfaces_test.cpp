@@ -198,6 +198,14 @@ TEST(Surfaces, TheDeviceIsBuiltOnlyForSurfacesAndOncePerMeshSet) {
   s.surfaces[0].transform[11] = 1.0;  // z + 1
   render(s, src);
   EXPECT_EQ(lib.builds(), 2);
+  // Two sessions' mesh sets in turn (the set before the transform, this one): both are kept.
+  Scene other = s;
+  other.surfaces[0].hasTransform = false;
+  for (int i = 0; i < 3; ++i) {
+    render(other, src);
+    render(s, src);
+  }
+  EXPECT_EQ(lib.builds(), 2) << "switching between two mesh sets rebuilt them";
 }
 
 // An opaque quad ends every mode's ray at its depth: in front it is the pixel (shaded by the
@@ -325,13 +333,16 @@ TEST(Surfaces, BitIdenticalAcrossTilesThreadsAndRebuilds) {
     test::expectNonTrivial(a.image, mode);
     const auto b = render(s, src, 5, 1);
     test::expectSameImage(b.image, a.image, std::string(mode) + ": tile 5, one thread");
-    // Another mesh set in between: the same one again is a new build of the same input.
-    Scene other = s;
-    other.surfaces = {veil};
+    // Enough other mesh sets in between that this one is dropped (the library keeps 4): the
+    // same one again is a new build of the same input.
     const int builds = render::SurfaceLibrary::instance().builds();
-    render(other, src);
+    for (int k = 0; k < 4; ++k) {
+      Scene other = s;
+      other.surfaces = {quadAt(20.0 + k, {0.2f, 0.4f, 0.9f}, 0.3f)};
+      render(other, src);
+    }
     const auto c = render(s, src, 64, 2);
-    EXPECT_EQ(render::SurfaceLibrary::instance().builds(), builds + 2);
+    EXPECT_EQ(render::SurfaceLibrary::instance().builds(), builds + 5);
     test::expectSameImage(c.image, a.image, std::string(mode) + ": BVH built again");
   }
 }

@@ -120,8 +120,12 @@ struct SurfaceLibrary::State {
   RTCDevice device = nullptr;
   std::string deviceError;  // the last message of Embree's error function
   std::atomic<int64_t> allocated{0};
-  std::string key;
-  std::shared_ptr<const SurfaceGeometry> current;
+  // The mesh sets built, most recently used first: at most kKeep, and their Embree memory at
+  // most kKeepBytes beyond the newest (sessions with different meshes on one worker do not
+  // rebuild on every switch).
+  static constexpr size_t kKeep = 4;
+  static constexpr size_t kKeepBytes = size_t(1) << 30;
+  std::vector<std::pair<std::string, std::shared_ptr<const SurfaceGeometry>>> sets;
   int builds = 0;
 };
 
@@ -156,7 +160,11 @@ Result<std::shared_ptr<const SurfaceGeometry>> SurfaceLibrary::geometryFor(const
   State& s = state();
   std::lock_guard<std::mutex> lock(s.mutex);
   std::string key = geometryKey(surfaces);
-  if (s.current && key == s.key) return s.current;
+  for (size_t i = 0; i < s.sets.size(); ++i)
+    if (s.sets[i].first == key) {
+      std::rotate(s.sets.begin(), s.sets.begin() + long(i), s.sets.begin() + long(i) + 1);  // to the front
+      return s.sets.front().second;
+    }
 
   const auto t0 = std::chrono::steady_clock::now();
   // Read (or take inline) every mesh, in world coordinates, before Embree is touched.
@@ -246,8 +254,15 @@ Result<std::shared_ptr<const SurfaceGeometry>> SurfaceLibrary::geometryFor(const
         &s);
   }
   // The old mesh set is released first: two sets of a large mesh need not fit at once.
-  s.current.reset();
-  s.key.clear();
+  // Room for the new set: the least recently used ones go first (two sets of a large mesh
+  // need not fit at once).
+  while (s.sets.size() >= State::kKeep) s.sets.pop_back();
+  while (!s.sets.empty()) {
+    size_t held = 0;
+    for (const auto& e : s.sets) held += e.second->bvhBytes();
+    if (held <= State::kKeepBytes) break;
+    s.sets.pop_back();
+  }
   const int64_t allocatedBefore = s.allocated.load();
   s.deviceError.clear();
   auto g = std::shared_ptr<SurfaceGeometry>(new SurfaceGeometry);
@@ -321,9 +336,8 @@ Result<std::shared_ptr<const SurfaceGeometry>> SurfaceLibrary::geometryFor(const
   g->buildSeconds_ = std::chrono::duration<double>(t2 - t1).count();
   g->info_ = std::move(info);
   ++s.builds;
-  s.key = std::move(key);
-  s.current = g;
-  return s.current;
+  s.sets.insert(s.sets.begin(), {std::move(key), g});
+  return s.sets.front().second;
 }
 
 int SurfaceGeometry::hits(const Ray& ray, const uint8_t* opaque, bool anyTransparent, SurfaceHit* out) const {

@@ -75,9 +75,10 @@ class SurfaceGeometry {
   double loadSeconds_ = 0.0, buildSeconds_ = 0.0;
 };
 
-// The process's Embree device and its current mesh set: geometryFor() returns the geometry of
-// a scene's surfaces, building it (reading the files) only when the mesh set differs from the
-// last one: its files (path, size, modification time), inline meshes and transforms. Colour and
+// The process's Embree device and its mesh sets: geometryFor() returns the geometry of a
+// scene's surfaces, building it (reading the files) only when the mesh set is not one of the
+// last few built (up to 4, within 1 GiB of Embree memory besides the newest): a set is its
+// files (path, size, modification time), inline meshes and transforms. Colour and
 // opacity are not part of it; camera moves and transfer-function edits rebuild nothing.
 class SurfaceLibrary {
  public:
