@@ -16,8 +16,9 @@ struct VdbVolume::Impl {
   openvdb::FloatGrid::Ptr f;
   openvdb::DoubleGrid::Ptr d;
   openvdb::Coord lo;  // the box's first voxel in VDB index space
-  template <class Grid, class Fn>
-  void with(Fn&& fn) const {
+  // fn(grid) on the grid, whichever its type.
+  template <class Fn>
+  void visit(Fn&& fn) const {
     if (f) fn(*f);
     else fn(*d);
   }
@@ -26,6 +27,17 @@ struct VdbVolume::Impl {
 VdbVolume::~VdbVolume() = default;
 
 namespace {
+
+// Box voxels [lo, lo + n) of a grid whose box starts at VDB voxel o, x fastest, as T.
+template <class GridT, class T>
+void readBox(const GridT& grid, const openvdb::Coord& o, const Vec3l& lo, const Vec3l& n, T* out) {
+  auto acc = grid.getConstAccessor();
+  size_t i = 0;
+  for (int64_t z = 0; z < n.z; ++z)
+    for (int64_t y = 0; y < n.y; ++y)
+      for (int64_t x = 0; x < n.x; ++x)
+        out[i++] = T(acc.getValue(openvdb::Coord(o.x() + int(lo.x + x), o.y() + int(lo.y + y), o.z() + int(lo.z + z))));
+}
 
 template <class GridT>
 void placement(const GridT& grid, const openvdb::CoordBBox& box, VolumeInfo& info) {
@@ -87,29 +99,23 @@ Result<std::shared_ptr<const VdbVolume>> VdbVolume::open(const std::string& path
     v->impl_ = std::make_unique<Impl>();
     v->label_ = path + (base->getName().empty() ? std::string() : ":" + base->getName());
     if (!base->transform().isLinear()) return invalidArgument(v->label_ + ": only linear transforms are supported");
-    openvdb::CoordBBox box;
     if (auto f = openvdb::gridPtrCast<openvdb::FloatGrid>(base)) {
       v->impl_->f = f;
-      box = f->evalActiveVoxelBoundingBox();
-      v->background_ = f->background();
-      v->backgroundExact_ = double(f->background());
-      v->activeVoxels_ = int64_t(f->activeVoxelCount());
-      v->leafNodes_ = int64_t(f->tree().leafCount());
-      v->treeBytes_ = uint64_t(f->memUsage());
       v->info_.sourceType = VoxelType::kFloat32;
-      if (!box.empty()) placement(*f, box, v->info_);
     } else {
-      auto d = openvdb::gridPtrCast<openvdb::DoubleGrid>(base);
-      v->impl_->d = d;
-      box = d->evalActiveVoxelBoundingBox();
-      v->background_ = float(d->background());
-      v->backgroundExact_ = d->background();
-      v->activeVoxels_ = int64_t(d->activeVoxelCount());
-      v->leafNodes_ = int64_t(d->tree().leafCount());
-      v->treeBytes_ = uint64_t(d->memUsage());
+      v->impl_->d = openvdb::gridPtrCast<openvdb::DoubleGrid>(base);
       v->info_.sourceType = VoxelType::kFloat64;
-      if (!box.empty()) placement(*d, box, v->info_);
     }
+    openvdb::CoordBBox box;
+    v->impl_->visit([&](const auto& grid) {
+      box = grid.evalActiveVoxelBoundingBox();
+      v->background_ = float(grid.background());
+      v->backgroundExact_ = double(grid.background());
+      v->activeVoxels_ = int64_t(grid.activeVoxelCount());
+      v->leafNodes_ = int64_t(grid.tree().leafCount());
+      v->treeBytes_ = uint64_t(grid.memUsage());
+      if (!box.empty()) placement(grid, box, v->info_);
+    });
     if (box.empty()) return invalidArgument(v->label_ + ": the grid has no active voxels");
     v->impl_->lo = box.min();
     v->info_.sourcePath = path;
@@ -120,17 +126,7 @@ Result<std::shared_ptr<const VdbVolume>> VdbVolume::open(const std::string& path
 }
 
 void VdbVolume::readFloat(const Vec3l& lo, const Vec3l& n, float* out) const {
-  const openvdb::Coord o = impl_->lo;
-  auto read = [&](const auto& grid) {
-    auto acc = grid.getConstAccessor();
-    size_t i = 0;
-    for (int64_t z = 0; z < n.z; ++z)
-      for (int64_t y = 0; y < n.y; ++y)
-        for (int64_t x = 0; x < n.x; ++x)
-          out[i++] = float(acc.getValue(openvdb::Coord(o.x() + int(lo.x + x), o.y() + int(lo.y + y), o.z() + int(lo.z + z))));
-  };
-  if (impl_->f) read(*impl_->f);
-  else read(*impl_->d);
+  impl_->visit([&](const auto& grid) { readBox(grid, impl_->lo, lo, n, out); });
 }
 
 void VdbVolume::forEachNonBackground(const std::function<void(const Vec3l&, const Vec3l&)>& fn) const {
@@ -158,22 +154,13 @@ void VdbVolume::forEachNonBackground(const std::function<void(const Vec3l&, cons
       clipped(b);
     }
   };
-  if (impl_->f) walk(*impl_->f);
-  else walk(*impl_->d);
+  impl_->visit(walk);
 }
 
 void VdbVolume::readSlices(int64_t z0, int64_t n, void* out) const {
-  const openvdb::Coord o = impl_->lo;
   const Vec3l& d = info_.dims;
-  auto read = [&](const auto& grid, auto* dst) {
-    auto acc = grid.getConstAccessor();
-    for (int64_t z = 0; z < n; ++z)
-      for (int64_t y = 0; y < d.y; ++y)
-        for (int64_t x = 0; x < d.x; ++x)
-          dst[size_t(x + d.x * (y + d.y * z))] = acc.getValue(openvdb::Coord(o.x() + int(x), o.y() + int(y), o.z() + int(z0 + z)));
-  };
-  if (impl_->f) read(*impl_->f, static_cast<float*>(out));
-  else read(*impl_->d, static_cast<double*>(out));
+  if (impl_->f) readBox(*impl_->f, impl_->lo, {0, 0, z0}, {d.x, d.y, n}, static_cast<float*>(out));
+  else readBox(*impl_->d, impl_->lo, {0, 0, z0}, {d.x, d.y, n}, static_cast<double*>(out));
 }
 
 }  // namespace brickray

@@ -143,6 +143,17 @@ std::string writeBalls(int apart, const std::string& name) {
   return path;
 }
 
+// DVR of the balls at 96²: transparent up to 0.05, so the background's empty space is
+// skipped (a ramp starting at the background value would make every leaf's quantised range
+// visible).
+Scene ballsScene(const VolumeInfo& info) {
+  Scene s = test::perspectiveView(info, RenderMode::kDvr, 96);
+  s.transferFunction.given = true;
+  s.transferFunction.colormap = "viridis";
+  s.transferFunction.opacity = {{0.0, 0.0f}, {0.05, 0.0f}, {1.0, 0.8f}};
+  return s;
+}
+
 // A box no dense copy could hold here: 2097³ voxels (34 GiB as float) around two balls.
 // In place it opens without reading the box (the grid's leaves away from the balls are the
 // background) and a frame holds a few MiB of voxels.
@@ -152,12 +163,7 @@ TEST(VdbInPlace, AHugeSparseBoxOpensAndRendersWithoutItsDenseCopy) {
   ASSERT_TRUE(src.ok()) << src.error().toString();
   const VolumeInfo& info = (*src)->info();
   EXPECT_EQ(info.dims, Vec3l(2097, 2097, 2097));
-  Scene s = test::perspectiveView(info, RenderMode::kDvr, 96);
-  s.transferFunction.given = true;
-  s.transferFunction.colormap = "viridis";
-  // Transparent up to 0.05: the background's empty space is skipped (a ramp starting at the
-  // background value would make every leaf's quantised range visible).
-  s.transferFunction.opacity = {{0.0, 0.0f}, {0.05, 0.0f}, {1.0, 0.8f}};
+  const Scene s = ballsScene(info);
   const auto f = renderOn(s, **src);
   int shown = 0;
   for (int i = 0; i < 96 * 96; ++i) shown += std::isfinite(f.image.depth[size_t(i)]);
@@ -185,10 +191,7 @@ TEST(VdbInPlace, SparseGridHoldsTheBricksRaysReadNotTheBox) {
   ASSERT_TRUE(src.ok()) << src.error().toString();
   const VolumeInfo& info = (*src)->info();
   EXPECT_EQ(info.dims, Vec3l(433, 433, 433));
-  Scene s = test::perspectiveView(info, RenderMode::kDvr, 96);
-  s.transferFunction.given = true;
-  s.transferFunction.colormap = "viridis";
-  s.transferFunction.opacity = {{0.0, 0.0f}, {0.05, 0.0f}, {1.0, 0.8f}};
+  const Scene s = ballsScene(info);
   const auto f = renderOn(s, **src);
   test::expectNonTrivial(f.image, "the balls", 0.005, 4);  // two balls far off: a small image
   const double denseBytes = double(info.voxelsPerStep()) * 4.0;

@@ -122,11 +122,6 @@ int cellLoops(const float v[8], float iso, int loops[6][12], int loopSize[6]) {
   return n;
 }
 
-template <class T>
-CellCorners cornersOf(BrickCursor& cur, const Vec3l& c) {
-  return cur.corners<T>(c);
-}
-
 }  // namespace
 
 Result<TriangleMesh> extractIsoSurface(BrickSource& source, int64_t timestep, double value, ExtractStats* stats,
@@ -201,10 +196,10 @@ Result<TriangleMesh> extractIsoSurface(BrickSource& source, int64_t timestep, do
           const Vec3l cell{x, y, z};
           CellCorners cc;
           switch (type) {
-            case BrickType::kUInt8: cc = cornersOf<uint8_t>(cursor, cell); break;
-            case BrickType::kUInt16: cc = cornersOf<uint16_t>(cursor, cell); break;
-            case BrickType::kInt16: cc = cornersOf<int16_t>(cursor, cell); break;
-            case BrickType::kFloat32: cc = cornersOf<float>(cursor, cell); break;
+            case BrickType::kUInt8: cc = cursor.corners<uint8_t>(cell); break;
+            case BrickType::kUInt16: cc = cursor.corners<uint16_t>(cell); break;
+            case BrickType::kInt16: cc = cursor.corners<int16_t>(cell); break;
+            case BrickType::kFloat32: cc = cursor.corners<float>(cell); break;
           }
           int loops[6][12], size[6];
           const int n = cellLoops(cc.v, iso, loops, size);

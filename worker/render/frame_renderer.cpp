@@ -219,7 +219,7 @@ int FrameRenderer::layers(const Ray& ray, SliceLayer* layers) const {
     if (!(t >= 0.0) || !std::isfinite(t)) continue;
     float v;
     if (!sampler_->valueAt(ray.org + ray.dir * t, v)) continue;
-    SliceLayer l{t, tf_->color(v), p.opacity};
+    SliceLayer l{t, tf_->color(v), p.opacity, false, true};
     int i = n++;
     while (i > 0 && layers[i - 1].t > t) {
       layers[i] = layers[i - 1];
@@ -274,8 +274,9 @@ void FrameRenderer::renderTile(int tile, Image& img, RenderStats& st, bool exact
           p.x = x;
           p.y = y;
           p.ray = camera_.generateRay(x, y);
-          p.slices = !layered ? nullptr : single ? singleStore[n] : layerStore[n];
-          p.sliceCount = layered ? layers(p.ray, const_cast<SliceLayer*>(p.slices)) : 0;
+          SliceLayer* store = !layered ? nullptr : single ? singleStore[n] : layerStore[n];
+          p.slices = store;
+          p.sliceCount = layered ? layers(p.ray, store) : 0;
           ++n;
         }
       if (n + kPw * kPh > batch) {

@@ -39,8 +39,10 @@ struct SliceLayer {
   double t;
   Vec3f color;
   float alpha;
-  bool opaque = false;     // an opaque surface: the ray ends here
-  bool setsDepth = true;   // false: a transparent surface (Z is the nearest opaque hit)
+  // No default member initialisers: a tile's layer arrays stay trivially constructed (every
+  // layer is written whole where it is made).
+  bool opaque;     // an opaque surface: the ray ends here
+  bool setsDepth;  // false: a transparent surface (Z is the nearest opaque hit)
 };
 
 // One pixel's primary ray and its layers (slices, surface hits) along it, front to back.

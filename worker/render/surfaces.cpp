@@ -169,7 +169,6 @@ Result<std::shared_ptr<const SurfaceGeometry>> SurfaceLibrary::geometryFor(const
   const auto t0 = std::chrono::steady_clock::now();
   // Read (or take inline) every mesh, in world coordinates, before Embree is touched.
   std::vector<TriangleMesh> meshes(surfaces.size());
-  std::vector<SurfaceGeometry::MeshInfo> info(surfaces.size());
   for (size_t i = 0; i < surfaces.size(); ++i) {
     const SurfaceDesc& d = surfaces[i];
     const std::string label = labelOf(d, i);
@@ -178,9 +177,6 @@ Result<std::shared_ptr<const SurfaceGeometry>> SurfaceLibrary::geometryFor(const
       // Points and curves: x y z r per point, moved by the transform, radii scaled by its mean
       // scale (the cube root of its determinant).
       m.positions = d.points;
-      const bool spheres = d.kind == SurfaceDesc::Kind::kSpheres;
-      info[i].name = spheres ? "points" : "curves";
-      info[i].triangles = 0;
       if (d.hasTransform) {
         const double* a = d.transform;
         const double det = a[0] * (a[5] * a[10] - a[6] * a[9]) - a[1] * (a[4] * a[10] - a[6] * a[8]) +
@@ -203,14 +199,11 @@ Result<std::shared_ptr<const SurfaceGeometry>> SurfaceLibrary::geometryFor(const
       auto r = readMesh(d.path, label);
       if (!r) return r.error();
       m = std::move(r).value();
-      info[i].name = std::filesystem::path(d.path).filename().string();
     } else {
       m.positions = d.vertices;
       m.indices = d.triangles;
       if (auto st = checkMesh(m, label); !st) return st.error();
-      info[i].name = "inline";
     }
-    info[i].triangles = m.triangleCount();
     if (d.hasTransform) {
       const double* a = d.transform;
       for (size_t v = 0; v < m.vertexCount(); ++v) {
@@ -334,7 +327,6 @@ Result<std::shared_ptr<const SurfaceGeometry>> SurfaceLibrary::geometryFor(const
   g->bvhBytes_ = size_t(std::max<int64_t>(0, s.allocated.load() - allocatedBefore));
   g->loadSeconds_ = std::chrono::duration<double>(t1 - t0).count();
   g->buildSeconds_ = std::chrono::duration<double>(t2 - t1).count();
-  g->info_ = std::move(info);
   ++s.builds;
   s.sets.insert(s.sets.begin(), {std::move(key), g});
   return s.sets.front().second;

@@ -52,12 +52,6 @@ class SurfaceGeometry {
   size_t meshBytes() const { return meshBytes_; }     // the meshes as read (positions, normals, indices)
   double loadSeconds() const { return loadSeconds_; } // reading the files
   double buildSeconds() const { return buildSeconds_; }
-  // Per mesh, in scene order: its triangles and its share of the build.
-  struct MeshInfo {
-    std::string name;  // the file name (no folder) or "inline"
-    size_t triangles = 0;
-  };
-  const std::vector<MeshInfo>& meshInfo() const { return info_; }
   // "embree: 2 surface(s), 1234 triangles, BVH 1.2 MiB built in 3.4 ms"
   std::string describe() const;
 
@@ -70,7 +64,6 @@ class SurfaceGeometry {
   };
   void* scene_ = nullptr;  // RTCScene
   std::vector<Mesh> meshes_;
-  std::vector<MeshInfo> info_;
   size_t triangles_ = 0, primitives_ = 0, bvhBytes_ = 0, meshBytes_ = 0;  // primitives_: spheres, curve segments
   double loadSeconds_ = 0.0, buildSeconds_ = 0.0;
 };

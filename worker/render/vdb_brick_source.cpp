@@ -35,19 +35,14 @@ Result<std::unique_ptr<VdbBrickSource>> VdbBrickSource::open(const std::string& 
   return s;
 }
 
-Status VdbBrickSource::buildGrid() {
+void VdbBrickSource::buildGrid() {
   // The min/max grid from the tree: every leaf holds the background except those meeting a
   // VDB leaf node or a tile of another value, whose exact ranges are read from the tree (the
   // grid ingest builds from the same voxels, bit for bit). Time follows those leaves, not the box.
   const auto start = std::chrono::steady_clock::now();
   const Vec3l& d = volume_->info().dims;
   MinMaxGrid::Builder builder(d);
-  const Vec3l L = builder.leafDims();
-  if (auto st = checkAllocatable(uint64_t(L.x * L.y * L.z) * (sizeof(MinMaxGrid::LeafRange) + 1),
-                                 volume_->label() + ": the min/max grid's leaves (" + std::to_string(L.x) + "x" +
-                                     std::to_string(L.y) + "x" + std::to_string(L.z) + ")");
-      !st)
-    return st.error();
+  const Vec3l L = builder.leafDims();  // open() refused a box whose leaves cannot be allocated
   MinMaxGrid::LeafRange background;
   background.add(volume_->background());
   builder.setAll(background);
@@ -81,7 +76,6 @@ Status VdbBrickSource::buildGrid() {
     valueMin_ = grid_.valueMin();
     valueMax_ = grid_.valueMax();
   }
-  return okStatus();
 }
 
 void VdbBrickSource::ensureGrid() const {
@@ -89,7 +83,7 @@ void VdbBrickSource::ensureGrid() const {
   std::call_once(self->gridOnce_, [self] {
     // grid() is called from render tasks: isolated, this thread cannot pick up another tile
     // task while the build's parallel loop runs and re-enter call_once.
-    tbb::this_task_arena::isolate([self] { self->gridStatus_ = self->buildGrid(); });
+    tbb::this_task_arena::isolate([self] { self->buildGrid(); });
   });
 }
 

@@ -31,8 +31,6 @@ class VdbBrickSource final : public BrickSource {
   BrickView brick(int64_t t, const Vec3l& b) override;
   const MinMaxGrid& grid(int64_t t) override;
   void valueRange(double& lo, double& hi) const override;
-  // A grid that could not be built (too large to allocate) is an empty grid and this error.
-  Status error() const override { return gridStatus_; }
   double gridBuildSeconds() const override { return gridSeconds_; }
   int gridsBuilt() const override { return gridSeconds_ > 0.0 ? 1 : 0; }
 
@@ -46,10 +44,9 @@ class VdbBrickSource final : public BrickSource {
 
  private:
   VdbBrickSource() = default;
-  Status buildGrid();
+  void buildGrid();
   void ensureGrid() const;
   std::once_flag gridOnce_;
-  Status gridStatus_ = okStatus();
   std::shared_ptr<const VdbVolume> volume_;
   int64_t brickCells_ = 32;
   Vec3l brickDims_{0, 0, 0};
