@@ -15,16 +15,24 @@
 // of every cell inside it. Leaves are quantised to one byte per bound over the global finite
 // range (min rounded down, max rounded up), which is exact for uint8 data and keeps the leaf
 // level at 2 bytes per 512 cells (≈0.39% of uint8 voxel bytes); upper levels hold floats.
+//
+// The leaf level is stored in blocks of 8³ leaves, one per level-1 node (BlockedArray): a
+// node whose leaves all have the same bounds is one shared block. A sparse volume in a huge
+// box (an OpenVDB grid read in place, mostly background) then holds the leaves of the nodes
+// around its active voxels and one pointer per level-1 node, not 2 bytes per leaf of the box;
+// the levels above are 1/512 of the leaves and stay plain arrays.
 #pragma once
 
 #include <algorithm>
 #include <cmath>
 #include <cstddef>
 #include <limits>
+#include <memory>
 #include <string>
 #include <cstdint>
 #include <vector>
 
+#include "common/blocked_array.h"
 #include "common/error.h"
 #include "common/vec.h"
 
@@ -85,9 +93,22 @@ class MinMaxGrid {
     void setAll(const LeafRange& r);
     void setLeaf(const Vec3l& l, const LeafRange& r);
 
+    // The leaf ranges so far: blocks of 8³ leaves (level-1 nodes), allocated when a leaf of
+    // theirs is first set; the others hold `base` (setAll's range, else empty).
+    struct Ranges {
+      Vec3l dims{0, 0, 0}, blockDims{0, 0, 0};
+      LeafRange base;
+      std::vector<std::unique_ptr<LeafRange[]>> blocks;
+      int64_t blockOf(const Vec3l& l) const {
+        return (l.x >> 3) + blockDims.x * ((l.y >> 3) + blockDims.y * (l.z >> 3));
+      }
+      LeafRange* block(int64_t b);  // allocated (filled with base) on first use
+      LeafRange& at(const Vec3l& l) { return block(blockOf(l))[BlockedArray<uint16_t>::inner(l.x, l.y, l.z)]; }
+    };
+
    private:
     Vec3l dims_, cellDims_, leafDims_;
-    std::vector<LeafRange> ranges_;
+    Ranges ranges_;
   };
 
   // A documented little-endian binary form (the store's sidecar):
@@ -123,20 +144,25 @@ class MinMaxGrid {
   float nodeMin(int level, const Vec3l& n) const;
   float nodeMax(int level, const Vec3l& n) const;
 
-  // Leaf i (row-major) directly: its quantised bounds (monotone in the bound, 0..255) and the
-  // bounds they stand for (nodeMin/nodeMax at level 0).
-  uint8_t leafMinCode(int64_t i) const { return leaf_[size_t(2 * i)]; }
-  uint8_t leafMaxCode(int64_t i) const { return leaf_[size_t(2 * i + 1)]; }
+  // Leaf l directly: its quantised bounds (monotone in the bound, 0..255; the minimum in the
+  // low byte, the maximum in the high byte) and the bounds they stand for (nodeMin/nodeMax at
+  // level 0). An empty leaf has codes (255, 0).
+  uint16_t leafCode(const Vec3l& l) const { return leaf_(l); }
+  static uint8_t codeMin(uint16_t c) { return uint8_t(c & 255); }
+  static uint8_t codeMax(uint16_t c) { return uint8_t(c >> 8); }
   float leafBound(uint8_t code) const { return dequant(code); }
+  // All leaf codes, in blocks of 8³ leaves: block b is level-1 node b (the same dims).
+  const BlockedArray<uint16_t>& leafCodes() const { return leaf_; }
 
   // True when the range of node n may contain one of the values.
   bool mayContainAny(int level, const Vec3l& n, const float* values, int count) const {
-    const int64_t idx = index(level, n);
     float lo, hi;
     if (level == 0) {
-      lo = dequant(leaf_[size_t(2 * idx)]);
-      hi = dequant(leaf_[size_t(2 * idx + 1)]);
+      const uint16_t c = leaf_(n);
+      lo = dequant(codeMin(c));
+      hi = dequant(codeMax(c));
     } else {
+      const int64_t idx = index(level, n);
       const auto& u = upper_[size_t(level - 1)];
       lo = u[size_t(2 * idx)];
       hi = u[size_t(2 * idx + 1)];
@@ -167,7 +193,8 @@ class MinMaxGrid {
   // Leaf bound of quantised value q; monotone in q, dequant(255) >= valueMax().
   float dequant(uint8_t q) const { return qLo_ + float(q) * qStep_; }
 
-  static void finishLeaves(MinMaxGrid& g, const Vec3l& leafDims, std::vector<LeafRange>&& leafRanges);
+  static void finishLeaves(MinMaxGrid& g, const Vec3l& leafDims, Builder::Ranges&& leafRanges);
+  uint16_t quantise(const LeafRange& r, double inv) const;  // inv = 1 / qStep_ (0 when it is 0)
 
   int64_t index(int level, const Vec3l& n) const {
     const Vec3l& d = levelDims_[size_t(level)];
@@ -180,7 +207,7 @@ class MinMaxGrid {
   float valueMin_ = 0, valueMax_ = -1;
   bool hasNonFinite_ = false;
   float qLo_ = 0, qStep_ = 0;  // leaf quantisation: value = qLo_ + q * qStep_
-  std::vector<uint8_t> leaf_;                // (qmin, qmax) per leaf
+  BlockedArray<uint16_t> leaf_;              // qmin | qmax << 8 per leaf
   std::vector<std::vector<float>> upper_;    // (min, max) per node, levels 1..top
 };
 

@@ -28,6 +28,9 @@ endfunction()
 
 brickray_add_test_binary(brickray_common_tests common unit)
 brickray_add_test_binary(brickray_render_tests render unit brickray_render brickray_dataserver hwy::hwy OpenVDB::openvdb)
+if(TARGET brickray_render_tests)
+  add_dependencies(brickray_render_tests brickray)  # the in-place memory test runs `brickray render`
+endif()
 brickray_add_test_binary(brickray_stability_tests stability stability brickray_render)
 brickray_add_test_binary(brickray_golden_tests golden golden brickray_render)
 brickray_add_test_binary(brickray_study_tests study unit brickray_study nlohmann_json::nlohmann_json)

@@ -6,13 +6,16 @@
 #include <openvdb/openvdb.h>
 #include <tbb/task_arena.h>
 
+#include <chrono>
 #include <cmath>
 #include <cstdio>
 #include <string>
 
+#include "common/image_io.h"
 #include "common/vdb_volume.h"
 #include "dataserver/ingest.h"
 #include "dataserver/vdb_source.h"
+#include "tests/support/process.h"
 #include "tests/support/test_support.h"
 #include "worker/render/open_source.h"
 #include "worker/render/renderer.h"
@@ -181,6 +184,51 @@ TEST(VdbInPlace, AHugeSparseBoxOpensAndRendersWithoutItsDenseCopy) {
               double((*src)->volume().treeBytes()) / 1048576.0, f.renderSeconds * 1e3);
   EXPECT_LT(double((*src)->bytesHeld()), 1e-3 * denseBytes);
   EXPECT_LT((*src)->exactLeaves(), 1200);  // the leaves around two balls of 49³ voxels (529 here)
+  // The grid's leaves are blocked: a tenth of the 2 bytes per leaf a dense leaf level takes.
+  const Vec3l& leaves = (*src)->grid(0).levelDims(0);
+  EXPECT_LT(double((*src)->grid(0).bytes()), 0.1 * 2.0 * double(leaves.x * leaves.y * leaves.z));
+}
+
+// Memory follows the active voxels, not the box: the same two balls (115 554 active voxels) in
+// a 433³ box and in a 4097³ box (256 GiB as dense float), each rendered in place by a
+// `brickray render` process (dvr and iso, 128², a view through the whole box's diagonal),
+// measured as the process's peak resident memory. What may grow with the box is what stays
+// dense over it, 1/512 of its leaves: about 20 MiB at 4097³, against the 256 MiB a dense leaf
+// level alone (2 bytes per 8³ cells) would hold, and the 2.2 GiB this took before the grid's
+// leaves, the selector's distances and cell bits and the brick table were blocked.
+TEST(VdbInPlace, MemoryFollowsTheActiveVoxelsNotTheBox) {
+  const std::string boxes[2] = {writeBalls(384, "near_balls.vdb"), writeBalls(4048, "far4096_balls.vdb")};
+  for (const char* mode : {"dvr", "iso"}) {
+    long peak[2] = {0, 0};
+    for (int i = 0; i < 2; ++i) {
+      const std::string name = std::string(mode) + (i ? "_far" : "_near");
+      const std::string scene = test::tempDir() + "/" + name + ".json";
+      std::string render = std::string(mode) == "dvr"
+                               ? R"("render": {"mode": "dvr"}, "transferFunction": {"colormap": "viridis", "opacity": [[0, 0], [0.05, 0], [1, 0.8]]})"
+                               : R"("render": {"mode": "iso", "iso": {"values": [0.5]}})";
+      std::FILE* f = std::fopen(scene.c_str(), "w");
+      ASSERT_NE(f, nullptr);
+      std::fprintf(f,
+                   R"({"volume": {"path": "%s"}, "image": {"width": 128, "height": 128},
+                       "camera": {"type": "perspective", "eye": [-130, -100, -75], "lookAt": [0, 0, 0], "up": [0, 0, 1], "fovy": 35},
+                       %s})",
+                   boxes[i].c_str(), render.c_str());
+      std::fclose(f);
+      const std::string png = test::tempDir() + "/" + name + ".png";
+      test::Process p(test::binaryPath("brickray"), {"render", scene, "-o", png, "--stats"},
+                      test::tempDir() + "/" + name + ".log");
+      ASSERT_EQ(p.wait(std::chrono::seconds(300)), 0) << p.output();
+      EXPECT_NE(p.output().find(i ? "4097x4097x4097" : "433x433x433"), std::string::npos) << p.output();
+      peak[i] = p.peakResidentKiB();
+      auto image = readImage(png);
+      ASSERT_TRUE(image.ok()) << image.error().toString();
+      test::expectNonTrivial(*image, name, 0.05, 4);
+    }
+    std::printf("%s in place, peak resident memory: %.1f MiB in the 433^3 box, %.1f MiB in the 4097^3 box (+%.1f MiB)\n",
+                mode, peak[0] / 1024.0, peak[1] / 1024.0, (peak[1] - peak[0]) / 1024.0);
+    ASSERT_GT(peak[0], 0);
+    EXPECT_LT(peak[1] - peak[0], 64L * 1024) << mode << ": memory grew with the box";
+  }
 }
 
 // A sparse grid in a large box: two balls of radius 24 voxels, 384 voxels apart. Rendering it in place holds

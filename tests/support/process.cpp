@@ -6,6 +6,7 @@
 #include <signal.h>
 #include <sys/prctl.h>
 #include <sys/socket.h>
+#include <sys/resource.h>
 #include <sys/wait.h>
 #include <unistd.h>
 
@@ -102,9 +103,11 @@ std::string Process::output() const {
 bool Process::running() {
   if (pid_ <= 0 || status_ >= 0) return false;
   int st = 0;
-  const pid_t r = waitpid(pid_, &st, WNOHANG);
+  struct rusage ru {};
+  const pid_t r = wait4(pid_, &st, WNOHANG, &ru);
   if (r == pid_) {
     status_ = WIFEXITED(st) ? WEXITSTATUS(st) : 128 + WTERMSIG(st);
+    peakKiB_ = ru.ru_maxrss;
     return false;
   }
   return r == 0;

@@ -39,10 +39,13 @@ class Process {
   int wait(std::chrono::milliseconds timeout);
   bool running();
   std::string output() const;
+  // The child's peak resident memory in KiB (its ru_maxrss once reaped; 0 before).
+  long peakResidentKiB() const { return peakKiB_; }
 
  private:
   pid_t pid_ = -1;
   int status_ = -1;
+  long peakKiB_ = 0;
   std::string log_;
 };
 

@@ -139,11 +139,24 @@ Result<TriangleMesh> extractIsoSurface(BrickSource& source, int64_t timestep, do
   const float iso = float(value);
   const Vec3l& leaves = grid.levelDims(0);
   st.leavesTotal = leaves.x * leaves.y * leaves.z;
+  // The leaves that may hold the value, a level-1 node (8³ leaves) at a time: a node whose
+  // leaves share their bounds is asked once.
   std::vector<Vec3l> active;
-  for (int64_t z = 0; z < leaves.z; ++z)
-    for (int64_t y = 0; y < leaves.y; ++y)
-      for (int64_t x = 0; x < leaves.x; ++x)
-        if (grid.mayContainAny(0, {x, y, z}, &iso, 1)) active.push_back({x, y, z});
+  const BlockedArray<uint16_t>& codes = grid.leafCodes();
+  auto holds = [&](uint16_t c) {
+    return grid.leafBound(MinMaxGrid::codeMin(c)) <= iso && iso <= grid.leafBound(MinMaxGrid::codeMax(c));
+  };
+  for (int64_t b = 0; b < codes.blockCount(); ++b) {
+    if (codes.uniform(b) && !holds(codes.uniformValue(b))) continue;
+    const Vec3l bc = codes.blockCoord(b);
+    for (int64_t z = bc.z * 8; z < std::min(bc.z * 8 + 8, leaves.z); ++z)
+      for (int64_t y = bc.y * 8; y < std::min(bc.y * 8 + 8, leaves.y); ++y)
+        for (int64_t x = bc.x * 8; x < std::min(bc.x * 8 + 8, leaves.x); ++x)
+          if (holds(codes({x, y, z}))) active.push_back({x, y, z});
+  }
+  // In the order of the leaves (z, then y, then x), as the vertices are numbered.
+  std::sort(active.begin(), active.end(),
+            [](const Vec3l& a, const Vec3l& b) { return a.z != b.z ? a.z < b.z : a.y != b.y ? a.y < b.y : a.x < b.x; });
   st.leavesVisited = int64_t(active.size());
 
   const CubeTables& T = tables();

@@ -102,7 +102,12 @@ inline T refineRoot(const T coef[4], T s0, T f0, T s1, T f1, T tol, int maxIter)
 
 inline bool signChange(float a, float b) { return (a <= 0.0f && b >= 0.0f) || (a >= 0.0f && b <= 0.0f); }
 
-// Marmitt et al. 2004. coef is f(s) − iso; tol is the refinement tolerance in s.
+// Marmitt et al. 2004. coef is f(s) − iso; tol is the refinement tolerance in s. Always
+// inlined: it is the per-cell test of the fastest method (GCC stopped inlining it into
+// IsoTracer::visitCell when the walk's code around it grew, costing a few percent).
+#if defined(__GNUC__)
+__attribute__((always_inline))
+#endif
 inline bool intersectMarmitt(const float coef[4], float len, float tol, float& sHit) {
   const float f0 = coef[3];
   if (f0 == 0.0f) {

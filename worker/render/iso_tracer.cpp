@@ -114,8 +114,10 @@ const ValueSelector* IsoTracer::selector() const {
       if (cubic) cell = [](const CellCorners&) { return true; };
       return ValueSelector::build(
           *source_, timestep_,
-          [iso](const MinMaxGrid& g, int level, const Vec3l& n) {
-            return g.mayContainAny(level, n, iso.data(), int(iso.size()));
+          [iso](float lo, float hi) {
+            for (float v : iso)
+              if (lo <= v && v <= hi) return true;
+            return false;
           },
           std::move(cell), grid);
     };
@@ -131,7 +133,7 @@ std::vector<float> IsoTracer::startBounds(const Camera& camera) const {
   const ValueSelector* sel = selector();
   if (!sel || sel->grid().levelCount() == 0)
     return std::vector<float>(size_t(camera.width()) * size_t(camera.height()), std::numeric_limits<float>::infinity());
-  return leafStartBounds(camera, source_->info(), sel->grid(), sel->leafFlags());
+  return leafStartBounds(camera, source_->info(), *sel);
 }
 
 IsoHit IsoTracer::trace(const Ray& ray, RenderStats& stats, double tMin, double tMax, bool countRay) const {
@@ -292,8 +294,7 @@ bool IsoTracer::walkLeaf(Ray3& rs, const LeafSegment& seg) const {
   const Vec3l& cLo = seg.cellLo;
   const Vec3l& cHi = seg.cellHi;
   if (!space_.leaves.regular(seg.leaf)) return walkCells<T>(rs, cLo, cHi, seg.s0, seg.s1);
-  const int32_t slot = rs.sel->blockSlot(seg.leaf);  // a regular leaf is block `leaf`
-  const ValueSelector::BlockCells bc = rs.sel->blockCells<T>(seg.leaf, slot);
+  const ValueSelector::BlockCells bc = rs.sel->blockCells<T>(seg.leaf);  // a regular leaf is block `leaf`
   if (bc.box == 0) return false;
   Vec3l lo, hi;
   double sa = seg.s0, sb = seg.s1;
@@ -319,7 +320,7 @@ bool IsoTracer::walkCells(Ray3& rs, const Vec3l& lo, const Vec3l& hi, double s0,
         const int64_t key = b.x + sel->blockDims().x * (b.y + sel->blockDims().y * b.z);
         if (key != blockKey) {
           blockKey = key;
-          bits = sel->blockCells<T>(b, sel->blockSlot(b)).bits;
+          bits = sel->blockCells<T>(b).bits;
         }
         ++rs.stats->cellsVisited;
         candidate = ValueSelector::bitSet(bits, {c.x & 7, c.y & 7, c.z & 7});

@@ -101,7 +101,6 @@ inline Result<VolumeSpace> VolumeSpace::of(BrickSource& source, int64_t timestep
 struct LeafSegment {
   double s0 = 0.0, s1 = 0.0;  // [s0, s1) along the IndexRay (s = t − tEntry)
   Vec3l leaf{0, 0, 0};
-  int64_t leafIndex = 0;      // row-major over the leaves
   Vec3l cellLo{0, 0, 0}, cellHi{0, 0, 0};  // the leaf's cells
 };
 
@@ -111,8 +110,7 @@ class SegmentIterator {
   // The segments of r within [s0, s1) (s0 ≥ 0, s1 ≤ r.sEnd()). sel == nullptr: every leaf.
   void start(const IndexRay& r, const LeafGeometry& geo, const ValueSelector* sel, double s0, double s1) {
     geo_ = &geo;
-    flags_ = sel ? sel->leafFlags().data() : nullptr;
-    distance_ = sel ? sel->leafDistance() : nullptr;
+    sel_ = sel;
     s1_ = s1;
     done_ = !r.inside || !(s0 < s1) || (sel && sel->activeLeaves() == 0);
     if (!done_) dda_.init(r, LeafBounds{&geo}, MinMaxGrid::kLeafCells, Vec3l{0, 0, 0}, geo.leafDims, s0);
@@ -123,23 +121,23 @@ class SegmentIterator {
     if (residentOnly.missed) return false;  // a progressive frame's batch will be rendered coarser
     while (!done_) {
       Walk& w = dda_;
-      const int64_t li = geo_->index(w.idx);
       ++st.nodesVisited;
-      if (distance_) {
-        const int k = distance_[li];
+      int k = 0;  // the leaf's distance to the nearest active one (0: active)
+      if (sel_) {
+        k = sel_->leafDistance(w.idx);
         if (k >= 2) {
+          if (k == ValueSelector::kLeafCap) k = sel_->farLeap(w.idx);
           ++st.nodesSkipped;
           if (!w.leap(k, s1_)) done_ = true;
           continue;
         }
       }
       const double sc = w.segmentEnd(s1_);
-      const bool yield = sc > w.s && (!flags_ || flags_[li]);
+      const bool yield = sc > w.s && k == 0;
       if (yield) {
         out.s0 = w.s;
         out.s1 = sc;
         out.leaf = w.idx;
-        out.leafIndex = li;
         out.cellLo = geo_->firstCell(w.idx);
         out.cellHi = geo_->endCell(w.idx);
       } else {
@@ -155,8 +153,7 @@ class SegmentIterator {
   using Walk = Dda<IndexRay, LeafBounds>;
   Walk dda_;
   const LeafGeometry* geo_ = nullptr;
-  const uint8_t* flags_ = nullptr;
-  const uint8_t* distance_ = nullptr;
+  const ValueSelector* sel_ = nullptr;
   double s1_ = 0.0;
   bool done_ = true;
 };

@@ -1,5 +1,7 @@
 #include "worker/render/start_bounds.h"
 
+#include "worker/render/value_selector.h"
+
 #include <algorithm>
 #include <cmath>
 #include <limits>
@@ -72,8 +74,8 @@ bool volumeInView(const Camera& camera, const VolumeInfo& info) {
   return full || (x1 >= -1.0 && x0 <= camera.width() && y1 >= -1.0 && y0 <= camera.height());
 }
 
-std::vector<float> leafStartBounds(const Camera& camera, const VolumeInfo& info, const MinMaxGrid& g,
-                                   const std::vector<uint8_t>& active) {
+std::vector<float> leafStartBounds(const Camera& camera, const VolumeInfo& info, const ValueSelector& sel) {
+  const MinMaxGrid& g = sel.grid();
   const int W = camera.width(), H = camera.height();
   std::vector<float> bounds(size_t(W) * size_t(H), std::numeric_limits<float>::infinity());
   if (g.levelCount() == 0) return bounds;
@@ -93,22 +95,27 @@ std::vector<float> leafStartBounds(const Camera& camera, const VolumeInfo& info,
   auto groups = [&](int64_t n) { return (n + G - 1) / G; };
   while (groups(ld.x) * groups(ld.y) * groups(ld.z) > kMaxBoxes) G *= 2;
   const Vec3l gd{groups(ld.x), groups(ld.y), groups(ld.z)};
-  std::vector<uint8_t> grouped;
-  const std::vector<uint8_t>* flags = &active;
-  if (G > 1) {
-    grouped.assign(size_t(gd.x * gd.y * gd.z), 0);
-    for (int64_t z = 0; z < ld.z; ++z)
-      for (int64_t y = 0; y < ld.y; ++y) {
-        const uint8_t* row = active.data() + size_t(ld.x * (y + ld.y * z));
-        uint8_t* out = grouped.data() + size_t(gd.x * (y / G + gd.y * (z / G)));
-        for (int64_t x = 0; x < ld.x; ++x) out[x / G] |= row[x];
+  // The groups' flags, from the level-1 nodes (8³ leaves) that hold an active leaf; a group
+  // smaller than a node from the node's leaves.
+  std::vector<uint8_t> flags(size_t(gd.x * gd.y * gd.z), 0);
+  const Vec3l& nd = sel.nodeDims();
+  for (int64_t nz = 0; nz < nd.z; ++nz)
+    for (int64_t ny = 0; ny < nd.y; ++ny)
+      for (int64_t nx = 0; nx < nd.x; ++nx) {
+        if (!sel.nodeHasActiveLeaf({nx, ny, nz})) continue;
+        if (G >= 8) {
+          flags[size_t(nx * 8 / G + gd.x * (ny * 8 / G + gd.y * (nz * 8 / G)))] = 1;
+          continue;
+        }
+        for (int64_t z = nz * 8; z < std::min(nz * 8 + 8, ld.z); ++z)
+          for (int64_t y = ny * 8; y < std::min(ny * 8 + 8, ld.y); ++y)
+            for (int64_t x = nx * 8; x < std::min(nx * 8 + 8, ld.x); ++x)
+              if (sel.leafActive({x, y, z})) flags[size_t(x / G + gd.x * (y / G + gd.y * (z / G)))] = 1;
       }
-    flags = &grouped;
-  }
   for (int64_t z = 0; z < gd.z; ++z)
     for (int64_t y = 0; y < gd.y; ++y)
       for (int64_t x = 0; x < gd.x; ++x) {
-        if (!(*flags)[size_t(x + gd.x * (y + gd.y * z))]) continue;
+        if (!flags[size_t(x + gd.x * (y + gd.y * z))]) continue;
         const Vec3l first{x * G, y * G, z * G};
         const Vec3l last{std::min(x * G + G, ld.x) - 1, std::min(y * G + G, ld.y) - 1, std::min(z * G + G, ld.z) - 1};
         Vec3d corners[8];

@@ -15,13 +15,14 @@
 
 namespace brickray::render {
 
+class ValueSelector;
+
 // Per pixel (row-major, camera.width() x camera.height()), a lower bound of the ray parameter
-// at which the pixel's ray can meet a leaf flagged in `active` (level-0 flags of g): the least
-// depth of the flagged leaves whose projected box covers the pixel, +inf where none does.
-// Conservative by a pixel (rasterised in 4x4 blocks); grids of more than 2^15 leaves are
-// projected in groups of 2³, 4³, … leaves.
-std::vector<float> leafStartBounds(const Camera& camera, const VolumeInfo& info, const MinMaxGrid& g,
-                                   const std::vector<uint8_t>& active);
+// at which the pixel's ray can meet a leaf the selector marks active: the least depth of the
+// active leaves whose projected box covers the pixel, +inf where none does. Conservative by a
+// pixel (rasterised in 4x4 blocks); grids of more than 2^15 leaves are projected in groups of
+// 2³, 4³, … leaves.
+std::vector<float> leafStartBounds(const Camera& camera, const VolumeInfo& info, const ValueSelector& sel);
 
 // Bounds of several levels of detail: the least per pixel (empty `more`: nothing to add).
 inline void keepLeastBounds(std::vector<float>& bounds, std::vector<float> more) {

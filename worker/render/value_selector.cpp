@@ -2,6 +2,8 @@
 
 #include <algorithm>
 
+#include <tbb/parallel_for.h>
+
 #include "worker/render/cell_access.h"
 #include "worker/render/prefiltered.h"
 #include "worker/render/dda.h"
@@ -62,7 +64,70 @@ std::vector<uint8_t> chessboardDistance(const std::vector<uint8_t>& flags, const
   return dist;
 }
 
-std::shared_ptr<ValueSelector> ValueSelector::build(BrickSource& source, int64_t t, const NodePredicate& node,
+namespace {
+
+using Leaves = BlockedArray<uint8_t>;
+
+// Leaf distances, capped at kLeafCap, of the leaves of node `bc` (a block of 8³ leaves) from the
+// activity of the nodes around it (kLeafCap ≤ 8: an active leaf that near lies in one of the 27).
+// By dilation of bit rows over the 24³ leaves of the 27 nodes: after r steps a bit is set
+// where the cube of 2r+1 leaves around it holds an active leaf, so a leaf's distance is the
+// first step that sets it.
+void nearDistances(const Leaves& active, const Vec3l& bc, uint8_t* out) {
+  constexpr int kR = 24;
+  uint32_t rows[kR][kR] = {};
+  for (int64_t nz = -1; nz <= 1; ++nz)
+    for (int64_t ny = -1; ny <= 1; ++ny)
+      for (int64_t nx = -1; nx <= 1; ++nx) {
+        const Vec3l n{bc.x + nx, bc.y + ny, bc.z + nz};
+        if (n.x < 0 || n.y < 0 || n.z < 0 || n.x >= active.blockDims().x || n.y >= active.blockDims().y ||
+            n.z >= active.blockDims().z)
+          continue;
+        const int64_t b = active.blockIndex(n);
+        if (active.uniform(b) && active.uniformValue(b) == 0) continue;
+        const Vec3l e = active.blockExtent(n);
+        for (int64_t z = 0; z < e.z; ++z)
+          for (int64_t y = 0; y < e.y; ++y) {
+            uint32_t bits = 0;
+            for (int64_t x = 0; x < e.x; ++x) bits |= uint32_t(active.inBlock(b, x, y, z) != 0) << x;
+            rows[(nz + 1) * 8 + z][(ny + 1) * 8 + y] |= bits << ((nx + 1) * 8);
+          }
+      }
+  std::fill_n(out, Leaves::kElements, uint8_t(ValueSelector::kLeafCap));
+  uint8_t assigned[8][8] = {};
+  auto record = [&](int r) {
+    for (int z = 0; z < 8; ++z)
+      for (int y = 0; y < 8; ++y) {
+        uint8_t fresh = uint8_t((rows[8 + z][8 + y] >> 8) & 0xFF) & uint8_t(~assigned[z][y]);
+        assigned[z][y] |= fresh;
+        while (fresh) {
+          const int x = __builtin_ctz(fresh);
+          fresh &= uint8_t(fresh - 1);
+          out[Leaves::inner(x, y, z)] = uint8_t(r);
+        }
+      }
+  };
+  record(0);
+  uint32_t tmp[kR][kR];
+  for (int r = 1; r < ValueSelector::kLeafCap; ++r) {
+    for (int z = 0; z < kR; ++z)
+      for (int y = 0; y < kR; ++y) {
+        const uint32_t w = rows[z][y];
+        tmp[z][y] = w | (w << 1) | (w >> 1);
+      }
+    for (int z = 0; z < kR; ++z)
+      for (int y = 0; y < kR; ++y)
+        rows[z][y] = tmp[z][y] | (y > 0 ? tmp[z][y - 1] : 0) | (y + 1 < kR ? tmp[z][y + 1] : 0);
+    for (int z = 0; z < kR; ++z)
+      for (int y = 0; y < kR; ++y) tmp[z][y] = rows[z][y] | (z > 0 ? rows[z - 1][y] : 0) | (z + 1 < kR ? rows[z + 1][y] : 0);
+    std::copy(&tmp[0][0], &tmp[0][0] + kR * kR, &rows[0][0]);
+    record(r);
+  }
+}
+
+}  // namespace
+
+std::shared_ptr<ValueSelector> ValueSelector::build(BrickSource& source, int64_t t, const RangePredicate& leaf,
                                                      CellPredicate cell, std::shared_ptr<const MinMaxGrid> grid) {
   std::shared_ptr<ValueSelector> s(new ValueSelector);
   s->source_ = &source;
@@ -72,42 +137,112 @@ std::shared_ptr<ValueSelector> ValueSelector::build(BrickSource& source, int64_t
   s->brickShift_ = BrickCursor::shiftOf(source.brickCells());
   s->cell_ = std::move(cell);
   const MinMaxGrid& g = *s->grid_;
-  s->levels_.resize(size_t(g.levelCount()));
-  for (int l = 0; l < g.levelCount(); ++l) {
-    const Vec3l& d = g.levelDims(l);
-    auto& flags = s->levels_[size_t(l)];
-    flags.resize(size_t(d.x * d.y * d.z));
-    for (int64_t z = 0; z < d.z; ++z)
-      for (int64_t y = 0; y < d.y; ++y)
-        for (int64_t x = 0; x < d.x; ++x) flags[size_t(x + d.x * (y + d.y * z))] = node(g, l, {x, y, z}) ? 1 : 0;
-  }
   if (g.levelCount() == 0) return s;
-  for (uint8_t f : s->levels_[0]) s->activeLeaves_ += f;
-  s->leafDistance_ = chessboardDistance(s->levels_[0], g.levelDims(0));
+  // Leaf activity, block by block: the predicate is asked once per distinct leaf code (the
+  // answers are kept, racing threads compute the same one), once per shared block.
+  const BlockedArray<uint16_t>& codes = g.leafCodes();
+  std::unique_ptr<std::atomic<int8_t>[]> answer(new std::atomic<int8_t>[65536]);
+  for (int i = 0; i < 65536; ++i) answer[size_t(i)].store(-1, std::memory_order_relaxed);
+  auto activeCode = [&](uint16_t c) -> uint8_t {
+    int8_t a = answer[c].load(std::memory_order_relaxed);
+    if (a < 0) {
+      a = leaf(g.leafBound(MinMaxGrid::codeMin(c)), g.leafBound(MinMaxGrid::codeMax(c))) ? 1 : 0;
+      answer[c].store(a, std::memory_order_relaxed);
+    }
+    return uint8_t(a);
+  };
+  Leaves active(codes.dims(), 0);
+  active.fillBlocks([&](const Vec3l& bc, uint8_t* out) {
+    const int64_t b = codes.blockIndex(bc);
+    if (codes.uniform(b)) {
+      std::fill_n(out, Leaves::kElements, activeCode(codes.uniformValue(b)));
+      return;
+    }
+    const Vec3l e = codes.blockExtent(bc);
+    for (int64_t z = 0; z < e.z; ++z)
+      for (int64_t y = 0; y < e.y; ++y)
+        for (int64_t x = 0; x < e.x; ++x) out[Leaves::inner(x, y, z)] = activeCode(codes.inBlock(b, x, y, z));
+  });
+  // Nodes (blocks of leaves) holding an active leaf, their distances, then the leaf distances
+  // of the nodes next to one (the others are at least kLeafCap from every active leaf).
+  s->nodeDims_ = active.blockDims();
+  const int64_t nodes = active.blockCount();
+  std::vector<uint8_t> nodeActive(size_t(nodes), 0);
+  std::vector<int64_t> counts(size_t(nodes), 0);
+  tbb::parallel_for(int64_t(0), nodes, [&](int64_t b) {
+    const Vec3l e = active.blockExtent(active.blockCoord(b));
+    int64_t count = e.x * e.y * e.z * active.uniformValue(b);
+    if (!active.uniform(b)) {
+      count = 0;
+      for (int64_t z = 0; z < e.z; ++z)
+        for (int64_t y = 0; y < e.y; ++y)
+          for (int64_t x = 0; x < e.x; ++x) count += active.inBlock(b, x, y, z);
+    }
+    counts[size_t(b)] = count;
+    nodeActive[size_t(b)] = count > 0;
+  });
+  for (int64_t c : counts) s->activeLeaves_ += c;
+  s->nodeDistance_ = chessboardDistance(nodeActive, s->nodeDims_);
+  s->distance_ = Leaves(codes.dims(), uint8_t(kLeafCap));
+  s->distance_.fillBlocks([&](const Vec3l& bc, uint8_t* out) {
+    const int64_t b = active.blockIndex(bc);
+    if (s->nodeDistance_[size_t(b)] >= 2) {
+      std::fill_n(out, Leaves::kElements, uint8_t(kLeafCap));
+    } else if (active.uniform(b) && active.uniformValue(b) == 1) {
+      std::fill_n(out, Leaves::kElements, uint8_t(0));
+    } else {
+      nearDistances(active, bc, out);
+    }
+  });
   // Aligned 8³ cell blocks; the remainder cells of the last leaf along an axis form extra
-  // blocks, which belong to that leaf.
+  // blocks, which belong to that leaf. Their bits come in groups of 8³ blocks, made on use.
   const Vec3l& cd = g.cellDims();
-  const Vec3l& ld = g.levelDims(0);
-  const Vec3l bd{(cd.x + 7) / 8, (cd.y + 7) / 8, (cd.z + 7) / 8};
-  s->blockDims_ = bd;
-  s->blockSlot_.assign(size_t(bd.x * bd.y * bd.z), -1);
-  int32_t slots = 0;
-  for (int64_t z = 0; z < bd.z; ++z)
-    for (int64_t y = 0; y < bd.y; ++y)
-      for (int64_t x = 0; x < bd.x; ++x) {
-        const Vec3l leaf{std::min(x, ld.x - 1), std::min(y, ld.y - 1), std::min(z, ld.z - 1)};
-        if (s->levels_[0][size_t(leaf.x + ld.x * (leaf.y + ld.y * leaf.z))])
-          s->blockSlot_[size_t(x + bd.x * (y + bd.y * z))] = slots++;
-      }
-  s->ready_.reset(new std::atomic<uint8_t>[size_t(slots)]);
-  s->bits_.reset(new std::atomic<uint64_t>[size_t(slots) * 8]);
-  s->box_.reset(new std::atomic<uint32_t>[size_t(slots)]);
-  for (int32_t i = 0; i < slots; ++i) s->ready_[size_t(i)].store(0, std::memory_order_relaxed);
+  s->blockDims_ = {(cd.x + 7) / 8, (cd.y + 7) / 8, (cd.z + 7) / 8};
+  s->groupDims_ = {(s->blockDims_.x + 7) / 8, (s->blockDims_.y + 7) / 8, (s->blockDims_.z + 7) / 8};
+  const size_t groups = size_t(s->groupDims_.x * s->groupDims_.y * s->groupDims_.z);
+  s->groups_.reset(new std::atomic<CellGroup*>[groups]);
+  for (size_t i = 0; i < groups; ++i) s->groups_[i].store(nullptr, std::memory_order_relaxed);
   return s;
 }
 
+ValueSelector::~ValueSelector() {
+  if (!groups_) return;
+  const size_t groups = size_t(groupDims_.x * groupDims_.y * groupDims_.z);
+  for (size_t i = 0; i < groups; ++i) delete groups_[i].load(std::memory_order_relaxed);
+}
+
+const std::atomic<uint64_t> ValueSelector::kNoBits[8] = {};
+
+const ValueSelector::CellGroup& ValueSelector::newGroup(std::atomic<CellGroup*>& slot, const Vec3l& gc) const {
+  // A slot per block whose leaf is active (the remainder blocks past the last leaf along an
+  // axis belong to it).
+  std::unique_ptr<CellGroup> g(new CellGroup);
+  const Vec3l& ld = grid_->levelDims(0);
+  int n = 0;
+  for (int64_t z = 0; z < 8; ++z)
+    for (int64_t y = 0; y < 8; ++y)
+      for (int64_t x = 0; x < 8; ++x) {
+        const Vec3l b{gc.x * 8 + x, gc.y * 8 + y, gc.z * 8 + z};
+        const bool inside = b.x < blockDims_.x && b.y < blockDims_.y && b.z < blockDims_.z;
+        const Vec3l leaf{std::min(b.x, ld.x - 1), std::min(b.y, ld.y - 1), std::min(b.z, ld.z - 1)};
+        g->slotOf[BlockedArray<uint8_t>::inner(x, y, z)] = inside && leafActive(leaf) ? uint16_t(n++) : kNoSlot;
+      }
+  g->slots = n;
+  g->ready.reset(new std::atomic<uint8_t>[size_t(n)]);
+  g->box.reset(new std::atomic<uint32_t>[size_t(n)]);
+  g->bits.reset(new std::atomic<uint64_t>[size_t(n) * 8]);
+  for (int i = 0; i < n; ++i) g->ready[size_t(i)].store(0, std::memory_order_relaxed);
+  CellGroup* expected = nullptr;
+  if (slot.compare_exchange_strong(expected, g.get(), std::memory_order_acq_rel, std::memory_order_acquire)) {
+    groupsMade_.fetch_add(1, std::memory_order_relaxed);
+    slotsMade_.fetch_add(n, std::memory_order_relaxed);
+    return *g.release();
+  }
+  return *expected;  // another thread made it first
+}
+
 template <class T>
-void ValueSelector::computeBlock(const Vec3l& block, int32_t slot) const {
+void ValueSelector::computeBlock(const Vec3l& block, const CellGroup& grp, int slot) const {
   // A block lies inside one brick (bricks are multiples of 8 cells wide).
   const Vec3l lo{block.x * 8, block.y * 8, block.z * 8};
   const Vec3l hi = vmin(lo + Vec3l(8, 8, 8), grid_->cellDims());
@@ -138,29 +273,28 @@ void ValueSelector::computeBlock(const Vec3l& block, int32_t slot) const {
       }
   const uint32_t box = bh[0] == 0 ? 0u : (bl[0] | bl[1] << 4 | bl[2] << 8 | bh[0] << 12 | bh[1] << 16 | bh[2] << 20);
   // Racing threads compute identical words; the release store publishes them.
-  for (int i = 0; i < 8; ++i) bits_[size_t(slot) * 8 + size_t(i)].store(words[i], std::memory_order_relaxed);
-  box_[size_t(slot)].store(box, std::memory_order_relaxed);
-  ready_[size_t(slot)].store(1, std::memory_order_release);
+  for (int i = 0; i < 8; ++i) grp.bits[size_t(slot) * 8 + size_t(i)].store(words[i], std::memory_order_relaxed);
+  grp.box[size_t(slot)].store(box, std::memory_order_relaxed);
+  grp.ready[size_t(slot)].store(1, std::memory_order_release);
 }
 
-template void ValueSelector::computeBlock<uint8_t>(const Vec3l&, int32_t) const;
-template void ValueSelector::computeBlock<uint16_t>(const Vec3l&, int32_t) const;
-template void ValueSelector::computeBlock<int16_t>(const Vec3l&, int32_t) const;
-template void ValueSelector::computeBlock<float>(const Vec3l&, int32_t) const;
+template void ValueSelector::computeBlock<uint8_t>(const Vec3l&, const CellGroup&, int) const;
+template void ValueSelector::computeBlock<uint16_t>(const Vec3l&, const CellGroup&, int) const;
+template void ValueSelector::computeBlock<int16_t>(const Vec3l&, const CellGroup&, int) const;
+template void ValueSelector::computeBlock<float>(const Vec3l&, const CellGroup&, int) const;
 
-ValueSelector::BlockCells ValueSelector::blockCellsAny(const Vec3l& block, int32_t slot) const {
+ValueSelector::BlockCells ValueSelector::blockCellsAny(const Vec3l& block) const {
   return withBrickType(source_->brickType(), [&](auto tag) {
     using T = typename decltype(tag)::type;
-    return blockCells<T>(block, slot);
+    return blockCells<T>(block);
   });
 }
 
 size_t ValueSelector::bytes() const {
-  size_t n = leafDistance_.size() + blockSlot_.size() * sizeof(int32_t);
-  for (const auto& l : levels_) n += l.size();
-  int64_t slots = 0;
-  for (int32_t s : blockSlot_) slots += s >= 0;
-  return n + size_t(slots) * (8 * sizeof(uint64_t) + sizeof(uint32_t) + 1);
+  const size_t groups = size_t(groupDims_.x * groupDims_.y * groupDims_.z);
+  return distance_.bytes() + nodeDistance_.size() + groups * sizeof(std::atomic<CellGroup*>) +
+         size_t(groupsMade_.load(std::memory_order_relaxed)) * sizeof(CellGroup) +
+         size_t(slotsMade_.load(std::memory_order_relaxed)) * (1 + sizeof(uint32_t) + 8 * sizeof(uint64_t));
 }
 
 // ---------------------------------------------------------------------------------------------

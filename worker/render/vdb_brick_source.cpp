@@ -1,6 +1,7 @@
 #include "worker/render/vdb_brick_source.h"
 
 #include <chrono>
+#include <algorithm>
 #include <cstring>
 
 #include <tbb/parallel_for.h>
@@ -20,18 +21,19 @@ Result<std::unique_ptr<VdbBrickSource>> VdbBrickSource::open(const std::string& 
   const Vec3l& d = s->volume_->info().dims;
   auto bricks = [brickCells](int64_t n) { return std::max<int64_t>((std::max<int64_t>(n - 1, 1) + brickCells - 1) / brickCells, 1); };
   s->brickDims_ = {bricks(d.x), bricks(d.y), bricks(d.z)};
-  const uint64_t slotCount = uint64_t(s->brickDims_.x * s->brickDims_.y * s->brickDims_.z);
-  if (auto st = checkAllocatable(slotCount * sizeof(Slot), s->volume_->label() + ": the brick table"); !st) return st.error();
-  s->slots_.reset(new Slot[slotCount]);
-  // The min/max grid is dense over the box (built on first use): refused here when its
-  // leaves cannot be allocated, rather than failing in the middle of a frame.
-  auto leaves = [](int64_t n) { return std::max<int64_t>(1, (n - 1) / MinMaxGrid::kLeafCells); };
-  const uint64_t leafCount = uint64_t(leaves(d.x)) * uint64_t(leaves(d.y)) * uint64_t(leaves(d.z));
-  if (auto st = checkAllocatable(leafCount * (sizeof(MinMaxGrid::LeafRange) + 3),
-                                 s->volume_->label() + ": the min/max grid over its " + std::to_string(d.x) + "x" +
-                                     std::to_string(d.y) + "x" + std::to_string(d.z) + " box");
+  s->groupDims_ = {(s->brickDims_.x + 7) / 8, (s->brickDims_.y + 7) / 8, (s->brickDims_.z + 7) / 8};
+  const uint64_t groups = uint64_t(s->groupDims_.x * s->groupDims_.y * s->groupDims_.z);
+  // What stays dense over the box: a pointer per 8³ bricks, and per level-1 node of the
+  // min/max grid (8³ leaves of 8³ cells) its block pointers and upper-level ranges (≤ 64 bytes).
+  auto nodes = [](int64_t n) { return (std::max<int64_t>(1, (n - 1) / MinMaxGrid::kLeafCells) + 7) / 8; };
+  const uint64_t nodeCount = uint64_t(nodes(d.x)) * uint64_t(nodes(d.y)) * uint64_t(nodes(d.z));
+  if (auto st = checkAllocatable(groups * sizeof(void*) + nodeCount * 64,
+                                 s->volume_->label() + ": the brick table and min/max grid nodes over its " +
+                                     std::to_string(d.x) + "x" + std::to_string(d.y) + "x" + std::to_string(d.z) + " box");
       !st)
     return st.error();
+  s->groups_.reset(new std::atomic<SlotGroup*>[groups]);
+  for (uint64_t i = 0; i < groups; ++i) s->groups_[i].store(nullptr, std::memory_order_relaxed);
   return s;
 }
 
@@ -46,19 +48,20 @@ void VdbBrickSource::buildGrid() {
   MinMaxGrid::LeafRange background;
   background.add(volume_->background());
   builder.setAll(background);
-  std::vector<uint8_t> marked(size_t(L.x * L.y * L.z), 0);
-  std::vector<Vec3l> leaves;
+  // The leaves meeting a leaf node or tile, each once (sorted row-major keys).
+  std::vector<int64_t> keys;
   volume_->forEachNonBackground([&](const Vec3l& first, const Vec3l& last) {
     int64_t l0[3], l1[3];
     for (int a = 0; a < 3; ++a) builder.leavesMeeting(a, first[a], last[a], l0[a], l1[a]);
     for (int64_t z = l0[2]; z <= l1[2]; ++z)
       for (int64_t y = l0[1]; y <= l1[1]; ++y)
-        for (int64_t x = l0[0]; x <= l1[0]; ++x) {
-          uint8_t& m = marked[size_t(x + L.x * (y + L.y * z))];
-          if (!m) leaves.push_back({x, y, z});
-          m = 1;
-        }
+        for (int64_t x = l0[0]; x <= l1[0]; ++x) keys.push_back(x + L.x * (y + L.y * z));
   });
+  std::sort(keys.begin(), keys.end());
+  keys.erase(std::unique(keys.begin(), keys.end()), keys.end());
+  std::vector<Vec3l> leaves(keys.size());
+  for (size_t i = 0; i < keys.size(); ++i) leaves[i] = {keys[i] % L.x, (keys[i] / L.x) % L.y, keys[i] / (L.x * L.y)};
+  keys = {};
   std::vector<MinMaxGrid::LeafRange> ranges(leaves.size());
   tbb::parallel_for(size_t(0), leaves.size(), [&](size_t i) {
     Vec3l first, last;
@@ -98,8 +101,35 @@ void VdbBrickSource::valueRange(double& lo, double& hi) const {
   hi = valueMax_;
 }
 
+VdbBrickSource::~VdbBrickSource() {
+  if (!groups_) return;
+  const int64_t groups = groupDims_.x * groupDims_.y * groupDims_.z;
+  for (int64_t i = 0; i < groups; ++i) delete groups_[size_t(i)].load(std::memory_order_relaxed);
+}
+
+uint64_t VdbBrickSource::tableBytes() const {
+  const int64_t groups = groupDims_.x * groupDims_.y * groupDims_.z;
+  return uint64_t(groups) * sizeof(void*) + uint64_t(groupsMade_.load()) * sizeof(SlotGroup);
+}
+
+VdbBrickSource::Slot& VdbBrickSource::slot(const Vec3l& b) {
+  std::atomic<SlotGroup*>& g = groups_[size_t((b.x >> 3) + groupDims_.x * ((b.y >> 3) + groupDims_.y * (b.z >> 3)))];
+  SlotGroup* p = g.load(std::memory_order_acquire);
+  if (!p) {
+    std::unique_ptr<SlotGroup> made(new SlotGroup);
+    SlotGroup* expected = nullptr;
+    if (g.compare_exchange_strong(expected, made.get(), std::memory_order_acq_rel, std::memory_order_acquire)) {
+      p = made.release();
+      ++groupsMade_;
+    } else {
+      p = expected;  // another thread made it first
+    }
+  }
+  return p->slots[(b.x & 7) + 8 * ((b.y & 7) + 8 * (b.z & 7))];
+}
+
 BrickView VdbBrickSource::brick(int64_t, const Vec3l& b) {
-  Slot& slot = slots_[size_t(b.x + brickDims_.x * (b.y + brickDims_.y * b.z))];
+  Slot& slot = this->slot(b);
   const Vec3l first{b.x * brickCells_, b.y * brickCells_, b.z * brickCells_};
   std::call_once(slot.once, [&] {
     const Vec3l& d = volume_->info().dims;

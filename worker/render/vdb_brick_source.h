@@ -3,9 +3,11 @@
 // tree the first time a ray reads it and kept; a brick that holds one value (background, or
 // inside a tile) is a single shared row of that value read with zero strides. The min/max grid
 // is built from the tree on first use: leaves away from every VDB leaf node and tile hold the
-// background, the others are read (time follows the active region; the grid itself is dense
-// over the box, 2 bytes per 8³ cells). The frame equals the render of the densified store of
-// the same grid bit for bit (tested).
+// background, the others are read. Time and memory follow the active region, not the box: the
+// grid's leaves and the brick table are blocked (a block of background leaves is one shared
+// block, a group of 8³ bricks gets its slots when a ray first reads one of them); what stays
+// dense over the box is 1/512 of its leaves (the grid's upper levels, one pointer per block).
+// The frame equals the render of the densified store of the same grid bit for bit (tested).
 #pragma once
 
 #include <atomic>
@@ -41,6 +43,9 @@ class VdbBrickSource final : public BrickSource {
   int64_t uniformBricks() const { return uniform_.load(); }
   // Min/max-grid leaves read from the tree (the others hold only the background).
   int64_t exactLeaves() const { return exactLeaves_; }
+  // Bytes of the brick table (the group pointers and the groups made so far).
+  uint64_t tableBytes() const;
+  ~VdbBrickSource() override;
 
  private:
   VdbBrickSource() = default;
@@ -60,7 +65,14 @@ class VdbBrickSource final : public BrickSource {
     Vec3l n{0, 0, 0};
     bool uniform = false;
   };
-  std::unique_ptr<Slot[]> slots_;
+  // The slots of 8³ bricks, made when a ray first reads one of them.
+  struct SlotGroup {
+    Slot slots[512];
+  };
+  Slot& slot(const Vec3l& b);
+  Vec3l groupDims_{0, 0, 0};
+  std::unique_ptr<std::atomic<SlotGroup*>[]> groups_;
+  std::atomic<int64_t> groupsMade_{0};
   std::mutex mutex_;  // owned buffers and the uniform rows
   std::vector<std::unique_ptr<float[]>> buffers_;
   std::map<uint32_t, std::unique_ptr<float[]>> uniformRows_;  // by the value's bits

@@ -36,7 +36,10 @@ class VolumeModeBase : public ModeRenderer {
     if (hierarchy && setup.scene.filter == FilterMode::kTrilinear)
       setup.lod.dropEmptyLevels(setup.source, setup.scene.timestep, setup.camera,
                                 [&](const MinMaxGrid& g) -> LodPlan::NodeTest {
-                                  return VolumeTracer::nodeTest(options, tf, g);
+                                  return [test = VolumeTracer::rangeTest(options, tf, g)](
+                                             const MinMaxGrid& grid, int l, const Vec3l& n) {
+                                    return test(grid.nodeMin(l, n), grid.nodeMax(l, n));
+                                  };
                                 });
     lod_ = setup.lod;
     options.skipping = hierarchy;

@@ -142,7 +142,7 @@ Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep,
   const MinMaxGrid& g = cubic ? *dilated : base;
   std::string key;
   std::shared_ptr<const void> owner;
-  ValueSelector::NodePredicate node = nodeTest(options, vt.tf_, g, &key, &owner);
+  ValueSelector::RangePredicate node = rangeTest(options, vt.tf_, g, &key, &owner);
   key = std::string(filterModeName(options.filter)) + " " + key;
   // The cell predicate owns a copy of what it needs: a cached selector outlives this tracer.
   ValueSelector::CellPredicate cell = [test = ct](const CellCorners& cc) {
@@ -157,10 +157,10 @@ Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep,
   return vt;
 }
 
-ValueSelector::NodePredicate VolumeTracer::nodeTest(const VolumeTracerOptions& options,
+ValueSelector::RangePredicate VolumeTracer::rangeTest(const VolumeTracerOptions& options,
                                                   std::shared_ptr<const TransferFunction> tf, const MinMaxGrid& g,
                                                   std::string* key, std::shared_ptr<const void>* owner) {
-  ValueSelector::NodePredicate node;
+  ValueSelector::RangePredicate node;
   char buf[160];
   // A value can exceed its node's range by an ulp of interpolation rounding: the X-ray test
   // widens the range by a relative 1e-6 of the volume range (maxOpacity has its own margin).
@@ -168,18 +168,14 @@ ValueSelector::NodePredicate VolumeTracer::nodeTest(const VolumeTracerOptions& o
   switch (options.mode) {
     case VolumeMode::kDvr: {
       std::shared_ptr<const TransferFunction> tfp = tf;
-      node = [tfp](const MinMaxGrid& grid, int level, const Vec3l& n) {
-        const float lo = grid.nodeMin(level, n), hi = grid.nodeMax(level, n);
-        return lo <= hi && tfp->maxOpacity(lo, hi) > 0.0f;
-      };
+      node = [tfp](float lo, float hi) { return lo <= hi && tfp->maxOpacity(lo, hi) > 0.0f; };
       std::snprintf(buf, sizeof buf, "dvr %p", static_cast<const void*>(tfp.get()));
       if (owner) *owner = tfp;
       break;
     }
     case VolumeMode::kXray: {
       const double mu = options.muScale, off = options.valueOffset;
-      node = [mu, off, slack](const MinMaxGrid& grid, int level, const Vec3l& n) {
-        const float lo = grid.nodeMin(level, n), hi = grid.nodeMax(level, n);
+      node = [mu, off, slack](float lo, float hi) {
         return lo <= hi && (mu * (double(lo) - slack - off) > 0.0 || mu * (double(hi) + slack - off) > 0.0);
       };
       std::snprintf(buf, sizeof buf, "xray %a %a", mu, off);
@@ -188,9 +184,7 @@ ValueSelector::NodePredicate VolumeTracer::nodeTest(const VolumeTracerOptions& o
     case VolumeMode::kMip:
     case VolumeMode::kMinIp:
       // The static part of "can beat the running extremum": the leaf holds a finite value.
-      node = [](const MinMaxGrid& grid, int level, const Vec3l& n) {
-        return grid.nodeMin(level, n) <= grid.nodeMax(level, n);
-      };
+      node = [](float lo, float hi) { return lo <= hi; };
       std::snprintf(buf, sizeof buf, "finite");
       break;
   }
@@ -200,7 +194,7 @@ ValueSelector::NodePredicate VolumeTracer::nodeTest(const VolumeTracerOptions& o
 
 std::vector<float> VolumeTracer::startBounds(const Camera& camera) const {
   if (!selector_ || (options_.mode != VolumeMode::kDvr && options_.mode != VolumeMode::kXray)) return {};
-  return leafStartBounds(camera, source_->info(), *grid_, selector_->leafFlags());
+  return leafStartBounds(camera, source_->info(), *selector_);
 }
 
 VolumeTracer::RayContext VolumeTracer::prepare(const Ray& ray, double jitter) const {
@@ -338,8 +332,8 @@ void VolumeTracer::walkOrdered(const RayContext& rc, double sa, double sb, RayAc
   SegmentIterator it;
   it.start(rc, space_.leaves, selector_.get(), sa, sb);
   while (it.next(segments[size_t(nc)], stats)) {
-    const int64_t li = segments[size_t(nc)].leafIndex;
-    const uint32_t code = isMax ? grid.leafMaxCode(li) : 255u - grid.leafMinCode(li);
+    const uint16_t c = grid.leafCode(segments[size_t(nc)].leaf);
+    const uint32_t code = isMax ? MinMaxGrid::codeMax(c) : 255u - MinMaxGrid::codeMin(c);
     cand[nc] = code << kIndexBits | uint32_t(kMaxOrdered - 1 - nc);
     if (++nc == kMaxOrdered) finish();
   }
@@ -363,7 +357,7 @@ bool VolumeTracer::sampleRange(const RayContext& rc, const LeafSegment& seg, dou
   const double dt = dt_, u = rc.u;
   const ValueSelector* sel = selector_.get();
   if (sel && M != VolumeMode::kMip && M != VolumeMode::kMinIp && space_.leaves.regular(seg.leaf)) {
-    const ValueSelector::BlockCells bc = sel->blockCells<T>(seg.leaf, sel->blockSlot(seg.leaf));
+    const ValueSelector::BlockCells bc = sel->blockCells<T>(seg.leaf);
     if (bc.box == 0) return false;
     Vec3l blo, bhi;
     double ca = s0, cb = s1;

@@ -103,12 +103,12 @@ class VolumeTracer {
  public:
   static Result<VolumeTracer> create(BrickSource& source, int64_t timestep, const VolumeTracerOptions& options,
                                      std::shared_ptr<const TransferFunction> tf);
-  // The value selector's node test for these options on grid g (whether a node may
-  // contribute), with the selector's cache key and what the test keeps alive (the transfer
-  // function). `tf` is required for dvr.
-  static ValueSelector::NodePredicate nodeTest(const VolumeTracerOptions& options,
-                                               std::shared_ptr<const TransferFunction> tf, const MinMaxGrid& g,
-                                               std::string* key = nullptr, std::shared_ptr<const void>* owner = nullptr);
+  // The value selector's range test for these options on grid g (whether a node whose values
+  // lie in [lo, hi] may contribute), with the selector's cache key and what the test keeps
+  // alive (the transfer function). `tf` is required for dvr.
+  static ValueSelector::RangePredicate rangeTest(const VolumeTracerOptions& options,
+                                                 std::shared_ptr<const TransferFunction> tf, const MinMaxGrid& g,
+                                                 std::string* key = nullptr, std::shared_ptr<const void>* owner = nullptr);
 
   // One ray, set up once and integrated segment by segment.
   struct RayContext : IndexRay {
