@@ -11,6 +11,7 @@
 #pragma once
 
 #include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
 
 #include <algorithm>
 #include <cstddef>
@@ -97,18 +98,22 @@ class BlockedArray {
   }
 
   // Sets every block from fn(blockCoord, out) writing its 8³ values at inner(x, y, z) (only
-  // those inside the array are read), in parallel (oneTBB): fn must be safe to call
-  // concurrently.
+  // those inside the array are read), in parallel (oneTBB, in an isolated region): fn must be
+  // safe to call concurrently.
   template <class Fn>
   void fillBlocks(Fn&& fn) {
     const int64_t n = blockCount();
     std::vector<uint8_t> same(size_t(n), 0);
     std::vector<T> first(static_cast<size_t>(n));
-    tbb::parallel_for(int64_t(0), n, [&](int64_t b) {
-      T values[kElements];
-      fn(blockCoord(b), values);
-      same[size_t(b)] = own(b, values);
-      first[size_t(b)] = values[0];
+    // Isolated: callers build lazily from render tasks (under call_once or a cache's lock),
+    // and a thread waiting here must not pick up another tile task that would re-enter them.
+    tbb::this_task_arena::isolate([&] {
+      tbb::parallel_for(int64_t(0), n, [&](int64_t b) {
+        T values[kElements];
+        fn(blockCoord(b), values);
+        same[size_t(b)] = own(b, values);
+        first[size_t(b)] = values[0];
+      });
     });
     for (int64_t b = 0; b < n; ++b)
       if (same[size_t(b)]) table_[size_t(b)] = sharedBlock(first[size_t(b)]);

@@ -4,6 +4,7 @@
 
 #include <tbb/parallel_for.h>
 #include <tbb/parallel_reduce.h>
+#include <tbb/task_arena.h>
 
 #include <algorithm>
 #include <cmath>
@@ -200,6 +201,11 @@ void MinMaxGrid::finishLeaves(MinMaxGrid& g, const Vec3l& leafDims, Builder::Ran
         for (int64_t x = f.x; x < e.x; ++x) global.merge(r[BlockedArray<uint16_t>::inner(x, y, z)]);
   }
   if (baseShown) global.merge(ranges.base);
+  // A zero bound is +0 whichever sign its voxels had: min/max keep the first of equal values,
+  // and the merge order (block by block, base last) differs between a dense and a sparse
+  // build of the same voxels.
+  if (global.lo == 0.0f) global.lo = 0.0f;
+  if (global.hi == 0.0f) global.hi = 0.0f;
   g.valueMin_ = global.lo;
   g.valueMax_ = global.hi;
   g.hasNonFinite_ = global.nonFinite;
@@ -234,7 +240,7 @@ void MinMaxGrid::finishLeaves(MinMaxGrid& g, const Vec3l& leafDims, Builder::Ran
     return r;
   };
   std::vector<Range> below(static_cast<size_t>(blocks));
-  tbb::parallel_for(int64_t(0), blocks, [&](int64_t b) {
+  tbb::this_task_arena::isolate([&] { tbb::parallel_for(int64_t(0), blocks, [&](int64_t b) {
     const LeafRange* r = ranges.blocks[size_t(b)].get();
     Range n;
     if (!r) {
@@ -249,7 +255,7 @@ void MinMaxGrid::finishLeaves(MinMaxGrid& g, const Vec3l& leafDims, Builder::Ran
               n.merge(dequantised(g.leaf_.inBlock(b, x - f.x, y - f.y, z - f.z)));
     }
     below[size_t(b)] = n;
-  });
+  }); });  // isolated, as fillBlocks
   ranges.blocks.clear();
   auto pack = [&](const std::vector<Range>& level, const Vec3l& d) {
     std::vector<float> packed(2 * level.size());
@@ -289,13 +295,25 @@ float MinMaxGrid::nodeMax(int level, const Vec3l& n) const {
 }
 
 MinMaxGrid MinMaxGrid::dilated() const {
-  MinMaxGrid g = *this;
-  if (levelCount() == 0) return g;
+  if (levelCount() == 0) return *this;
+  // Everything but the leaves, which are all replaced (not copied first: no second copy of
+  // them is held while they are dilated).
+  MinMaxGrid g;
+  g.cellDims_ = cellDims_;
+  std::copy(std::begin(nodeCells_), std::end(nodeCells_), std::begin(g.nodeCells_));
+  g.levelDims_ = levelDims_;
+  g.valueMin_ = valueMin_;
+  g.valueMax_ = valueMax_;
+  g.hasNonFinite_ = hasNonFinite_;
+  g.qLo_ = qLo_;
+  g.qStep_ = qStep_;
+  g.upper_ = upper_;
   // Leaves, block by block: leaf codes are monotone in their values, so the union of ranges is
   // the min of the minimum codes and the max of the maximum codes (empty leaves never win
   // either). A shared block whose 26 neighbours are shared blocks of the same codes stays so.
   const Vec3l& ld = levelDims_[0];
   const BlockedArray<uint16_t>& codes = leaf_;
+  g.leaf_ = BlockedArray<uint16_t>(ld, 0);
   g.leaf_.fillBlocks([&](const Vec3l& bc, uint16_t* out) {
     const uint16_t c0 = codes.uniformValue(codes.blockIndex(bc));
     bool same = true;

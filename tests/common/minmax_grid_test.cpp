@@ -212,3 +212,43 @@ TEST(MinMaxGridTest, EverySingleBitFlipInASerializedGridIsDataLoss) {
   ASSERT_TRUE(old.ok()) << old.error().toString();
   EXPECT_EQ(old->serialize(), bytes);
 }
+
+// A sparse build (every leaf the background, then the leaves holding data set one by one, as
+// the in-place VDB source builds it) is the dense build of the same voxels, bit for bit, also
+// when the background is -0 and the data hold +0 (min/max keep the first of equal values, and
+// the two builds merge in different orders: a zero bound is +0 either way).
+TEST(MinMaxGridTest, ASparseBuildIsTheDenseBuildEvenWithSignedZeros) {
+  const Vec3l dims{150, 77, 90};
+  for (float background : {-0.0f, 0.0f, 2.5f}) {
+    std::vector<float> v(size_t(dims.x * dims.y * dims.z), background);
+    std::mt19937 rng(9);
+    std::vector<Vec3l> spots;
+    for (int i = 0; i < 40; ++i) spots.push_back({int64_t(rng() % 150), int64_t(rng() % 77), int64_t(rng() % 90)});
+    for (size_t i = 0; i < spots.size(); ++i)
+      v[size_t(spots[i].x + dims.x * (spots[i].y + dims.y * spots[i].z))] = i % 3 == 0 ? 0.0f : float(i) * 0.25f;
+    const MinMaxGrid dense = MinMaxGrid::build(v.data(), dims);
+    MinMaxGrid::Builder b(dims);
+    MinMaxGrid::LeafRange bg;
+    bg.add(background);
+    b.setAll(bg);
+    for (const Vec3l& p : spots) {
+      int64_t l0[3], l1[3];
+      for (int a = 0; a < 3; ++a) b.leavesMeeting(a, p[a], p[a], l0[a], l1[a]);
+      for (int64_t z = l0[2]; z <= l1[2]; ++z)
+        for (int64_t y = l0[1]; y <= l1[1]; ++y)
+          for (int64_t x = l0[0]; x <= l1[0]; ++x) {
+            Vec3l first, last;
+            b.leafVoxels({x, y, z}, first, last);
+            MinMaxGrid::LeafRange r;
+            for (int64_t k = first.z; k <= last.z; ++k)
+              for (int64_t j = first.y; j <= last.y; ++j)
+                for (int64_t i = first.x; i <= last.x; ++i) r.add(v[size_t(i + dims.x * (j + dims.y * k))]);
+            b.setLeaf({x, y, z}, r);
+          }
+    }
+    const MinMaxGrid sparse = b.finish();
+    EXPECT_EQ(sparse.serialize(), dense.serialize()) << "background " << background;
+    if (dense.valueMin() == 0.0f) EXPECT_FALSE(std::signbit(dense.valueMin()));
+    EXPECT_LT(sparse.leafCodes().ownedBlocks(), sparse.leafCodes().blockCount());
+  }
+}

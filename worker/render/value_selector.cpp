@@ -3,6 +3,7 @@
 #include <algorithm>
 
 #include <tbb/parallel_for.h>
+#include <tbb/task_arena.h>
 
 #include "worker/render/cell_access.h"
 #include "worker/render/prefiltered.h"
@@ -169,7 +170,7 @@ std::shared_ptr<ValueSelector> ValueSelector::build(BrickSource& source, int64_t
   const int64_t nodes = active.blockCount();
   std::vector<uint8_t> nodeActive(size_t(nodes), 0);
   std::vector<int64_t> counts(size_t(nodes), 0);
-  tbb::parallel_for(int64_t(0), nodes, [&](int64_t b) {
+  tbb::this_task_arena::isolate([&] { tbb::parallel_for(int64_t(0), nodes, [&](int64_t b) {
     const Vec3l e = active.blockExtent(active.blockCoord(b));
     int64_t count = e.x * e.y * e.z * active.uniformValue(b);
     if (!active.uniform(b)) {
@@ -180,7 +181,7 @@ std::shared_ptr<ValueSelector> ValueSelector::build(BrickSource& source, int64_t
     }
     counts[size_t(b)] = count;
     nodeActive[size_t(b)] = count > 0;
-  });
+  }); });  // isolated, as fillBlocks: selectors are built lazily from render tasks
   for (int64_t c : counts) s->activeLeaves_ += c;
   s->nodeDistance_ = chessboardDistance(nodeActive, s->nodeDims_);
   s->distance_ = Leaves(codes.dims(), uint8_t(kLeafCap));

@@ -32,6 +32,28 @@ Result<std::unique_ptr<VdbBrickSource>> VdbBrickSource::open(const std::string& 
                                      std::to_string(d.x) + "x" + std::to_string(d.y) + "x" + std::to_string(d.z) + " box");
       !st)
     return st.error();
+  // The grid build (on first use) holds, per grid leaf meeting a leaf node or tile, its key,
+  // coordinates and range, and 8³ leaf ranges per level-1 node they fall in: refused here,
+  // from an upper bound over the tree's nodes, rather than failing in the middle of a frame.
+  uint64_t leafRefs = 0, nodeRefs = 0;
+  MinMaxGrid::Builder geometry(d);  // leaf geometry only (no leaf is set)
+  s->volume_->forEachNonBackground([&](const Vec3l& first, const Vec3l& last) {
+    uint64_t l = 1, n = 1;
+    for (int a = 0; a < 3; ++a) {
+      int64_t l0, l1;
+      geometry.leavesMeeting(a, first[a], last[a], l0, l1);
+      l *= uint64_t(l1 - l0 + 1);
+      n *= uint64_t((l1 >> 3) - (l0 >> 3) + 1);
+    }
+    leafRefs += l;
+    nodeRefs += n;
+  });
+  const uint64_t buildBytes = leafRefs * (sizeof(int64_t) + sizeof(Vec3l) + sizeof(MinMaxGrid::LeafRange)) +
+                              std::min(nodeRefs, nodeCount) * 512 * (sizeof(MinMaxGrid::LeafRange) + 2);
+  if (auto st = checkAllocatable(buildBytes, s->volume_->label() + ": the min/max grid of its " +
+                                                 std::to_string(s->volume_->leafNodes()) + " leaf nodes and tiles");
+      !st)
+    return st.error();
   s->groups_.reset(new std::atomic<SlotGroup*>[groups]);
   for (uint64_t i = 0; i < groups; ++i) s->groups_[i].store(nullptr, std::memory_order_relaxed);
   return s;
@@ -44,7 +66,7 @@ void VdbBrickSource::buildGrid() {
   const auto start = std::chrono::steady_clock::now();
   const Vec3l& d = volume_->info().dims;
   MinMaxGrid::Builder builder(d);
-  const Vec3l L = builder.leafDims();  // open() refused a box whose leaves cannot be allocated
+  const Vec3l L = builder.leafDims();  // open() refused a tree whose build cannot be allocated
   MinMaxGrid::LeafRange background;
   background.add(volume_->background());
   builder.setAll(background);
