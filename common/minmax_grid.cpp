@@ -20,10 +20,6 @@ using Range = MinMaxGrid::LeafRange;
 
 int64_t ceilDiv(int64_t a, int64_t b) { return (a + b - 1) / b; }
 
-}  // namespace
-
-namespace {
-
 Vec3l leafDimsOf(const Vec3l& cellDims) {
   auto leafCount1 = [](int64_t cells) { return std::max<int64_t>(1, cells / MinMaxGrid::kLeafCells); };
   return {leafCount1(cellDims.x), leafCount1(cellDims.y), leafCount1(cellDims.z)};
@@ -60,12 +56,12 @@ MinMaxGrid MinMaxGrid::build(const float* voxels, const Vec3l& dims) {
   // Leaf ranges in float, one block of 8³ leaves per task.
   Builder::Ranges ranges = rangesOver(leafDims);
   tbb::parallel_for(int64_t(0), int64_t(ranges.blocks.size()), [&](int64_t b) {
-    const Vec3l bc{b % ranges.blockDims.x, (b / ranges.blockDims.x) % ranges.blockDims.y,
-                   b / (ranges.blockDims.x * ranges.blockDims.y)};
+    Vec3l f, e;
+    ranges.leavesOf(b, f, e);
     LeafRange* block = ranges.block(b);
-    for (int64_t lz = bc.z * 8; lz < std::min(bc.z * 8 + 8, leafDims.z); ++lz)
-      for (int64_t ly = bc.y * 8; ly < std::min(bc.y * 8 + 8, leafDims.y); ++ly)
-        for (int64_t lx = bc.x * 8; lx < std::min(bc.x * 8 + 8, leafDims.x); ++lx) {
+    for (int64_t lz = f.z; lz < e.z; ++lz)
+      for (int64_t ly = f.y; ly < e.y; ++ly)
+        for (int64_t lx = f.x; lx < e.x; ++lx) {
           Range r;
           const int64_t x0 = lx * kLeafCells, y0 = ly * kLeafCells, z0 = lz * kLeafCells;
           // The last leaf along an axis runs to the last voxel (it absorbs the remainder).
@@ -180,12 +176,6 @@ uint16_t MinMaxGrid::quantise(const LeafRange& r, double inv) const {
 void MinMaxGrid::finishLeaves(MinMaxGrid& g, const Vec3l& leafDims, Builder::Ranges&& ranges) {
   const Vec3l& bd = ranges.blockDims;
   const int64_t blocks = bd.x * bd.y * bd.z;
-  // The leaves of block b inside the grid: [first, end) along each axis.
-  auto leavesOf = [&](int64_t b, Vec3l& first, Vec3l& end) {
-    const Vec3l bc{b % bd.x, (b / bd.x) % bd.y, b / (bd.x * bd.y)};
-    first = {bc.x * 8, bc.y * 8, bc.z * 8};
-    end = vmin(first + Vec3l(8, 8, 8), leafDims);
-  };
   Range global;
   bool baseShown = false;
   for (int64_t b = 0; b < blocks; ++b) {
@@ -195,7 +185,7 @@ void MinMaxGrid::finishLeaves(MinMaxGrid& g, const Vec3l& leafDims, Builder::Ran
       continue;
     }
     Vec3l f, e;
-    leavesOf(b, f, e);
+    ranges.leavesOf(b, f, e);
     for (int64_t z = f.z; z < e.z; ++z)
       for (int64_t y = f.y; y < e.y; ++y)
         for (int64_t x = f.x; x < e.x; ++x) global.merge(r[BlockedArray<uint16_t>::inner(x, y, z)]);
@@ -247,7 +237,7 @@ void MinMaxGrid::finishLeaves(MinMaxGrid& g, const Vec3l& leafDims, Builder::Ran
       if (!ranges.base.empty()) n = dequantised(g.leaf_.uniformValue(b));
     } else {
       Vec3l f, e;
-      leavesOf(b, f, e);
+      ranges.leavesOf(b, f, e);
       for (int64_t z = f.z; z < e.z; ++z)
         for (int64_t y = f.y; y < e.y; ++y)
           for (int64_t x = f.x; x < e.x; ++x)
@@ -328,7 +318,6 @@ MinMaxGrid MinMaxGrid::dilated() const {
       return;
     }
     const Vec3l e = codes.blockExtent(bc);
-    std::fill_n(out, BlockedArray<uint16_t>::kElements, c0);
     for (int64_t iz = 0; iz < e.z; ++iz)
       for (int64_t iy = 0; iy < e.y; ++iy)
         for (int64_t ix = 0; ix < e.x; ++ix) {

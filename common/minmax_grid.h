@@ -102,6 +102,11 @@ class MinMaxGrid {
       int64_t blockOf(const Vec3l& l) const {
         return (l.x >> 3) + blockDims.x * ((l.y >> 3) + blockDims.y * (l.z >> 3));
       }
+      // The leaves of block b: [first, end) along each axis.
+      void leavesOf(int64_t b, Vec3l& first, Vec3l& end) const {
+        first = {(b % blockDims.x) * 8, ((b / blockDims.x) % blockDims.y) * 8, (b / (blockDims.x * blockDims.y)) * 8};
+        end = vmin(first + Vec3l(8, 8, 8), dims);
+      }
       LeafRange* block(int64_t b);  // allocated (filled with base) on first use
       LeafRange& at(const Vec3l& l) { return block(blockOf(l))[BlockedArray<uint16_t>::inner(l.x, l.y, l.z)]; }
     };

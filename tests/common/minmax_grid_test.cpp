@@ -248,7 +248,9 @@ TEST(MinMaxGridTest, ASparseBuildIsTheDenseBuildEvenWithSignedZeros) {
     }
     const MinMaxGrid sparse = b.finish();
     EXPECT_EQ(sparse.serialize(), dense.serialize()) << "background " << background;
-    if (dense.valueMin() == 0.0f) EXPECT_FALSE(std::signbit(dense.valueMin()));
+    if (dense.valueMin() == 0.0f) {
+      EXPECT_FALSE(std::signbit(dense.valueMin()));
+    }
     EXPECT_LT(sparse.leafCodes().ownedBlocks(), sparse.leafCodes().blockCount());
   }
 }

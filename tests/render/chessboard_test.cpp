@@ -92,7 +92,9 @@ void check(const Vec3l& leaves, const std::vector<Vec3l>& on, bool expectFarLeap
           far += k > render::ValueSelector::kLeafCap;
         }
       }
-  if (expectFarLeaps) EXPECT_GT(far, 0) << "no leaf leaps farther than the leaf cap";
+  if (expectFarLeaps) {
+    EXPECT_GT(far, 0) << "no leaf leaps farther than the leaf cap";
+  }
 }
 
 TEST(SelectorDistances, LeafDistancesAreExactUpToTheCapAndFarLeapsSkipNoActiveLeaf) {

@@ -148,11 +148,11 @@ Result<TriangleMesh> extractIsoSurface(BrickSource& source, int64_t timestep, do
   };
   for (int64_t b = 0; b < codes.blockCount(); ++b) {
     if (codes.uniform(b) && !holds(codes.uniformValue(b))) continue;
-    const Vec3l bc = codes.blockCoord(b);
-    for (int64_t z = bc.z * 8; z < std::min(bc.z * 8 + 8, leaves.z); ++z)
-      for (int64_t y = bc.y * 8; y < std::min(bc.y * 8 + 8, leaves.y); ++y)
-        for (int64_t x = bc.x * 8; x < std::min(bc.x * 8 + 8, leaves.x); ++x)
-          if (holds(codes({x, y, z}))) active.push_back({x, y, z});
+    const Vec3l bc = codes.blockCoord(b), e = codes.blockExtent(bc);
+    for (int64_t z = 0; z < e.z; ++z)
+      for (int64_t y = 0; y < e.y; ++y)
+        for (int64_t x = 0; x < e.x; ++x)
+          if (holds(codes.inBlock(b, x, y, z))) active.push_back({bc.x * 8 + x, bc.y * 8 + y, bc.z * 8 + z});
   }
   // In the order of the leaves (z, then y, then x), as the vertices are numbered.
   std::sort(active.begin(), active.end(),

@@ -168,7 +168,6 @@ std::shared_ptr<ValueSelector> ValueSelector::build(BrickSource& source, int64_t
   // of the nodes next to one (the others are at least kLeafCap from every active leaf).
   s->nodeDims_ = active.blockDims();
   const int64_t nodes = active.blockCount();
-  std::vector<uint8_t> nodeActive(size_t(nodes), 0);
   std::vector<int64_t> counts(size_t(nodes), 0);
   tbb::this_task_arena::isolate([&] { tbb::parallel_for(int64_t(0), nodes, [&](int64_t b) {
     const Vec3l e = active.blockExtent(active.blockCoord(b));
@@ -180,9 +179,12 @@ std::shared_ptr<ValueSelector> ValueSelector::build(BrickSource& source, int64_t
           for (int64_t x = 0; x < e.x; ++x) count += active.inBlock(b, x, y, z);
     }
     counts[size_t(b)] = count;
-    nodeActive[size_t(b)] = count > 0;
   }); });  // isolated, as fillBlocks: selectors are built lazily from render tasks
-  for (int64_t c : counts) s->activeLeaves_ += c;
+  std::vector<uint8_t> nodeActive(size_t(nodes), 0);
+  for (int64_t b = 0; b < nodes; ++b) {
+    s->activeLeaves_ += counts[size_t(b)];
+    nodeActive[size_t(b)] = counts[size_t(b)] > 0;
+  }
   s->nodeDistance_ = chessboardDistance(nodeActive, s->nodeDims_);
   s->distance_ = Leaves(codes.dims(), uint8_t(kLeafCap));
   s->distance_.fillBlocks([&](const Vec3l& bc, uint8_t* out) {
@@ -200,21 +202,13 @@ std::shared_ptr<ValueSelector> ValueSelector::build(BrickSource& source, int64_t
   const Vec3l& cd = g.cellDims();
   s->blockDims_ = {(cd.x + 7) / 8, (cd.y + 7) / 8, (cd.z + 7) / 8};
   s->groupDims_ = {(s->blockDims_.x + 7) / 8, (s->blockDims_.y + 7) / 8, (s->blockDims_.z + 7) / 8};
-  const size_t groups = size_t(s->groupDims_.x * s->groupDims_.y * s->groupDims_.z);
-  s->groups_.reset(new std::atomic<CellGroup*>[groups]);
-  for (size_t i = 0; i < groups; ++i) s->groups_[i].store(nullptr, std::memory_order_relaxed);
+  s->groups_.reset(size_t(s->groupDims_.x * s->groupDims_.y * s->groupDims_.z));
   return s;
-}
-
-ValueSelector::~ValueSelector() {
-  if (!groups_) return;
-  const size_t groups = size_t(groupDims_.x * groupDims_.y * groupDims_.z);
-  for (size_t i = 0; i < groups; ++i) delete groups_[i].load(std::memory_order_relaxed);
 }
 
 const std::atomic<uint64_t> ValueSelector::kNoBits[8] = {};
 
-const ValueSelector::CellGroup& ValueSelector::newGroup(std::atomic<CellGroup*>& slot, const Vec3l& gc) const {
+std::unique_ptr<ValueSelector::CellGroup> ValueSelector::newGroup(const Vec3l& gc) const {
   // A slot per block whose leaf is active (the remainder blocks past the last leaf along an
   // axis belong to it).
   std::unique_ptr<CellGroup> g(new CellGroup);
@@ -233,13 +227,7 @@ const ValueSelector::CellGroup& ValueSelector::newGroup(std::atomic<CellGroup*>&
   g->box.reset(new std::atomic<uint32_t>[size_t(n)]);
   g->bits.reset(new std::atomic<uint64_t>[size_t(n) * 8]);
   for (int i = 0; i < n; ++i) g->ready[size_t(i)].store(0, std::memory_order_relaxed);
-  CellGroup* expected = nullptr;
-  if (slot.compare_exchange_strong(expected, g.get(), std::memory_order_acq_rel, std::memory_order_acquire)) {
-    groupsMade_.fetch_add(1, std::memory_order_relaxed);
-    slotsMade_.fetch_add(n, std::memory_order_relaxed);
-    return *g.release();
-  }
-  return *expected;  // another thread made it first
+  return g;
 }
 
 template <class T>
@@ -284,18 +272,12 @@ template void ValueSelector::computeBlock<uint16_t>(const Vec3l&, const CellGrou
 template void ValueSelector::computeBlock<int16_t>(const Vec3l&, const CellGroup&, int) const;
 template void ValueSelector::computeBlock<float>(const Vec3l&, const CellGroup&, int) const;
 
-ValueSelector::BlockCells ValueSelector::blockCellsAny(const Vec3l& block) const {
-  return withBrickType(source_->brickType(), [&](auto tag) {
-    using T = typename decltype(tag)::type;
-    return blockCells<T>(block);
-  });
-}
-
 size_t ValueSelector::bytes() const {
-  const size_t groups = size_t(groupDims_.x * groupDims_.y * groupDims_.z);
-  return distance_.bytes() + nodeDistance_.size() + groups * sizeof(std::atomic<CellGroup*>) +
-         size_t(groupsMade_.load(std::memory_order_relaxed)) * sizeof(CellGroup) +
-         size_t(slotsMade_.load(std::memory_order_relaxed)) * (1 + sizeof(uint32_t) + 8 * sizeof(uint64_t));
+  size_t n = distance_.bytes() + nodeDistance_.size() + groups_.pointerBytes();
+  groups_.forEachMade([&](const CellGroup& g) {
+    n += sizeof(CellGroup) + size_t(g.slots) * (1 + sizeof(uint32_t) + 8 * sizeof(uint64_t));
+  });
+  return n;
 }
 
 // ---------------------------------------------------------------------------------------------

@@ -43,6 +43,7 @@
 #include "common/transfer_function.h"
 #include "worker/render/brick_source.h"
 #include "worker/render/iso_intersect.h"
+#include "worker/render/lazy_table.h"
 
 namespace brickray::render {
 
@@ -59,7 +60,6 @@ class ValueSelector {
   // dilated grid for the tricubic filters); block bits are read from its bricks.
   static std::shared_ptr<ValueSelector> build(BrickSource& source, int64_t t, const RangePredicate& leaf,
                                               CellPredicate cell, std::shared_ptr<const MinMaxGrid> grid = nullptr);
-  ~ValueSelector();
   ValueSelector(const ValueSelector&) = delete;
   ValueSelector& operator=(const ValueSelector&) = delete;
 
@@ -104,8 +104,6 @@ class ValueSelector {
     if (!g.ready[size_t(i)].load(std::memory_order_acquire)) computeBlock<T>(block, g, i);
     return {&g.bits[size_t(i) * 8], g.box[size_t(i)].load(std::memory_order_relaxed)};
   }
-  // The same for the brick type of the source (a switch; for code outside the typed walks).
-  BlockCells blockCellsAny(const Vec3l& block) const;
   static bool bitSet(const std::atomic<uint64_t>* bits, const Vec3l& cellInBlock) {
     const int bit = int(cellInBlock.x + 8 * (cellInBlock.y + 8 * cellInBlock.z));
     return (bits[bit >> 6].load(std::memory_order_relaxed) >> (bit & 63)) & 1;
@@ -129,11 +127,9 @@ class ValueSelector {
   ValueSelector() = default;
   const CellGroup& group(const Vec3l& block) const {
     const Vec3l gc{block.x >> 3, block.y >> 3, block.z >> 3};
-    std::atomic<CellGroup*>& slot = groups_[size_t(gc.x + groupDims_.x * (gc.y + groupDims_.y * gc.z))];
-    const CellGroup* g = slot.load(std::memory_order_acquire);
-    return g ? *g : newGroup(slot, gc);
+    return groups_.get(size_t(gc.x + groupDims_.x * (gc.y + groupDims_.y * gc.z)), [&] { return newGroup(gc); });
   }
-  const CellGroup& newGroup(std::atomic<CellGroup*>& slot, const Vec3l& gc) const;
+  std::unique_ptr<CellGroup> newGroup(const Vec3l& gc) const;
   template <class T>
   void computeBlock(const Vec3l& block, const CellGroup& g, int i) const;
 
@@ -148,8 +144,7 @@ class ValueSelector {
   std::vector<uint8_t> nodeDistance_;
   int64_t activeLeaves_ = 0;
   Vec3l blockDims_{0, 0, 0}, groupDims_{0, 0, 0};
-  std::unique_ptr<std::atomic<CellGroup*>[]> groups_;
-  mutable std::atomic<int64_t> groupsMade_{0}, slotsMade_{0};
+  LazyTable<CellGroup> groups_;
 };
 
 // What the render core derives from a scene and keeps between frames, one per BrickSource

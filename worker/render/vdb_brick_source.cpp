@@ -54,8 +54,7 @@ Result<std::unique_ptr<VdbBrickSource>> VdbBrickSource::open(const std::string& 
                                                  std::to_string(s->volume_->leafNodes()) + " leaf nodes and tiles");
       !st)
     return st.error();
-  s->groups_.reset(new std::atomic<SlotGroup*>[groups]);
-  for (uint64_t i = 0; i < groups; ++i) s->groups_[i].store(nullptr, std::memory_order_relaxed);
+  s->groups_.reset(size_t(groups));
   return s;
 }
 
@@ -121,33 +120,6 @@ void VdbBrickSource::valueRange(double& lo, double& hi) const {
   ensureGrid();
   lo = valueMin_;
   hi = valueMax_;
-}
-
-VdbBrickSource::~VdbBrickSource() {
-  if (!groups_) return;
-  const int64_t groups = groupDims_.x * groupDims_.y * groupDims_.z;
-  for (int64_t i = 0; i < groups; ++i) delete groups_[size_t(i)].load(std::memory_order_relaxed);
-}
-
-uint64_t VdbBrickSource::tableBytes() const {
-  const int64_t groups = groupDims_.x * groupDims_.y * groupDims_.z;
-  return uint64_t(groups) * sizeof(void*) + uint64_t(groupsMade_.load()) * sizeof(SlotGroup);
-}
-
-VdbBrickSource::Slot& VdbBrickSource::slot(const Vec3l& b) {
-  std::atomic<SlotGroup*>& g = groups_[size_t((b.x >> 3) + groupDims_.x * ((b.y >> 3) + groupDims_.y * (b.z >> 3)))];
-  SlotGroup* p = g.load(std::memory_order_acquire);
-  if (!p) {
-    std::unique_ptr<SlotGroup> made(new SlotGroup);
-    SlotGroup* expected = nullptr;
-    if (g.compare_exchange_strong(expected, made.get(), std::memory_order_acq_rel, std::memory_order_acquire)) {
-      p = made.release();
-      ++groupsMade_;
-    } else {
-      p = expected;  // another thread made it first
-    }
-  }
-  return p->slots[(b.x & 7) + 8 * ((b.y & 7) + 8 * (b.z & 7))];
 }
 
 BrickView VdbBrickSource::brick(int64_t, const Vec3l& b) {

@@ -18,6 +18,7 @@
 
 #include "common/vdb_volume.h"
 #include "worker/render/brick_source.h"
+#include "worker/render/lazy_table.h"
 
 namespace brickray::render {
 
@@ -43,9 +44,6 @@ class VdbBrickSource final : public BrickSource {
   int64_t uniformBricks() const { return uniform_.load(); }
   // Min/max-grid leaves read from the tree (the others hold only the background).
   int64_t exactLeaves() const { return exactLeaves_; }
-  // Bytes of the brick table (the group pointers and the groups made so far).
-  uint64_t tableBytes() const;
-  ~VdbBrickSource() override;
 
  private:
   VdbBrickSource() = default;
@@ -69,10 +67,13 @@ class VdbBrickSource final : public BrickSource {
   struct SlotGroup {
     Slot slots[512];
   };
-  Slot& slot(const Vec3l& b);
+  Slot& slot(const Vec3l& b) {
+    return groups_.get(size_t((b.x >> 3) + groupDims_.x * ((b.y >> 3) + groupDims_.y * (b.z >> 3))), [] {
+      return std::make_unique<SlotGroup>();
+    }).slots[(b.x & 7) + 8 * ((b.y & 7) + 8 * (b.z & 7))];
+  }
   Vec3l groupDims_{0, 0, 0};
-  std::unique_ptr<std::atomic<SlotGroup*>[]> groups_;
-  std::atomic<int64_t> groupsMade_{0};
+  LazyTable<SlotGroup> groups_;
   std::mutex mutex_;  // owned buffers and the uniform rows
   std::vector<std::unique_ptr<float[]>> buffers_;
   std::map<uint32_t, std::unique_ptr<float[]>> uniformRows_;  // by the value's bits

@@ -39,8 +39,6 @@ class DvrMode final : public VolumeModeBase {
 
   void renderPixel(const PixelRay& px, Image& img, RenderStats& st) const override {
     const RayStart start = begin(px, jitter_ ? pixelJitter(px.x, px.y) : 0.5, st);
-    const VolumeTracer::RayContext& rc = start.rc;
-    const double tMin = start.tMin;
     RayAccumulator acc;
     double depth = kInf;
     betweenSlices(px, acc, depth, true, [&](double ta, double tb) {

@@ -32,7 +32,6 @@ class MipMode final : public VolumeModeBase {
 
   void renderPixel(const PixelRay& px, Image& img, RenderStats& st) const override {
     const RayStart start = begin(px, 0.5, st);
-    const VolumeTracer::RayContext& rc = start.rc;
     const bool isMax = primary().mode() == VolumeMode::kMip;
     RayAccumulator acc;
     double depth = kInf;

@@ -27,7 +27,6 @@ class XrayMode final : public VolumeModeBase {
   void renderPixel(const PixelRay& px, Image& img, RenderStats& st) const override {
     const RayStart start = begin(px, 0.5, st);
     const VolumeTracer::RayContext& rc = start.rc;
-    const double tMin = start.tMin;
     RayAccumulator acc;
     double depth = kInf;
     betweenSlices(px, acc, depth, false, [&](double ta, double tb) {
