@@ -73,6 +73,19 @@ class BlockedArray {
   int64_t blockCount() const { return blockDims_.x * blockDims_.y * blockDims_.z; }
 
   T operator()(const Vec3l& p) const { return (*this)(p.x, p.y, p.z); }
+  // The block holding element (x, y, z) and its strides: element (x, y, z) of it is
+  // block[(x & 7) + strideY·(y & 7) + strideZ·(z & 7)] (for a walk that stays in one block).
+  struct BlockRef {
+    const T* values;
+    int64_t strideY, strideZ;
+    T operator()(const Vec3l& p) const {
+      return values[(p.x & (kEdge - 1)) + strideY * (p.y & (kEdge - 1)) + strideZ * (p.z & (kEdge - 1))];
+    }
+  };
+  BlockRef blockOf(const Vec3l& p) const {
+    return {table_[size_t((p.x >> kShift) + blockDims_.x * ((p.y >> kShift) + blockDims_.y * (p.z >> kShift)))], ex_,
+            exy_};
+  }
   T operator()(int64_t x, int64_t y, int64_t z) const {
     const T* b = table_[size_t((x >> kShift) + blockDims_.x * ((y >> kShift) + blockDims_.y * (z >> kShift)))];
     return b[(x & (kEdge - 1)) + ex_ * (y & (kEdge - 1)) + exy_ * (z & (kEdge - 1))];

@@ -42,6 +42,7 @@
 #include "common/scene.h"
 #include "worker/render/in_memory_brick_source.h"
 #include "worker/render/renderer.h"
+#include "worker/render/sample_ceiling.h"
 
 namespace brickray::bench {
 namespace {
@@ -222,6 +223,25 @@ void isoChangeBench(benchmark::State& state, Subject& (*subject)(), int threads)
   state.SetLabel("marmitt, iso " + values + " in turn");
 }
 
+// The machine's sample ceiling (sample_ceiling.h): one core, the best Highway target.
+void ceilingBench(benchmark::State& state, BrickType type) {
+  render::CeilingFigures f;
+  double samples = 0, ticks = 0, seconds = 0;
+  for (auto _ : state) {
+    f = render::measureSampleCeiling(type, 0.25);
+    state.SetIterationTime(f.seconds);
+    samples += double(f.samples);
+    ticks += f.tscTicks;
+    seconds += f.seconds;
+    benchmark::DoNotOptimize(f.checksum);
+  }
+  state.SetItemsProcessed(int64_t(samples));
+  state.counters["Msamples/s"] = samples / seconds * 1e-6;
+  state.counters["tsc_cycles/sample"] = samples > 0 ? ticks / samples : 0.0;
+  state.counters["tsc_GHz"] = f.tscHz * 1e-9;
+  state.SetLabel(f.target + ", " + std::to_string(f.lanes) + " lanes, " + brickTypeName(type));
+}
+
 std::vector<int> threadCounts() {
   std::vector<int> out;
   const char* env = std::getenv("BRICKRAY_BENCH_THREADS");
@@ -241,6 +261,11 @@ void registerAll() {
   const Vol vols[] = {{"embryo", embryo}, {"ml256", marschnerLobb}};
   const IsoMethod methods[] = {IsoMethod::kMarmitt, IsoMethod::kNeubauer, IsoMethod::kCardano};
   const std::vector<int> threads = threadCounts();
+  for (BrickType t : {BrickType::kUInt8, BrickType::kUInt16, BrickType::kFloat32})
+    benchmark::RegisterBenchmark((std::string("ceiling/") + brickTypeName(t)).c_str(), ceilingBench, t)
+        ->UseManualTime()
+        ->Iterations(3)
+        ->Unit(benchmark::kMillisecond);
   for (const Vol& v : vols)
     for (IsoMethod m : methods)
       for (int n : threads) {

@@ -397,7 +397,9 @@ TEST(VolumeModes, CachedAcrossFramesAndOnlyWhatTheModeNeeds) {
   ASSERT_TRUE(render::renderFrame(s, src, o).ok());
   auto first = cache.currentTransferFunction();
   ASSERT_TRUE(first);
-  EXPECT_TRUE(first->hasRangeMaxTable());
+  // dvr classifies, and skips, through its own table (DvrClassifier): the transfer function's
+  // range-maximum table is not needed either.
+  EXPECT_FALSE(first->hasRangeMaxTable());
   s.camera.eye = s.camera.eye * 1.1;
   ASSERT_TRUE(render::renderFrame(s, src, o).ok());
   EXPECT_EQ(cache.transferFunctionsBuilt(), 1);

@@ -21,6 +21,7 @@
 #include "worker/render/open_source.h"
 #include "worker/render/vdb_brick_source.h"
 #include "worker/render/renderer.h"
+#include "worker/render/sample_ceiling.h"
 #include "worker/render/store_brick_source.h"
 #include "worker/study/metrics.h"
 #include "worker/study/quality.h"
@@ -200,9 +201,16 @@ int runRender(const RenderArgs& a) {
       std::printf("            no Embree device (the scene has no surfaces); %s\n", tfLine.c_str());
     else
       std::printf("surfaces    %s; %s\n", frame->surfaces.c_str(), tfLine.c_str());
-    if (s.samplesTaken > 0)
-      std::printf("samples     %lld taken (%.1f per ray entering the volume)\n", (long long)s.samplesTaken,
+    if (s.samplesTaken > 0) {
+      std::printf("samples     %lld taken (%.1f per ray entering the volume)", (long long)s.samplesTaken,
                   s.raysEnteringVolume > 0 ? double(s.samplesTaken) / double(s.raysEnteringVolume) : 0.0);
+      if (s.sampleRuns > 0)
+        std::printf(", in %lld runs (%.1f samples per run)", (long long)s.sampleRuns,
+                    double(s.samplesTaken) / double(s.sampleRuns));
+      if (s.laneSteps > 0)
+        std::printf(", packet lanes %.1f%% busy", 100.0 * double(s.samplesTaken) / double(s.laneSteps));
+      std::printf("\n");
+    }
     if (frame->levels > 1) {
       std::printf("lod         %s\n", frame->lod.c_str());
       std::printf("%s", render::levelShares(s, frame->levels, "            ").c_str());
@@ -231,6 +239,16 @@ int runRender(const RenderArgs& a) {
       if (s.samplesTaken > 0)
         std::printf("            %.1f M samples/s (%.1f M samples/s per thread)\n",
                     double(s.samplesTaken) / traceMedian * 1e-6, double(s.samplesTaken) / traceMedian * 1e-6 / threads);
+      // Cycles of the time-stamp counter (its rate, not the core's clock) per unit of work, over
+      // every thread's time: a thread's share of the trace median.
+      if (const double hz = render::tscHz(); hz > 0) {
+        const double cycles = traceMedian * hz * threads;
+        std::printf("cost        %.1f TSC cycles per sample, %.1f per node visit, %.0f per ray entering the volume "
+                    "(TSC %.2f GHz, %d thread(s))\n",
+                    s.samplesTaken > 0 ? cycles / double(s.samplesTaken) : 0.0,
+                    s.nodesVisited > 0 ? cycles / double(s.nodesVisited) : 0.0,
+                    s.raysEnteringVolume > 0 ? cycles / double(s.raysEnteringVolume) : 0.0, hz * 1e-9, threads);
+      }
     }
     printNodeStats();
   }

@@ -39,6 +39,7 @@ add_library(brickray_render
   open_source.cpp
   prefiltered.cpp
   frame_renderer.cpp
+  sample_ceiling.cpp
   sample_kernels.cpp
   start_bounds.cpp
   store_brick_source.cpp

@@ -153,9 +153,10 @@ inline float trilinear(const CellCorners& c, const Vec3f& f) {
   return lerpf(lerpf(x00, x10, f.y), lerpf(x01, x11, f.y), f.z);
 }
 
-// Blinn–Phong with a headlight: the light sits at the eye, so L = V = −dir and H = L.
-inline Vec3f shade(const Vec3f& base, const Vec3d& n, const Vec3d& dir) {
-  constexpr float kAmbient = 0.12f, kDiffuse = 0.78f, kSpecular = 0.25f, kShininess = 32.0f;
+// Blinn–Phong with a headlight: the light sits at the eye, so L = V = −dir and H = L. The
+// diffuse factor and the specular term of a normal.
+constexpr float kAmbient = 0.12f, kDiffuse = 0.78f, kSpecular = 0.25f, kShininess = 32.0f;
+inline void headlight(const Vec3d& n, const Vec3d& dir, float& diffuse, float& spec) {
   const float ndl = float(std::max(0.0, -dot(n, dir)));
   static_assert(kShininess == 32.0f, "the specular power below is five squarings");
   float p = ndl * ndl;  // ndl^2
@@ -163,8 +164,20 @@ inline Vec3f shade(const Vec3f& base, const Vec3d& n, const Vec3d& dir) {
   p *= p;               // ^8
   p *= p;               // ^16
   p *= p;               // ^32
-  const float spec = kSpecular * p;
-  return base * (kAmbient + kDiffuse * ndl) + Vec3f(spec, spec, spec);
+  diffuse = kAmbient + kDiffuse * ndl;
+  spec = kSpecular * p;
+}
+inline Vec3f shade(const Vec3f& base, const Vec3d& n, const Vec3d& dir) {
+  float diffuse, spec;
+  headlight(n, dir, diffuse, spec);
+  return base * diffuse + Vec3f(spec, spec, spec);
+}
+// The same for a premultiplied colour ac = a·base: a·shade(base).
+inline Vec3f shadePremultiplied(const Vec3f& ac, float a, const Vec3d& n, const Vec3d& dir) {
+  float diffuse, spec;
+  headlight(n, dir, diffuse, spec);
+  const float as = a * spec;
+  return ac * diffuse + Vec3f(as, as, as);
 }
 
 // The world-space unit normal of a cell's interpolant at local point f (index-space gradient

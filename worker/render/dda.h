@@ -159,6 +159,34 @@ inline bool clipToCellBox(const Ray& r, uint32_t box, const Vec3l& cLo, const Ve
   return sa < sb;
 }
 
+// One side of clipToCellBox: the same parameters, computed for the entry side (sa) or the exit
+// side (sb) only, where the caller needs just one (the first and the last leaf of a stretch).
+// Per axis the entry face is lo when the ray steps up and hi when it steps down (so min(tl, th)
+// above is the entry face's crossing, or −inf where that face is the leaf's own), the exit face
+// the other. False when the ray misses the box on an axis it does not move along, or when the
+// side computed leaves nothing of [sa, sb).
+template <class Ray, bool kEntry>
+inline bool clipToCellBoxSide(const Ray& r, uint32_t box, const Vec3l& cLo, const Vec3l& cHi, double& sa, double& sb) {
+  const int64_t lo[3] = {cLo.x + (box & 15), cLo.y + ((box >> 4) & 15), cLo.z + ((box >> 8) & 15)};
+  const int64_t hi[3] = {cLo.x + ((box >> 12) & 15), cLo.y + ((box >> 16) & 15), cLo.z + ((box >> 20) & 15)};
+  for (int a = 0; a < 3; ++a) {
+    if (!r.moves[a]) {
+      const int64_t c = int64_t(std::min(std::max(floorFast(r.o[a]), double(cLo[a])), double(cHi[a] - 1)));
+      if (c < lo[a] || c >= hi[a]) return false;
+      continue;
+    }
+    const bool up = r.step[a] > 0;
+    if (kEntry) {
+      const bool inner = up ? lo[a] > cLo[a] : hi[a] < cHi[a];
+      if (inner) sa = std::max(sa, (double(up ? lo[a] : hi[a]) - r.o[a]) * r.invd[a]);
+    } else {
+      const bool inner = up ? hi[a] < cHi[a] : lo[a] > cLo[a];
+      if (inner) sb = std::min(sb, (double(up ? hi[a] : lo[a]) - r.o[a]) * r.invd[a]);
+    }
+  }
+  return sa < sb;
+}
+
 // Chessboard distance from each node of a grid level to the nearest flagged one, capped at
 // 255: two raster passes with the 26-neighbourhood, all weights 1 (exact for this metric).
 std::vector<uint8_t> chessboardDistance(const std::vector<uint8_t>& flags, const Vec3l& d);

@@ -18,6 +18,8 @@ struct RenderStats {
   int64_t cellsSkipped = 0;    // ... of which the corner range ruled out every iso-value
   int64_t cellsIntersected = 0;  // cells where a method solved for a root
   int64_t samplesTaken = 0;    // volume modes: samples interpolated (exact mip: values evaluated)
+  int64_t sampleRuns = 0;      // volume modes: runs of samples handed to a kernel (a ray's stretch in one brick)
+  int64_t laneSteps = 0;       // packets: lanes stepped by a kernel, busy or idle (occupancy: samples / this)
   // Progressive frames (render.lod.wait resident): rays rendered coarser than their level of
   // detail because a brick they needed was not resident (completeness = 1 − this / raysCast).
   int64_t raysCoarsened = 0;
@@ -38,6 +40,8 @@ struct RenderStats {
     cellsSkipped += o.cellsSkipped;
     cellsIntersected += o.cellsIntersected;
     samplesTaken += o.samplesTaken;
+    sampleRuns += o.sampleRuns;
+    laneSteps += o.laneSteps;
     raysCoarsened += o.raysCoarsened;
     for (int k = 0; k < kLevels; ++k) {
       levelSamples[k] += o.levelSamples[k];

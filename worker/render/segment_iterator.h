@@ -149,6 +149,88 @@ class SegmentIterator {
     return false;
   }
 
+  // The next stretch of active leaves in one brick (dvr's packets take a stretch as one run of
+  // samples): the next active leaf, `first`, then the leaves after it along the ray while they
+  // lie in the same brick (leaf >> leafShift) and at most maxGap inactive leaves separate two
+  // active ones; `last` is the last active leaf taken (first itself when alone). The walk stops
+  // at the first leaf it does not take, which the next call starts from. A leaf that straddles
+  // two bricks (the last along an axis can) stands alone. The segments are those next() yields.
+  bool nextStretch(LeafSegment& first, LeafSegment& last, int leafShift, int maxGap, RenderStats& st) {
+    if (!next(first, st)) return false;
+    last = first;
+    if (done_) return true;
+    const LeafGeometry& g = *geo_;
+    // The brick's leaves [lo, hi) per axis; a leaf straddling two bricks (the last along an
+    // axis, when its cells reach past the brick) ends the stretch.
+    Vec3l lo, hi;
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = (first.leaf[a] >> leafShift) << leafShift;
+      hi[a] = std::min(lo[a] + (int64_t(1) << leafShift), g.leafDims[a]);
+      if (hi[a] == g.leafDims[a] && ((g.leafDims[a] - 1) >> leafShift) != ((g.cellDims[a] - 1) >> (leafShift + 3))) {
+        if (first.leaf[a] == hi[a] - 1) return true;  // first itself straddles: alone
+        --hi[a];
+      }
+    }
+    // The walk inside the brick: Dda::advance's expressions on local copies (the same
+    // crossings), and the leaves' distances from the brick's block (a brick lies in one).
+    Walk& w = dda_;
+    const IndexRay& r = *w.r;
+    Vec3l idx = w.idx;
+    double tn[3] = {w.tn[0], w.tn[1], w.tn[2]};
+    double s = w.s;
+    int axis = w.axis;
+    const BlockedArray<uint8_t>::BlockRef dist =
+        sel_ ? sel_->distanceBlock(first.leaf) : BlockedArray<uint8_t>::BlockRef{nullptr, 0, 0};
+    int gap = 0;
+    double lastS0 = first.s0, lastS1 = first.s1;
+    Vec3l lastLeaf = first.leaf;
+    int64_t visited = 0, skipped = 0;
+    for (;;) {
+      if (idx.x < lo.x || idx.x >= hi.x || idx.y < lo.y || idx.y >= hi.y || idx.z < lo.z || idx.z >= hi.z) break;
+      const int k = dist.values ? dist(idx) : 0;
+      if (k >= 2 || (k == 1 && gap >= maxGap)) break;  // left for next() (a leap, or a new stretch)
+      ++visited;
+      const double sc = std::min(tn[axis], s1_);
+      if (k == 0 && sc > s) {
+        lastS0 = s;
+        lastS1 = sc;
+        lastLeaf = idx;
+        gap = 0;
+      } else {
+        ++skipped;
+        ++gap;
+      }
+      // advance (Dda::advance)
+      const int a = axis;
+      if (tn[a] >= s1_) {
+        done_ = true;
+        break;
+      }
+      idx[a] += r.step[a];
+      if (idx[a] < 0 || idx[a] >= g.leafDims[a]) {
+        done_ = true;
+        break;
+      }
+      s = std::max(s, tn[a]);
+      tn[a] = (double(g(a, idx[a] + (r.step[a] > 0 ? 1 : 0))) - r.o[a]) * r.invd[a];
+      axis = tn[0] <= tn[1] ? (tn[0] <= tn[2] ? 0 : 2) : (tn[1] <= tn[2] ? 1 : 2);
+    }
+    w.idx = idx;
+    for (int a = 0; a < 3; ++a) w.tn[a] = tn[a];
+    w.s = s;
+    w.axis = axis;
+    st.nodesVisited += visited;
+    st.nodesSkipped += skipped;
+    if (lastLeaf != first.leaf) {
+      last.s0 = lastS0;
+      last.s1 = lastS1;
+      last.leaf = lastLeaf;
+      last.cellLo = g.firstCell(lastLeaf);
+      last.cellHi = g.endCell(lastLeaf);
+    }
+    return true;
+  }
+
  private:
   using Walk = Dda<IndexRay, LeafBounds>;
   Walk dda_;

@@ -70,6 +70,8 @@ class ValueSelector {
   static constexpr int kLeafCap = 8;
   uint8_t leafDistance(const Vec3l& l) const { return distance_(l); }
   bool leafActive(const Vec3l& l) const { return distance_(l) == 0; }
+  // The distances of the 8³ leaves (a level-1 node) holding leaf l, for walks inside it.
+  BlockedArray<uint8_t>::BlockRef distanceBlock(const Vec3l& l) const { return distance_.blockOf(l); }
   // For a leaf at distance kLeafCap: a k ≥ kLeafCap such that the cube of 2k−1 leaves around it
   // holds no active leaf (from its level-1 node's distance to the nearest node with one).
   int farLeap(const Vec3l& l) const {

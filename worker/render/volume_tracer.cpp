@@ -35,13 +35,6 @@ inline Vec3f localOf(const Vec3d& p, const Vec3l& c) {
   return {one(p.x - double(c.x)), one(p.y - double(c.y)), one(p.z - double(c.z))};
 }
 
-// The cell of leaf [lo, hi) holding p (floor, clamped to the leaf).
-inline Vec3l cellInLeaf(const Vec3d& p, const Vec3l& lo, const Vec3l& hi) {
-  return {std::min(std::max(int64_t(floorFast(p.x)), lo.x), hi.x - 1),
-          std::min(std::max(int64_t(floorFast(p.y)), lo.y), hi.y - 1),
-          std::min(std::max(int64_t(floorFast(p.z)), lo.z), hi.z - 1)};
-}
-
 }  // namespace
 
 VolumeSampler::VolumeSampler(BrickSource& source, int64_t timestep, FilterMode filter,
@@ -97,35 +90,17 @@ Result<VolumeTracer> VolumeTracer::create(BrickSource& source, int64_t timestep,
   vt.type_ = source.brickType();
   vt.dt_ = options.step * vt.space_.minSpacing;
   vt.invDt_ = 1.0 / vt.dt_;
-  vt.opacityExp_ = float(options.step);
-  if (options.opacityUnit > 0.0) vt.opacityExp_ = float(options.step * (vt.space_.minSpacing / options.opacityUnit));
+  vt.brickShift_ = BrickCursor::shiftOf(source.brickCells());
   CellTest& ct = vt.cellTest_;
   ct.mode = options.mode;
   ct.muScale = options.muScale;
   ct.valueOffset = options.valueOffset;
   if (options.mode == VolumeMode::kDvr) {
-    vt.classifier_ = std::make_shared<DvrClassifier>(*vt.tf_, vt.opacityExp_);
-    ct.tf = vt.tf_;
-    // The opacity is 0 up to the last zero point before the first non-zero one (and from the
-    // first zero point after the last non-zero one): cells entirely there are transparent.
-    const auto& op = vt.tf_->opacityPoints();
-    size_t first = 0;
-    while (first < op.size() && op[first].alpha == 0.0f) ++first;
-    if (first == op.size()) {
-      ct.zeroBelow = std::numeric_limits<float>::infinity();
-    } else if (first > 0) {
-      ct.zeroBelow = float(op[first - 1].value);
-      if (double(ct.zeroBelow) > op[first - 1].value) ct.zeroBelow = std::nextafter(ct.zeroBelow, -INFINITY);
-    }
-    // Zero stretches between non-zero points need the range-max table per cell.
-    for (size_t i = first; i + 1 < op.size(); ++i)
-      if (op[i].alpha == 0.0f && i > first) ct.tfHasGaps = true;
-    size_t last = op.size();
-    while (last > 0 && op[last - 1].alpha == 0.0f) --last;
-    if (last > 0 && last < op.size()) {
-      ct.zeroAbove = float(op[last].value);
-      if (double(ct.zeroAbove) < op[last].value) ct.zeroAbove = std::nextafter(ct.zeroAbove, INFINITY);
-    }
+    // The opacity correction's exponent: the step in the unit the opacity is for.
+    const double e = options.opacityUnit > 0.0 ? options.step * (vt.space_.minSpacing / options.opacityUnit)
+                                                : options.step;
+    vt.classifier_ = std::make_shared<DvrClassifier>(*vt.tf_, e);
+    ct.classifier = vt.classifier_;
   }
   // The grid and the selector only when skipping needs them (nothing for a reference render).
   if (!options.skipping || vt.space_.empty()) {
@@ -167,10 +142,11 @@ ValueSelector::RangePredicate VolumeTracer::rangeTest(const VolumeTracerOptions&
   const double slack = 1e-6 * std::max(1.0, double(g.valueMax()) - double(g.valueMin()));
   switch (options.mode) {
     case VolumeMode::kDvr: {
-      std::shared_ptr<const TransferFunction> tfp = tf;
-      node = [tfp](float lo, float hi) { return lo <= hi && tfp->maxOpacity(lo, hi) > 0.0f; };
-      std::snprintf(buf, sizeof buf, "dvr %p", static_cast<const void*>(tfp.get()));
-      if (owner) *owner = tfp;
+      // The classifier's transparent stretches (the same for every step: see mayContribute).
+      auto cl = std::make_shared<const DvrClassifier>(*tf, 1.0);
+      node = [cl](float lo, float hi) { return cl->mayContribute(lo, hi); };
+      std::snprintf(buf, sizeof buf, "dvr %p table %d", static_cast<const void*>(tf.get()), DvrClassifier::kNodes);
+      if (owner) *owner = tf;
       break;
     }
     case VolumeMode::kXray: {
@@ -242,9 +218,7 @@ bool VolumeTracer::CellTest::cannotContribute(const CellCorners& cc, const RayAc
   // Strict comparisons: an interpolated value exceeds the corners by at most an ulp.
   bool skip = false;
   switch (mode) {
-    case VolumeMode::kDvr:
-      skip = cmax < zeroBelow || cmin > zeroAbove || (tfHasGaps && tf->maxOpacity(cmin, cmax) == 0.0f);
-      break;
+    case VolumeMode::kDvr: skip = !classifier->mayContribute(cmin, cmax); break;
     case VolumeMode::kMip: skip = acc.any && cmax < acc.extremum; break;
     case VolumeMode::kMinIp: skip = acc.any && cmin > acc.extremum; break;
     case VolumeMode::kXray:
@@ -354,28 +328,46 @@ void VolumeTracer::walkOrdered(const RayContext& rc, double sa, double sb, RayAc
 template <class T, VolumeMode M>
 bool VolumeTracer::sampleRange(const RayContext& rc, const LeafSegment& seg, double s0, double s1, int64_t& k,
                                int64_t& kEnd) const {
+  if (M != VolumeMode::kMip && M != VolumeMode::kMinIp && !clipToContributing<T>(rc, seg, s0, s1)) return false;
+  k = firstSample(rc, s0);
+  kEnd = firstSample(rc, s1);
+  return k < kEnd;
+}
+
+int64_t VolumeTracer::firstSample(const RayContext& rc, double s) const {
   const double dt = dt_, u = rc.u;
-  const ValueSelector* sel = selector_.get();
-  if (sel && M != VolumeMode::kMip && M != VolumeMode::kMinIp && space_.leaves.regular(seg.leaf)) {
-    const ValueSelector::BlockCells bc = sel->blockCells<T>(seg.leaf);
-    if (bc.box == 0) return false;
-    Vec3l blo, bhi;
-    double ca = s0, cb = s1;
-    if (!clipToCellBox(rc, bc.box, seg.cellLo, seg.cellHi, blo, bhi, ca, cb)) return false;
-    const double margin = 1e-7 * dt;
-    s0 = std::max(s0, ca - margin);
-    s1 = std::min(s1, cb + margin);
-  }
   auto sOf = [&](int64_t i) BRICKRAY_INLINE { return (double(i) + u) * dt; };
   // A first guess from the step's reciprocal, then exact by the samples' own parameters.
-  k = std::max<int64_t>(0, int64_t(ceilFast(s0 * invDt_ - u)));
-  while (k > 0 && sOf(k - 1) >= s0) --k;
-  while (sOf(k) < s0) ++k;
-  if (!(sOf(k) < s1)) return false;
-  kEnd = std::max<int64_t>(k + 1, int64_t(ceilFast(s1 * invDt_ - u)));
-  while (kEnd > k && sOf(kEnd - 1) >= s1) --kEnd;
-  while (sOf(kEnd) < s1) ++kEnd;
-  return true;
+  int64_t k = std::max<int64_t>(0, int64_t(ceilFast(s * invDt_ - u)));
+  while (k > 0 && sOf(k - 1) >= s) --k;
+  while (sOf(k) < s) ++k;
+  return k;
+}
+
+template <class T>
+bool VolumeTracer::clipToContributing(const RayContext& rc, const LeafSegment& seg, double& s0, double& s1) const {
+  return clipSides<T, true, true>(rc, seg, s0, s1);
+}
+
+template <class T, bool kEntry, bool kExit>
+bool VolumeTracer::clipSides(const RayContext& rc, const LeafSegment& seg, double& s0, double& s1) const {
+  const ValueSelector* sel = selector_.get();
+  if (!sel || !space_.leaves.regular(seg.leaf)) return s0 < s1;
+  const ValueSelector::BlockCells bc = sel->blockCells<T>(seg.leaf);
+  if (bc.box == 0) return false;
+  double ca = s0, cb = s1;
+  bool hit;
+  if (kEntry && kExit) {
+    Vec3l blo, bhi;
+    hit = clipToCellBox(rc, bc.box, seg.cellLo, seg.cellHi, blo, bhi, ca, cb);
+  } else {
+    hit = clipToCellBoxSide<IndexRay, kEntry>(rc, bc.box, seg.cellLo, seg.cellHi, ca, cb);
+  }
+  if (!hit) return false;
+  const double margin = 1e-7 * dt_;
+  if (kEntry) s0 = std::max(s0, ca - margin);
+  if (kExit) s1 = std::min(s1, cb + margin);
+  return s0 < s1;
 }
 
 bool VolumeTracer::kernelLeaf(const BrickCursor& cursor, const LeafSegment& seg) const {
@@ -390,22 +382,29 @@ bool VolumeTracer::kernelLeaf(const BrickCursor& cursor, const LeafSegment& seg)
 template <class T, VolumeMode M>
 void VolumeTracer::leafSamples(const RayContext& rc, const LeafSegment& seg, double s0, double s1,
                                BrickCursor& cursor, RayAccumulator& acc, RenderStats& stats) const {
+  int64_t k, kEnd;
+  if (sampleRange<T, M>(rc, seg, s0, s1, k, kEnd)) runSamples<T, M>(rc, seg, k, kEnd, cursor, acc, stats);
+}
+
+template <class T, VolumeMode M>
+void VolumeTracer::runSamples(const RayContext& rc, const LeafSegment& seg, int64_t k, int64_t kEnd,
+                              BrickCursor& cursor, RayAccumulator& acc, RenderStats& stats) const {
   const double dt = dt_, u = rc.u;
   auto sOf = [&](int64_t i) BRICKRAY_INLINE { return (double(i) + u) * dt; };
-  int64_t k, kEnd;
-  if (!sampleRange<T, M>(rc, seg, s0, s1, k, kEnd)) return;
   const BrickView& view = cursor.viewOf(seg.cellLo);
   const bool batched = kernelLeaf(cursor, seg);
   const bool early = options_.earlyTermination;
   const float ertT = float(1.0 - options_.ertThreshold);  // stop when T ≤ 1 − threshold
 
+  Vec3l boxLo;
+  const BoxRay box = boxRay(rc, seg, boxLo);
   if (batched) {
     SampleRun run;
-    fillRun(view, seg, run.voxels, run.type, run.strideY, run.strideZ, run.first, run.lo, run.hi);
-    for (int ax = 0; ax < 3; ++ax) {
-      run.o[ax] = rc.o[ax];
-      run.d[ax] = rc.d[ax];
-    }
+    run.voxels = boxVoxels(view, boxLo);
+    run.type = type_;
+    run.strideY = int32_t(view.strideY);
+    run.strideZ = int32_t(view.strideZ);
+    run.box = box;
     run.u = u;
     run.dt = dt;
     RunState st;
@@ -420,7 +419,6 @@ void VolumeTracer::leafSamples(const RayContext& rc, const LeafSegment& seg, dou
     if constexpr (M == VolumeMode::kDvr) {
       st.early = early;
       st.ertT = ertT;
-      st.opacityExp = classifier_->rawAlpha() ? opacityExp_ : 0.0f;
       dvrRun(run, *classifier_, k, kEnd, st);
     } else if constexpr (M == VolumeMode::kXray) {
       st.muScale = options_.muScale;
@@ -448,9 +446,8 @@ void VolumeTracer::leafSamples(const RayContext& rc, const LeafSegment& seg, dou
     ++taken;
     if constexpr (M == VolumeMode::kDvr) {
       if (!(alpha > 0.0f)) return false;
-      if (classifier_->rawAlpha()) alpha = 1.0f - std::exp2(opacityExp_ * std::log2(1.0f - alpha));
       if (acc.depth == kInf) acc.depth = rc.tEntry + s;
-      acc.composite(col, alpha);
+      acc.compositePremultiplied(col, alpha);
       if (early && acc.transmittance <= ertT) {
         acc.done = true;
         return true;
@@ -488,8 +485,11 @@ void VolumeTracer::leafSamples(const RayContext& rc, const LeafSegment& seg, dou
   const Stencil4& central4 = coef ? data4 : st4;
   for (; k < kEnd; ++k) {
     const double s = sOf(k);
-    const Vec3d p = rc.o + rc.d * s;
-    const Vec3l c = cellInLeaf(p, seg.cellLo, seg.cellHi);
+    int32_t cl[3];
+    float fl[3];
+    boxSample(box, k, cl, fl);
+    const Vec3l c{boxLo.x + cl[0], boxLo.y + cl[1], boxLo.z + cl[2]};
+    const Vec3f f{fl[0], fl[1], fl[2]};
     if (c != cell) {
       cell = c;
       cc = cursor.template corners<T>(c);
@@ -497,12 +497,14 @@ void VolumeTracer::leafSamples(const RayContext& rc, const LeafSegment& seg, dou
       else if (wide) voxels->stencil(c, st4);
       if (coef && central) voxels->stencil(c, data4);
     }
-    const Vec3f f = localOf(p, c);
-    const float val = cubic ? bsplineValue<float>(st4, f) : trilinear(cc, f);
+    const float val = cubic ? bsplineValue<float>(st4, f) : trilinearSample(cc.v, fl);
     float alpha = 0.0f;
     Vec3f col{0, 0, 0};
     if constexpr (M == VolumeMode::kDvr) {
-      classifier_->classifyOne(val, alpha, col);
+      float cl[4];
+      classifier_->classifyOne(val, cl);
+      alpha = cl[0];
+      col = {cl[1], cl[2], cl[3]};  // premultiplied
       if (options_.shading && alpha > 0.0f && std::isfinite(val)) {
         const Vec3d n = gradient == GradientMode::kCell
                             ? cellNormal(cc, f, space_.normalMatrix, rc.worldDir)
@@ -510,7 +512,7 @@ void VolumeTracer::leafSamples(const RayContext& rc, const LeafSegment& seg, dou
                                                      ? Vec3d(centralGradient<float>(central4, f))
                                                      : Vec3d(bsplineGradient<float>(st4, f)),
                                                  space_.normalMatrix, rc.worldDir);
-        col = shade(col, n, rc.worldDir);
+        col = shadePremultiplied(col, alpha, n, rc.worldDir);
       }
     }
     if (take(val, s, alpha, col)) break;
@@ -518,16 +520,49 @@ void VolumeTracer::leafSamples(const RayContext& rc, const LeafSegment& seg, dou
   stats.samplesTaken += taken;
 }
 
-void VolumeTracer::fillRun(const BrickView& view, const LeafSegment& seg, const uint8_t*& voxels, BrickType& type,
-                           int32_t& strideY, int32_t& strideZ, int32_t first[3], int32_t lo[3], int32_t hi[3]) const {
-  voxels = static_cast<const uint8_t*>(view.voxels);
-  type = type_;
-  strideY = int32_t(view.strideY);
-  strideZ = int32_t(view.strideZ);
-  for (int ax = 0; ax < 3; ++ax) {
-    first[ax] = int32_t(view.firstVoxel[ax]);
-    lo[ax] = int32_t(seg.cellLo[ax]);
-    hi[ax] = int32_t(seg.cellHi[ax]);
+const uint8_t* VolumeTracer::boxVoxels(const BrickView& view, const Vec3l& lo) const {
+  // (integer arithmetic: the region's first cell may lie outside the view; only cells of the
+  // clamp box, inside it, are read)
+  const int64_t at = (lo.x - view.firstVoxel.x) + (lo.y - view.firstVoxel.y) * view.strideY +
+                     (lo.z - view.firstVoxel.z) * view.strideZ;
+  return reinterpret_cast<const uint8_t*>(reinterpret_cast<intptr_t>(view.voxels) +
+                                          intptr_t(at * int64_t(brickElementSize(type_))));
+}
+
+BoxRay VolumeTracer::boxRay(const RayContext& rc, const LeafSegment& seg, Vec3l& regionLo) const {
+  // The anchor region: the 64³ cells holding the leaf's first cell (the last one along an axis
+  // reaches to the volume's end, holding the last leaf whole).
+  Vec3l hi;
+  for (int a = 0; a < 3; ++a) {
+    const int64_t last = (space_.leaves(a, space_.leaves.leafDims[a] - 1) >> kAnchorShift);
+    const int64_t i = seg.cellLo[a] >> kAnchorShift;
+    regionLo[a] = i << kAnchorShift;
+    hi[a] = i == last ? space_.cellDims[a] : (i + 1) << kAnchorShift;
+  }
+  // The anchor: the first sample at or beyond where the ray enters the region (the entry
+  // crossings with the walk's expressions, the latest of them).
+  double se = 0.0;
+  for (int a = 0; a < 3; ++a)
+    if (rc.moves[a]) se = std::max(se, (double(rc.step[a] > 0 ? regionLo[a] : hi[a]) - rc.o[a]) * rc.invd[a]);
+  BoxRay b;
+  b.kA = firstSample(rc, se);
+  const double s = (double(b.kA) + rc.u) * dt_;
+  Vec3l cLo, cHi;
+  clampBox(seg, cLo, cHi);
+  for (int a = 0; a < 3; ++a) {
+    b.pA[a] = float(rc.o[a] + rc.d[a] * s - double(regionLo[a]));
+    b.dF[a] = float(rc.d[a] * dt_);
+    b.lo[a] = int32_t(cLo[a] - regionLo[a]);
+    b.hi[a] = int32_t(cHi[a] - 1 - regionLo[a]);
+  }
+  return b;
+}
+
+void VolumeTracer::clampBox(const LeafSegment& seg, Vec3l& lo, Vec3l& hi) const {
+  const int sh = brickShift_;
+  for (int a = 0; a < 3; ++a) {
+    lo[a] = (seg.cellLo[a] >> sh) << sh;
+    hi[a] = std::min((((seg.cellHi[a] - 1) >> sh) + 1) << sh, space_.cellDims[a]);
   }
 }
 
@@ -537,33 +572,33 @@ bool VolumeTracer::packetsApply() const {
 }
 
 // A stream of rays through the lanes of the stream kernel (sample_kernels.h): each lane walks one
-// ray's segments front to back (SegmentPacket), a leaf at a time in its own brick view; a lane
-// whose run ends takes its ray's next segment, and a lane whose ray ends takes the stream's next
-// ray, so the lanes stay busy however the rays diverge. A leaf the kernel cannot take (across
-// two bricks, or a view too far from the others for 32-bit offsets) goes through leafSamples on
-// the lane's ray. Each ray meets its segments in order and gets exactly the bits integrate()
-// gives it.
+// ray's segments front to back (SegmentPacket) and runs them a stretch at a time: the active
+// leaves the ray meets in one brick, one after the other, become one run of samples (the
+// inactive samples between them, up to kBridge, are taken too: they classify as exactly nothing,
+// and a run costs less than a refill). A lane whose run ends takes its ray's next stretch, and a
+// lane whose ray ends takes the stream's next ray, so the lanes stay busy however the rays
+// diverge. A leaf the kernel cannot take (across two bricks, or a view too far from the others
+// for 32-bit offsets) goes through leafSamples on the lane's ray. Each ray meets its samples in
+// order and gets exactly the bits integrate() gives it: a sample's value, classification and
+// compositing do not depend on which stretch or lane took it.
 void VolumeTracer::integrateStream(const RayContext* rc, const double* ta, const double* tb, RayAccumulator* acc,
                                    int n, RenderStats& stats) const {
   withBrickType(type_, [&](auto tag) {
     using T = typename decltype(tag)::type;
     constexpr int L = kPacketLanes;
     constexpr uint32_t kAll = (1u << L) - 1;
-    // Views within 2^29 bytes of the first: every lane's offsets from any other fit ±2^30.
-    constexpr intptr_t kReach = intptr_t(1) << 29;
     // The kernel hands lanes back when this many are idle (and rays are left to give them).
-    constexpr int kRefill = 2;
+    constexpr int kRefill = 4;
+    // Inactive leaves a stretch bridges between two active leaves of one brick.
+    constexpr int kBridgeLeaves = 2;
     SegmentPacket<L> sp;
     std::optional<BrickCursor> cursor[L];
-    const uint8_t* view[L] = {};
     StreamLanes sl;
     sl.type = type_;
     sl.dt = dt_;
     sl.checkFinite = checkFinite_;
     sl.early = options_.earlyTermination;
     sl.ertT = float(1.0 - options_.ertThreshold);
-    sl.opacityExp = classifier_->rawAlpha() ? opacityExp_ : 0.0f;
-    intptr_t anchor = 0;
     int nextRay = 0;
     auto save = [&](int i) {  // lane i's accumulation into its ray's
       RayAccumulator& a = acc[sp.ray[i]];
@@ -589,54 +624,77 @@ void VolumeTracer::integrateStream(const RayContext* rc, const double* ta, const
         if (!(sa < sb)) continue;
         sp.start(i, r, rc[r], space_.leaves, selector_.get(), sa, sb);
         load(i, acc[r]);
-        for (int ax = 0; ax < 3; ++ax) {
-          sl.o[ax][i] = rc[r].o[ax];
-          sl.d[ax][i] = rc[r].d[ax];
-        }
         sl.u[i] = rc[r].u;
         sl.tEntry[i] = rc[r].tEntry;
         return true;
       }
       return false;
     };
+    // A stretch stays in one brick and one anchor region: boxes of 2^leafShift leaves per axis.
+    const int leafShift = std::min(brickShift_, kAnchorShift) - 3;
     // Gives lane i its next run; false when no ray is left for it.
     auto refill = [&](int i) {
       sl.k[i] = sl.kEnd[i] = 0;
       for (;;) {
         if (!(sp.active >> i & 1) && !takeRay(i)) return false;
         const int r = sp.ray[i];
-        LeafSegment seg;
-        if ((sl.done >> i & 1) || !sp.next(i, seg, stats)) {
+        LeafSegment seg, last;
+        if ((sl.done >> i & 1) || !sp.it[i].nextStretch(seg, last, leafShift, kBridgeLeaves, stats)) {
           save(i);
           sp.retire(i);
           continue;
         }
-        int64_t k, kEnd;
-        if (!sampleRange<T, VolumeMode::kDvr>(rc[r], seg, seg.s0, seg.s1, k, kEnd)) continue;
         BrickCursor& cur = *cursor[i];
         const BrickView& v = cur.viewOf(seg.cellLo);
-        const uint8_t* vox = static_cast<const uint8_t*>(v.voxels);
-        if (!anchor) anchor = reinterpret_cast<intptr_t>(vox);
-        const intptr_t delta = reinterpret_cast<intptr_t>(vox) - anchor;
-        if (kernelLeaf(cur, seg) && delta > -kReach && delta < kReach && delta % intptr_t(sizeof(T)) == 0 &&
-            kEnd < int64_t(INT32_MAX)) {
-          view[i] = vox;
-          sl.strideY[i] = int32_t(v.strideY);
-          sl.strideZ[i] = int32_t(v.strideZ);
-          for (int ax = 0; ax < 3; ++ax) {
-            sl.first[ax][i] = int32_t(v.firstVoxel[ax]);
-            sl.lo[ax][i] = double(seg.cellLo[ax]);
-            sl.hiM1[ax][i] = double(seg.cellHi[ax] - 1);
+        Vec3l regionLo;
+        const BoxRay box = boxRay(rc[r], seg, regionLo);
+        const uint8_t* vox = boxVoxels(v, regionLo);
+        if (kernelLeaf(cur, seg)) {
+          // The run: from the first leaf's contributing cells to the last one's (the leaves
+          // between whole: what is not contributing in them classifies as exactly nothing).
+          const bool alone = last.leaf == seg.leaf;
+          double c0 = seg.s0, c1 = seg.s1;
+          const bool firstHas =
+              alone ? clipToContributing<T>(rc[r], seg, c0, c1) : clipSides<T, true, false>(rc[r], seg, c0, c1);
+          if (!firstHas && alone) continue;
+          double l0 = last.s0, l1 = last.s1;
+          const int64_t k = firstHas ? firstSample(rc[r], c0) : firstSample(rc[r], seg.s1);
+          int64_t kEnd;
+          if (alone) kEnd = firstSample(rc[r], c1);
+          else kEnd = clipSides<T, false, true>(rc[r], last, l0, l1) ? firstSample(rc[r], l1) : firstSample(rc[r], last.s0);
+          if (k >= kEnd) continue;
+          if (kEnd < int64_t(INT32_MAX)) {
+            sl.addr[i] = int64_t(reinterpret_cast<intptr_t>(vox));
+            sl.strideY[i] = int32_t(v.strideY);
+            sl.strideZ[i] = int32_t(v.strideZ);
+            for (int ax = 0; ax < 3; ++ax) {
+              sl.pA[ax][i] = box.pA[ax];
+              sl.dF[ax][i] = box.dF[ax];
+              sl.lo[ax][i] = box.lo[ax];
+              sl.hi[ax][i] = box.hi[ax];
+            }
+            sl.kA[i] = int32_t(box.kA);
+            sl.k[i] = int32_t(k);
+            sl.kEnd[i] = int32_t(kEnd);
+            ++stats.sampleRuns;
+            return true;
           }
-          sl.k[i] = int32_t(k);
-          sl.kEnd[i] = int32_t(kEnd);
-          return true;
         }
+        // Through the single-ray path: a leaf across two bricks, or a stretch beyond 32-bit
+        // sample indices.
         RayAccumulator a;
         a.color = {sl.color[0][i], sl.color[1][i], sl.color[2][i]};
         a.transmittance = sl.transmittance[i];
         a.depth = sl.depth[i];
-        leafSamples<T, VolumeMode::kDvr>(rc[r], seg, seg.s0, seg.s1, cur, a, stats);
+        if (last.leaf == seg.leaf) {
+          leafSamples<T, VolumeMode::kDvr>(rc[r], seg, seg.s0, seg.s1, cur, a, stats);
+        } else {
+          double c0 = seg.s0, c1 = seg.s1, l0 = last.s0, l1 = last.s1;
+          const int64_t k = clipToContributing<T>(rc[r], seg, c0, c1) ? firstSample(rc[r], c0) : firstSample(rc[r], seg.s1);
+          const int64_t kEnd =
+              clipToContributing<T>(rc[r], last, l0, l1) ? firstSample(rc[r], l1) : firstSample(rc[r], last.s0);
+          if (k < kEnd) runSamples<T, VolumeMode::kDvr>(rc[r], seg, k, kEnd, cur, a, stats);
+        }
         load(i, a);
       }
     };
@@ -646,17 +704,13 @@ void VolumeTracer::integrateStream(const RayContext* rc, const double* ta, const
       if (!refill(i)) empty |= 1u << i;
     }
     while (empty != kAll) {
-      // Offsets from a live lane's view.
-      const uint8_t* base = view[__builtin_ctz(~empty)];
-      for (int i = 0; i < L; ++i)
-        sl.org[i] = (empty >> i & 1) ? 0 : int32_t((reinterpret_cast<intptr_t>(view[i]) - reinterpret_cast<intptr_t>(base)) / intptr_t(sizeof(T)));
-      sl.base = base;
       const int refillAt = std::min(L, __builtin_popcount(empty) + (nextRay < n ? kRefill : 1));
       dvrStream(sl, *classifier_, refillAt);
       for (int i = 0; i < L; ++i)
         if (!(empty >> i & 1) && (sl.k[i] >= sl.kEnd[i] || (sl.done >> i & 1)) && !refill(i)) empty |= 1u << i;
     }
     stats.samplesTaken += sl.taken;
+    stats.laneSteps += sl.laneSteps;
   });
 }
 

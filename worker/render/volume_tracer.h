@@ -73,6 +73,11 @@ struct RayAccumulator {
     color += c * (transmittance * a);
     transmittance *= 1.0f - a;
   }
+  // A sample classified premultiplied (DvrClassifier: ac = a·c), the kernels' operations.
+  void compositePremultiplied(const Vec3f& ac, float a) {
+    color += ac * transmittance;
+    transmittance *= 1.0f - a;
+  }
 };
 
 // Point sampling of one time step (for slices), by the scene's filter: trilinear, or the
@@ -142,6 +147,11 @@ class VolumeTracer {
   void walkInOrder(const RayContext& rc, double sa, double sb, RayAccumulator& acc, RenderStats& stats) const;
   template <class T, VolumeMode M>
   void walkOrdered(const RayContext& rc, double sa, double sb, RayAccumulator& acc, RenderStats& stats) const;
+  // The samples [k, kEnd) of a leaf segment, or of a stretch of leaves of one brick starting
+  // with it (they share seg's clamp box).
+  template <class T, VolumeMode M>
+  void runSamples(const RayContext& rc, const LeafSegment& seg, int64_t k, int64_t kEnd, BrickCursor& cursor,
+                  RayAccumulator& acc, RenderStats& stats) const;
   // The samples with s0 ≤ s_k < s1 of one leaf segment (cells seg.cellLo..seg.cellHi−1).
   template <class T, VolumeMode M>
   void leafSamples(const RayContext& rc, const LeafSegment& seg, double s0, double s1, BrickCursor& cursor,
@@ -151,23 +161,39 @@ class VolumeTracer {
   template <class T, VolumeMode M>
   bool sampleRange(const RayContext& rc, const LeafSegment& seg, double s0, double s1, int64_t& k,
                    int64_t& kEnd) const;
+  // The index of the first sample of the ray at or beyond parameter s (s_k = (k + u)·dt ≥ s).
+  int64_t firstSample(const RayContext& rc, double s) const;
+  // Clips [s0, s1) of a leaf segment to the box of its contributing cells (a regular leaf with
+  // the selector; widened by a ten-millionth of a step, so a sample whose position rounds into
+  // the box is never cut); false when nothing is left.
+  template <class T>
+  bool clipToContributing(const RayContext& rc, const LeafSegment& seg, double& s0, double& s1) const;
+  // The same for the entry side, the exit side or both (a stretch clips its first leaf's start
+  // and its last leaf's end).
+  template <class T, bool kEntry, bool kExit>
+  bool clipSides(const RayContext& rc, const LeafSegment& seg, double& s0, double& s1) const;
   // True when the kernels take this leaf (it lies in one brick; dvr without shading).
   bool kernelLeaf(const BrickCursor& cursor, const LeafSegment& seg) const;
-  void fillRun(const BrickView& view, const LeafSegment& seg, const uint8_t*& voxels, BrickType& type, int32_t& strideY,
-               int32_t& strideZ, int32_t first[3], int32_t lo[3], int32_t hi[3]) const;
+  // The view's voxel at cell lo (a box's first cell).
+  const uint8_t* boxVoxels(const BrickView& view, const Vec3l& lo) const;
+  // The ray's sample positions for the leaf segment's samples (sample_kernels.h, BoxRay): its
+  // anchor region (whose first cell is regionLo) and clamp box.
+  BoxRay boxRay(const RayContext& rc, const LeafSegment& seg, Vec3l& regionLo) const;
+  // The cells a sample of this leaf segment is interpolated in (its cell is floor(p) clamped
+  // to them): per axis, the cells of the bricks the leaf's cells lie in (one brick but for the
+  // last leaf along an axis, which can straddle two), within the volume. So the samples of
+  // neighbouring leaves of one brick follow one rule and can run as one stretch.
+  void clampBox(const LeafSegment& seg, Vec3l& lo, Vec3l& hi) const;
   template <class T, VolumeMode M>
   void exactCells(const RayContext& rc, const LeafSegment& seg, BrickCursor& cursor, RayAccumulator& acc,
                   RenderStats& stats) const;
 
-  // Whether a cell can contribute, from its corners: its value range against the zero-opacity
-  // stretches (dvr), μ ≤ 0 (xray), the running extremum (mip/minip). Self-contained, so the
-  // cached value selector can keep a copy for its cell bits.
+  // Whether a cell can contribute, from its corners: its value range against the classifier's
+  // transparent stretches (dvr), μ ≤ 0 (xray), the running extremum (mip/minip).
+  // Self-contained, so the cached value selector can keep a copy for its cell bits.
   struct CellTest {
     VolumeMode mode = VolumeMode::kDvr;
-    std::shared_ptr<const TransferFunction> tf;
-    float zeroBelow = -std::numeric_limits<float>::infinity();  // opacity 0 at and below
-    float zeroAbove = std::numeric_limits<float>::infinity();   // ... and at and above
-    bool tfHasGaps = false;  // a zero-opacity point between non-zero ones
+    std::shared_ptr<const DvrClassifier> classifier;  // dvr
     double muScale = 0.0, valueOffset = 0.0;
     // True when no sample of a cell with these corners can contribute.
     bool cannotContribute(const CellCorners& cc, const RayAccumulator& acc) const;
@@ -184,7 +210,7 @@ class VolumeTracer {
   BrickType type_ = BrickType::kFloat32;
   double dt_ = 0.5;          // world step
   double invDt_ = 2.0;
-  float opacityExp_ = 1.0f;  // opacity correction: 1 − (1 − α)^(step in voxels)
+  int brickShift_ = 5;  // log2 of the source's brick edge
   CellTest cellTest_;
   bool checkFinite_ = false;
 };
