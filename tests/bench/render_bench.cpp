@@ -224,11 +224,11 @@ void isoChangeBench(benchmark::State& state, Subject& (*subject)(), int threads)
 }
 
 // The machine's sample ceiling (sample_ceiling.h): one core, the best Highway target.
-void ceilingBench(benchmark::State& state, BrickType type) {
+void ceilingBench(benchmark::State& state, BrickType type, bool dvr) {
   render::CeilingFigures f;
   double samples = 0, ticks = 0, seconds = 0;
   for (auto _ : state) {
-    f = render::measureSampleCeiling(type, 0.25);
+    f = dvr ? render::measureDvrLoop(type, 0.25) : render::measureSampleCeiling(type, 0.25);
     state.SetIterationTime(f.seconds);
     samples += double(f.samples);
     ticks += f.tscTicks;
@@ -261,11 +261,13 @@ void registerAll() {
   const Vol vols[] = {{"embryo", embryo}, {"ml256", marschnerLobb}};
   const IsoMethod methods[] = {IsoMethod::kMarmitt, IsoMethod::kNeubauer, IsoMethod::kCardano};
   const std::vector<int> threads = threadCounts();
-  for (BrickType t : {BrickType::kUInt8, BrickType::kUInt16, BrickType::kFloat32})
-    benchmark::RegisterBenchmark((std::string("ceiling/") + brickTypeName(t)).c_str(), ceilingBench, t)
-        ->UseManualTime()
-        ->Iterations(3)
-        ->Unit(benchmark::kMillisecond);
+  for (bool dvr : {false, true})
+    for (BrickType t : {BrickType::kUInt8, BrickType::kUInt16, BrickType::kFloat32})
+      benchmark::RegisterBenchmark((std::string(dvr ? "dvr_loop/" : "ceiling/") + brickTypeName(t)).c_str(), ceilingBench,
+                                   t, dvr)
+          ->UseManualTime()
+          ->Iterations(3)
+          ->Unit(benchmark::kMillisecond);
   for (const Vol& v : vols)
     for (IsoMethod m : methods)
       for (int n : threads) {

@@ -130,6 +130,8 @@ const char* TargetName() { return hwy::TargetName(HWY_TARGET); }
 HWY_AFTER_NAMESPACE();
 
 #if HWY_ONCE
+#include "common/transfer_function.h"
+#include "worker/render/sample_kernels.h"
 namespace brickray::render {
 
 HWY_EXPORT(Ceiling);
@@ -157,7 +159,9 @@ double tscHz() {
   return hz;
 }
 
-CeilingFigures measureSampleCeiling(BrickType type, double seconds) {
+namespace {
+
+std::vector<uint8_t> ceilingBrick(BrickType type) {
   constexpr int E = CeilingRays::kEdge + 1;
   const size_t elem = brickElementSize(type);
   std::vector<uint8_t> voxels(size_t(E) * E * E * elem + kBrickReadSlack + 64);
@@ -183,6 +187,11 @@ CeilingFigures measureSampleCeiling(BrickType type, double seconds) {
           case BrickType::kFloat32: std::memcpy(&voxels[size_t(i) * 4], &v, 4); break;
         }
       }
+  return voxels;
+}
+
+CeilingRays ceilingRays() {
+  std::mt19937 rng(11);
   // Rays: a random direction, half a voxel per step, started where all their samples stay at
   // least a 1e-3 voxel inside [0, edge) (so no clamp is needed).
   CeilingRays rays;
@@ -210,6 +219,14 @@ CeilingFigures measureSampleCeiling(BrickType type, double seconds) {
     }
   }
   (void)len;
+  return rays;
+}
+
+}  // namespace
+
+CeilingFigures measureSampleCeiling(BrickType type, double seconds) {
+  const std::vector<uint8_t> voxels = ceilingBrick(type);
+  const CeilingRays rays = ceilingRays();
   CeilingFigures out;
   out.target = HWY_DYNAMIC_DISPATCH(TargetName)();
   // One untimed pass (caches, frequency), then passes until the time is spent.
@@ -222,6 +239,61 @@ CeilingFigures measureSampleCeiling(BrickType type, double seconds) {
   do {
     out.checksum += HWY_DYNAMIC_DISPATCH(Ceiling)(type, voxels.data(), rays, 4, out.samples, out.lanes);
     passes += 4;
+  } while (std::chrono::duration<double>(Clock::now() - t0).count() < seconds);
+  out.tscTicks = double(tscNow() - c0);
+  out.seconds = std::chrono::duration<double>(Clock::now() - t0).count();
+  out.tscHz = tscHz();
+  return out;
+}
+
+CeilingFigures measureDvrLoop(BrickType type, double seconds) {
+  const std::vector<uint8_t> voxels = ceilingBrick(type);
+  const CeilingRays rays = ceilingRays();
+  // A transfer function over the brick's values with a few ramps (the embryo benchmark's shape),
+  // opacity low enough that no ray saturates.
+  const double hi = type == BrickType::kUInt8 ? 250.0 : type == BrickType::kFloat32 ? 1.0 : 60000.0;
+  const double lo = type == BrickType::kInt16 ? -30000.0 : 0.0;
+  auto cm = TransferFunction::builtinColormap("viridis", lo, hi, "ceiling");
+  std::vector<TfOpacityPoint> op = {{lo + 0.2 * (hi - lo), 0.0f}, {lo + 0.5 * (hi - lo), 0.02f}, {hi, 0.05f}};
+  auto tf = TransferFunction::create(std::move(cm).value(), op, "ceiling");
+  const DvrClassifier cl(*tf, 0.5);
+  constexpr int E = CeilingRays::kEdge + 1;
+  CeilingFigures out;
+  out.target = HWY_DYNAMIC_DISPATCH(TargetName)();
+  out.lanes = kPacketLanes;
+  auto pass = [&](int64_t& samples, double& checksum) {
+    for (int r = 0; r + kPacketLanes <= CeilingRays::kRays; r += kPacketLanes) {
+      StreamLanes sl;
+      sl.type = type;
+      sl.dt = 0.5;
+      for (int i = 0; i < kPacketLanes; ++i) {
+        sl.addr[i] = int64_t(reinterpret_cast<intptr_t>(voxels.data()));
+        sl.strideY[i] = E;
+        sl.strideZ[i] = E * E;
+        for (int a = 0; a < 3; ++a) {
+          sl.pA[a][i] = rays.o[a][size_t(r + i)];
+          sl.dF[a][i] = rays.d[a][size_t(r + i)];
+          sl.lo[a][i] = 0;
+          sl.hi[a][i] = CeilingRays::kEdge - 1;
+        }
+        sl.kA[i] = 0;
+        sl.k[i] = 0;
+        sl.kEnd[i] = CeilingRays::kSamples;
+        sl.transmittance[i] = 1.0f;
+        sl.depth[i] = std::numeric_limits<double>::infinity();
+      }
+      dvrStream(sl, cl, kPacketLanes);
+      samples += sl.taken;
+      for (int i = 0; i < kPacketLanes; ++i) checksum += sl.color[0][i] + sl.transmittance[i];
+    }
+  };
+  int64_t warm = 0;
+  pass(warm, out.checksum);
+  using Clock = std::chrono::steady_clock;
+  const auto t0 = Clock::now();
+  const uint64_t c0 = tscNow();
+  do {
+    for (int p = 0; p < 4; ++p) pass(out.samples, out.checksum);
   } while (std::chrono::duration<double>(Clock::now() - t0).count() < seconds);
   out.tscTicks = double(tscNow() - c0);
   out.seconds = std::chrono::duration<double>(Clock::now() - t0).count();

@@ -30,6 +30,11 @@ struct CeilingFigures {
 // `seconds` of wall time (at least one pass over the rays).
 CeilingFigures measureSampleCeiling(BrickType type, double seconds);
 
+// The DVR sample loop on the same brick and rays: the real stream kernel (dvrStream, 16 lanes
+// of rays, the classification table, compositing, no early termination) — what a frame's
+// samples cost once traversal is paid — for comparison with the ceiling.
+CeilingFigures measureDvrLoop(BrickType type, double seconds);
+
 // Time-stamp counter ticks (0 where the CPU has none), and its rate in Hz measured against the
 // steady clock over a few milliseconds (once per process).
 uint64_t tscNow();

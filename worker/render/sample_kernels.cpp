@@ -158,7 +158,8 @@ HWY_INLINE hn::Vec<DF> SampleBatch(const SampleRun& r, int64_t k) {
 }
 
 // The classifier's table lookups (DvrClassifier): a value's position between the nodes, its two
-// nodes per channel gathered, the lerp; NaN classifies as nothing (all four channels zero).
+// nodes per channel, the lerp; NaN classifies as nothing (all four channels zero). The two nodes
+// come as one 64-bit pair per lane (Tables::pairs) where the target has 64-bit gathers.
 template <class D>
 struct TableClassifier {
   const DvrClassifier::Tables& t;
@@ -171,6 +172,22 @@ struct TableClassifier {
     x = hn::Min(hn::Max(x, hn::Zero(df)), hn::Set(df, t.last));
     const auto i = hn::ConvertTo(di, x);  // x ≥ 0: truncation is floor
     const auto w = hn::Sub(x, hn::ConvertTo(df, i));
+#if HWY_TARGET != HWY_SCALAR
+    {
+      const hn::RebindToUnsigned<D> du;
+      const hn::Half<decltype(di)> dih;
+      const hn::Repartition<int64_t, D> d64;
+      const auto i0 = hn::PromoteTo(d64, hn::LowerHalf(dih, i)), i1 = hn::PromoteTo(d64, hn::UpperHalf(dih, i));
+      for (int c = 0; c < 4; ++c) {
+        const auto* p64 = reinterpret_cast<const int64_t*>(t.pairs[c].data());
+        const auto g0 = hn::BitCast(du, hn::GatherIndex(d64, p64, i0));
+        const auto g1 = hn::BitCast(du, hn::GatherIndex(d64, p64, i1));
+        const auto y0 = hn::BitCast(df, hn::ConcatEven(du, g1, g0)), y1 = hn::BitCast(df, hn::ConcatOdd(du, g1, g0));
+        out[c] = hn::IfThenZeroElse(nan, Lerp(y0, y1, w));
+      }
+      return;
+    }
+#endif
     const auto i1 = hn::Add(i, hn::Set(di, 1));
     for (int c = 0; c < 4; ++c) {
       const float* tab = t.c[c].data();
@@ -278,10 +295,10 @@ HWY_INLINE void DvrStreamTyped(StreamLanes& sl, const DvrClassifier& c, int) {
 using DP = hn::CappedTag<float, kPacketLanes>;
 using DPI = hn::RebindToSigned<DP>;
 
-HWY_INLINE bool LiveAtEntry(const StreamLanes& sl, int i) { return !(sl.done >> i & 1) && sl.k[i] < sl.kEnd[i]; }
-
-// Lanes base .. base + Lanes(DP) − 1, until `refill` of them are idle.
-template <class T>
+// Lanes base .. base + Lanes(DP) − 1, until `refill` of them are idle. Every lane's state is a
+// valid run's (StreamLanes), so idle lanes read cells of their own box: positions are clamped
+// to it. Near: every lane's view lies within ±2^30 bytes of lane 0's (32-bit offsets from it).
+template <class T, bool kNear>
 HWY_INLINE void DvrStreamLanes(StreamLanes& sl, const TableClassifier<DP>& cl, int base, int refill) {
   const DP dp;
   const DPI dpi;
@@ -293,41 +310,28 @@ HWY_INLINE void DvrStreamLanes(StreamLanes& sl, const TableClassifier<DP>& cl, i
   auto done = hn::Lt(hn::Load(dpi, doneLanes), hn::Zero(dpi));
   auto live = hn::AndNot(done, hn::Lt(k, kEnd));
   if (int(L - hn::CountTrue(dpi, live)) >= refill) return;
-  // Lanes idle on entry read what a live lane reads (their own state may be stale); a lane that
-  // goes idle inside the loop reads cells of its own box (positions are clamped to it).
-  const int anyLive = int(hn::FindFirstTrue(dpi, live));
-  const int src = base + anyLive;
-  HWY_ALIGN int32_t sy32[hn::MaxLanes(dp)], sz32[hn::MaxLanes(dp)], kA32[hn::MaxLanes(dp)], lo32[3][hn::MaxLanes(dp)],
-      hi32[3][hn::MaxLanes(dp)];
-  HWY_ALIGN float pA32[3][hn::MaxLanes(dp)], dF32[3][hn::MaxLanes(dp)];
-  HWY_ALIGN int64_t addr64[hn::MaxLanes(dp)];
-  for (int i = 0; i < L; ++i) {
-    const int j = LiveAtEntry(sl, base + i) ? base + i : src;
-    sy32[i] = sl.strideY[j];
-    sz32[i] = sl.strideZ[j];
-    kA32[i] = sl.kA[j];
-    addr64[i] = sl.addr[j];
-    for (int a = 0; a < 3; ++a) {
-      lo32[a][i] = sl.lo[a][j];
-      hi32[a][i] = sl.hi[a][j];
-      pA32[a][i] = sl.pA[a][j];
-      dF32[a][i] = sl.dF[a][j];
-    }
-  }
-  const auto sy = hn::Load(dpi, sy32), sz = hn::Load(dpi, sz32), kA = hn::Load(dpi, kA32);
+  const auto sy = hn::LoadU(dpi, sl.strideY + base), sz = hn::LoadU(dpi, sl.strideZ + base),
+             kA = hn::LoadU(dpi, sl.kA + base);
   hn::Vec<DP> pA[3], dF[3];
   hn::Vec<DPI> lo[3], hi[3];
   for (int a = 0; a < 3; ++a) {
-    pA[a] = hn::Load(dp, pA32[a]);
-    dF[a] = hn::Load(dp, dF32[a]);
-    lo[a] = hn::Load(dpi, lo32[a]);
-    hi[a] = hn::Load(dpi, hi32[a]);
+    pA[a] = hn::LoadU(dp, sl.pA[a] + base);
+    dF[a] = hn::LoadU(dp, sl.dF[a] + base);
+    lo[a] = hn::LoadU(dpi, sl.lo[a] + base);
+    hi[a] = hn::LoadU(dpi, sl.hi[a] + base);
   }
+  // The rows: 32-bit element offsets from lane 0's region origin, or each lane's address.
+  const uint8_t* origin = reinterpret_cast<const uint8_t*>(sl.addr[base]);
+  hn::Vec<DPI> org = hn::Zero(dpi);
   LaneRows<DP> rows;
-  {
+  if constexpr (kNear) {
+    HWY_ALIGN int32_t o32[hn::MaxLanes(dp)];
+    for (int i = 0; i < L; ++i) o32[i] = int32_t((sl.addr[base + i] - sl.addr[base]) / int64_t(sizeof(T)));
+    org = hn::Load(dpi, o32);
+  } else {
     const hn::Repartition<int64_t, DP> d64;
-    rows.addr[0] = hn::Load(d64, addr64);
-    rows.addr[1] = hn::Load(d64, addr64 + hn::Lanes(d64));
+    rows.addr[0] = hn::LoadU(d64, sl.addr + base);
+    rows.addr[1] = hn::LoadU(d64, sl.addr + base + hn::Lanes(d64));
   }
   auto color0 = hn::LoadU(dp, sl.color[0] + base), color1 = hn::LoadU(dp, sl.color[1] + base),
        color2 = hn::LoadU(dp, sl.color[2] + base);
@@ -345,7 +349,9 @@ HWY_INLINE void DvrStreamLanes(StreamLanes& sl, const TableClassifier<DP>& cl, i
     BoxCells(dp, hn::Sub(k, kA), pA, dF, lo, hi, c, f);
     // The cell's offset in elements from the lane's region origin.
     const auto off = hn::Add(c[0], hn::Add(hn::Mul(c[1], sy), hn::Mul(c[2], sz)));
-    const auto v = InterpolateAt<T>(dp, rows, off, sy, sz, f);
+    hn::Vec<DP> v;
+    if constexpr (kNear) v = InterpolateAt<T>(dp, ViewRows{origin}, hn::Add(org, off), sy, sz, f);
+    else v = InterpolateAt<T>(dp, rows, off, sy, sz, f);
     hn::Vec<DP> out[4];
     cl(v, out);
     const auto liveF = hn::RebindMask(dp, live);
@@ -391,7 +397,18 @@ HWY_INLINE void DvrStreamTyped(StreamLanes& sl, const DvrClassifier& c, int refi
   const int L = int(hn::Lanes(DP()));
   // Narrower targets take the lanes in groups, each until its share of idle lanes.
   const int groupRefill = std::max(1, std::min(L, (refill * L + kPacketLanes - 1) / kPacketLanes));
-  for (int base = 0; base < kPacketLanes; base += L) DvrStreamLanes<T>(sl, cl, base, groupRefill);
+  for (int base = 0; base < kPacketLanes; base += L) {
+    // Byte offsets from the group's first lane fit 32 bits (element offsets times the element
+    // size, with a brick's reach to spare).
+    constexpr int64_t kReach = int64_t(1) << 30;
+    bool near = true;
+    for (int i = 1; i < L && near; ++i) {
+      const int64_t d = sl.addr[base + i] - sl.addr[base];
+      near = d > -kReach && d < kReach && d % int64_t(sizeof(T)) == 0;
+    }
+    if (near) DvrStreamLanes<T, true>(sl, cl, base, groupRefill);
+    else DvrStreamLanes<T, false>(sl, cl, base, groupRefill);
+  }
 }
 #endif
 
@@ -553,6 +570,13 @@ DvrClassifier::DvrClassifier(const TransferFunction& tf, double opacityExponent)
   }
   for (auto& c : t_.c) c[size_t(n)] = c[size_t(n) - 1];
   nonzeroBefore_[size_t(n) + 1] = nonzeroBefore_[size_t(n)];
+  for (int c = 0; c < 4; ++c) {
+    t_.pairs[c].resize(size_t(n) * 2);
+    for (int i = 0; i < n; ++i) {
+      t_.pairs[c][size_t(i) * 2] = t_.c[c][size_t(i)];
+      t_.pairs[c][size_t(i) * 2 + 1] = t_.c[c][size_t(i) + 1];
+    }
+  }
 }
 
 void DvrClassifier::classifyOne(float v, float out[4]) const {

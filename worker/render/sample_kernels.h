@@ -140,6 +140,9 @@ class DvrClassifier {
     // Per channel (α', α'r, α'g, α'b): kNodes + 1 entries, the last repeating node kNodes − 1
     // (a position clamped to `last` reads its pair without a bound test).
     std::vector<float> c[4];
+    // The same as pairs (node i, node i + 1) at 2i, 2i + 1: one 64-bit read per lookup. 8-byte
+    // aligned (vector storage).
+    std::vector<float> pairs[4];
   };
   const Tables& tables() const { return t_; }
 
@@ -149,7 +152,8 @@ class DvrClassifier {
 };
 
 // Rays streamed through SIMD lanes (lanes are rays): each lane holds one ray's run of samples
-// in one brick, in its own brick view; the kernel steps every lane that has samples left, in
+// in one brick, in its own brick view (every lane's fields always describe a valid run: a lane
+// without a ray keeps its last one's, with k = kEnd); the kernel steps every lane that has samples left, in
 // lockstep, and returns as soon as `refill` lanes or more have none (their run ended, or their
 // ray terminated), so the caller gives those lanes their next run — the next stretch of the
 // same ray, or a new ray. A lane's samples get exactly the operations dvrRun gives them.

@@ -703,6 +703,23 @@ void VolumeTracer::integrateStream(const RayContext* rc, const double* ta, const
       cursor[i].emplace(*source_, timestep_);
       if (!refill(i)) empty |= 1u << i;
     }
+    // A lane that never got a run describes another lane's (the kernel reads every lane's cells).
+    if (empty != kAll) {
+      const int v = __builtin_ctz(~empty);
+      for (int i = 0; i < L; ++i) {
+        if (!(empty >> i & 1)) continue;
+        sl.addr[i] = sl.addr[v];
+        sl.strideY[i] = sl.strideY[v];
+        sl.strideZ[i] = sl.strideZ[v];
+        sl.kA[i] = sl.kA[v];
+        for (int a = 0; a < 3; ++a) {
+          sl.pA[a][i] = sl.pA[a][v];
+          sl.dF[a][i] = sl.dF[a][v];
+          sl.lo[a][i] = sl.lo[a][v];
+          sl.hi[a][i] = sl.hi[a][v];
+        }
+      }
+    }
     while (empty != kAll) {
       const int refillAt = std::min(L, __builtin_popcount(empty) + (nextRay < n ? kRefill : 1));
       dvrStream(sl, *classifier_, refillAt);
