@@ -27,6 +27,14 @@
 #include "worker/render/render_stats.h"
 #include "worker/render/value_selector.h"
 
+// Hot loops' small lambdas, inlined (GCC otherwise may keep them out of line, their captured
+// locals in memory).
+#if defined(__GNUC__)
+#define BRICKRAY_ALWAYS_INLINE __attribute__((always_inline))
+#else
+#define BRICKRAY_ALWAYS_INLINE
+#endif
+
 namespace brickray::render {
 
 // The leaves of a volume of cellDims cells: floor(cells / 8) per axis (at least one), the last
@@ -149,85 +157,142 @@ class SegmentIterator {
     return false;
   }
 
-  // The next stretch of active leaves in one brick (dvr's packets take a stretch as one run of
-  // samples): the next active leaf, `first`, then the leaves after it along the ray while they
-  // lie in the same brick (leaf >> leafShift) and at most maxGap inactive leaves separate two
-  // active ones; `last` is the last active leaf taken (first itself when alone). The walk stops
-  // at the first leaf it does not take, which the next call starts from. A leaf that straddles
-  // two bricks (the last along an axis can) stands alone. The segments are those next() yields.
-  bool nextStretch(LeafSegment& first, LeafSegment& last, int leafShift, int maxGap, RenderStats& st) {
-    if (!next(first, st)) return false;
-    last = first;
-    if (done_) return true;
+  // A stretch of active leaves in one box (nextStretch): the first and the last active leaf taken
+  // and their segments (first == last when alone).
+  struct Stretch {
+    Vec3l first{0, 0, 0}, last{0, 0, 0};
+    double firstS0 = 0.0, firstS1 = 0.0, lastS0 = 0.0, lastS1 = 0.0;
+    bool alone() const { return first == last; }
+  };
+  // The next stretch of active leaves in one box (dvr's packets take a stretch as one run of
+  // samples): the next active leaf, then the leaves after it along the ray while they lie in the
+  // same box of 2^leafShift leaves per axis and at most maxGap inactive leaves separate two
+  // active ones. The walk stops at the first leaf it does not take, which the next call starts
+  // from. A leaf that straddles two such boxes (the last along an axis can) stands alone. The
+  // leaves and segments are those next() yields, and the counts the same.
+  bool nextStretch(Stretch& out, int leafShift, int maxGap, RenderStats& st) {
+    if (residentOnly.missed) return false;  // a progressive frame's batch will be rendered coarser
+    if (done_) return false;
     const LeafGeometry& g = *geo_;
-    // The brick's leaves [lo, hi) per axis; a leaf straddling two bricks (the last along an
-    // axis, when its cells reach past the brick) ends the stretch.
-    Vec3l lo, hi;
-    for (int a = 0; a < 3; ++a) {
-      lo[a] = (first.leaf[a] >> leafShift) << leafShift;
-      hi[a] = std::min(lo[a] + (int64_t(1) << leafShift), g.leafDims[a]);
-      if (hi[a] == g.leafDims[a] && ((g.leafDims[a] - 1) >> leafShift) != ((g.cellDims[a] - 1) >> (leafShift + 3))) {
-        if (first.leaf[a] == hi[a] - 1) return true;  // first itself straddles: alone
-        --hi[a];
-      }
-    }
-    // The walk inside the brick: Dda::advance's expressions on local copies (the same
-    // crossings), and the leaves' distances from the brick's block (a brick lies in one).
     Walk& w = dda_;
     const IndexRay& r = *w.r;
+    int64_t visited = 0, skipped = 0;
+    // The walk on local copies (Dda::advance's expressions: the same crossings).
     Vec3l idx = w.idx;
     double tn[3] = {w.tn[0], w.tn[1], w.tn[2]};
     double s = w.s;
     int axis = w.axis;
-    const BlockedArray<uint8_t>::BlockRef dist =
-        sel_ ? sel_->distanceBlock(first.leaf) : BlockedArray<uint8_t>::BlockRef{nullptr, 0, 0};
+    auto store = [&]() BRICKRAY_ALWAYS_INLINE {
+      w.idx = idx;
+      for (int a = 0; a < 3; ++a) w.tn[a] = tn[a];
+      w.s = s;
+      w.axis = axis;
+    };
+    auto load = [&]() BRICKRAY_ALWAYS_INLINE {
+      idx = w.idx;
+      for (int a = 0; a < 3; ++a) tn[a] = w.tn[a];
+      s = w.s;
+      axis = w.axis;
+    };
+    auto advance = [&]() BRICKRAY_ALWAYS_INLINE {
+      const int a = axis;
+      if (tn[a] >= s1_) return false;
+      idx[a] += r.step[a];
+      if (idx[a] < 0 || idx[a] >= g.leafDims[a]) return false;
+      s = std::max(s, tn[a]);
+      tn[a] = (double(g(a, idx[a] + (r.step[a] > 0 ? 1 : 0))) - r.o[a]) * r.invd[a];
+      axis = tn[0] <= tn[1] ? (tn[0] <= tn[2] ? 0 : 2) : (tn[1] <= tn[2] ? 1 : 2);
+      return true;
+    };
+    // The leaves' distances, a level-1 node's block at a time.
+    BlockedArray<uint8_t>::BlockRef dist{nullptr, 0, 0};
+    Vec3l node{-1, -1, -1};
+    auto distance = [&](const Vec3l& l) BRICKRAY_ALWAYS_INLINE -> int {
+      if (!sel_) return 0;
+      const Vec3l nd{l.x >> 3, l.y >> 3, l.z >> 3};
+      if (nd != node) {
+        node = nd;
+        dist = sel_->distanceBlock(l);
+      }
+      return dist(l);
+    };
+    auto finish = [&](bool more) BRICKRAY_ALWAYS_INLINE {
+      store();
+      done_ = !more;
+      st.nodesVisited += visited;
+      st.nodesSkipped += skipped;
+    };
+    // The first active leaf.
+    for (;;) {
+      int k = distance(idx);
+      ++visited;
+      if (k >= 2) {
+        if (k == ValueSelector::kLeafCap) k = sel_->farLeap(idx);
+        ++skipped;
+        store();
+        if (!w.leap(k, s1_)) {
+          finish(false);
+          return false;
+        }
+        load();
+        continue;
+      }
+      const double sc = std::min(tn[axis], s1_);
+      if (k == 0 && sc > s) {
+        out.first = out.last = idx;
+        out.firstS0 = out.lastS0 = s;
+        out.firstS1 = out.lastS1 = sc;
+        break;
+      }
+      ++skipped;
+      if (!advance()) {
+        finish(false);
+        return false;
+      }
+    }
+    // The box's leaves [lo, hi) per axis; the last leaf along an axis, when its cells reach past
+    // the box, is left out of it (and alone when it is the first).
+    Vec3l lo, hi;
+    bool alone = false;
+    for (int a = 0; a < 3; ++a) {
+      lo[a] = (idx[a] >> leafShift) << leafShift;
+      hi[a] = std::min(lo[a] + (int64_t(1) << leafShift), g.leafDims[a]);
+      if (hi[a] == g.leafDims[a] && ((g.leafDims[a] - 1) >> leafShift) != ((g.cellDims[a] - 1) >> (leafShift + 3))) {
+        if (idx[a] == hi[a] - 1) alone = true;
+        --hi[a];
+      }
+    }
+    if (!advance()) {
+      finish(false);
+      return true;
+    }
+    if (alone) {
+      finish(true);
+      return true;
+    }
+    // The following leaves of the box.
     int gap = 0;
-    double lastS0 = first.s0, lastS1 = first.s1;
-    Vec3l lastLeaf = first.leaf;
-    int64_t visited = 0, skipped = 0;
     for (;;) {
       if (idx.x < lo.x || idx.x >= hi.x || idx.y < lo.y || idx.y >= hi.y || idx.z < lo.z || idx.z >= hi.z) break;
-      const int k = dist.values ? dist(idx) : 0;
-      if (k >= 2 || (k == 1 && gap >= maxGap)) break;  // left for next() (a leap, or a new stretch)
+      const int k = distance(idx);
+      if (k >= 2 || (k == 1 && gap >= maxGap)) break;  // left for the next call (a leap, or a new stretch)
       ++visited;
       const double sc = std::min(tn[axis], s1_);
       if (k == 0 && sc > s) {
-        lastS0 = s;
-        lastS1 = sc;
-        lastLeaf = idx;
+        out.last = idx;
+        out.lastS0 = s;
+        out.lastS1 = sc;
         gap = 0;
       } else {
         ++skipped;
         ++gap;
       }
-      // advance (Dda::advance)
-      const int a = axis;
-      if (tn[a] >= s1_) {
-        done_ = true;
-        break;
+      if (!advance()) {
+        finish(false);
+        return true;
       }
-      idx[a] += r.step[a];
-      if (idx[a] < 0 || idx[a] >= g.leafDims[a]) {
-        done_ = true;
-        break;
-      }
-      s = std::max(s, tn[a]);
-      tn[a] = (double(g(a, idx[a] + (r.step[a] > 0 ? 1 : 0))) - r.o[a]) * r.invd[a];
-      axis = tn[0] <= tn[1] ? (tn[0] <= tn[2] ? 0 : 2) : (tn[1] <= tn[2] ? 1 : 2);
     }
-    w.idx = idx;
-    for (int a = 0; a < 3; ++a) w.tn[a] = tn[a];
-    w.s = s;
-    w.axis = axis;
-    st.nodesVisited += visited;
-    st.nodesSkipped += skipped;
-    if (lastLeaf != first.leaf) {
-      last.s0 = lastS0;
-      last.s1 = lastS1;
-      last.leaf = lastLeaf;
-      last.cellLo = g.firstCell(lastLeaf);
-      last.cellHi = g.endCell(lastLeaf);
-    }
+    finish(true);
     return true;
   }
 

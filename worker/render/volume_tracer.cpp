@@ -600,6 +600,10 @@ void VolumeTracer::integrateStream(const RayContext* rc, const double* ta, const
     sl.early = options_.earlyTermination;
     sl.ertT = float(1.0 - options_.ertThreshold);
     int nextRay = 0;
+    // Per lane: the anchor of the region its ray's last run was in (a ray's next stretch is
+    // often in the same region).
+    Vec3l anchorRegion[L];
+    BoxRay anchorBox[L];
     auto save = [&](int i) {  // lane i's accumulation into its ray's
       RayAccumulator& a = acc[sp.ray[i]];
       a.color = {sl.color[0][i], sl.color[1][i], sl.color[2][i]};
@@ -623,6 +627,7 @@ void VolumeTracer::integrateStream(const RayContext* rc, const double* ta, const
         const double sb = tb ? std::min(tb[r], rc[r].tExit) - rc[r].tEntry : rc[r].sEnd();
         if (!(sa < sb)) continue;
         sp.start(i, r, rc[r], space_.leaves, selector_.get(), sa, sb);
+        anchorRegion[i] = {-1, -1, -1};
         load(i, acc[r]);
         sl.u[i] = rc[r].u;
         sl.tEntry[i] = rc[r].tEntry;
@@ -632,53 +637,83 @@ void VolumeTracer::integrateStream(const RayContext* rc, const double* ta, const
     };
     // A stretch stays in one brick and one anchor region: boxes of 2^leafShift leaves per axis.
     const int leafShift = std::min(brickShift_, kAnchorShift) - 3;
+    const int shift = brickShift_;
+    const LeafGeometry& geo = space_.leaves;
+    auto segmentOf = [&](const Vec3l& leaf, double s0, double s1) {
+      LeafSegment seg;
+      seg.s0 = s0;
+      seg.s1 = s1;
+      seg.leaf = leaf;
+      seg.cellLo = geo.firstCell(leaf);
+      seg.cellHi = geo.endCell(leaf);
+      return seg;
+    };
     // Gives lane i its next run; false when no ray is left for it.
     auto refill = [&](int i) {
       sl.k[i] = sl.kEnd[i] = 0;
       for (;;) {
         if (!(sp.active >> i & 1) && !takeRay(i)) return false;
         const int r = sp.ray[i];
-        LeafSegment seg, last;
-        if ((sl.done >> i & 1) || !sp.it[i].nextStretch(seg, last, leafShift, kBridgeLeaves, stats)) {
+        SegmentIterator::Stretch st;
+        if ((sl.done >> i & 1) || !sp.it[i].nextStretch(st, leafShift, kBridgeLeaves, stats)) {
           save(i);
           sp.retire(i);
           continue;
         }
+        const LeafSegment seg = segmentOf(st.first, st.firstS0, st.firstS1);
         BrickCursor& cur = *cursor[i];
-        const BrickView& v = cur.viewOf(seg.cellLo);
-        Vec3l regionLo;
-        const BoxRay box = boxRay(rc[r], seg, regionLo);
-        const uint8_t* vox = boxVoxels(v, regionLo);
-        if (kernelLeaf(cur, seg)) {
-          // The run: from the first leaf's contributing cells to the last one's (the leaves
-          // between whole: what is not contributing in them classifies as exactly nothing).
-          const bool alone = last.leaf == seg.leaf;
-          double c0 = seg.s0, c1 = seg.s1;
-          const bool firstHas =
-              alone ? clipToContributing<T>(rc[r], seg, c0, c1) : clipSides<T, true, false>(rc[r], seg, c0, c1);
-          if (!firstHas && alone) continue;
+        const bool oneBrick = (seg.cellLo.x >> shift) == ((seg.cellHi.x - 1) >> shift) &&
+                              (seg.cellLo.y >> shift) == ((seg.cellHi.y - 1) >> shift) &&
+                              (seg.cellLo.z >> shift) == ((seg.cellHi.z - 1) >> shift);
+        // The run: from the first leaf's contributing cells to the last one's (the leaves
+        // between whole: what is not contributing in them classifies as exactly nothing).
+        const bool alone = st.alone();
+        double c0 = seg.s0, c1 = seg.s1;
+        const bool firstHas =
+            alone ? clipToContributing<T>(rc[r], seg, c0, c1) : clipSides<T, true, false>(rc[r], seg, c0, c1);
+        if (!firstHas && alone) continue;
+        const int64_t k = firstSample(rc[r], firstHas ? c0 : seg.s1);
+        int64_t kEnd;
+        if (alone) {
+          kEnd = firstSample(rc[r], c1);
+        } else {
+          const LeafSegment last = segmentOf(st.last, st.lastS0, st.lastS1);
           double l0 = last.s0, l1 = last.s1;
-          const int64_t k = firstHas ? firstSample(rc[r], c0) : firstSample(rc[r], seg.s1);
-          int64_t kEnd;
-          if (alone) kEnd = firstSample(rc[r], c1);
-          else kEnd = clipSides<T, false, true>(rc[r], last, l0, l1) ? firstSample(rc[r], l1) : firstSample(rc[r], last.s0);
-          if (k >= kEnd) continue;
-          if (kEnd < int64_t(INT32_MAX)) {
-            sl.addr[i] = int64_t(reinterpret_cast<intptr_t>(vox));
-            sl.strideY[i] = int32_t(v.strideY);
-            sl.strideZ[i] = int32_t(v.strideZ);
+          kEnd = firstSample(rc[r], clipSides<T, false, true>(rc[r], last, l0, l1) ? l1 : last.s0);
+        }
+        if (k >= kEnd) continue;
+        if (oneBrick && kEnd < int64_t(INT32_MAX)) {
+          const BrickView& v = cur.viewOf(seg.cellLo);
+          const Vec3l region{(seg.cellLo.x >> kAnchorShift) << kAnchorShift, (seg.cellLo.y >> kAnchorShift) << kAnchorShift,
+                             (seg.cellLo.z >> kAnchorShift) << kAnchorShift};
+          Vec3l regionLo;
+          if (region != anchorRegion[i]) {
+            anchorBox[i] = boxRay(rc[r], seg, regionLo);
+            anchorRegion[i] = region;
+          } else {
+            regionLo = region;
+            Vec3l cLo, cHi;
+            clampBox(seg, cLo, cHi);
             for (int ax = 0; ax < 3; ++ax) {
-              sl.pA[ax][i] = box.pA[ax];
-              sl.dF[ax][i] = box.dF[ax];
-              sl.lo[ax][i] = box.lo[ax];
-              sl.hi[ax][i] = box.hi[ax];
+              anchorBox[i].lo[ax] = int32_t(cLo[ax] - regionLo[ax]);
+              anchorBox[i].hi[ax] = int32_t(cHi[ax] - 1 - regionLo[ax]);
             }
-            sl.kA[i] = int32_t(box.kA);
-            sl.k[i] = int32_t(k);
-            sl.kEnd[i] = int32_t(kEnd);
-            ++stats.sampleRuns;
-            return true;
           }
+          const BoxRay& box = anchorBox[i];
+          sl.addr[i] = int64_t(reinterpret_cast<intptr_t>(boxVoxels(v, regionLo)));
+          sl.strideY[i] = int32_t(v.strideY);
+          sl.strideZ[i] = int32_t(v.strideZ);
+          for (int ax = 0; ax < 3; ++ax) {
+            sl.pA[ax][i] = box.pA[ax];
+            sl.dF[ax][i] = box.dF[ax];
+            sl.lo[ax][i] = box.lo[ax];
+            sl.hi[ax][i] = box.hi[ax];
+          }
+          sl.kA[i] = int32_t(box.kA);
+          sl.k[i] = int32_t(k);
+          sl.kEnd[i] = int32_t(kEnd);
+          ++stats.sampleRuns;
+          return true;
         }
         // Through the single-ray path: a leaf across two bricks, or a stretch beyond 32-bit
         // sample indices.
@@ -686,15 +721,7 @@ void VolumeTracer::integrateStream(const RayContext* rc, const double* ta, const
         a.color = {sl.color[0][i], sl.color[1][i], sl.color[2][i]};
         a.transmittance = sl.transmittance[i];
         a.depth = sl.depth[i];
-        if (last.leaf == seg.leaf) {
-          leafSamples<T, VolumeMode::kDvr>(rc[r], seg, seg.s0, seg.s1, cur, a, stats);
-        } else {
-          double c0 = seg.s0, c1 = seg.s1, l0 = last.s0, l1 = last.s1;
-          const int64_t k = clipToContributing<T>(rc[r], seg, c0, c1) ? firstSample(rc[r], c0) : firstSample(rc[r], seg.s1);
-          const int64_t kEnd =
-              clipToContributing<T>(rc[r], last, l0, l1) ? firstSample(rc[r], l1) : firstSample(rc[r], last.s0);
-          if (k < kEnd) runSamples<T, VolumeMode::kDvr>(rc[r], seg, k, kEnd, cur, a, stats);
-        }
+        runSamples<T, VolumeMode::kDvr>(rc[r], seg, k, kEnd, cur, a, stats);
         load(i, a);
       }
     };
