@@ -164,6 +164,7 @@ json modelJson(const QualityModel& m) {
   j["views"] = m.views;
   j["width"] = m.width;
   j["height"] = m.height;
+  j["psnrDefinition"] = kPsnrDefinition;
   json es = json::array();
   for (const auto& e : m.entries)
     es.push_back({{"knobs", e.knobs},
@@ -258,14 +259,24 @@ Result<QualityModel> loadModel(const std::string& path, const std::string& finge
   if (!file->is_object() || !(*file)["models"].is_array())
     return invalidArgument("'" + path + "' is not a brickray quality file");
   const std::string name = std::filesystem::path(path).filename().string();
+  bool stale = false;
   for (const json& o : (*file)["models"]) {
     if (!(o.is_object() && o.value("fingerprint", "") == fingerprint && o.value("mode", "") == renderModeName(mode)))
       continue;
+    // A model measured with another PSNR (before brickray's PSNR became the 8-bit sRGB image's)
+    // does not predict this one: study again.
+    if (o.value("psnrDefinition", "") != kPsnrDefinition) {
+      stale = true;
+      continue;
+    }
     auto m = modelFromJson(o, name);
     if (!m) return m.error();
     m->origin = name;
     return m;
   }
+  if (stale)
+    return notFound("'" + name + "' has a model for this scene measured with another PSNR (linear RGB, by an earlier "
+                    "build): run `brickray study SCENE --save-model` again");
   return notFound("'" + name + "' has no model for this scene (mode " + std::string(renderModeName(mode)) +
                   "; the scene's transfer function or other settings differ)");
 }

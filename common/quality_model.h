@@ -43,6 +43,10 @@ double metricFromJson(const nlohmann::json& j);
 // same fingerprint differ only in those (a quality model applies when the fingerprints match).
 std::string sceneFingerprint(const nlohmann::json& sceneJson);
 
+// What a model's psnr figures are (study/metrics.h: the 8-bit sRGB image's); a model file
+// records it, and models of another definition are not used.
+constexpr const char* kPsnrDefinition = "srgb8";
+
 struct QualityModel {
   std::string fingerprint;  // sceneFingerprint() of the scene it was fitted on
   RenderMode mode = RenderMode::kIso;

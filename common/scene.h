@@ -112,7 +112,7 @@ const char* gradientModeName(GradientMode g);
 struct QualityTarget {
   enum class Metric : uint8_t { kNone, kPsnr, kDepthError };
   Metric metric = Metric::kNone;  // kNone: no target (render the scene's settings)
-  double value = 0.0;             // psnr: dB (linear RGB); depthError: cells (p99 over hit pixels)
+  double value = 0.0;             // psnr: dB of the 8-bit sRGB image (study/metrics.h); depthError: cells (p99 over hit pixels)
   bool given() const { return metric != Metric::kNone; }
 };
 

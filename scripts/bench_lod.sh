@@ -3,7 +3,7 @@
 # scripts/scenes, scaled to the volume) streamed by `brickray client` from a local cluster of
 # 2 nodes x 1 single-threaded worker with --cache-bytes 256M per node, after two warm-up
 # frames, for DVR and iso at render.lod auto; then the error against full resolution on 6
-# views of the same orbit (frames 0, 6, …, 30), for footprint 0.5, 1 and 2: PSNR (linear RGB)
+# views of the same orbit (frames 0, 6, …, 30), for footprint 0.5, 1 and 2: PSNR (brickray's: 8-bit sRGB)
 # for DVR, hit/miss agreement and depth error for iso (`brickray compare`), with the time per
 # frame of each setting, full included.
 #

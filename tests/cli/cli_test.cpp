@@ -323,7 +323,11 @@ TEST(Cli, CompareMeasuresPsnrHitMissAgreementAndDepthError) {
   const json jd = json::parse(diff.output);
   const double d = double(b.pixel(2, 1)[0]) - double(a.pixel(2, 1)[0]);
   const double mse = d * d / (3.0 * 32.0);
-  EXPECT_NEAR(jd["psnr"].get<double>(), 10.0 * std::log10(1.0 / mse), 1e-6);
+  EXPECT_NEAR(jd["psnrLinear"].get<double>(), 10.0 * std::log10(1.0 / mse), 1e-6);
+  // brickray's PSNR: of the 8-bit sRGB values (linear 0.2 and 0.3 are levels 124 and 149).
+  const double d8 = double(linearToSrgb8(b.pixel(2, 1)[0])) - double(linearToSrgb8(a.pixel(2, 1)[0]));
+  ASSERT_EQ(d8, 25.0);
+  EXPECT_NEAR(jd["psnr"].get<double>(), 10.0 * std::log10(255.0 * 255.0 * 3.0 * 32.0 / (d8 * d8)), 1e-6);
   EXPECT_NEAR(jd["maxError"].get<double>(), d, 1e-6);
   EXPECT_DOUBLE_EQ(jd["hitMissAgreement"].get<double>(), 30.0 / 32.0);
   EXPECT_EQ(jd["hitsReference"].get<int>(), 24);

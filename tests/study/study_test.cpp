@@ -231,9 +231,18 @@ TEST(StudyMetrics, PsnrQuantilesAndSurfaceAgreement) {
   for (float& v : a.rgba) v = 0.5f;
   b = a;
   EXPECT_TRUE(std::isinf(rgbError(a, b).psnr()));
+  EXPECT_TRUE(std::isinf(rgbError(a, b).psnrLinear()));
   b.rgba[0] = 0.6f;  // one channel of six off by 0.1: mse = 0.01 / 6
-  EXPECT_NEAR(rgbError(a, b).psnr(), 10.0 * std::log10(6.0 / 0.01), 1e-4);
+  EXPECT_NEAR(rgbError(a, b).psnrLinear(), 10.0 * std::log10(6.0 / 0.01), 1e-4);
   EXPECT_NEAR(rgbError(a, b).maxError, 0.1, 1e-6);
+  // brickray's PSNR is the 8-bit sRGB images': linear 0.5 and 0.6 are levels 188 and 203.
+  ASSERT_EQ(linearToSrgb8(0.5f), 188);
+  ASSERT_EQ(linearToSrgb8(0.6f), 203);
+  EXPECT_NEAR(rgbError(a, b).psnr(), 10.0 * std::log10(255.0 * 255.0 * 6.0 / (15.0 * 15.0)), 1e-9);
+  // A sub-level difference that rounds to the same PNG is no error at all.
+  b.rgba[0] = 0.5001f;
+  EXPECT_TRUE(std::isinf(rgbError(a, b).psnr()));
+  EXPECT_FALSE(std::isinf(rgbError(a, b).psnrLinear()));
   std::vector<double> v{5, 1, 4, 2, 3};
   EXPECT_EQ(quantile(v, 0.5), 3);
   EXPECT_EQ(quantile(v, 1.0), 5);
@@ -532,10 +541,13 @@ void expectHeldOutViewsMeetTheTarget(const json& scene, const std::string& name,
   EXPECT_GE(met, 19) << name << ": " << choice->summary(target) << ": " << met << " of 20 held-out views meet it";
 }
 
+// The targets are brickray's PSNR, the 8-bit sRGB image's (study/metrics.h); on this scene the
+// settings span 30–34.5 dB against the 4x finer reference (their error is the 41³ sampling's),
+// so 33 dB rules out step 2 and the lowest early-termination thresholds.
 TEST(Quality, HeldOutViewsMeetAPsnrTargetOnMarschnerLobbDvr) {
   QualityTarget t;
   t.metric = QualityTarget::Metric::kPsnr;
-  t.value = 36;
+  t.value = 33;
   expectHeldOutViewsMeetTheTarget(dvrScene("procedural:marschner-lobb:41"), "quality_ml_dvr",
                                   {"dvr.step", "dvr.ertThreshold"}, t);
 }
@@ -545,7 +557,7 @@ TEST(Quality, HeldOutViewsOfOtherDataMeetThePsnrTarget) {
   // and transfer function: what a model of one scan tells about the next of its kind).
   QualityTarget t;
   t.metric = QualityTarget::Metric::kPsnr;
-  t.value = 36;
+  t.value = 33;
   expectHeldOutViewsMeetTheTarget(dvrScene("procedural:marschner-lobb:41"), "quality_ml_other",
                                   {"dvr.step", "dvr.ertThreshold"}, t, dvrScene("procedural:marschner-lobb:47"));
 }

@@ -281,8 +281,9 @@ int runTf(const std::string& scenePath) {
 
 // --levels: "auto" → 0, else a level count in [1, 30].
 
-// brickray compare A B: how far image B is from image A (the reference): PSNR over linear RGB
-// (peak 1; colour as read: EXR linear, PNG decoded to linear), the largest channel error, and
+// brickray compare A B: how far image B is from image A (the reference): brickray's PSNR (8-bit
+// sRGB, as the PNGs; study/metrics.h) and the PSNR over linear RGB (peak 1; colour as read: EXR
+// linear, PNG decoded to linear), the largest linear channel error, and
 // with depth in both (EXR Z) the share of pixels whose hit/miss agrees and the depth error
 // where both hit. Exit 0; 1 when an image cannot be read or the sizes differ.
 int compareImages(const std::string& a, const std::string& b, bool json) {
@@ -295,7 +296,7 @@ int compareImages(const std::string& a, const std::string& b, bool json) {
                                 " is " + std::to_string(ia->width) + "x" + std::to_string(ia->height)));
   const size_t n = ia->pixelCount();
   const study::RgbError rgb = study::rgbError(*ia, *ib);
-  const double psnr = rgb.psnr(), maxErr = rgb.maxError;
+  const double psnr = rgb.psnr(), psnrLinear = rgb.psnrLinear(), maxErr = rgb.maxError;
   study::SurfaceError surf;
   surf.add(*ia, *ib, 1.0);  // world units
   const size_t agree = size_t(surf.pixels - surf.missed - surf.spurious), bothHit = surf.depth.size();
@@ -307,6 +308,7 @@ int compareImages(const std::string& a, const std::string& b, bool json) {
   const double dMax = study::quantile(depthErr, 1.0);
   if (json) {
     nlohmann::json j{{"psnr", std::isfinite(psnr) ? nlohmann::json(psnr) : nlohmann::json("inf")},
+                     {"psnrLinear", std::isfinite(psnrLinear) ? nlohmann::json(psnrLinear) : nlohmann::json("inf")},
                      {"maxError", maxErr},
                      {"pixels", n},
                      {"hitMissAgreement", agreePct / 100.0},
@@ -317,7 +319,8 @@ int compareImages(const std::string& a, const std::string& b, bool json) {
                      {"depthErrorMax", dMax}};
     std::printf("%s\n", j.dump().c_str());
   } else {
-    std::printf("psnr        %.2f dB (linear RGB, peak 1), max error %.4f\n", psnr, maxErr);
+    std::printf("psnr        %.2f dB (8-bit sRGB, peak 255); %.2f dB linear RGB (peak 1), max error %.4f\n", psnr,
+                psnrLinear, maxErr);
     std::printf("hit/miss    %.3f%% of %zu pixels agree (%zu hits in the reference, %zu in both)\n", agreePct, n, hitsA,
                 bothHit);
     if (!depthErr.empty())

@@ -4,23 +4,32 @@
 #include <cmath>
 #include <limits>
 
+#include "common/image.h"
+
 namespace brickray::study {
 
 double RgbError::psnr() const {
+  return mse8 > 0.0 ? 10.0 * std::log10(255.0 * 255.0 / mse8) : std::numeric_limits<double>::infinity();
+}
+
+double RgbError::psnrLinear() const {
   return mse > 0.0 ? 10.0 * std::log10(1.0 / mse) : std::numeric_limits<double>::infinity();
 }
 
 RgbError rgbError(const Image& ref, const Image& img) {
   RgbError e;
   const size_t n = std::min(ref.pixelCount(), img.pixelCount());
-  double se = 0.0;
+  double se = 0.0, se8 = 0.0;
   for (size_t i = 0; i < n; ++i)
     for (size_t c = 0; c < 3; ++c) {
       const double d = double(ref.rgba[i * 4 + c]) - double(img.rgba[i * 4 + c]);
       se += d * d;
       e.maxError = std::max(e.maxError, std::abs(d));
+      const double d8 = double(linearToSrgb8(ref.rgba[i * 4 + c])) - double(linearToSrgb8(img.rgba[i * 4 + c]));
+      se8 += d8 * d8;
     }
   e.mse = n > 0 ? se / double(3 * n) : 0.0;
+  e.mse8 = n > 0 ? se8 / double(3 * n) : 0.0;
   return e;
 }
 

@@ -1,6 +1,9 @@
 // How far a render is from its reference: the error metrics `brickray study` and
-// `brickray compare` report. Colour errors are over linear RGB with peak 1; surface errors
-// compare the first hits (depth, hit/miss, normals) pixel by pixel.
+// `brickray compare` report. brickray's PSNR — the study's `psnr`, render.quality.target.psnr,
+// the benchmarks' — is that of the images a user sees: the 8-bit sRGB RGB channels of the PNG
+// (peak 255, alpha not counted), the same as the golden tests' levels and as any image viewer's
+// PSNR of the two PNGs. The linear-RGB PSNR (peak 1) is reported beside it by compare. Surface
+// errors compare the first hits (depth, hit/miss, normals) pixel by pixel.
 #pragma once
 
 #include <cstdint>
@@ -12,12 +15,14 @@
 
 namespace brickray::study {
 
-// Colour error over the pixels' linear RGB (alpha not counted): mean squared and largest
-// channel error.
+// Colour error over the pixels' RGB (alpha not counted): mean squared and largest channel
+// error in linear RGB (peak 1), and the mean squared error of their 8-bit sRGB values.
 struct RgbError {
   double mse = 0.0;
   double maxError = 0.0;
-  double psnr() const;  // 10·log10(1 / mse) dB; +inf when the images are equal
+  double mse8 = 0.0;    // in 8-bit levels²
+  double psnr() const;  // brickray's PSNR: 10·log10(255² / mse8) dB; +inf when the PNGs are equal
+  double psnrLinear() const;  // 10·log10(1 / mse) dB; +inf when the images are equal
 };
 // ref and img must have the same size.
 RgbError rgbError(const Image& ref, const Image& img);

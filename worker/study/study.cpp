@@ -319,7 +319,7 @@ Reference referenceFor(const Scene& scene, int levels, FilterMode filter) {
 
 std::vector<MetricInfo> metricsFor(RenderMode mode) {
   std::vector<MetricInfo> m{
-      {"psnr", "dB", true, "PSNR of linear RGB against the reference, median over the views"},
+      {"psnr", "dB", true, "PSNR of the 8-bit sRGB images against the reference's, median over the views"},
       {"psnrWorst", "dB", true, "PSNR of the worst view"},
       {"maxError", "", false, "largest channel error (linear RGB, 0..1) over the views"},
   };
