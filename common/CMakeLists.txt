@@ -15,6 +15,7 @@ add_library(brickray_common
   quality_model.cpp
   image.cpp
   image_io.cpp
+  png_writer.cpp
   minmax_grid.cpp
   procedural.cpp
   transfer_function.cpp

@@ -3,6 +3,7 @@
 #include <algorithm>
 #include <cmath>
 #include <cstring>
+#include <vector>
 
 namespace brickray {
 
@@ -46,14 +47,51 @@ struct Srgb8Thresholds {
 
 }  // namespace
 
-uint8_t linearToSrgb8(float v) {
+namespace {
+
+// A bucket per 2^13 float bit patterns (a relative width of 2^-10) from the first threshold to
+// 1: each holds the code of its lowest value, and at most one threshold lies inside a bucket
+// (neighbouring codes are at least 0.8% apart in value), so the code is the bucket's or one
+// more: the bisection's answer, exactly.
+struct Srgb8Buckets {
+  static constexpr int kShift = 13;
+  uint32_t lo = 0;  // bit pattern of the first bucket's start
+  std::vector<uint8_t> base;
+  const Srgb8Thresholds& th;
+  explicit Srgb8Buckets(const Srgb8Thresholds& t) : th(t) {
+    uint32_t t0;
+    std::memcpy(&t0, &t.t[0], 4);
+    lo = t0 & ~((1u << kShift) - 1);
+    const uint32_t one = 0x3f800000u;
+    base.resize(((one - lo) >> kShift) + 1);
+    for (size_t b = 0; b < base.size(); ++b) {
+      const uint32_t bits = lo + (uint32_t(b) << kShift);
+      float v;
+      std::memcpy(&v, &bits, 4);
+      int k = 0;
+      for (int step = 128; step > 0; step >>= 1)
+        if (k + step <= 255 && t.t[k + step - 1] <= v) k += step;
+      base[b] = uint8_t(k);
+    }
+  }
+};
+
+const Srgb8Thresholds& srgb8Thresholds() {
   static const Srgb8Thresholds th;
-  if (!(v > 0.0f)) return 0;  // also NaN
-  // Branch-free binary search: the number of thresholds ≤ v.
-  int k = 0;
-  for (int step = 128; step > 0; step >>= 1)
-    if (k + step <= 255 && th.t[k + step - 1] <= v) k += step;
-  return static_cast<uint8_t>(k);
+  return th;
+}
+
+}  // namespace
+
+uint8_t linearToSrgb8(float v) {
+  static const Srgb8Buckets buckets(srgb8Thresholds());
+  const Srgb8Thresholds& th = buckets.th;
+  if (!(v >= th.t[0])) return 0;  // also NaN
+  if (v >= 1.0f) return 255;
+  uint32_t bits;
+  std::memcpy(&bits, &v, 4);
+  const uint8_t k = buckets.base[(bits - buckets.lo) >> Srgb8Buckets::kShift];
+  return static_cast<uint8_t>(k + (k < 255 && th.t[k] <= v ? 1 : 0));
 }
 
 float srgbToLinear(float v) {

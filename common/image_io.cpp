@@ -1,5 +1,10 @@
 #include "common/image_io.h"
 
+#include <tbb/blocked_range.h>
+#include <tbb/parallel_for.h>
+
+#include "common/png_writer.h"
+
 #include <OpenImageIO/filesystem.h>
 #include <OpenImageIO/imageio.h>
 
@@ -97,7 +102,8 @@ Status encode(const char* formatHint, const OIIO::ImageSpec& spec, const void* p
 std::vector<unsigned char> srgb8(const Image& image, int channels) {
   const size_t n = image.pixelCount();
   std::vector<unsigned char> px(n * size_t(channels));
-  for (size_t i = 0; i < n; ++i)
+  tbb::parallel_for(tbb::blocked_range<size_t>(0, n, 16384), [&](const tbb::blocked_range<size_t>& r) {
+  for (size_t i = r.begin(); i < r.end(); ++i)
     for (int c = 0; c < channels; ++c) {
       float v = image.rgba[i * 4 + size_t(c)];
       if (c != 3) {
@@ -107,20 +113,26 @@ std::vector<unsigned char> srgb8(const Image& image, int channels) {
       v = v > 0.0f ? std::min(v, 1.0f) : 0.0f;  // also maps NaN to 0
       px[i * size_t(channels) + size_t(c)] = static_cast<unsigned char>(std::lround(v * 255.0f));
     }
+  });
   return px;
 }
 
 Status encodePngImpl(const Image& image, const std::string& what, Bytes& bytes) {
   if (auto s = checkImage(image, what); !s.ok()) return s;
-  const std::vector<unsigned char> px = srgb8(image, 4);
-  OIIO::ImageSpec spec(image.width, image.height, 4, OIIO::TypeDesc::UINT8);
-  // Our colour is straight; without this OIIO assumes premultiplied and divides it by alpha.
-  spec.attribute("oiio:UnassociatedAlpha", 1);
-  spec.attribute("oiio:ColorSpace", "sRGB");
-  // zlib level 1 ("fast"): frames are encoded per view while the user moves, and the
-  // level only changes the size (about +10% here), never a pixel.
-  spec.attribute("png:compressionLevel", 1);
-  return encode("image.png", spec, px.data(), bytes, what);
+  // PNG is on a frame's critical path: the 8-bit conversion in parallel, and brickray's own
+  // writer (png_writer.h: strips deflated in parallel at zlib level 1; the level only changes
+  // the size, never a pixel).
+  auto png = writePngRgba8(image.width, image.height, [&](int y, uint8_t* out) {
+    const float* in = image.rgba.data() + size_t(y) * size_t(image.width) * 4;
+    for (size_t i = 0; i < size_t(image.width) * 4; i += 4) {
+      for (int c = 0; c < 3; ++c) out[i + size_t(c)] = linearToSrgb8(in[i + size_t(c)]);
+      const float a = in[i + 3] > 0.0f ? std::min(in[i + 3], 1.0f) : 0.0f;  // also maps NaN to 0
+      out[i + 3] = static_cast<unsigned char>(std::lround(a * 255.0f));
+    }
+  });
+  if (!png) return Error{png.error().code, "cannot write '" + what + "': " + png.error().message};
+  bytes = std::move(png).value();
+  return okStatus();
 }
 
 Status writePngImpl(const Image& image, const std::string& path) {

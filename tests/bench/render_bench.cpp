@@ -242,6 +242,40 @@ void ceilingBench(benchmark::State& state, BrickType type, bool dvr) {
   state.SetLabel(f.target + ", " + std::to_string(f.lanes) + " lanes, " + brickTypeName(type));
 }
 
+// A 512x512 frame (the embryo's DVR benchmark view) encoded as the master encodes frames for
+// clients: lossless PNG (image_io.h's encodePng: brickray's strip-parallel writer), and JPEG 90
+// (what the browser gets while the camera moves), on an arena of N threads.
+void encodeBench(benchmark::State& state, bool png, int threads) {
+  static const Result<Image> frame = [] () -> Result<Image> {
+    const fs::path scenePath = fs::path(BRICKRAY_SOURCE_DIR) / "scripts/scenes/embryo_dvr.json";
+    if (!fs::is_directory(dataDir())) return notFound("real data folder not found (" + dataDir() + "): encode skipped");
+    auto scene = parseScene(readText(scenePath), scenePath.parent_path().string());
+    if (!scene) return scene.error();
+    auto volume = loadVolume(scene->volumePath, scene->import);
+    if (!volume) return volume.error();
+    render::InMemoryBrickSource src(std::make_shared<const Volume>(std::move(volume).value()));
+    auto f = render::renderFrame(*scene, src, render::FrameOptions{});
+    if (!f) return f.error();
+    return std::move(f->image);
+  }();
+  if (!frame) {
+    state.SkipWithError(frame.error().message.c_str());
+    return;
+  }
+  tbb::task_arena arena(threads);
+  size_t bytes = 0;
+  for (auto _ : state) {
+    arena.execute([&] {
+      auto b = png ? encodePng(*frame) : encodeJpeg(*frame, 90);
+      if (!b) state.SkipWithError(b.error().message.c_str());
+      if (b.ok()) bytes = b.value().size();
+      benchmark::DoNotOptimize(bytes);
+    });
+  }
+  state.counters["size_kB"] = double(bytes) / 1024.0;
+  state.SetLabel(std::to_string(frame->width) + "x" + std::to_string(frame->height) + (png ? " png" : " jpeg 90"));
+}
+
 std::vector<int> threadCounts() {
   std::vector<int> out;
   const char* env = std::getenv("BRICKRAY_BENCH_THREADS");
@@ -261,6 +295,12 @@ void registerAll() {
   const Vol vols[] = {{"embryo", embryo}, {"ml256", marschnerLobb}};
   const IsoMethod methods[] = {IsoMethod::kMarmitt, IsoMethod::kNeubauer, IsoMethod::kCardano};
   const std::vector<int> threads = threadCounts();
+  for (bool png : {true, false})
+    for (int n : threads)
+      benchmark::RegisterBenchmark((std::string("encode/") + (png ? "png" : "jpeg") + "/threads:" + std::to_string(n)).c_str(),
+                                   encodeBench, png, n)
+          ->UseRealTime()
+          ->Unit(benchmark::kMillisecond);
   for (bool dvr : {false, true})
     for (BrickType t : {BrickType::kUInt8, BrickType::kUInt16, BrickType::kFloat32})
       benchmark::RegisterBenchmark((std::string(dvr ? "dvr_loop/" : "ceiling/") + brickTypeName(t)).c_str(), ceilingBench,

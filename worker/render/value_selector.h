@@ -103,7 +103,12 @@ class ValueSelector {
     const CellGroup& g = group(block);
     const int i = g.slotOf[BlockedArray<uint8_t>::inner(block.x, block.y, block.z)];
     if (i == kNoSlot) return {kNoBits, 0};  // a block of an inactive leaf: no cell set
-    if (!g.ready[size_t(i)].load(std::memory_order_acquire)) computeBlock<T>(block, g, i);
+    if (!g.ready[size_t(i)].load(std::memory_order_acquire)) {
+      computeBlock<T>(block, g, i);
+      // Not computed (a progressive frame's brick was not resident: this ray is thrown away):
+      // no cell, rather than the slot's unwritten words.
+      if (!g.ready[size_t(i)].load(std::memory_order_acquire)) return {kNoBits, 0};
+    }
     return {&g.bits[size_t(i) * 8], g.box[size_t(i)].load(std::memory_order_relaxed)};
   }
   static bool bitSet(const std::atomic<uint64_t>* bits, const Vec3l& cellInBlock) {

@@ -270,11 +270,14 @@ void VolumeTracer::walkOrdered(const RayContext& rc, double sa, double sb, RayAc
   uint32_t* cand = candidates.data();
   int nc = 0;
   BrickCursor cursor(*source_, timestep_);
+  AnchorCache anchors;
   auto visit = [&](const LeafSegment& seg) {
-    if (options_.exact)
+    if (options_.exact) {
       exactCells<T, M>(rc, seg, cursor, acc, stats);
-    else
-      leafSamples<T, M>(rc, seg, seg.s0, seg.s1, cursor, acc, stats);
+      return;
+    }
+    int64_t k, kEnd;
+    if (sampleRange<T, M>(rc, seg, seg.s0, seg.s1, k, kEnd)) runSamples<T, M>(rc, seg, k, kEnd, cursor, acc, stats, &anchors);
   };
   const MinMaxGrid& grid = *grid_;
   auto boundOf = [&](uint32_t key) {
@@ -286,7 +289,7 @@ void VolumeTracer::walkOrdered(const RayContext& rc, double sa, double sb, RayAc
     for (int left = nc; left > 0; --left) {
       std::pop_heap(cand, cand + left);
       const uint32_t key = cand[left - 1];
-      const LeafSegment& seg = segments[size_t(kMaxOrdered - 1 - int(key & (kMaxOrdered - 1)))];
+      LeafSegment& seg = segments[size_t(kMaxOrdered - 1 - int(key & (kMaxOrdered - 1)))];
       if (acc.any) {
         const float b = boundOf(key);
         // Every later leaf is at best tied; the ties still need their depth test.
@@ -299,18 +302,57 @@ void VolumeTracer::walkOrdered(const RayContext& rc, double sa, double sb, RayAc
           continue;
         }
       }
+      seg.cellLo = space_.leaves.firstCell(seg.leaf);
+      seg.cellHi = space_.leaves.endCell(seg.leaf);
       visit(seg);
     }
     nc = 0;
   };
-  SegmentIterator it;
-  it.start(rc, space_.leaves, selector_.get(), sa, sb);
-  while (it.next(segments[size_t(nc)], stats)) {
-    const uint16_t c = grid.leafCode(segments[size_t(nc)].leaf);
-    const uint32_t code = isMax ? MinMaxGrid::codeMax(c) : 255u - MinMaxGrid::codeMin(c);
-    cand[nc] = code << kIndexBits | uint32_t(kMaxOrdered - 1 - nc);
-    if (++nc == kMaxOrdered) finish();
+  // The leaves along the ray: the leaf walk (dda.h's expressions on local copies), the leaves
+  // without a finite value passed; their codes read a level-1 block at a time.
+  if (!rc.inside || !(sa < sb) || grid.levelCount() == 0) return;
+  const LeafGeometry& geo = space_.leaves;
+  Dda<IndexRay, LeafBounds> w(rc, LeafBounds{&geo}, MinMaxGrid::kLeafCells, {0, 0, 0}, geo.leafDims, sa);
+  Vec3l idx = w.idx;
+  double tn[3] = {w.tn[0], w.tn[1], w.tn[2]};
+  double s = w.s;
+  int axis = w.axis;
+  BlockedArray<uint16_t>::BlockRef codes{nullptr, 0, 0};
+  Vec3l node{-1, -1, -1};
+  int64_t visited = 0, skipped = 0;
+  for (;;) {
+    const double sc = std::min(tn[axis], sb);
+    if (sc > s) {
+      ++visited;
+      const Vec3l nd{idx.x >> 3, idx.y >> 3, idx.z >> 3};
+      if (nd != node) {
+        node = nd;
+        codes = grid.leafCodes().blockOf(idx);
+      }
+      const uint16_t c = codes(idx);
+      if (MinMaxGrid::codeMin(c) <= MinMaxGrid::codeMax(c)) {  // a finite value
+        LeafSegment& seg = segments[size_t(nc)];
+        seg.s0 = s;
+        seg.s1 = sc;
+        seg.leaf = idx;
+        const uint32_t code = isMax ? MinMaxGrid::codeMax(c) : 255u - MinMaxGrid::codeMin(c);
+        cand[nc] = code << kIndexBits | uint32_t(kMaxOrdered - 1 - nc);
+        if (++nc == kMaxOrdered) finish();
+      } else {
+        ++skipped;
+      }
+    }
+    // advance (Dda::advance)
+    const int a = axis;
+    if (tn[a] >= sb) break;
+    idx[a] += rc.step[a];
+    if (idx[a] < 0 || idx[a] >= geo.leafDims[a]) break;
+    s = std::max(s, tn[a]);
+    tn[a] = (double(geo(a, idx[a] + (rc.step[a] > 0 ? 1 : 0))) - rc.o[a]) * rc.invd[a];
+    axis = tn[0] <= tn[1] ? (tn[0] <= tn[2] ? 0 : 2) : (tn[1] <= tn[2] ? 1 : 2);
   }
+  stats.nodesVisited += visited;
+  stats.nodesSkipped += skipped;
   finish();
 }
 
@@ -388,7 +430,7 @@ void VolumeTracer::leafSamples(const RayContext& rc, const LeafSegment& seg, dou
 
 template <class T, VolumeMode M>
 void VolumeTracer::runSamples(const RayContext& rc, const LeafSegment& seg, int64_t k, int64_t kEnd,
-                              BrickCursor& cursor, RayAccumulator& acc, RenderStats& stats) const {
+                              BrickCursor& cursor, RayAccumulator& acc, RenderStats& stats, AnchorCache* anchors) const {
   const double dt = dt_, u = rc.u;
   auto sOf = [&](int64_t i) BRICKRAY_INLINE { return (double(i) + u) * dt; };
   const BrickView& view = cursor.viewOf(seg.cellLo);
@@ -397,7 +439,7 @@ void VolumeTracer::runSamples(const RayContext& rc, const LeafSegment& seg, int6
   const float ertT = float(1.0 - options_.ertThreshold);  // stop when T ≤ 1 − threshold
 
   Vec3l boxLo;
-  const BoxRay box = boxRay(rc, seg, boxLo);
+  const BoxRay box = boxRay(rc, seg, boxLo, anchors);
   if (batched) {
     SampleRun run;
     run.voxels = boxVoxels(view, boxLo);
@@ -529,29 +571,44 @@ const uint8_t* VolumeTracer::boxVoxels(const BrickView& view, const Vec3l& lo) c
                                           intptr_t(at * int64_t(brickElementSize(type_))));
 }
 
-BoxRay VolumeTracer::boxRay(const RayContext& rc, const LeafSegment& seg, Vec3l& regionLo) const {
-  // The anchor region: the 64³ cells holding the leaf's first cell (the last one along an axis
-  // reaches to the volume's end, holding the last leaf whole).
-  Vec3l hi;
-  for (int a = 0; a < 3; ++a) {
-    const int64_t last = (space_.leaves(a, space_.leaves.leafDims[a] - 1) >> kAnchorShift);
-    const int64_t i = seg.cellLo[a] >> kAnchorShift;
-    regionLo[a] = i << kAnchorShift;
-    hi[a] = i == last ? space_.cellDims[a] : (i + 1) << kAnchorShift;
-  }
-  // The anchor: the first sample at or beyond where the ray enters the region (the entry
-  // crossings with the walk's expressions, the latest of them).
-  double se = 0.0;
-  for (int a = 0; a < 3; ++a)
-    if (rc.moves[a]) se = std::max(se, (double(rc.step[a] > 0 ? regionLo[a] : hi[a]) - rc.o[a]) * rc.invd[a]);
+BoxRay VolumeTracer::boxRay(const RayContext& rc, const LeafSegment& seg, Vec3l& regionLo, AnchorCache* cache) const {
+  for (int a = 0; a < 3; ++a) regionLo[a] = (seg.cellLo[a] >> kAnchorShift) << kAnchorShift;
   BoxRay b;
-  b.kA = firstSample(rc, se);
-  const double s = (double(b.kA) + rc.u) * dt_;
+  int slot = -1;
+  if (cache)
+    for (int i = 0; i < cache->n; ++i)
+      if (cache->region[i] == regionLo) slot = i;
+  if (slot >= 0) {
+    b = cache->box[slot];
+  } else {
+    // The anchor region: the 64³ cells holding the leaf's first cell (the last one along an
+    // axis reaches to the volume's end, holding the last leaf whole).
+    Vec3l hi;
+    for (int a = 0; a < 3; ++a) {
+      const int64_t last = (space_.leaves(a, space_.leaves.leafDims[a] - 1) >> kAnchorShift);
+      const int64_t i = seg.cellLo[a] >> kAnchorShift;
+      hi[a] = i == last ? space_.cellDims[a] : (i + 1) << kAnchorShift;
+    }
+    // The anchor: the first sample at or beyond where the ray enters the region (the entry
+    // crossings with the walk's expressions, the latest of them).
+    double se = 0.0;
+    for (int a = 0; a < 3; ++a)
+      if (rc.moves[a]) se = std::max(se, (double(rc.step[a] > 0 ? regionLo[a] : hi[a]) - rc.o[a]) * rc.invd[a]);
+    b.kA = firstSample(rc, se);
+    const double s = (double(b.kA) + rc.u) * dt_;
+    for (int a = 0; a < 3; ++a) {
+      b.pA[a] = float(rc.o[a] + rc.d[a] * s - double(regionLo[a]));
+      b.dF[a] = float(rc.d[a] * dt_);
+    }
+    if (cache) {
+      const int i = cache->n < AnchorCache::kSize ? cache->n++ : (cache->next++ % AnchorCache::kSize);
+      cache->region[i] = regionLo;
+      cache->box[i] = b;
+    }
+  }
   Vec3l cLo, cHi;
   clampBox(seg, cLo, cHi);
   for (int a = 0; a < 3; ++a) {
-    b.pA[a] = float(rc.o[a] + rc.d[a] * s - double(regionLo[a]));
-    b.dF[a] = float(rc.d[a] * dt_);
     b.lo[a] = int32_t(cLo[a] - regionLo[a]);
     b.hi[a] = int32_t(cHi[a] - 1 - regionLo[a]);
   }

@@ -149,9 +149,17 @@ class VolumeTracer {
   void walkOrdered(const RayContext& rc, double sa, double sb, RayAccumulator& acc, RenderStats& stats) const;
   // The samples [k, kEnd) of a leaf segment, or of a stretch of leaves of one brick starting
   // with it (they share seg's clamp box).
+  // A ray's anchors by region (boxRay): a ray meets few regions, and mip visits its leaves out
+  // of order.
+  struct AnchorCache {
+    static constexpr int kSize = 8;
+    Vec3l region[kSize];
+    BoxRay box[kSize];
+    int n = 0, next = 0;
+  };
   template <class T, VolumeMode M>
   void runSamples(const RayContext& rc, const LeafSegment& seg, int64_t k, int64_t kEnd, BrickCursor& cursor,
-                  RayAccumulator& acc, RenderStats& stats) const;
+                  RayAccumulator& acc, RenderStats& stats, AnchorCache* anchors = nullptr) const;
   // The samples with s0 ≤ s_k < s1 of one leaf segment (cells seg.cellLo..seg.cellHi−1).
   template <class T, VolumeMode M>
   void leafSamples(const RayContext& rc, const LeafSegment& seg, double s0, double s1, BrickCursor& cursor,
@@ -178,7 +186,7 @@ class VolumeTracer {
   const uint8_t* boxVoxels(const BrickView& view, const Vec3l& lo) const;
   // The ray's sample positions for the leaf segment's samples (sample_kernels.h, BoxRay): its
   // anchor region (whose first cell is regionLo) and clamp box.
-  BoxRay boxRay(const RayContext& rc, const LeafSegment& seg, Vec3l& regionLo) const;
+  BoxRay boxRay(const RayContext& rc, const LeafSegment& seg, Vec3l& regionLo, AnchorCache* cache = nullptr) const;
   // The cells a sample of this leaf segment is interpolated in (its cell is floor(p) clamped
   // to them): per axis, the cells of the bricks the leaf's cells lie in (one brick but for the
   // last leaf along an axis, which can straddle two), within the volume. So the samples of
