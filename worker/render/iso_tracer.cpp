@@ -4,6 +4,7 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <optional>
 #include <string>
 
 #include "worker/render/cell_access.h"
@@ -56,9 +57,17 @@ struct IsoTracer::Ray3 {
   Vec3l cell{0, 0, 0};
   bool haveStencil = false;  // stencil holds the 4³ voxels around `cell` (tricubic)
   Stencil4 stencil;
-  VoxelReader voxels;
+  // Single voxels, for the stencils wider than a cell (the tricubic filters, central
+  // differences): made on first use (most rays never need one).
+  std::optional<VoxelReader> reader;
+  BrickSource* source;
+  int64_t timestep;
+  VoxelReader& voxels() {
+    if (!reader) reader.emplace(*source, timestep);
+    return *reader;
+  }
 
-  Ray3(BrickSource& source, int64_t t) : cursor(source, t), voxels(source, t) {}
+  Ray3(BrickSource& s, int64_t t) : cursor(s, t), source(&s), timestep(t) {}
 };
 
 Result<IsoTracer> IsoTracer::create(BrickSource& source, int64_t timestep, const std::vector<double>& isoValues,
@@ -182,7 +191,7 @@ Vec3d IsoTracer::hitNormal(Ray3& rs, const Vec3d& dir) const {
   // Central differences of the voxels; the filter's gradient from its own stencil (the
   // coefficients, when prefiltered).
   if (g == GradientMode::kCentral && (!rs.haveStencil || options_.coefficients)) {
-    rs.voxels.stencil(rs.cell, rs.stencil);
+    rs.voxels().stencil(rs.cell, rs.stencil);
     rs.haveStencil = true;
   }
   const Vec3d grad = g == GradientMode::kCentral ? Vec3d(centralGradient<float>(rs.stencil, p))
@@ -196,7 +205,7 @@ bool IsoTracer::visitCubic(Ray3& rs, const Vec3l& c, double s0, double s1) const
   if (options_.coefficients)
     st = gatherStencil(c, options_.coefficients->dims, *options_.coefficients, StencilBoundary::kMirror);
   else
-    rs.voxels.stencil(c, st);
+    rs.voxels().stencil(c, st);
   // The B-spline is a convex combination of the 64 voxels: outside their range no crossing.
   float mn = st.v[0], mx = st.v[0];
   bool finite = true;
@@ -268,7 +277,8 @@ bool IsoTracer::visitCubic(Ray3& rs, const Vec3l& c, double s0, double s1) const
   rs.local = Vec3f(e + d * best);
   // The cell's trilinear corners (gradient "cell"): the voxels, not the coefficients.
   if (options_.coefficients) {
-    for (int i = 0; i < 8; ++i) rs.corners.v[i] = rs.voxels(c.x + (i & 1), c.y + ((i >> 1) & 1), c.z + (i >> 2));
+    VoxelReader& voxels = rs.voxels();
+    for (int i = 0; i < 8; ++i) rs.corners.v[i] = voxels(c.x + (i & 1), c.y + ((i >> 1) & 1), c.z + (i >> 2));
   } else {
     rs.corners = cornersOf(st);
   }

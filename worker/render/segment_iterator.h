@@ -126,35 +126,19 @@ class SegmentIterator {
 
   // The next segment front to back; false when there is none left.
   bool next(LeafSegment& out, RenderStats& st) {
-    if (residentOnly.missed) return false;  // a progressive frame's batch will be rendered coarser
-    while (!done_) {
-      Walk& w = dda_;
-      ++st.nodesVisited;
-      int k = 0;  // the leaf's distance to the nearest active one (0: active)
-      if (sel_) {
-        k = sel_->leafDistance(w.idx);
-        if (k >= 2) {
-          if (k == ValueSelector::kLeafCap) k = sel_->farLeap(w.idx);
-          ++st.nodesSkipped;
-          if (!w.leap(k, s1_)) done_ = true;
-          continue;
-        }
-      }
-      const double sc = w.segmentEnd(s1_);
-      const bool yield = sc > w.s && k == 0;
-      if (yield) {
-        out.s0 = w.s;
-        out.s1 = sc;
-        out.leaf = w.idx;
-        out.cellLo = geo_->firstCell(w.idx);
-        out.cellHi = geo_->endCell(w.idx);
-      } else {
-        ++st.nodesSkipped;
-      }
-      if (!w.advance(s1_)) done_ = true;
-      if (yield) return true;
+    if (residentOnly.missed || done_) return false;  // missed: a progressive frame's batch is rendered coarser
+    Local w(*this);
+    const bool found = w.toActive(st);
+    if (found) {
+      out.s0 = w.s;
+      out.s1 = std::min(w.tn[w.axis], s1_);
+      out.leaf = w.idx;
+      out.cellLo = geo_->firstCell(w.idx);
+      out.cellHi = geo_->endCell(w.idx);
+      if (!w.advance()) done_ = true;
     }
-    return false;
+    w.store();
+    return found;
   }
 
   // A stretch of active leaves in one box (nextStretch): the first and the last active leaf taken
@@ -171,133 +155,144 @@ class SegmentIterator {
   // from. A leaf that straddles two such boxes (the last along an axis can) stands alone. The
   // leaves and segments are those next() yields, and the counts the same.
   bool nextStretch(Stretch& out, int leafShift, int maxGap, RenderStats& st) {
-    if (residentOnly.missed) return false;  // a progressive frame's batch will be rendered coarser
-    if (done_) return false;
-    const LeafGeometry& g = *geo_;
-    Walk& w = dda_;
-    const IndexRay& r = *w.r;
-    int64_t visited = 0, skipped = 0;
-    // The walk on local copies (Dda::advance's expressions: the same crossings).
-    Vec3l idx = w.idx;
-    double tn[3] = {w.tn[0], w.tn[1], w.tn[2]};
-    double s = w.s;
-    int axis = w.axis;
-    auto store = [&]() BRICKRAY_ALWAYS_INLINE {
-      w.idx = idx;
-      for (int a = 0; a < 3; ++a) w.tn[a] = tn[a];
-      w.s = s;
-      w.axis = axis;
-    };
-    auto load = [&]() BRICKRAY_ALWAYS_INLINE {
-      idx = w.idx;
-      for (int a = 0; a < 3; ++a) tn[a] = w.tn[a];
-      s = w.s;
-      axis = w.axis;
-    };
-    auto advance = [&]() BRICKRAY_ALWAYS_INLINE {
-      const int a = axis;
-      if (tn[a] >= s1_) return false;
-      idx[a] += r.step[a];
-      if (idx[a] < 0 || idx[a] >= g.leafDims[a]) return false;
-      s = std::max(s, tn[a]);
-      tn[a] = (double(g(a, idx[a] + (r.step[a] > 0 ? 1 : 0))) - r.o[a]) * r.invd[a];
-      axis = tn[0] <= tn[1] ? (tn[0] <= tn[2] ? 0 : 2) : (tn[1] <= tn[2] ? 1 : 2);
-      return true;
-    };
-    // The leaves' distances, a level-1 node's block at a time.
-    BlockedArray<uint8_t>::BlockRef dist{nullptr, 0, 0};
-    Vec3l node{-1, -1, -1};
-    auto distance = [&](const Vec3l& l) BRICKRAY_ALWAYS_INLINE -> int {
-      if (!sel_) return 0;
-      const Vec3l nd{l.x >> 3, l.y >> 3, l.z >> 3};
-      if (nd != node) {
-        node = nd;
-        dist = sel_->distanceBlock(l);
-      }
-      return dist(l);
-    };
-    auto finish = [&](bool more) BRICKRAY_ALWAYS_INLINE {
-      store();
-      done_ = !more;
-      st.nodesVisited += visited;
-      st.nodesSkipped += skipped;
-    };
-    // The first active leaf.
-    for (;;) {
-      int k = distance(idx);
-      ++visited;
-      if (k >= 2) {
-        if (k == ValueSelector::kLeafCap) k = sel_->farLeap(idx);
-        ++skipped;
-        store();
-        if (!w.leap(k, s1_)) {
-          finish(false);
-          return false;
-        }
-        load();
-        continue;
-      }
-      const double sc = std::min(tn[axis], s1_);
-      if (k == 0 && sc > s) {
-        out.first = out.last = idx;
-        out.firstS0 = out.lastS0 = s;
-        out.firstS1 = out.lastS1 = sc;
-        break;
-      }
-      ++skipped;
-      if (!advance()) {
-        finish(false);
-        return false;
-      }
+    if (residentOnly.missed || done_) return false;
+    Local w(*this);
+    if (!w.toActive(st)) {
+      w.store();
+      return false;
     }
+    out.first = out.last = w.idx;
+    out.firstS0 = out.lastS0 = w.s;
+    out.firstS1 = out.lastS1 = std::min(w.tn[w.axis], s1_);
     // The box's leaves [lo, hi) per axis; the last leaf along an axis, when its cells reach past
     // the box, is left out of it (and alone when it is the first).
+    const LeafGeometry& g = *geo_;
     Vec3l lo, hi;
     bool alone = false;
     for (int a = 0; a < 3; ++a) {
-      lo[a] = (idx[a] >> leafShift) << leafShift;
+      lo[a] = (w.idx[a] >> leafShift) << leafShift;
       hi[a] = std::min(lo[a] + (int64_t(1) << leafShift), g.leafDims[a]);
       if (hi[a] == g.leafDims[a] && ((g.leafDims[a] - 1) >> leafShift) != ((g.cellDims[a] - 1) >> (leafShift + 3))) {
-        if (idx[a] == hi[a] - 1) alone = true;
+        if (w.idx[a] == hi[a] - 1) alone = true;
         --hi[a];
       }
     }
-    if (!advance()) {
-      finish(false);
-      return true;
-    }
-    if (alone) {
-      finish(true);
+    if (!w.advance()) done_ = true;
+    if (done_ || alone) {
+      w.store();
       return true;
     }
     // The following leaves of the box.
     int gap = 0;
+    int64_t visited = 0, skipped = 0;
     for (;;) {
-      if (idx.x < lo.x || idx.x >= hi.x || idx.y < lo.y || idx.y >= hi.y || idx.z < lo.z || idx.z >= hi.z) break;
-      const int k = distance(idx);
+      const Vec3l& l = w.idx;
+      if (l.x < lo.x || l.x >= hi.x || l.y < lo.y || l.y >= hi.y || l.z < lo.z || l.z >= hi.z) break;
+      const int k = w.distance(l);
       if (k >= 2 || (k == 1 && gap >= maxGap)) break;  // left for the next call (a leap, or a new stretch)
       ++visited;
-      const double sc = std::min(tn[axis], s1_);
-      if (k == 0 && sc > s) {
-        out.last = idx;
-        out.lastS0 = s;
+      const double sc = std::min(w.tn[w.axis], s1_);
+      if (k == 0 && sc > w.s) {
+        out.last = l;
+        out.lastS0 = w.s;
         out.lastS1 = sc;
         gap = 0;
       } else {
         ++skipped;
         ++gap;
       }
-      if (!advance()) {
-        finish(false);
-        return true;
+      if (!w.advance()) {
+        done_ = true;
+        break;
       }
     }
-    finish(true);
+    st.nodesVisited += visited;
+    st.nodesSkipped += skipped;
+    w.store();
     return true;
   }
 
  private:
   using Walk = Dda<IndexRay, LeafBounds>;
+  // The walk on local copies (registers, not the iterator's memory), Dda::advance's expressions
+  // (the same crossings), the leaves' distances read a level-1 block at a time; store() writes
+  // the state back.
+  struct Local {
+    SegmentIterator& it;
+    const IndexRay& r;
+    const LeafGeometry& g;
+    Vec3l idx;
+    double tn[3];
+    double s;
+    int axis;
+    BlockedArray<uint8_t>::BlockRef dist{nullptr, 0, 0};
+    Vec3l node{-1, -1, -1};
+    explicit Local(SegmentIterator& i) : it(i), r(*i.dda_.r), g(*i.geo_) { load(); }
+    void load() BRICKRAY_ALWAYS_INLINE {
+      idx = it.dda_.idx;
+      for (int a = 0; a < 3; ++a) tn[a] = it.dda_.tn[a];
+      s = it.dda_.s;
+      axis = it.dda_.axis;
+    }
+    void store() BRICKRAY_ALWAYS_INLINE {
+      it.dda_.idx = idx;
+      for (int a = 0; a < 3; ++a) it.dda_.tn[a] = tn[a];
+      it.dda_.s = s;
+      it.dda_.axis = axis;
+    }
+    bool advance() BRICKRAY_ALWAYS_INLINE {
+      const int a = axis;
+      if (tn[a] >= it.s1_) return false;
+      idx[a] += r.step[a];
+      if (idx[a] < 0 || idx[a] >= g.leafDims[a]) return false;
+      s = std::max(s, tn[a]);
+      tn[a] = (double(g(a, idx[a] + (r.step[a] > 0 ? 1 : 0))) - r.o[a]) * r.invd[a];
+      axis = tn[0] <= tn[1] ? (tn[0] <= tn[2] ? 0 : 2) : (tn[1] <= tn[2] ? 1 : 2);
+      return true;
+    }
+    int distance(const Vec3l& l) BRICKRAY_ALWAYS_INLINE {
+      if (!it.sel_) return 0;
+      const Vec3l nd{l.x >> 3, l.y >> 3, l.z >> 3};
+      if (nd != node) {
+        node = nd;
+        dist = it.sel_->distanceBlock(l);
+      }
+      return dist(l);
+    }
+    // To the next active leaf with a non-empty segment (the walk stays there); false (and the
+    // iterator done) when there is none.
+    bool toActive(RenderStats& st) BRICKRAY_ALWAYS_INLINE {
+      int64_t visited = 0, skipped = 0;
+      bool found = false;
+      for (;;) {
+        int k = distance(idx);
+        ++visited;
+        if (k >= 2) {
+          if (k == ValueSelector::kLeafCap) k = it.sel_->farLeap(idx);
+          ++skipped;
+          store();
+          if (!it.dda_.leap(k, it.s1_)) {
+            it.done_ = true;
+            break;
+          }
+          load();
+          continue;
+        }
+        if (k == 0 && std::min(tn[axis], it.s1_) > s) {
+          found = true;
+          break;
+        }
+        ++skipped;
+        if (!advance()) {
+          it.done_ = true;
+          break;
+        }
+      }
+      st.nodesVisited += visited;
+      st.nodesSkipped += skipped;
+      return found;
+    }
+  };
   Walk dda_;
   const LeafGeometry* geo_ = nullptr;
   const ValueSelector* sel_ = nullptr;
