@@ -104,12 +104,16 @@ ms = grab(r"trace median ([0-9.]+) ms")
 r = re.search(r"(?m)^samples +([0-9]+)", out)
 samples = float(r.group(1)) if r else 0.0
 cs = grab(r"cost +([0-9.]+) TSC cycles per sample")
-cv = grab(r"([0-9.]+) per node visit")
-cr = grab(r"([0-9.]+) per ray entering")
+cv = grab(r"(?m)^cost .* ([0-9.]+) per node visit")
+cr = grab(r"(?m)^cost .* ([0-9.]+) per ray entering")
+mrays = grab(r"rate +([0-9.]+) M rays/s")
 lanes = re.search(r"packet lanes ([0-9.]+)% busy", out)
 rate = samples / (ms * 1e-3) * 1e-6 / threads if ms > 0 else 0.0
 share = 100 * rate / ceiling if ceiling > 0 and samples > 0 else 0.0
-print(f"{m:9} {skip:5} {ms:9.1f} {int(samples):11d} {rate:9.1f} {cs:8.1f} {cv:8.1f} {cr:8.0f} {share:6.1f}% {(lanes.group(1) + '%') if lanes else '-':>8}")
+if samples > 0:
+    print(f"{m:9} {skip:5} {ms:9.1f} {int(samples):11d} {rate:9.1f} {cs:8.1f} {cv:8.1f} {cr:8.0f} {share:6.1f}% {(lanes.group(1) + '%') if lanes else '-':>8}")
+else:  # iso: no samples; rays per second instead
+    print(f"{m:9} {skip:5} {ms:9.1f} {'-':>11} {'-':>9} {'-':>8} {cv:8.1f} {cr:8.0f} {'-':>7} {'-':>8}   {mrays / threads:.2f} M primary rays/s per core")
 PY
   done
 done
@@ -118,11 +122,7 @@ done
 if [[ $profile == 1 ]] && command -v perf >/dev/null && perf record -e cpu-clock -o "$tmp/probe.data" true >/dev/null 2>&1; then
   echo
   echo "where the time goes (perf record, cpu-clock; % of the frames' samples, start-up left out):"
-  printf "%-9s %8s %10s %10s %8s %8s %7s\n" mode kernels traversal intersect set-up encode other
-  for m in $modes; do
-    perf record -q -e cpu-clock -o "$tmp/$m.data" "$build/bin/brickray" render "$root/scripts/scenes/.bench_$m.json" \
-      -o "$tmp/$m.png" --repeat "$repeat" --threads "$threads" >/dev/null 2>&1 || continue
-    perf report -i "$tmp/$m.data" --no-children --sort symbol --stdio 2>/dev/null | python3 - "$m" <<'PY'
+  cat >"$tmp/classify.py" <<'PY'
 import re, sys
 m = sys.argv[1]
 cats = {"kernels": 0.0, "traversal": 0.0, "intersect": 0.0, "set-up": 0.0, "encode": 0.0, "other": 0.0, "startup": 0.0}
@@ -157,5 +157,10 @@ if total <= 0:
 s = {k: 100 * v / total for k, v in cats.items()}
 print(f"{m:9} {s['kernels']:7.1f}% {s['traversal']:9.1f}% {s['intersect']:9.1f}% {s['set-up']:7.1f}% {s['encode']:7.1f}% {s['other']:6.1f}%")
 PY
+  printf "%-9s %8s %10s %10s %8s %8s %7s\n" mode kernels traversal intersect set-up encode other
+  for m in $modes; do
+    perf record -q -e cpu-clock -o "$tmp/$m.data" "$build/bin/brickray" render "$root/scripts/scenes/.bench_$m.json" \
+      -o "$tmp/$m.png" --repeat "$repeat" --threads "$threads" >/dev/null 2>&1 || continue
+    perf report -i "$tmp/$m.data" --no-children --sort symbol --stdio 2>/dev/null | python3 "$tmp/classify.py" "$m"
   done
 fi

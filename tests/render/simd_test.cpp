@@ -115,6 +115,28 @@ TEST(Simd, PacketsGiveEveryPixelTheBitsOfItsRayAlone) {
   }
 }
 
+// mip, minip and xray stream rays through the lanes too (their own kernels): every pixel, its
+// value channel (the extremum, ∫μ) and its depth are the bits of its ray alone.
+TEST(Simd, MipAndXrayPacketsGiveEveryPixelTheBitsOfItsRayAlone) {
+  for (VoxelType type : {VoxelType::kUInt8, VoxelType::kInt16, VoxelType::kFloat32}) {
+    auto vol = blobOf(type);
+    render::InMemoryBrickSource src(vol, 16);
+    double lo, hi;
+    src.valueRange(lo, hi);
+    for (RenderMode mode : {RenderMode::kMip, RenderMode::kMinIp, RenderMode::kXray})
+      for (double step : {0.5, 0.3, 1.5}) {
+        Scene s = sceneFor(vol->info(), mode, lo, hi);
+        s.mip.step = s.xray.step = step;
+        const std::string what = std::string(renderModeName(mode)) + " " + voxelTypeName(type) + " step " +
+                                 std::to_string(step);
+        const Image alone = render(s, src, false);
+        test::expectNonTrivial(alone, what);
+        test::expectSameImage(render(s, src, true), alone, what + ": packets");
+        test::expectSameImage(render(s, src, true, 7), alone, what + ": packets in 7-pixel tiles");
+      }
+  }
+}
+
 }  // namespace
 
 namespace {

@@ -422,6 +422,45 @@ void DvrStream(StreamLanes& sl, const DvrClassifier& c, int refill) {
 }
 
 template <class T>
+HWY_INLINE void ExtremumTyped(const SampleRun& r, int64_t k, int64_t kEnd, RunState& st);
+
+#if HWY_TARGET == HWY_SCALAR
+template <class T>
+HWY_INLINE void ExtremumStreamTyped(StreamLanes& sl, int) {
+  // One lane at a time through the single-ray kernel (every live lane runs to its run's end).
+  for (int i = 0; i < kPacketLanes; ++i) {
+    if (sl.k[i] >= sl.kEnd[i]) continue;
+    SampleRun r;
+    r.voxels = reinterpret_cast<const uint8_t*>(sl.addr[i]);
+    r.type = sl.type;
+    r.strideY = sl.strideY[i];
+    r.strideZ = sl.strideZ[i];
+    for (int a = 0; a < 3; ++a) {
+      r.box.pA[a] = sl.pA[a][i];
+      r.box.dF[a] = sl.dF[a][i];
+      r.box.lo[a] = sl.lo[a][i];
+      r.box.hi[a] = sl.hi[a][i];
+    }
+    r.box.kA = sl.kA[i];
+    r.u = 0.0;
+    r.dt = 1.0;  // depths as sample indices: t = 0 + (k + 0)·1
+    RunState st;
+    st.checkFinite = sl.checkFinite;
+    st.isMax = sl.isMax;
+    st.any = sl.any >> i & 1;
+    st.extremum = sl.extremum[i];
+    st.depth = double(sl.kExtremum[i]);
+    ExtremumTyped<T>(r, sl.k[i], sl.kEnd[i], st);
+    sl.extremum[i] = st.extremum;
+    sl.kExtremum[i] = int32_t(st.depth);
+    sl.any = st.any ? sl.any | 1u << i : sl.any & ~(1u << i);
+    sl.taken += st.taken;
+    sl.k[i] = sl.kEnd[i];
+  }
+}
+#endif
+
+template <class T>
 HWY_INLINE void ExtremumTyped(const SampleRun& r, int64_t k, int64_t kEnd, RunState& st) {
   const DF df;
   const size_t B = hn::Lanes(df);
@@ -457,6 +496,105 @@ HWY_INLINE void ExtremumTyped(const SampleRun& r, int64_t k, int64_t kEnd, RunSt
   }
 }
 
+#if HWY_TARGET != HWY_SCALAR
+// Lanes base .. base + Lanes(DP) − 1 of the extremum stream, until `refill` of them are idle
+// (DvrStreamLanes' lane rules). Per sample: a finite value replaces the extremum when it beats it,
+// or equals it at a nearer sample.
+template <class T, bool kNear>
+HWY_INLINE void ExtremumStreamLanes(StreamLanes& sl, int base, int refill) {
+  const DP dp;
+  const DPI dpi;
+  const int L = int(hn::Lanes(dp));
+  auto k = hn::LoadU(dpi, sl.k + base);
+  const auto kEnd = hn::LoadU(dpi, sl.kEnd + base);
+  auto live = hn::Lt(k, kEnd);
+  if (int(L - hn::CountTrue(dpi, live)) >= refill) return;
+  const auto sy = hn::LoadU(dpi, sl.strideY + base), sz = hn::LoadU(dpi, sl.strideZ + base),
+             kA = hn::LoadU(dpi, sl.kA + base);
+  hn::Vec<DP> pA[3], dF[3];
+  hn::Vec<DPI> lo[3], hi[3];
+  for (int a = 0; a < 3; ++a) {
+    pA[a] = hn::LoadU(dp, sl.pA[a] + base);
+    dF[a] = hn::LoadU(dp, sl.dF[a] + base);
+    lo[a] = hn::LoadU(dpi, sl.lo[a] + base);
+    hi[a] = hn::LoadU(dpi, sl.hi[a] + base);
+  }
+  const uint8_t* origin = reinterpret_cast<const uint8_t*>(sl.addr[base]);
+  hn::Vec<DPI> org = hn::Zero(dpi);
+  LaneRows<DP> rows;
+  if constexpr (kNear) {
+    HWY_ALIGN int32_t o32[hn::MaxLanes(dp)];
+    for (int i = 0; i < L; ++i) o32[i] = int32_t((sl.addr[base + i] - sl.addr[base]) / int64_t(sizeof(T)));
+    org = hn::Load(dpi, o32);
+  } else {
+    const hn::Repartition<int64_t, DP> d64;
+    rows.addr[0] = hn::LoadU(d64, sl.addr + base);
+    rows.addr[1] = hn::LoadU(d64, sl.addr + base + hn::Lanes(d64));
+  }
+  auto ext = hn::LoadU(dp, sl.extremum + base);
+  auto kExt = hn::LoadU(dpi, sl.kExtremum + base);
+  HWY_ALIGN int32_t anyLanes[hn::MaxLanes(dp)];
+  for (int i = 0; i < L; ++i) anyLanes[i] = (sl.any >> (base + i) & 1) ? -1 : 0;
+  auto any = hn::RebindMask(dp, hn::Lt(hn::Load(dpi, anyLanes), hn::Zero(dpi)));
+  const bool isMax = sl.isMax;
+  int64_t taken = 0, steps = 0;
+  for (;;) {
+    hn::Vec<DP> f[3];
+    hn::Vec<DPI> c[3];
+    BoxCells(dp, hn::Sub(k, kA), pA, dF, lo, hi, c, f);
+    const auto off = hn::Add(c[0], hn::Add(hn::Mul(c[1], sy), hn::Mul(c[2], sz)));
+    hn::Vec<DP> v;
+    if constexpr (kNear) v = InterpolateAt<T>(dp, ViewRows{origin}, hn::Add(org, off), sy, sz, f);
+    else v = InterpolateAt<T>(dp, rows, off, sy, sz, f);
+    const auto liveF = hn::RebindMask(dp, live);
+    const auto take = sl.checkFinite ? hn::And(liveF, hn::IsFinite(v)) : liveF;
+    taken += int64_t(hn::CountTrue(dp, take));
+    const auto beats = isMax ? hn::Gt(v, ext) : hn::Lt(v, ext);
+    const auto nearerTie = hn::And(hn::Eq(v, ext), hn::RebindMask(dp, hn::Lt(k, kExt)));
+    const auto upd = hn::And(take, hn::Or(hn::Not(any), hn::Or(beats, nearerTie)));
+    ext = hn::IfThenElse(upd, v, ext);
+    kExt = hn::IfThenElse(hn::RebindMask(dpi, upd), k, kExt);
+    any = hn::Or(any, upd);
+    k = hn::Add(k, hn::IfThenElseZero(live, hn::Set(dpi, 1)));
+    live = hn::Lt(k, kEnd);
+    ++steps;
+    if (int(L - hn::CountTrue(dpi, live)) >= refill) break;
+  }
+  hn::StoreU(k, dpi, sl.k + base);
+  hn::StoreU(ext, dp, sl.extremum + base);
+  hn::StoreU(kExt, dpi, sl.kExtremum + base);
+  hn::Store(hn::VecFromMask(dpi, hn::RebindMask(dpi, any)), dpi, anyLanes);
+  for (int i = 0; i < L; ++i) sl.any = anyLanes[i] ? sl.any | 1u << (base + i) : sl.any & ~(1u << (base + i));
+  sl.taken += taken;
+  sl.laneSteps += steps * L;
+}
+
+template <class T>
+HWY_INLINE void ExtremumStreamTyped(StreamLanes& sl, int refill) {
+  const int L = int(hn::Lanes(DP()));
+  const int groupRefill = std::max(1, std::min(L, (refill * L + kPacketLanes - 1) / kPacketLanes));
+  for (int base = 0; base < kPacketLanes; base += L) {
+    constexpr int64_t kReach = int64_t(1) << 30;
+    bool near = true;
+    for (int i = 1; i < L && near; ++i) {
+      const int64_t d = sl.addr[base + i] - sl.addr[base];
+      near = d > -kReach && d < kReach && d % int64_t(sizeof(T)) == 0;
+    }
+    if (near) ExtremumStreamLanes<T, true>(sl, base, groupRefill);
+    else ExtremumStreamLanes<T, false>(sl, base, groupRefill);
+  }
+}
+#endif
+
+void ExtremumStream(StreamLanes& sl, int refill) {
+  switch (sl.type) {
+    case BrickType::kUInt8: ExtremumStreamTyped<uint8_t>(sl, refill); break;
+    case BrickType::kUInt16: ExtremumStreamTyped<uint16_t>(sl, refill); break;
+    case BrickType::kInt16: ExtremumStreamTyped<int16_t>(sl, refill); break;
+    case BrickType::kFloat32: ExtremumStreamTyped<float>(sl, refill); break;
+  }
+}
+
 void ExtremumRun(const SampleRun& r, int64_t k, int64_t kEnd, RunState& st) {
   switch (r.type) {
     case BrickType::kUInt8: ExtremumTyped<uint8_t>(r, k, kEnd, st); break;
@@ -486,6 +624,159 @@ HWY_INLINE void XrayTyped(const SampleRun& r, int64_t k, int64_t kEnd, RunState&
   }
 }
 
+#if HWY_TARGET == HWY_SCALAR
+template <class T>
+HWY_INLINE void XrayStreamTyped(StreamLanes& sl, int) {
+  for (int i = 0; i < kPacketLanes; ++i) {
+    if (sl.k[i] >= sl.kEnd[i]) continue;
+    SampleRun r;
+    r.voxels = reinterpret_cast<const uint8_t*>(sl.addr[i]);
+    r.type = sl.type;
+    r.strideY = sl.strideY[i];
+    r.strideZ = sl.strideZ[i];
+    for (int a = 0; a < 3; ++a) {
+      r.box.pA[a] = sl.pA[a][i];
+      r.box.dF[a] = sl.dF[a][i];
+      r.box.lo[a] = sl.lo[a][i];
+      r.box.hi[a] = sl.hi[a][i];
+    }
+    r.box.kA = sl.kA[i];
+    r.u = sl.u[i];
+    r.dt = sl.dt;
+    RunState st;
+    st.tEntry = sl.tEntry[i];
+    st.checkFinite = sl.checkFinite;
+    st.muScale = sl.muScale;
+    st.valueOffset = sl.valueOffset;
+    st.optical = sl.optical[i];
+    st.depth = sl.depth[i];
+    XrayTyped<T>(r, sl.k[i], sl.kEnd[i], st);
+    sl.optical[i] = st.optical;
+    sl.depth[i] = st.depth;
+    sl.taken += st.taken;
+    sl.k[i] = sl.kEnd[i];
+  }
+}
+#else
+// Lanes base .. base + Lanes(DP) − 1 of the xray stream, until `refill` of them are idle
+// (DvrStreamLanes' lane rules); μ and ∫μ in double, half a vector of lanes at a time.
+template <class T, bool kNear>
+HWY_INLINE void XrayStreamLanes(StreamLanes& sl, int base, int refill) {
+  const DP dp;
+  const DPI dpi;
+  const hn::Repartition<double, DP> dd;
+  const hn::Half<DP> dh;
+  const int L = int(hn::Lanes(dp)), LH = int(hn::Lanes(dd));
+  auto k = hn::LoadU(dpi, sl.k + base);
+  const auto kEnd = hn::LoadU(dpi, sl.kEnd + base);
+  auto live = hn::Lt(k, kEnd);
+  if (int(L - hn::CountTrue(dpi, live)) >= refill) return;
+  const auto sy = hn::LoadU(dpi, sl.strideY + base), sz = hn::LoadU(dpi, sl.strideZ + base),
+             kA = hn::LoadU(dpi, sl.kA + base);
+  hn::Vec<DP> pA[3], dF[3];
+  hn::Vec<DPI> lo[3], hi[3];
+  for (int a = 0; a < 3; ++a) {
+    pA[a] = hn::LoadU(dp, sl.pA[a] + base);
+    dF[a] = hn::LoadU(dp, sl.dF[a] + base);
+    lo[a] = hn::LoadU(dpi, sl.lo[a] + base);
+    hi[a] = hn::LoadU(dpi, sl.hi[a] + base);
+  }
+  const uint8_t* origin = reinterpret_cast<const uint8_t*>(sl.addr[base]);
+  hn::Vec<DPI> org = hn::Zero(dpi);
+  LaneRows<DP> rows;
+  if constexpr (kNear) {
+    HWY_ALIGN int32_t o32[hn::MaxLanes(dp)];
+    for (int i = 0; i < L; ++i) o32[i] = int32_t((sl.addr[base + i] - sl.addr[base]) / int64_t(sizeof(T)));
+    org = hn::Load(dpi, o32);
+  } else {
+    const hn::Repartition<int64_t, DP> d64;
+    rows.addr[0] = hn::LoadU(d64, sl.addr + base);
+    rows.addr[1] = hn::LoadU(d64, sl.addr + base + hn::Lanes(d64));
+  }
+  hn::Vec<decltype(dd)> optical[2] = {hn::LoadU(dd, sl.optical + base), hn::LoadU(dd, sl.optical + base + LH)};
+  const auto mu0 = hn::Set(dd, sl.muScale), off = hn::Set(dd, sl.valueOffset), dt = hn::Set(dd, sl.dt),
+             zero = hn::Zero(dd);
+  HWY_ALIGN float lanesF[hn::MaxLanes(dp)];
+  HWY_ALIGN int32_t kLanes[hn::MaxLanes(dp)];
+  for (int i = 0; i < L; ++i)
+    lanesF[i] = sl.depth[base + i] == std::numeric_limits<double>::infinity() ? 1.0f : 0.0f;
+  auto depthUnset = hn::Gt(hn::Load(dp, lanesF), hn::Zero(dp));
+  int64_t taken = 0, steps = 0;
+  for (;;) {
+    hn::Vec<DP> f[3];
+    hn::Vec<DPI> c[3];
+    BoxCells(dp, hn::Sub(k, kA), pA, dF, lo, hi, c, f);
+    const auto offs = hn::Add(c[0], hn::Add(hn::Mul(c[1], sy), hn::Mul(c[2], sz)));
+    hn::Vec<DP> v;
+    if constexpr (kNear) v = InterpolateAt<T>(dp, ViewRows{origin}, hn::Add(org, offs), sy, sz, f);
+    else v = InterpolateAt<T>(dp, rows, offs, sy, sz, f);
+    const auto liveF = hn::RebindMask(dp, live);
+    const auto take = sl.checkFinite ? hn::And(liveF, hn::IsFinite(v)) : liveF;
+    taken += int64_t(hn::CountTrue(dp, take));
+    // The lanes with μ > 0 among those taken, and ∫μ += μ·Δt (XrayRun's operations).
+    HWY_ALIGN float posF[hn::MaxLanes(dp)];
+    // The taken lanes as a mask of double lanes: −1/0 integers, widened (a float mask's bits
+    // are a NaN, which compares unordered).
+    const hn::Repartition<int64_t, DP> d64;
+    const hn::Half<DPI> dih;
+    const auto takenI = hn::VecFromMask(dpi, hn::RebindMask(dpi, take));
+    for (int h = 0; h < 2; ++h) {
+      const auto vh = hn::PromoteTo(dd, h == 0 ? hn::LowerHalf(dh, v) : hn::UpperHalf(dh, v));
+      const auto th = hn::PromoteTo(d64, h == 0 ? hn::LowerHalf(dih, takenI) : hn::UpperHalf(dih, takenI));
+      const auto mu = hn::Mul(mu0, hn::Sub(vh, off));
+      const auto pos = hn::And(hn::Gt(mu, zero), hn::RebindMask(dd, hn::Lt(th, hn::Zero(d64))));
+      optical[h] = hn::Add(optical[h], hn::IfThenElseZero(pos, hn::Mul(mu, dt)));
+      hn::Store(hn::DemoteTo(dh, hn::VecFromMask(dd, pos)), dh, posF + h * LH);
+    }
+    const auto contributes = hn::IsNaN(hn::Load(dp, posF));  // a mask's bits (all ones) are a NaN
+    const auto firstHit = hn::And(depthUnset, contributes);
+    if (!hn::AllFalse(dp, firstHit)) {
+      hn::Store(hn::VecFromMask(dp, firstHit), dp, lanesF);
+      hn::Store(k, dpi, kLanes);
+      for (int i = 0; i < L; ++i) {
+        const int lane = base + i;
+        if (lanesF[i] != 0.0f) sl.depth[lane] = sl.tEntry[lane] + (double(kLanes[i]) + sl.u[lane]) * sl.dt;
+      }
+      depthUnset = hn::AndNot(firstHit, depthUnset);
+    }
+    k = hn::Add(k, hn::IfThenElseZero(live, hn::Set(dpi, 1)));
+    live = hn::Lt(k, kEnd);
+    ++steps;
+    if (int(L - hn::CountTrue(dpi, live)) >= refill) break;
+  }
+  hn::StoreU(k, dpi, sl.k + base);
+  hn::StoreU(optical[0], dd, sl.optical + base);
+  hn::StoreU(optical[1], dd, sl.optical + base + LH);
+  sl.taken += taken;
+  sl.laneSteps += steps * L;
+}
+
+template <class T>
+HWY_INLINE void XrayStreamTyped(StreamLanes& sl, int refill) {
+  const int L = int(hn::Lanes(DP()));
+  const int groupRefill = std::max(1, std::min(L, (refill * L + kPacketLanes - 1) / kPacketLanes));
+  for (int base = 0; base < kPacketLanes; base += L) {
+    constexpr int64_t kReach = int64_t(1) << 30;
+    bool near = true;
+    for (int i = 1; i < L && near; ++i) {
+      const int64_t d = sl.addr[base + i] - sl.addr[base];
+      near = d > -kReach && d < kReach && d % int64_t(sizeof(T)) == 0;
+    }
+    if (near) XrayStreamLanes<T, true>(sl, base, groupRefill);
+    else XrayStreamLanes<T, false>(sl, base, groupRefill);
+  }
+}
+#endif
+
+void XrayStream(StreamLanes& sl, int refill) {
+  switch (sl.type) {
+    case BrickType::kUInt8: XrayStreamTyped<uint8_t>(sl, refill); break;
+    case BrickType::kUInt16: XrayStreamTyped<uint16_t>(sl, refill); break;
+    case BrickType::kInt16: XrayStreamTyped<int16_t>(sl, refill); break;
+    case BrickType::kFloat32: XrayStreamTyped<float>(sl, refill); break;
+  }
+}
+
 void XrayRun(const SampleRun& r, int64_t k, int64_t kEnd, RunState& st) {
   switch (r.type) {
     case BrickType::kUInt8: XrayTyped<uint8_t>(r, k, kEnd, st); break;
@@ -504,6 +795,8 @@ namespace brickray::render {
 
 HWY_EXPORT(DvrRun);
 HWY_EXPORT(DvrStream);
+HWY_EXPORT(ExtremumStream);
+HWY_EXPORT(XrayStream);
 HWY_EXPORT(ExtremumRun);
 HWY_EXPORT(XrayRun);
 
@@ -513,6 +806,8 @@ void dvrRun(const SampleRun& run, const DvrClassifier& tf, int64_t k, int64_t kE
 void dvrStream(StreamLanes& lanes, const DvrClassifier& tf, int refill) {
   HWY_DYNAMIC_DISPATCH(DvrStream)(lanes, tf, refill);
 }
+void extremumStream(StreamLanes& lanes, int refill) { HWY_DYNAMIC_DISPATCH(ExtremumStream)(lanes, refill); }
+void xrayStream(StreamLanes& lanes, int refill) { HWY_DYNAMIC_DISPATCH(XrayStream)(lanes, refill); }
 void extremumRun(const SampleRun& run, int64_t k, int64_t kEnd, RunState& st) {
   HWY_DYNAMIC_DISPATCH(ExtremumRun)(run, k, kEnd, st);
 }

@@ -177,6 +177,15 @@ struct StreamLanes {
   float color[3][kPacketLanes] = {}, transmittance[kPacketLanes] = {};
   double depth[kPacketLanes] = {};
   uint32_t done = 0;  // lanes whose ray reached early termination
+  // mip/minip (extremumStream), per lane, in and out: the running extremum, the index of the
+  // nearest sample that attains it, whether any sample was taken.
+  bool isMax = true;
+  // xray (xrayStream), per lane, in and out: ∫μ so far; and μ's parameters.
+  double optical[kPacketLanes] = {};
+  double muScale = 0.0, valueOffset = 0.0;
+  float extremum[kPacketLanes] = {};
+  int32_t kExtremum[kPacketLanes] = {};
+  uint32_t any = 0;
   int64_t taken = 0;
   int64_t laneSteps = 0;  // lanes stepped (live or idle): taken / laneSteps is the lanes' occupancy
 };
@@ -184,6 +193,12 @@ struct StreamLanes {
 // Steps the lanes as above (refill in 1..kPacketLanes). Reads up to kBrickReadSlack bytes past
 // a cell's last corner; idle lanes read a live lane's first cell.
 void dvrStream(StreamLanes& lanes, const DvrClassifier& tf, int refill);
+// The same for mip/minip: each lane keeps its ray's extremum, and among equal values the nearest
+// sample (ExtremumRun's rule, with sample indices for the depths).
+void extremumStream(StreamLanes& lanes, int refill);
+// The same for xray: each lane adds μ·Δt of its samples with μ > 0 (XrayRun's operations, in
+// double), and records the depth of the first.
+void xrayStream(StreamLanes& lanes, int refill);
 
 // The samples k .. kEnd−1 of a run, accumulated into st front to back (dvr stops at early
 // termination). Reads up to kBrickReadSlack bytes past a cell's last corner (brick_source.h).

@@ -65,7 +65,7 @@ class VolumeModeBase : public ModeRenderer {
       keepLeastBounds(startBounds_, tracers_[size_t(k)]->startBounds(setup.camera));
     }
     if (lod_.uniform()) primary_ = lod_.uniformLevel();
-    packets_ = setup.options.packets && primary().packetsApply();
+    packets_ = setup.options.packets && (primary().packetsApply() || primary().extremumStreamApplies());
     return okStatus();
   }
   // The factory's last step: the tracers for these options, then the mode as a ModeRenderer.

@@ -237,12 +237,15 @@ void VolumeTracer::walkInOrder(const RayContext& rc, double sa, double sb, RayAc
   it.start(rc, space_.leaves, selector_.get(), sa, sb);
   LeafSegment seg;
   BrickCursor cursor(*source_, timestep_);
+  AnchorCache anchors;
   const bool exact = (M == VolumeMode::kMip || M == VolumeMode::kMinIp) && options_.exact;
   while (it.next(seg, stats)) {
-    if (exact)
+    if (exact) {
       exactCells<T, M>(rc, seg, cursor, acc, stats);
-    else
-      leafSamples<T, M>(rc, seg, seg.s0, seg.s1, cursor, acc, stats);
+    } else {
+      int64_t k, kEnd;
+      if (sampleRange<T, M>(rc, seg, seg.s0, seg.s1, k, kEnd)) runSamples<T, M>(rc, seg, k, kEnd, cursor, acc, stats, &anchors);
+    }
     if (acc.done) return;
   }
 }
@@ -624,9 +627,52 @@ void VolumeTracer::clampBox(const LeafSegment& seg, Vec3l& lo, Vec3l& hi) const 
 }
 
 bool VolumeTracer::packetsApply() const {
-  return options_.mode == VolumeMode::kDvr && !options_.shading && options_.kernels &&
-         options_.filter == FilterMode::kTrilinear;
+  return ((options_.mode == VolumeMode::kDvr && !options_.shading) || options_.mode == VolumeMode::kXray) &&
+         options_.kernels && options_.filter == FilterMode::kTrilinear;
 }
+
+namespace {
+
+// Lane i runs samples [k, kEnd) of one brick view: its region's address, strides and positions.
+void setLane(StreamLanes& sl, int i, const BrickView& v, const Vec3l& regionLo, const BoxRay& box, int64_t k,
+             int64_t kEnd) {
+  const int64_t at = (regionLo.x - v.firstVoxel.x) + (regionLo.y - v.firstVoxel.y) * v.strideY +
+                     (regionLo.z - v.firstVoxel.z) * v.strideZ;
+  sl.addr[i] = int64_t(reinterpret_cast<intptr_t>(v.voxels)) + at * int64_t(brickElementSize(sl.type));
+  sl.strideY[i] = int32_t(v.strideY);
+  sl.strideZ[i] = int32_t(v.strideZ);
+  for (int ax = 0; ax < 3; ++ax) {
+    sl.pA[ax][i] = box.pA[ax];
+    sl.dF[ax][i] = box.dF[ax];
+    sl.lo[ax][i] = box.lo[ax];
+    sl.hi[ax][i] = box.hi[ax];
+  }
+  sl.kA[i] = int32_t(box.kA);
+  sl.k[i] = int32_t(k);
+  sl.kEnd[i] = int32_t(kEnd);
+}
+
+// A lane that never got a run describes another lane's (the kernels read every lane's cells).
+void copyRunToEmptyLanes(StreamLanes& sl, uint32_t empty) {
+  constexpr uint32_t kAll = (1u << kPacketLanes) - 1;
+  if (empty == kAll) return;
+  const int v = __builtin_ctz(~empty);
+  for (int i = 0; i < kPacketLanes; ++i) {
+    if (!(empty >> i & 1)) continue;
+    sl.addr[i] = sl.addr[v];
+    sl.strideY[i] = sl.strideY[v];
+    sl.strideZ[i] = sl.strideZ[v];
+    sl.kA[i] = sl.kA[v];
+    for (int a = 0; a < 3; ++a) {
+      sl.pA[a][i] = sl.pA[a][v];
+      sl.dF[a][i] = sl.dF[a][v];
+      sl.lo[a][i] = sl.lo[a][v];
+      sl.hi[a][i] = sl.hi[a][v];
+    }
+  }
+}
+
+}  // namespace
 
 // A stream of rays through the lanes of the stream kernel (sample_kernels.h): each lane walks one
 // ray's segments front to back (SegmentPacket) and runs them a stretch at a time: the active
@@ -661,18 +707,23 @@ void VolumeTracer::integrateStream(const RayContext* rc, const double* ta, const
     // often in the same region).
     Vec3l anchorRegion[L];
     BoxRay anchorBox[L];
-    auto save = [&](int i) {  // lane i's accumulation into its ray's
-      RayAccumulator& a = acc[sp.ray[i]];
+    const bool xray = options_.mode == VolumeMode::kXray;
+    sl.muScale = options_.muScale;
+    sl.valueOffset = options_.valueOffset;
+    auto get = [&](int i, RayAccumulator& a) {  // lane i's accumulation into a
       a.color = {sl.color[0][i], sl.color[1][i], sl.color[2][i]};
       a.transmittance = sl.transmittance[i];
+      a.optical = sl.optical[i];
       a.depth = sl.depth[i];
       a.done = a.done || (sl.done >> i & 1);
     };
+    auto save = [&](int i) { get(i, acc[sp.ray[i]]); };
     auto load = [&](int i, const RayAccumulator& a) {
       sl.color[0][i] = a.color.x;
       sl.color[1][i] = a.color.y;
       sl.color[2][i] = a.color.z;
       sl.transmittance[i] = a.transmittance;
+      sl.optical[i] = a.optical;
       sl.depth[i] = a.depth;
       sl.done = a.done ? sl.done | 1u << i : sl.done & ~(1u << i);
     };
@@ -756,29 +807,18 @@ void VolumeTracer::integrateStream(const RayContext* rc, const double* ta, const
               anchorBox[i].hi[ax] = int32_t(cHi[ax] - 1 - regionLo[ax]);
             }
           }
-          const BoxRay& box = anchorBox[i];
-          sl.addr[i] = int64_t(reinterpret_cast<intptr_t>(boxVoxels(v, regionLo)));
-          sl.strideY[i] = int32_t(v.strideY);
-          sl.strideZ[i] = int32_t(v.strideZ);
-          for (int ax = 0; ax < 3; ++ax) {
-            sl.pA[ax][i] = box.pA[ax];
-            sl.dF[ax][i] = box.dF[ax];
-            sl.lo[ax][i] = box.lo[ax];
-            sl.hi[ax][i] = box.hi[ax];
-          }
-          sl.kA[i] = int32_t(box.kA);
-          sl.k[i] = int32_t(k);
-          sl.kEnd[i] = int32_t(kEnd);
+          setLane(sl, i, v, regionLo, anchorBox[i], k, kEnd);
           ++stats.sampleRuns;
           return true;
         }
         // Through the single-ray path: a leaf across two bricks, or a stretch beyond 32-bit
         // sample indices.
         RayAccumulator a;
-        a.color = {sl.color[0][i], sl.color[1][i], sl.color[2][i]};
-        a.transmittance = sl.transmittance[i];
-        a.depth = sl.depth[i];
-        runSamples<T, VolumeMode::kDvr>(rc[r], seg, k, kEnd, cur, a, stats);
+        get(i, a);
+        if (xray)
+          runSamples<T, VolumeMode::kXray>(rc[r], seg, k, kEnd, cur, a, stats);
+        else
+          runSamples<T, VolumeMode::kDvr>(rc[r], seg, k, kEnd, cur, a, stats);
         load(i, a);
       }
     };
@@ -787,32 +827,207 @@ void VolumeTracer::integrateStream(const RayContext* rc, const double* ta, const
       cursor[i].emplace(*source_, timestep_);
       if (!refill(i)) empty |= 1u << i;
     }
-    // A lane that never got a run describes another lane's (the kernel reads every lane's cells).
-    if (empty != kAll) {
-      const int v = __builtin_ctz(~empty);
-      for (int i = 0; i < L; ++i) {
-        if (!(empty >> i & 1)) continue;
-        sl.addr[i] = sl.addr[v];
-        sl.strideY[i] = sl.strideY[v];
-        sl.strideZ[i] = sl.strideZ[v];
-        sl.kA[i] = sl.kA[v];
-        for (int a = 0; a < 3; ++a) {
-          sl.pA[a][i] = sl.pA[a][v];
-          sl.dF[a][i] = sl.dF[a][v];
-          sl.lo[a][i] = sl.lo[a][v];
-          sl.hi[a][i] = sl.hi[a][v];
-        }
-      }
-    }
+    copyRunToEmptyLanes(sl, empty);
     while (empty != kAll) {
       const int refillAt = std::min(L, __builtin_popcount(empty) + (nextRay < n ? kRefill : 1));
-      dvrStream(sl, *classifier_, refillAt);
+      if (xray)
+        xrayStream(sl, refillAt);
+      else
+        dvrStream(sl, *classifier_, refillAt);
       for (int i = 0; i < L; ++i)
         if (!(empty >> i & 1) && (sl.k[i] >= sl.kEnd[i] || (sl.done >> i & 1)) && !refill(i)) empty |= 1u << i;
     }
     stats.samplesTaken += sl.taken;
     stats.laneSteps += sl.laneSteps;
   });
+}
+
+// mip/minip through the lanes of the extremum stream kernel: each lane holds one ray, its leaves
+// collected along it as walkOrdered does (the same keys: best bound first, equal bounds front
+// first) and visited in that order, a leaf's samples as a run; a lane whose candidates cannot
+// beat its extremum any more writes its ray's result and takes the next ray. The extremum and
+// its depth are those walkOrdered gives (the result does not depend on the order).
+void VolumeTracer::extremumStream(const RayContext* rc, const double* ta, const double* tb, RayAccumulator* acc, int n,
+                                  RenderStats& stats) const {
+  withBrickType(type_, [&](auto tag) {
+    using T = typename decltype(tag)::type;
+    constexpr int L = kPacketLanes;
+    constexpr uint32_t kAll = (1u << L) - 1;
+    constexpr int kRefill = 4;
+    const bool isMax = options_.mode == VolumeMode::kMip;
+    const MinMaxGrid& grid = *grid_;
+    const LeafGeometry& geo = space_.leaves;
+    struct Leaf {
+      double s0, s1;
+      Vec3l leaf;
+    };
+    struct Lane {
+      int ray = -1;
+      std::vector<uint32_t> keys;  // code << 20 | (kMax − 1 − index): a max-heap, the best on top
+      std::vector<Leaf> leaves;
+      AnchorCache anchors;
+    };
+    constexpr int kIndexBits = 20;
+    constexpr uint32_t kIndexMask = (1u << kIndexBits) - 1;
+    thread_local std::vector<Lane> lanes;
+    if (lanes.size() < size_t(L)) lanes.resize(L);
+    std::optional<BrickCursor> cursor[L];
+    StreamLanes sl;
+    sl.type = type_;
+    sl.dt = dt_;
+    sl.checkFinite = checkFinite_;
+    sl.isMax = isMax;
+    int nextRay = 0;
+    auto boundOf = [&](uint32_t key) {
+      const uint32_t code = key >> kIndexBits;
+      return grid.leafBound(uint8_t(isMax ? code : 255 - code));
+    };
+    // The ray's leaves with a finite value, as candidates (walkOrdered's walk).
+    auto collect = [&](Lane& lane, const RayContext& r, double sa, double sb) {
+      lane.keys.clear();
+      lane.leaves.clear();
+      lane.anchors = AnchorCache{};
+      Dda<IndexRay, LeafBounds> w(r, LeafBounds{&geo}, MinMaxGrid::kLeafCells, {0, 0, 0}, geo.leafDims, sa);
+      BlockedArray<uint16_t>::BlockRef codes{nullptr, 0, 0};
+      Vec3l node{-1, -1, -1};
+      int64_t visited = 0, skipped = 0;
+      for (;;) {
+        const double sc = w.segmentEnd(sb);
+        if (sc > w.s) {
+          ++visited;
+          const Vec3l nd{w.idx.x >> 3, w.idx.y >> 3, w.idx.z >> 3};
+          if (nd != node) {
+            node = nd;
+            codes = grid.leafCodes().blockOf(w.idx);
+          }
+          const uint16_t c = codes(w.idx);
+          if (MinMaxGrid::codeMin(c) <= MinMaxGrid::codeMax(c) && lane.leaves.size() < kIndexMask) {
+            const uint32_t code = isMax ? MinMaxGrid::codeMax(c) : 255u - MinMaxGrid::codeMin(c);
+            lane.keys.push_back(code << kIndexBits | (kIndexMask - uint32_t(lane.leaves.size())));
+            lane.leaves.push_back({w.s, sc, w.idx});
+          } else {
+            ++skipped;
+          }
+        }
+        if (!w.advance(sb)) break;
+      }
+      std::make_heap(lane.keys.begin(), lane.keys.end());
+      stats.nodesVisited += visited;
+      stats.nodesSkipped += skipped;
+    };
+    auto save = [&](int i) {
+      const Lane& lane = lanes[size_t(i)];
+      RayAccumulator& a = acc[lane.ray];
+      a.any = sl.any >> i & 1;
+      a.extremum = sl.extremum[i];
+      if (a.any) a.depth = rc[lane.ray].tEntry + (double(sl.kExtremum[i]) + rc[lane.ray].u) * dt_;
+    };
+    auto takeRay = [&](int i) {
+      Lane& lane = lanes[size_t(i)];
+      while (nextRay < n) {
+        const int r = nextRay++;
+        if (!rc[r].inside) continue;
+        const double sa = std::max(ta[r], rc[r].tEntry) - rc[r].tEntry;
+        const double sb = tb ? std::min(tb[r], rc[r].tExit) - rc[r].tEntry : rc[r].sEnd();
+        if (!(sa < sb)) continue;
+        lane.ray = r;
+        collect(lane, rc[r], sa, sb);
+        sl.any &= ~(1u << i);
+        sl.extremum[i] = 0.0f;
+        sl.kExtremum[i] = 0;
+        return true;
+      }
+      lane.ray = -1;
+      return false;
+    };
+    auto refill = [&](int i) {
+      sl.k[i] = sl.kEnd[i] = 0;
+      Lane& lane = lanes[size_t(i)];
+      for (;;) {
+        if (lane.ray < 0 && !takeRay(i)) return false;
+        const RayContext& r = rc[lane.ray];
+        bool found = false;
+        while (!lane.keys.empty() && !found) {
+          std::pop_heap(lane.keys.begin(), lane.keys.end());
+          const uint32_t key = lane.keys.back();
+          lane.keys.pop_back();
+          const Leaf& lf = lane.leaves[size_t(kIndexMask - (key & kIndexMask))];
+          if (sl.any >> i & 1) {
+            const float b = boundOf(key);
+            const float e = sl.extremum[i];
+            // Every later candidate is at best tied; the ties still need their depth test.
+            if (isMax ? b < e : b > e) {
+              stats.nodesSkipped += int64_t(lane.keys.size()) + 1;
+              lane.keys.clear();
+              break;
+            }
+            if (b == e && r.tEntry + lf.s0 >= r.tEntry + (double(sl.kExtremum[i]) + r.u) * dt_) {
+              ++stats.nodesSkipped;
+              continue;
+            }
+          }
+          LeafSegment seg;
+          seg.s0 = lf.s0;
+          seg.s1 = lf.s1;
+          seg.leaf = lf.leaf;
+          seg.cellLo = geo.firstCell(lf.leaf);
+          seg.cellHi = geo.endCell(lf.leaf);
+          const int64_t k = firstSample(r, seg.s0), kEnd = firstSample(r, seg.s1);
+          if (k >= kEnd) continue;
+          BrickCursor& cur = *cursor[i];
+          const BrickView& v = cur.viewOf(seg.cellLo);
+          if (kernelLeaf(cur, seg) && kEnd < int64_t(INT32_MAX)) {
+            Vec3l regionLo;
+            const BoxRay box = boxRay(r, seg, regionLo, &lane.anchors);
+            setLane(sl, i, v, regionLo, box, k, kEnd);
+            ++stats.sampleRuns;
+            return true;
+          }
+          // A leaf across two bricks: its samples one at a time.
+          RayAccumulator a;
+          a.any = sl.any >> i & 1;
+          a.extremum = sl.extremum[i];
+          a.depth = a.any ? r.tEntry + (double(sl.kExtremum[i]) + r.u) * dt_ : kInf;
+          const double depthBefore = a.depth;
+          if (isMax)
+            runSamples<T, VolumeMode::kMip>(r, seg, k, kEnd, cur, a, stats, &lane.anchors);
+          else
+            runSamples<T, VolumeMode::kMinIp>(r, seg, k, kEnd, cur, a, stats, &lane.anchors);
+          if (a.any && a.depth != depthBefore) {
+            // The sample the depth came from (runSamples records tEntry + (k + u)·dt).
+            int64_t ke = int64_t(std::llround((a.depth - r.tEntry) / dt_ - r.u));
+            for (int64_t c = ke - 1; c <= ke + 1; ++c)
+              if (r.tEntry + (double(c) + r.u) * dt_ == a.depth) ke = c;
+            sl.kExtremum[i] = int32_t(ke);
+          }
+          sl.any = a.any ? sl.any | 1u << i : sl.any;
+          sl.extremum[i] = a.extremum;
+        }
+        save(i);
+        lane.ray = -1;
+      }
+    };
+    uint32_t empty = 0;
+    for (int i = 0; i < L; ++i) {
+      lanes[size_t(i)].ray = -1;
+      cursor[i].emplace(*source_, timestep_);
+      if (!refill(i)) empty |= 1u << i;
+    }
+    copyRunToEmptyLanes(sl, empty);
+    while (empty != kAll) {
+      const int refillAt = std::min(L, __builtin_popcount(empty) + (nextRay < n ? kRefill : 1));
+      render::extremumStream(sl, refillAt);
+      for (int i = 0; i < L; ++i)
+        if (!(empty >> i & 1) && sl.k[i] >= sl.kEnd[i] && !refill(i)) empty |= 1u << i;
+    }
+    stats.samplesTaken += sl.taken;
+    stats.laneSteps += sl.laneSteps;
+  });
+}
+
+bool VolumeTracer::extremumStreamApplies() const {
+  return (options_.mode == VolumeMode::kMip || options_.mode == VolumeMode::kMinIp) && !options_.exact &&
+         options_.kernels && options_.filter == FilterMode::kTrilinear && selector_ != nullptr;
 }
 
 // MIP/MinIP exact: the cells of one leaf along the ray (the cell walk of the iso tracer, the

@@ -128,10 +128,15 @@ class VolumeTracer {
 
   // The same for a stream of n rays (neighbouring pixels, best in a coherent order) over
   // [ta[i], tb[i]) each (tb null: to the volume's exit), through SIMD lanes: each ray gets the
-  // bits integrate() gives it. dvr without shading (packetsApply()).
+  // bits integrate() gives it. dvr without shading, and xray (packetsApply()).
   void integrateStream(const RayContext* rc, const double* ta, const double* tb, RayAccumulator* acc, int n,
                        RenderStats& stats) const;
   bool packetsApply() const;
+  // The same for mip/minip, sampled, with skipping (extremumStreamApplies()): each ray gets the
+  // extremum and depth integrate() gives it.
+  void extremumStream(const RayContext* rc, const double* ta, const double* tb, RayAccumulator* acc, int n,
+                      RenderStats& stats) const;
+  bool extremumStreamApplies() const;
 
   VolumeMode mode() const { return options_.mode; }
   const VolumeTracerOptions& options() const { return options_; }

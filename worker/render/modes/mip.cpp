@@ -51,6 +51,33 @@ class MipMode final : public VolumeModeBase {
         anyValue ? value : std::numeric_limits<float>::quiet_NaN();
   }
 
+  // Neighbouring pixels without slices stream through the SIMD lanes (uniform level of detail,
+  // sampled, with skipping): the same pixels as one at a time.
+  void renderPixels(const PixelRay* px, int n, Image& img, RenderStats& st) const override {
+    bool stream = packets_ && n > 1 && lod_.uniform() && primary().extremumStreamApplies();
+    for (int i = 0; i < n && stream; ++i) stream = px[i].sliceCount == 0;
+    if (!stream) {
+      for (int i = 0; i < n; ++i) renderPixel(px[i], img, st);
+      return;
+    }
+    VolumeTracer::RayContext rc[kMaxPixelBatch];
+    double ta[kMaxPixelBatch];
+    RayAccumulator acc[kMaxPixelBatch];
+    for (int i = 0; i < n; ++i) {
+      const RayStart start = begin(px[i], 0.5, st);
+      rc[i] = start.rc;
+      ta[i] = start.tMin;
+    }
+    onLevel(primary_, st, [&] { primary().extremumStream(rc, ta, nullptr, acc, n, st); });
+    for (int i = 0; i < n; ++i) {
+      RayAccumulator out;
+      if (acc[i].any) out.composite(tf_->color(acc[i].extremum), opacityFromTf_ ? tf_->opacity(acc[i].extremum) : 1.0f);
+      writer_.write(img, px[i].x, px[i].y, out.color, out.transmittance, acc[i].any ? acc[i].depth : kInf, false);
+      img.value[size_t(px[i].y) * size_t(img.width) + size_t(px[i].x)] =
+          acc[i].any ? acc[i].extremum : std::numeric_limits<float>::quiet_NaN();
+    }
+  }
+
   std::string describe() const override {
     const VolumeTracerOptions& o = primary().options();
     const std::string how = o.exact ? "exact extremum per cell segment" : "step " + std::to_string(o.step) + " voxel(s)";
