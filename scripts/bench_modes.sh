@@ -131,7 +131,7 @@ rules = [
     ("intersect", r"visitCell|visitCubic|intersect(Marmitt|Neubauer|Cardano)|cellCubic|hitNormal|exactCells"),
     ("traversal", r"SegmentIterator|Dda<|nextStretch|walkOrdered|walkInOrder|walkCells|walkSegments|walkLeaf|leap|startInterval|"
                   r"clipToCellBox|clipSides|clipToContributing|firstSample|sampleRange|boxRay|clampBox|boxVoxels|integrateStream|"
-                  r"runSamples|leafSamples|BrickCursor|::brick\(|kernelLeaf|blockCells|__adjust_heap|__push_heap|__pop_heap|"
+                  r"runSamples|leafSamples|BrickCursor|BrickSource::brick\b|kernelLeaf|blockCells|__adjust_heap|__push_heap|__pop_heap|"
                   r"IsoTracer::trace|LeafGeometry"),
     ("set-up", r"prepare|generateRay|renderTile|renderPixel|PixelWriter|leafStartBounds|startBounds|FrameRenderer|"
                r"VolumeModeBase|begin\(|memset|operator new|malloc|free"),

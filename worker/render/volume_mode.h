@@ -84,12 +84,18 @@ class VolumeModeBase : public ModeRenderer {
     VolumeTracer::RayContext rc;
     double tMin;
   };
+  // A ray the start bounds cull (no active leaf projects onto its pixel) is not set up at all:
+  // rc.inside is false and it is not counted as entering the volume (as iso counts).
   RayStart begin(const PixelRay& px, double jitter, RenderStats& st) const {
-    RayStart r{&px.ray, jitter, primary().prepare(px.ray, jitter), 0.0};
+    RayStart r{&px.ray, jitter, VolumeTracer::RayContext{}, 0.0};
     ++st.raysCast;
-    if (r.rc.inside) ++st.raysEnteringVolume;
     r.tMin = startBounds_.empty() ? 0.0 : double(startBounds_[size_t(px.y) * size_t(width_) + size_t(px.x)]);
-    if (r.tMin == kInf) ++st.raysCulled;
+    if (r.tMin == kInf) {
+      ++st.raysCulled;
+      return r;
+    }
+    r.rc = primary().prepare(px.ray, jitter);
+    if (r.rc.inside) ++st.raysEnteringVolume;
     return r;
   }
   // Runs sample(), which takes samples of level k, counting them as that level's.
