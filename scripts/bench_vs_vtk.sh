@@ -199,11 +199,10 @@ done
 echo "load after: $(cut -d' ' -f1-3 /proc/loadavg)" | tee -a "$out/host.txt"
 
 # --- table ------------------------------------------------------------------------------------
-$py - "$out" "$frames" "$modes" "$threads_list" "$vtk_only" "$vtk_configs" <<'EOF' | tee "$out/table.txt"
+$py - "$out" "$frames" "$modes" "$threads_list" "$vtk_only" "$vtk_configs" "$root/scripts" <<'EOF' | tee "$out/table.txt"
 import json, math, os, re, statistics, sys
-import numpy as np
-from vtkmodules.vtkIOImage import vtkPNGReader
-from vtkmodules.util.numpy_support import vtk_to_numpy
+sys.path.insert(0, sys.argv[7])
+from vtk_psnr import psnr, rgb  # brickray's PSNR of two PNGs' RGB
 
 out, frames, modes, threads = sys.argv[1], int(sys.argv[2]), sys.argv[3].split(), sys.argv[4].split()
 vtk_only, configs = sys.argv[5] == "1", sys.argv[6].split()
@@ -221,25 +220,6 @@ def times(log):
     if med is None and per:
         med = statistics.median(per.values())
     return per, med
-
-
-def rgb(path):
-    r = vtkPNGReader()
-    r.SetFileName(path)
-    r.Update()
-    img = r.GetOutput()
-    w, h, _ = img.GetDimensions()
-    a = vtk_to_numpy(img.GetPointData().GetScalars()).reshape(h, w, -1)
-    if a.shape[2] < 3:
-        a = np.repeat(a[:, :, :1], 3, axis=2)
-    return a[:, :, :3].astype(np.float64)
-
-
-def psnr(a, b):
-    if a.shape != b.shape:
-        return float("nan")
-    mse = np.mean((a - b) ** 2)
-    return float("inf") if mse == 0 else 10 * math.log10(255.0 ** 2 / mse)
 
 
 def med_psnr(dirname, m):

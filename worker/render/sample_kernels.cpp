@@ -198,22 +198,28 @@ struct TableClassifier {
   }
 };
 
+// Calls batch(kb, values, n) for the batches of samples kb, kb + 1, ... (one full vector each,
+// n of them in [k, kEnd)) from k on, while it returns true.
+template <class T, class F>
+HWY_INLINE void ForSampleBatches(const SampleRun& r, int64_t k, int64_t kEnd, F&& batch) {
+  const int64_t B = int64_t(hn::Lanes(DF()));
+  for (int64_t kb = k; kb < kEnd; kb += B)
+    if (!batch(kb, SampleBatch<T>(r, kb), int(std::min(B, kEnd - kb)))) return;
+}
+
 template <class T>
 HWY_INLINE void DvrSamples(const SampleRun& r, const TableClassifier<DF>& classify, int64_t k, int64_t kEnd,
                            RunState& st) {
   const DF df;
-  const size_t B = hn::Lanes(df);
   HWY_ALIGN float v[hn::MaxLanes(df)], ch[4][hn::MaxLanes(df)];
   const double tEntry = st.tEntry, dt = r.dt;
   Vec3f color = st.color;
   float trans = st.transmittance;
-  for (int64_t kb = k; kb < kEnd; kb += int64_t(B)) {
-    const auto vv = SampleBatch<T>(r, kb);
+  ForSampleBatches<T>(r, k, kEnd, [&](int64_t kb, hn::Vec<DF> vv, int n) {
     hn::Vec<DF> out[4];
     classify(vv, out);
     hn::Store(vv, df, v);
     for (int c = 0; c < 4; ++c) hn::Store(out[c], df, ch[c]);
-    const int n = int(std::min<int64_t>(int64_t(B), kEnd - kb));
     // In order, without branches on the data: a sample of zero opacity composites exactly
     // nothing (C + 0·T = C, T·(1 − 0) = T), so it needs no test.
     for (int i = 0; i < n; ++i) {
@@ -227,256 +233,44 @@ HWY_INLINE void DvrSamples(const SampleRun& r, const TableClassifier<DF>& classi
       trans *= 1.0f - a;
       if (st.early && trans <= st.ertT) {
         st.done = true;
-        st.color = color;
-        st.transmittance = trans;
-        return;
+        return false;
       }
     }
-  }
+    return true;
+  });
   st.color = color;
   st.transmittance = trans;
 }
 
+// Calls f(T{}) with the voxel type of t.
+template <class F>
+HWY_INLINE void ForVoxelType(BrickType t, F&& f) {
+  switch (t) {
+    case BrickType::kUInt8: f(uint8_t{}); break;
+    case BrickType::kUInt16: f(uint16_t{}); break;
+    case BrickType::kInt16: f(int16_t{}); break;
+    case BrickType::kFloat32: f(float{}); break;
+  }
+}
+
 void DvrRun(const SampleRun& r, const DvrClassifier& c, int64_t k, int64_t kEnd, RunState& st) {
   const TableClassifier<DF> cl{c.tables()};
-  switch (r.type) {
-    case BrickType::kUInt8: DvrSamples<uint8_t>(r, cl, k, kEnd, st); break;
-    case BrickType::kUInt16: DvrSamples<uint16_t>(r, cl, k, kEnd, st); break;
-    case BrickType::kInt16: DvrSamples<int16_t>(r, cl, k, kEnd, st); break;
-    case BrickType::kFloat32: DvrSamples<float>(r, cl, k, kEnd, st); break;
-  }
+  ForVoxelType(r.type, [&](auto t) { DvrSamples<decltype(t)>(r, cl, k, kEnd, st); });
 }
-
-// ------------------------------------------------------------------------------------------
-// Streams: lanes are rays.
-
-#if HWY_TARGET == HWY_SCALAR
-template <class T>
-HWY_INLINE void DvrStreamTyped(StreamLanes& sl, const DvrClassifier& c, int) {
-  // One lane at a time, through the single-ray kernel: the same operations per sample. Every
-  // live lane runs to the end of its run, so all lanes come back idle.
-  const TableClassifier<DF> cl{c.tables()};
-  for (int i = 0; i < kPacketLanes; ++i) {
-    if (sl.k[i] >= sl.kEnd[i] || (sl.done >> i & 1)) continue;
-    SampleRun r;
-    r.voxels = reinterpret_cast<const uint8_t*>(sl.addr[i]);
-    r.type = sl.type;
-    r.strideY = sl.strideY[i];
-    r.strideZ = sl.strideZ[i];
-    for (int a = 0; a < 3; ++a) {
-      r.box.pA[a] = sl.pA[a][i];
-      r.box.dF[a] = sl.dF[a][i];
-      r.box.lo[a] = sl.lo[a][i];
-      r.box.hi[a] = sl.hi[a][i];
-    }
-    r.box.kA = sl.kA[i];
-    r.u = sl.u[i];
-    r.dt = sl.dt;
-    RunState st;
-    st.tEntry = sl.tEntry[i];
-    st.checkFinite = sl.checkFinite;
-    st.early = sl.early;
-    st.ertT = sl.ertT;
-    st.color = {sl.color[0][i], sl.color[1][i], sl.color[2][i]};
-    st.transmittance = sl.transmittance[i];
-    st.depth = sl.depth[i];
-    DvrSamples<T>(r, cl, sl.k[i], sl.kEnd[i], st);
-    sl.color[0][i] = st.color.x;
-    sl.color[1][i] = st.color.y;
-    sl.color[2][i] = st.color.z;
-    sl.transmittance[i] = st.transmittance;
-    sl.depth[i] = st.depth;
-    sl.taken += st.taken;
-    sl.k[i] = sl.kEnd[i];
-    if (st.done) sl.done |= 1u << i;
-  }
-}
-#else
-using DP = hn::CappedTag<float, kPacketLanes>;
-using DPI = hn::RebindToSigned<DP>;
-
-// Lanes base .. base + Lanes(DP) − 1, until `refill` of them are idle. Every lane's state is a
-// valid run's (StreamLanes), so idle lanes read cells of their own box: positions are clamped
-// to it. Near: every lane's view lies within ±2^30 bytes of lane 0's (32-bit offsets from it).
-template <class T, bool kNear>
-HWY_INLINE void DvrStreamLanes(StreamLanes& sl, const TableClassifier<DP>& cl, int base, int refill) {
-  const DP dp;
-  const DPI dpi;
-  const int L = int(hn::Lanes(dp));
-  auto k = hn::LoadU(dpi, sl.k + base);
-  const auto kEnd = hn::LoadU(dpi, sl.kEnd + base);
-  HWY_ALIGN int32_t doneLanes[hn::MaxLanes(dp)];
-  for (int i = 0; i < L; ++i) doneLanes[i] = (sl.done >> (base + i) & 1) ? -1 : 0;
-  auto done = hn::Lt(hn::Load(dpi, doneLanes), hn::Zero(dpi));
-  auto live = hn::AndNot(done, hn::Lt(k, kEnd));
-  if (int(L - hn::CountTrue(dpi, live)) >= refill) return;
-  const auto sy = hn::LoadU(dpi, sl.strideY + base), sz = hn::LoadU(dpi, sl.strideZ + base),
-             kA = hn::LoadU(dpi, sl.kA + base);
-  hn::Vec<DP> pA[3], dF[3];
-  hn::Vec<DPI> lo[3], hi[3];
-  for (int a = 0; a < 3; ++a) {
-    pA[a] = hn::LoadU(dp, sl.pA[a] + base);
-    dF[a] = hn::LoadU(dp, sl.dF[a] + base);
-    lo[a] = hn::LoadU(dpi, sl.lo[a] + base);
-    hi[a] = hn::LoadU(dpi, sl.hi[a] + base);
-  }
-  // The rows: 32-bit element offsets from lane 0's region origin, or each lane's address.
-  const uint8_t* origin = reinterpret_cast<const uint8_t*>(sl.addr[base]);
-  hn::Vec<DPI> org = hn::Zero(dpi);
-  LaneRows<DP> rows;
-  if constexpr (kNear) {
-    HWY_ALIGN int32_t o32[hn::MaxLanes(dp)];
-    for (int i = 0; i < L; ++i) o32[i] = int32_t((sl.addr[base + i] - sl.addr[base]) / int64_t(sizeof(T)));
-    org = hn::Load(dpi, o32);
-  } else {
-    const hn::Repartition<int64_t, DP> d64;
-    rows.addr[0] = hn::LoadU(d64, sl.addr + base);
-    rows.addr[1] = hn::LoadU(d64, sl.addr + base + hn::Lanes(d64));
-  }
-  auto color0 = hn::LoadU(dp, sl.color[0] + base), color1 = hn::LoadU(dp, sl.color[1] + base),
-       color2 = hn::LoadU(dp, sl.color[2] + base);
-  auto trans = hn::LoadU(dp, sl.transmittance + base);
-  const auto onef = hn::Set(dp, 1.0f), ertT = hn::Set(dp, sl.ertT);
-  HWY_ALIGN float lanesF[hn::MaxLanes(dp)];
-  HWY_ALIGN int32_t kLanes[hn::MaxLanes(dp)];
-  for (int i = 0; i < L; ++i)
-    lanesF[i] = sl.depth[base + i] == std::numeric_limits<double>::infinity() ? 1.0f : 0.0f;
-  auto depthUnset = hn::Gt(hn::Load(dp, lanesF), hn::Zero(dp));
-  int64_t taken = 0, steps = 0;
-  for (;;) {
-    hn::Vec<DP> f[3];
-    hn::Vec<DPI> c[3];
-    BoxCells(dp, hn::Sub(k, kA), pA, dF, lo, hi, c, f);
-    // The cell's offset in elements from the lane's region origin.
-    const auto off = hn::Add(c[0], hn::Add(hn::Mul(c[1], sy), hn::Mul(c[2], sz)));
-    hn::Vec<DP> v;
-    if constexpr (kNear) v = InterpolateAt<T>(dp, ViewRows{origin}, hn::Add(org, off), sy, sz, f);
-    else v = InterpolateAt<T>(dp, rows, off, sy, sz, f);
-    hn::Vec<DP> out[4];
-    cl(v, out);
-    const auto liveF = hn::RebindMask(dp, live);
-    const auto take = sl.checkFinite ? hn::And(liveF, hn::IsFinite(v)) : liveF;
-    taken += int64_t(hn::CountTrue(dp, take));
-    const auto a = hn::IfThenElseZero(take, out[0]);
-    // The depth of a lane's first contribution (once per ray: the test is a mask).
-    const auto firstHit = hn::And(depthUnset, hn::Gt(a, hn::Zero(dp)));
-    if (!hn::AllFalse(dp, firstHit)) {
-      hn::Store(hn::VecFromMask(dp, firstHit), dp, lanesF);
-      hn::Store(k, dpi, kLanes);
-      for (int i = 0; i < L; ++i) {
-        const int lane = base + i;
-        if (lanesF[i] != 0.0f) sl.depth[lane] = sl.tEntry[lane] + (double(kLanes[i]) + sl.u[lane]) * sl.dt;
-      }
-      depthUnset = hn::AndNot(firstHit, depthUnset);
-    }
-    color0 = hn::Add(color0, hn::Mul(hn::IfThenElseZero(take, out[1]), trans));
-    color1 = hn::Add(color1, hn::Mul(hn::IfThenElseZero(take, out[2]), trans));
-    color2 = hn::Add(color2, hn::Mul(hn::IfThenElseZero(take, out[3]), trans));
-    trans = hn::Mul(trans, hn::Sub(onef, a));
-    if (sl.early) done = hn::Or(done, hn::RebindMask(dpi, hn::And(take, hn::Le(trans, ertT))));
-    k = hn::Add(k, hn::IfThenElseZero(live, hn::Set(dpi, 1)));
-    live = hn::AndNot(done, hn::Lt(k, kEnd));
-    ++steps;
-    if (int(L - hn::CountTrue(dpi, live)) >= refill) break;
-  }
-  hn::StoreU(k, dpi, sl.k + base);
-  hn::StoreU(color0, dp, sl.color[0] + base);
-  hn::StoreU(color1, dp, sl.color[1] + base);
-  hn::StoreU(color2, dp, sl.color[2] + base);
-  hn::StoreU(trans, dp, sl.transmittance + base);
-  hn::Store(hn::VecFromMask(dpi, done), dpi, doneLanes);
-  for (int i = 0; i < L; ++i)
-    if (doneLanes[i]) sl.done |= 1u << (base + i);
-  sl.taken += taken;
-  sl.laneSteps += steps * L;
-}
-
-template <class T>
-HWY_INLINE void DvrStreamTyped(StreamLanes& sl, const DvrClassifier& c, int refill) {
-  const TableClassifier<DP> cl{c.tables()};
-  const int L = int(hn::Lanes(DP()));
-  // Narrower targets take the lanes in groups, each until its share of idle lanes.
-  const int groupRefill = std::max(1, std::min(L, (refill * L + kPacketLanes - 1) / kPacketLanes));
-  for (int base = 0; base < kPacketLanes; base += L) {
-    // Byte offsets from the group's first lane fit 32 bits (element offsets times the element
-    // size, with a brick's reach to spare).
-    constexpr int64_t kReach = int64_t(1) << 30;
-    bool near = true;
-    for (int i = 1; i < L && near; ++i) {
-      const int64_t d = sl.addr[base + i] - sl.addr[base];
-      near = d > -kReach && d < kReach && d % int64_t(sizeof(T)) == 0;
-    }
-    if (near) DvrStreamLanes<T, true>(sl, cl, base, groupRefill);
-    else DvrStreamLanes<T, false>(sl, cl, base, groupRefill);
-  }
-}
-#endif
-
-void DvrStream(StreamLanes& sl, const DvrClassifier& c, int refill) {
-  switch (sl.type) {
-    case BrickType::kUInt8: DvrStreamTyped<uint8_t>(sl, c, refill); break;
-    case BrickType::kUInt16: DvrStreamTyped<uint16_t>(sl, c, refill); break;
-    case BrickType::kInt16: DvrStreamTyped<int16_t>(sl, c, refill); break;
-    case BrickType::kFloat32: DvrStreamTyped<float>(sl, c, refill); break;
-  }
-}
-
-template <class T>
-HWY_INLINE void ExtremumTyped(const SampleRun& r, int64_t k, int64_t kEnd, RunState& st);
-
-#if HWY_TARGET == HWY_SCALAR
-template <class T>
-HWY_INLINE void ExtremumStreamTyped(StreamLanes& sl, int) {
-  // One lane at a time through the single-ray kernel (every live lane runs to its run's end).
-  for (int i = 0; i < kPacketLanes; ++i) {
-    if (sl.k[i] >= sl.kEnd[i]) continue;
-    SampleRun r;
-    r.voxels = reinterpret_cast<const uint8_t*>(sl.addr[i]);
-    r.type = sl.type;
-    r.strideY = sl.strideY[i];
-    r.strideZ = sl.strideZ[i];
-    for (int a = 0; a < 3; ++a) {
-      r.box.pA[a] = sl.pA[a][i];
-      r.box.dF[a] = sl.dF[a][i];
-      r.box.lo[a] = sl.lo[a][i];
-      r.box.hi[a] = sl.hi[a][i];
-    }
-    r.box.kA = sl.kA[i];
-    r.u = 0.0;
-    r.dt = 1.0;  // depths as sample indices: t = 0 + (k + 0)·1
-    RunState st;
-    st.checkFinite = sl.checkFinite;
-    st.isMax = sl.isMax;
-    st.any = sl.any >> i & 1;
-    st.extremum = sl.extremum[i];
-    st.depth = double(sl.kExtremum[i]);
-    ExtremumTyped<T>(r, sl.k[i], sl.kEnd[i], st);
-    sl.extremum[i] = st.extremum;
-    sl.kExtremum[i] = int32_t(st.depth);
-    sl.any = st.any ? sl.any | 1u << i : sl.any & ~(1u << i);
-    sl.taken += st.taken;
-    sl.k[i] = sl.kEnd[i];
-  }
-}
-#endif
 
 template <class T>
 HWY_INLINE void ExtremumTyped(const SampleRun& r, int64_t k, int64_t kEnd, RunState& st) {
   const DF df;
-  const size_t B = hn::Lanes(df);
   HWY_ALIGN float v[hn::MaxLanes(df)];
-  for (int64_t kb = k; kb < kEnd; kb += int64_t(B)) {
-    const auto vv = SampleBatch<T>(r, kb);
-    const int n = int(std::min<int64_t>(int64_t(B), kEnd - kb));
+  ForSampleBatches<T>(r, k, kEnd, [&](int64_t kb, hn::Vec<DF> vv, int n) {
     // Nothing in this batch can beat the extremum or tie it: pass it (ties are rare but need
     // their depth test).
     if (st.any && !st.checkFinite) {
       const auto e = hn::Set(df, st.extremum);
       const auto beat = st.isMax ? hn::Ge(vv, e) : hn::Le(vv, e);
-      const auto valid = hn::FirstN(df, size_t(n));
-      if (hn::AllFalse(df, hn::And(beat, valid))) {
+      if (hn::AllFalse(df, hn::And(beat, hn::FirstN(df, size_t(n))))) {
         st.taken += n;
-        continue;
+        return true;
       }
     }
     hn::Store(vv, df, v);
@@ -493,13 +287,308 @@ HWY_INLINE void ExtremumTyped(const SampleRun& r, int64_t k, int64_t kEnd, RunSt
         st.depth = t;
       }
     }
+    return true;
+  });
+}
+
+void ExtremumRun(const SampleRun& r, int64_t k, int64_t kEnd, RunState& st) {
+  ForVoxelType(r.type, [&](auto t) { ExtremumTyped<decltype(t)>(r, k, kEnd, st); });
+}
+
+template <class T>
+HWY_INLINE void XrayTyped(const SampleRun& r, int64_t k, int64_t kEnd, RunState& st) {
+  const DF df;
+  HWY_ALIGN float v[hn::MaxLanes(df)];
+  ForSampleBatches<T>(r, k, kEnd, [&](int64_t kb, hn::Vec<DF> vv, int n) {
+    hn::Store(vv, df, v);
+    for (int i = 0; i < n; ++i) {
+      if (st.checkFinite && !std::isfinite(v[i])) continue;
+      ++st.taken;
+      const double mu = st.muScale * (double(v[i]) - st.valueOffset);
+      if (mu > 0.0) {
+        if (st.depth == std::numeric_limits<double>::infinity()) st.depth = st.tEntry + (double(kb + i) + r.u) * r.dt;
+        st.optical += mu * r.dt;
+      }
+    }
+    return true;
+  });
+}
+
+void XrayRun(const SampleRun& r, int64_t k, int64_t kEnd, RunState& st) {
+  ForVoxelType(r.type, [&](auto t) { XrayTyped<decltype(t)>(r, k, kEnd, st); });
+}
+
+// ------------------------------------------------------------------------------------------
+// Streams: lanes are rays.
+
+#if HWY_TARGET == HWY_SCALAR
+// The scalar target runs a stream one lane at a time through the single-ray kernels (the same
+// operations per sample): for each live lane, fill(i, state) sets the mode's state, run(...)
+// takes the lane's samples, drain(i, state) stores the state back. Every live lane runs to the
+// end of its run, so all come back idle.
+template <class Fill, class Run, class Drain>
+HWY_INLINE void EachLaneAlone(StreamLanes& sl, bool laneDepths, Fill&& fill, Run&& run, Drain&& drain) {
+  for (int i = 0; i < kPacketLanes; ++i) {
+    if (sl.k[i] >= sl.kEnd[i] || (sl.done >> i & 1)) continue;
+    SampleRun r;
+    r.voxels = reinterpret_cast<const uint8_t*>(sl.addr[i]);
+    r.type = sl.type;
+    r.strideY = sl.strideY[i];
+    r.strideZ = sl.strideZ[i];
+    for (int a = 0; a < 3; ++a) {
+      r.box.pA[a] = sl.pA[a][i];
+      r.box.dF[a] = sl.dF[a][i];
+      r.box.lo[a] = sl.lo[a][i];
+      r.box.hi[a] = sl.hi[a][i];
+    }
+    r.box.kA = sl.kA[i];
+    // Depths from the lane's entry (dvr, xray) or as sample indices: t = 0 + (k + 0)·1 (mip).
+    r.u = laneDepths ? sl.u[i] : 0.0;
+    r.dt = laneDepths ? sl.dt : 1.0;
+    RunState st;
+    st.tEntry = laneDepths ? sl.tEntry[i] : 0.0;
+    st.checkFinite = sl.checkFinite;
+    fill(i, st);
+    run(r, sl.k[i], sl.kEnd[i], st);
+    drain(i, st);
+    sl.taken += st.taken;
+    sl.k[i] = sl.kEnd[i];
   }
 }
 
-#if HWY_TARGET != HWY_SCALAR
-// Lanes base .. base + Lanes(DP) − 1 of the extremum stream, until `refill` of them are idle
-// (DvrStreamLanes' lane rules). Per sample: a finite value replaces the extremum when it beats it,
-// or equals it at a nearer sample.
+template <class T>
+HWY_INLINE void DvrStreamTyped(StreamLanes& sl, const DvrClassifier& c, int) {
+  const TableClassifier<DF> cl{c.tables()};
+  EachLaneAlone(
+      sl, true,
+      [&](int i, RunState& st) {
+        st.early = sl.early;
+        st.ertT = sl.ertT;
+        st.color = {sl.color[0][i], sl.color[1][i], sl.color[2][i]};
+        st.transmittance = sl.transmittance[i];
+        st.depth = sl.depth[i];
+      },
+      [&](const SampleRun& r, int64_t k, int64_t kEnd, RunState& st) { DvrSamples<T>(r, cl, k, kEnd, st); },
+      [&](int i, const RunState& st) {
+        sl.color[0][i] = st.color.x;
+        sl.color[1][i] = st.color.y;
+        sl.color[2][i] = st.color.z;
+        sl.transmittance[i] = st.transmittance;
+        sl.depth[i] = st.depth;
+        if (st.done) sl.done |= 1u << i;
+      });
+}
+
+template <class T>
+HWY_INLINE void ExtremumStreamTyped(StreamLanes& sl, int) {
+  EachLaneAlone(
+      sl, false,
+      [&](int i, RunState& st) {
+        st.isMax = sl.isMax;
+        st.any = sl.any >> i & 1;
+        st.extremum = sl.extremum[i];
+        st.depth = double(sl.kExtremum[i]);
+      },
+      [&](const SampleRun& r, int64_t k, int64_t kEnd, RunState& st) { ExtremumTyped<T>(r, k, kEnd, st); },
+      [&](int i, const RunState& st) {
+        sl.extremum[i] = st.extremum;
+        sl.kExtremum[i] = int32_t(st.depth);
+        sl.any = st.any ? sl.any | 1u << i : sl.any & ~(1u << i);
+      });
+}
+
+template <class T>
+HWY_INLINE void XrayStreamTyped(StreamLanes& sl, int) {
+  EachLaneAlone(
+      sl, true,
+      [&](int i, RunState& st) {
+        st.muScale = sl.muScale;
+        st.valueOffset = sl.valueOffset;
+        st.optical = sl.optical[i];
+        st.depth = sl.depth[i];
+      },
+      [&](const SampleRun& r, int64_t k, int64_t kEnd, RunState& st) { XrayTyped<T>(r, k, kEnd, st); },
+      [&](int i, const RunState& st) {
+        sl.optical[i] = st.optical;
+        sl.depth[i] = st.depth;
+      });
+}
+#else
+using DP = hn::CappedTag<float, kPacketLanes>;
+using DPI = hn::RebindToSigned<DP>;
+
+// Lanes base .. base + Lanes(DP) − 1 as a mask, from a stream's per-lane bits (done, any).
+HWY_INLINE hn::Mask<DPI> LaneBits(uint32_t bits, int base) {
+  const DPI dpi;
+  HWY_ALIGN int32_t lanes[hn::MaxLanes(dpi)];
+  for (int i = 0; i < int(hn::Lanes(dpi)); ++i) lanes[i] = (bits >> (base + i) & 1) ? -1 : 0;
+  return hn::Lt(hn::Load(dpi, lanes), hn::Zero(dpi));
+}
+// The bits of lanes base .. base + Lanes(DP) − 1 set from a mask.
+HWY_INLINE uint32_t SetLaneBits(uint32_t bits, int base, hn::Mask<DPI> m) {
+  const DPI dpi;
+  HWY_ALIGN int32_t lanes[hn::MaxLanes(dpi)];
+  hn::Store(hn::VecFromMask(dpi, m), dpi, lanes);
+  for (int i = 0; i < int(hn::Lanes(dpi)); ++i)
+    bits = lanes[i] ? bits | 1u << (base + i) : bits & ~(1u << (base + i));
+  return bits;
+}
+
+// The sampling of lanes base .. base + Lanes(DP) − 1: each lane's region (strides, anchor, clamp
+// box) and its rows, as 32-bit element offsets from lane 0's region origin when every lane's view
+// lies within ±2^30 bytes of it (kNear), else each lane's 64-bit address. Every lane's state is a
+// valid run's (StreamLanes), so idle lanes read cells of their own box: positions are clamped to
+// it.
+template <class T, bool kNear>
+struct LaneSampler {
+  hn::Vec<DPI> sy, sz, kA, lo[3], hi[3], org;
+  hn::Vec<DP> pA[3], dF[3];
+  const uint8_t* origin;
+  LaneRows<DP> rows;
+  HWY_INLINE LaneSampler(const StreamLanes& sl, int base) {
+    const DP dp;
+    const DPI dpi;
+    sy = hn::LoadU(dpi, sl.strideY + base);
+    sz = hn::LoadU(dpi, sl.strideZ + base);
+    kA = hn::LoadU(dpi, sl.kA + base);
+    for (int a = 0; a < 3; ++a) {
+      pA[a] = hn::LoadU(dp, sl.pA[a] + base);
+      dF[a] = hn::LoadU(dp, sl.dF[a] + base);
+      lo[a] = hn::LoadU(dpi, sl.lo[a] + base);
+      hi[a] = hn::LoadU(dpi, sl.hi[a] + base);
+    }
+    origin = reinterpret_cast<const uint8_t*>(sl.addr[base]);
+    org = hn::Zero(dpi);
+    if constexpr (kNear) {
+      HWY_ALIGN int32_t o32[hn::MaxLanes(dp)];
+      for (int i = 0; i < int(hn::Lanes(dp)); ++i)
+        o32[i] = int32_t((sl.addr[base + i] - sl.addr[base]) / int64_t(sizeof(T)));
+      org = hn::Load(dpi, o32);
+    } else {
+      const hn::Repartition<int64_t, DP> d64;
+      rows.addr[0] = hn::LoadU(d64, sl.addr + base);
+      rows.addr[1] = hn::LoadU(d64, sl.addr + base + hn::Lanes(d64));
+    }
+  }
+  // The lanes' samples k (indices in their runs).
+  HWY_INLINE hn::Vec<DP> operator()(hn::Vec<DPI> k) const {
+    const DP dp;
+    hn::Vec<DP> f[3];
+    hn::Vec<DPI> c[3];
+    BoxCells(dp, hn::Sub(k, kA), pA, dF, lo, hi, c, f);
+    // The cell's offset in elements from the lane's region origin.
+    const auto off = hn::Add(c[0], hn::Add(hn::Mul(c[1], sy), hn::Mul(c[2], sz)));
+    if constexpr (kNear) return InterpolateAt<T>(dp, ViewRows{origin}, hn::Add(org, off), sy, sz, f);
+    else return InterpolateAt<T>(dp, rows, off, sy, sz, f);
+  }
+};
+
+// The depths of the lanes' first contributions (dvr, xray): lanes whose depth is not yet set.
+struct FirstDepths {
+  hn::Mask<DP> unset;
+  HWY_INLINE FirstDepths(const StreamLanes& sl, int base) {
+    const DP dp;
+    HWY_ALIGN float lanesF[hn::MaxLanes(dp)];
+    for (int i = 0; i < int(hn::Lanes(dp)); ++i)
+      lanesF[i] = sl.depth[base + i] == std::numeric_limits<double>::infinity() ? 1.0f : 0.0f;
+    unset = hn::Gt(hn::Load(dp, lanesF), hn::Zero(dp));
+  }
+  // Lanes of `contributes` whose depth is unset get t = tEntry + (k + u)·dt (once per ray: the
+  // test is a mask).
+  HWY_INLINE void record(StreamLanes& sl, int base, hn::Mask<DP> contributes, hn::Vec<DPI> k) {
+    const DP dp;
+    const DPI dpi;
+    const auto first = hn::And(unset, contributes);
+    if (hn::AllFalse(dp, first)) return;
+    HWY_ALIGN int32_t firstLanes[hn::MaxLanes(dp)], kLanes[hn::MaxLanes(dp)];
+    hn::Store(hn::VecFromMask(dpi, hn::RebindMask(dpi, first)), dpi, firstLanes);
+    hn::Store(k, dpi, kLanes);
+    for (int i = 0; i < int(hn::Lanes(dp)); ++i) {
+      const int lane = base + i;
+      if (firstLanes[i] != 0) sl.depth[lane] = sl.tEntry[lane] + (double(kLanes[i]) + sl.u[lane]) * sl.dt;
+    }
+    unset = hn::AndNot(first, unset);
+  }
+};
+
+// Runs lanes(near, base, groupRefill) over the groups of Lanes(DP) lanes (narrower targets take
+// the lanes in groups, each until its share of idle lanes), near when the group's byte offsets
+// from its first lane fit 32 bits (element offsets times the element size, with a brick's reach
+// to spare).
+template <class T, class F>
+HWY_INLINE void ForLaneGroups(const StreamLanes& sl, int refill, F&& lanes) {
+  const int L = int(hn::Lanes(DP()));
+  const int groupRefill = std::max(1, std::min(L, (refill * L + kPacketLanes - 1) / kPacketLanes));
+  for (int base = 0; base < kPacketLanes; base += L) {
+    constexpr int64_t kReach = int64_t(1) << 30;
+    bool near = true;
+    for (int i = 1; i < L && near; ++i) {
+      const int64_t d = sl.addr[base + i] - sl.addr[base];
+      near = d > -kReach && d < kReach && d % int64_t(sizeof(T)) == 0;
+    }
+    if (near) lanes(std::true_type{}, base, groupRefill);
+    else lanes(std::false_type{}, base, groupRefill);
+  }
+}
+
+// Lanes base .. base + Lanes(DP) − 1 of the dvr stream, until `refill` of them are idle.
+template <class T, bool kNear>
+HWY_INLINE void DvrStreamLanes(StreamLanes& sl, const TableClassifier<DP>& cl, int base, int refill) {
+  const DP dp;
+  const DPI dpi;
+  const int L = int(hn::Lanes(dp));
+  auto k = hn::LoadU(dpi, sl.k + base);
+  const auto kEnd = hn::LoadU(dpi, sl.kEnd + base);
+  auto done = LaneBits(sl.done, base);
+  auto live = hn::AndNot(done, hn::Lt(k, kEnd));
+  if (int(L - hn::CountTrue(dpi, live)) >= refill) return;
+  const LaneSampler<T, kNear> sample(sl, base);
+  auto color0 = hn::LoadU(dp, sl.color[0] + base), color1 = hn::LoadU(dp, sl.color[1] + base),
+       color2 = hn::LoadU(dp, sl.color[2] + base);
+  auto trans = hn::LoadU(dp, sl.transmittance + base);
+  const auto onef = hn::Set(dp, 1.0f), ertT = hn::Set(dp, sl.ertT);
+  FirstDepths depths(sl, base);
+  int64_t taken = 0, steps = 0;
+  for (;;) {
+    const auto v = sample(k);
+    hn::Vec<DP> out[4];
+    cl(v, out);
+    const auto liveF = hn::RebindMask(dp, live);
+    const auto take = sl.checkFinite ? hn::And(liveF, hn::IsFinite(v)) : liveF;
+    taken += int64_t(hn::CountTrue(dp, take));
+    const auto a = hn::IfThenElseZero(take, out[0]);
+    depths.record(sl, base, hn::Gt(a, hn::Zero(dp)), k);
+    color0 = hn::Add(color0, hn::Mul(hn::IfThenElseZero(take, out[1]), trans));
+    color1 = hn::Add(color1, hn::Mul(hn::IfThenElseZero(take, out[2]), trans));
+    color2 = hn::Add(color2, hn::Mul(hn::IfThenElseZero(take, out[3]), trans));
+    trans = hn::Mul(trans, hn::Sub(onef, a));
+    if (sl.early) done = hn::Or(done, hn::RebindMask(dpi, hn::And(take, hn::Le(trans, ertT))));
+    k = hn::Add(k, hn::IfThenElseZero(live, hn::Set(dpi, 1)));
+    live = hn::AndNot(done, hn::Lt(k, kEnd));
+    ++steps;
+    if (int(L - hn::CountTrue(dpi, live)) >= refill) break;
+  }
+  hn::StoreU(k, dpi, sl.k + base);
+  hn::StoreU(color0, dp, sl.color[0] + base);
+  hn::StoreU(color1, dp, sl.color[1] + base);
+  hn::StoreU(color2, dp, sl.color[2] + base);
+  hn::StoreU(trans, dp, sl.transmittance + base);
+  sl.done = SetLaneBits(sl.done, base, done);  // done only grows
+  sl.taken += taken;
+  sl.laneSteps += steps * L;
+}
+
+template <class T>
+HWY_INLINE void DvrStreamTyped(StreamLanes& sl, const DvrClassifier& c, int refill) {
+  const TableClassifier<DP> cl{c.tables()};
+  ForLaneGroups<T>(sl, refill, [&](auto near, int base, int groupRefill) {
+    DvrStreamLanes<T, decltype(near)::value>(sl, cl, base, groupRefill);
+  });
+}
+
+// Lanes base .. base + Lanes(DP) − 1 of the extremum stream, until `refill` of them are idle.
+// Per sample: a finite value replaces the extremum when it beats it, or equals it at a nearer
+// sample.
 template <class T, bool kNear>
 HWY_INLINE void ExtremumStreamLanes(StreamLanes& sl, int base, int refill) {
   const DP dp;
@@ -509,43 +598,14 @@ HWY_INLINE void ExtremumStreamLanes(StreamLanes& sl, int base, int refill) {
   const auto kEnd = hn::LoadU(dpi, sl.kEnd + base);
   auto live = hn::Lt(k, kEnd);
   if (int(L - hn::CountTrue(dpi, live)) >= refill) return;
-  const auto sy = hn::LoadU(dpi, sl.strideY + base), sz = hn::LoadU(dpi, sl.strideZ + base),
-             kA = hn::LoadU(dpi, sl.kA + base);
-  hn::Vec<DP> pA[3], dF[3];
-  hn::Vec<DPI> lo[3], hi[3];
-  for (int a = 0; a < 3; ++a) {
-    pA[a] = hn::LoadU(dp, sl.pA[a] + base);
-    dF[a] = hn::LoadU(dp, sl.dF[a] + base);
-    lo[a] = hn::LoadU(dpi, sl.lo[a] + base);
-    hi[a] = hn::LoadU(dpi, sl.hi[a] + base);
-  }
-  const uint8_t* origin = reinterpret_cast<const uint8_t*>(sl.addr[base]);
-  hn::Vec<DPI> org = hn::Zero(dpi);
-  LaneRows<DP> rows;
-  if constexpr (kNear) {
-    HWY_ALIGN int32_t o32[hn::MaxLanes(dp)];
-    for (int i = 0; i < L; ++i) o32[i] = int32_t((sl.addr[base + i] - sl.addr[base]) / int64_t(sizeof(T)));
-    org = hn::Load(dpi, o32);
-  } else {
-    const hn::Repartition<int64_t, DP> d64;
-    rows.addr[0] = hn::LoadU(d64, sl.addr + base);
-    rows.addr[1] = hn::LoadU(d64, sl.addr + base + hn::Lanes(d64));
-  }
+  const LaneSampler<T, kNear> sample(sl, base);
   auto ext = hn::LoadU(dp, sl.extremum + base);
   auto kExt = hn::LoadU(dpi, sl.kExtremum + base);
-  HWY_ALIGN int32_t anyLanes[hn::MaxLanes(dp)];
-  for (int i = 0; i < L; ++i) anyLanes[i] = (sl.any >> (base + i) & 1) ? -1 : 0;
-  auto any = hn::RebindMask(dp, hn::Lt(hn::Load(dpi, anyLanes), hn::Zero(dpi)));
+  auto any = hn::RebindMask(dp, LaneBits(sl.any, base));
   const bool isMax = sl.isMax;
   int64_t taken = 0, steps = 0;
   for (;;) {
-    hn::Vec<DP> f[3];
-    hn::Vec<DPI> c[3];
-    BoxCells(dp, hn::Sub(k, kA), pA, dF, lo, hi, c, f);
-    const auto off = hn::Add(c[0], hn::Add(hn::Mul(c[1], sy), hn::Mul(c[2], sz)));
-    hn::Vec<DP> v;
-    if constexpr (kNear) v = InterpolateAt<T>(dp, ViewRows{origin}, hn::Add(org, off), sy, sz, f);
-    else v = InterpolateAt<T>(dp, rows, off, sy, sz, f);
+    const auto v = sample(k);
     const auto liveF = hn::RebindMask(dp, live);
     const auto take = sl.checkFinite ? hn::And(liveF, hn::IsFinite(v)) : liveF;
     taken += int64_t(hn::CountTrue(dp, take));
@@ -563,103 +623,20 @@ HWY_INLINE void ExtremumStreamLanes(StreamLanes& sl, int base, int refill) {
   hn::StoreU(k, dpi, sl.k + base);
   hn::StoreU(ext, dp, sl.extremum + base);
   hn::StoreU(kExt, dpi, sl.kExtremum + base);
-  hn::Store(hn::VecFromMask(dpi, hn::RebindMask(dpi, any)), dpi, anyLanes);
-  for (int i = 0; i < L; ++i) sl.any = anyLanes[i] ? sl.any | 1u << (base + i) : sl.any & ~(1u << (base + i));
+  sl.any = SetLaneBits(sl.any, base, hn::RebindMask(dpi, any));
   sl.taken += taken;
   sl.laneSteps += steps * L;
 }
 
 template <class T>
 HWY_INLINE void ExtremumStreamTyped(StreamLanes& sl, int refill) {
-  const int L = int(hn::Lanes(DP()));
-  const int groupRefill = std::max(1, std::min(L, (refill * L + kPacketLanes - 1) / kPacketLanes));
-  for (int base = 0; base < kPacketLanes; base += L) {
-    constexpr int64_t kReach = int64_t(1) << 30;
-    bool near = true;
-    for (int i = 1; i < L && near; ++i) {
-      const int64_t d = sl.addr[base + i] - sl.addr[base];
-      near = d > -kReach && d < kReach && d % int64_t(sizeof(T)) == 0;
-    }
-    if (near) ExtremumStreamLanes<T, true>(sl, base, groupRefill);
-    else ExtremumStreamLanes<T, false>(sl, base, groupRefill);
-  }
-}
-#endif
-
-void ExtremumStream(StreamLanes& sl, int refill) {
-  switch (sl.type) {
-    case BrickType::kUInt8: ExtremumStreamTyped<uint8_t>(sl, refill); break;
-    case BrickType::kUInt16: ExtremumStreamTyped<uint16_t>(sl, refill); break;
-    case BrickType::kInt16: ExtremumStreamTyped<int16_t>(sl, refill); break;
-    case BrickType::kFloat32: ExtremumStreamTyped<float>(sl, refill); break;
-  }
+  ForLaneGroups<T>(sl, refill, [&](auto near, int base, int groupRefill) {
+    ExtremumStreamLanes<T, decltype(near)::value>(sl, base, groupRefill);
+  });
 }
 
-void ExtremumRun(const SampleRun& r, int64_t k, int64_t kEnd, RunState& st) {
-  switch (r.type) {
-    case BrickType::kUInt8: ExtremumTyped<uint8_t>(r, k, kEnd, st); break;
-    case BrickType::kUInt16: ExtremumTyped<uint16_t>(r, k, kEnd, st); break;
-    case BrickType::kInt16: ExtremumTyped<int16_t>(r, k, kEnd, st); break;
-    case BrickType::kFloat32: ExtremumTyped<float>(r, k, kEnd, st); break;
-  }
-}
-
-template <class T>
-HWY_INLINE void XrayTyped(const SampleRun& r, int64_t k, int64_t kEnd, RunState& st) {
-  const DF df;
-  const size_t B = hn::Lanes(df);
-  HWY_ALIGN float v[hn::MaxLanes(df)];
-  for (int64_t kb = k; kb < kEnd; kb += int64_t(B)) {
-    hn::Store(SampleBatch<T>(r, kb), df, v);
-    const int n = int(std::min<int64_t>(int64_t(B), kEnd - kb));
-    for (int i = 0; i < n; ++i) {
-      if (st.checkFinite && !std::isfinite(v[i])) continue;
-      ++st.taken;
-      const double mu = st.muScale * (double(v[i]) - st.valueOffset);
-      if (mu > 0.0) {
-        if (st.depth == std::numeric_limits<double>::infinity()) st.depth = st.tEntry + (double(kb + i) + r.u) * r.dt;
-        st.optical += mu * r.dt;
-      }
-    }
-  }
-}
-
-#if HWY_TARGET == HWY_SCALAR
-template <class T>
-HWY_INLINE void XrayStreamTyped(StreamLanes& sl, int) {
-  for (int i = 0; i < kPacketLanes; ++i) {
-    if (sl.k[i] >= sl.kEnd[i]) continue;
-    SampleRun r;
-    r.voxels = reinterpret_cast<const uint8_t*>(sl.addr[i]);
-    r.type = sl.type;
-    r.strideY = sl.strideY[i];
-    r.strideZ = sl.strideZ[i];
-    for (int a = 0; a < 3; ++a) {
-      r.box.pA[a] = sl.pA[a][i];
-      r.box.dF[a] = sl.dF[a][i];
-      r.box.lo[a] = sl.lo[a][i];
-      r.box.hi[a] = sl.hi[a][i];
-    }
-    r.box.kA = sl.kA[i];
-    r.u = sl.u[i];
-    r.dt = sl.dt;
-    RunState st;
-    st.tEntry = sl.tEntry[i];
-    st.checkFinite = sl.checkFinite;
-    st.muScale = sl.muScale;
-    st.valueOffset = sl.valueOffset;
-    st.optical = sl.optical[i];
-    st.depth = sl.depth[i];
-    XrayTyped<T>(r, sl.k[i], sl.kEnd[i], st);
-    sl.optical[i] = st.optical;
-    sl.depth[i] = st.depth;
-    sl.taken += st.taken;
-    sl.k[i] = sl.kEnd[i];
-  }
-}
-#else
-// Lanes base .. base + Lanes(DP) − 1 of the xray stream, until `refill` of them are idle
-// (DvrStreamLanes' lane rules); μ and ∫μ in double, half a vector of lanes at a time.
+// Lanes base .. base + Lanes(DP) − 1 of the xray stream, until `refill` of them are idle; μ and
+// ∫μ in double, half a vector of lanes at a time.
 template <class T, bool kNear>
 HWY_INLINE void XrayStreamLanes(StreamLanes& sl, int base, int refill) {
   const DP dp;
@@ -671,45 +648,14 @@ HWY_INLINE void XrayStreamLanes(StreamLanes& sl, int base, int refill) {
   const auto kEnd = hn::LoadU(dpi, sl.kEnd + base);
   auto live = hn::Lt(k, kEnd);
   if (int(L - hn::CountTrue(dpi, live)) >= refill) return;
-  const auto sy = hn::LoadU(dpi, sl.strideY + base), sz = hn::LoadU(dpi, sl.strideZ + base),
-             kA = hn::LoadU(dpi, sl.kA + base);
-  hn::Vec<DP> pA[3], dF[3];
-  hn::Vec<DPI> lo[3], hi[3];
-  for (int a = 0; a < 3; ++a) {
-    pA[a] = hn::LoadU(dp, sl.pA[a] + base);
-    dF[a] = hn::LoadU(dp, sl.dF[a] + base);
-    lo[a] = hn::LoadU(dpi, sl.lo[a] + base);
-    hi[a] = hn::LoadU(dpi, sl.hi[a] + base);
-  }
-  const uint8_t* origin = reinterpret_cast<const uint8_t*>(sl.addr[base]);
-  hn::Vec<DPI> org = hn::Zero(dpi);
-  LaneRows<DP> rows;
-  if constexpr (kNear) {
-    HWY_ALIGN int32_t o32[hn::MaxLanes(dp)];
-    for (int i = 0; i < L; ++i) o32[i] = int32_t((sl.addr[base + i] - sl.addr[base]) / int64_t(sizeof(T)));
-    org = hn::Load(dpi, o32);
-  } else {
-    const hn::Repartition<int64_t, DP> d64;
-    rows.addr[0] = hn::LoadU(d64, sl.addr + base);
-    rows.addr[1] = hn::LoadU(d64, sl.addr + base + hn::Lanes(d64));
-  }
+  const LaneSampler<T, kNear> sample(sl, base);
   hn::Vec<decltype(dd)> optical[2] = {hn::LoadU(dd, sl.optical + base), hn::LoadU(dd, sl.optical + base + LH)};
   const auto mu0 = hn::Set(dd, sl.muScale), off = hn::Set(dd, sl.valueOffset), dt = hn::Set(dd, sl.dt),
              zero = hn::Zero(dd);
-  HWY_ALIGN float lanesF[hn::MaxLanes(dp)];
-  HWY_ALIGN int32_t kLanes[hn::MaxLanes(dp)];
-  for (int i = 0; i < L; ++i)
-    lanesF[i] = sl.depth[base + i] == std::numeric_limits<double>::infinity() ? 1.0f : 0.0f;
-  auto depthUnset = hn::Gt(hn::Load(dp, lanesF), hn::Zero(dp));
+  FirstDepths depths(sl, base);
   int64_t taken = 0, steps = 0;
   for (;;) {
-    hn::Vec<DP> f[3];
-    hn::Vec<DPI> c[3];
-    BoxCells(dp, hn::Sub(k, kA), pA, dF, lo, hi, c, f);
-    const auto offs = hn::Add(c[0], hn::Add(hn::Mul(c[1], sy), hn::Mul(c[2], sz)));
-    hn::Vec<DP> v;
-    if constexpr (kNear) v = InterpolateAt<T>(dp, ViewRows{origin}, hn::Add(org, offs), sy, sz, f);
-    else v = InterpolateAt<T>(dp, rows, offs, sy, sz, f);
+    const auto v = sample(k);
     const auto liveF = hn::RebindMask(dp, live);
     const auto take = sl.checkFinite ? hn::And(liveF, hn::IsFinite(v)) : liveF;
     taken += int64_t(hn::CountTrue(dp, take));
@@ -728,17 +674,7 @@ HWY_INLINE void XrayStreamLanes(StreamLanes& sl, int base, int refill) {
       optical[h] = hn::Add(optical[h], hn::IfThenElseZero(pos, hn::Mul(mu, dt)));
       hn::Store(hn::DemoteTo(dh, hn::VecFromMask(dd, pos)), dh, posF + h * LH);
     }
-    const auto contributes = hn::IsNaN(hn::Load(dp, posF));  // a mask's bits (all ones) are a NaN
-    const auto firstHit = hn::And(depthUnset, contributes);
-    if (!hn::AllFalse(dp, firstHit)) {
-      hn::Store(hn::VecFromMask(dp, firstHit), dp, lanesF);
-      hn::Store(k, dpi, kLanes);
-      for (int i = 0; i < L; ++i) {
-        const int lane = base + i;
-        if (lanesF[i] != 0.0f) sl.depth[lane] = sl.tEntry[lane] + (double(kLanes[i]) + sl.u[lane]) * sl.dt;
-      }
-      depthUnset = hn::AndNot(firstHit, depthUnset);
-    }
+    depths.record(sl, base, hn::IsNaN(hn::Load(dp, posF)), k);  // a mask's bits (all ones) are a NaN
     k = hn::Add(k, hn::IfThenElseZero(live, hn::Set(dpi, 1)));
     live = hn::Lt(k, kEnd);
     ++steps;
@@ -753,37 +689,20 @@ HWY_INLINE void XrayStreamLanes(StreamLanes& sl, int base, int refill) {
 
 template <class T>
 HWY_INLINE void XrayStreamTyped(StreamLanes& sl, int refill) {
-  const int L = int(hn::Lanes(DP()));
-  const int groupRefill = std::max(1, std::min(L, (refill * L + kPacketLanes - 1) / kPacketLanes));
-  for (int base = 0; base < kPacketLanes; base += L) {
-    constexpr int64_t kReach = int64_t(1) << 30;
-    bool near = true;
-    for (int i = 1; i < L && near; ++i) {
-      const int64_t d = sl.addr[base + i] - sl.addr[base];
-      near = d > -kReach && d < kReach && d % int64_t(sizeof(T)) == 0;
-    }
-    if (near) XrayStreamLanes<T, true>(sl, base, groupRefill);
-    else XrayStreamLanes<T, false>(sl, base, groupRefill);
-  }
+  ForLaneGroups<T>(sl, refill, [&](auto near, int base, int groupRefill) {
+    XrayStreamLanes<T, decltype(near)::value>(sl, base, groupRefill);
+  });
 }
 #endif
 
-void XrayStream(StreamLanes& sl, int refill) {
-  switch (sl.type) {
-    case BrickType::kUInt8: XrayStreamTyped<uint8_t>(sl, refill); break;
-    case BrickType::kUInt16: XrayStreamTyped<uint16_t>(sl, refill); break;
-    case BrickType::kInt16: XrayStreamTyped<int16_t>(sl, refill); break;
-    case BrickType::kFloat32: XrayStreamTyped<float>(sl, refill); break;
-  }
+void DvrStream(StreamLanes& sl, const DvrClassifier& c, int refill) {
+  ForVoxelType(sl.type, [&](auto t) { DvrStreamTyped<decltype(t)>(sl, c, refill); });
 }
-
-void XrayRun(const SampleRun& r, int64_t k, int64_t kEnd, RunState& st) {
-  switch (r.type) {
-    case BrickType::kUInt8: XrayTyped<uint8_t>(r, k, kEnd, st); break;
-    case BrickType::kUInt16: XrayTyped<uint16_t>(r, k, kEnd, st); break;
-    case BrickType::kInt16: XrayTyped<int16_t>(r, k, kEnd, st); break;
-    case BrickType::kFloat32: XrayTyped<float>(r, k, kEnd, st); break;
-  }
+void ExtremumStream(StreamLanes& sl, int refill) {
+  ForVoxelType(sl.type, [&](auto t) { ExtremumStreamTyped<decltype(t)>(sl, refill); });
+}
+void XrayStream(StreamLanes& sl, int refill) {
+  ForVoxelType(sl.type, [&](auto t) { XrayStreamTyped<decltype(t)>(sl, refill); });
 }
 
 }  // namespace HWY_NAMESPACE

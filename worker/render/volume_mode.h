@@ -98,6 +98,30 @@ class VolumeModeBase : public ModeRenderer {
     if (r.rc.inside) ++st.raysEnteringVolume;
     return r;
   }
+  // The rays of a batch of pixels that stream through the SIMD lanes.
+  struct StreamBatch {
+    VolumeTracer::RayContext rc[kMaxPixelBatch];
+    double ta[kMaxPixelBatch];
+    RayAccumulator acc[kMaxPixelBatch];
+  };
+  // Neighbouring pixels px[0, n) stream when packets are on, there is more than one, the level
+  // of detail is uniform and none has slices (`applies`: the mode's stream serves the tracer):
+  // then they are begun at their centres into b and this returns true. Otherwise it renders them
+  // one at a time and returns false.
+  bool beginStream(const PixelRay* px, int n, bool applies, Image& img, StreamBatch& b, RenderStats& st) const {
+    bool stream = packets_ && applies && n > 1 && lod_.uniform();
+    for (int i = 0; i < n && stream; ++i) stream = px[i].sliceCount == 0;
+    if (!stream) {
+      for (int i = 0; i < n; ++i) renderPixel(px[i], img, st);
+      return false;
+    }
+    for (int i = 0; i < n; ++i) {
+      const RayStart start = begin(px[i], 0.5, st);
+      b.rc[i] = start.rc;
+      b.ta[i] = start.tMin;
+    }
+    return true;
+  }
   // Runs sample(), which takes samples of level k, counting them as that level's.
   template <class Fn>
   static void onLevel(int k, RenderStats& st, Fn&& sample) {

@@ -54,21 +54,11 @@ class MipMode final : public VolumeModeBase {
   // Neighbouring pixels without slices stream through the SIMD lanes (uniform level of detail,
   // sampled, with skipping): the same pixels as one at a time.
   void renderPixels(const PixelRay* px, int n, Image& img, RenderStats& st) const override {
-    bool stream = packets_ && n > 1 && lod_.uniform() && primary().extremumStreamApplies();
-    for (int i = 0; i < n && stream; ++i) stream = px[i].sliceCount == 0;
-    if (!stream) {
-      for (int i = 0; i < n; ++i) renderPixel(px[i], img, st);
-      return;
-    }
-    VolumeTracer::RayContext rc[kMaxPixelBatch];
-    double ta[kMaxPixelBatch];
-    RayAccumulator acc[kMaxPixelBatch];
-    for (int i = 0; i < n; ++i) {
-      const RayStart start = begin(px[i], 0.5, st);
-      rc[i] = start.rc;
-      ta[i] = start.tMin;
-    }
-    onLevel(primary_, st, [&] { primary().extremumStream(rc, ta, nullptr, acc, n, st); });
+    StreamBatch b;
+    if (!beginStream(px, n, primary().extremumStreamApplies(), img, b, st)) return;
+    const VolumeTracer::RayContext* rc = b.rc;
+    RayAccumulator* acc = b.acc;
+    onLevel(primary_, st, [&] { primary().extremumStream(rc, b.ta, nullptr, acc, n, st); });
     for (int i = 0; i < n; ++i) {
       RayAccumulator out;
       if (acc[i].any) out.composite(tf_->color(acc[i].extremum), opacityFromTf_ ? tf_->opacity(acc[i].extremum) : 1.0f);

@@ -42,21 +42,11 @@ class XrayMode final : public VolumeModeBase {
   // Neighbouring pixels without slices stream through the SIMD lanes (uniform level of detail):
   // the same pixels as one at a time.
   void renderPixels(const PixelRay* px, int n, Image& img, RenderStats& st) const override {
-    bool stream = packets_ && n > 1 && lod_.uniform();
-    for (int i = 0; i < n && stream; ++i) stream = px[i].sliceCount == 0;
-    if (!stream) {
-      for (int i = 0; i < n; ++i) renderPixel(px[i], img, st);
-      return;
-    }
-    VolumeTracer::RayContext rc[kMaxPixelBatch];
-    double ta[kMaxPixelBatch];
-    RayAccumulator acc[kMaxPixelBatch];
-    for (int i = 0; i < n; ++i) {
-      const RayStart start = begin(px[i], 0.5, st);
-      rc[i] = start.rc;
-      ta[i] = start.tMin;
-    }
-    onLevel(primary_, st, [&] { primary().integrateStream(rc, ta, nullptr, acc, n, st); });
+    StreamBatch b;
+    if (!beginStream(px, n, true, img, b, st)) return;
+    const VolumeTracer::RayContext* rc = b.rc;
+    RayAccumulator* acc = b.acc;
+    onLevel(primary_, st, [&] { primary().integrateStream(rc, b.ta, nullptr, acc, n, st); });
     for (int i = 0; i < n; ++i) {
       acc[i].transmittance *= float(std::exp(-acc[i].optical));
       writer_.write(img, px[i].x, px[i].y, acc[i].color, acc[i].transmittance, acc[i].depth, true);
